@@ -1,0 +1,114 @@
+"""Speed and memory of a full paper-table1 calibration, against one FFT of its reference channel.
+
+    python benchmarks/bench_pipeline.py [--scene paper-table1] [--repeat 3] [--json out.json]
+
+Times, in one process: ``numpy.fft.rfft`` of the reference channel, and the
+whole calibration from the capture file to the distance (load, reference
+resampling, spectrum, separation, search). The first run of each is cold
+(FFT plans, fresh pages); the figures that count are the warm medians, as
+ratios measured in the same run (the machine is shared and noisy). Peak
+memory is traced (``tracemalloc``, which sees numpy's buffers) in a separate
+pass, so that tracing does not slow the timed runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+import calib
+
+
+def timed(fn):
+    start = time.perf_counter()
+    value = fn()
+    return time.perf_counter() - start, value
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scene", default="paper-table1")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--method", default="sweep")
+    parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    args = parser.parse_args(argv)
+
+    scene = calib.load_scene(args.scene)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "capture.npz"
+        sim_s, capture = timed(lambda: calib.simulate(scene))
+        calib.save_capture(capture, path)
+        capture_bytes = capture.nbytes
+        del capture
+
+        def calibrate_file():
+            return calib.calibrate(calib.load_capture(path), method=args.method)
+
+        reference = calib.load_capture(path).reference
+        fft_times, cal_times, results = [], [], []
+        for _ in range(args.repeat + 1):           # the first of each is the cold run
+            fft_times.append(timed(lambda: np.fft.rfft(reference))[0])
+            elapsed, result = timed(calibrate_file)
+            cal_times.append(elapsed)
+            results.append(result)
+        del reference
+
+        tracemalloc.start()
+        calibrate_file()
+        peak_bytes = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+
+        prepared = calib.prepare(calib.load_capture(path))
+        objective = prepared.objective()
+        ks = np.linspace(0.5, 1.5, 200) * scene.coefficient
+        eval_s, _ = timed(lambda: [objective.evaluate(k) for k in ks])
+
+    fft_warm = statistics.median(fft_times[1:])
+    cal_warm = statistics.median(cal_times[1:])
+    result = results[-1]
+    truth = scene.truth()
+    figures = {
+        "scene": scene.name,
+        "samples_per_channel": scene.n_samples,
+        "simulate_s": sim_s,
+        "rfft_reference_s": {"cold": fft_times[0], "warm_median": fft_warm},
+        "calibration_s": {"cold": cal_times[0], "warm_median": cal_warm},
+        "ratio_calibration_to_rfft": {"cold": cal_times[0] / fft_times[0], "warm": cal_warm / fft_warm},
+        "stages_s": result.timings_s,
+        "nfev": result.nfev,
+        "objective_evals_per_s": {"numpy_loop": ks.size / eval_s,
+                                  "inside_calibration": result.nfev / result.timings_s["search"]},
+        "peak_traced_bytes": peak_bytes,
+        "capture_bytes": capture_bytes,
+        "peak_over_capture": peak_bytes / capture_bytes,
+        "coefficient": result.coefficient,
+        "coefficient_error_rel": result.coefficient / truth["coefficient"] - 1,
+        "distance_error_m": result.distance_m - truth["target_air_ranges_m"][0],
+        "fwhm_ratio": result.fwhm_m / result.reference_fwhm_m,
+        "method": result.method,
+    }
+    print(f"scene {scene.name}: {scene.n_samples:,} samples a channel ({capture_bytes / 2**20:.0f} MiB)")
+    print(f"one numpy.fft.rfft(reference): {fft_warm:.3f} s warm ({fft_times[0]:.3f} s cold)")
+    print(f"calibration, file to distance: {cal_warm:.3f} s warm ({cal_times[0]:.3f} s cold)  [{result.method}]")
+    print(f"ratio calibration / rfft:      {cal_warm / fft_warm:.2f} warm ({cal_times[0] / fft_times[0]:.2f} cold)")
+    print("stages (last run):             " + ", ".join(f"{k} {v:.3f} s" for k, v in result.timings_s.items()))
+    print(f"objective evaluations:         {result.nfev} in the search, "
+          f"{figures['objective_evals_per_s']['numpy_loop']:.0f}/s (numpy loop, with FWHM)")
+    print(f"peak traced memory:            {peak_bytes / 2**20:.0f} MiB = {peak_bytes / capture_bytes:.2f} x capture")
+    print(f"accuracy:                      k {figures['coefficient_error_rel']:+.2e} rel, "
+          f"distance {figures['distance_error_m'] * 1e9:+.2f} nm, FWHM ratio {figures['fwhm_ratio']:.5f}")
+    if args.json:
+        args.json.write_text(json.dumps(calib.result.jsonable(figures), indent=2, allow_nan=False))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

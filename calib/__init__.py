@@ -1,0 +1,35 @@
+"""fmcw-calib: dispersion-compensation calibration for dual-interferometer FMCW lidar.
+
+Data flow, one module per stage::
+
+    capture -> reference (stage-1 resampling) -> spectrum -> separation
+            -> compensation (modulated clock) -> objective -> estimators -> calibration
+
+>>> import calib
+>>> capture = calib.simulate(calib.preset("paper-table1"))       # doctest: +SKIP
+>>> result = calib.calibrate(capture)                             # doctest: +SKIP
+>>> result.coefficient, result.distance_m                         # doctest: +SKIP
+"""
+
+from importlib.metadata import PackageNotFoundError, version as _version
+
+from ._jax import float64
+from .calibration import Prepared, calibrate, default_bounds, prepare
+from .capture import Capture, load_capture, save_capture
+from .errors import InputError
+from .objective import Evaluation, Objective
+from .resample import resample
+from .result import CalibrationResult, Status
+from .scene import Scene, load_scene, preset
+from .simulate import simulate
+
+try:
+    __version__ = _version("fmcw-calib")
+except PackageNotFoundError:  # pragma: no cover - running from a source tree
+    __version__ = "0+unknown"
+
+__all__ = [
+    "CalibrationResult", "Capture", "Evaluation", "InputError", "Objective", "Prepared", "Scene", "Status",
+    "__version__", "calibrate", "default_bounds", "float64", "load_capture", "load_scene", "prepare", "preset",
+    "resample", "save_capture", "simulate",
+]

@@ -1,0 +1,214 @@
+"""Command line: ``calib simulate``, ``calib calibrate``, ``calib demo``.
+
+Exit status: 0 success, 1 calibration not successful (the status says why),
+2 bad input or usage (one line on stderr, no traceback), 70 internal error.
+With ``--json`` stdout holds exactly one JSON object; everything else goes
+to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from .errors import InputError
+
+EXIT_OK, EXIT_UNSUCCESSFUL, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 70
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        raise InputError(f"{message} (see '{self.prog} --help')")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="calib", description=__doc__.splitlines()[0])
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"fmcw-calib {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    sim = sub.add_parser("simulate", help="simulate a scene (preset name or TOML file) into a capture .npz")
+    sim.add_argument("scene", help="preset (paper-table1, paper-experiment) or a .toml scene file")
+    sim.add_argument("-o", "--output", required=True, help="capture file to write (.npz)")
+    sim.add_argument("--seed", type=int, default=None, help="seed of the noise (default: fresh entropy)")
+    sim.add_argument("--measurement-snr-db", type=float, help="override: per-sample SNR of the target beat (dB)")
+    sim.add_argument("--reference-snr-db", type=float, help="override: per-sample SNR of the reference beat (dB)")
+    sim.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+
+    cal = sub.add_parser("calibrate", help="find the dispersion coefficient of a capture and the target distance")
+    cal.add_argument("capture", help="capture file (.npz: reference, measurement, fs, reference_delay_s)")
+    _add_calibration_options(cal)
+
+    demo = sub.add_parser("demo", help="simulate the paper's Table-1 scene at full size and calibrate it")
+    demo.add_argument("--scene", default="paper-table1", help="preset or .toml scene (default paper-table1)")
+    demo.add_argument("--seed", type=int, default=0, help="noise seed, for scenes with noise (default 0)")
+    _add_calibration_options(demo)
+    return parser
+
+
+def _add_calibration_options(p):
+    import estimators
+
+    p.add_argument("--method", default="sweep", help=f"search strategy: {', '.join(estimators.METHODS)} (default sweep)")
+    p.add_argument("--points", type=int, help="sweep: grid points (5: the paper's sweep; default dense)")
+    p.add_argument("--bounds", type=float, nargs=2, metavar=("LO", "HI"), help="search bounds of the coefficient")
+    p.add_argument("--clock", default="end-face", choices=("end-face", "synthetic"), help="modulated clock")
+    p.add_argument("--density", type=float, help="synthetic clock density (half cycles per sample)")
+    p.add_argument("--window", default="rectangular", help="spectral window (default rectangular, as the paper)")
+    p.add_argument("--fiber-range", type=float, dest="fiber_range_m", help="hint: end-face range (m)")
+    p.add_argument("--target-range", type=float, dest="target_range_m",
+                   help="hint: target range on the reference-resampled axis, fibre included (m)")
+    p.add_argument("--half-width", type=float, dest="half_width_bins", help="band-pass half width (bins)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def main(argv=None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return {"simulate": _simulate, "calibrate": _calibrate, "demo": _demo}[args.command](args)
+    except InputError as exc:
+        print(f"calib: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"calib: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
+        return EXIT_USAGE
+    except MemoryError:
+        print("calib: error: out of memory: the capture is too large for this machine", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("calib: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: say so in one line, traceback on request
+        if os.environ.get("CALIB_DEBUG"):
+            raise
+        print(f"calib: internal error: {type(exc).__name__}: {exc} (set CALIB_DEBUG=1 for the traceback)",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def _simulate(args) -> int:
+    from .capture import save_capture
+    from .scene import Noise, load_scene
+    from .simulate import simulate
+
+    scene = load_scene(args.scene)
+    if args.measurement_snr_db is not None or args.reference_snr_db is not None:
+        noise = scene.noise
+        scene = scene.replace(noise=Noise(
+            reference_snr_db=args.reference_snr_db if args.reference_snr_db is not None else noise.reference_snr_db,
+            measurement_snr_db=(args.measurement_snr_db if args.measurement_snr_db is not None
+                                else noise.measurement_snr_db)))
+    start = time.perf_counter()
+    capture = simulate(scene, rng=args.seed)
+    path = save_capture(capture, args.output)
+    summary = {"output": str(path), "scene": scene.name, "samples": capture.n_samples, "fs": capture.fs,
+               "reference_delay_s": capture.reference_delay_s, "elapsed_s": time.perf_counter() - start,
+               "truth": scene.truth()}
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"wrote {path}: {capture.n_samples:,} samples a channel at {capture.fs / 1e6:g} MHz "
+              f"({summary['elapsed_s']:.2f} s)", file=sys.stderr)
+    return EXIT_OK
+
+
+def _calibration_kwargs(args) -> dict:
+    kwargs = dict(method=args.method, clock=args.clock, density=args.density, window=args.window,
+                  fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m,
+                  half_width_bins=args.half_width_bins)
+    if args.bounds is not None:
+        kwargs["bounds"] = [tuple(args.bounds)]
+    if args.points is not None:
+        kwargs["points"] = args.points
+    return kwargs
+
+
+def _calibrate(args) -> int:
+    import estimators
+
+    from .calibration import calibrate
+    from .capture import load_capture
+
+    kwargs = _calibration_kwargs(args)
+    estimators.get(kwargs["method"], **({"points": args.points} if args.points is not None else {}))  # fail fast
+    start = time.perf_counter()
+    capture = load_capture(args.capture)
+    loaded = time.perf_counter() - start
+    result = calibrate(capture, **kwargs)
+    result = result.replace(elapsed_s=time.perf_counter() - start, timings_s=dict(result.timings_s, load=loaded))
+    record = dict(result.to_dict(), capture=str(args.capture))
+    if args.json:
+        _print_json(record)
+    else:
+        print(_report(result, title=f"{args.capture}: {capture.n_samples:,} samples at {capture.fs / 1e6:g} MHz, "
+                                    f"tau_ref {capture.reference_delay_s * 1e9:.6g} ns"))
+    return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
+
+
+def _demo(args) -> int:
+    from .calibration import calibrate
+    from .scene import load_scene
+    from .simulate import simulate
+
+    scene = load_scene(args.scene)
+    if not args.json:
+        print(f"simulating {scene.name}: {scene.n_samples:,} samples a channel at {scene.fs_hz / 1e6:g} MHz ...",
+              file=sys.stderr)
+    start = time.perf_counter()
+    capture = simulate(scene, rng=args.seed)
+    simulated = time.perf_counter() - start
+    result = calibrate(capture, **_calibration_kwargs(args))
+    truth = scene.truth()
+    record = dict(result.to_dict(), scene=scene.name, simulate_s=simulated, truth=truth)
+    if args.json:
+        _print_json(record)
+    else:
+        print(_report(result, title=f"{scene.name}: {capture.n_samples:,} samples at {capture.fs / 1e6:g} MHz "
+                                    f"(simulated in {simulated:.2f} s)", truth=truth))
+    return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
+
+
+def _report(result, *, title: str, truth: dict | None = None) -> str:
+    um = 1e6
+    lines = [title, f"method       {result.method}: {result.message} ({result.nfev} evaluations, "
+                    f"{result.elapsed_s:.2f} s)"]
+    k_line = f"coefficient  k = {result.coefficient:.6e}"
+    if truth is not None:
+        k_line += (f"   (scene: {truth['coefficient']:.6e}, "
+                   f"{100 * (result.coefficient / truth['coefficient'] - 1):+.3f} %)")
+    lines.append(k_line)
+    lines.append(f"end face     range {result.fiber_range_m:.6f} m, FWHM {result.reference_fwhm_m * um:.2f} um")
+    header = f"{'':22}{'before':>14}{'after':>14}"
+    if truth is not None:
+        header += f"{'scene':>14}"
+    lines.append(header)
+    distance = f"{'target distance (m)':22}{result.uncompensated_distance_m:14.7f}{result.distance_m:14.7f}"
+    fwhm = f"{'target FWHM (um)':22}{result.uncompensated_fwhm_m * um:14.2f}{result.fwhm_m * um:14.2f}"
+    if truth is not None:
+        ranges = truth.get("target_air_ranges_m") or [float("nan")]
+        distance += f"{ranges[0]:14.7f}"
+        fwhm += f"{truth['rectangular_fwhm_m'] * um:14.2f}"
+    lines += [distance, fwhm]
+    if truth is not None:
+        ranges = truth.get("target_air_ranges_m") or [float("nan")]
+        lines.append(f"{'distance error (um)':22}{(result.uncompensated_distance_m - ranges[0]) * um:14.3f}"
+                     f"{(result.distance_m - ranges[0]) * um:14.3f}")
+    timings = ", ".join(f"{k} {v:.3f}" for k, v in result.timings_s.items())
+    lines.append(f"elapsed      {result.elapsed_s:.3f} s ({timings})")
+    return "\n".join(lines)
+
+
+def _print_json(record: dict) -> None:
+    from .result import jsonable
+
+    sys.stdout.write(json.dumps(jsonable(record), allow_nan=False) + "\n")
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,184 @@
+"""The compensation: modulated clock and resampling of the air signal (physics.md, section 4, steps 5-6).
+
+Modulated clock ``psi_k(n) = psi_0(n) * (1 - k*n [+ k2*n**2])`` with
+
+* ``"end-face"`` (the paper): ``psi_0 = phase_fib(n) - phase_fib(0)``, the
+  measured end-face phase; it carries every error the end face shares with
+  the target (residual sweep nonlinearity, reference drift);
+* ``"synthetic"`` (the paper's Discussion): ``psi_0 = pi * a * n``, a noiseless
+  tone of any density ``a`` (default: the end face's, ``a = 2 f_fib``); a
+  denser clock keeps a target far beyond the end face unaliased.
+
+The air signal is resampled where ``psi_k`` crosses equal steps: at the right
+``k`` it becomes a pure tone ``exp(i*kappa*psi)`` with ``kappa = tau_air/tau_clk``,
+so ``R_air = kappa * R_clk`` (``R_clk = R_fib`` for the end-face clock).
+
+The paper reads the air signal at every ``pi`` of ``psi``; its spectrum near
+the target only depends on the band the air signal occupies. We read it on
+``Q`` equal steps spanning exactly ``[0, psi_k(N-1)]`` (``Q`` a few times the
+band, not ``N``) with trapezoid end weights: the same rectangular window in
+``psi``, a continuous function of ``k`` (no sample entering or leaving the
+record), and a few thousand points per evaluation. Tests compare it with the
+paper's literal every-``pi`` resampling.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from .errors import InputError
+from .resample import resample
+from .separation import Separated
+from .spectrum import check_window, window as window_weights
+
+CLOCKS = ("end-face", "synthetic")
+SEARCH_HALF_WIDTH_BINS = 24.0
+"""Half width of the band searched for the compensated peak (bins of the record)."""
+
+
+@dataclass(frozen=True)
+class AirProblem:
+    """Everything one evaluation of the compensated spectrum needs (arrays numpy or JAX).
+
+    Attributes
+    ----------
+    air : array (complex)
+        ``z_air`` at baseband on the coarse grid (valid points only).
+    carrier : float
+        Carrier of ``z_air`` (cycles per reference-resampled sample).
+    spacing : float
+        Grid step (reference-resampled samples).
+    clock_base : array
+        ``psi_0`` on the grid (rad), ``clock_base[0] == 0``.
+    clock_end : float
+        ``psi_0(N - 1)`` (rad).
+    last : float
+        ``N - 1``.
+    kappa0 : float
+        Demodulation frequency of the output (rad of air phase per rad of ``psi``).
+    range_per_radian_m : float
+        ``R_clk``: an output tone ``exp(i*kappa*psi)`` is at ``R_air = kappa * R_clk``.
+    weights : array
+        Trapezoid end weights times the spectral window, ``count`` values.
+    count : int
+        Output samples ``Q``.
+    clock : str
+        ``"end-face"`` or ``"synthetic"``.
+    """
+
+    air: object
+    carrier: float
+    spacing: float
+    clock_base: object
+    clock_end: float
+    last: float
+    kappa0: float
+    range_per_radian_m: float
+    weights: object
+    count: int
+    clock: str
+
+    def as_xp(self, xp) -> "AirProblem":
+        """The same problem with its arrays in namespace ``xp``."""
+        arrays = {f.name: xp.asarray(getattr(self, f.name)) for f in fields(self)
+                  if isinstance(getattr(self, f.name), np.ndarray)}
+        return replace(self, **arrays)
+
+    def coefficient_resolution(self, order: int = 1) -> float:
+        """Change of ``k`` (order 1) or ``k2`` (order 2) that leaves 1 rad of residual phase over the record.
+
+        The air phase is ``2*pi*carrier*n*(1 - k*n + k2*n**2)``; a coefficient
+        error ``dk`` leaves ``2*pi*carrier*dk*N**2`` of quadratic phase. The
+        objective's peak in ``k`` is a few of these wide: grids step by half of it.
+        """
+        scale = 2 * math.pi * abs(self.carrier) * (self.last + 1) ** (order + 1)
+        return 1.0 / scale
+
+    @property
+    def bin_radians(self) -> float:
+        """One bin of the compensated spectrum, in ``kappa`` (rad of air phase per rad of ``psi``)."""
+        return 2 * math.pi / self.clock_end
+
+
+def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle_m: float,
+                clock: str = "end-face", density: float | None = None, window: str = "rectangular",
+                count: int | None = None) -> AirProblem:
+    """Set up the compensation of one capture.
+
+    Parameters
+    ----------
+    separated : Separated
+    fiber_frequency : float
+        True (sub-bin) end-face frequency ``f_fib`` (cycles per sample).
+    range_per_cycle_m : float
+        ``c * tau_ref`` (m): range of one cycle per sample.
+    clock : {"end-face", "synthetic"}
+    density : float, optional
+        Synthetic clock density ``a`` (half cycles per sample); default ``2 f_fib``.
+    window : str
+        Spectral window over the compensated record.
+    count : int, optional
+        Output samples; default: the coarse grid's size.
+    """
+    if clock not in CLOCKS:
+        raise InputError(f"unknown clock {clock!r}; choose one of {', '.join(CLOCKS)}")
+    check_window(window)
+    valid = separated.valid_points
+    positions = separated.positions[:valid]
+    last = float(separated.size - 1)
+    if clock == "end-face":
+        base = separated.fiber_phase[:valid]
+        end = float(separated.fiber_phase_at(last))
+        density = 2 * fiber_frequency
+    else:
+        density = 2 * fiber_frequency if density is None else float(density)
+        if not density > 0:
+            raise InputError(f"synthetic clock density must be positive, got {density}")
+        base = math.pi * density * positions
+        end = math.pi * density * last
+    if not np.all(np.diff(base) > 0):
+        raise InputError("the end-face phase is not monotone: the end-face peak is too weak or too noisy "
+                         "to clock on; try --clock synthetic")
+    count = int(count or separated.air.size)
+    weights = np.ones(count)
+    weights[[0, -1]] = 0.5
+    shape = window_weights(window, count)
+    if shape is not None:
+        weights = weights * shape
+    return AirProblem(
+        air=separated.air[:valid], carrier=separated.air_carrier, spacing=separated.spacing,
+        clock_base=base, clock_end=end, last=last,
+        kappa0=2 * separated.air_carrier / density,
+        range_per_radian_m=density * range_per_cycle_m / 2,
+        weights=weights, count=count, clock=clock,
+    )
+
+
+def modulated_clock(problem: AirProblem, k, k2=0.0, *, xp=np):
+    """``psi_k`` on the grid and its value at ``n = N - 1``."""
+    n = xp.arange(problem.clock_base.shape[0]) * problem.spacing
+    factor = 1.0 - k * n + k2 * n * n
+    end = problem.clock_end * (1.0 - k * problem.last + k2 * problem.last**2)
+    return problem.clock_base * factor, end
+
+
+def compensate(problem: AirProblem, k, k2=0.0, *, xp=np):
+    """Resample the air signal on the modulated clock: ``Q`` equal steps over ``[0, psi_k(N-1)]``.
+
+    Returns
+    -------
+    output : array (complex)
+        ``z_air`` at the crossings, demodulated by ``exp(-i*kappa0*psi)``.
+    step : float
+        Clock phase per output sample (rad).
+    """
+    psi, end = modulated_clock(problem, k, k2, xp=xp)
+    step = end / (problem.count - 1)
+    out = resample(problem.air, psi, step, count=problem.count, kind="cubic", xp=xp)
+    n = out.positions * problem.spacing
+    psi_q = step * xp.arange(problem.count)
+    output = out.values * xp.exp(1j * (2 * math.pi * problem.carrier * n - problem.kappa0 * psi_q))
+    return output, step

@@ -1,0 +1,135 @@
+"""The objective of the search: the compensated target peak as a function of the coefficient.
+
+For a coefficient ``k`` (and ``k2`` for second-order scenes) the air signal
+is resampled on the modulated clock (:mod:`calib.compensation`) and its
+distance spectrum examined at the true peak: its amplitude (the paper's
+peak-variation criterion, maximised), its FWHM (the second criterion) and the
+air range it gives. Every evaluation reports all three.
+
+One implementation serves every estimator: :func:`evaluate_peak` takes an
+array namespace; :meth:`Objective.evaluate` runs it through numpy, and
+:meth:`Objective.jax_amplitude` through ``jax.numpy`` for gradient-based
+solvers (the derivative of the true peak amplitude: the peak frequency is a
+stationary point, so its own dependence on ``k`` drops out).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._jax import float64
+from .compensation import SEARCH_HALF_WIDTH_BINS, AirProblem, compensate
+from .spectrum import coarse_peak, evaluate, half_max_points, local_spectrum, refine_peak
+
+COARSE_ZOOM = 4
+FWHM_STEP_BINS = 0.25
+FWHM_REACH_BINS = 12.0
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One evaluation of the objective.
+
+    Attributes
+    ----------
+    coefficient : float
+        ``k`` (1/sample).
+    coefficient2 : float
+        ``k2`` (1/sample**2), 0 for a first-order search.
+    amplitude : float
+        Peak amplitude of the compensated target (the target's beat amplitude units).
+    fwhm_m : float
+        FWHM of the compensated target peak (m); NaN if wider than the search band.
+    distance_m : float
+        Air range of the compensated target peak (m).
+    """
+
+    coefficient: float
+    coefficient2: float
+    amplitude: float
+    fwhm_m: float
+    distance_m: float
+
+
+def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = True):
+    """Amplitude, FWHM (m) and air range (m) of the compensated peak at ``(k, k2)``.
+
+    ``xp`` is ``numpy`` or ``jax.numpy``; under JAX, the amplitude is
+    differentiable in ``k`` and ``k2``.
+    """
+    output, step = compensate(problem, k, k2, xp=xp)
+    count = problem.count
+    reach = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
+    spec = local_spectrum(output, 0.0, reach / count, weights=problem.weights, xp=xp)
+    guess = coarse_peak(output, problem.weights, SEARCH_HALF_WIDTH_BINS / count, zoom=COARSE_ZOOM, xp=xp)
+    peak, _ = refine_peak(spec, guess, 1.0 / (COARSE_ZOOM * count), xp=xp)
+    if xp is not np:
+        import jax
+
+        peak = jax.lax.stop_gradient(peak)
+    amplitude = xp.abs(evaluate(spec, peak, xp=xp))
+    to_range = 2 * math.pi / step * problem.range_per_radian_m
+    distance = (problem.kappa0 + 2 * math.pi * peak / step) * problem.range_per_radian_m
+    if not with_fwhm:
+        return amplitude, None, distance
+    left, right = half_max_points(spec, peak, amplitude, FWHM_STEP_BINS / count,
+                                  points=int(FWHM_REACH_BINS / FWHM_STEP_BINS), xp=xp)
+    return amplitude, (right - left) * to_range, distance
+
+
+@dataclass
+class Objective:
+    """The objective of one prepared capture; counts and keeps every evaluation.
+
+    Estimators minimise :meth:`__call__` (``-amplitude``, scipy's convention)
+    or ask :meth:`evaluate` for the whole :class:`Evaluation`.
+    """
+
+    problem: AirProblem
+    order: int = 1
+    history: list[Evaluation] = field(default_factory=list)
+    elapsed_s: float = 0.0
+
+    @property
+    def nfev(self) -> int:
+        return len(self.history)
+
+    def evaluate(self, k, k2=0.0) -> Evaluation:
+        start = time.perf_counter()
+        amplitude, fwhm, distance = evaluate_peak(self.problem, float(k), float(k2))
+        result = Evaluation(float(k), float(k2), float(amplitude), float(fwhm), float(distance))
+        self.elapsed_s += time.perf_counter() - start
+        self.history.append(result)
+        return result
+
+    def __call__(self, x) -> float:
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        k2 = float(x[1]) if x.size > 1 else 0.0
+        return -self.evaluate(float(x[0]), k2).amplitude
+
+    def best(self) -> Evaluation:
+        """The evaluation with the highest peak so far."""
+        return max(self.history, key=lambda e: e.amplitude)
+
+    def jax_amplitude(self):
+        """A jitted JAX function ``(k, k2) -> amplitude``, differentiable, in float64.
+
+        The arrays are moved to JAX and the function is traced under
+        :func:`calib.float64`; call it (and its ``jax.grad``) inside that
+        context too, or with JAX's float64 switched on.
+        """
+        import jax
+        import jax.numpy as jnp
+
+        with float64():
+            problem = self.problem.as_xp(jnp)
+
+        @jax.jit
+        def amplitude(k, k2=0.0):
+            return evaluate_peak(problem, k, k2, xp=jnp, with_fwhm=False)[0]
+
+        return amplitude

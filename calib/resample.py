@@ -1,0 +1,160 @@
+"""The one resampling core: sample a signal where a monotone clock phase crosses equal steps.
+
+Both clocks of the method are this operation (physics.md, sections 2 and 4):
+
+* stage 1, the reference clock: sample the measurement where the reference
+  phase crosses ``Phi_0 + pi*n`` (every peak and valley);
+* stage 2, the modulated clock: sample the air signal where
+  ``psi_k(n) = phase_fib(n) * (1 - k*n)`` crosses equal steps.
+
+The code is written once against an array namespace ``xp`` (``numpy`` or
+``jax.numpy``). Through ``jax.numpy`` it is differentiable in anything the
+phase depends on (the coefficient ``k``): crossing indices are piecewise
+constant, the fractional crossing positions and interpolation weights carry
+the gradient. Use it with float64 arrays (JAX: inside ``calib.float64()``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import InputError
+
+KINDS = ("linear", "cubic", "box")
+
+
+class Resampled(NamedTuple):
+    """Samples of a signal at phase steps.
+
+    Attributes
+    ----------
+    values : array
+        The signal at the crossings (``kind="box"``: its mean over each step).
+    positions : array
+        Crossing positions in samples of the signal (fractional index); for
+        ``kind="box"`` the centre of each step.
+    """
+
+    values: object
+    positions: object
+
+
+def resample(signal, phase, step, *, phase_spacing=1.0, count=None, kind="cubic", xp=np):
+    """Sample ``signal`` where the monotone ``phase`` crosses ``phase[0] + m * step``.
+
+    Parameters
+    ----------
+    signal : array, shape (n,)
+        Real or complex samples on a uniform grid (index ``0 .. n-1``).
+    phase : array, shape (p,)
+        Clock phase (rad), strictly monotone (rising or falling), sampled on
+        its own uniform grid at positions ``j * phase_spacing`` of the signal
+        grid, ``j = 0 .. p-1``. Between its samples it is interpolated
+        linearly.
+    step : float
+        Phase step between output samples (rad), positive. ``pi`` samples at
+        every peak and valley of a clock ``cos(phase)``.
+    phase_spacing : float
+        Distance between phase samples, in signal samples.
+    count : int, optional
+        Number of output samples, ``m = 0 .. count-1``. Defaults to every
+        crossing inside the phase record (numpy only: JAX needs it static).
+    kind : {"cubic", "linear", "box"}
+        How to read the signal between its samples: Catmull-Rom cubic, linear,
+        or ``"box"``: the mean of the (linearly interpolated) signal over each
+        step ``[m - 1/2, m + 1/2]``, an integrate-and-dump sampler that is its
+        own anti-alias filter (white noise keeps the variance of an ideal
+        low-pass decimator) and scales every tone at ``f`` cycles per output
+        sample by the same ``sinc(f)``.
+    xp : module
+        Array namespace, ``numpy`` (default) or ``jax.numpy``.
+
+    Returns
+    -------
+    Resampled
+        ``values`` (``count``) and ``positions`` (``count``, in signal samples).
+    """
+    if kind not in KINDS:
+        raise InputError(f"unknown interpolation kind {kind!r}; choose one of {KINDS}")
+    phase = xp.asarray(phase)
+    direction = xp.sign(phase[-1] - phase[0])
+    rising = phase * direction
+    if xp is np:
+        _check_clock(rising, step)
+    if count is None:
+        if xp is not np:
+            raise TypeError("resample needs a static count under JAX")
+        count = int(np.floor((rising[-1] - rising[0]) / step)) + 1
+    if kind == "box":
+        levels = rising[0] + step * (xp.arange(count + 1, dtype=rising.dtype) - 0.5)
+        edges = crossings(rising, levels, xp=xp) * phase_spacing
+        # Centre of each step: the phase is linear across one step to second order.
+        return Resampled(box_means(signal, edges, xp=xp), 0.5 * (edges[1:] + edges[:-1]))
+    levels = rising[0] + step * xp.arange(count, dtype=rising.dtype)
+    positions = crossings(rising, levels, xp=xp) * phase_spacing
+    return Resampled(interpolate(signal, positions, kind=kind, xp=xp), positions)
+
+
+def crossings(rising, levels, *, xp=np):
+    """Fractional indices where the increasing sampled ``rising`` reaches ``levels``.
+
+    Linear inverse interpolation between phase samples; levels outside the
+    record are clamped to its ends.
+    """
+    return xp.interp(levels, rising, xp.arange(rising.shape[0], dtype=rising.dtype))
+
+
+def interpolate(signal, positions, *, kind="cubic", xp=np):
+    """Read ``signal`` at fractional ``positions`` (linear or Catmull-Rom cubic)."""
+    size = signal.shape[0]
+    base = xp.clip(xp.floor(positions), 0, size - 2)
+    t = positions - base
+    i = base.astype(int)
+    # "* 1.0" lifts integer DAQ counts to float before any arithmetic can overflow.
+    x1 = xp.take(signal, i) * 1.0
+    x2 = xp.take(signal, i + 1) * 1.0
+    if kind == "linear":
+        return x1 + (x2 - x1) * t
+    x0 = xp.take(signal, xp.clip(i - 1, 0, size - 1)) * 1.0
+    x3 = xp.take(signal, xp.clip(i + 2, 0, size - 1)) * 1.0
+    # Catmull-Rom (Keys, a = -1/2): exact for quadratics, C1, four taps.
+    return x1 + 0.5 * t * (x2 - x0 + t * (2 * x0 - 5 * x1 + 4 * x2 - x3 + t * (3 * (x1 - x2) + x3 - x0)))
+
+
+def box_means(signal, edges, *, xp=np):
+    """Mean of the linearly interpolated ``signal`` between consecutive ``edges`` (samples)."""
+    running = running_integral(signal, edges, xp=xp)
+    width = edges[1:] - edges[:-1]
+    return (running[1:] - running[:-1]) / xp.maximum(width, 1e-12)
+
+
+def running_integral(signal, positions, *, xp=np):
+    """``integral_0^p signal`` of the linearly interpolated signal at positions ``p`` (samples)."""
+    size = signal.shape[0]
+    cumulative = xp.cumsum(signal, dtype=xp.float64 if xp.isrealobj(signal) else xp.complex128)
+    base = xp.clip(xp.floor(positions), 0, size - 2)
+    t = positions - base
+    i = base.astype(int)
+    x_i = xp.take(signal, i) * 1.0
+    x_next = xp.take(signal, i + 1) * 1.0
+    # Trapezoid sum up to sample i is cumsum[i] - (x[0] + x[i]) / 2; then the partial
+    # trapezoid of the linear piece: t*x[i] + t**2/2 * (x[i+1] - x[i]).
+    half_t2 = 0.5 * t * t
+    return (xp.take(cumulative, i) - 0.5 * signal[0]) + x_i * (t - 0.5 - half_t2) + x_next * half_t2
+
+
+def _check_clock(rising, step):
+    if not step > 0:
+        raise InputError(f"phase step must be positive, got {step}")
+    if rising.size < 2:
+        raise InputError("the clock phase needs at least two samples")
+    if not np.isfinite(rising).all():
+        raise InputError("the clock phase holds NaN or inf")
+    diffs = np.diff(rising)
+    if not (diffs > 0).all():
+        bad = int(np.flatnonzero(diffs <= 0)[0])
+        raise InputError(
+            f"the clock phase is not monotone (it turns back after sample {bad} of {rising.size}): "
+            "the clock has no usable beat there (dropout, or noise stronger than the beat)")

@@ -1,0 +1,135 @@
+"""One result type for every search strategy (scipy's ``OptimizeResult`` names, then the domain)."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+
+class Status(enum.Enum):
+    """Why a search stopped; the value is the message a user reads."""
+
+    CONVERGED = "converged"
+    GRID = "best point of the grid"
+    EDGE = "optimum at the edge of the search bounds: widen the bounds"
+    FLAT = "objective flat over the bounds: no peak variation to find the coefficient from"
+    MAX_EVALUATIONS = "maximum number of evaluations reached"
+    FAILED = "the search failed"
+
+    @property
+    def success(self) -> bool:
+        return self in (Status.CONVERGED, Status.GRID)
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Outcome of a calibration (or of one estimator's search, which fills the first block).
+
+    Attributes
+    ----------
+    x : numpy.ndarray
+        Best coefficients ``[k]`` or ``[k, k2]``.
+    fun : float
+        Objective at ``x``: minus the compensated peak amplitude.
+    success : bool
+    status : Status
+    message : str
+    nfev : int
+        Objective evaluations (the final report included).
+    nit : int
+        Iterations of the strategy (grid points for a sweep).
+    method : str
+    grid, scores : numpy.ndarray or None
+        Coefficients a sweep evaluated and their peak amplitudes.
+    coefficient : float
+        ``k`` (1/sample); physics.md, section 3.
+    coefficient2 : float
+        ``k2`` (1/sample**2); 0 for a first-order calibration.
+    bounds : tuple
+        Search bounds, one ``(lo, hi)`` per coefficient.
+    peak_amplitude : float
+        Compensated target peak amplitude (units of the measurement channel).
+    distance_m : float
+        Compensated air range of the target beyond the fibre end face (m).
+    fwhm_m : float
+        FWHM of the compensated target peak (m).
+    reference_fwhm_m : float
+        FWHM of the end-face peak, which dispersion does not broaden (m).
+    fiber_range_m : float
+        Range of the fibre end face on the reference-resampled axis (m).
+    uncompensated_distance_m : float
+        Target minus end face on the reference-resampled axis (m).
+    uncompensated_fwhm_m : float
+        Target FWHM on the reference-resampled axis (m).
+    elapsed_s : float
+        Wall time from capture to distance (s).
+    """
+
+    x: np.ndarray
+    fun: float
+    success: bool
+    status: Status
+    message: str
+    nfev: int
+    nit: int
+    method: str
+    grid: np.ndarray | None = None
+    scores: np.ndarray | None = None
+    coefficient: float = math.nan
+    coefficient2: float = 0.0
+    bounds: tuple = ()
+    peak_amplitude: float = math.nan
+    distance_m: float = math.nan
+    fwhm_m: float = math.nan
+    reference_fwhm_m: float = math.nan
+    fiber_range_m: float = math.nan
+    uncompensated_distance_m: float = math.nan
+    uncompensated_fwhm_m: float = math.nan
+    elapsed_s: float = math.nan
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    def replace(self, **changes) -> "CalibrationResult":
+        return replace(self, **changes)
+
+    def to_dict(self, *, arrays: bool = False) -> dict[str, Any]:
+        """JSON-ready dict: numpy scalars cast, NaN as ``None``, ``status`` as its name."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("grid", "scores") and not arrays:
+                continue
+            out[f.name] = value
+        out["status"] = self.status.name.lower()
+        return jsonable(out)
+
+
+def search_result(*, x, fun, status: Status, nfev: int, nit: int, method: str, message: str | None = None,
+                  **extra) -> CalibrationResult:
+    """An estimator's result: the search block filled, the domain fields left for :func:`calib.calibrate`."""
+    x = np.atleast_1d(np.asarray(x, dtype=float))
+    return CalibrationResult(x=x, fun=float(fun), success=status.success, status=status,
+                             message=message or status.value, nfev=int(nfev), nit=int(nit), method=method, **extra)
+
+
+def jsonable(value):
+    """Plain Python types for ``json.dumps(..., allow_nan=False)``; non-finite floats become ``None``."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, enum.Enum):
+        return value.name.lower()
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    return value

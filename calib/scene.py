@@ -1,0 +1,417 @@
+"""Declarative scenes: what a simulated dual-interferometer FMCW capture contains.
+
+A scene models only what it declares (``../shared/docs/physics.md``, section 1):
+the sweep, the sampling rate, the fibre reference interferometer, the
+reflectors of the measurement interferometer, and optionally noise and
+imperfections. A scene without noise has none and costs nothing for it.
+
+Scenes are frozen dataclasses; :func:`load_scene` reads a preset name or a
+TOML file with the same field names (see ``calib/presets/*.toml``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from .errors import InputError
+
+C_M_PER_S = 299_792_458.0
+"""Speed of light in vacuum (m/s); air is treated as vacuum (physics.md, section 1)."""
+
+REFLECTOR_KINDS = ("leakage", "port", "end-face", "target")
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """Optical frequency sweep ``nu(t) = nu0 +/- integral_0^t mu(s) ds``.
+
+    Parameters
+    ----------
+    nu0_hz : float
+        Optical frequency at the sweep start (Hz).
+    mu_hz_per_s : tuple of float
+        Coefficients of the sweep speed ``mu(t) = sum_i mu[i] * t**i`` (Hz/s,
+        ``t`` in s), increasing powers. The speed is a magnitude: the sign of
+        the sweep comes from ``direction``.
+    duration_s : float
+        Sweep time T (s).
+    direction : {"up", "down"}
+        ``"down"`` sweeps towards lower optical frequency (``dw < 0``).
+    """
+
+    nu0_hz: float
+    mu_hz_per_s: tuple[float, ...]
+    duration_s: float
+    direction: str = "up"
+
+    def __post_init__(self):
+        object.__setattr__(self, "mu_hz_per_s", tuple(float(c) for c in self.mu_hz_per_s))
+        _require(self.nu0_hz > 0, "sweep.nu0_hz must be positive (Hz)")
+        _require(self.duration_s > 0, "sweep.duration_s must be positive (s)")
+        _require(len(self.mu_hz_per_s) > 0, "sweep.mu_hz_per_s needs at least one coefficient (Hz/s)")
+        _require(self.direction in ("up", "down"), f"sweep.direction must be 'up' or 'down', not {self.direction!r}")
+
+    @property
+    def sign(self) -> float:
+        return 1.0 if self.direction == "up" else -1.0
+
+    def speed(self, t):
+        """Signed sweep speed ``d nu / dt`` (Hz/s) at times ``t`` (s)."""
+        return self.sign * _polyval(self.mu_hz_per_s, t)
+
+    def offset_hz(self, t):
+        """Signed optical frequency offset ``nu(t) - nu0`` (Hz)."""
+        integral = tuple(c / (i + 1) for i, c in enumerate(self.mu_hz_per_s))
+        return self.sign * t * _polyval(integral, t)
+
+    @property
+    def bandwidth_hz(self) -> float:
+        """Swept bandwidth ``B = |nu(T) - nu0|`` (Hz)."""
+        return abs(float(self.offset_hz(self.duration_s)))
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Fibre Mach-Zehnder reference interferometer (the clock).
+
+    Parameters
+    ----------
+    tau_ref_s : float
+        Group-delay difference at the sweep start frequency ``nu0`` (s).
+    vg_m_per_s : float
+        Group velocity of the fibre (m/s); ``beta1 = 1/vg``.
+    beta2_s2_per_m : float
+        Group-velocity dispersion (s^2/m). 23e-27 s^2/m is 23 ps^2/km.
+    beta3_s3_per_m : float
+        Third-order dispersion (s^3/m); 0 unless the scene declares it.
+    amplitude : float
+        Beat amplitude of the reference channel (detector units).
+    phase_rad : float
+        Constant phase of the reference beat (rad).
+    """
+
+    tau_ref_s: float
+    vg_m_per_s: float = 2.0437e8
+    beta2_s2_per_m: float = 23e-27
+    beta3_s3_per_m: float = 0.0
+    amplitude: float = 1.0
+    phase_rad: float = 0.0
+
+    def __post_init__(self):
+        _require(self.tau_ref_s > 0, "reference.tau_ref_s must be positive (s)")
+        _require(self.vg_m_per_s > 0, "reference.vg_m_per_s must be positive (m/s)")
+        _require(self.amplitude > 0, "reference.amplitude must be positive")
+
+    @property
+    def opd_m(self) -> float:
+        """Fibre length difference ``x_ref = tau_ref * vg`` (m)."""
+        return self.tau_ref_s * self.vg_m_per_s
+
+    @property
+    def max_range_m(self) -> float:
+        """Unambiguous range ``R_max = c * tau_ref / 2`` of the resampled spectrum (m)."""
+        return C_M_PER_S * self.tau_ref_s / 2
+
+
+@dataclass(frozen=True)
+class Reflector:
+    """One reflection in the measurement interferometer.
+
+    Parameters
+    ----------
+    kind : {"leakage", "port", "end-face", "target"}
+        Circulator leakage (port 1 to 3), port-2 reflection, end face of delay
+        fibre 2, or a target in air behind the end face.
+    range_m : float
+        Fibre reflectors: one-way range ``R_p = c * x_p / (2 * vg)`` of the
+        all-fibre path, ``x_p`` its round-trip fibre length (m). Targets: the
+        air range ``R_air`` beyond the fibre end face (m), the distance a user
+        wants.
+    amplitude : float
+        Beat amplitude (detector units).
+    phase_rad : float
+        Constant beat phase (rad).
+    vibration_m : float
+        Targets only: amplitude of a sinusoidal range vibration (m).
+    vibration_hz : float
+        Targets only: frequency of that vibration (Hz).
+    """
+
+    kind: str
+    range_m: float
+    amplitude: float = 1.0
+    phase_rad: float = 0.0
+    vibration_m: float = 0.0
+    vibration_hz: float = 0.0
+
+    def __post_init__(self):
+        _require(self.kind in REFLECTOR_KINDS, f"reflector kind must be one of {REFLECTOR_KINDS}, not {self.kind!r}")
+        _require(self.range_m > 0, f"{self.kind} reflector: range_m must be positive (m)")
+        _require(self.amplitude >= 0, f"{self.kind} reflector: amplitude must be >= 0")
+        _require(self.kind == "target" or self.vibration_m == 0, "only targets vibrate (vibration_m)")
+
+
+@dataclass(frozen=True)
+class Noise:
+    """White Gaussian detector noise, given as per-sample SNR of a real tone.
+
+    ``SNR = A**2 / (2 * sigma**2)`` (physics.md, section 6), in dB. The
+    reference SNR refers to the reference beat; the measurement SNR refers to
+    the (first) target's beat, the tone whose frequency is the distance.
+    ``None`` means no noise on that channel.
+    """
+
+    reference_snr_db: float | None = None
+    measurement_snr_db: float | None = None
+
+
+@dataclass(frozen=True)
+class Imperfections:
+    """Optional departures from the ideal instrument; each defaults to off.
+
+    Parameters
+    ----------
+    envelope : tuple of float
+        Relative laser power ``1 + e[0]*t + e[1]*t**2 + ...`` (t in s) on both
+        channels; empty for a flat envelope.
+    adc_bits : int or None
+        Quantise both channels to this many bits over ``+/- adc_full_scale``.
+    adc_full_scale : float
+        ADC full scale (detector units); samples beyond it clip.
+    video_phase : bool
+        Add the residual video phase ``-pi * mu(t) * tau**2`` of every path.
+    tau_ref_drift_per_s : float
+        Relative thermal drift of the reference delay, ``tau_ref(t) =
+        tau_ref * (1 + drift * t)`` (1/s).
+    laser_linewidth_hz : float
+        Lorentzian linewidth of the laser (Hz): a Wiener phase noise that each
+        path sees as ``phi(t) - phi(t - tau_p)``.
+    """
+
+    envelope: tuple[float, ...] = ()
+    adc_bits: int | None = None
+    adc_full_scale: float = 4.0
+    video_phase: bool = False
+    tau_ref_drift_per_s: float = 0.0
+    laser_linewidth_hz: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "envelope", tuple(float(c) for c in self.envelope))
+        _require(self.adc_bits is None or 2 <= int(self.adc_bits) <= 32, "imperfections.adc_bits must be 2..32")
+        _require(self.adc_full_scale > 0, "imperfections.adc_full_scale must be positive")
+        _require(self.laser_linewidth_hz >= 0, "imperfections.laser_linewidth_hz must be >= 0 (Hz)")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A complete simulated capture: sweep, DAQ rate, reference, reflectors.
+
+    Parameters
+    ----------
+    name : str
+        Label used in reports.
+    sweep : Sweep
+    fs_hz : float
+        DAQ sampling rate of both channels (Hz).
+    reference : Reference
+    reflectors : tuple of Reflector
+        Measurement-interferometer reflections. Targets need an ``end-face``
+        reflector: their light travels the whole delay fibre 2 first.
+    noise : Noise
+    imperfections : Imperfections
+    dtype : {"float64", "float32"}
+        Sample type of the simulated channels.
+    """
+
+    name: str
+    sweep: Sweep
+    fs_hz: float
+    reference: Reference
+    reflectors: tuple[Reflector, ...]
+    noise: Noise = field(default_factory=Noise)
+    imperfections: Imperfections = field(default_factory=Imperfections)
+    dtype: str = "float64"
+
+    def __post_init__(self):
+        object.__setattr__(self, "reflectors", tuple(self.reflectors))
+        _require(self.fs_hz > 0, "fs_hz must be positive (Hz)")
+        _require(self.dtype in ("float64", "float32"), "dtype must be 'float64' or 'float32'")
+        kinds = [r.kind for r in self.reflectors]
+        _require(kinds.count("end-face") <= 1, "a scene has at most one end-face reflector")
+        _require("target" not in kinds or "end-face" in kinds,
+                 "targets sit behind the fibre end face: declare an 'end-face' reflector")
+        if "end-face" in kinds:
+            fib = self.end_face.range_m
+            for r in self.reflectors:
+                _require(r.kind not in ("leakage", "port") or r.range_m < fib,
+                         f"the {r.kind} reflection must lie nearer than the end face ({fib} m)")
+        top = max((self.total_range_m(r) for r in self.reflectors), default=0.0)
+        _require(top < self.reference.max_range_m,
+                 f"a reflector at {top:.4g} m lies beyond the unambiguous range "
+                 f"c*tau_ref/2 = {self.reference.max_range_m:.4g} m: lengthen the reference")
+        beat_hz = self.reference.tau_ref_s * self.max_speed_hz_per_s
+        _require(beat_hz < self.fs_hz / 2,
+                 f"the reference beat reaches {beat_hz:.4g} Hz, above the Nyquist frequency "
+                 f"{self.fs_hz / 2:.4g} Hz: raise fs_hz or shorten the reference")
+
+    # -- derived quantities (the scene's truth) ------------------------------------
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.sweep.duration_s * self.fs_hz))
+
+    @property
+    def max_speed_hz_per_s(self) -> float:
+        import numpy as np
+
+        t = np.linspace(0.0, self.sweep.duration_s, 2049)
+        return float(np.max(np.abs(self.sweep.speed(t))))
+
+    @property
+    def end_face(self) -> Reflector:
+        for r in self.reflectors:
+            if r.kind == "end-face":
+                return r
+        raise InputError("the scene has no end-face reflector")
+
+    @property
+    def targets(self) -> tuple[Reflector, ...]:
+        return tuple(r for r in self.reflectors if r.kind == "target")
+
+    def total_range_m(self, reflector: Reflector) -> float:
+        """Range of a reflector on the reference-resampled axis (m)."""
+        if reflector.kind == "target":
+            return self.end_face.range_m + reflector.range_m
+        return reflector.range_m
+
+    @property
+    def coefficient(self) -> float:
+        """Modulation coefficient ``k = +/- pi * beta2 * vg / (2 * tau_ref)`` (physics.md, section 3).
+
+        First order in ``beta2``; positive for an up-sweep with ``beta2 > 0``.
+        """
+        ref = self.reference
+        return self.sweep.sign * math.pi * ref.beta2_s2_per_m * ref.vg_m_per_s / (2 * ref.tau_ref_s)
+
+    @property
+    def resampled_length(self) -> int:
+        """Expected number of reference-resampled samples, ``|Phi_ref(T)| / pi``."""
+        import numpy as np
+
+        dw = 2 * np.pi * self.sweep.offset_hz(self.sweep.duration_s)
+        ref = self.reference
+        phi = ref.opd_m * (dw / ref.vg_m_per_s + ref.beta2_s2_per_m * dw**2 / 2 + ref.beta3_s3_per_m * dw**3 / 6)
+        return int(abs(phi) / np.pi) + 1
+
+    @property
+    def resolution_m(self) -> float:
+        """Range resolution ``c / (2 B)`` (m)."""
+        return C_M_PER_S / (2 * self.sweep.bandwidth_hz)
+
+    def truth(self) -> dict[str, Any]:
+        """The numbers a calibration of this scene should recover."""
+        out = {
+            "scene": self.name,
+            "coefficient": self.coefficient,
+            "tau_ref_s": self.reference.tau_ref_s,
+            "bandwidth_hz": self.sweep.bandwidth_hz,
+            "resolution_m": self.resolution_m,
+            "rectangular_fwhm_m": RECTANGULAR_FWHM_BINS * self.resolution_m,
+        }
+        if any(r.kind == "end-face" for r in self.reflectors):
+            out["fiber_range_m"] = self.end_face.range_m
+        out["target_air_ranges_m"] = [t.range_m for t in self.targets]
+        return out
+
+    def replace(self, **changes) -> "Scene":
+        return dataclasses.replace(self, **changes)
+
+
+RECTANGULAR_FWHM_BINS = 1.2067
+"""FWHM of the rectangular-window amplitude spectrum of a tone, in bins (physics.md, section 5)."""
+
+
+def _polyval(coeffs, t):
+    out = 0.0 * t + coeffs[-1]
+    for c in reversed(coeffs[:-1]):
+        out = out * t + c
+    return out
+
+
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise InputError(message)
+
+
+# -- loading -------------------------------------------------------------------------
+
+PRESETS = ("paper-table1", "paper-experiment")
+
+
+def preset(name: str) -> Scene:
+    """A named scene (``paper-table1``, ``paper-experiment``; physics.md, section 5)."""
+    if name not in PRESETS:
+        raise InputError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)} or give a .toml file")
+    text = resources.files("calib").joinpath("presets", f"{name}.toml").read_text()
+    return scene_from_dict(tomllib.loads(text), source=f"preset {name}")
+
+
+def load_scene(spec: str | Path) -> Scene:
+    """A preset name or the path of a TOML scene file."""
+    if str(spec) in PRESETS:
+        return preset(str(spec))
+    path = Path(spec)
+    if not path.exists():
+        raise InputError(f"scene {str(spec)!r} is neither a preset ({', '.join(PRESETS)}) nor an existing file")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not a valid TOML scene ({exc})") from None
+    return scene_from_dict(data, source=str(path))
+
+
+def scene_from_dict(data: dict[str, Any], *, source: str = "scene") -> Scene:
+    """Build a :class:`Scene` from nested plain data (the TOML layout)."""
+    data = dict(data)
+    try:
+        sweep = data.pop("sweep")
+        reference = data.pop("reference")
+        reflectors = data.pop("reflectors", [])
+        noise = data.pop("noise", {})
+        imperfections = data.pop("imperfections", {})
+        data.pop("notes", None)
+        return Scene(
+            name=data.pop("name", source),
+            sweep=_build(Sweep, sweep, "sweep"),
+            reference=_build(Reference, reference, "reference"),
+            reflectors=tuple(_build(Reflector, r, "reflectors") for r in reflectors),
+            noise=_build(Noise, noise, "noise"),
+            imperfections=_build(Imperfections, imperfections, "imperfections"),
+            **_check_keys(Scene, data, "scene"),
+        )
+    except KeyError as exc:
+        raise InputError(f"{source}: missing table or key {exc}") from None
+    except InputError as exc:
+        raise InputError(f"{source}: {exc}") from None
+
+
+def _check_keys(cls, table: dict, where: str) -> dict:
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(table) - names
+    if unknown:
+        raise InputError(f"[{where}] has unknown key(s) {sorted(unknown)}; known: {sorted(names)}")
+    return table
+
+
+def _build(cls, table, where):
+    if not isinstance(table, dict):
+        raise InputError(f"[{where}] must be a table")
+    try:
+        return cls(**_check_keys(cls, table, where))
+    except TypeError as exc:
+        raise InputError(f"[{where}]: {exc}") from None

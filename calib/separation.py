@@ -1,0 +1,132 @@
+"""Band separation and the phase operation (physics.md, section 4, steps 3 and 4).
+
+Each of the two peaks (fibre end face, target) is cut out of the spectrum of
+the reference-resampled measurement by a zero-phase (linear-phase, delay
+removed) band-pass, giving analytic signals ``z_fib(n)`` and ``z_tgt(n)``.
+Both are kept decimated at baseband on one coarse grid (a band of a few
+hundred bins needs a few thousand points, not a million).
+
+The phase operation removes the end face's phase from the target:
+``z_air = z_tgt * conj(z_fib) / |z_fib|`` has the phase
+``pi*(tau_air/tau_ref)*n*(1 - k*n)`` of the air path alone. Dividing by
+``|z_fib|`` removes only the end face's phase, so the air signal keeps the
+target's amplitude and its noise stays additive and white.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft
+
+from .errors import InputError
+from .spectrum import BandSignal, band_signal
+
+MAX_HALF_WIDTH_BINS = 256
+"""Default cap on each band's half width (bins of the unpadded spectrum).
+
+Edge transients of the band-pass shorten the record by ~``N / W`` samples at
+each end; at 256 bins the compensated FWHM of the paper's scene moves by
+~0.06 % (measured against 16384 bins), while the coarse grid stays ~4k points.
+"""
+MIN_HALF_WIDTH_BINS = 8
+GRID_OVERSAMPLE = 4.0
+
+
+@dataclass(frozen=True)
+class Separated:
+    """End-face and air signals on one coarse grid.
+
+    Attributes
+    ----------
+    fiber : BandSignal
+        End-face band ``z_fib`` (baseband at ``fiber.carrier``).
+    target : BandSignal
+        Target band ``z_tgt`` (baseband at ``target.carrier``).
+    air : numpy.ndarray
+        ``z_air`` at baseband, carrier :attr:`air_carrier`.
+    fiber_phase : numpy.ndarray
+        Unwrapped end-face phase on the grid with its value at ``n = 0``
+        removed (rad).
+    size : int
+        Number of reference-resampled samples ``N`` (valid grid: ``n <= N-1``).
+    half_widths_bins : tuple of float
+        Half widths of the end-face and target bands (bins of ``N``).
+    """
+
+    fiber: BandSignal
+    target: BandSignal
+    air: np.ndarray
+    fiber_phase: np.ndarray
+    size: int
+    half_widths_bins: tuple[float, float]
+
+    @property
+    def spacing(self) -> float:
+        return self.fiber.spacing
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.fiber.positions
+
+    @property
+    def air_carrier(self) -> float:
+        """Carrier of ``z_air`` (cycles per reference-resampled sample)."""
+        return self.target.carrier - self.fiber.carrier
+
+    @property
+    def valid_points(self) -> int:
+        """Grid points up to and one past sample ``N - 1``."""
+        return min(self.air.size, int(math.floor((self.size - 1) / self.spacing)) + 2)
+
+    def fiber_phase_at(self, n) -> np.ndarray:
+        """End-face phase at sample positions ``n`` (linear between grid points)."""
+        return np.interp(n, self.positions, self.fiber_phase)
+
+
+def separate(spectrum: np.ndarray, n_fft: int, size: int, fiber_bin: int, target_bin: int, *,
+             neighbours_bins=(), half_width_bins: float | None = None) -> Separated:
+    """Cut the end face and the target out of ``spectrum = rfft(y, n_fft)`` and form ``z_air``.
+
+    Parameters
+    ----------
+    spectrum : numpy.ndarray
+        One-sided spectrum of the reference-resampled measurement, zero-padded to ``n_fft``.
+    size : int
+        Length ``N`` of the resampled measurement.
+    fiber_bin, target_bin : int
+        Peak bins (of ``n_fft``) of the end face and the target.
+    neighbours_bins : sequence of int
+        Bins of every other detected peak: each band stops short of its neighbours.
+    half_width_bins : float, optional
+        Band half width in bins of ``N``; default: 0.45 of the distance to the
+        nearest other peak, at most :data:`MAX_HALF_WIDTH_BINS`.
+    """
+    zoom = n_fft / size
+    others = sorted(set(int(b) for b in neighbours_bins) | {int(fiber_bin), int(target_bin)})
+    widths = []
+    for own in (int(fiber_bin), int(target_bin)):
+        gaps = [abs(own - b) / zoom for b in others if b != own]
+        gaps.append(own / zoom)  # DC side
+        gaps.append((spectrum.size - 1 - own) / zoom)
+        width = 0.45 * min(gaps) if half_width_bins is None else float(half_width_bins)
+        widths.append(min(width, MAX_HALF_WIDTH_BINS) if half_width_bins is None else width)
+    if min(widths) < MIN_HALF_WIDTH_BINS:
+        raise InputError(
+            f"the end face and the target (or a neighbouring peak) are only {2 * min(widths) / 0.45:.0f} bins "
+            f"apart: too close to separate (need > {2 * MIN_HALF_WIDTH_BINS / 0.45:.0f} bins, "
+            f"{MIN_HALF_WIDTH_BINS} bins half width per band)")
+    half = [int(math.floor(w * zoom)) for w in widths]
+    grid = scipy.fft.next_fast_len(int(math.ceil(GRID_OVERSAMPLE * 2 * (half[0] + half[1] + 2))))
+    fiber = band_signal(spectrum, n_fft, fiber_bin - half[0], fiber_bin + half[0], size=grid)
+    target = band_signal(spectrum, n_fft, target_bin - half[1], target_bin + half[1], size=grid)
+    magnitude = np.abs(fiber.values)
+    floor = 1e-9 * magnitude.max()
+    unit = np.where(magnitude > floor, np.conj(fiber.values) / np.maximum(magnitude, floor), 0.0)
+    air = target.values * unit
+    phase = np.unwrap(np.angle(fiber.values)) + 2 * np.pi * fiber.carrier * fiber.positions
+    phase = phase - phase[0]
+    return Separated(fiber=fiber, target=target, air=air, fiber_phase=phase, size=int(size),
+                     half_widths_bins=(half[0] / zoom, half[1] / zoom))

@@ -1,0 +1,315 @@
+"""Distance spectra: windows, band signals, true (sub-bin) peaks, FWHM and peak detection.
+
+Frequencies are in cycles per sample of the sequence at hand. On the
+reference-resampled axis ``R = f * c * tau_ref`` (physics.md, section 2).
+
+The objective of the search is flat near its optimum, so the peak must be the
+true maximum of the discrete-time Fourier transform (DTFT), not the largest
+FFT bin: scalloping of a bin maximum would bias the coefficient by percents.
+:func:`local_spectrum` evaluates the exact DTFT anywhere in a narrow band for
+the cost of one pass over the data (block moments), and :func:`refine_peak`
+and :func:`half_max_points` find the peak and its half-maximum points on it.
+The evaluation functions take an array namespace ``xp`` so the objective can
+run them through ``jax.numpy`` and be differentiated.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from typing import NamedTuple
+
+import numpy as np
+import scipy.fft
+import scipy.signal
+
+from .errors import InputError
+
+WINDOWS = ("rectangular", "hann", "hamming", "blackman", "blackmanharris", "flattop")
+TAYLOR_ORDER = 12
+"""Taylor order of the block-moment DTFT: terms below 0.5**13/13! ~ 2e-14 are dropped."""
+
+
+def fft_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+# -- windows ---------------------------------------------------------------------------
+
+def window(name: str, size: int) -> np.ndarray | None:
+    """Window weights; ``None`` for the rectangular window (the paper's choice)."""
+    check_window(name)
+    if name == "rectangular":
+        return None
+    return scipy.signal.get_window(name, size, fftbins=False)
+
+
+def check_window(name: str) -> None:
+    if name not in WINDOWS:
+        raise InputError(f"unknown window {name!r}; choose one of {', '.join(WINDOWS)}")
+
+
+@functools.lru_cache(maxsize=None)
+def _sidelobe_table(name: str):
+    size, zoom = 1024, 32
+    w = np.ones(size) if name == "rectangular" else scipy.signal.get_window(name, size, fftbins=False)
+    mag = np.abs(np.fft.rfft(w, size * zoom))
+    mag /= mag[0]
+    half = mag.size
+    envelope = np.maximum.accumulate(mag[::-1])[::-1]  # max of |W| at this distance or farther
+    return envelope, zoom, half
+
+
+def sidelobe_envelope(name: str, distance_bins):
+    """Upper bound on the window's relative spectrum at ``distance_bins`` from its peak or farther."""
+    envelope, zoom, half = _sidelobe_table(name)
+    d = np.abs(np.asarray(distance_bins, dtype=float))
+    last = (half - 1) / zoom / 2
+    idx = np.minimum((d * zoom).astype(int), half - 1)
+    return np.where(d <= last, envelope[idx], envelope[int(last * zoom)] * last / np.maximum(d, last))
+
+
+# -- band signals ----------------------------------------------------------------------
+
+class BandSignal(NamedTuple):
+    """A band of a one-sided spectrum as a decimated analytic signal at baseband.
+
+    ``values[j] = z(j * spacing) * exp(-2j*pi*carrier*j*spacing)``, where ``z``
+    is the analytic signal of the band (a real tone ``A cos`` gives ``|z| = A``).
+
+    Attributes
+    ----------
+    values : numpy.ndarray (complex)
+    carrier_bin : int
+        Demodulation frequency in bins of ``n_fft``.
+    n_fft : int
+        Transform length of the spectrum (the signal zero-padded to it).
+    spacing : float
+        Grid step in samples of the signal, ``n_fft / values.size``.
+    """
+
+    values: np.ndarray
+    carrier_bin: int
+    n_fft: int
+    spacing: float
+
+    @property
+    def carrier(self) -> float:
+        """Demodulation frequency (cycles per sample)."""
+        return self.carrier_bin / self.n_fft
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.arange(self.values.size) * self.spacing
+
+
+def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4.0, size: int | None = None,
+                taper: float = 0.125) -> BandSignal:
+    """Zero-phase band-pass of bins ``lo..hi`` of ``spectrum = rfft(x, n_fft)``, decimated.
+
+    The band keeps its bins untouched in the middle and rolls off with a
+    raised cosine over a fraction ``taper`` of its width at each edge, so the
+    filter kernel is short and the band's content near its centre is exact.
+    """
+    lo, hi = int(lo), int(hi)
+    if not 0 < lo < hi < len(spectrum):
+        raise InputError(f"band {lo}..{hi} does not fit a spectrum of {len(spectrum)} bins")
+    width = hi - lo + 1
+    size = int(size or scipy.fft.next_fast_len(int(math.ceil(oversample * width))))
+    if size < width:
+        raise InputError(f"band of {width} bins does not fit a grid of {size} points")
+    carrier = (lo + hi) // 2
+    bins = np.arange(lo, hi + 1)
+    edge = max(1.0, taper * width)
+    distance = np.minimum(bins - lo, hi - bins) + 0.5
+    mask = np.where(distance >= edge, 1.0, 0.5 - 0.5 * np.cos(np.pi * distance / edge))
+    placed = np.zeros(size, dtype=np.complex128)
+    placed[(bins - carrier) % size] = spectrum[lo:hi + 1] * mask
+    values = scipy.fft.ifft(placed, workers=fft_workers()) * (2.0 * size / n_fft)
+    return BandSignal(values=values, carrier_bin=carrier, n_fft=int(n_fft), spacing=n_fft / size)
+
+
+# -- the exact DTFT in a narrow band ---------------------------------------------------
+
+class LocalSpectrum(NamedTuple):
+    """Block moments that give the DTFT of a sequence anywhere in ``center +/- half_width``.
+
+    ``X(f) = scale * sum_n w[n] x[n] exp(-2j*pi*f*n)``, normalised so that a
+    tone of amplitude ``A`` reads ``A`` at its frequency (real input: ``A cos``;
+    complex input: ``A exp(i...)``).
+    """
+
+    moments: object       # (blocks, TAYLOR_ORDER + 1) complex
+    block_centers: object  # (blocks,) sample index of each block centre
+    center: float
+    half_width: float
+    scale: float
+
+
+def local_spectrum(x, center: float, half_width: float, *, weights=None, xp=np) -> LocalSpectrum:
+    """Moments of ``x`` (times ``weights``) for the DTFT within ``center +/- half_width``.
+
+    Cost: one pass over ``x`` (a small matrix product), after which each
+    frequency costs ``O(blocks)``, with ``blocks ~ 6 * half_width * len(x)``.
+    Exact to ~1e-13 relative within the band.
+    """
+    size = x.shape[0]
+    real = not xp.iscomplexobj(x)
+    block = int(max(1, min(size, math.floor(0.5 / (math.pi * max(half_width, 1e-300))))))
+    blocks = -(-size // block)
+    pad = blocks * block - size
+    weighted = x if weights is None else x * weights
+    total = float(size) if weights is None else weights.sum()
+    if pad:
+        weighted = xp.concatenate([weighted * 1.0, xp.zeros(pad, dtype=weighted.dtype)])
+    offsets = np.arange(block) - (block - 1) / 2.0
+    orders = np.arange(TAYLOR_ORDER + 1)
+    taylor = (-2j * np.pi * half_width * offsets[:, None]) ** orders / np.array(
+        [math.factorial(p) for p in orders], dtype=float)
+    basis = np.exp(-2j * np.pi * center * offsets)[:, None] * taylor  # (block, order+1)
+    shaped = xp.reshape(weighted, (blocks, block))
+    if real:
+        moments = shaped @ xp.asarray(basis.real) + 1j * (shaped @ xp.asarray(basis.imag))
+    else:
+        moments = shaped @ xp.asarray(basis)
+    centers = xp.asarray(np.arange(blocks) * block + (block - 1) / 2.0)
+    scale = (2.0 if real else 1.0) / total
+    return LocalSpectrum(moments, centers, float(center), float(half_width), scale)
+
+
+def evaluate(spec: LocalSpectrum, freqs, *, xp=np):
+    """DTFT (normalised, see :class:`LocalSpectrum`) at ``freqs`` (cycles/sample, inside the band)."""
+    freqs = xp.asarray(freqs)
+    u = (freqs - spec.center) / spec.half_width
+    powers = u[..., None] ** xp.arange(TAYLOR_ORDER + 1)  # (..., order+1)
+    per_block = powers @ xp.transpose(spec.moments)         # (..., blocks)
+    phases = xp.exp(-2j * np.pi * freqs[..., None] * spec.block_centers)
+    return spec.scale * xp.sum(per_block * phases, axis=-1)
+
+
+def refine_peak(spec: LocalSpectrum, guess, spacing: float, *, points: int = 1, rounds: int = 7, xp=np):
+    """True peak of ``|X(f)|`` near ``guess``.
+
+    Optionally a grid of ``points`` at ``spacing`` around ``guess`` first; then
+    ``rounds`` parabolas through ``|X|**2`` at the best point and two
+    neighbours, the stencil shrinking fourfold each round (7 rounds:
+    ``spacing / 16384``). ``guess`` must lie within ``spacing`` of the peak
+    when ``points == 1``.
+
+    Returns
+    -------
+    frequency, amplitude
+    """
+    best = guess
+    if points > 1:
+        grid = guess + spacing * (xp.arange(points) - (points - 1) / 2)
+        best = grid[xp.argmax(_power(spec, grid, xp))]
+    h = spacing
+    for _ in range(rounds):
+        p = _power(spec, best + h * xp.asarray([-1.0, 0.0, 1.0]), xp)
+        curvature = p[0] - 2 * p[1] + p[2]
+        shift = xp.where(curvature < 0, 0.5 * (p[0] - p[2]) / xp.where(curvature < 0, curvature, -1.0), 0.0)
+        best = best + h * xp.clip(shift, -1.0, 1.0)
+        h = h / 4
+    return best, xp.abs(evaluate(spec, best, xp=xp))
+
+
+def coarse_peak(x, weights, search: float, *, zoom: int = 4, xp=np):
+    """Frequency of the largest bin of the ``zoom``-times zero-padded spectrum within ``+/- search``.
+
+    Lands within ``1 / (2 * zoom)`` bin of the largest maximum there: a guess
+    for :func:`refine_peak` with ``spacing = 1 / (zoom * len(x))``.
+    """
+    size = x.shape[0]
+    n_fft = zoom * size
+    reach = int(math.ceil(search * n_fft))
+    spectrum = xp.fft.fft(x if weights is None else x * weights, n_fft)
+    window = xp.concatenate([spectrum[n_fft - reach:], spectrum[:reach + 1]])
+    index = xp.argmax(window.real**2 + window.imag**2) - reach
+    return index / n_fft
+
+
+def half_max_points(spec: LocalSpectrum, peak, amplitude, spacing: float, *, points: int, split: int = 8,
+                    rounds: int = 5, xp=np):
+    """Frequencies left and right of ``peak`` where ``|X|`` first falls to ``amplitude / 2``.
+
+    Walks outwards ``points`` steps of ``spacing`` on both sides, then splits
+    the first bracketing step into ``split`` parts ``rounds`` times
+    (``spacing / split**rounds``). NaN on a side that stays above half within
+    the walk.
+    """
+    half = amplitude / 2
+    sides = xp.asarray([-1.0, 1.0])[:, None]
+    grid = peak + sides * spacing * (xp.arange(points) + 1.0)           # (2, points)
+    below = xp.abs(evaluate(spec, grid, xp=xp)) < half
+    found = xp.any(below, axis=1)
+    first = xp.argmax(below, axis=1)
+    inner = xp.where(first > 0, xp.take_along_axis(grid, xp.maximum(first - 1, 0)[:, None], axis=1)[:, 0], peak)
+    step = sides[:, 0] * spacing
+    fractions = (xp.arange(split) + 1.0) / split                        # (split,)
+    for _ in range(rounds):
+        step = step / split
+        trial = inner[:, None] + step[:, None] * split * fractions[None, :]
+        trial_below = xp.abs(evaluate(spec, trial, xp=xp)) < half
+        count_above = xp.argmax(xp.concatenate([trial_below, xp.ones((2, 1), dtype=bool)], axis=1), axis=1)
+        inner = inner + step * count_above
+    edge = inner + 0.5 * step
+    edge = xp.where(found, edge, xp.nan)
+    return edge[0], edge[1]
+
+
+def _power(spec, freqs, xp):
+    values = evaluate(spec, freqs, xp=xp)
+    return values.real**2 + values.imag**2
+
+
+# -- peaks in a whole spectrum ---------------------------------------------------------
+
+class Peak(NamedTuple):
+    """A peak of the reference-resampled spectrum."""
+
+    bin: int          # bin of the zero-padded transform
+    frequency: float  # cycles per sample (bin centre)
+    amplitude: float  # normalised amplitude at that bin
+
+
+def amplitude_spectrum(spectrum, weights_sum: float) -> np.ndarray:
+    """Normalised one-sided amplitude: a real tone ``A cos`` reads ``~A`` at its bin."""
+    return np.abs(spectrum) * (2.0 / weights_sum)
+
+
+def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: str = "rectangular",
+                 min_frequency: float = 0.0, snr: float = 10.0, sidelobe_margin: float = 10.0) -> list[Peak]:
+    """Strong, genuine peaks of an amplitude spectrum, sorted by frequency.
+
+    A bin is a peak when it is a local maximum, ``snr`` times above the median
+    floor, and ``sidelobe_margin`` times above the sidelobes that the window
+    puts there from every stronger peak (its sidelobe envelope). That rejects
+    sidelobes and the ripple on a chirp-broadened peak, and keeps a weak target
+    a few hundred bins from a strong end face.
+
+    Parameters
+    ----------
+    amplitude : numpy.ndarray
+        Normalised amplitude of ``rfft(x, n_fft)``.
+    size : int
+        Length of the sequence before zero padding (bin widths are ``1/size``).
+    """
+    start = max(1, int(math.ceil(min_frequency * n_fft)))
+    body = amplitude[start:-1]
+    if body.size < 3:
+        return []
+    floor = float(np.median(body))
+    local = (body[1:-1] > body[:-2]) & (body[1:-1] >= body[2:]) & (body[1:-1] > snr * floor)
+    candidates = np.flatnonzero(local) + start + 1
+    candidates = candidates[np.argsort(amplitude[candidates])[::-1]][:4096]
+    accepted: list[int] = []
+    for c in candidates:
+        if accepted:
+            distance = (c - np.asarray(accepted)) * size / n_fft
+            shadow = np.sum(amplitude[accepted] * sidelobe_envelope(window_name, distance))
+            if amplitude[c] <= sidelobe_margin * shadow:
+                continue
+        accepted.append(int(c))
+    return [Peak(b, b / n_fft, float(amplitude[b])) for b in sorted(accepted)]

@@ -1,0 +1,49 @@
+"""Test configuration: float64 JAX, a deterministic hypothesis profile, shared captures."""
+
+import jax
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, settings
+
+import calib
+
+jax.config.update("jax_enable_x64", True)
+
+settings.register_profile("ci", derandomize=True, deadline=None, max_examples=30,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("ci")
+
+
+def small_table1(**changes):
+    """The paper's Table-1 scene sampled at 1 MHz: the same resampled record, 8x fewer raw samples."""
+    return calib.preset("paper-table1").replace(**{"fs_hz": 1.0e6, **changes})
+
+
+@pytest.fixture(scope="session")
+def table1_scene():
+    return calib.preset("paper-table1")
+
+
+@pytest.fixture(scope="session")
+def table1_capture(table1_scene):
+    return calib.simulate(table1_scene)
+
+
+@pytest.fixture(scope="session")
+def small_scene():
+    return small_table1()
+
+
+@pytest.fixture(scope="session")
+def small_capture(small_scene):
+    return calib.simulate(small_scene)
+
+
+@pytest.fixture(scope="session")
+def small_prepared(small_capture):
+    return calib.prepare(small_capture)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261214)

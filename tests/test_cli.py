@@ -1,0 +1,93 @@
+"""Command line: JSON on stdout and nothing else, exit 2 with one line for bad input."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import calib
+from calib.cli import main
+
+REQUIRED = {"coefficient", "distance_m", "fwhm_m", "reference_fwhm_m", "uncompensated_distance_m",
+            "uncompensated_fwhm_m", "fiber_range_m", "nfev", "elapsed_s", "method", "success"}
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "calib", *args], capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def capture_file(tmp_path_factory, small_capture):
+    path = tmp_path_factory.mktemp("cli") / "capture.npz"
+    calib.save_capture(small_capture, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def scene_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("scene") / "small.toml"
+    text = calib.scene.resources.files("calib").joinpath("presets", "paper-table1.toml").read_text()
+    path.write_text(text.replace("fs_hz = 8.0e6", "fs_hz = 1.0e6"))
+    return path
+
+
+def test_calibrate_json(capture_file):
+    proc = run("calibrate", str(capture_file), "--json", "--points", "5")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1
+    record = json.loads(lines[0])
+    assert REQUIRED <= set(record)
+    assert abs(record["distance_m"] - 6.5) < 1e-6 and record["success"] is True
+    assert "NaN" not in proc.stdout
+
+
+def test_simulate_then_calibrate_text(tmp_path, scene_file, capsys):
+    out = tmp_path / "sim.npz"
+    assert main(["simulate", str(scene_file), "-o", str(out), "--seed", "1", "--measurement-snr-db", "20"]) == 0
+    assert calib.load_capture(out).metadata["truth"]["coefficient"] > 0
+    assert main(["calibrate", str(out), "--points", "5"]) == 0
+    text = capsys.readouterr().out
+    assert "target distance" in text and "before" in text and "after" in text
+
+
+def test_demo_json_on_a_small_scene(scene_file, capsys):
+    assert main(["demo", "--scene", str(scene_file), "--json", "--points", "5"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert REQUIRED <= set(record)
+    assert record["truth"]["target_air_ranges_m"] == [6.5]
+    assert abs(record["distance_m"] - 6.5) < 1e-6
+
+
+@pytest.mark.parametrize("args, message", [
+    (["calibrate", "missing.npz"], "no such capture"),
+    (["calibrate"], "required"),
+    (["calibrate", "CAPTURE", "--method", "simplex"], "unknown method"),
+    (["calibrate", "CAPTURE", "--bounds", "1", "0"], "do not bracket"),
+    (["calibrate", "CAPTURE", "--window", "gaussian"], "unknown window"),
+    (["simulate", "nowhere.toml", "-o", "x.npz"], "neither a preset"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_input_exits_2_with_one_line(args, message, capture_file):
+    args = [str(capture_file) if a == "CAPTURE" else a for a in args]
+    proc = run(*args)
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_corrupt_capture_exits_2(tmp_path):
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, reference=np.zeros(5000), measurement=np.zeros(4000), fs=1e6, reference_delay_s=1e-7)
+    proc = run("calibrate", str(bad), "--json")
+    assert proc.returncode == 2 and proc.stdout == "" and "same length" in proc.stderr
+
+
+def test_import_does_not_touch_jax():
+    code = "import sys, calib; print('jax' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
+    code = "import calib, jax; print(jax.config.jax_enable_x64)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"

@@ -1,0 +1,88 @@
+"""The simulator is exact to the model in physics.md, chunk-independent, and models only what it declares."""
+
+import numpy as np
+import pytest
+
+import calib
+from calib.scene import C_M_PER_S, Imperfections, Noise, Reflector
+
+from conftest import small_table1
+
+
+def _model_phases(scene, t):
+    """physics.md section 1, written out independently of calib.simulate."""
+    s = scene.sweep
+    mu0, _, mu2 = s.mu_hz_per_s
+    dw = 2 * np.pi * s.sign * (mu0 * t + mu2 * t**3 / 3)
+    ref = scene.reference
+    x_ref = ref.tau_ref_s * ref.vg_m_per_s
+    phi_ref = x_ref * (dw / ref.vg_m_per_s + ref.beta2_s2_per_m * dw**2 / 2)
+    phases = []
+    for r in scene.reflectors:
+        if r.kind == "target":
+            x_fib = 2 * ref.vg_m_per_s * scene.end_face.range_m / C_M_PER_S
+            phases.append((r.amplitude, x_fib / x_ref * phi_ref + 2 * r.range_m / C_M_PER_S * dw))
+        else:
+            phases.append((r.amplitude, 2 * ref.vg_m_per_s * r.range_m / C_M_PER_S / x_ref * phi_ref))
+    return phi_ref, phases
+
+
+def test_exact_to_the_model():
+    scene = small_table1().replace(sweep=calib.preset("paper-table1").sweep.__class__(
+        nu0_hz=193.54e12, mu_hz_per_s=(6.3e11, 0.0, 4.35e10), duration_s=0.05))
+    capture = calib.simulate(scene)
+    t = np.arange(capture.n_samples) / scene.fs_hz
+    phi_ref, phases = _model_phases(scene, t)
+    np.testing.assert_allclose(capture.reference, np.cos(phi_ref), atol=1e-9)
+    np.testing.assert_allclose(capture.measurement, sum(a * np.cos(p) for a, p in phases), atol=1e-9)
+
+
+def test_chunk_size_does_not_change_the_capture():
+    scene = small_table1(noise=Noise(reference_snr_db=20, measurement_snr_db=0),
+                         imperfections=Imperfections(laser_linewidth_hz=1e4))
+    scene = scene.replace(sweep=scene.sweep.__class__(nu0_hz=193.54e12, mu_hz_per_s=(6.3e11,), duration_s=0.02))
+    a = calib.simulate(scene, rng=5, chunk_samples=1000)
+    b = calib.simulate(scene, rng=5, chunk_samples=7777)
+    # noise draws are identical; the Wiener phase's running sum is regrouped at chunk edges (~1e-12)
+    np.testing.assert_allclose(a.reference, b.reference, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.measurement, b.measurement, rtol=0, atol=1e-9)
+
+
+def test_noise_level_matches_the_declared_snr():
+    quiet = small_table1().replace(sweep=calib.preset("paper-table1").sweep.__class__(
+        nu0_hz=193.54e12, mu_hz_per_s=(6.3e11,), duration_s=0.05))
+    noisy = quiet.replace(noise=Noise(reference_snr_db=10.0, measurement_snr_db=-10.0))
+    a, b = calib.simulate(quiet), calib.simulate(noisy, rng=1)
+    sigma_ref = np.std(b.reference - a.reference)
+    sigma_meas = np.std(b.measurement - a.measurement)
+    assert 1.0**2 / (2 * sigma_ref**2) == pytest.approx(10.0, rel=0.02)
+    assert 0.6**2 / (2 * sigma_meas**2) == pytest.approx(0.1, rel=0.02)   # target amplitude 0.6
+
+
+def test_a_scene_without_noise_is_deterministic():
+    scene = small_table1().replace(sweep=calib.preset("paper-table1").sweep.__class__(
+        nu0_hz=193.54e12, mu_hz_per_s=(6.3e11,), duration_s=0.01))
+    np.testing.assert_array_equal(calib.simulate(scene, rng=1).measurement, calib.simulate(scene, rng=2).measurement)
+
+
+def test_imperfections_are_applied():
+    base = small_table1().replace(sweep=calib.preset("paper-table1").sweep.__class__(
+        nu0_hz=193.54e12, mu_hz_per_s=(6.3e11,), duration_s=0.01))
+    clean = calib.simulate(base)
+    quantised = calib.simulate(base.replace(imperfections=Imperfections(adc_bits=8, adc_full_scale=4.0)))
+    lsb = 8.0 / 256
+    assert np.allclose(quantised.measurement / lsb, np.round(quantised.measurement / lsb))
+    assert np.max(np.abs(quantised.measurement - clean.measurement)) <= lsb / 2 + 1e-12
+    enveloped = calib.simulate(base.replace(imperfections=Imperfections(envelope=(10.0,))))
+    t_end = (clean.n_samples - 1) / base.fs_hz
+    assert enveloped.reference[-1] == pytest.approx(clean.reference[-1] * (1 + 10.0 * t_end))
+    vib = base.replace(reflectors=base.reflectors[:3] + (Reflector("target", 6.5, 0.6, vibration_m=1e-6, vibration_hz=50),))
+    assert not np.allclose(calib.simulate(vib).measurement, clean.measurement)
+    float32 = calib.simulate(base.replace(dtype="float32"))
+    assert float32.measurement.dtype == np.float32
+
+
+def test_full_size_memory_is_bounded(table1_capture):
+    """The full Table-1 capture is two 16-million-sample float64 channels, nothing more."""
+    assert table1_capture.n_samples == 16_000_000
+    assert table1_capture.nbytes == 2 * 16_000_000 * 8
