@@ -21,11 +21,12 @@ from .compensation import AirProblem, air_problem
 from .errors import InputError
 from .objective import Objective
 from .reference import ReferenceResampled, resample_measurement
-from .result import CalibrationResult
+from .result import CalibrationResult, Status
 from .scene import C_M_PER_S
 from .separation import Separated, separate
 from .spectrum import (Peak, amplitude_spectrum, check_window, detect_peaks, fft_workers, half_max_points,
                        local_spectrum, refine_peak, window as window_weights)
+from .uncertainty import Uncertainty, fisher_covariance, noise_power
 
 ZERO_PAD = 1.25
 """Resampled measurement zero-padded by this factor: room for the band-pass kernels' tails."""
@@ -33,6 +34,8 @@ MIN_FREQUENCY_BINS = 8
 """Peaks nearer DC than this many bins are offsets and envelope, not reflections."""
 MAX_BETA2_S2_PER_M = 100e-27
 """Default search range: |beta2| up to 100 ps^2/km, a generous bound for any silica fibre."""
+MAX_BETA3_S3_PER_M = 1e-38
+"""Default range of the second coefficient: |beta3| up to 10 ps^3/km (SMF-28: ~0.1)."""
 NOMINAL_VG_M_PER_S = 2.0437e8
 HINT_TOLERANCE = 0.05
 PEAK_REACH_BINS = 16.0
@@ -63,6 +66,9 @@ class Prepared:
     problem : AirProblem
     range_per_cycle_m : float
         ``c * tau_ref``.
+    noise_fiber, noise_target : float
+        Mean squared normalised amplitude of the noise near the end face and
+        near the target (rectangular window): ``4 sigma**2 / N`` for white noise.
     timings_s : dict
     """
 
@@ -75,10 +81,17 @@ class Prepared:
     problem: AirProblem
     range_per_cycle_m: float
     window: str
+    noise_fiber: float
+    noise_target: float
     timings_s: dict[str, float] = field(default_factory=dict)
 
     def objective(self, order: int = 1) -> Objective:
-        return Objective(self.problem, order=order)
+        return Objective(self.problem, order=order, prepared=self)
+
+    @property
+    def noise_sigma(self) -> float:
+        """Noise per reference-resampled sample, near the target (``P = 4 sigma**2 / N``)."""
+        return math.sqrt(self.noise_target * self.resampled.size / 4)
 
     @property
     def uncompensated_distance_m(self) -> float:
@@ -133,10 +146,14 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "end-
                          neighbours_bins=[p.bin for p in peaks], half_width_bins=half_width_bins)
     problem = air_problem(separated, fiber_frequency=fiber.frequency, range_per_cycle_m=range_per_cycle,
                           clock=clock, density=density, window=window)
+    rectangular = amplitude if weights is None else amplitude_spectrum(spectrum, float(size))
+    noise = [noise_power(rectangular, size=size, n_fft=n_fft, center_bin=peak.bin,
+                         exclude_bins=[p.bin for p in peaks], half_width_bins=max(separated.half_widths_bins))
+             for peak in (fiber_peak, target_peak)]
     timings["separation"] = time.perf_counter() - start
     return Prepared(resampled=resampled, n_fft=n_fft, peaks=peaks, fiber=fiber, target=target,
                     separated=separated, problem=problem, range_per_cycle_m=range_per_cycle, window=window,
-                    timings_s=timings)
+                    noise_fiber=noise[0], noise_target=noise[1], timings_s=timings)
 
 
 def fit_peak(y: np.ndarray, frequency: float, *, weights=None, range_per_cycle_m: float) -> PeakFit:
@@ -153,20 +170,22 @@ def default_bounds(tau_ref_s: float, order: int = 1) -> tuple[tuple[float, float
     """Search bounds from physics: ``|k| <= pi * beta2_max * vg / (2 tau_ref)``, both signs.
 
     The sign of ``k`` follows the sweep direction, so both are searched. The
-    second coefficient (``beta3`` scenes) is bounded by ``3 k_max**2``,
-    generous against ``beta3`` up to ~1 ps^3/km.
+    second coefficient of ``1 - k n + k2 n**2`` is, inverting the reference
+    phase to second order, ``k2 = 2 k**2 - pi**2 vg beta3 / (6 tau_ref**2)``
+    (either sweep direction): bounded with ``|beta3|`` up to 10 ps^3/km.
     """
     k_max = math.pi * MAX_BETA2_S2_PER_M * NOMINAL_VG_M_PER_S / (2 * tau_ref_s)
     bounds = ((-k_max, k_max),)
     if order == 2:
-        bounds += ((-3 * k_max**2, 3 * k_max**2),)
+        k2_max = 2 * k_max**2 + math.pi**2 * NOMINAL_VG_M_PER_S * MAX_BETA3_S3_PER_M / (6 * tau_ref_s**2)
+        bounds += ((-k2_max, k2_max),)
     return bounds
 
 
-def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int = 1, window: str = "rectangular",
-              clock: str = "end-face", density: float | None = None, fiber_range_m: float | None = None,
-              target_range_m: float | None = None, half_width_bins: float | None = None,
-              **options) -> CalibrationResult:
+def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int | None = None,
+              window: str = "rectangular", clock: str = "end-face", density: float | None = None,
+              fiber_range_m: float | None = None, target_range_m: float | None = None,
+              half_width_bins: float | None = None, **options) -> CalibrationResult:
     """Find the modulation coefficient of a capture and the compensated target distance.
 
     Parameters
@@ -177,8 +196,9 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
         dense grid polished by Brent, the most accurate available.
     bounds : sequence of (float, float), optional
         Search bounds per coefficient; default :func:`default_bounds`.
-    order : {1, 2}
-        Number of coefficients (2 for scenes with third-order dispersion).
+    order : {1, 2}, optional
+        Number of coefficients: 2 for third-order dispersion. Default 1, or 2
+        when the capture's metadata says its scene declares ``beta3``.
     window, clock, density, fiber_range_m, target_range_m, half_width_bins
         See :func:`prepare`.
     **options
@@ -190,35 +210,99 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     """
     import estimators
 
-    if order not in (1, 2):
-        raise InputError(f"order must be 1 or 2, got {order}")
-    estimator = estimators.get(method, **options)
+    order = scene_order(capture) if order is None else order
+    estimators.get(method, order=order, **options)  # unknown method or option: fail before the work
     start = time.perf_counter()
     prepared = prepare(capture, window=window, clock=clock, density=density, fiber_range_m=fiber_range_m,
                        target_range_m=target_range_m, half_width_bins=half_width_bins)
-    bounds = _check_bounds(bounds if bounds is not None else default_bounds(capture.reference_delay_s, order), order)
+    result = calibrate_prepared(prepared, method, bounds=bounds, order=order, **options)
+    return result.replace(elapsed_s=time.perf_counter() - start)
+
+
+def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None, order: int = 1,
+                       **options) -> CalibrationResult:
+    """The search and the report on a prepared capture (many methods can share one preparation)."""
+    import estimators
+
+    if order not in (1, 2):
+        raise InputError(f"order must be 1 or 2, got {order}")
+    estimator = estimators.get(method, order=order, **options)
+    tau_ref = prepared.range_per_cycle_m / C_M_PER_S
+    bounds = _check_bounds(bounds if bounds is not None else default_bounds(tau_ref, order), order)
     objective = prepared.objective(order)
     search_start = time.perf_counter()
     found = estimator.minimize(objective, bounds)
     x = found.x
     final = objective.evaluate(x[0], x[1] if x.size > 1 else 0.0)
     timings = dict(prepared.timings_s, search=time.perf_counter() - search_start)
-    return found.replace(
-        nfev=objective.nfev,
+    result = found.replace(
+        nfev=found.nfev + 1,  # the estimator's evaluations and the final report
         fun=-final.amplitude,
         coefficient=final.coefficient,
         coefficient2=final.coefficient2,
         bounds=tuple(tuple(map(float, b)) for b in bounds),
         peak_amplitude=final.amplitude,
-        distance_m=final.distance_m,
+        distance_m=found.distance_m if math.isfinite(found.distance_m) else final.distance_m,
         fwhm_m=final.fwhm_m,
         reference_fwhm_m=prepared.fiber.fwhm_m,
         fiber_range_m=prepared.fiber.range_m,
         uncompensated_distance_m=prepared.uncompensated_distance_m,
         uncompensated_fwhm_m=prepared.target.fwhm_m,
-        elapsed_s=time.perf_counter() - start,
         timings_s=timings,
+        clock=prepared.problem.clock,
+        order=order,
     )
+    if math.isfinite(found.coefficient):  # the estimator reports its own (posterior) estimate
+        result = result.replace(coefficient=found.coefficient, coefficient2=found.coefficient2)
+    uncertainty = fisher_uncertainty(prepared, result.coefficient, result.distance_m, final.amplitude, order=order)
+    result = result.replace(noise_sigma=uncertainty.noise_sigma, snr_fiber=uncertainty.snr_fiber,
+                            snr_target=uncertainty.snr_target)
+    if result.covariance is None:  # point estimators: the Fisher information at the optimum
+        result = result.replace(covariance=uncertainty.covariance, covariance_names=uncertainty.names,
+                                coefficient_std=uncertainty.std("coefficient"),
+                                coefficient2_std=uncertainty.std("coefficient2") if order == 2 else math.nan,
+                                distance_std_m=uncertainty.std("distance_m"))
+    return _flat_check(result)
+
+
+def fisher_uncertainty(prepared: Prepared, coefficient: float, distance_m: float, amplitude: float, *,
+                       order: int = 1, clock: str | None = None) -> Uncertainty:
+    """Fisher covariance of ``(k, [k2], distance)`` at an estimate (:mod:`calib.uncertainty`).
+
+    ``clock`` defaults to the prepared objective's.
+    """
+    size = prepared.resampled.size
+    sigma2_f = prepared.noise_fiber * size / 4
+    sigma2_t = prepared.noise_target * size / 4
+    amplitude_f = prepared.fiber.amplitude
+    amplitude_t = max(amplitude, 1e-300)
+    weights = window_weights(prepared.window, size)
+    cov = fisher_covariance(size=size, order=order, kappa=distance_m / prepared.fiber.range_m,
+                            carrier=prepared.separated.air_carrier, range_per_cycle_m=prepared.range_per_cycle_m,
+                            phase_var_fiber=2 * sigma2_f / amplitude_f**2, phase_var_target=2 * sigma2_t / amplitude_t**2,
+                            clock=clock or prepared.problem.clock, weights=weights)
+    names = ("coefficient",) + (("coefficient2",) if order == 2 else ()) + ("distance_m",)
+    return Uncertainty(covariance=cov, names=names, noise_sigma=math.sqrt(sigma2_t),
+                       snr_fiber=amplitude_f**2 / (2 * sigma2_f), snr_target=amplitude_t**2 / (2 * sigma2_t))
+
+
+def scene_order(capture: Capture) -> int:
+    """2 when the capture's metadata says its scene declares third-order dispersion, else 1."""
+    scene = capture.metadata.get("scene") if isinstance(capture.metadata, dict) else None
+    try:
+        beta3 = float(scene["reference"]["beta3_s3_per_m"])
+    except (TypeError, KeyError, ValueError):
+        return 1
+    return 2 if beta3 != 0 else 1
+
+
+def _flat_check(result: CalibrationResult) -> CalibrationResult:
+    """A coefficient the data cannot place inside the bounds is a flat objective, whatever the search said."""
+    (lo, hi), *_ = result.bounds
+    if math.isfinite(result.coefficient_std) and result.coefficient_std > 0.5 * (hi - lo) \
+            and result.status is not Status.FLAT:
+        return result.replace(status=Status.FLAT, success=False, message=Status.FLAT.value)
+    return result
 
 
 def _check_bounds(bounds, order):

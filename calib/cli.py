@@ -1,4 +1,4 @@
-"""Command line: ``calib simulate``, ``calib calibrate``, ``calib demo``.
+"""Command line: ``calib simulate``, ``calib calibrate``, ``calib compare``, ``calib demo``.
 
 Exit status: 0 success, 1 calibration not successful (the status says why),
 2 bad input or usage (one line on stderr, no traceback), 70 internal error.
@@ -44,6 +44,12 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("capture", help="capture file (.npz: reference, measurement, fs, reference_delay_s)")
     _add_calibration_options(cal)
 
+    cmp_ = sub.add_parser("compare", help="run every search strategy on one capture: speed, result, uncertainty")
+    cmp_.add_argument("capture", help="capture file (.npz)")
+    _add_preparation_options(cmp_)
+    cmp_.add_argument("--steps", type=int, help="emcee: steps per walker")
+    cmp_.add_argument("--json", action="store_true", help="one JSON object per strategy per line on stdout")
+
     demo = sub.add_parser("demo", help="simulate the paper's Table-1 scene at full size and calibrate it")
     demo.add_argument("--scene", default="paper-table1", help="preset or .toml scene (default paper-table1)")
     demo.add_argument("--seed", type=int, default=0, help="noise seed, for scenes with noise (default 0)")
@@ -51,12 +57,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+ESTIMATOR_OPTIONS = {  # command-line flag -> estimator option
+    "points": "points", "finish": "finish", "algorithm": "algorithm", "maxeval": "maxeval", "solver": "solver",
+    "walkers": "walkers", "steps": "steps", "mcmc_seed": "seed",
+}
+
+
 def _add_calibration_options(p):
     import estimators
 
     p.add_argument("--method", default="sweep", help=f"search strategy: {', '.join(estimators.METHODS)} (default sweep)")
     p.add_argument("--points", type=int, help="sweep: grid points (5: the paper's sweep; default dense)")
-    p.add_argument("--bounds", type=float, nargs=2, metavar=("LO", "HI"), help="search bounds of the coefficient")
+    p.add_argument("--finish", help="sweep: local strategy that polishes the best point (brent, nlopt, none)")
+    p.add_argument("--algorithm", help="nlopt: LN_SBPLX, LN_COBYLA, LN_NELDERMEAD, GN_DIRECT_L, LN_BOBYQA (order 2)")
+    p.add_argument("--maxeval", type=int, help="nlopt: evaluation budget")
+    p.add_argument("--solver", help="optimistix: bfgs or golden")
+    p.add_argument("--walkers", type=int, help="emcee: walkers")
+    p.add_argument("--steps", type=int, help="emcee: steps per walker")
+    p.add_argument("--mcmc-seed", type=int, dest="mcmc_seed", help="emcee: seed of the sampler")
+    _add_preparation_options(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def _add_preparation_options(p):
+    p.add_argument("--bounds", type=float, nargs="+", metavar="X",
+                   help="search bounds: LO HI for k, or LO HI LO2 HI2 with --order 2")
+    p.add_argument("--order", type=int, choices=(1, 2), help="coefficients to search (2: third-order dispersion)")
     p.add_argument("--clock", default="end-face", choices=("end-face", "synthetic"), help="modulated clock")
     p.add_argument("--density", type=float, help="synthetic clock density (half cycles per sample)")
     p.add_argument("--window", default="rectangular", help="spectral window (default rectangular, as the paper)")
@@ -64,13 +90,12 @@ def _add_calibration_options(p):
     p.add_argument("--target-range", type=float, dest="target_range_m",
                    help="hint: target range on the reference-resampled axis, fibre included (m)")
     p.add_argument("--half-width", type=float, dest="half_width_bins", help="band-pass half width (bins)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
 def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        return {"simulate": _simulate, "calibrate": _calibrate, "demo": _demo}[args.command](args)
+        return {"simulate": _simulate, "calibrate": _calibrate, "compare": _compare, "demo": _demo}[args.command](args)
     except InputError as exc:
         print(f"calib: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -117,15 +142,31 @@ def _simulate(args) -> int:
     return EXIT_OK
 
 
+def _preparation_kwargs(args) -> dict:
+    return dict(clock=args.clock, density=args.density, window=args.window, fiber_range_m=args.fiber_range_m,
+                target_range_m=args.target_range_m, half_width_bins=args.half_width_bins)
+
+
+def _bounds(args):
+    if args.bounds is None:
+        return None
+    values = list(args.bounds)
+    if len(values) not in (2, 4):
+        raise InputError(f"--bounds takes 2 numbers (LO HI) or 4 with --order 2, got {len(values)}")
+    return [tuple(values[i:i + 2]) for i in range(0, len(values), 2)]
+
+
 def _calibration_kwargs(args) -> dict:
-    kwargs = dict(method=args.method, clock=args.clock, density=args.density, window=args.window,
-                  fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m,
-                  half_width_bins=args.half_width_bins)
-    if args.bounds is not None:
-        kwargs["bounds"] = [tuple(args.bounds)]
-    if args.points is not None:
-        kwargs["points"] = args.points
+    kwargs = dict(method=args.method, bounds=_bounds(args), order=args.order, **_preparation_kwargs(args))
+    for flag, option in ESTIMATOR_OPTIONS.items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            kwargs[option] = value
     return kwargs
+
+
+def _estimator_options(kwargs) -> dict:
+    return {k: v for k, v in kwargs.items() if k in ESTIMATOR_OPTIONS.values()}
 
 
 def _calibrate(args) -> int:
@@ -135,7 +176,7 @@ def _calibrate(args) -> int:
     from .capture import load_capture
 
     kwargs = _calibration_kwargs(args)
-    estimators.get(kwargs["method"], **({"points": args.points} if args.points is not None else {}))  # fail fast
+    estimators.get(kwargs["method"], order=args.order or 1, **_estimator_options(kwargs))  # fail fast
     start = time.perf_counter()
     capture = load_capture(args.capture)
     loaded = time.perf_counter() - start
@@ -148,6 +189,59 @@ def _calibrate(args) -> int:
         print(_report(result, title=f"{args.capture}: {capture.n_samples:,} samples at {capture.fs / 1e6:g} MHz, "
                                     f"tau_ref {capture.reference_delay_s * 1e9:.6g} ns"))
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
+
+
+COMPARED = (  # (label, method, options): the strategies of `calib compare`
+    ("sweep (paper, 5 points)", "sweep", {"points": 5, "finish": "none"}),
+    ("sweep (5 points) + brent", "sweep", {"points": 5}),
+    ("sweep (dense) + brent", "sweep", {}),
+    ("brent", "brent", {}),
+    ("nlopt LN_SBPLX", "nlopt", {"algorithm": "LN_SBPLX"}),
+    ("nlopt LN_COBYLA", "nlopt", {"algorithm": "LN_COBYLA"}),
+    ("nlopt LN_NELDERMEAD", "nlopt", {"algorithm": "LN_NELDERMEAD"}),
+    ("nlopt GN_DIRECT_L", "nlopt", {"algorithm": "GN_DIRECT_L"}),
+    ("optimistix BFGS", "optimistix", {"solver": "bfgs"}),
+    ("emcee", "emcee", {}),
+)
+COMPARED_ORDER2 = (
+    ("sweep (dense) + nlopt BOBYQA", "sweep", {}),
+    ("nlopt LN_BOBYQA", "nlopt", {"algorithm": "LN_BOBYQA"}),
+    ("nlopt LN_SBPLX", "nlopt", {"algorithm": "LN_SBPLX"}),
+    ("optimistix BFGS", "optimistix", {"solver": "bfgs"}),
+    ("emcee", "emcee", {}),
+)
+
+
+def _compare(args) -> int:
+    from .calibration import calibrate_prepared, prepare, scene_order
+    from .capture import load_capture
+
+    capture = load_capture(args.capture)
+    order = args.order or scene_order(capture)
+    start = time.perf_counter()
+    prepared = prepare(capture, **_preparation_kwargs(args))
+    prepare_s = time.perf_counter() - start
+    if not args.json:
+        print(f"{args.capture}: prepared in {prepare_s:.2f} s (stages shared by every strategy below)", file=sys.stderr)
+        print(f"{'method':30}{'coefficient':>26}{'distance (m)':>30}{'FWHM (um)':>11}{'nfev':>8}{'time (s)':>10}  status")
+    worst = EXIT_OK
+    for label, method, options in (COMPARED if order == 1 else COMPARED_ORDER2):
+        if method == "emcee" and args.steps is not None:
+            options = dict(options, steps=args.steps)
+        t0 = time.perf_counter()
+        result = calibrate_prepared(prepared, method, bounds=_bounds(args), order=order, **options)
+        elapsed = time.perf_counter() - t0
+        result = result.replace(elapsed_s=elapsed)
+        if not result.success:
+            worst = EXIT_UNSUCCESSFUL
+        if args.json:
+            _print_json(dict(result.to_dict(), label=label, capture=str(args.capture), prepare_s=prepare_s))
+        else:
+            k = f"{result.coefficient:.5e} ± {result.coefficient_std:.1e}"
+            d = f"{result.distance_m:.7f} ± {result.distance_std_m:.1e}"
+            print(f"{label:30}{k:>26}{d:>30}{result.fwhm_m * 1e6:11.2f}{result.nfev:8d}{elapsed:10.3f}  "
+                  f"{result.status.name.lower()}")
+    return worst
 
 
 def _demo(args) -> int:
@@ -177,7 +271,7 @@ def _report(result, *, title: str, truth: dict | None = None) -> str:
     um = 1e6
     lines = [title, f"method       {result.method}: {result.message} ({result.nfev} evaluations, "
                     f"{result.elapsed_s:.2f} s)"]
-    k_line = f"coefficient  k = {result.coefficient:.6e}"
+    k_line = f"coefficient  k = {result.coefficient:.6e} ± {result.coefficient_std:.2e}"
     if truth is not None:
         k_line += (f"   (scene: {truth['coefficient']:.6e}, "
                    f"{100 * (result.coefficient / truth['coefficient'] - 1):+.3f} %)")
@@ -193,7 +287,7 @@ def _report(result, *, title: str, truth: dict | None = None) -> str:
         ranges = truth.get("target_air_ranges_m") or [float("nan")]
         distance += f"{ranges[0]:14.7f}"
         fwhm += f"{truth['rectangular_fwhm_m'] * um:14.2f}"
-    lines += [distance, fwhm]
+    lines += [distance, fwhm, f"{'distance std (um)':22}{'':14}{result.distance_std_m * um:14.3f}"]
     if truth is not None:
         ranges = truth.get("target_air_ranges_m") or [float("nan")]
         lines.append(f"{'distance error (um)':22}{(result.uncompensated_distance_m - ranges[0]) * um:14.3f}"

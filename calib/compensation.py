@@ -5,9 +5,15 @@ Modulated clock ``psi_k(n) = psi_0(n) * (1 - k*n [+ k2*n**2])`` with
 * ``"end-face"`` (the paper): ``psi_0 = phase_fib(n) - phase_fib(0)``, the
   measured end-face phase; it carries every error the end face shares with
   the target (residual sweep nonlinearity, reference drift);
-* ``"synthetic"`` (the paper's Discussion): ``psi_0 = pi * a * n``, a noiseless
-  tone of any density ``a`` (default: the end face's, ``a = 2 f_fib``); a
-  denser clock keeps a target far beyond the end face unaliased.
+* ``"synthetic"`` (the paper's Discussion: "a single frequency signal can be
+  directly constructed ... to replace it"): the fitted end-face tone
+  ``exp(2j*pi*f_fib*n)`` replaces the measured end face, in the phase operation
+  and as the clock ``psi_0 = pi * a * n`` of any density ``a`` (default the end
+  face's, ``a = 2 f_fib``; a denser clock keeps a target far beyond the end
+  face unaliased). No end-face noise enters but through ``f_fib``: in white
+  noise it reaches the joint-model bound (:mod:`calib.uncertainty`), while the
+  end-face clock also cancels errors the end face shares with the target
+  (residual sweep nonlinearity, drift of the reference).
 
 The air signal is resampled where ``psi_k`` crosses equal steps: at the right
 ``k`` it becomes a pure tone ``exp(i*kappa*psi)`` with ``kappa = tau_air/tau_clk``,
@@ -28,6 +34,7 @@ import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
+import scipy.fft
 
 from .errors import InputError
 from .resample import resample
@@ -35,6 +42,8 @@ from .separation import Separated
 from .spectrum import check_window, window as window_weights
 
 CLOCKS = ("end-face", "synthetic")
+OUTPUT_OVERSAMPLE = 2.5
+"""Output samples per bin of the air signal's band (2 would be Nyquist)."""
 SEARCH_HALF_WIDTH_BINS = 24.0
 """Half width of the band searched for the compensated peak (bins of the record)."""
 
@@ -81,11 +90,20 @@ class AirProblem:
     count: int
     clock: str
 
+    STATIC = ("count", "clock")
+
     def as_xp(self, xp) -> "AirProblem":
         """The same problem with its arrays in namespace ``xp``."""
         arrays = {f.name: xp.asarray(getattr(self, f.name)) for f in fields(self)
                   if isinstance(getattr(self, f.name), np.ndarray)}
         return replace(self, **arrays)
+
+    def parts(self) -> dict:
+        """The numbers that vary between captures (arrays and scalars), for ``vmap``."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in self.STATIC}
+
+    def with_parts(self, parts: dict) -> "AirProblem":
+        return replace(self, **parts)
 
     def coefficient_resolution(self, order: int = 1) -> float:
         """Change of ``k`` (order 1) or ``k2`` (order 2) that leaves 1 rad of residual phase over the record.
@@ -121,7 +139,9 @@ def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle
     window : str
         Spectral window over the compensated record.
     count : int, optional
-        Output samples; default: the coarse grid's size.
+        Output samples; default 2.5 times the air signal's bandwidth, which
+        leaves it unaliased (the end-face clock's air band is both bands wide,
+        the synthetic clock's only the target's).
     """
     if clock not in CLOCKS:
         raise InputError(f"unknown clock {clock!r}; choose one of {', '.join(CLOCKS)}")
@@ -133,28 +153,62 @@ def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle
         base = separated.fiber_phase[:valid]
         end = float(separated.fiber_phase_at(last))
         density = 2 * fiber_frequency
+        air, carrier = separated.air[:valid], separated.air_carrier
     else:
         density = 2 * fiber_frequency if density is None else float(density)
         if not density > 0:
             raise InputError(f"synthetic clock density must be positive, got {density}")
         base = math.pi * density * positions
         end = math.pi * density * last
+        # the phase operation with the fitted tone is a shift of the target band by -f_fib
+        air, carrier = separated.target.values[:valid], separated.target.carrier - fiber_frequency
     if not np.all(np.diff(base) > 0):
         raise InputError("the end-face phase is not monotone: the end-face peak is too weak or too noisy "
                          "to clock on; try --clock synthetic")
-    count = int(count or separated.air.size)
+    if count is None:
+        half_band = separated.half_widths_bins[1] + (separated.half_widths_bins[0] if clock == "end-face" else 0.0)
+        count = scipy.fft.next_fast_len(int(math.ceil(OUTPUT_OVERSAMPLE * 2 * (half_band + 2))))
+    count = int(count)
     weights = np.ones(count)
     weights[[0, -1]] = 0.5
     shape = window_weights(window, count)
     if shape is not None:
         weights = weights * shape
     return AirProblem(
-        air=separated.air[:valid], carrier=separated.air_carrier, spacing=separated.spacing,
+        air=air, carrier=carrier, spacing=separated.spacing,
         clock_base=base, clock_end=end, last=last,
-        kappa0=2 * separated.air_carrier / density,
+        kappa0=2 * carrier / density,
         range_per_radian_m=density * range_per_cycle_m / 2,
         weights=weights, count=count, clock=clock,
     )
+
+
+def stack_problems(problems: list[AirProblem]) -> dict:
+    """The :meth:`AirProblem.parts` of several captures stacked for ``vmap`` (same ``count``).
+
+    Shorter grids are padded at the end: the clock continues its last slope
+    (it stays monotone) and the air signal repeats its last value; neither
+    is read, since every crossing lies before ``n = N - 1``.
+    """
+    counts = {p.count for p in problems}
+    if len(counts) != 1:
+        raise InputError("captures batched together need the same output count (air_problem(count=...))")
+    size = max(p.air.shape[0] for p in problems)
+    stacked: dict = {}
+    for name in problems[0].parts():
+        values = []
+        for p in problems:
+            value = getattr(p, name)
+            if name in ("air", "clock_base") and value.shape[0] < size:
+                extra = size - value.shape[0]
+                if name == "air":
+                    value = np.concatenate([value, np.full(extra, value[-1])])
+                else:
+                    slope = value[-1] - value[-2]
+                    value = np.concatenate([value, value[-1] + slope * np.arange(1, extra + 1)])
+            values.append(value)
+        stacked[name] = np.stack([np.asarray(v) for v in values])
+    return stacked
 
 
 def modulated_clock(problem: AirProblem, k, k2=0.0, *, xp=np):

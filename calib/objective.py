@@ -91,6 +91,7 @@ class Objective:
 
     problem: AirProblem
     order: int = 1
+    prepared: object = None
     history: list[Evaluation] = field(default_factory=list)
     elapsed_s: float = 0.0
 
@@ -126,10 +127,20 @@ class Objective:
         import jax.numpy as jnp
 
         with float64():
-            problem = self.problem.as_xp(jnp)
+            parts = jax.tree_util.tree_map(jnp.asarray, self.problem.parts())
+        amplitude = amplitude_function(self.problem)
+        return jax.jit(lambda k, k2=0.0: amplitude(parts, k, k2))
 
-        @jax.jit
-        def amplitude(k, k2=0.0):
-            return evaluate_peak(problem, k, k2, xp=jnp, with_fwhm=False)[0]
 
-        return amplitude
+def amplitude_function(template: AirProblem):
+    """A JAX function ``(parts, k, k2) -> peak amplitude`` for problems shaped like ``template``.
+
+    ``parts`` is :meth:`AirProblem.parts` (one capture) or a stack of them
+    (:func:`calib.compensation.stack_problems`) under ``jax.vmap``.
+    """
+    import jax.numpy as jnp
+
+    def amplitude(parts, k, k2=0.0):
+        return evaluate_peak(template.with_parts(parts), k, k2, xp=jnp, with_fwhm=False)[0]
+
+    return amplitude

@@ -88,22 +88,40 @@ def resample(signal, phase, step, *, phase_spacing=1.0, count=None, kind="cubic"
             raise TypeError("resample needs a static count under JAX")
         count = int(np.floor((rising[-1] - rising[0]) / step)) + 1
     if kind == "box":
-        levels = rising[0] + step * (xp.arange(count + 1, dtype=rising.dtype) - 0.5)
-        edges = crossings(rising, levels, xp=xp) * phase_spacing
+        edges = crossings(rising, rising[0] - 0.5 * step, step, count + 1, xp=xp) * phase_spacing
         # Centre of each step: the phase is linear across one step to second order.
         return Resampled(box_means(signal, edges, xp=xp), 0.5 * (edges[1:] + edges[:-1]))
-    levels = rising[0] + step * xp.arange(count, dtype=rising.dtype)
-    positions = crossings(rising, levels, xp=xp) * phase_spacing
+    positions = crossings(rising, rising[0], step, count, xp=xp) * phase_spacing
     return Resampled(interpolate(signal, positions, kind=kind, xp=xp), positions)
 
 
-def crossings(rising, levels, *, xp=np):
-    """Fractional indices where the increasing sampled ``rising`` reaches ``levels``.
+def crossings(rising, start, step, count, *, xp=np):
+    """Fractional indices where the increasing sampled ``rising`` reaches ``start + m * step``.
 
-    Linear inverse interpolation between phase samples; levels outside the
-    record are clamped to its ends.
+    Linear inverse interpolation between phase samples, ``m = 0 .. count-1``;
+    levels outside the record are clamped to its ends. Two kernels for the
+    same numbers: numpy's ``interp`` (a C search that follows sorted
+    queries), and under JAX a scatter-max and cumulative max over the
+    uniform levels, ``O(p + count)`` without a search (JAX's searchsorted is
+    slow on CPU).
     """
-    return xp.interp(levels, rising, xp.arange(rising.shape[0], dtype=rising.dtype))
+    size = rising.shape[0]
+    if xp is np:
+        levels = start + step * np.arange(count, dtype=rising.dtype)
+        return np.interp(levels, rising, np.arange(size, dtype=rising.dtype))
+    import jax
+
+    # the first level each phase sample reaches; the last sample below level m is the
+    # largest j whose first level is <= m
+    first = xp.clip(xp.ceil((rising - start) / step), 0, count).astype(int)
+    slots = xp.full(count + 1, -1).at[first].max(xp.arange(size))
+    index = xp.clip(jax.lax.cummax(slots)[:count], 0, size - 2)
+    levels = start + step * xp.arange(count, dtype=rising.dtype)
+    lo = xp.take(rising, index)
+    hi = xp.take(rising, index + 1)
+    # clamp the position, not the fraction: where rounding puts a level on the neighbouring
+    # segment, a fraction just outside [0, 1] keeps both the value and its gradient right
+    return xp.clip(index + (levels - lo) / (hi - lo), 0.0, size - 1.0)
 
 
 def interpolate(signal, positions, *, kind="cubic", xp=np):

@@ -18,11 +18,13 @@ class Status(enum.Enum):
     EDGE = "optimum at the edge of the search bounds: widen the bounds"
     FLAT = "objective flat over the bounds: no peak variation to find the coefficient from"
     MAX_EVALUATIONS = "maximum number of evaluations reached"
+    ROUNDOFF = "nlopt stopped at its round-off limit: the best point found is returned"
+    CHAIN_SHORT = "chain too short: fewer than 50 autocorrelation times; run more steps"
     FAILED = "the search failed"
 
     @property
     def success(self) -> bool:
-        return self in (Status.CONVERGED, Status.GRID)
+        return self in (Status.CONVERGED, Status.GRID, Status.ROUNDOFF)
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,26 @@ class CalibrationResult:
         Target FWHM on the reference-resampled axis (m).
     elapsed_s : float
         Wall time from capture to distance (s).
+    coefficient_std, coefficient2_std, distance_std_m : float
+        One-sigma uncertainties: the posterior's for emcee, the Fisher
+        information of the joint model at the optimum for the point
+        estimators (:mod:`calib.uncertainty`). The distance's includes what
+        the coefficient's uncertainty and the end face's do to it.
+    covariance : numpy.ndarray or None
+        Covariance of ``covariance_names`` (coefficients, then distance).
+    intervals : dict
+        Credible intervals (posterior quantiles) ``{"68": [lo, hi], "95": [lo, hi]}``
+        per quantity, emcee only.
+    chain : dict
+        Chain summary (walkers, steps, burn-in, thinning, autocorrelation
+        times, effective samples, acceptance), emcee only.
+    samples : numpy.ndarray or None
+        Thinned posterior samples of the coefficients and distance (not in JSON).
+    clock, order : str, int
+    noise_sigma : float
+        Noise per reference-resampled sample, from the spectrum away from the peaks.
+    snr_fiber, snr_target : float
+        Per-sample SNR ``A**2 / (2 sigma**2)`` of the end face and the compensated target.
     """
 
     x: np.ndarray
@@ -91,6 +113,19 @@ class CalibrationResult:
     uncompensated_fwhm_m: float = math.nan
     elapsed_s: float = math.nan
     timings_s: dict[str, float] = field(default_factory=dict)
+    coefficient_std: float = math.nan
+    coefficient2_std: float = math.nan
+    distance_std_m: float = math.nan
+    covariance: np.ndarray | None = None
+    covariance_names: tuple[str, ...] = ()
+    intervals: dict[str, dict[str, list[float]]] = field(default_factory=dict)
+    chain: dict[str, Any] = field(default_factory=dict)
+    samples: np.ndarray | None = None
+    clock: str = ""
+    order: int = 1
+    noise_sigma: float = math.nan
+    snr_fiber: float = math.nan
+    snr_target: float = math.nan
 
     def replace(self, **changes) -> "CalibrationResult":
         return replace(self, **changes)
@@ -100,7 +135,7 @@ class CalibrationResult:
         out: dict[str, Any] = {}
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("grid", "scores") and not arrays:
+            if f.name in ("grid", "scores", "samples") and not arrays:
                 continue
             out[f.name] = value
         out["status"] = self.status.name.lower()

@@ -299,6 +299,18 @@ class Scene:
         return self.sweep.sign * math.pi * ref.beta2_s2_per_m * ref.vg_m_per_s / (2 * ref.tau_ref_s)
 
     @property
+    def coefficient2(self) -> float:
+        """Second coefficient of ``1 - k n + k2 n**2``: ``2 k**2 - pi**2 vg beta3 / (6 tau_ref**2)``.
+
+        Inverting ``Phi_ref(dw) = +/- pi n`` to second order; the same for
+        either sweep direction. Negligible unless the scene declares a large
+        ``beta3`` (its phase over the record is ``pi r k2 N**3``).
+        """
+        ref = self.reference
+        k = math.pi * ref.beta2_s2_per_m * ref.vg_m_per_s / (2 * ref.tau_ref_s)
+        return 2 * k * k - math.pi**2 * ref.vg_m_per_s * ref.beta3_s3_per_m / (6 * ref.tau_ref_s**2)
+
+    @property
     def resampled_length(self) -> int:
         """Expected number of reference-resampled samples, ``|Phi_ref(T)| / pi``."""
         import numpy as np
@@ -318,6 +330,7 @@ class Scene:
         out = {
             "scene": self.name,
             "coefficient": self.coefficient,
+            "coefficient2": self.coefficient2,
             "tau_ref_s": self.reference.tau_ref_s,
             "bandwidth_hz": self.sweep.bandwidth_hz,
             "resolution_m": self.resolution_m,

@@ -78,8 +78,8 @@ class Separated:
 
     @property
     def valid_points(self) -> int:
-        """Grid points up to and one past sample ``N - 1``."""
-        return min(self.air.size, int(math.floor((self.size - 1) / self.spacing)) + 2)
+        """Grid points up to sample ``N - 1`` and the two past it that cubic reads need."""
+        return min(self.air.size, int(math.floor((self.size - 1) / self.spacing)) + 3)
 
     def fiber_phase_at(self, n) -> np.ndarray:
         """End-face phase at sample positions ``n`` (linear between grid points)."""

@@ -182,7 +182,11 @@ def evaluate(spec: LocalSpectrum, freqs, *, xp=np):
     """DTFT (normalised, see :class:`LocalSpectrum`) at ``freqs`` (cycles/sample, inside the band)."""
     freqs = xp.asarray(freqs)
     u = (freqs - spec.center) / spec.half_width
-    powers = u[..., None] ** xp.arange(TAYLOR_ORDER + 1)  # (..., order+1)
+    # powers by repeated products: u**p with an array p has a NaN derivative at u = 0
+    terms = [xp.ones_like(u)]
+    for _ in range(TAYLOR_ORDER):
+        terms.append(terms[-1] * u)
+    powers = xp.stack(terms, axis=-1)                         # (..., order+1)
     per_block = powers @ xp.transpose(spec.moments)         # (..., blocks)
     phases = xp.exp(-2j * np.pi * freqs[..., None] * spec.block_centers)
     return spec.scale * xp.sum(per_block * phases, axis=-1)

@@ -1,19 +1,24 @@
-"""Bounded one-dimensional search (scipy's Brent method) on the coefficient."""
+"""Bounded one-dimensional search (scipy's Brent method), widening its bracket off an edge."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import scipy.optimize
 
 from calib.errors import InputError
 from calib.result import Status, search_result
 
+EDGE_FRACTION = 1e-3
+
 
 @dataclass(frozen=True)
 class Brent:
     """``scipy.optimize.minimize_scalar(method="bounded")`` in a scaled variable.
+
+    When the optimum lands on an edge of the bracket, the bracket is moved
+    there and doubled, up to ``widen`` times; a result still on an edge has
+    the status ``EDGE``.
 
     Parameters
     ----------
@@ -21,26 +26,40 @@ class Brent:
         Tolerance on the coefficient, as a fraction of the objective's
         resolution (the ``k`` change that leaves 1 rad of residual phase).
     maxiter : int
-        Maximum iterations (one evaluation each).
+        Maximum iterations per bracket (one evaluation each).
+    widen : int
+        How many times the bracket may move and double.
     """
 
     xatol: float = 1e-4
     maxiter: int = 200
+    widen: int = 4
     name = "brent"
 
     def minimize(self, objective, bounds):
         (lo, hi), *rest = bounds
         if rest:
-            raise InputError("brent searches one coefficient; use --order 1 or another method")
+            raise InputError("brent searches one coefficient; use --order 1 or another method (nlopt, optimistix)")
         if not hi > lo:
             raise InputError(f"bounds ({lo}, {hi}) do not bracket anything: need lo < hi")
-        width = hi - lo
-        tolerance = self.xatol * objective.problem.coefficient_resolution() / width
         start = objective.nfev
-        found = scipy.optimize.minimize_scalar(
-            lambda u: objective(lo + u * width), bounds=(0.0, 1.0), method="bounded",
-            options={"xatol": tolerance, "maxiter": int(self.maxiter)})
-        status = Status.CONVERGED if found.success else Status.MAX_EVALUATIONS
-        x = lo + found.x * width
-        return search_result(x=[x], fun=found.fun, status=status, nfev=objective.nfev - start,
-                             nit=int(getattr(found, "nit", found.nfev)), method=self.name)
+        resolution = objective.problem.coefficient_resolution()
+        nit = 0
+        for attempt in range(self.widen + 1):
+            width = hi - lo
+            found = scipy.optimize.minimize_scalar(
+                lambda u: objective(lo + u * width), bounds=(0.0, 1.0), method="bounded",
+                options={"xatol": self.xatol * resolution / width, "maxiter": int(self.maxiter)})
+            nit += int(getattr(found, "nit", found.nfev))
+            x = lo + found.x * width
+            if not found.success:
+                status = Status.MAX_EVALUATIONS
+                break
+            on_edge = min(found.x, 1.0 - found.x) < max(EDGE_FRACTION, 10 * self.xatol * resolution / width)
+            if not on_edge:
+                status = Status.CONVERGED
+                break
+            status = Status.EDGE
+            lo, hi = x - width, x + width
+        return search_result(x=[x], fun=found.fun, status=status, nfev=objective.nfev - start, nit=nit,
+                             method=self.name)

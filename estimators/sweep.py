@@ -5,7 +5,10 @@ evenly around the expected one; ``Sweep(points=5)`` does that over the
 bounds. The default is a dense grid stepped by half the objective's
 resolution (:meth:`calib.compensation.AirProblem.coefficient_resolution`),
 and an optional ``finish`` estimator polishes the best grid point within its
-neighbours, like ``scipy.optimize.brute(..., finish=...)``.
+neighbours, like ``scipy.optimize.brute(..., finish=...)``. With two
+coefficients the grid covers both, a step of one resolution in each (the
+coefficients are strongly correlated: a cubic residual is partly undone by a
+quadratic one), and the finish searches the box of the best point's neighbours.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from calib.errors import InputError
 from calib.result import Status, search_result
 
 MAX_DENSE_POINTS = 4001
+MAX_GRID_2D = (161, 41)
 FLAT_RELATIVE = 1e-9
 
 
@@ -40,10 +44,13 @@ class Sweep:
     finish: Any = None
     name = "sweep"
 
-    def minimize(self, objective, bounds) -> "CalibrationResult":  # noqa: F821
-        (lo, hi), *rest = bounds
-        if rest:
-            raise InputError("the sweep searches one coefficient; use --order 1 or another method")
+    def minimize(self, objective, bounds):
+        if len(bounds) == 2:
+            return self._minimize_2d(objective, bounds)
+        (lo, hi), = bounds
+        if not hi > lo:
+            raise InputError(f"bounds ({lo}, {hi}) do not bracket anything: need lo < hi")
+        start = objective.nfev
         grid = np.linspace(lo, hi, self.grid_size(objective, lo, hi))
         scores = np.array([objective.evaluate(k).amplitude for k in grid])
         best = int(np.nanargmax(scores))
@@ -54,17 +61,54 @@ class Sweep:
             status = Status.EDGE
         else:
             status = Status.GRID
-        result = search_result(x=[grid[best]], fun=-scores[best], status=status, nfev=objective.nfev,
+        result = search_result(x=[grid[best]], fun=-scores[best], status=status, nfev=objective.nfev - start,
                                nit=grid.size, method=self.label, grid=grid, scores=scores)
+        bracket = ((grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]),)
+        return self._finish(objective, result, bracket, bounds, start)
+
+    def _minimize_2d(self, objective, bounds):
+        (lo, hi), (lo2, hi2) = bounds
+        if not (hi > lo and hi2 > lo2):
+            raise InputError(f"bounds {bounds} do not bracket anything: need lo < hi for both coefficients")
+        start = objective.nfev
+        problem = objective.problem
+        n1 = int(self.points) if self.points else int(np.clip(np.ceil((hi - lo) / problem.coefficient_resolution(1)) + 1,
+                                                               21, MAX_GRID_2D[0]))
+        n2 = int(np.clip(np.ceil((hi2 - lo2) / problem.coefficient_resolution(2)) + 1, 5, MAX_GRID_2D[1]))
+        grid1, grid2 = np.linspace(lo, hi, n1), np.linspace(lo2, hi2, n2)
+        scores = np.array([[objective.evaluate(k, k2).amplitude for k2 in grid2] for k in grid1])
+        i, j = np.unravel_index(int(np.nanargmax(scores)), scores.shape)
+        spread = np.nanmax(scores) - np.nanmin(scores)
+        if not spread > FLAT_RELATIVE * np.nanmax(np.abs(scores)):
+            status = Status.FLAT
+        elif i in (0, n1 - 1) or j in (0, n2 - 1):
+            status = Status.EDGE
+        else:
+            status = Status.GRID
+        result = search_result(x=[grid1[i], grid2[j]], fun=-scores[i, j], status=status,
+                               nfev=objective.nfev - start, nit=scores.size, method=self.label,
+                               grid=np.stack(np.meshgrid(grid1, grid2, indexing="ij"), axis=-1).reshape(-1, 2),
+                               scores=scores.ravel())
+        box = ((grid1[max(i - 1, 0)], grid1[min(i + 1, n1 - 1)]), (grid2[max(j - 1, 0)], grid2[min(j + 1, n2 - 1)]))
+        return self._finish(objective, result, box, bounds, start)
+
+    def _finish(self, objective, result, bracket, bounds, start):
+        status = result.status
         if self.finish is None or status is Status.FLAT:
             return result
-        bracket = (grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)])
-        polished = self.finish.minimize(objective, (bracket,))
+        polished = self.finish.minimize(objective, bracket)
+        inside = all(lo <= x <= hi for x, (lo, hi) in zip(polished.x, bounds))
+        grid, scores = result.grid, result.scores
+        best_score = -result.fun
         final_status = status if status is Status.EDGE else polished.status
-        if -polished.fun < scores[best]:  # the finish must not lose the grid's best point
-            return result.replace(nfev=objective.nfev, method=self.label)
-        return polished.replace(status=final_status, success=final_status.success, message=final_status.value,
-                                nfev=objective.nfev, nit=grid.size + polished.nit, method=self.label,
+        if not inside:
+            final_status = Status.EDGE
+        if not -polished.fun >= best_score or not inside:  # never lose the grid's best point
+            return result.replace(status=final_status, success=final_status.success, message=final_status.value,
+                                  nfev=objective.nfev - start)
+        return polished.replace(status=final_status, success=final_status.success,
+                                message=final_status.value if final_status is not polished.status else polished.message,
+                                nfev=objective.nfev - start, nit=result.nit + polished.nit, method=self.label,
                                 grid=grid, scores=scores)
 
     def grid_size(self, objective, lo: float, hi: float) -> int:

@@ -47,3 +47,24 @@ def small_prepared(small_capture):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261214)
+
+
+def down_sweep(scene):
+    return scene.replace(sweep=scene.sweep.__class__(**{**scene.sweep.__dict__, "direction": "down"}))
+
+
+@pytest.fixture(scope="session")
+def small_down_prepared():
+    return calib.prepare(calib.simulate(down_sweep(small_table1())))
+
+
+@pytest.fixture(scope="session")
+def noisy_scene():
+    from calib.scene import Noise
+
+    return small_table1(noise=Noise(measurement_snr_db=0.0))
+
+
+@pytest.fixture(scope="session")
+def noisy_prepared(noisy_scene):
+    return calib.prepare(calib.simulate(noisy_scene, rng=3))

@@ -11,7 +11,8 @@ import calib
 from calib.cli import main
 
 REQUIRED = {"coefficient", "distance_m", "fwhm_m", "reference_fwhm_m", "uncompensated_distance_m",
-            "uncompensated_fwhm_m", "fiber_range_m", "nfev", "elapsed_s", "method", "success"}
+            "uncompensated_fwhm_m", "fiber_range_m", "nfev", "elapsed_s", "method", "success",
+            "coefficient_std", "distance_std_m"}
 
 
 def run(*args):
@@ -44,6 +45,34 @@ def test_calibrate_json(capture_file):
     assert "NaN" not in proc.stdout
 
 
+@pytest.mark.parametrize("args", [
+    ["--method", "nlopt", "--algorithm", "LN_COBYLA"],
+    ["--method", "optimistix", "--solver", "golden", "--bounds", "1e-11", "4e-11"],
+    ["--method", "emcee", "--walkers", "16", "--steps", "200", "--bounds", "1e-11", "4e-11"],
+])
+def test_calibrate_any_method_json(capture_file, args):
+    proc = run("calibrate", str(capture_file), "--json", *args)
+    assert proc.returncode in (0, 1), proc.stderr
+    record = json.loads(proc.stdout)
+    assert REQUIRED <= set(record) and record["coefficient_std"] > 0 and record["distance_std_m"] > 0
+    assert abs(record["distance_m"] - 6.5) < 1e-6
+
+
+def test_compare_prints_one_object_per_strategy(capture_file):
+    proc = run("compare", str(capture_file), "--json", "--steps", "100", "--bounds", "1e-11", "4e-11")
+    assert proc.returncode in (0, 1), proc.stderr
+    records = [json.loads(line) for line in proc.stdout.strip().splitlines()]
+    assert len(records) == 10
+    assert {r["method"].split(":")[0].split("(")[0] for r in records} >= {"sweep", "brent", "nlopt", "optimistix",
+                                                                          "emcee"}
+    for r in records:
+        assert REQUIRED <= set(r)
+        if r["status"] != "grid":  # the paper's unpolished 5-point sweep keeps a grid point
+            assert abs(r["distance_m"] - 6.5) < 1e-6, r["label"]
+    table = run("compare", str(capture_file), "--steps", "100", "--bounds", "1e-11", "4e-11")
+    assert "optimistix BFGS" in table.stdout and "status" in table.stdout
+
+
 def test_simulate_then_calibrate_text(tmp_path, scene_file, capsys):
     out = tmp_path / "sim.npz"
     assert main(["simulate", str(scene_file), "-o", str(out), "--seed", "1", "--measurement-snr-db", "20"]) == 0
@@ -69,6 +98,9 @@ def test_demo_json_on_a_small_scene(scene_file, capsys):
     (["calibrate", "CAPTURE", "--window", "gaussian"], "unknown window"),
     (["simulate", "nowhere.toml", "-o", "x.npz"], "neither a preset"),
     (["frobnicate"], "invalid choice"),
+    (["calibrate", "CAPTURE", "--method", "nlopt", "--algorithm", "LN_NEWUOA_BOUND"], "two or more"),
+    (["calibrate", "CAPTURE", "--method", "brent", "--walkers", "4"], "no option"),
+    (["calibrate", "CAPTURE", "--bounds", "1", "2", "3"], "2 numbers"),
 ])
 def test_bad_input_exits_2_with_one_line(args, message, capture_file):
     args = [str(capture_file) if a == "CAPTURE" else a for a in args]

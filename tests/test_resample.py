@@ -143,7 +143,17 @@ def test_jax_matches_numpy_and_differentiates(rng):
 
 def test_crossings_clamp_outside_levels():
     rising = np.array([0.0, 1.0, 2.0])
-    np.testing.assert_allclose(crossings(rising, np.array([-1.0, 0.5, 1.5, 9.0])), [0.0, 0.5, 1.5, 2.0])
+    np.testing.assert_allclose(crossings(rising, -1.0, 0.75, 5), [0.0, 0.0, 0.5, 1.25, 2.0])
+    np.testing.assert_allclose(np.asarray(crossings(jnp.asarray(rising), -1.0, 0.75, 5, xp=jnp)),
+                               [0.0, 0.0, 0.5, 1.25, 2.0])
+
+
+def test_crossing_kernels_agree(rng):
+    """numpy's search and JAX's scatter/cumulative-max give the same crossings."""
+    rising = np.cumsum(rng.uniform(0.01, 2.0, 5000))
+    for start, step, count in [(rising[0], 0.37, 20000), (rising[0] - 3.0, 1.9, 5000), (rising[10], 0.05, 900)]:
+        np.testing.assert_allclose(np.asarray(crossings(jnp.asarray(rising), start, step, count, xp=jnp)),
+                                   crossings(rising, start, step, count), atol=1e-9)
 
 
 def test_box_means_of_constant():

@@ -1,0 +1,114 @@
+"""The joint log-likelihood of a prepared capture: end-face tone and chirped target in white noise.
+
+For a tone in white Gaussian noise, with its amplitude and phase maximised
+(or marginalised: Bretthorst 1988, *Bayesian Spectrum Analysis*), the
+log-likelihood of its frequency is the periodogram at that frequency over
+the noise variance: with ``a_hat(f) = (2/N) sum y[n] exp(-2j pi f n)``,
+
+    log L(f) = N |a_hat(f)|**2 / (4 sigma**2) = |a_hat(f)|**2 / P,
+
+``P = 4 sigma**2 / N`` being the mean squared normalised amplitude of the
+noise, which the spectrum shows away from its peaks. The end face and the
+target occupy separate bands, so their terms add:
+
+    log L(f_f, k, [k2], R) = |a_f(f_f)|**2 / P_f + |a_t(f_f, k, k2, R)|**2 / P_t,
+
+where ``a_t`` is the target band demodulated by the end-face tone ``f_f`` and
+read on the clock ``pi * 2 f_f * n * (1 - k n [+ k2 n**2])`` (the synthetic
+clock of :mod:`calib.compensation`) at the frequency of air range ``R``: the
+normalised amplitude of the chirped-tone model. The compensated record is
+integrated over the clock, whose Jacobian ``1 - 2 k n`` differs from 1 by
+``~1e-5``.
+
+The function is written against an array namespace: under ``jax.numpy`` it
+is differentiable and ``vmap``-able over parameter sets (emcee walkers).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .compensation import AirProblem, air_problem, compensate
+from .objective import FWHM_REACH_BINS
+from .compensation import SEARCH_HALF_WIDTH_BINS
+from .spectrum import LocalSpectrum, evaluate, local_spectrum
+
+
+@dataclass(frozen=True)
+class JointModel:
+    """Everything the joint log-likelihood needs (arrays numpy or JAX).
+
+    Attributes
+    ----------
+    fiber_spectrum : LocalSpectrum
+        DTFT of the reference-resampled record near the end face.
+    template : AirProblem
+        The synthetic-clock problem at the fitted end-face frequency; its
+        carrier, clock and scale are rebuilt for each ``f_f``.
+    target_carrier : float
+        Baseband frequency of the target band (cycles per sample).
+    range_per_cycle_m : float
+    noise_fiber, noise_target : float
+        ``P`` near each peak (mean squared normalised noise amplitude).
+    order : int
+    """
+
+    fiber_spectrum: LocalSpectrum
+    template: AirProblem
+    target_carrier: float
+    range_per_cycle_m: float
+    noise_fiber: float
+    noise_target: float
+    order: int = 1
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return ("fiber_frequency", "coefficient") + (("coefficient2",) if self.order == 2 else ()) + ("distance_m",)
+
+    def problem_at(self, fiber_frequency, xp=np) -> AirProblem:
+        """The synthetic-clock problem for an end-face frequency ``f_f`` (density ``2 f_f``)."""
+        density = 2 * fiber_frequency
+        carrier = self.target_carrier - fiber_frequency
+        n = xp.arange(self.template.clock_base.shape[0]) * self.template.spacing
+        return replace(self.template, carrier=carrier, clock_base=math.pi * density * n,
+                       clock_end=math.pi * density * self.template.last, kappa0=2 * carrier / density,
+                       range_per_radian_m=density * self.range_per_cycle_m / 2)
+
+    def log_likelihood(self, theta, xp=np):
+        """``log L`` at ``theta = (f_f, k, [k2], R_air)``."""
+        f_f, k = theta[0], theta[1]
+        k2 = theta[2] if self.order == 2 else 0.0
+        distance = theta[-1]
+        fiber = evaluate(self.fiber_spectrum, f_f, xp=xp)
+        problem = self.problem_at(f_f, xp)
+        output, step = compensate(problem, k, k2, xp=xp)
+        reach = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
+        spec = local_spectrum(output, 0.0, reach / problem.count, weights=problem.weights, xp=xp)
+        nu = (distance / problem.range_per_radian_m - problem.kappa0) * step / (2 * math.pi)
+        target = evaluate(spec, nu, xp=xp)
+        return (_power(fiber) / self.noise_fiber) + (_power(target) / self.noise_target)
+
+    def as_xp(self, xp) -> "JointModel":
+        spec = self.fiber_spectrum
+        return replace(self, fiber_spectrum=spec._replace(moments=xp.asarray(spec.moments),
+                                                          block_centers=xp.asarray(spec.block_centers)),
+                       template=self.template.as_xp(xp))
+
+
+def _power(z):
+    return z.real**2 + z.imag**2
+
+
+def joint_model(prepared, *, order: int = 1) -> JointModel:
+    """The joint model of a :class:`calib.Prepared` capture."""
+    sep = prepared.separated
+    template = air_problem(sep, fiber_frequency=prepared.fiber.frequency,
+                           range_per_cycle_m=prepared.range_per_cycle_m, clock="synthetic")
+    size = prepared.resampled.size
+    fiber_spectrum = local_spectrum(prepared.resampled.samples, prepared.fiber.frequency, 16.0 / size)
+    return JointModel(fiber_spectrum=fiber_spectrum, template=template, target_carrier=sep.target.carrier,
+                      range_per_cycle_m=prepared.range_per_cycle_m, noise_fiber=prepared.noise_fiber,
+                      noise_target=prepared.noise_target, order=order)

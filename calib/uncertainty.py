@@ -1,0 +1,169 @@
+"""Uncertainty of a calibration: noise level, and the Fisher covariance of (k, [k2], distance).
+
+The model (physics.md, sections 4 and 6): after reference resampling the data
+are white Gaussian noise of variance ``sigma**2`` per sample plus an end-face
+tone ``A_f cos(2 pi f_f n + phi_f)`` and a target whose phase is
+``2 pi f_f n + pi r n (1 - k n [+ k2 n**2]) + phi_t`` (``r = tau_air/tau_ref``).
+With amplitudes and phases maximised out, the log-likelihood is the sum of the
+two peaks' squared amplitudes over the noise power of a normalised spectrum
+(Bretthorst 1988), and at the optimum its curvature is the Fisher information
+of that joint model.
+
+At high SNR every estimator here is linear in the phase noise of the two
+bands, ``p_f(n)`` and ``p_t(n)``: white, of variance ``1/eta = 2 sigma**2 / A**2``
+per sample. The estimates are least-squares fits of those phases on
+polynomials in ``n`` (the peak of a spectrum is the weighted LS fit of a phase
+slope, the best ``k`` is the fit of its curvature), so their covariance is
+exact in closed form from small Gram matrices:
+
+* ``synthetic`` clock (the fitted end-face tone replaces the end face): the
+  air phase error is ``p_t - slope(p_f) n``; the covariance is the inverse
+  Fisher information of the joint model, the honest bound for a
+  self-calibrated distance (four times the pure-tone error; physics.md, 6);
+* ``end-face`` clock (the paper): the measured end-face phase also clocks the
+  air signal, which adds ``-(1 + kappa) p_f`` to its phase; the covariance
+  carries that term as well (the clock is data, not model).
+
+Distances refer to the sweep start (``n = 0``), where ``tau_ref`` is known.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+LN2 = math.log(2.0)
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Standard deviations and covariance of the calibrated quantities.
+
+    Attributes
+    ----------
+    covariance : numpy.ndarray
+        Covariance of ``(k, [k2], distance_m)``.
+    names : tuple of str
+    noise_sigma : float
+        Estimated noise per reference-resampled sample (measurement units).
+    snr_fiber, snr_target : float
+        Per-sample SNR ``A**2 / (2 sigma**2)`` of the end face and the target.
+    """
+
+    covariance: np.ndarray
+    names: tuple[str, ...]
+    noise_sigma: float
+    snr_fiber: float
+    snr_target: float
+
+    def std(self, name: str) -> float:
+        i = self.names.index(name)
+        return float(math.sqrt(max(self.covariance[i, i], 0.0)))
+
+    @property
+    def correlation(self) -> np.ndarray:
+        d = np.sqrt(np.maximum(np.diag(self.covariance), 1e-300))
+        return self.covariance / np.outer(d, d)
+
+
+def noise_power(amplitude: np.ndarray, *, size: int, n_fft: int, center_bin: int, exclude_bins,
+                half_width_bins: float, reach_bins: float = 2048.0) -> float:
+    """Mean squared normalised amplitude of the noise near ``center_bin`` (robust: median / ln 2).
+
+    Bins within ``half_width_bins`` of every peak in ``exclude_bins`` (and DC)
+    are left out; the rest within ``reach_bins`` of the centre are used. For
+    white noise of variance ``sigma**2`` per sample this is ``4 sigma**2 / size``.
+    """
+    zoom = n_fft / size
+    lo = max(1, int(center_bin - reach_bins * zoom))
+    hi = min(amplitude.size - 1, int(center_bin + reach_bins * zoom))
+    bins = np.arange(lo, hi)
+    keep = bins > 8 * zoom
+    for b in exclude_bins:
+        keep &= np.abs(bins - b) > half_width_bins * zoom
+    values = amplitude[bins[keep]] ** 2
+    if values.size < 64:
+        values = np.sort(amplitude[int(8 * zoom):] ** 2)[: max(64, amplitude.size // 2)]
+    return float(np.median(values) / LN2)
+
+
+def tone_frequency_std(snr: float, size: int) -> float:
+    """Cramer-Rao bound on a real tone's frequency (cycles per sample) at per-sample SNR ``A**2/(2 sigma**2)``."""
+    return math.sqrt(12 / ((2 * math.pi) ** 2 * snr * size * (size**2 - 1)))
+
+
+def _gram(size: int, degree: int, weights=None):
+    """Moments of the polynomial basis ``(n/N)**j`` over ``n = 0..N-1`` (optionally weighted)."""
+    x = np.arange(size, dtype=float) / size
+    basis = np.vander(x, degree + 1, increasing=True)   # (N, degree+1)
+    w = np.ones(size) if weights is None else np.asarray(weights, dtype=float)
+    return basis, w
+
+
+def _projector(basis, w, columns):
+    """Rows that map white noise to weighted LS coefficients on ``basis[:, columns]``."""
+    b = basis[:, columns]
+    gram = b.T @ (w[:, None] * b)
+    return np.linalg.solve(gram, (w[:, None] * b).T)      # (len(columns), N)
+
+
+def fisher_covariance(*, size: int, order: int, kappa: float, carrier: float, range_per_cycle_m: float,
+                      phase_var_fiber: float, phase_var_target: float, clock: str, weights=None,
+                      max_points: int = 1 << 16) -> np.ndarray:
+    """Covariance of ``(k, [k2], R_air)`` from white phase noise on the end face and the target.
+
+    Parameters
+    ----------
+    size : int
+        Reference-resampled samples ``N``.
+    order : {1, 2}
+    kappa : float
+        ``tau_air / tau_fib`` (air range over end-face range).
+    carrier : float
+        Air-signal frequency ``r / 2`` (cycles per sample).
+    range_per_cycle_m : float
+        ``c * tau_ref``.
+    phase_var_fiber, phase_var_target : float
+        Phase-noise variance per sample, ``2 sigma**2 / A**2``.
+    clock : {"end-face", "synthetic"}
+    weights : array, optional
+        Spectral window over the record (the LS weights).
+    max_points : int
+        The phase noise is white: the Gram matrices are exact on a subsampled
+        record (variances scale with the sample count, restored below).
+    """
+    stride = max(1, size // max_points)
+    points = -(-size // stride)
+    w = None if weights is None else np.asarray(weights)[::stride][:points]
+    basis, w = _gram(points, order + 1, w)
+    deg = order + 1
+    fit = _projector(basis, w, list(range(deg + 1)))         # target / air phase: 1, x, x^2 (, x^3)
+    line = _projector(basis, w, [0, 1])                       # end-face frequency: 1, x
+    n_scale = size                                            # x = n / N
+    # Linear functionals (rows over the subsampled record) of the estimates' errors.
+    # R_air: (c tau / 2 pi) * slope of the air phase per sample at n = 0.
+    to_range = range_per_cycle_m / (2 * math.pi) / n_scale
+    slope_f = line[1]
+    rows_t, rows_f = [], []
+    # coefficient errors: k from the x^2 term, k2 from the x^3 term (phase pi r n (1 - k n + k2 n^2))
+    pr = math.pi * 2 * carrier
+    k_row_t = -fit[2] / (pr * n_scale**2)
+    rows_t.append(k_row_t)
+    if clock == "end-face":
+        rows_f.append((1 + kappa) * fit[2] / (pr * n_scale**2))
+    else:
+        rows_f.append(np.zeros(points))
+    if order == 2:
+        rows_t.append(fit[3] / (pr * n_scale**3))
+        rows_f.append(-(1 + kappa) * fit[3] / (pr * n_scale**3) if clock == "end-face" else np.zeros(points))
+    rows_t.append(fit[1] * to_range)
+    if clock == "end-face":
+        rows_f.append((-(1 + kappa) * fit[1] + kappa * slope_f) * to_range)
+    else:
+        rows_f.append(-slope_f * to_range)
+    a_t, a_f = np.array(rows_t), np.array(rows_f)
+    # each subsampled point stands for `stride` samples of white noise: variance / stride
+    scale = 1.0 / stride
+    return scale * (phase_var_target * a_t @ a_t.T + phase_var_fiber * a_f @ a_f.T)

@@ -1,0 +1,145 @@
+"""An emcee posterior over the coefficient(s) and the distance, with the end-face frequency as nuisance.
+
+The likelihood is the joint model of :mod:`calib.likelihood`: the end face a
+tone, the target a chirped tone, both in white Gaussian noise, amplitudes and
+phases maximised out (the squared peak amplitude over the noise power,
+Bretthorst 1988); flat priors inside the bounds. The walkers start in a small
+ball around a point estimate (distinct points, scaled by the Fisher errors),
+the log-probability is vectorised (``vectorize=True``) over a jitted
+``jax.vmap``, the sampler is seeded explicitly, and burn-in and thinning
+follow from the autocorrelation time. A chain shorter than 50
+autocorrelation times is reported as such. The moves are emcee's
+differential-evolution mix (80 % DEMove, 20 % DESnookerMove), which on this
+nearly Gaussian, strongly correlated posterior decorrelates in ~12 steps
+against ~32 for the default stretch move (measured on the 1 MHz Table-1
+scene at 0 dB).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from calib._jax import float64
+from calib.errors import InputError
+from calib.result import Status, search_result
+
+MIN_AUTOCORR_TIMES = 50
+
+
+@dataclass(frozen=True)
+class Emcee:
+    """Affine-invariant ensemble sampling of the joint posterior.
+
+    Parameters
+    ----------
+    walkers : int
+        Ensemble size (even, at least twice the dimension plus two).
+    steps : int
+        Steps per walker.
+    seed : int
+        Seeds the walkers' start and the sampler's own random state.
+    start : estimator, optional
+        Point estimator for the start (default: dense sweep polished by Brent).
+    """
+
+    walkers: int = 32
+    steps: int = 800
+    seed: int = 0
+    start: Any = None
+    name = "emcee"
+
+    def minimize(self, objective, bounds):
+        import emcee
+        import jax
+        import jax.numpy as jnp
+
+        from calib.calibration import fisher_uncertainty
+        from calib.likelihood import joint_model
+        from calib.uncertainty import tone_frequency_std
+
+        prepared = objective.prepared
+        if prepared is None:
+            raise InputError("emcee needs the prepared capture (use calib.calibrate or Prepared.objective())")
+        order = len(bounds)
+        ndim = order + 2
+        if self.walkers < 2 * ndim + 2 or self.walkers % 2:
+            raise InputError(f"emcee needs an even number of walkers, at least {2 * ndim + 2}")
+        if self.steps < 10:
+            raise InputError("emcee needs at least 10 steps")
+        start_estimator = self.start
+        if start_estimator is None:
+            from . import get
+
+            start_estimator = get("sweep", order=order)
+        first = objective.nfev
+        point = start_estimator.minimize(objective, bounds)
+        guess = objective.evaluate(point.x[0], point.x[1] if order == 2 else 0.0)
+        model = joint_model(prepared, order=order)
+
+        # scales of the start ball: Fisher errors of the joint model (its clock is the fitted tone)
+        size = prepared.resampled.size
+        fisher = fisher_uncertainty(prepared, guess.coefficient, guess.distance_m, guess.amplitude, order=order,
+                                    clock="synthetic")
+        center = np.array([prepared.fiber.frequency, *point.x[:order], guess.distance_m])
+        scales = np.array([tone_frequency_std(fisher.snr_fiber, size), *np.sqrt(np.diag(fisher.covariance))])
+        lows = np.array([center[0] - 5.0 / size, *(b[0] for b in bounds), center[-1] - 5e3 * scales[-1]])
+        highs = np.array([center[0] + 5.0 / size, *(b[1] for b in bounds), center[-1] + 5e3 * scales[-1]])
+
+        with float64():
+            jmodel = model.as_xp(jnp)
+            lows_j, highs_j = jnp.asarray(lows), jnp.asarray(highs)
+
+            def log_prob_one(theta):
+                inside = jnp.all((theta > lows_j) & (theta < highs_j))
+                value = jmodel.log_likelihood(theta, xp=jnp)
+                return jnp.where(inside, value, -jnp.inf)
+
+            batched = jax.jit(jax.vmap(log_prob_one))
+
+            def log_prob(thetas):
+                with float64():
+                    values = np.asarray(batched(jnp.asarray(thetas)))
+                return np.where(np.isfinite(values), values, -np.inf)
+
+            rng = np.random.default_rng(self.seed)
+            start = center + 0.1 * scales * rng.standard_normal((self.walkers, ndim))
+            start = np.clip(start, lows + 1e-3 * (highs - lows), highs - 1e-3 * (highs - lows))
+            moves = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+            sampler = emcee.EnsembleSampler(self.walkers, ndim, log_prob, vectorize=True, moves=moves)
+            sampler.random_state = np.random.RandomState(self.seed).get_state()
+            sampler.run_mcmc(start, self.steps, progress=False)
+
+        tau = np.asarray(sampler.get_autocorr_time(tol=0), dtype=float)
+        tau_max = float(np.nanmax(tau)) if np.all(np.isfinite(tau)) else float(self.steps)
+        burn = min(int(math.ceil(3 * tau_max)), self.steps // 2)
+        thin = max(1, int(0.5 * np.nanmin(tau))) if np.all(np.isfinite(tau)) else 1
+        chain = sampler.get_chain(discard=burn, thin=thin, flat=True)
+        short = self.steps < MIN_AUTOCORR_TIMES * tau_max
+        status = Status.CHAIN_SHORT if short else Status.CONVERGED
+        names = ("fiber_frequency", "coefficient") + (("coefficient2",) if order == 2 else ()) + ("distance_m",)
+        quantities = chain[:, 1:]          # the nuisance f_f is marginalised out
+        median = np.median(quantities, axis=0)
+        covariance = np.atleast_2d(np.cov(quantities, rowvar=False))
+        intervals = {}
+        for i, name in enumerate(names[1:]):
+            q = np.percentile(quantities[:, i], [2.5, 16, 84, 97.5])
+            intervals[name] = {"68": [float(q[1]), float(q[2])], "95": [float(q[0]), float(q[3])]}
+        n_effective = (self.steps - burn) * self.walkers / tau_max
+        summary = {"walkers": self.walkers, "steps": self.steps, "burn_in": burn, "thin": thin,
+                   "autocorr_time": {n: float(t) for n, t in zip(names, tau)}, "effective_samples": n_effective,
+                   "acceptance": float(np.mean(sampler.acceptance_fraction)), "seed": self.seed,
+                   "start": point.method}
+        nfev = (objective.nfev - first) + self.walkers * (self.steps + 1)
+        std = np.sqrt(np.diag(covariance))
+        return search_result(
+            x=median[:order], fun=-guess.amplitude, status=status, nfev=nfev, nit=self.steps, method=self.name,
+            message=f"{status.value} ({n_effective:.0f} effective samples, autocorrelation {tau_max:.1f} steps)",
+            coefficient=float(median[0]), coefficient2=float(median[1]) if order == 2 else 0.0,
+            distance_m=float(median[-1]), coefficient_std=float(std[0]),
+            coefficient2_std=float(std[1]) if order == 2 else math.nan, distance_std_m=float(std[-1]),
+            covariance=covariance, covariance_names=names[1:], intervals=intervals, chain=summary,
+            samples=quantities)

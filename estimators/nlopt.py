@@ -1,0 +1,113 @@
+"""NLopt's derivative-free and global algorithms on the shared objective.
+
+Known pitfalls handled here: the objective returns a Python ``float``;
+exceptions are disabled, so a round-off-limited stop keeps the best point
+(``ROUNDOFF_LIMITED`` becomes a status); NEWUOA and BOBYQA need two or more
+dimensions and are refused for one coefficient; bad arguments surface as
+``nlopt.invalid_argument``, which becomes an :class:`calib.InputError`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.errors import InputError
+from calib.result import Status, search_result
+
+ALGORITHMS = ("LN_SBPLX", "LN_COBYLA", "LN_NELDERMEAD", "GN_DIRECT_L", "LN_BOBYQA", "LN_NEWUOA_BOUND", "LN_PRAXIS")
+MULTI_DIMENSIONAL = ("LN_BOBYQA", "LN_NEWUOA", "LN_NEWUOA_BOUND")
+
+
+def status_of(code: int) -> Status:
+    """NLopt's return code as a status."""
+    import nlopt
+
+    if code in (nlopt.SUCCESS, nlopt.XTOL_REACHED, nlopt.FTOL_REACHED, nlopt.STOPVAL_REACHED):
+        return Status.CONVERGED
+    if code in (nlopt.MAXEVAL_REACHED, nlopt.MAXTIME_REACHED):
+        return Status.MAX_EVALUATIONS
+    if code == nlopt.ROUNDOFF_LIMITED:
+        return Status.ROUNDOFF
+    return Status.FAILED
+
+
+@dataclass(frozen=True)
+class NLopt:
+    """One NLopt algorithm, in coefficients scaled by the objective's resolution.
+
+    Parameters
+    ----------
+    algorithm : str
+        ``LN_SBPLX`` (default), ``LN_COBYLA``, ``LN_NELDERMEAD``, ``GN_DIRECT_L``
+        (global over the bounds), ``LN_BOBYQA`` / ``LN_NEWUOA_BOUND`` (two
+        coefficients), ``LN_PRAXIS``.
+    xtol : float, optional
+        Absolute tolerance, in units of the objective's resolution (default
+        1e-4). DIRECT's boxes shrink globally and rarely meet it: it stops
+        when the best peak improves by less than ``ftol`` (relative).
+    ftol : float
+        Relative tolerance on the peak amplitude for the global algorithms
+        (1e-12 moves the coefficient by ~3e-6 of itself in the paper's scene).
+    maxeval : int, optional
+        Evaluation budget; default 600 (local), 3000 (DIRECT).
+    """
+
+    algorithm: str = "LN_SBPLX"
+    xtol: float = 1e-4
+    ftol: float = 1e-12
+    maxeval: int | None = None
+    name = "nlopt"
+
+    def minimize(self, objective, bounds):
+        import nlopt
+
+        if self.algorithm not in ALGORITHMS:
+            raise InputError(f"unknown nlopt algorithm {self.algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
+        dim = len(bounds)
+        if self.algorithm in MULTI_DIMENSIONAL and dim < 2:
+            raise InputError(f"{self.algorithm} needs two or more coefficients: use --order 2, or LN_SBPLX, "
+                             "LN_COBYLA, LN_NELDERMEAD or GN_DIRECT_L for one")
+        lo = np.array([b[0] for b in bounds], dtype=float)
+        hi = np.array([b[1] for b in bounds], dtype=float)
+        scale = np.array([objective.problem.coefficient_resolution(order + 1) for order in range(dim)])
+        center = 0.5 * (lo + hi)
+        start = objective.nfev
+
+        def coefficients(u):
+            return center + np.asarray(u, dtype=float) * scale
+
+        def fun(u, grad):
+            return float(objective(coefficients(u)))
+
+        opt = nlopt.opt(getattr(nlopt, self.algorithm), dim)
+        opt.set_exceptions_enabled(False)
+        try:
+            opt.set_lower_bounds(list((lo - center) / scale))
+            opt.set_upper_bounds(list((hi - center) / scale))
+            opt.set_min_objective(fun)
+            is_global = self.algorithm.startswith("GN_")
+            opt.set_xtol_abs(self.xtol)
+            if is_global:
+                opt.set_ftol_rel(self.ftol)
+            opt.set_maxeval(int(self.maxeval if self.maxeval is not None else (3000 if is_global else 600)))
+            opt.set_initial_step(list((hi - lo) / scale / 8))
+            u = opt.optimize(np.zeros(dim))
+        except (nlopt.invalid_argument, ValueError) as exc:
+            raise InputError(f"nlopt refused its arguments: {exc}") from None
+        code = opt.last_optimize_result()
+        status = status_of(code)
+        x = coefficients(u)
+        fun_x = opt.last_optimum_value()
+        new = objective.history[start:]
+        if new:
+            best = max(new, key=lambda e: e.amplitude)
+            if not np.isfinite(fun_x) or -best.amplitude < fun_x:
+                x = np.array([best.coefficient, best.coefficient2][:dim])
+                fun_x = -best.amplitude
+        if status is Status.CONVERGED and np.any(np.minimum(x - lo, hi - x) < 1e-3 * (hi - lo)):
+            status = Status.EDGE
+        return search_result(x=x, fun=fun_x, status=status, nfev=objective.nfev - start,
+                             nit=objective.nfev - start, method=f"nlopt:{self.algorithm}",
+                             message=f"{status.value} (nlopt code {code})")

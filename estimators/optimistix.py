@@ -1,0 +1,130 @@
+"""Gradient-based search through the JAX objective with optimistix (BFGS, or golden section).
+
+The derivative is that of the true peak amplitude with respect to the
+coefficients (:meth:`calib.Objective.jax_amplitude`). A vmapped coarse grid
+over the bounds gives the start; the solve is jitted; several captures are
+solved at once with ``vmap`` (:meth:`Optimistix.minimize_many`).
+
+optimistix 0.1.0's ``GoldenSearch`` diverges on a bracket that does not start
+at 0 (upstream issue 236): the golden solver works in the shifted variable
+``u = (k - lo) / resolution`` on ``[0, (hi - lo) / resolution]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib._jax import float64
+from calib.errors import InputError
+from calib.result import Status, search_result
+
+SOLVERS = ("bfgs", "golden")
+
+
+@dataclass(frozen=True)
+class Optimistix:
+    """optimistix on the amplitude in coefficients scaled by the objective's resolution.
+
+    Parameters
+    ----------
+    solver : {"bfgs", "golden"}
+        BFGS on the negative log amplitude from the best grid point, or golden
+        section in the bracket around it (one coefficient).
+    rtol, atol : float
+        Solver tolerances (scaled units: 1 = one resolution).
+    max_steps : int
+    grid : int
+        Coarse grid points (evaluated in one vmapped call) for the start.
+    """
+
+    solver: str = "bfgs"
+    rtol: float = 1e-10
+    atol: float = 1e-6
+    max_steps: int = 256
+    grid: int = 41
+    name = "optimistix"
+
+    def minimize(self, objective, bounds):
+        return self.minimize_many([objective], bounds)[0]
+
+    def minimize_many(self, objectives, bounds):
+        """Solve several captures (objectives) with one jitted, vmapped solve."""
+        import jax
+        import jax.numpy as jnp
+        import optimistix as optx
+
+        from calib.compensation import air_problem, stack_problems
+        from calib.objective import amplitude_function
+
+        if self.solver not in SOLVERS:
+            raise InputError(f"unknown optimistix solver {self.solver!r}; choose one of {', '.join(SOLVERS)}")
+        dim = len(bounds)
+        if self.solver == "golden" and dim != 1:
+            raise InputError("the golden-section solver searches one coefficient; use solver bfgs for two")
+        problems = [o.problem for o in objectives]
+        if len({p.count for p in problems}) > 1:  # one output count for the whole batch
+            count = max(p.count for p in problems)
+            problems = [air_problem(o.prepared.separated, fiber_frequency=o.prepared.fiber.frequency,
+                                    range_per_cycle_m=o.prepared.range_per_cycle_m, clock=p.clock,
+                                    window=o.prepared.window, count=count) for o, p in zip(objectives, problems)]
+        lo = np.array([b[0] for b in bounds])
+        hi = np.array([b[1] for b in bounds])
+        scale = np.array([[p.coefficient_resolution(order + 1) for order in range(dim)] for p in problems])
+        amplitude = amplitude_function(problems[0])
+        solver = self.solver
+        with float64():
+            parts = jax.tree_util.tree_map(jnp.asarray, stack_problems(problems))
+            lo_u = jnp.asarray((lo[None, :] - lo[None, :]) / scale)    # zeros: the shifted variable
+            hi_u = jnp.asarray((hi[None, :] - lo[None, :]) / scale)
+            scale_j, lo_j = jnp.asarray(scale), jnp.asarray(lo)
+
+            def coefficients(u, s):
+                k = lo_j + u * s
+                return k[0], (k[1] if dim == 2 else 0.0)
+
+            def solve_one(part, s, u_hi):
+                def neg_log_amplitude(u, args):
+                    k, k2 = coefficients(jnp.clip(u, 0.0, u_hi), s)  # flat outside: the solver stops at a bound
+                    return -jnp.log(amplitude(part, k, k2))
+
+                # coarse start: a grid over the first coefficient (second at the centre)
+                grid = jnp.linspace(0.0, u_hi[0], self.grid)
+                rest = [0.5 * u_hi[1]] if dim == 2 else []
+                values = jax.vmap(lambda g: neg_log_amplitude(jnp.asarray([g] + rest), None))(grid)
+                best = jnp.argmin(values)
+                u0 = jnp.asarray([grid[best]] + rest)
+                if solver == "golden":
+                    step = u_hi[0] / (self.grid - 1)
+                    lower = jnp.maximum(grid[best] - step, 0.0)
+                    upper = jnp.minimum(grid[best] + step, u_hi[0])
+                    sol = optx.minimise(lambda v, a: neg_log_amplitude(jnp.atleast_1d(v + lower), a),
+                                        optx.GoldenSearch(rtol=self.rtol, atol=self.atol), jnp.asarray(0.0),
+                                        options={"lower": 0.0, "upper": upper - lower},
+                                        max_steps=self.max_steps, throw=False)
+                    u = jnp.atleast_1d(sol.value + lower)
+                else:
+                    sol = optx.minimise(neg_log_amplitude, optx.BFGS(rtol=self.rtol, atol=self.atol), u0,
+                                        max_steps=self.max_steps, throw=False)
+                    u = sol.value
+                return u, neg_log_amplitude(u, None), sol.result._value, sol.stats["num_steps"], values[best]
+
+            batched = jax.jit(jax.vmap(solve_one))
+            u, fun, codes, steps, start_value = batched(parts, scale_j, hi_u)
+            u, fun, codes, steps, start_value = map(np.asarray, (u, fun, codes, steps, start_value))
+        results = []
+        ok = int(optx.RESULTS.successful._value)
+        max_steps = int(optx.RESULTS.nonlinear_max_steps_reached._value)
+        for i, objective in enumerate(objectives):
+            x = lo + np.clip(u[i], 0.0, (hi - lo) / scale[i]) * scale[i]
+            status = Status.CONVERGED if codes[i] == ok else (
+                Status.MAX_EVALUATIONS if codes[i] == max_steps else Status.FAILED)
+            if not np.isfinite(fun[i]) or fun[i] > start_value[i]:  # never lose the grid's start
+                status = Status.FAILED if status is Status.CONVERGED else status
+            if status is Status.CONVERGED and np.any(np.minimum(x - lo, hi - x) < 1e-3 * (hi - lo)):
+                status = Status.EDGE
+            nfev = self.grid + 2 * int(steps[i])  # value and gradient per step
+            results.append(search_result(x=x, fun=-float(np.exp(-fun[i])), status=status, nfev=nfev,
+                                         nit=int(steps[i]), method=f"optimistix:{self.solver}"))
+        return results

@@ -1,0 +1,209 @@
+"""Every search strategy on the one objective: recovery, agreement, statuses, two coefficients."""
+
+import math
+
+import numpy as np
+import pytest
+
+import calib
+import estimators
+from calib import InputError, Status
+from calib.calibration import calibrate_prepared, default_bounds
+from calib.scene import C_M_PER_S, Reference
+
+from conftest import down_sweep, small_table1
+
+STRATEGIES = [
+    ("sweep", {}),
+    ("sweep", {"points": 5}),
+    ("brent", {}),
+    ("nlopt", {"algorithm": "LN_SBPLX"}),
+    ("nlopt", {"algorithm": "LN_COBYLA"}),
+    ("nlopt", {"algorithm": "LN_NELDERMEAD"}),
+    ("nlopt", {"algorithm": "GN_DIRECT_L"}),
+    ("optimistix", {"solver": "bfgs"}),
+    ("optimistix", {"solver": "golden"}),   # regression: optimistix issue 236, bracket away from 0
+    ("emcee", {"walkers": 16, "steps": 300}),
+]
+
+
+@pytest.mark.parametrize("method, options", STRATEGIES, ids=lambda v: v if isinstance(v, str) else str(v))
+@pytest.mark.parametrize("direction", ["up", "down"])
+def test_every_strategy_recovers_a_noise_free_scene(method, options, direction, small_prepared,
+                                                    small_down_prepared, small_scene):
+    """Bounds away from 0 on both sides: [0.3 k, 3 k] for an up-sweep, [-3 k, -0.3 k] for a down-sweep."""
+    k0 = small_scene.coefficient
+    prepared, bounds, truth = ((small_prepared, [(0.3 * k0, 3 * k0)], k0) if direction == "up"
+                               else (small_down_prepared, [(-3 * k0, -0.3 * k0)], -k0))
+    r = calibrate_prepared(prepared, method, bounds=bounds, **options)
+    assert r.coefficient == pytest.approx(truth, rel=0.01)
+    assert abs(r.distance_m - 6.5) < 1e-6
+    assert r.success or (method == "emcee" and r.status is Status.CHAIN_SHORT)
+    assert np.isfinite(r.coefficient_std) and np.isfinite(r.distance_std_m)
+    assert r.nfev > 0
+
+
+def test_strategies_agree_within_their_uncertainties_on_a_noisy_capture(noisy_prepared, noisy_scene):
+    k0 = noisy_scene.coefficient
+    bounds = [(0.3 * k0, 3 * k0)]
+    results = [calibrate_prepared(noisy_prepared, m, bounds=bounds, **o) for m, o in STRATEGIES]
+    reference = results[0]
+    for r in results:
+        # the point estimators optimise one objective: they agree far inside their errors
+        sigma_k = math.hypot(r.coefficient_std, reference.coefficient_std)
+        sigma_d = math.hypot(r.distance_std_m, reference.distance_std_m)
+        limit = 2.0 if r.method == "emcee" else 0.05    # emcee's estimate is the joint model's posterior
+        assert abs(r.coefficient - reference.coefficient) < limit * sigma_k, r.method
+        assert abs(r.distance_m - reference.distance_m) < limit * sigma_d, r.method
+        # and the truth lies within a few of them
+        assert abs(r.distance_m - 6.5) < 4 * r.distance_std_m, r.method
+        assert abs(r.coefficient - k0) < 4 * r.coefficient_std, r.method
+
+
+def test_emcee_summary_and_intervals(noisy_prepared, noisy_scene):
+    r = calibrate_prepared(noisy_prepared, "emcee", bounds=[(0.3e-11, 6e-11)])
+    assert r.status is Status.CONVERGED
+    chain = r.chain
+    assert chain["effective_samples"] > 1000 and chain["burn_in"] > 0 and chain["thin"] >= 1
+    assert set(r.intervals) == {"coefficient", "distance_m"}
+    lo68, hi68 = r.intervals["distance_m"]["68"]
+    lo95, hi95 = r.intervals["distance_m"]["95"]
+    assert lo95 < lo68 < r.distance_m < hi68 < hi95
+    assert (hi68 - lo68) / 2 == pytest.approx(r.distance_std_m, rel=0.15)
+    assert r.samples.shape[1] == 2
+    # seeded: the same chain twice
+    again = calibrate_prepared(noisy_prepared, "emcee", bounds=[(0.3e-11, 6e-11)])
+    assert again.distance_m == r.distance_m
+
+
+def test_laplace_of_the_joint_likelihood_is_the_fisher_covariance(noisy_prepared, noisy_scene):
+    """The curvature of log L at its optimum (synthetic model) equals the closed-form Fisher covariance."""
+    import jax
+    import jax.numpy as jnp
+
+    from calib.calibration import fisher_uncertainty
+    from calib.likelihood import joint_model
+
+    prepared = calib.prepare(calib.simulate(noisy_scene, rng=3), clock="synthetic")
+    r = calibrate_prepared(prepared, "brent", bounds=[(0.3e-11, 6e-11)])
+    model = joint_model(prepared)
+    theta = np.array([prepared.fiber.frequency, r.coefficient, r.distance_m])
+    scale = np.array([1e-10, r.coefficient_std, r.distance_std_m])
+    with calib.float64():
+        jm = model.as_xp(jnp)
+        f = lambda z: jm.log_likelihood(jnp.asarray(theta) + z * jnp.asarray(scale), xp=jnp)
+        hessian = np.asarray(jax.hessian(f)(jnp.zeros(3)))
+    covariance = np.linalg.inv(-hessian) * np.outer(scale, scale)
+    fisher = fisher_uncertainty(prepared, r.coefficient, r.distance_m, r.peak_amplitude).covariance
+    assert math.sqrt(covariance[1, 1]) == pytest.approx(math.sqrt(fisher[0, 0]), rel=0.1)
+    assert math.sqrt(covariance[2, 2]) == pytest.approx(math.sqrt(fisher[1, 1]), rel=0.1)
+
+
+@pytest.mark.slow
+def test_uncertainties_are_honest_over_seeds(noisy_scene):
+    """Over 40 noise seeds the truth lies inside the 68 % interval in 55-80 % of them (k and distance),
+    for the Fisher estimate of both clocks and for the emcee posterior (its first 30 seeds)."""
+    k0 = noisy_scene.coefficient
+    bounds = [(0.3 * k0, 3 * k0)]
+    inside = {name: [] for name in ("end-face", "synthetic", "emcee")}
+    for seed in range(40):
+        capture = calib.simulate(noisy_scene, rng=1000 + seed)
+        for clock in ("end-face", "synthetic"):
+            prepared = calib.prepare(capture, clock=clock)
+            r = calibrate_prepared(prepared, "brent", bounds=bounds)
+            inside[clock].append((abs(r.coefficient - k0) < r.coefficient_std,
+                                  abs(r.distance_m - 6.5) < r.distance_std_m))
+            if clock == "end-face" and seed < 30:
+                e = calibrate_prepared(prepared, "emcee", bounds=bounds, walkers=16, steps=600, seed=seed)
+                lo_k, hi_k = e.intervals["coefficient"]["68"]
+                lo_d, hi_d = e.intervals["distance_m"]["68"]
+                inside["emcee"].append((lo_k < k0 < hi_k, lo_d < 6.5 < hi_d))
+    for name, hits in inside.items():
+        rates = np.mean(np.array(hits), axis=0)
+        assert 0.55 <= rates[0] <= 0.80, (name, "coefficient", rates)
+        assert 0.55 <= rates[1] <= 0.80, (name, "distance", rates)
+
+
+def test_statuses_not_surprises(small_prepared, small_scene, noisy_prepared):
+    k0 = small_scene.coefficient
+    edge = calibrate_prepared(small_prepared, "sweep", bounds=[(3e-11, 6e-11)], points=7)
+    assert edge.status is Status.EDGE and not edge.success
+    stuck = calibrate_prepared(small_prepared, "brent", bounds=[(3e-11, 6e-11)], widen=0)
+    assert stuck.status is Status.EDGE
+    widened = calibrate_prepared(small_prepared, "brent", bounds=[(3e-11, 6e-11)])
+    assert widened.status is Status.CONVERGED and widened.coefficient == pytest.approx(k0, rel=0.01)
+    budget = calibrate_prepared(small_prepared, "nlopt", bounds=[(0.3 * k0, 3 * k0)], maxeval=5)
+    assert budget.status is Status.MAX_EVALUATIONS
+    brent_budget = calibrate_prepared(small_prepared, "brent", bounds=[(0.3 * k0, 3 * k0)], maxiter=3)
+    assert brent_budget.status is Status.MAX_EVALUATIONS
+    steps = calibrate_prepared(small_prepared, "optimistix", bounds=[(0.3 * k0, 3 * k0)], max_steps=1)
+    assert steps.status is Status.MAX_EVALUATIONS
+    roundoff = calibrate_prepared(noisy_prepared, "nlopt", bounds=[(0.3 * k0, 3 * k0)], algorithm="LN_COBYLA",
+                                  xtol=0.0)
+    assert roundoff.status is Status.ROUNDOFF and roundoff.success
+    assert roundoff.coefficient == pytest.approx(calibrate_prepared(noisy_prepared, "brent").coefficient, rel=1e-4)
+    short = calibrate_prepared(noisy_prepared, "emcee", bounds=[(0.3 * k0, 3 * k0)], walkers=8, steps=30)
+    assert short.status is Status.CHAIN_SHORT and not short.success
+
+
+def test_flat_objective_of_a_short_sweep():
+    """20 ms of sweep leave no measurable chirp: the coefficient is not determined."""
+    scene = small_table1()
+    short = scene.replace(sweep=scene.sweep.__class__(nu0_hz=193.54e12, mu_hz_per_s=(6.3e11,), duration_s=0.02))
+    r = calib.calibrate(calib.simulate(short))
+    assert r.status is Status.FLAT and not r.success
+
+
+def test_nlopt_refusals(small_prepared):
+    with pytest.raises(InputError, match="two or more"):
+        calibrate_prepared(small_prepared, "nlopt", algorithm="LN_NEWUOA_BOUND")
+    with pytest.raises(InputError, match="unknown nlopt algorithm"):
+        calibrate_prepared(small_prepared, "nlopt", algorithm="LN_MAGIC")
+    with pytest.raises(InputError, match="unknown optimistix solver"):
+        calibrate_prepared(small_prepared, "optimistix", solver="adam")
+    with pytest.raises(InputError, match="no option"):
+        calibrate_prepared(small_prepared, "brent", walkers=3)
+
+
+def test_optimistix_batches_captures_with_vmap(small_prepared, noisy_prepared, small_down_prepared):
+    k0 = 2.2135e-11
+    bounds = ((0.3 * k0, 3 * k0),)
+    solver = estimators.Optimistix()
+    objectives = [small_prepared.objective(), noisy_prepared.objective()]
+    batch = solver.minimize_many(objectives, bounds)
+    for objective, together in zip(objectives, batch):
+        alone = solver.minimize(objective, bounds)
+        assert together.x[0] == pytest.approx(alone.x[0], rel=1e-6)
+        assert together.status is Status.CONVERGED
+
+
+def test_default_bounds_come_from_physics():
+    tau = 100 / C_M_PER_S
+    (lo, hi), = default_bounds(tau)
+    assert hi == pytest.approx(math.pi * 100e-27 * 2.0437e8 / (2 * tau)) and lo == -hi
+    assert hi > 4 * 2.2135e-11
+    (_, _), (lo2, hi2) = default_bounds(tau, order=2)
+    assert hi2 > 2e-17
+
+
+@pytest.mark.slow
+def test_two_coefficients_for_third_order_dispersion():
+    scene = small_table1()
+    scene = scene.replace(reference=Reference(tau_ref_s=scene.reference.tau_ref_s, beta3_s3_per_m=5e-39))
+    assert abs(math.pi * 0.13 * scene.coefficient2 * scene.resampled_length**3) > 3  # rad: it matters
+    capture = calib.simulate(scene)
+    assert calib.calibration.scene_order(capture) == 2
+    r = calib.calibrate(capture)                       # the scene asks for order 2
+    assert r.order == 2 and r.success
+    assert r.coefficient == pytest.approx(scene.coefficient, rel=0.01)
+    assert r.coefficient2 == pytest.approx(scene.coefficient2, rel=0.05)
+    assert abs(r.distance_m - 6.5) < 1e-6
+    assert r.fwhm_m == pytest.approx(r.reference_fwhm_m, rel=0.02)
+    assert np.isfinite(r.coefficient2_std)
+    first = calib.calibrate(capture, order=1)
+    assert first.fwhm_m > 1.02 * r.fwhm_m or abs(first.distance_m - 6.5) > 1e-6
+    bobyqa = calib.calibrate(capture, method="nlopt")   # LN_BOBYQA for two coefficients
+    assert bobyqa.method == "nlopt:LN_BOBYQA"
+    assert bobyqa.coefficient2 == pytest.approx(scene.coefficient2, rel=0.05)
+    with pytest.raises(InputError, match="one coefficient"):
+        calib.calibrate(capture, method="brent")
