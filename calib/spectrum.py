@@ -270,6 +270,14 @@ def _power(spec, freqs, xp):
 
 # -- peaks in a whole spectrum ---------------------------------------------------------
 
+def local_floor(values: np.ndarray, block: int) -> np.ndarray:
+    """Median of each block of ``block`` values, spread back over the block (a step-wise local floor)."""
+    blocks = -(-values.size // block)
+    padded = np.concatenate([values, np.full(blocks * block - values.size, np.nan)])
+    medians = np.nanmedian(padded.reshape(blocks, block), axis=1)
+    return np.repeat(medians, block)[: values.size]
+
+
 class Peak(NamedTuple):
     """A peak of the reference-resampled spectrum."""
 
@@ -284,11 +292,14 @@ def amplitude_spectrum(spectrum, weights_sum: float) -> np.ndarray:
 
 
 def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: str = "rectangular",
-                 min_frequency: float = 0.0, snr: float = 10.0, sidelobe_margin: float = 10.0) -> list[Peak]:
+                 min_frequency: float = 0.0, snr: float = 10.0, sidelobe_margin: float = 10.0,
+                 floor_block: int = 512) -> list[Peak]:
     """Strong, genuine peaks of an amplitude spectrum, sorted by frequency.
 
-    A bin is a peak when it is a local maximum, ``snr`` times above the median
-    floor, and ``sidelobe_margin`` times above the sidelobes that the window
+    A bin is a peak when it is a local maximum, ``snr`` times above the local
+    noise floor (the median of its block of ``floor_block`` bins: noise need
+    not be white, e.g. clock jitter from a noisy reference spreads skirts over
+    a band), and ``sidelobe_margin`` times above the sidelobes that the window
     puts there from every stronger peak (its sidelobe envelope). That rejects
     sidelobes and the ripple on a chirp-broadened peak, and keeps a weak target
     a few hundred bins from a strong end face.
@@ -304,8 +315,8 @@ def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: s
     body = amplitude[start:-1]
     if body.size < 3:
         return []
-    floor = float(np.median(body))
-    local = (body[1:-1] > body[:-2]) & (body[1:-1] >= body[2:]) & (body[1:-1] > snr * floor)
+    floor = local_floor(body, max(16, int(floor_block * n_fft / size)))
+    local = (body[1:-1] > body[:-2]) & (body[1:-1] >= body[2:]) & (body[1:-1] > snr * floor[1:-1])
     candidates = np.flatnonzero(local) + start + 1
     candidates = candidates[np.argsort(amplitude[candidates])[::-1]][:4096]
     accepted: list[int] = []
