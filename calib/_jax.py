@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import functools
 
 
 @contextlib.contextmanager
@@ -15,3 +17,22 @@ def float64():
 
     with jax.enable_x64(True):
         yield
+
+
+@functools.cache
+def register_pytrees() -> None:
+    """Make the problem dataclasses JAX pytrees (arrays and numbers as leaves, settings static).
+
+    Jitted functions then take them as arguments, and compile once per shape
+    and setting instead of once per closure. Done on first use of JAX.
+    """
+    import jax
+
+    from .compensation import AirProblem
+    from .likelihood import JointModel
+
+    for cls in (AirProblem, JointModel):
+        static = set(getattr(cls, "STATIC", ()))
+        names = [f.name for f in dataclasses.fields(cls)]
+        jax.tree_util.register_dataclass(cls, data_fields=[n for n in names if n not in static],
+                                         meta_fields=[n for n in names if n in static])

@@ -183,16 +183,16 @@ def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle
     )
 
 
-def stack_problems(problems: list[AirProblem]) -> dict:
-    """The :meth:`AirProblem.parts` of several captures stacked for ``vmap`` (same ``count``).
+def stack_problems(problems: list[AirProblem]) -> AirProblem:
+    """Several captures' problems as one whose arrays and numbers gain a leading batch axis (for ``vmap``).
 
-    Shorter grids are padded at the end: the clock continues its last slope
-    (it stays monotone) and the air signal repeats its last value; neither
-    is read, since every crossing lies before ``n = N - 1``.
+    They need the same ``count`` and clock. Shorter grids are padded at the
+    end: the clock continues its last slope (it stays monotone) and the air
+    signal repeats its last value; neither is read, since every crossing lies
+    before ``n = N - 1``.
     """
-    counts = {p.count for p in problems}
-    if len(counts) != 1:
-        raise InputError("captures batched together need the same output count (air_problem(count=...))")
+    if len({(p.count, p.clock) for p in problems}) != 1:
+        raise InputError("captures batched together need the same output count and clock")
     size = max(p.air.shape[0] for p in problems)
     stacked: dict = {}
     for name in problems[0].parts():
@@ -208,7 +208,7 @@ def stack_problems(problems: list[AirProblem]) -> dict:
                     value = np.concatenate([value, value[-1] + slope * np.arange(1, extra + 1)])
             values.append(value)
         stacked[name] = np.stack([np.asarray(v) for v in values])
-    return stacked
+    return problems[0].with_parts(stacked)
 
 
 def modulated_clock(problem: AirProblem, k, k2=0.0, *, xp=np):

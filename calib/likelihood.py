@@ -26,6 +26,7 @@ is differentiable and ``vmap``-able over parameter sets (emcee walkers).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -64,6 +65,8 @@ class JointModel:
     noise_target: float
     order: int = 1
 
+    STATIC = ("order",)
+
     @property
     def names(self) -> tuple[str, ...]:
         return ("fiber_frequency", "coefficient") + (("coefficient2",) if self.order == 2 else ()) + ("distance_m",)
@@ -100,6 +103,22 @@ class JointModel:
 
 def _power(z):
     return z.real**2 + z.imag**2
+
+
+def batched_log_likelihood(model: JointModel, thetas):
+    """``log L`` at each row of ``thetas`` through JAX (jitted once per shape; inside ``calib.float64()``)."""
+    return _batched_log_likelihood()(model, thetas)
+
+
+@functools.cache
+def _batched_log_likelihood():
+    import jax
+    import jax.numpy as jnp
+
+    from ._jax import register_pytrees
+
+    register_pytrees()
+    return jax.jit(lambda model, thetas: jax.vmap(lambda theta: model.log_likelihood(theta, xp=jnp))(thetas))
 
 
 def joint_model(prepared, *, order: int = 1) -> JointModel:

@@ -15,6 +15,7 @@ stationary point, so its own dependence on ``k`` drops out).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -25,8 +26,7 @@ from ._jax import float64
 from .compensation import SEARCH_HALF_WIDTH_BINS, AirProblem, compensate
 from .spectrum import coarse_peak, evaluate, half_max_points, local_spectrum, refine_peak
 
-COARSE_ZOOM = 4
-FWHM_STEP_BINS = 0.25
+COARSE_ZOOM = 2
 FWHM_REACH_BINS = 12.0
 
 
@@ -65,7 +65,9 @@ def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = Tr
     count = problem.count
     reach = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
     spec = local_spectrum(output, 0.0, reach / count, weights=problem.weights, xp=xp)
-    guess = coarse_peak(output, problem.weights, SEARCH_HALF_WIDTH_BINS / count, zoom=COARSE_ZOOM, xp=xp)
+    coarse = coarse_peak(output, problem.weights, reach / count, zoom=COARSE_ZOOM, xp=xp)
+    inside = xp.abs(coarse.freqs) <= SEARCH_HALF_WIDTH_BINS / count      # the peak is searched within
+    guess = coarse.freqs[xp.argmax(xp.where(inside, coarse.magnitudes, -1.0))]
     peak, _ = refine_peak(spec, guess, 1.0 / (COARSE_ZOOM * count), xp=xp)
     if xp is not np:
         import jax
@@ -76,8 +78,7 @@ def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = Tr
     distance = (problem.kappa0 + 2 * math.pi * peak / step) * problem.range_per_radian_m
     if not with_fwhm:
         return amplitude, None, distance
-    left, right = half_max_points(spec, peak, amplitude, FWHM_STEP_BINS / count,
-                                  points=int(FWHM_REACH_BINS / FWHM_STEP_BINS), xp=xp)
+    left, right = half_max_points(spec, peak, amplitude, 0.0, walk=(coarse.freqs, coarse.magnitudes), xp=xp)
     return amplitude, (right - left) * to_range, distance
 
 
@@ -123,24 +124,47 @@ class Objective:
         :func:`calib.float64`; call it (and its ``jax.grad``) inside that
         context too, or with JAX's float64 switched on.
         """
-        import jax
         import jax.numpy as jnp
 
         with float64():
-            parts = jax.tree_util.tree_map(jnp.asarray, self.problem.parts())
-        amplitude = amplitude_function(self.problem)
-        return jax.jit(lambda k, k2=0.0: amplitude(parts, k, k2))
+            problem = self.problem.as_xp(jnp)
+        single = _jitted_amplitude()
+        return lambda k, k2=0.0: single(problem, k, k2)
 
 
-def amplitude_function(template: AirProblem):
-    """A JAX function ``(parts, k, k2) -> peak amplitude`` for problems shaped like ``template``.
+def jax_amplitude(problem: AirProblem, k, k2=0.0):
+    """Peak amplitude through ``jax.numpy`` (not jitted: for use inside jitted or vmapped code).
 
-    ``parts`` is :meth:`AirProblem.parts` (one capture) or a stack of them
-    (:func:`calib.compensation.stack_problems`) under ``jax.vmap``.
+    ``problem`` may hold traced arrays: a capture, or one of a batch under ``jax.vmap``.
     """
     import jax.numpy as jnp
 
-    def amplitude(parts, k, k2=0.0):
-        return evaluate_peak(template.with_parts(parts), k, k2, xp=jnp, with_fwhm=False)[0]
+    return evaluate_peak(problem, k, k2, xp=jnp, with_fwhm=False)[0]
 
-    return amplitude
+
+def batched_amplitude(problem: AirProblem, ks, k2s=None):
+    """Peak amplitude at many coefficients in one jitted ``vmap`` (compiled once per shape)."""
+    import jax.numpy as jnp
+
+    ks = jnp.asarray(ks)
+    return _jitted_batch()(problem, ks, jnp.zeros_like(ks) if k2s is None else jnp.asarray(k2s))
+
+
+@functools.cache
+def _jitted_amplitude():
+    import jax
+
+    from ._jax import register_pytrees
+
+    register_pytrees()
+    return jax.jit(jax_amplitude)
+
+
+@functools.cache
+def _jitted_batch():
+    import jax
+
+    from ._jax import register_pytrees
+
+    register_pytrees()
+    return jax.jit(lambda problem, ks, k2s: jax.vmap(lambda k, k2: jax_amplitude(problem, k, k2))(ks, k2s))

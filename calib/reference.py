@@ -1,9 +1,11 @@
 """Stage 1, reference resampling: sample the measurement at every peak and valley of the reference.
 
 The reference phase is the Hilbert phase of the reference beat, band-limited
-to the beat (physics.md, section 4, step 1): one real FFT of the channel, the
-bins of the beat kept (with a soft edge), and a short inverse FFT that gives
-the analytic signal on a coarse grid at baseband. Band-limiting keeps the
+to the beat (physics.md, section 4, step 1): the beat's band is read off an
+averaged periodogram of short segments, then cut out by overlap-save in
+blocks (:func:`calib.spectrum.blocked_band_signal`), each block returning
+only its band at baseband on a coarse grid: the analytic signal without one
+long FFT of the channel. Band-limiting keeps the
 phase monotone under detector noise; the coarse grid keeps it cheap. The
 measurement is then read where that phase crosses ``Phi_0 + pi*n`` by the
 resampling core with its integrate-and-dump sampler, which is also the
@@ -16,11 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
+import scipy.signal
 
 from .capture import Capture
 from .errors import InputError
 from .resample import resample
-from .spectrum import band_signal, fft_workers
+from .spectrum import blocked_band_signal, fft_workers
 
 PHASE_OVERSAMPLE = 4
 """Coarse phase grid points per bin of beat bandwidth (>= 2 avoids aliasing the baseband)."""
@@ -83,12 +86,10 @@ def reference_phase(reference: np.ndarray, fs: float, *, oversample: int = PHASE
     InputError
         When the channel has no beat to follow (flat, or no band stands out).
     """
-    n = reference.size
-    spectrum = scipy.fft.rfft(reference, workers=fft_workers())
-    lo, hi = _beat_band(spectrum, n)
-    band = band_signal(spectrum, n, lo, hi, oversample=oversample)
-    phase = np.unwrap(np.angle(band.values)) + 2 * np.pi * band.carrier_bin * np.arange(band.values.size) / band.values.size
-    return ClockPhase(phase=phase, spacing=band.spacing, band_hz=(lo * fs / n, hi * fs / n))
+    lo, hi = beat_band(reference)
+    band = blocked_band_signal(reference, lo, hi, oversample=oversample)
+    phase = np.unwrap(np.angle(band.values)) + 2 * np.pi * band.carrier * band.positions
+    return ClockPhase(phase=phase, spacing=band.spacing, band_hz=(lo * fs, hi * fs))
 
 
 def resample_measurement(capture: Capture, *, clock: ClockPhase | None = None) -> ReferenceResampled:
@@ -102,33 +103,45 @@ def resample_measurement(capture: Capture, *, clock: ClockPhase | None = None) -
                               clock=clock, tau_ref_s=capture.reference_delay_s)
 
 
-def _beat_band(spectrum: np.ndarray, n: int) -> tuple[int, int]:
-    """Bins ``[lo, hi]`` of the reference beat: where the smoothed power stands out of the floor."""
-    power = spectrum.real**2 + spectrum.imag**2
-    blocks = 2048
-    width = max(1, power.size // blocks)
-    smooth = power[: width * blocks].reshape(blocks, width).mean(axis=1) if power.size >= blocks else power
-    width = 1 if power.size < blocks else width
-    skip = 1  # the block holding DC (offsets, envelope) is never the beat
-    body = smooth[skip:]
+SEGMENTS = 256
+SEGMENT = 4096
+
+
+def beat_band(reference: np.ndarray) -> tuple[float, float]:
+    """Frequencies ``(lo, hi)`` (cycles per sample) of the reference beat.
+
+    From the averaged periodogram of ``SEGMENTS`` Hann-windowed segments
+    spread over the record (a swept beat shows each segment's instantaneous
+    frequency, so together they cover the sweep): the band is where the
+    power stands out of the floor, widened by an eighth each side.
+    """
+    n = reference.size
+    length = min(SEGMENT, n)
+    count = max(1, min(SEGMENTS, n // length))
+    starts = np.linspace(0, n - length, count).astype(int)
+    window = scipy.signal.get_window("hann", length)
+    segments = np.stack([reference[s:s + length] for s in starts]).astype(np.float64)
+    segments -= segments.mean(axis=1, keepdims=True)
+    spectra = scipy.fft.rfft(segments * window, axis=-1, workers=fft_workers())
+    power = np.mean(spectra.real**2 + spectra.imag**2, axis=0)
+    skip = 4  # DC, offsets and a slow envelope are never the beat
+    body = power[skip:]
     if not np.isfinite(body).all() or body.max() <= 0:
         raise InputError("the reference channel is flat: no beat to take the clock from")
     peak = int(np.argmax(body)) + skip
     floor = float(np.median(body))
-    level = float(smooth[peak])
-    if level < 30 * floor:
+    level = float(power[peak])
+    if level < 100 * floor:
         raise InputError(
             "the reference channel shows no beat above its noise floor "
             f"(peak {10 * np.log10(level / max(floor, 1e-300)):.1f} dB over the median): no usable clock")
-    threshold = np.sqrt(level * floor)
-    above = smooth > threshold
-    lo_block = peak
-    while lo_block > skip and above[lo_block - 1]:
-        lo_block -= 1
-    hi_block = peak
-    while hi_block + 1 < smooth.size and above[hi_block + 1]:
-        hi_block += 1
-    lo = lo_block * width
-    hi = (hi_block + 1) * width - 1
-    margin = max(4 * width, (hi - lo) // 8)
-    return max(1, lo - margin), min(spectrum.size - 1, hi + margin)
+    above = power > np.sqrt(level * floor)
+    lo = peak
+    while lo > skip and above[lo - 1]:
+        lo -= 1
+    hi = peak
+    while hi + 1 < power.size and above[hi + 1]:
+        hi += 1
+    margin = max(4, (hi - lo) // 8)
+    lo, hi = max(1, lo - margin), min(power.size - 2, hi + margin)
+    return lo / length, hi / length

@@ -142,25 +142,40 @@ def interpolate(signal, positions, *, kind="cubic", xp=np):
 
 
 def box_means(signal, edges, *, xp=np):
-    """Mean of the linearly interpolated ``signal`` between consecutive ``edges`` (samples)."""
-    running = running_integral(signal, edges, xp=xp)
-    width = edges[1:] - edges[:-1]
-    return (running[1:] - running[:-1]) / xp.maximum(width, 1e-12)
+    """Mean of the linearly interpolated ``signal`` between consecutive ``edges`` (samples).
+
+    numpy sums the whole samples of each box with ``add.reduceat`` (one pass,
+    no record-long temporary); other namespaces difference a running
+    integral. Both add the same partial trapezoids at the box ends.
+    """
+    width = xp.maximum(edges[1:] - edges[:-1], 1e-12)
+    if xp is not np:
+        running = running_integral(signal, edges, xp=xp)
+        return (running[1:] - running[:-1]) / width
+    base, local = _partial_trapezoids(signal, edges, np)
+    whole = np.add.reduceat(signal, base + 1, dtype=np.float64 if np.isrealobj(signal) else np.complex128)[:-1]
+    whole[base[1:] == base[:-1]] = 0.0   # a box inside one sample interval holds no whole sample
+    return (whole + local[1:] - local[:-1]) / width
 
 
 def running_integral(signal, positions, *, xp=np):
     """``integral_0^p signal`` of the linearly interpolated signal at positions ``p`` (samples)."""
-    size = signal.shape[0]
     cumulative = xp.cumsum(signal, dtype=xp.float64 if xp.isrealobj(signal) else xp.complex128)
-    base = xp.clip(xp.floor(positions), 0, size - 2)
-    t = positions - base
-    i = base.astype(int)
-    x_i = xp.take(signal, i) * 1.0
-    x_next = xp.take(signal, i + 1) * 1.0
-    # Trapezoid sum up to sample i is cumsum[i] - (x[0] + x[i]) / 2; then the partial
-    # trapezoid of the linear piece: t*x[i] + t**2/2 * (x[i+1] - x[i]).
+    base, local = _partial_trapezoids(signal, positions, xp)
+    # the trapezoid sum up to sample i is cumsum[i] - (x[0] + x[i]) / 2; `local` holds the -x[i]/2
+    return xp.take(cumulative, base) - 0.5 * signal[0] + local
+
+
+def _partial_trapezoids(signal, positions, xp):
+    """Sample index ``i = floor(p)`` and ``-x[i]/2 + integral_i^p`` of the linear piece at each position."""
+    size = signal.shape[0]
+    floor = xp.clip(xp.floor(positions), 0, size - 2)
+    t = positions - floor
+    base = floor.astype(int)
+    x_i = xp.take(signal, base) * 1.0
+    x_next = xp.take(signal, base + 1) * 1.0
     half_t2 = 0.5 * t * t
-    return (xp.take(cumulative, i) - 0.5 * signal[0]) + x_i * (t - 0.5 - half_t2) + x_next * half_t2
+    return base, x_i * (t - 0.5 - half_t2) + x_next * half_t2
 
 
 def _check_clock(rising, step):

@@ -24,12 +24,13 @@ import scipy.fft
 from .errors import InputError
 from .spectrum import BandSignal, band_signal
 
-MAX_HALF_WIDTH_BINS = 256
+MAX_HALF_WIDTH_BINS = 128
 """Default cap on each band's half width (bins of the unpadded spectrum).
 
 Edge transients of the band-pass shorten the record by ~``N / W`` samples at
-each end; at 256 bins the compensated FWHM of the paper's scene moves by
-~0.06 % (measured against 16384 bins), while the coarse grid stays ~4k points.
+each end. On the full paper-table1 scene (measured): W = 64, 128, 256 give a
+compensated/end-face FWHM ratio of 1.0019, 1.0010, 1.0005 and distance errors
+of -3.7, -3.4, -3.3 nm; the output record, and each evaluation, grows with W.
 """
 MIN_HALF_WIDTH_BINS = 8
 GRID_OVERSAMPLE = 4.0

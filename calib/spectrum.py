@@ -104,6 +104,14 @@ class BandSignal(NamedTuple):
         return np.arange(self.values.size) * self.spacing
 
 
+def band_mask(bins, lo: int, hi: int, taper: float = 0.125):
+    """Zero-phase band-pass weights on ``bins``: 1 inside ``lo..hi``, raised-cosine edges over ``taper`` of the width."""
+    width = hi - lo + 1
+    edge = max(1.0, taper * width)
+    distance = np.minimum(bins - lo, hi - bins) + 0.5
+    return np.where(distance >= edge, 1.0, 0.5 - 0.5 * np.cos(np.pi * np.clip(distance, 0, None) / edge))
+
+
 def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4.0, size: int | None = None,
                 taper: float = 0.125) -> BandSignal:
     """Zero-phase band-pass of bins ``lo..hi`` of ``spectrum = rfft(x, n_fft)``, decimated.
@@ -121,13 +129,71 @@ def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4
         raise InputError(f"band of {width} bins does not fit a grid of {size} points")
     carrier = (lo + hi) // 2
     bins = np.arange(lo, hi + 1)
-    edge = max(1.0, taper * width)
-    distance = np.minimum(bins - lo, hi - bins) + 0.5
-    mask = np.where(distance >= edge, 1.0, 0.5 - 0.5 * np.cos(np.pi * distance / edge))
     placed = np.zeros(size, dtype=np.complex128)
-    placed[(bins - carrier) % size] = spectrum[lo:hi + 1] * mask
+    placed[(bins - carrier) % size] = spectrum[lo:hi + 1] * band_mask(bins, lo, hi, taper)
     values = scipy.fft.ifft(placed, workers=fft_workers()) * (2.0 * size / n_fft)
     return BandSignal(values=values, carrier_bin=carrier, n_fft=int(n_fft), spacing=n_fft / size)
+
+
+BLOCK = 1 << 16
+BLOCK_MARGIN = 1 << 12
+BLOCKS_PER_BATCH = 16
+
+
+def blocked_band_signal(x, lo: float, hi: float, *, oversample: float = 4.0, taper: float = 0.125,
+                        block: int = BLOCK, margin: int = BLOCK_MARGIN) -> BandSignal:
+    """The band ``lo..hi`` (cycles per sample) of a long real signal, decimated, without one long FFT.
+
+    Overlap-save with the same zero-phase mask as :func:`band_signal`, applied
+    to blocks of ``block`` samples that overlap by ``2 * margin`` (the mask's
+    kernel is far shorter) and are transformed a batch at a time. Each block
+    keeps only its band's bins and returns to the time domain on a grid
+    ``D = block / grid`` times coarser; block phases are referred to one
+    global carrier. The ends are zero-extended (linear, not circular, filtering).
+    """
+    size = x.shape[0]
+    lo_bin, hi_bin = int(math.floor(lo * block)), int(math.ceil(hi * block))
+    if not 0 < lo_bin < hi_bin < block // 2:
+        raise InputError(f"band {lo:.4g}..{hi:.4g} cycles/sample does not fit blocks of {block} samples")
+    width = hi_bin - lo_bin + 1
+    decimation = max(1, 2 ** int(math.floor(math.log2(block / (oversample * width)))))
+    decimation = min(decimation, margin)
+    grid = block // decimation
+    hop = block - 2 * margin
+    blocks = -(-size // hop)
+    carrier = (lo_bin + hi_bin) // 2
+    bins = np.arange(lo_bin, hi_bin + 1)
+    weights = band_mask(bins, lo_bin, hi_bin, taper) * (2.0 * grid / block)
+    slots = (bins - carrier) % grid
+    keep = slice(margin // decimation, (margin + hop) // decimation)
+    starts = np.arange(blocks) * hop - margin                 # original index of each block's first sample
+    rotation = np.exp(-2j * np.pi * carrier * (starts % block) / block)
+    out = np.empty((blocks, hop // decimation), dtype=np.complex128)
+    placed = np.zeros((BLOCKS_PER_BATCH, grid), dtype=np.complex128)
+    for first in range(0, blocks, BLOCKS_PER_BATCH):
+        batch = _frames(x, starts[first:first + BLOCKS_PER_BATCH], block)
+        spectra = scipy.fft.rfft(batch, axis=-1, workers=fft_workers())
+        placed[: batch.shape[0]] = 0.0
+        placed[: batch.shape[0], slots] = spectra[:, lo_bin:hi_bin + 1] * weights
+        values = scipy.fft.ifft(placed[: batch.shape[0]], axis=-1, workers=fft_workers())
+        out[first:first + batch.shape[0]] = values[:, keep] * rotation[first:first + batch.shape[0], None]
+    values = out.reshape(-1)[: -(-size // decimation)]
+    return BandSignal(values=values, carrier_bin=carrier, n_fft=block, spacing=float(decimation))
+
+
+def _frames(x, starts, block):
+    """Blocks ``x[s : s + block]`` for each start, zero beyond the record; a view when all lie inside."""
+    if starts[0] >= 0 and starts[-1] + block <= x.shape[0]:
+        hop = int(starts[1] - starts[0]) if len(starts) > 1 else block
+        view = x[int(starts[0]):]
+        return np.lib.stride_tricks.as_strided(view, shape=(len(starts), block),
+                                               strides=(hop * view.strides[0], view.strides[0]), writeable=False)
+    out = np.zeros((len(starts), block), dtype=np.float64)
+    for row, start in enumerate(starts):
+        lo, hi = max(0, int(start)), min(x.shape[0], int(start) + block)
+        if hi > lo:
+            out[row, lo - int(start):hi - int(start)] = x[lo:hi]
+    return out
 
 
 # -- the exact DTFT in a narrow band ---------------------------------------------------
@@ -181,25 +247,26 @@ def local_spectrum(x, center: float, half_width: float, *, weights=None, xp=np) 
 def evaluate(spec: LocalSpectrum, freqs, *, xp=np):
     """DTFT (normalised, see :class:`LocalSpectrum`) at ``freqs`` (cycles/sample, inside the band)."""
     freqs = xp.asarray(freqs)
-    u = (freqs - spec.center) / spec.half_width
-    # powers by repeated products: u**p with an array p has a NaN derivative at u = 0
-    terms = [xp.ones_like(u)]
-    for _ in range(TAYLOR_ORDER):
-        terms.append(terms[-1] * u)
-    powers = xp.stack(terms, axis=-1)                         # (..., order+1)
-    per_block = powers @ xp.transpose(spec.moments)         # (..., blocks)
+    u = ((freqs - spec.center) / spec.half_width)[..., None]
+    # Horner over the Taylor orders (no u**p: its derivative is NaN at u = 0 for p = 0)
+    per_block = spec.moments[:, TAYLOR_ORDER]
+    for order in range(TAYLOR_ORDER - 1, -1, -1):
+        per_block = per_block * u + spec.moments[:, order]    # (..., blocks)
     phases = xp.exp(-2j * np.pi * freqs[..., None] * spec.block_centers)
     return spec.scale * xp.sum(per_block * phases, axis=-1)
 
 
-def refine_peak(spec: LocalSpectrum, guess, spacing: float, *, points: int = 1, rounds: int = 7, xp=np):
+def refine_peak(spec: LocalSpectrum, guess, spacing: float, *, points: int = 1, rounds: int = 5,
+                shrink: float = 8.0, xp=np):
     """True peak of ``|X(f)|`` near ``guess``.
 
     Optionally a grid of ``points`` at ``spacing`` around ``guess`` first; then
     ``rounds`` parabolas through ``|X|**2`` at the best point and two
-    neighbours, the stencil shrinking fourfold each round (7 rounds:
-    ``spacing / 16384``). ``guess`` must lie within ``spacing`` of the peak
-    when ``points == 1``.
+    neighbours, the stencil shrinking by ``shrink`` each round (5 rounds of 8:
+    ``spacing / 32768``). A parabola through a sinc-like peak at +/- half a
+    bin is off by a few hundredths of a bin: the next, eight times smaller,
+    stencil still brackets the peak (sixteen would not).
+    ``guess`` must lie within ``spacing`` of the peak when ``points == 1``.
 
     Returns
     -------
@@ -215,51 +282,84 @@ def refine_peak(spec: LocalSpectrum, guess, spacing: float, *, points: int = 1, 
         curvature = p[0] - 2 * p[1] + p[2]
         shift = xp.where(curvature < 0, 0.5 * (p[0] - p[2]) / xp.where(curvature < 0, curvature, -1.0), 0.0)
         best = best + h * xp.clip(shift, -1.0, 1.0)
-        h = h / 4
+        h = h / shrink
     return best, xp.abs(evaluate(spec, best, xp=xp))
 
 
-def coarse_peak(x, weights, search: float, *, zoom: int = 4, xp=np):
-    """Frequency of the largest bin of the ``zoom``-times zero-padded spectrum within ``+/- search``.
+class Coarse(NamedTuple):
+    """The zero-padded spectrum near a peak: a start for :func:`refine_peak` and a walk for :func:`half_max_points`."""
+
+    frequency: object    # of the largest bin
+    freqs: object        # the bins kept, ascending
+    magnitudes: object   # their normalised |X|
+
+
+def coarse_peak(x, weights, search: float, *, zoom: int = 4, xp=np) -> Coarse:
+    """Largest bin of the ``zoom``-times zero-padded spectrum within ``+/- search`` (cycles per sample).
 
     Lands within ``1 / (2 * zoom)`` bin of the largest maximum there: a guess
     for :func:`refine_peak` with ``spacing = 1 / (zoom * len(x))``.
+    Magnitudes are normalised like :func:`evaluate` (complex input).
     """
     size = x.shape[0]
     n_fft = zoom * size
     reach = int(math.ceil(search * n_fft))
-    spectrum = xp.fft.fft(x if weights is None else x * weights, n_fft)
+    weighted = x if weights is None else x * weights
+    total = float(size) if weights is None else xp.sum(weights)
+    spectrum = xp.fft.fft(weighted, n_fft)
     window = xp.concatenate([spectrum[n_fft - reach:], spectrum[:reach + 1]])
-    index = xp.argmax(window.real**2 + window.imag**2) - reach
-    return index / n_fft
+    magnitudes = xp.abs(window) / total
+    freqs = (xp.arange(2 * reach + 1) - reach) / n_fft
+    return Coarse(freqs[xp.argmax(magnitudes)], freqs, magnitudes)
 
 
-def half_max_points(spec: LocalSpectrum, peak, amplitude, spacing: float, *, points: int, split: int = 8,
-                    rounds: int = 5, xp=np):
+def half_max_points(spec: LocalSpectrum, peak, amplitude, spacing: float, *, points: int = 0, walk=None,
+                    split: int = 8, rounds: int = 3, xp=np):
     """Frequencies left and right of ``peak`` where ``|X|`` first falls to ``amplitude / 2``.
 
-    Walks outwards ``points`` steps of ``spacing`` on both sides, then splits
-    the first bracketing step into ``split`` parts ``rounds`` times
-    (``spacing / split**rounds``). NaN on a side that stays above half within
-    the walk.
+    Walks outwards over ``walk = (freqs, magnitudes)`` (ascending; e.g. a
+    :class:`Coarse` spectrum), or over ``points`` steps of ``spacing`` on
+    each side; splits the first bracketing step into ``split`` parts
+    ``rounds`` times; ends with linear interpolation of ``|X|`` across the
+    last bracket (``spacing / split**rounds`` wide). NaN on a side that stays
+    above half within the walk.
     """
     half = amplitude / 2
-    sides = xp.asarray([-1.0, 1.0])[:, None]
-    grid = peak + sides * spacing * (xp.arange(points) + 1.0)           # (2, points)
-    below = xp.abs(evaluate(spec, grid, xp=xp)) < half
-    found = xp.any(below, axis=1)
-    first = xp.argmax(below, axis=1)
-    inner = xp.where(first > 0, xp.take_along_axis(grid, xp.maximum(first - 1, 0)[:, None], axis=1)[:, 0], peak)
-    step = sides[:, 0] * spacing
-    fractions = (xp.arange(split) + 1.0) / split                        # (split,)
+    if walk is None:
+        offsets = spacing * (xp.arange(points) + 1.0)
+        freqs = xp.concatenate([peak - offsets[::-1], peak + offsets])
+        magnitudes = xp.abs(evaluate(spec, freqs, xp=xp))
+    else:
+        freqs, magnitudes = walk
+    below = magnitudes < half
+    count = freqs.shape[0]
+    right = below & (freqs > peak)
+    left = below & (freqs < peak)
+    found = xp.stack([xp.any(left), xp.any(right)])
+    first_right = xp.argmax(right)
+    last_left = count - 1 - xp.argmax(left[::-1])
+    outer = xp.stack([freqs[last_left], freqs[first_right]])
+    outer_value = xp.stack([magnitudes[last_left], magnitudes[first_right]])
+    neighbour = xp.stack([xp.minimum(last_left + 1, count - 1), xp.maximum(first_right - 1, 0)])
+    neighbour_f = xp.take(freqs, neighbour)
+    sides = xp.asarray([-1.0, 1.0])
+    beyond_peak = (neighbour_f - peak) * sides > 0               # the neighbour lies between peak and crossing
+    inner = xp.where(beyond_peak, neighbour_f, peak)
+    inner_value = xp.where(beyond_peak, xp.take(magnitudes, neighbour), amplitude)
+    step = outer - inner
+    fractions = (xp.arange(split) + 1.0) / split                 # (split,)
+    take = lambda a, i: xp.take_along_axis(a, i[:, None], axis=1)[:, 0]
     for _ in range(rounds):
         step = step / split
         trial = inner[:, None] + step[:, None] * split * fractions[None, :]
-        trial_below = xp.abs(evaluate(spec, trial, xp=xp)) < half
-        count_above = xp.argmax(xp.concatenate([trial_below, xp.ones((2, 1), dtype=bool)], axis=1), axis=1)
-        inner = inner + step * count_above
-    edge = inner + 0.5 * step
-    edge = xp.where(found, edge, xp.nan)
+        values = xp.abs(evaluate(spec, trial, xp=xp))
+        trial_below = values < half
+        above = xp.argmax(xp.concatenate([trial_below, xp.ones((2, 1), dtype=bool)], axis=1), axis=1)
+        outer_value = xp.where(above < split, take(values, xp.minimum(above, split - 1)), outer_value)
+        inner_value = xp.where(above > 0, take(values, xp.maximum(above - 1, 0)), inner_value)
+        inner = inner + step * above
+    fraction = (inner_value - half) / xp.where(inner_value > outer_value, inner_value - outer_value, 1.0)
+    edge = xp.where(found, inner + step * xp.clip(fraction, 0.0, 1.0), xp.nan)
     return edge[0], edge[1]
 
 

@@ -54,11 +54,10 @@ class Emcee:
 
     def minimize(self, objective, bounds):
         import emcee
-        import jax
         import jax.numpy as jnp
 
         from calib.calibration import fisher_uncertainty
-        from calib.likelihood import joint_model
+        from calib.likelihood import batched_log_likelihood, joint_model
         from calib.uncertainty import tone_frequency_std
 
         prepared = objective.prepared
@@ -91,19 +90,12 @@ class Emcee:
 
         with float64():
             jmodel = model.as_xp(jnp)
-            lows_j, highs_j = jnp.asarray(lows), jnp.asarray(highs)
-
-            def log_prob_one(theta):
-                inside = jnp.all((theta > lows_j) & (theta < highs_j))
-                value = jmodel.log_likelihood(theta, xp=jnp)
-                return jnp.where(inside, value, -jnp.inf)
-
-            batched = jax.jit(jax.vmap(log_prob_one))
 
             def log_prob(thetas):
+                inside = np.all((thetas > lows) & (thetas < highs), axis=1)   # flat priors inside the box
                 with float64():
-                    values = np.asarray(batched(jnp.asarray(thetas)))
-                return np.where(np.isfinite(values), values, -np.inf)
+                    values = np.asarray(batched_log_likelihood(jmodel, jnp.asarray(thetas)))
+                return np.where(inside & np.isfinite(values), values, -np.inf)
 
             rng = np.random.default_rng(self.seed)
             start = center + 0.1 * scales * rng.standard_normal((self.walkers, ndim))

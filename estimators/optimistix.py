@@ -12,6 +12,7 @@ at 0 (upstream issue 236): the golden solver works in the shifted variable
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,12 +52,10 @@ class Optimistix:
 
     def minimize_many(self, objectives, bounds):
         """Solve several captures (objectives) with one jitted, vmapped solve."""
-        import jax
         import jax.numpy as jnp
         import optimistix as optx
 
         from calib.compensation import air_problem, stack_problems
-        from calib.objective import amplitude_function
 
         if self.solver not in SOLVERS:
             raise InputError(f"unknown optimistix solver {self.solver!r}; choose one of {', '.join(SOLVERS)}")
@@ -72,47 +71,12 @@ class Optimistix:
         lo = np.array([b[0] for b in bounds])
         hi = np.array([b[1] for b in bounds])
         scale = np.array([[p.coefficient_resolution(order + 1) for order in range(dim)] for p in problems])
-        amplitude = amplitude_function(problems[0])
-        solver = self.solver
+        solve = _solver(self.solver, self.rtol, self.atol, self.max_steps, self.grid, dim)
         with float64():
-            parts = jax.tree_util.tree_map(jnp.asarray, stack_problems(problems))
-            lo_u = jnp.asarray((lo[None, :] - lo[None, :]) / scale)    # zeros: the shifted variable
-            hi_u = jnp.asarray((hi[None, :] - lo[None, :]) / scale)
-            scale_j, lo_j = jnp.asarray(scale), jnp.asarray(lo)
-
-            def coefficients(u, s):
-                k = lo_j + u * s
-                return k[0], (k[1] if dim == 2 else 0.0)
-
-            def solve_one(part, s, u_hi):
-                def neg_log_amplitude(u, args):
-                    k, k2 = coefficients(jnp.clip(u, 0.0, u_hi), s)  # flat outside: the solver stops at a bound
-                    return -jnp.log(amplitude(part, k, k2))
-
-                # coarse start: a grid over the first coefficient (second at the centre)
-                grid = jnp.linspace(0.0, u_hi[0], self.grid)
-                rest = [0.5 * u_hi[1]] if dim == 2 else []
-                values = jax.vmap(lambda g: neg_log_amplitude(jnp.asarray([g] + rest), None))(grid)
-                best = jnp.argmin(values)
-                u0 = jnp.asarray([grid[best]] + rest)
-                if solver == "golden":
-                    step = u_hi[0] / (self.grid - 1)
-                    lower = jnp.maximum(grid[best] - step, 0.0)
-                    upper = jnp.minimum(grid[best] + step, u_hi[0])
-                    sol = optx.minimise(lambda v, a: neg_log_amplitude(jnp.atleast_1d(v + lower), a),
-                                        optx.GoldenSearch(rtol=self.rtol, atol=self.atol), jnp.asarray(0.0),
-                                        options={"lower": 0.0, "upper": upper - lower},
-                                        max_steps=self.max_steps, throw=False)
-                    u = jnp.atleast_1d(sol.value + lower)
-                else:
-                    sol = optx.minimise(neg_log_amplitude, optx.BFGS(rtol=self.rtol, atol=self.atol), u0,
-                                        max_steps=self.max_steps, throw=False)
-                    u = sol.value
-                return u, neg_log_amplitude(u, None), sol.result._value, sol.stats["num_steps"], values[best]
-
-            batched = jax.jit(jax.vmap(solve_one))
-            u, fun, codes, steps, start_value = batched(parts, scale_j, hi_u)
-            u, fun, codes, steps, start_value = map(np.asarray, (u, fun, codes, steps, start_value))
+            batch = stack_problems(problems).as_xp(jnp)
+            outputs = solve(batch, jnp.asarray(scale), jnp.asarray((hi[None, :] - lo[None, :]) / scale),
+                            jnp.asarray(lo))
+            u, fun, codes, steps, start_value = map(np.asarray, outputs)
         results = []
         ok = int(optx.RESULTS.successful._value)
         max_steps = int(optx.RESULTS.nonlinear_max_steps_reached._value)
@@ -128,3 +92,44 @@ class Optimistix:
             results.append(search_result(x=x, fun=-float(np.exp(-fun[i])), status=status, nfev=nfev,
                                          nit=int(steps[i]), method=f"optimistix:{self.solver}"))
         return results
+
+
+@functools.cache
+def _solver(solver: str, rtol: float, atol: float, max_steps: int, grid: int, dim: int):
+    """The jitted, vmapped solve for these settings (compiled once per batch shape)."""
+    import jax
+    import jax.numpy as jnp
+    import optimistix as optx
+
+    from calib._jax import register_pytrees
+    from calib.objective import jax_amplitude
+
+    register_pytrees()
+
+    def solve_one(problem, scale, u_hi, lo):
+        def neg_log_amplitude(u, args):
+            k = lo + jnp.clip(u, 0.0, u_hi) * scale  # flat outside: the solver stops at a bound
+            return -jnp.log(jax_amplitude(problem, k[0], k[1] if dim == 2 else 0.0))
+
+        # coarse start: a grid over the first coefficient (the second at the centre of its bounds)
+        points = jnp.linspace(0.0, u_hi[0], grid)
+        rest = [0.5 * u_hi[1]] if dim == 2 else []
+        values = jax.vmap(lambda g: neg_log_amplitude(jnp.asarray([g] + rest), None))(points)
+        best = jnp.argmin(values)
+        if solver == "golden":
+            step = u_hi[0] / (grid - 1)
+            lower = jnp.maximum(points[best] - step, 0.0)
+            upper = jnp.minimum(points[best] + step, u_hi[0])
+            # optimistix 0.1.0's GoldenSearch diverges unless the bracket starts at 0: search v = u - lower
+            sol = optx.minimise(lambda v, a: neg_log_amplitude(jnp.atleast_1d(v + lower), a),
+                                optx.GoldenSearch(rtol=rtol, atol=atol), jnp.asarray(0.0),
+                                options={"lower": 0.0, "upper": upper - lower}, max_steps=max_steps, throw=False)
+            u = jnp.atleast_1d(sol.value + lower)
+        else:
+            sol = optx.minimise(neg_log_amplitude, optx.BFGS(rtol=rtol, atol=atol),
+                                jnp.asarray([points[best]] + rest), max_steps=max_steps, throw=False)
+            u = sol.value
+        return u, neg_log_amplitude(u, None), sol.result._value, sol.stats["num_steps"], values[best]
+
+    in_axes = (0, 0, 0, None)
+    return jax.jit(jax.vmap(solve_one, in_axes=in_axes))

@@ -2,8 +2,9 @@
 
 The paper (section 3, Figures 4 and 8) compares five coefficients spaced
 evenly around the expected one; ``Sweep(points=5)`` does that over the
-bounds. The default is a dense grid stepped by half the objective's
-resolution (:meth:`calib.compensation.AirProblem.coefficient_resolution`),
+bounds. The default is a dense grid stepped by the objective's resolution
+(:meth:`calib.compensation.AirProblem.coefficient_resolution`: 1 rad of
+residual phase; the peak in ``k`` is several of these wide),
 and an optional ``finish`` estimator polishes the best grid point within its
 neighbours, like ``scipy.optimize.brute(..., finish=...)``. With two
 coefficients the grid covers both, a step of one resolution in each (the
@@ -34,7 +35,7 @@ class Sweep:
     Parameters
     ----------
     points : int or None
-        Grid size; ``None`` for a dense grid at half the objective's resolution
+        Grid size; ``None`` for a dense grid at the objective's resolution
         (at least 21 points, at most 4001); 5 is the paper's sweep.
     finish : estimator or None
         Local strategy run in the bracket around the best grid point.
@@ -116,7 +117,7 @@ class Sweep:
             if int(self.points) < 3:
                 raise InputError(f"a sweep needs at least 3 points, got {self.points}")
             return int(self.points)
-        step = 0.5 * objective.problem.coefficient_resolution()
+        step = objective.problem.coefficient_resolution()
         return int(min(MAX_DENSE_POINTS, max(21, math.ceil((hi - lo) / step) + 1)))
 
     @property
