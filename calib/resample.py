@@ -124,15 +124,18 @@ def crossings(rising, start, step, count, *, xp=np):
     return xp.clip(index + (levels - lo) / (hi - lo), 0.0, size - 1.0)
 
 
+def _bracket(signal, positions, xp):
+    """Index ``i = floor(p)`` (clamped), fraction ``t = p - i``, and the samples ``x[i]``, ``x[i+1]``."""
+    floor = xp.clip(xp.floor(positions), 0, signal.shape[0] - 2)
+    i = floor.astype(int)
+    # "* 1.0" lifts integer DAQ counts to float before any arithmetic can overflow.
+    return i, positions - floor, xp.take(signal, i) * 1.0, xp.take(signal, i + 1) * 1.0
+
+
 def interpolate(signal, positions, *, kind="cubic", xp=np):
     """Read ``signal`` at fractional ``positions`` (linear or Catmull-Rom cubic)."""
     size = signal.shape[0]
-    base = xp.clip(xp.floor(positions), 0, size - 2)
-    t = positions - base
-    i = base.astype(int)
-    # "* 1.0" lifts integer DAQ counts to float before any arithmetic can overflow.
-    x1 = xp.take(signal, i) * 1.0
-    x2 = xp.take(signal, i + 1) * 1.0
+    i, t, x1, x2 = _bracket(signal, positions, xp)
     if kind == "linear":
         return x1 + (x2 - x1) * t
     x0 = xp.take(signal, xp.clip(i - 1, 0, size - 1)) * 1.0
@@ -168,12 +171,7 @@ def running_integral(signal, positions, *, xp=np):
 
 def _partial_trapezoids(signal, positions, xp):
     """Sample index ``i = floor(p)`` and ``-x[i]/2 + integral_i^p`` of the linear piece at each position."""
-    size = signal.shape[0]
-    floor = xp.clip(xp.floor(positions), 0, size - 2)
-    t = positions - floor
-    base = floor.astype(int)
-    x_i = xp.take(signal, base) * 1.0
-    x_next = xp.take(signal, base + 1) * 1.0
+    base, t, x_i, x_next = _bracket(signal, positions, xp)
     half_t2 = 0.5 * t * t
     return base, x_i * (t - 0.5 - half_t2) + x_next * half_t2
 
