@@ -8,7 +8,10 @@ resampling, spectrum, separation, search). The first run of each is cold
 (FFT plans, fresh pages); the figures that count are the warm medians, as
 ratios measured in the same run (the machine is shared and noisy). Peak
 memory is traced (``tracemalloc``, which sees numpy's buffers) in a separate
-pass, so that tracing does not slow the timed runs.
+pass, so that tracing does not slow the timed runs. After preprocessing: the
+objective's evaluations per second (numpy, one at a time, with FWHM; JAX,
+vmapped batches, amplitude), and an emcee posterior's effective samples and
+time (JAX compiled by a first run).
 """
 
 from __future__ import annotations
@@ -31,6 +34,23 @@ def timed(fn):
     start = time.perf_counter()
     value = fn()
     return time.perf_counter() - start, value
+
+
+def jax_evaluations_per_s(prepared, k0, batch=256, seconds=2.0) -> float:
+    """Objective evaluations per second through JAX, vmapped over batches of coefficients (compiled first)."""
+    import jax.numpy as jnp
+
+    from calib.objective import batched_amplitude
+
+    with calib.float64():
+        problem = prepared.problem.as_xp(jnp)
+        ks = jnp.linspace(0.5, 1.5, batch) * k0
+        batched_amplitude(problem, ks).block_until_ready()
+        start, done = time.perf_counter(), 0
+        while time.perf_counter() - start < seconds:
+            batched_amplitude(problem, ks).block_until_ready()
+            done += batch
+        return done / (time.perf_counter() - start)
 
 
 def main(argv=None) -> int:
@@ -70,6 +90,9 @@ def main(argv=None) -> int:
         objective = prepared.objective()
         ks = np.linspace(0.5, 1.5, 200) * scene.coefficient
         eval_s, _ = timed(lambda: [objective.evaluate(k) for k in ks])
+        jax_rate = jax_evaluations_per_s(prepared, scene.coefficient)
+        emcee_first_s, _ = timed(lambda: calib.calibration.calibrate_prepared(prepared, "emcee"))
+        emcee_s, posterior = timed(lambda: calib.calibration.calibrate_prepared(prepared, "emcee"))
 
     fft_warm = statistics.median(fft_times[1:])
     cal_warm = statistics.median(cal_times[1:])
@@ -84,8 +107,11 @@ def main(argv=None) -> int:
         "ratio_calibration_to_rfft": {"cold": cal_times[0] / fft_times[0], "warm": cal_warm / fft_warm},
         "stages_s": result.timings_s,
         "nfev": result.nfev,
-        "objective_evals_per_s": {"numpy_loop": ks.size / eval_s,
+        "objective_evals_per_s": {"numpy_loop_with_fwhm": ks.size / eval_s, "jax_vmap_amplitude": jax_rate,
                                   "inside_calibration": result.nfev / result.timings_s["search"]},
+        "emcee": {"elapsed_s": emcee_s, "first_run_s": emcee_first_s,
+                  "effective_samples": posterior.chain["effective_samples"], "status": posterior.status.name,
+                  "distance_std_m": posterior.distance_std_m},
         "peak_traced_bytes": peak_bytes,
         "capture_bytes": capture_bytes,
         "peak_over_capture": peak_bytes / capture_bytes,
@@ -101,7 +127,11 @@ def main(argv=None) -> int:
     print(f"ratio calibration / rfft:      {cal_warm / fft_warm:.2f} warm ({cal_times[0] / fft_times[0]:.2f} cold)")
     print("stages (last run):             " + ", ".join(f"{k} {v:.3f} s" for k, v in result.timings_s.items()))
     print(f"objective evaluations:         {result.nfev} in the search, "
-          f"{figures['objective_evals_per_s']['numpy_loop']:.0f}/s (numpy loop, with FWHM)")
+          f"{figures['objective_evals_per_s']['numpy_loop_with_fwhm']:.0f}/s (numpy, one at a time, with FWHM), "
+          f"{jax_rate:.0f}/s (JAX, vmapped batches of 256, amplitude)")
+    print(f"emcee posterior:               {posterior.chain['effective_samples']:.0f} effective samples in "
+          f"{emcee_s:.2f} s after preprocessing ({emcee_first_s:.2f} s the first time, with compilation), "
+          f"{posterior.status.name.lower()}")
     print(f"peak traced memory:            {peak_bytes / 2**20:.0f} MiB = {peak_bytes / capture_bytes:.2f} x capture")
     print(f"accuracy:                      k {figures['coefficient_error_rel']:+.2e} rel, "
           f"distance {figures['distance_error_m'] * 1e9:+.2f} nm, FWHM ratio {figures['fwhm_ratio']:.5f}")

@@ -98,7 +98,7 @@ class Prepared:
         return self.target.range_m - self.fiber.range_m
 
 
-def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "end-face", density: float | None = None,
+def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synthetic", density: float | None = None,
             fiber_range_m: float | None = None, target_range_m: float | None = None,
             half_width_bins: float | None = None) -> Prepared:
     """Run the one-off stages on a capture.
@@ -108,8 +108,14 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "end-
     capture : Capture
     window : str
         Spectral window of every distance spectrum (``rectangular``, as the paper).
-    clock : {"end-face", "synthetic"}
-        Modulated clock (:mod:`calib.compensation`).
+    clock : {"synthetic", "end-face"}
+        Modulated clock (:mod:`calib.compensation`). ``synthetic`` (default):
+        the fitted end-face tone, the paper's Discussion; in white measurement
+        noise it reaches the joint-model bound (the benchmark suite: RMS over
+        bound ~0.9, against ~1.5 for the end-face clock at a -10 dB target).
+        ``end-face``: the paper's main method, the measured end-face phase;
+        better when the reference is noisy and the measurement clean (it
+        cancels the clock jitter the two share).
     density : float, optional
         Synthetic clock density (half cycles per sample).
     fiber_range_m, target_range_m : float, optional
@@ -183,7 +189,7 @@ def default_bounds(tau_ref_s: float, order: int = 1) -> tuple[tuple[float, float
 
 
 def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int | None = None,
-              window: str = "rectangular", clock: str = "end-face", density: float | None = None,
+              window: str = "rectangular", clock: str = "synthetic", density: float | None = None,
               fiber_range_m: float | None = None, target_range_m: float | None = None,
               half_width_bins: float | None = None, **options) -> CalibrationResult:
     """Find the modulation coefficient of a capture and the compensated target distance.

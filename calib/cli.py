@@ -83,7 +83,8 @@ def _add_preparation_options(p):
     p.add_argument("--bounds", type=float, nargs="+", metavar="X",
                    help="search bounds: LO HI for k, or LO HI LO2 HI2 with --order 2")
     p.add_argument("--order", type=int, choices=(1, 2), help="coefficients to search (2: third-order dispersion)")
-    p.add_argument("--clock", default="end-face", choices=("end-face", "synthetic"), help="modulated clock")
+    p.add_argument("--clock", default="synthetic", choices=("synthetic", "end-face"),
+                   help="modulated clock: synthetic (default, the paper's Discussion) or end-face (the paper's main method)")
     p.add_argument("--density", type=float, help="synthetic clock density (half cycles per sample)")
     p.add_argument("--window", default="rectangular", help="spectral window (default rectangular, as the paper)")
     p.add_argument("--fiber-range", type=float, dest="fiber_range_m", help="hint: end-face range (m)")

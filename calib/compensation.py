@@ -122,7 +122,7 @@ class AirProblem:
 
 
 def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle_m: float,
-                clock: str = "end-face", density: float | None = None, window: str = "rectangular",
+                clock: str = "synthetic", density: float | None = None, window: str = "rectangular",
                 count: int | None = None) -> AirProblem:
     """Set up the compensation of one capture.
 

@@ -44,6 +44,12 @@ def small_prepared(small_capture):
     return calib.prepare(small_capture)
 
 
+@pytest.fixture(scope="session")
+def small_endface_prepared(small_capture):
+    """The paper's own clock: the measured end-face phase."""
+    return calib.prepare(small_capture, clock="end-face")
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261214)

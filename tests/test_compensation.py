@@ -21,14 +21,14 @@ def _literal(prepared, k):
     return amplitude, air_over_fiber * prepared.fiber.range_m
 
 
-def test_fast_objective_matches_the_literal_method(small_prepared, small_scene):
+def test_fast_objective_matches_the_literal_method(small_endface_prepared, small_scene):
     """Q equal clock steps on the coarse grid == the paper's every-pi resampling, near the target."""
     k0 = small_scene.coefficient
-    objective = small_prepared.objective()
+    objective = small_endface_prepared.objective()
     fast, slow = [], []
     for k in k0 * np.array([0.7, 1.0, 1.3]):
         e = objective.evaluate(k)
-        a, d = _literal(small_prepared, k)
+        a, d = _literal(small_endface_prepared, k)
         fast.append(e.amplitude)
         slow.append(a)
         assert e.amplitude == pytest.approx(a, rel=2e-3)
@@ -52,13 +52,15 @@ def test_objective_is_symmetric_about_its_optimum(small_prepared, small_scene):
     assert a.max() > left * 1.01
 
 
-def test_synthetic_clock_agrees_with_the_end_face_clock(small_prepared, small_scene):
+def test_synthetic_clock_agrees_with_the_end_face_clock(small_endface_prepared, small_scene):
+    small_prepared = small_endface_prepared
     synthetic = air_problem(small_prepared.separated, fiber_frequency=small_prepared.fiber.frequency,
                             range_per_cycle_m=small_prepared.range_per_cycle_m, clock="synthetic")
     dense = air_problem(small_prepared.separated, fiber_frequency=small_prepared.fiber.frequency,
                         range_per_cycle_m=small_prepared.range_per_cycle_m, clock="synthetic",
                         density=3 * small_prepared.fiber.frequency)
     k0 = small_scene.coefficient
+    assert small_prepared.problem.clock == "end-face"
     face = Objective(small_prepared.problem).evaluate(k0)
     for problem in (synthetic, dense):
         e = Objective(problem).evaluate(k0)

@@ -1,0 +1,288 @@
+"""Speed against error: every strategy, noise levels and seeds, the Cramer-Rao bound, and a plain-SciPy peer.
+
+    python benchmarks/suite.py [--seeds 20] [--peer-seeds 3] [--scenes paper-table1 paper-experiment small]
+                               [--out benchmarks/out]
+
+For each scene (full-size ``paper-table1`` and ``paper-experiment``, and a
+small one), each noise level (noise-free; target 10 dB with the reference at
+30 dB; target -10 dB with the reference at 10 dB, per-sample SNR
+``A**2/(2 sigma**2)`` of the raw channels) and each seed, the capture is
+simulated, prepared once per clock, and calibrated by every strategy (on
+the default synthetic clock, and the sweeps on the paper's end-face clock
+too); the peer (the paper's method in plain SciPy, ``peer_scipy.py``) runs
+on the first ``--peer-seeds`` seeds. JAX strategies are compiled on the
+first capture of each scene, outside the timings. Rows (per scene, noise, strategy): median elapsed time
+(preparation included) and nfev, coefficient RMS error, distance bias and RMS
+error, median FWHM ratio (compensated target / end face), mean stated
+``distance_std_m`` against the observed scatter, and the Cramer-Rao bound of
+the joint (end-face tone + chirped target) model with the RMS error over it.
+
+Output: a Markdown table on stdout; ``suite.json`` (every row and every run)
+and ``speed_error.png`` (elapsed time against distance RMS error, one marker
+per strategy, one colour per noise level) in ``--out``. Run
+``bench_pipeline.py`` for the whole-calibration speed, memory and
+evaluations-per-second targets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import calib
+from calib.calibration import calibrate_prepared, default_bounds
+from calib.result import jsonable
+from calib.scene import C_M_PER_S, Noise
+from calib.uncertainty import fisher_covariance
+
+sys.path.insert(0, str(Path(__file__).parent))
+from peer_scipy import peer_calibrate  # noqa: E402
+
+NOISE = {
+    "noise-free": Noise(),
+    "target 10 dB / ref 30 dB": Noise(measurement_snr_db=10.0, reference_snr_db=30.0),
+    "target -10 dB / ref 10 dB": Noise(measurement_snr_db=-10.0, reference_snr_db=10.0),
+}
+STRATEGIES = [  # (label, method, options, clock)
+    ("sweep(5)+brent", "sweep", {"points": 5}, "synthetic"),
+    ("sweep(dense)+brent", "sweep", {}, "synthetic"),
+    ("brent", "brent", {}, "synthetic"),
+    ("nlopt LN_SBPLX", "nlopt", {"algorithm": "LN_SBPLX"}, "synthetic"),
+    ("nlopt LN_COBYLA", "nlopt", {"algorithm": "LN_COBYLA"}, "synthetic"),
+    ("nlopt LN_NELDERMEAD", "nlopt", {"algorithm": "LN_NELDERMEAD"}, "synthetic"),
+    ("nlopt GN_DIRECT_L", "nlopt", {"algorithm": "GN_DIRECT_L"}, "synthetic"),
+    ("optimistix BFGS", "optimistix", {}, "synthetic"),
+    ("emcee", "emcee", {}, "synthetic"),
+    ("sweep(5)+brent, end-face clock", "sweep", {"points": 5}, "end-face"),
+    ("sweep(dense)+brent, end-face clock", "sweep", {}, "end-face"),
+]
+PEERS = [("peer: SciPy, 5 points", 5), ("peer: SciPy, dense", None)]
+
+
+def small_scene():
+    """The Table-1 scene sampled at 1 MHz: the same reference-resampled record, 8x fewer raw samples."""
+    return calib.preset("paper-table1").replace(name="small (table1 at 1 MHz)", fs_hz=1.0e6)
+
+
+def scene_by_name(name: str):
+    return small_scene() if name == "small" else calib.load_scene(name)
+
+
+def cramer_rao(scene) -> float:
+    """Distance bound (m) of the joint model: end-face tone and chirped target, all raw information kept.
+
+    The raw per-sample SNR ``eta`` of ``N_raw`` samples is worth ``eta N_raw / N``
+    per reference-resampled sample (an ideal decimator); the phase noise
+    variance per sample is its inverse.
+    """
+    if scene.noise.measurement_snr_db is None:
+        return 0.0
+    target, fiber = scene.targets[0], scene.end_face
+    eta_t = 10 ** (scene.noise.measurement_snr_db / 10) * scene.n_samples / scene.resampled_length
+    eta_f = eta_t * (fiber.amplitude / target.amplitude) ** 2
+    per_cycle = C_M_PER_S * scene.reference.tau_ref_s
+    cov = fisher_covariance(size=scene.resampled_length, order=1, kappa=target.range_m / fiber.range_m,
+                            carrier=target.range_m / per_cycle, range_per_cycle_m=per_cycle,
+                            phase_var_fiber=1 / eta_f, phase_var_target=1 / eta_t, clock="synthetic")
+    return float(math.sqrt(cov[-1, -1]))
+
+
+def run(scenes, seeds: int, peer_seeds: int, log) -> list[dict]:
+    runs, warm = [], set()
+    for scene_name in scenes:
+        base = scene_by_name(scene_name)
+        (lo, hi), = default_bounds(base.reference.tau_ref_s)
+        dense = int(math.ceil((hi - lo) / _resolution(base))) + 1
+        for noise_name, noise in NOISE.items():
+            scene = base.replace(noise=noise)
+            truth = scene.truth()
+            count = 1 if noise_name == "noise-free" else seeds
+            for seed in range(count):
+                t0 = time.perf_counter()
+                capture = calib.simulate(scene, rng=10_000 + seed)
+                simulate_s = time.perf_counter() - t0
+                prepared = {}
+                for label, method, options, clock in STRATEGIES:
+                    if clock not in prepared:
+                        t0 = time.perf_counter()
+                        prepared[clock] = (calib.prepare(capture, clock=clock), time.perf_counter() - t0)
+                        if (scene_name, clock) not in warm:   # compile the JAX strategies outside the timings
+                            for m in ("optimistix", "emcee"):
+                                calibrate_prepared(prepared[clock][0], m, **({"steps": 20} if m == "emcee" else {}))
+                            warm.add((scene_name, clock))
+                    p, prepare_s = prepared[clock]
+                    t0 = time.perf_counter()
+                    r = calibrate_prepared(p, method, **options)
+                    search_s = time.perf_counter() - t0
+                    runs.append(_row(scene_name, noise_name, seed, label, truth, prepare_s + search_s, search_s,
+                                     r.nfev, r.coefficient, r.distance_m, r.fwhm_m / r.reference_fwhm_m,
+                                     r.distance_std_m, r.coefficient_std, r.status.name.lower()))
+                if seed < peer_seeds:
+                    for label, points in PEERS:
+                        grid = np.linspace(lo, hi, points or dense)
+                        r = peer_calibrate(capture, grid)
+                        runs.append(_row(scene_name, noise_name, seed, label, truth, r["elapsed_s"],
+                                         r["elapsed_s"] - r["prepare_s"], r["nfev"], r["coefficient"],
+                                         r["distance_m"], r["fwhm_m"] / r["reference_fwhm_m"], math.nan, math.nan,
+                                         "grid"))
+                log(f"{scene_name} | {noise_name} | seed {seed}: simulated in {simulate_s:.1f} s, "
+                    f"{len(runs)} runs so far")
+                del capture, prepared
+    return runs
+
+
+def _resolution(scene) -> float:
+    """The objective's coefficient resolution for a scene (as the dense sweep steps)."""
+    carrier = scene.targets[0].range_m / (C_M_PER_S * scene.reference.tau_ref_s)
+    return 1.0 / (2 * math.pi * carrier * scene.resampled_length**2)
+
+
+def _row(scene, noise, seed, label, truth, elapsed, search, nfev, k, d, fwhm_ratio, d_std, k_std, status):
+    return {"scene": scene, "noise": noise, "seed": seed, "strategy": label, "elapsed_s": elapsed, "search_s": search,
+            "nfev": int(nfev), "coefficient_error_rel": k / truth["coefficient"] - 1,
+            "distance_error_m": d - truth["target_air_ranges_m"][0], "fwhm_ratio": fwhm_ratio,
+            "distance_std_m": d_std, "coefficient_std_rel": k_std / abs(truth["coefficient"]), "status": status}
+
+
+def summarise(runs: list[dict]) -> list[dict]:
+    rows = []
+    keys = sorted({(r["scene"], r["noise"], r["strategy"]) for r in runs},
+                  key=lambda k: (k[0], list(NOISE).index(k[1]), _order(k[2])))
+    bounds = {}
+    for scene, noise, strategy in keys:
+        group = [r for r in runs if (r["scene"], r["noise"], r["strategy"]) == (scene, noise, strategy)]
+        if (scene, noise) not in bounds:
+            bounds[(scene, noise)] = cramer_rao(scene_by_name(scene).replace(noise=NOISE[noise]))
+        bound = bounds[(scene, noise)]
+        errors = np.array([r["distance_error_m"] for r in group])
+        rms = float(np.sqrt(np.mean(errors**2)))
+        stated = [r["distance_std_m"] for r in group if np.isfinite(r["distance_std_m"])]
+        rows.append({
+            "scene": scene, "noise": noise, "strategy": strategy, "runs": len(group),
+            "median_elapsed_s": statistics.median(r["elapsed_s"] for r in group),
+            "median_search_s": statistics.median(r["search_s"] for r in group),
+            "median_nfev": statistics.median(r["nfev"] for r in group),
+            "coefficient_rms_rel": float(np.sqrt(np.mean([r["coefficient_error_rel"] ** 2 for r in group]))),
+            "distance_bias_m": float(np.mean(errors)), "distance_rms_m": rms,
+            "distance_scatter_m": float(np.std(errors)) if len(group) > 1 else math.nan,
+            "stated_distance_std_m": float(np.mean(stated)) if stated else math.nan,
+            "median_fwhm_ratio": statistics.median(r["fwhm_ratio"] for r in group),
+            "bound_m": bound, "rms_over_bound": rms / bound if bound > 0 else math.nan,
+            "success_rate": float(np.mean([r["status"] in ("converged", "grid", "roundoff") for r in group])),
+        })
+    return rows
+
+
+def _order(strategy: str) -> int:
+    labels = [s[0] for s in STRATEGIES] + [p[0] for p in PEERS]
+    return labels.index(strategy) if strategy in labels else len(labels)
+
+
+def markdown(rows: list[dict]) -> str:
+    header = ("| scene | noise | strategy | runs | median time (s) | nfev | k RMS err | d bias (nm) | d RMS (nm) "
+              "| stated std (nm) | scatter (nm) | FWHM ratio | bound (nm) | RMS/bound | success |")
+    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+
+    def nm(value):
+        return "" if not np.isfinite(value) else f"{value * 1e9:.1f}"
+
+    def ratio(value):
+        return "" if not np.isfinite(value) else f"{value:.2f}"
+
+    for r in rows:
+        lines.append(
+            f"| {r['scene']} | {r['noise']} | {r['strategy']} | {r['runs']} | {r['median_elapsed_s']:.3f} "
+            f"| {r['median_nfev']:.0f} | {r['coefficient_rms_rel']:.2e} | {nm(r['distance_bias_m'])} "
+            f"| {nm(r['distance_rms_m'])} | {nm(r['stated_distance_std_m'])} | {nm(r['distance_scatter_m'])} "
+            f"| {r['median_fwhm_ratio']:.4f} | {nm(r['bound_m'])} | {ratio(r['rms_over_bound'])} "
+            f"| {r['success_rate']:.0%} |")
+    return "\n".join(lines)
+
+
+def speedups(rows: list[dict]) -> list[str]:
+    lines = []
+    for scene in sorted({r["scene"] for r in rows}):
+        for noise in NOISE:
+            group = {r["strategy"]: r for r in rows if r["scene"] == scene and r["noise"] == noise}
+            ours, peer = group.get("sweep(dense)+brent, end-face clock"), group.get("peer: SciPy, dense")
+            ours5, peer5 = group.get("sweep(5)+brent, end-face clock"), group.get("peer: SciPy, 5 points")
+            if ours and peer:
+                lines.append(f"{scene} | {noise}: the paper's method (end-face clock), dense sweep "
+                             f"{peer['median_elapsed_s'] / ours['median_elapsed_s']:.1f}x faster than the SciPy peer's"
+                             + (f", 5-point sweep {peer5['median_elapsed_s'] / ours5['median_elapsed_s']:.1f}x"
+                                if ours5 and peer5 else "")
+                             + f"; distance RMS {ours['distance_rms_m'] * 1e9:.1f} nm against the peer's "
+                               f"{peer['distance_rms_m'] * 1e9:.1f} nm")
+    return lines
+
+
+def plot(rows: list[dict], path: Path) -> bool:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib not installed (pip install '.[plot]'): no plot", file=sys.stderr)
+        return False
+    scenes = sorted({r["scene"] for r in rows})
+    fig, axes = plt.subplots(1, len(scenes), figsize=(6.5 * len(scenes), 5.5), squeeze=False)
+    markers = "osD^v<>p*hXP"
+    strategies = sorted({r["strategy"] for r in rows}, key=_order)
+    colours = {noise: c for noise, c in zip(NOISE, ("tab:green", "tab:blue", "tab:red"))}
+    for ax, scene in zip(axes[0], scenes):
+        for r in (r for r in rows if r["scene"] == scene):
+            ax.scatter(r["median_elapsed_s"], max(r["distance_rms_m"], 1e-12) * 1e9, color=colours[r["noise"]],
+                       marker=markers[strategies.index(r["strategy"]) % len(markers)], s=45)
+        for noise, colour in colours.items():
+            bound = next((r["bound_m"] for r in rows if r["scene"] == scene and r["noise"] == noise), 0.0)
+            if bound > 0:
+                ax.axhline(bound * 1e9, color=colour, lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("median elapsed time per calibration (s)")
+        ax.set_ylabel("distance RMS error (nm)")
+        ax.set_title(f"{scene}: speed against distance error\n(dashed: Cramer-Rao bound of the joint model)")
+    handles = [plt.Line2D([], [], color="k", marker=markers[i % len(markers)], ls="", label=s)
+               for i, s in enumerate(strategies)]
+    handles += [plt.Line2D([], [], color=c, marker="o", ls="", label=n) for n, c in colours.items()]
+    fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--peer-seeds", type=int, default=3)
+    parser.add_argument("--scenes", nargs="+", default=["paper-table1", "paper-experiment", "small"])
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "out")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    log = lambda message: print(message, file=sys.stderr, flush=True)
+    start = time.perf_counter()
+    runs = run(args.scenes, args.seeds, args.peer_seeds, log)
+    rows = summarise(runs)
+    (args.out / "suite.json").write_text(json.dumps(jsonable({"rows": rows, "runs": runs}), indent=1,
+                                                    allow_nan=False))
+    plotted = plot(rows, args.out / "speed_error.png")
+    print(markdown(rows))
+    print()
+    for line in speedups(rows):
+        print(line)
+    print(f"\n{len(runs)} runs in {time.perf_counter() - start:.0f} s; rows in {args.out / 'suite.json'}"
+          + (f", plot in {args.out / 'speed_error.png'}" if plotted else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
