@@ -8,6 +8,7 @@ uncompensated ones.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -23,21 +24,24 @@ from .objective import Objective
 from .reference import ReferenceResampled, resample_measurement
 from .result import CalibrationResult, Status
 from .scene import C_M_PER_S
-from .separation import Separated, separate
+from .separation import Separated, peak_chirp, separate
 from .spectrum import (Peak, amplitude_spectrum, check_window, detect_peaks, fft_workers, half_max_points,
-                       local_spectrum, refine_peak, window as window_weights)
+                       evaluate, local_spectrum, refine_peak, window as window_weights)
 from .uncertainty import Uncertainty, fisher_covariance, noise_power
 
 ZERO_PAD = 1.25
 """Resampled measurement zero-padded by this factor: room for the band-pass kernels' tails."""
 MIN_FREQUENCY_BINS = 8
 """Peaks nearer DC than this many bins are offsets and envelope, not reflections."""
-MAX_BETA2_S2_PER_M = 100e-27
-"""Default search range: |beta2| up to 100 ps^2/km, a generous bound for any silica fibre."""
+MAX_BETA2_S2_PER_M = 300e-27
+"""Default search range: |beta2| up to 300 ps^2/km: standard fibre is ~22, dispersion-compensating
+fibre up to ~250 (D = -200 ps/nm/km at 1550 nm)."""
 MAX_BETA3_S3_PER_M = 1e-38
 """Default range of the second coefficient: |beta3| up to 10 ps^3/km (SMF-28: ~0.1)."""
 NOMINAL_VG_M_PER_S = 2.0437e8
 HINT_TOLERANCE = 0.05
+PREPARE_OPTIONS = ("window", "clock", "density", "fiber_range_m", "target_range_m", "half_width_bins")
+"""Options of :func:`prepare` (the rest of :func:`calibrate`'s go to the estimator)."""
 PEAK_REACH_BINS = 16.0
 
 
@@ -49,6 +53,7 @@ class PeakFit(NamedTuple):
     fwhm: float        # cycles per sample (NaN if wider than the reach)
     range_m: float
     fwhm_m: float
+    phasor: complex    # amplitude and phase at the peak: the tone is Re(phasor * exp(2j pi f n))
 
 
 @dataclass(frozen=True)
@@ -70,6 +75,11 @@ class Prepared:
         Mean squared normalised amplitude of the noise near the end face and
         near the target (rectangular window): ``4 sigma**2 / N`` for white noise.
     timings_s : dict
+    others : list of (PeakFit, Separated, float)
+        Every other target beyond the end face, its bands, and its noise power:
+        they are measured with the coefficient the primary target calibrates.
+    density : float or None
+        Synthetic clock density asked for.
     """
 
     resampled: ReferenceResampled
@@ -84,6 +94,8 @@ class Prepared:
     noise_fiber: float
     noise_target: float
     timings_s: dict[str, float] = field(default_factory=dict)
+    others: list[tuple[PeakFit, Separated, float]] = field(default_factory=list)
+    density: float | None = None
 
     def objective(self, order: int = 1) -> Objective:
         return Objective(self.problem, order=order, prepared=self)
@@ -132,6 +144,7 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synt
 
     start = time.perf_counter()
     y = resampled.samples
+    y -= y.mean()   # a DC offset's sidelobes would reach every band: take it out (a real offset, not a peak)
     size = y.size
     range_per_cycle = C_M_PER_S * capture.reference_delay_s
     n_fft = scipy.fft.next_fast_len(int(math.ceil(ZERO_PAD * size)), real=True)
@@ -142,24 +155,45 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synt
     amplitude = amplitude_spectrum(windowed, weights_sum)
     peaks = detect_peaks(amplitude, size=size, n_fft=n_fft, window_name=window,
                          min_frequency=MIN_FREQUENCY_BINS / size)
-    fiber_peak, target_peak = _choose_peaks(peaks, range_per_cycle, fiber_range_m, target_range_m)
-    fiber = fit_peak(y, fiber_peak.frequency, weights=weights, range_per_cycle_m=range_per_cycle)
-    target = fit_peak(y, target_peak.frequency, weights=weights, range_per_cycle_m=range_per_cycle)
+
+    @functools.cache
+    def fit(i: int) -> PeakFit:
+        return fit_peak(y, peaks[i].frequency, weights=weights, range_per_cycle_m=range_per_cycle)
+
+    neighbours = [p.bin for p in peaks]
+
+    def chirped(i: int) -> bool:
+        quadratic, std = peak_chirp(spectrum, n_fft, size, peaks[i].bin, neighbours_bins=neighbours)
+        return abs(quadratic) > max(CHIRPED_RAD, 5 * std)
+
+    fiber_i, target_is, primary_i = choose_peaks(peaks, chirped, range_per_cycle, fiber_range_m, target_range_m)
+    fiber_peak, target_peak = peaks[fiber_i], peaks[primary_i]
+    fiber, target = fit(fiber_i), fit(primary_i)
     timings["spectrum"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    separated = separate(spectrum, n_fft, size, fiber_peak.bin, target_peak.bin,
-                         neighbours_bins=[p.bin for p in peaks], half_width_bins=half_width_bins)
+    rectangular = amplitude if weights is None else amplitude_spectrum(spectrum, float(size))
+
+    tone = (fiber.frequency, fiber.phasor) if np.isfinite(fiber.phasor) else None
+
+    def bands_and_noise(peak):
+        sep = separate(spectrum, n_fft, size, fiber_peak.bin, peak.bin, neighbours_bins=neighbours,
+                       half_width_bins=half_width_bins, fiber_tone=tone)
+        noise = noise_power(rectangular, size=size, n_fft=n_fft, center_bin=peak.bin, exclude_bins=neighbours,
+                            half_width_bins=max(sep.half_widths_bins))
+        return sep, noise
+
+    separated, noise_target = bands_and_noise(target_peak)
     problem = air_problem(separated, fiber_frequency=fiber.frequency, range_per_cycle_m=range_per_cycle,
                           clock=clock, density=density, window=window)
-    rectangular = amplitude if weights is None else amplitude_spectrum(spectrum, float(size))
-    noise = [noise_power(rectangular, size=size, n_fft=n_fft, center_bin=peak.bin,
-                         exclude_bins=[p.bin for p in peaks], half_width_bins=max(separated.half_widths_bins))
-             for peak in (fiber_peak, target_peak)]
+    noise_fiber = noise_power(rectangular, size=size, n_fft=n_fft, center_bin=fiber_peak.bin, exclude_bins=neighbours,
+                              half_width_bins=max(separated.half_widths_bins))
+    others = [(fit(i), *bands_and_noise(peaks[i])) for i in target_is if i != primary_i]
     timings["separation"] = time.perf_counter() - start
     return Prepared(resampled=resampled, n_fft=n_fft, peaks=peaks, fiber=fiber, target=target,
                     separated=separated, problem=problem, range_per_cycle_m=range_per_cycle, window=window,
-                    noise_fiber=noise[0], noise_target=noise[1], timings_s=timings)
+                    noise_fiber=noise_fiber, noise_target=noise_target, timings_s=timings, others=others,
+                    density=density)
 
 
 def fit_peak(y: np.ndarray, frequency: float, *, weights=None, range_per_cycle_m: float) -> PeakFit:
@@ -169,11 +203,13 @@ def fit_peak(y: np.ndarray, frequency: float, *, weights=None, range_per_cycle_m
     peak, amplitude = refine_peak(spec, frequency, 0.125 / size, points=25)
     left, right = half_max_points(spec, peak, amplitude, 0.25 / size, points=int(4 * (PEAK_REACH_BINS - 2)))
     width = float(right - left)
-    return PeakFit(float(peak), float(amplitude), width, float(peak) * range_per_cycle_m, width * range_per_cycle_m)
+    phasor = complex(evaluate(spec, peak)) if weights is None else complex(np.nan)
+    return PeakFit(float(peak), float(amplitude), width, float(peak) * range_per_cycle_m, width * range_per_cycle_m,
+                   phasor)
 
 
 def default_bounds(tau_ref_s: float, order: int = 1) -> tuple[tuple[float, float], ...]:
-    """Search bounds from physics: ``|k| <= pi * beta2_max * vg / (2 tau_ref)``, both signs.
+    """Search bounds from physics: ``|k| <= pi * beta2_max * vg / (2 tau_ref)`` (|beta2| <= 300 ps^2/km), both signs.
 
     The sign of ``k`` follows the sweep direction, so both are searched. The
     second coefficient of ``1 - k n + k2 n**2`` is, inverting the reference
@@ -268,23 +304,57 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
                                 coefficient_std=uncertainty.std("coefficient"),
                                 coefficient2_std=uncertainty.std("coefficient2") if order == 2 else math.nan,
                                 distance_std_m=uncertainty.std("distance_m"))
+    start = prepared.resampled.start_index
+    if start:  # a trimmed record starts n_s half cycles late: the linear air phase there is r (1 - 2 k n_s)
+        scale = 1.0 / (1.0 - 2.0 * result.coefficient * start)
+        result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
+    primary = {"range_m": prepared.target.range_m, "distance_m": result.distance_m,
+               "distance_std_m": result.distance_std_m, "fwhm_m": result.fwhm_m, "amplitude": result.peak_amplitude,
+               "uncompensated_distance_m": result.uncompensated_distance_m}
+    others = [measure_target(prepared, fit, separated, noise, result, order)
+              for fit, separated, noise in prepared.others]
+    result = result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
     return _flat_check(result)
 
 
+def measure_target(prepared: Prepared, fit: PeakFit, separated: Separated, noise: float, calibrated, order: int):
+    """Distance of another target with the coefficient(s) ``calibrated`` found: no search.
+
+    Its uncertainty: its own noise at a known coefficient, plus the calibrated
+    coefficient's uncertainty carried through this target's own slope of
+    distance against coefficient (both from its Fisher covariance).
+    """
+    problem = air_problem(separated, fiber_frequency=prepared.fiber.frequency,
+                          range_per_cycle_m=prepared.range_per_cycle_m, clock=prepared.problem.clock,
+                          density=prepared.density, window=prepared.window)
+    e = Objective(problem).evaluate(calibrated.coefficient, calibrated.coefficient2)
+    own = fisher_uncertainty(prepared, e.coefficient, e.distance_m, e.amplitude, order=1,
+                             target=(separated, noise)).covariance       # (k, R) of this target alone
+    slope = own[0, 1] / own[0, 0]
+    conditional = own[1, 1] - own[0, 1] ** 2 / own[0, 0]
+    std = math.sqrt(max(conditional, 0.0) + (slope * calibrated.coefficient_std) ** 2)
+    start = prepared.resampled.start_index
+    scale = 1.0 / (1.0 - 2.0 * calibrated.coefficient * start) if start else 1.0
+    return {"range_m": fit.range_m, "distance_m": e.distance_m * scale, "distance_std_m": std * scale,
+            "fwhm_m": e.fwhm_m, "amplitude": e.amplitude, "uncompensated_distance_m": fit.range_m - prepared.fiber.range_m}
+
+
 def fisher_uncertainty(prepared: Prepared, coefficient: float, distance_m: float, amplitude: float, *,
-                       order: int = 1, clock: str | None = None) -> Uncertainty:
+                       order: int = 1, clock: str | None = None, target=None) -> Uncertainty:
     """Fisher covariance of ``(k, [k2], distance)`` at an estimate (:mod:`calib.uncertainty`).
 
-    ``clock`` defaults to the prepared objective's.
+    ``clock`` defaults to the prepared objective's; ``target = (separated,
+    noise_power)`` for a target other than the primary.
     """
+    separated, noise_target = target if target is not None else (prepared.separated, prepared.noise_target)
     size = prepared.resampled.size
     sigma2_f = prepared.noise_fiber * size / 4
-    sigma2_t = prepared.noise_target * size / 4
+    sigma2_t = noise_target * size / 4
     amplitude_f = prepared.fiber.amplitude
     amplitude_t = max(amplitude, 1e-300)
     weights = window_weights(prepared.window, size)
     cov = fisher_covariance(size=size, order=order, kappa=distance_m / prepared.fiber.range_m,
-                            carrier=prepared.separated.air_carrier, range_per_cycle_m=prepared.range_per_cycle_m,
+                            carrier=separated.air_carrier, range_per_cycle_m=prepared.range_per_cycle_m,
                             phase_var_fiber=2 * sigma2_f / amplitude_f**2, phase_var_target=2 * sigma2_t / amplitude_t**2,
                             clock=clock or prepared.problem.clock, weights=weights)
     names = ("coefficient",) + (("coefficient2",) if order == 2 else ()) + ("distance_m",)
@@ -324,7 +394,21 @@ def _check_bounds(bounds, order):
     return bounds
 
 
-def _choose_peaks(peaks: list[Peak], range_per_cycle: float, fiber_hint, target_hint) -> tuple[Peak, Peak]:
+CHIRPED_RAD = 0.1
+"""A peak whose quadratic phase over the record exceeds this (and 5 sigma) is an air path, not a fibre one."""
+
+
+def choose_peaks(peaks: list[Peak], chirped, range_per_cycle: float, fiber_hint, target_hint):
+    """Indices of the end face, of every target behind it, and of the primary target (the one calibrated on).
+
+    The primary target is the farthest strong peak (or the one nearest
+    ``target_hint``). The end face is the peak nearest ``fiber_hint``; or else
+    the farthest peak before the primary target that carries no chirp
+    (``chirped(i)`` false: fibre paths are pure tones after reference
+    resampling, air paths are not), falling back to the peak just before the
+    primary target. Every peak beyond the end face is a target. Without
+    dispersion nothing is chirped: with several targets, give ``fiber_hint``.
+    """
     max_range = range_per_cycle / 2
     for name, hint in (("fiber_range_m", fiber_hint), ("target_range_m", target_hint)):
         if hint is not None and not 0 < hint < max_range:
@@ -340,12 +424,12 @@ def _choose_peaks(peaks: list[Peak], range_per_cycle: float, fiber_hint, target_
             raise InputError(f"no peak near {name} = {hint} m (nearest at {ranges[i]:.6g} m)")
         return i
 
-    t = nearest(target_hint, "target_range_m") if target_hint is not None else len(peaks) - 1
+    primary = nearest(target_hint, "target_range_m") if target_hint is not None else len(peaks) - 1
     if fiber_hint is not None:
-        f = nearest(fiber_hint, "fiber_range_m")
+        fiber = nearest(fiber_hint, "fiber_range_m")
     else:
-        f = t - 1
-    if f < 0 or f >= t:
+        fiber = next((i for i in range(primary - 1, -1, -1) if not chirped(i)), primary - 1)
+    if fiber < 0 or fiber >= primary:
         raise InputError("no end-face peak before the target: the end face must lie nearer than the target "
                          f"(peaks at {', '.join(f'{r:.6g}' for r in ranges)} m)")
-    return peaks[f], peaks[t]
+    return fiber, list(range(fiber + 1, len(peaks))), primary

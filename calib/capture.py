@@ -7,6 +7,9 @@ The file format is ``.npz`` with
 * ``fs``: DAQ sampling rate (Hz), a positive scalar;
 * ``reference_delay_s``: ``tau_ref``, group delay of the reference
   interferometer at the sweep start (s), a positive scalar;
+* ``reference_scale``, ``measurement_scale`` (optional): physical units per
+  count, for raw integer DAQ data (default 1); results do not depend on them
+  but for the amplitudes they report;
 * ``metadata`` (optional): a JSON string (the simulator stores the scene's truth).
 
 Other keys are ignored. :func:`load_capture` checks all of it and says which
@@ -28,6 +31,7 @@ import numpy as np
 from .errors import InputError
 
 REQUIRED_KEYS = ("reference", "measurement", "fs", "reference_delay_s")
+OPTIONAL_SCALARS = ("reference_scale", "measurement_scale")
 MIN_SAMPLES = 1024
 
 
@@ -45,6 +49,8 @@ class Capture:
         ``tau_ref`` (s): group-delay difference of the reference at ``nu0``.
     metadata : dict
         Free-form JSON-serialisable information (source, truth, ...).
+    reference_scale, measurement_scale : float
+        Physical units per count of each channel (raw integer DAQ data).
     """
 
     reference: np.ndarray
@@ -52,6 +58,8 @@ class Capture:
     fs: float
     reference_delay_s: float
     metadata: dict[str, Any] = field(default_factory=dict)
+    reference_scale: float = 1.0
+    measurement_scale: float = 1.0
 
     def __post_init__(self):
         ref = _channel(self.reference, "reference")
@@ -65,6 +73,8 @@ class Capture:
         object.__setattr__(self, "fs", _positive_scalar(self.fs, "fs", "sampling rate in Hz"))
         object.__setattr__(self, "reference_delay_s", _positive_scalar(
             self.reference_delay_s, "reference_delay_s", "reference group delay tau_ref in s"))
+        for name in ("reference_scale", "measurement_scale"):
+            object.__setattr__(self, name, _positive_scalar(getattr(self, name), name, "units per count"))
 
     @property
     def n_samples(self) -> int:
@@ -91,6 +101,9 @@ def save_capture(capture: Capture, path: str | os.PathLike) -> Path:
         "reference_delay_s": np.float64(capture.reference_delay_s),
         "metadata": np.array(json.dumps(capture.metadata, allow_nan=False)),
     }
+    for name in ("reference_scale", "measurement_scale"):
+        if getattr(capture, name) != 1.0:
+            arrays[name] = np.float64(getattr(capture, name))
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
@@ -112,6 +125,7 @@ def load_capture(path: str | os.PathLike) -> Capture:
                 raise InputError(f"{path}: missing key(s) {', '.join(missing)}; a capture holds "
                                  f"{', '.join(REQUIRED_KEYS)} (see calib.capture)")
             data = {k: npz[k] for k in REQUIRED_KEYS}
+            data.update({k: npz[k] for k in OPTIONAL_SCALARS if k in npz.files})
             metadata = _metadata(npz["metadata"], path) if "metadata" in npz.files else {}
     except InputError:
         raise
@@ -121,6 +135,17 @@ def load_capture(path: str | os.PathLike) -> Capture:
         return Capture(**data, metadata=metadata)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
+
+
+def write_json(path: str | os.PathLike, record) -> Path:
+    """Write ``record`` as JSON (numpy scalars cast, no NaN) atomically: the old file or the new, never half."""
+    from .result import jsonable
+
+    path = Path(path)
+    text = json.dumps(jsonable(record), indent=1, allow_nan=False)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text + "\n")
+    return path
 
 
 class atomic_path:

@@ -77,6 +77,7 @@ def _add_calibration_options(p):
     p.add_argument("--mcmc-seed", type=int, dest="mcmc_seed", help="emcee: seed of the sampler")
     _add_preparation_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("-o", "--output", help="also write the JSON record to this file (atomically)")
 
 
 def _add_preparation_options(p):
@@ -184,6 +185,7 @@ def _calibrate(args) -> int:
     result = calibrate(capture, **kwargs)
     result = result.replace(elapsed_s=time.perf_counter() - start, timings_s=dict(result.timings_s, load=loaded))
     record = dict(result.to_dict(), capture=str(args.capture))
+    _write_output(args, record)
     if args.json:
         _print_json(record)
     else:
@@ -260,6 +262,7 @@ def _demo(args) -> int:
     result = calibrate(capture, **_calibration_kwargs(args))
     truth = scene.truth()
     record = dict(result.to_dict(), scene=scene.name, simulate_s=simulated, truth=truth)
+    _write_output(args, record)
     if args.json:
         _print_json(record)
     else:
@@ -289,6 +292,10 @@ def _report(result, *, title: str, truth: dict | None = None) -> str:
         distance += f"{ranges[0]:14.7f}"
         fwhm += f"{truth['rectangular_fwhm_m'] * um:14.2f}"
     lines += [distance, fwhm, f"{'distance std (um)':22}{'':14}{result.distance_std_m * um:14.3f}"]
+    if len(result.targets) > 1:
+        lines.append("all targets (one coefficient): " + "; ".join(
+            f"{t['distance_m']:.7f} ± {t['distance_std_m'] * um:.3f} um (at {t['range_m']:.4f} m)"
+            for t in result.targets))
     if truth is not None:
         ranges = truth.get("target_air_ranges_m") or [float("nan")]
         lines.append(f"{'distance error (um)':22}{(result.uncompensated_distance_m - ranges[0]) * um:14.3f}"
@@ -296,6 +303,13 @@ def _report(result, *, title: str, truth: dict | None = None) -> str:
     timings = ", ".join(f"{k} {v:.3f}" for k, v in result.timings_s.items())
     lines.append(f"elapsed      {result.elapsed_s:.3f} s ({timings})")
     return "\n".join(lines)
+
+
+def _write_output(args, record: dict) -> None:
+    if getattr(args, "output", None):
+        from .capture import write_json
+
+        write_json(args.output, record)
 
 
 def _print_json(record: dict) -> None:

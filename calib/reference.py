@@ -41,11 +41,18 @@ class ClockPhase:
         Grid step in raw samples.
     band_hz : tuple of float
         Beat band kept (Hz).
+    offset : int
+        Grid index of ``phase[0]``: a record whose beat fades in (a sweep
+        starting from rest) or out is trimmed to where the beat is present.
+    start_half_cycles : float
+        Half cycles of the reference before ``phase[0]`` (0 unless trimmed).
     """
 
     phase: np.ndarray
     spacing: float
     band_hz: tuple[float, float]
+    offset: int = 0
+    start_half_cycles: float = 0.0
 
     @property
     def rising(self) -> bool:
@@ -74,6 +81,11 @@ class ReferenceResampled:
     tau_ref_s: float
 
     @property
+    def start_index(self) -> float:
+        """Reference half cycles before the first resampled sample (``n`` there; 0 unless trimmed)."""
+        return self.clock.start_half_cycles
+
+    @property
     def size(self) -> int:
         return int(self.samples.size)
 
@@ -88,19 +100,52 @@ def reference_phase(reference: np.ndarray, fs: float, *, oversample: int = PHASE
     """
     lo, hi = beat_band(reference)
     band = blocked_band_signal(reference, lo, hi, oversample=oversample)
+    first, last = _beat_extent(np.abs(band.values), band.spacing, fs)
     phase = np.unwrap(np.angle(band.values)) + 2 * np.pi * band.carrier * band.positions
-    return ClockPhase(phase=phase, spacing=band.spacing, band_hz=(lo * fs, hi * fs))
+    return ClockPhase(phase=phase[first:last + 1], spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
+                      start_half_cycles=float(abs(phase[first] - phase[0]) / np.pi))
+
+
+DROPOUT_FRACTION = 0.25
+"""A beat weaker than this fraction of its median amplitude carries no usable phase."""
+
+
+def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float) -> tuple[int, int]:
+    """First and last grid points of the beat (its longest unbroken stretch); a dropout inside it is refused.
+
+    A sweep starting from rest, or fading out, leaves short weak stretches at
+    the ends: they are trimmed. Beat on both sides of a weak stretch longer
+    than 1 % of the record is a dropout: the phase across it is lost.
+    """
+    present = np.concatenate([[False], amplitude > DROPOUT_FRACTION * np.median(amplitude), [False]])
+    edges = np.flatnonzero(np.diff(present.astype(np.int8)))
+    starts, stops = edges[0::2], edges[1::2]                     # runs [start, stop)
+    if starts.size == 0:
+        raise InputError("the reference beat is missing: no usable clock")
+    lengths = stops - starts
+    main = int(np.argmax(lengths))
+    others = np.delete(lengths, main)
+    if others.size and others.max() > 0.01 * amplitude.size:
+        gap = np.argsort(lengths)[-2]
+        lo, hi = sorted((int(stops[min(main, gap)]), int(starts[max(main, gap)])))
+        raise InputError(f"the reference beat drops out between {lo * spacing / fs:.6g} s and {hi * spacing / fs:.6g} s: "
+                         "its phase breaks there; crop the capture around the dropout or repair the reference channel")
+    return int(starts[main]), int(stops[main]) - 1
 
 
 def resample_measurement(capture: Capture, *, clock: ClockPhase | None = None) -> ReferenceResampled:
     """Stage 1: the measurement sampled at every peak and valley of the reference."""
     clock = clock or reference_phase(capture.reference, capture.fs)
-    out = resample(capture.measurement, clock.phase, np.pi, phase_spacing=clock.spacing, kind="box")
+    skip = int(round(clock.offset * clock.spacing))          # raw samples before the (trimmed) clock
+    out = resample(capture.measurement[skip:], clock.phase, np.pi, phase_spacing=clock.spacing, kind="box")
     if out.values.size < 64:
         raise InputError(f"the reference phase advances by only {out.values.size} half cycles: "
                          "no usable sweep in this capture")
-    return ReferenceResampled(samples=np.asarray(out.values, dtype=np.float64), positions=out.positions,
-                              clock=clock, tau_ref_s=capture.reference_delay_s)
+    samples = np.asarray(out.values, dtype=np.float64)
+    if capture.measurement_scale != 1.0:
+        samples *= capture.measurement_scale
+    return ReferenceResampled(samples=samples, positions=out.positions + skip, clock=clock,
+                              tau_ref_s=capture.reference_delay_s)
 
 
 SEGMENTS = 256
@@ -129,12 +174,12 @@ def beat_band(reference: np.ndarray) -> tuple[float, float]:
     if not np.isfinite(body).all() or body.max() <= 0:
         raise InputError("the reference channel is flat: no beat to take the clock from")
     peak = int(np.argmax(body)) + skip
-    floor = float(np.median(body))
+    floor = float(np.percentile(body, 10))  # a beat may cover most of the spectrum: not the median
     level = float(power[peak])
     if level < 100 * floor:
         raise InputError(
             "the reference channel shows no beat above its noise floor "
-            f"(peak {10 * np.log10(level / max(floor, 1e-300)):.1f} dB over the median): no usable clock")
+            f"(peak {10 * np.log10(level / max(floor, 1e-300)):.1f} dB over the floor): no usable clock")
     above = power > np.sqrt(level * floor)
     lo = peak
     while lo > skip and above[lo - 1]:

@@ -89,6 +89,12 @@ class CalibrationResult:
         Noise per reference-resampled sample, from the spectrum away from the peaks.
     snr_fiber, snr_target : float
         Per-sample SNR ``A**2 / (2 sigma**2)`` of the end face and the compensated target.
+    targets : list of dict
+        Every target beyond the end face, nearest first: ``range_m`` (on the
+        reference-resampled axis), ``distance_m`` and ``distance_std_m`` (air
+        range, compensated with the one calibrated coefficient), ``fwhm_m``,
+        ``amplitude``, ``uncompensated_distance_m``. The primary target (the
+        one calibrated on) is among them.
     """
 
     x: np.ndarray
@@ -126,6 +132,7 @@ class CalibrationResult:
     noise_sigma: float = math.nan
     snr_fiber: float = math.nan
     snr_target: float = math.nan
+    targets: list[dict[str, float]] = field(default_factory=list)
 
     def replace(self, **changes) -> "CalibrationResult":
         return replace(self, **changes)

@@ -15,6 +15,7 @@ target's amplitude and its noise stays additive and white.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -22,7 +23,7 @@ import numpy as np
 import scipy.fft
 
 from .errors import InputError
-from .spectrum import BandSignal, band_signal
+from .spectrum import BandSignal, band_signal, tone_spectrum
 
 MAX_HALF_WIDTH_BINS = 128
 """Default cap on each band's half width (bins of the unpadded spectrum).
@@ -88,7 +89,7 @@ class Separated:
 
 
 def separate(spectrum: np.ndarray, n_fft: int, size: int, fiber_bin: int, target_bin: int, *,
-             neighbours_bins=(), half_width_bins: float | None = None) -> Separated:
+             neighbours_bins=(), half_width_bins: float | None = None, fiber_tone=None) -> Separated:
     """Cut the end face and the target out of ``spectrum = rfft(y, n_fft)`` and form ``z_air``.
 
     Parameters
@@ -104,6 +105,10 @@ def separate(spectrum: np.ndarray, n_fft: int, size: int, fiber_bin: int, target
     half_width_bins : float, optional
         Band half width in bins of ``N``; default: 0.45 of the distance to the
         nearest other peak, at most :data:`MAX_HALF_WIDTH_BINS`.
+    fiber_tone : (float, complex), optional
+        The fitted end face ``Re(c exp(2j pi f n))``: its spectrum is taken out
+        of the target's band, so the end face's sidelobes leave no tail there
+        (what matters for a target close behind it).
     """
     zoom = n_fft / size
     others = sorted(set(int(b) for b in neighbours_bins) | {int(fiber_bin), int(target_bin)})
@@ -122,7 +127,10 @@ def separate(spectrum: np.ndarray, n_fft: int, size: int, fiber_bin: int, target
     half = [int(math.floor(w * zoom)) for w in widths]
     grid = scipy.fft.next_fast_len(int(math.ceil(GRID_OVERSAMPLE * 2 * (half[0] + half[1] + 2))))
     fiber = band_signal(spectrum, n_fft, fiber_bin - half[0], fiber_bin + half[0], size=grid)
-    target = band_signal(spectrum, n_fft, target_bin - half[1], target_bin + half[1], size=grid)
+    subtract = None
+    if fiber_tone is not None:
+        subtract = functools.partial(tone_spectrum, fiber_tone[0], fiber_tone[1], size, n_fft)
+    target = band_signal(spectrum, n_fft, target_bin - half[1], target_bin + half[1], size=grid, subtract=subtract)
     magnitude = np.abs(fiber.values)
     floor = 1e-9 * magnitude.max()
     unit = np.where(magnitude > floor, np.conj(fiber.values) / np.maximum(magnitude, floor), 0.0)
@@ -131,3 +139,33 @@ def separate(spectrum: np.ndarray, n_fft: int, size: int, fiber_bin: int, target
     phase = phase - phase[0]
     return Separated(fiber=fiber, target=target, air=air, fiber_phase=phase, size=int(size),
                      half_widths_bins=(half[0] / zoom, half[1] / zoom))
+
+
+def peak_chirp(spectrum: np.ndarray, n_fft: int, size: int, peak_bin: int, *, neighbours_bins=()) -> tuple[float, float]:
+    """Quadratic phase (rad, over the record) of one peak, and its standard deviation.
+
+    After reference resampling a fibre path is a pure tone; a path through air
+    carries the chirp ``pi r k n**2``. The peak's band, at baseband, is fitted
+    with ``phi0 + a x + b x**2`` (``x = n / N``, weights ``|z|**2``); ``b`` is
+    the quadratic phase over the record, its error from the fit's residuals.
+    """
+    zoom = n_fft / size
+    gaps = [abs(int(peak_bin) - int(b)) / zoom for b in neighbours_bins if int(b) != int(peak_bin)]
+    half = int(math.floor(min([MAX_HALF_WIDTH_BINS] + [0.45 * g for g in gaps]) * zoom))
+    if half < MIN_HALF_WIDTH_BINS * zoom:
+        return 0.0, math.inf
+    lo, hi = max(1, peak_bin - half), min(spectrum.size - 2, peak_bin + half)
+    band = band_signal(spectrum, n_fft, lo, hi, oversample=GRID_OVERSAMPLE)
+    inside = band.positions <= size - 1
+    z = band.values[inside]
+    x = band.positions[inside] / size
+    weights = np.abs(z) ** 2
+    phase = np.unwrap(np.angle(z))
+    basis = np.stack([np.ones_like(x), x, x * x], axis=1)
+    gram = basis.T @ (weights[:, None] * basis)
+    coef = np.linalg.solve(gram, basis.T @ (weights * phase))
+    residual = phase - basis @ coef
+    dof = max(1, x.size - 3)
+    variance = float(np.sum(weights * residual**2) / dof)
+    cov = variance * np.linalg.inv(gram)
+    return float(coef[2]), float(math.sqrt(max(cov[2, 2], 0.0)))

@@ -113,12 +113,14 @@ def band_mask(bins, lo: int, hi: int, taper: float = 0.125):
 
 
 def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4.0, size: int | None = None,
-                taper: float = 0.125) -> BandSignal:
+                taper: float = 0.125, subtract=None) -> BandSignal:
     """Zero-phase band-pass of bins ``lo..hi`` of ``spectrum = rfft(x, n_fft)``, decimated.
 
     The band keeps its bins untouched in the middle and rolls off with a
     raised cosine over a fraction ``taper`` of its width at each edge, so the
     filter kernel is short and the band's content near its centre is exact.
+    ``subtract(bins)``, if given, is removed from those bins first (a known
+    neighbour's spectrum: its sidelobes then leave no tail in the band).
     """
     lo, hi = int(lo), int(hi)
     if not 0 < lo < hi < len(spectrum):
@@ -130,9 +132,27 @@ def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4
     carrier = (lo + hi) // 2
     bins = np.arange(lo, hi + 1)
     placed = np.zeros(size, dtype=np.complex128)
-    placed[(bins - carrier) % size] = spectrum[lo:hi + 1] * band_mask(bins, lo, hi, taper)
+    content = spectrum[lo:hi + 1] if subtract is None else spectrum[lo:hi + 1] - subtract(bins)
+    placed[(bins - carrier) % size] = content * band_mask(bins, lo, hi, taper)
     values = scipy.fft.ifft(placed, workers=fft_workers()) * (2.0 * size / n_fft)
     return BandSignal(values=values, carrier_bin=carrier, n_fft=int(n_fft), spacing=n_fft / size)
+
+
+def tone_spectrum(frequency: float, phasor: complex, size: int, n_fft: int, bins) -> np.ndarray:
+    """``rfft`` bins of the real tone ``Re(phasor * exp(2j pi f n))``, ``n = 0 .. size-1``, zero-padded to ``n_fft``.
+
+    Both the tone and its image: ``(c/2) D(b/n_fft - f) + (conj(c)/2) D(b/n_fft + f)``
+    with the Dirichlet sum ``D(x) = sum_n exp(-2j pi x n)``.
+    """
+    def dirichlet(x):
+        x = np.asarray(x, dtype=float)
+        denominator = np.sin(np.pi * x)
+        safe = np.where(np.abs(denominator) > 1e-300, denominator, 1.0)
+        ratio = np.where(np.abs(denominator) > 1e-300, np.sin(np.pi * x * size) / safe, float(size))
+        return np.exp(-1j * np.pi * x * (size - 1)) * ratio
+
+    b = np.asarray(bins, dtype=float) / n_fft
+    return 0.5 * phasor * dirichlet(b - frequency) + 0.5 * np.conj(phasor) * dirichlet(b + frequency)
 
 
 BLOCK = 1 << 16
@@ -393,16 +413,18 @@ def amplitude_spectrum(spectrum, weights_sum: float) -> np.ndarray:
 
 def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: str = "rectangular",
                  min_frequency: float = 0.0, snr: float = 10.0, sidelobe_margin: float = 10.0,
-                 floor_block: int = 512) -> list[Peak]:
+                 floor_block: int = 512, valley: float = 0.5, valley_reach: int = 512) -> list[Peak]:
     """Strong, genuine peaks of an amplitude spectrum, sorted by frequency.
 
     A bin is a peak when it is a local maximum, ``snr`` times above the local
     noise floor (the median of its block of ``floor_block`` bins: noise need
     not be white, e.g. clock jitter from a noisy reference spreads skirts over
-    a band), and ``sidelobe_margin`` times above the sidelobes that the window
-    puts there from every stronger peak (its sidelobe envelope). That rejects
-    sidelobes and the ripple on a chirp-broadened peak, and keeps a weak target
-    a few hundred bins from a strong end face.
+    a band), ``sidelobe_margin`` times above the sidelobes that the window
+    puts there from every stronger peak (its sidelobe envelope), and
+    separated from every stronger peak nearby by a valley below ``valley``
+    times its own height (the ripple on a chirp-broadened peak has shallow
+    dips; two reflections have a deep one). That keeps a weak target a few
+    hundred bins from a strong end face.
 
     Parameters
     ----------
@@ -420,11 +442,15 @@ def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: s
     candidates = np.flatnonzero(local) + start + 1
     candidates = candidates[np.argsort(amplitude[candidates])[::-1]][:4096]
     accepted: list[int] = []
+    reach = int(valley_reach * n_fft / size)
     for c in candidates:
         if accepted:
             distance = (c - np.asarray(accepted)) * size / n_fft
             shadow = np.sum(amplitude[accepted] * sidelobe_envelope(window_name, distance))
             if amplitude[c] <= sidelobe_margin * shadow:
                 continue
+            if any(np.min(amplitude[min(c, p):max(c, p) + 1]) > valley * amplitude[c]
+                   for p in accepted if abs(c - p) <= reach):
+                continue          # part of a stronger, broadened peak
         accepted.append(int(c))
     return [Peak(b, b / n_fft, float(amplitude[b])) for b in sorted(accepted)]

@@ -180,8 +180,8 @@ def test_optimistix_batches_captures_with_vmap(small_prepared, noisy_prepared, s
 def test_default_bounds_come_from_physics():
     tau = 100 / C_M_PER_S
     (lo, hi), = default_bounds(tau)
-    assert hi == pytest.approx(math.pi * 100e-27 * 2.0437e8 / (2 * tau)) and lo == -hi
-    assert hi > 4 * 2.2135e-11
+    assert hi == pytest.approx(math.pi * 300e-27 * 2.0437e8 / (2 * tau)) and lo == -hi
+    assert hi > 10 * 2.2135e-11                 # ten times the paper's coefficient is inside
     (_, _), (lo2, hi2) = default_bounds(tau, order=2)
     assert hi2 > 2e-17
 

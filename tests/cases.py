@@ -1,0 +1,210 @@
+"""The hard cases and the wrong inputs, in one table (like optimistix's tests/helpers.py).
+
+Each hard case is valid data that must come out right: a scene (or a capture
+built from one), the calibration's options, and what "right" means: a
+tolerance on the coefficient and the distance, or an expected status. Each
+wrong input must be refused with a message that names the problem.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+import calib
+from calib import Status
+from calib.scene import Noise, Reference, Reflector, Sweep
+
+TABLE1 = calib.preset("paper-table1")
+
+
+def base(**changes):
+    """The paper's Table-1 scene at 1 MHz (the same reference-resampled record, 8x fewer raw samples)."""
+    return TABLE1.replace(**{"fs_hz": 1.0e6, **changes})
+
+
+def with_sweep(scene, **changes):
+    return scene.replace(sweep=Sweep(**{**scene.sweep.__dict__, **changes}))
+
+
+def with_reference(scene, **changes):
+    return scene.replace(reference=Reference(**{**scene.reference.__dict__, **changes}))
+
+
+def with_reflectors(scene, *reflectors):
+    return scene.replace(reflectors=tuple(reflectors))
+
+
+FIBRE = (Reflector("leakage", 0.5, 0.3), Reflector("port", 1.5, 0.4), Reflector("end-face", 10.0, 1.0))
+
+
+@dataclass(frozen=True)
+class Case:
+    """One hard case.
+
+    ``k_rel`` / ``distance_m``: absolute tolerances (relative for k), or
+    ``sigmas``: the truth within that many stated standard deviations (noisy
+    cases). ``status``: the expected status (``None``: any success).
+    ``distances``: the air ranges of all targets, for several-target scenes.
+    """
+
+    name: str
+    scene: Callable[[], Any]
+    k_rel: float | None = 0.01
+    distance_m: float | None = 1e-6
+    sigmas: float | None = None
+    status: Status | None = None
+    options: dict = field(default_factory=dict)
+    capture: Callable[[Any], Any] | None = None   # turns the simulated capture into the one calibrated
+    strategies: tuple[str, ...] = ("sweep", "brent", "nlopt", "optimistix")
+    seed: int = 7
+
+
+def _raw_counts(capture):
+    """int16 DAQ counts with a scale, DC offsets, and a few clipped samples."""
+    scale = 2.6 / 32767
+    reference = np.round(capture.reference / scale * 0.9 + 1200).astype(np.int16)
+    counts = capture.measurement / scale * 0.9 + 800
+    counts[np.argsort(counts)[-40:]] = 32767        # clip the 40 highest samples
+    measurement = np.clip(np.round(counts), -32768, 32767).astype(np.int16)
+    return calib.Capture(reference=reference, measurement=measurement, fs=capture.fs,
+                         reference_delay_s=capture.reference_delay_s, measurement_scale=scale / 0.9)
+
+
+def _float32(capture):
+    return calib.Capture(reference=capture.reference.astype(np.float32) + np.float32(0.3),
+                         measurement=capture.measurement.astype(np.float32) - np.float32(0.2),
+                         fs=capture.fs, reference_delay_s=capture.reference_delay_s)
+
+
+HARD_CASES = [
+    Case("weak target, 30 dB below the end face",
+         lambda: with_reflectors(base(), *FIBRE, Reflector("target", 6.5, 10 ** (-30 / 20)))),
+    Case("target at 0 dB per sample", lambda: base(noise=Noise(measurement_snr_db=0.0)), sigmas=4.0,
+         k_rel=None, distance_m=None),
+    Case("target at -10 dB per sample", lambda: base(noise=Noise(measurement_snr_db=-10.0)), sigmas=4.0,
+         k_rel=None, distance_m=None),
+    Case("noisy reference, 10 dB per sample", lambda: base(noise=Noise(reference_snr_db=10.0)), sigmas=4.0,
+         k_rel=None, distance_m=None),
+    Case("no dispersion (beta2 = 0)", lambda: with_reference(base(), beta2_s2_per_m=0.0), sigmas=4.0,
+         k_rel=None, distance_m=1e-6),
+    Case("strong dispersion, 10x the paper's coefficient", lambda: with_reference(base(), beta2_s2_per_m=230e-27)),
+    Case("long reference, c tau_ref = 400 m", lambda: with_reference(base(fs_hz=4.0e6),
+                                                                     tau_ref_s=4 * TABLE1.reference.tau_ref_s)),
+    Case("down-sweep (negative coefficient)", lambda: with_sweep(base(), direction="down")),
+    Case("sweep starting almost at rest", lambda: with_sweep(base(), mu_hz_per_s=(3e9, 6.3e11))),
+    Case("strong nonlinearity, speed 5x across the sweep",
+         lambda: with_sweep(base(fs_hz=2.0e6), mu_hz_per_s=(3e11, 0.0, 3e11))),
+    Case("target close behind the end face (bands nearly touch)",
+         lambda: with_reflectors(base(), *FIBRE, Reflector("target", 0.02, 0.6)), k_rel=0.1, distance_m=1e-7),
+    Case("target farther beyond the end face than its range",
+         lambda: with_reflectors(base(), *FIBRE, Reflector("target", 25.0, 0.6))),
+    Case("target farther, denser synthetic clock",
+         lambda: with_reflectors(base(), *FIBRE, Reflector("target", 25.0, 0.6)), options={"density": 1.0}),
+    Case("target farther, the end-face clock",
+         lambda: with_reflectors(base(), *FIBRE, Reflector("target", 25.0, 0.6)), options={"clock": "end-face"}),
+    Case("several targets, one coefficient",
+         lambda: with_reflectors(base(), *FIBRE, Reflector("target", 3.0, 0.5), Reflector("target", 6.5, 0.6),
+                                 Reflector("target", 12.0, 0.4))),
+    Case("third-order dispersion, two coefficients",
+         lambda: with_reference(base(), beta3_s3_per_m=5e-39), strategies=("sweep", "nlopt", "optimistix")),
+    Case("int16 counts with a scale, DC offsets, clipped samples", base, capture=_raw_counts),
+    Case("float32 samples with DC offsets", base, capture=_float32),
+    Case("2**14 samples", lambda: with_sweep(base(), duration_s=2**14 / 1e6), k_rel=None, distance_m=None,
+         status=Status.FLAT, strategies=("sweep",)),
+    Case("2**18 samples", lambda: with_sweep(base(), duration_s=2**18 / 1e6), k_rel=None, distance_m=None,
+         sigmas=4.0, strategies=("sweep",)),
+    Case("2**20 samples", lambda: with_sweep(base(), duration_s=2**20 / 1e6), k_rel=None, distance_m=None,
+         sigmas=4.0, strategies=("sweep",)),
+]
+
+
+def _arrays(n=1 << 14):
+    t = np.arange(n) / 1e6
+    return {"reference": np.cos(2 * np.pi * 2e5 * t + 1e6 * t**2), "measurement": np.cos(2 * np.pi * 3e4 * t),
+            "fs": 1e6, "reference_delay_s": 3.3e-7}
+
+
+def _change(**changes):
+    def build():
+        data = _arrays()
+        for key, value in changes.items():
+            if value is None:
+                data.pop(key)
+            else:
+                data[key] = value(data) if callable(value) else value
+        return data
+    return build
+
+
+def _nan(data):
+    x = data["measurement"].copy()
+    x[100] = np.nan
+    return x
+
+
+def _dropout(data):
+    x = data["reference"].copy()
+    x[6000:7000] = 0.0
+    return x
+
+
+WRONG_FILES = [  # (name, arrays for np.savez, message)
+    ("NaN sample", _change(measurement=_nan), "NaN or inf"),
+    ("inf sample", _change(reference=lambda d: np.where(np.arange(d["reference"].size) == 5, np.inf, d["reference"])),
+     "NaN or inf"),
+    ("empty channels", _change(reference=np.zeros(0), measurement=np.zeros(0)), "at least"),
+    ("2-D channel", _change(reference=lambda d: d["reference"].reshape(2, -1)), "1-D"),
+    ("unequal lengths", _change(measurement=lambda d: d["measurement"][:-10]), "same length"),
+    ("non-numeric dtype", _change(reference=lambda d: d["reference"].astype(str)), "real numeric"),
+    ("complex dtype", _change(reference=lambda d: d["reference"].astype(complex)), "real numeric"),
+    ("missing fs", _change(fs=None), "missing key"),
+    ("non-positive fs", _change(fs=0.0), "positive"),
+    ("missing reference_delay_s", _change(reference_delay_s=None), "missing key"),
+    ("negative reference_delay_s", _change(reference_delay_s=-1e-7), "positive"),
+    ("flat reference", _change(reference=lambda d: np.zeros_like(d["reference"])), "flat"),
+    ("reference of pure noise", _change(reference=lambda d: np.random.default_rng(1).standard_normal(d["reference"].size)),
+     "no beat"),
+    ("reference with a dropout", _change(reference=_dropout), "drops out"),
+    ("no target (one peak)", _change(), "strong peak"),
+]
+
+WRONG_OPTIONS = [  # (name, calibrate options, message), on a valid capture
+    ("hint beyond the spectrum", {"target_range_m": 80.0}, "outside the spectrum"),
+    ("hint at no peak", {"fiber_range_m": 30.0}, "no peak near"),
+    ("bounds that bracket nothing", {"bounds": [(2e-11, 1e-11)]}, "do not bracket"),
+    ("unknown method", {"method": "simplex"}, "unknown method"),
+    ("unknown algorithm", {"method": "nlopt", "algorithm": "LN_MAGIC"}, "unknown nlopt algorithm"),
+    ("one-dimensional NEWUOA", {"method": "nlopt", "algorithm": "LN_NEWUOA_BOUND"}, "two or more"),
+]
+
+
+def true_distances(scene) -> list[float]:
+    return sorted(t.range_m for t in scene.targets)
+
+
+def check(case: Case, scene, result) -> None:
+    """Assert that ``result`` is right for ``case`` (tolerances or status)."""
+    truth_k, truth_d = scene.coefficient, true_distances(scene)
+    if case.status is not None:
+        assert result.status is case.status, (case.name, result.status, result.message)
+    else:
+        assert result.success, (case.name, result.status, result.message)
+    if case.k_rel is not None:
+        assert abs(result.coefficient / truth_k - 1) < case.k_rel, (case.name, result.coefficient, truth_k)
+    if case.distance_m is not None:
+        measured = sorted(t["distance_m"] for t in result.targets)
+        assert len(measured) == len(truth_d), (case.name, measured)
+        for m, t in zip(measured, truth_d):
+            assert abs(m - t) < case.distance_m, (case.name, m, t)
+    if case.sigmas is not None:
+        assert abs(result.distance_m - truth_d[-1]) < case.sigmas * result.distance_std_m, (
+            case.name, result.distance_m, result.distance_std_m)
+        if case.k_rel is None and truth_k == 0:
+            assert abs(result.coefficient) < case.sigmas * result.coefficient_std, (case.name, result.coefficient)
+        elif math.isfinite(result.coefficient_std) and result.status is not Status.FLAT:
+            assert abs(result.coefficient - truth_k) < case.sigmas * result.coefficient_std, (
+                case.name, result.coefficient, result.coefficient_std)
