@@ -14,6 +14,7 @@ Data flow, one module per stage::
 from importlib.metadata import PackageNotFoundError, version as _version
 
 from ._jax import float64
+from .calfile import Calibration
 from .calibration import Prepared, calibrate, default_bounds, prepare
 from .capture import Capture, load_capture, save_capture
 from .errors import InputError
@@ -29,7 +30,7 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0+unknown"
 
 __all__ = [
-    "CalibrationResult", "Capture", "Evaluation", "InputError", "Objective", "Prepared", "Scene", "Status",
+    "Calibration", "CalibrationResult", "Capture", "Evaluation", "InputError", "Objective", "Prepared", "Scene", "Status",
     "__version__", "calibrate", "default_bounds", "float64", "load_capture", "load_scene", "prepare", "preset",
     "resample", "save_capture", "simulate",
 ]

@@ -109,6 +109,10 @@ class Prepared:
     def uncompensated_distance_m(self) -> float:
         return self.target.range_m - self.fiber.range_m
 
+    def all_targets(self) -> list[tuple[PeakFit, Separated, float]]:
+        """Every target beyond the end face (the primary first): its peak, its bands, its noise power."""
+        return [(self.target, self.separated, self.noise_target)] + list(self.others)
+
 
 def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synthetic", density: float | None = None,
             fiber_range_m: float | None = None, target_range_m: float | None = None,

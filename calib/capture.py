@@ -1,6 +1,6 @@
 """Captures: the two DAQ channels and the metadata every later stage reads.
 
-The file format is ``.npz`` with
+The default file format is ``.npz`` (others: :mod:`calib.formats`) with
 
 * ``reference``: the reference-interferometer beat, 1-D, any real dtype;
 * ``measurement``: the measurement-interferometer beat, 1-D, same length;
@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,50 +88,37 @@ class Capture:
         return int(self.reference.nbytes + self.measurement.nbytes)
 
 
-def save_capture(capture: Capture, path: str | os.PathLike) -> Path:
-    """Write ``capture`` to ``path`` (``.npz``), atomically: the old file or the new, never half."""
+def save_capture(capture: Capture, path: str | os.PathLike, **options) -> Path:
+    """Write ``capture`` to ``path`` in the format its suffix names (:mod:`calib.formats`), atomically.
+
+    ``options``: ``mat_version="7.3"`` for an HDF5-based MATLAB file.
+    """
+    from . import formats
+
     path = Path(path)
-    if path.suffix != ".npz":
-        raise InputError(f"{path}: captures are written as .npz (got suffix {path.suffix!r})")
-    arrays = {
-        "reference": capture.reference,
-        "measurement": capture.measurement,
-        "fs": np.float64(capture.fs),
-        "reference_delay_s": np.float64(capture.reference_delay_s),
-        "metadata": np.array(json.dumps(capture.metadata, allow_nan=False)),
-    }
-    for name in ("reference_scale", "measurement_scale"):
-        if getattr(capture, name) != 1.0:
-            arrays[name] = np.float64(getattr(capture, name))
+    formats.check_writable(path)
     with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+        formats.write(tmp, path, capture, **options)
     return path
 
 
-def load_capture(path: str | os.PathLike) -> Capture:
-    """Read and validate a capture file; raise :class:`InputError` saying what is wrong."""
+def load_capture(path: str | os.PathLike, *, fs: float | None = None, reference_delay_s: float | None = None,
+                 reference_scale: float | None = None, measurement_scale: float | None = None) -> Capture:
+    """Read and validate a capture file of any supported format (:mod:`calib.formats`).
+
+    The options supply what a file lacks (a CSV without a header, raw int16
+    counts without a sidecar); a file and an option that disagree are refused.
+    Raises :class:`InputError` saying what is wrong.
+    """
+    from . import formats
+
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such capture file")
-    if path.suffix != ".npz":
-        raise InputError(f"{path}: unsupported capture format {path.suffix!r}; write an .npz with keys "
-                         f"{', '.join(REQUIRED_KEYS)}")
+    fields = formats.read(path, fs=fs, reference_delay_s=reference_delay_s, reference_scale=reference_scale,
+                          measurement_scale=measurement_scale)
     try:
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as npz:
-            missing = [k for k in REQUIRED_KEYS if k not in npz.files]
-            if missing:
-                raise InputError(f"{path}: missing key(s) {', '.join(missing)}; a capture holds "
-                                 f"{', '.join(REQUIRED_KEYS)} (see calib.capture)")
-            data = {k: npz[k] for k in REQUIRED_KEYS}
-            data.update({k: npz[k] for k in OPTIONAL_SCALARS if k in npz.files})
-            metadata = _metadata(npz["metadata"], path) if "metadata" in npz.files else {}
-    except InputError:
-        raise
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise InputError(f"{path}: not a readable .npz capture (truncated or not a capture: {exc})") from None
-    try:
-        return Capture(**data, metadata=metadata)
+        return Capture(**fields)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
 
@@ -163,6 +149,9 @@ class atomic_path:
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(self.tmp, 0o666 & ~umask)   # mkstemp's 0600 is for the temporary only
             os.replace(self.tmp, self.path)
         else:
             self.tmp.unlink(missing_ok=True)
@@ -190,14 +179,4 @@ def _positive_scalar(x, name: str, what: str) -> float:
     value = float(arr.reshape(()))
     if not np.isfinite(value) or value <= 0:
         raise InputError(f"key {name!r} must be positive and finite ({what}); got {value}")
-    return value
-
-
-def _metadata(raw, path) -> dict:
-    try:
-        value = json.loads(str(raw))
-    except json.JSONDecodeError:
-        raise InputError(f"{path}: key 'metadata' is not valid JSON") from None
-    if not isinstance(value, dict):
-        raise InputError(f"{path}: key 'metadata' must hold a JSON object")
     return value

@@ -30,31 +30,95 @@ def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"fmcw-calib {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    noise = common.add_mutually_exclusive_group()
+    noise.add_argument("-q", "--quiet", action="store_true", help="no progress bars or logs on stderr (errors only)")
+    noise.add_argument("-v", "--verbose", action="store_true", help="log each stage's timing on stderr")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    sim = sub.add_parser("simulate", help="simulate a scene (preset name or TOML file) into a capture .npz")
+    sim = sub.add_parser("simulate", parents=[common], help="simulate a scene (preset name or TOML file) into a capture")
     sim.add_argument("scene", help="preset (paper-table1, paper-experiment) or a .toml scene file")
-    sim.add_argument("-o", "--output", required=True, help="capture file to write (.npz)")
+    sim.add_argument("-o", "--output", required=True, help="capture file to write (.npz, .h5, .mat, .csv, .i16)")
     sim.add_argument("--seed", type=int, default=None, help="seed of the noise (default: fresh entropy)")
     sim.add_argument("--measurement-snr-db", type=float, help="override: per-sample SNR of the target beat (dB)")
     sim.add_argument("--reference-snr-db", type=float, help="override: per-sample SNR of the reference beat (dB)")
+    sim.add_argument("--target-air-range", type=float, dest="target_air_range_m",
+                     help="override: air range of the (first) target beyond the end face (m)")
+    sim.add_argument("--mat-version", default="5", choices=("5", "7.3"), help="MATLAB file version for .mat")
     sim.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
 
-    cal = sub.add_parser("calibrate", help="find the dispersion coefficient of a capture and the target distance")
-    cal.add_argument("capture", help="capture file (.npz: reference, measurement, fs, reference_delay_s)")
+    cal = sub.add_parser("calibrate", parents=[common],
+                         help="find the dispersion coefficient of a capture and the target distance")
+    cal.add_argument("capture", help="capture file (.npz, .h5, .mat, .csv, .i16)")
+    _add_capture_options(cal)
     _add_calibration_options(cal)
+    cal.add_argument("--save", metavar="CAL.json", help="write the calibration record (to apply with 'calib measure')")
 
-    cmp_ = sub.add_parser("compare", help="run every search strategy on one capture: speed, result, uncertainty")
-    cmp_.add_argument("capture", help="capture file (.npz)")
+    mea = sub.add_parser("measure", parents=[common], help="distances of captures with a stored calibration (no search)")
+    mea.add_argument("captures", nargs="+", help="capture files")
+    mea.add_argument("--calibration", required=True, metavar="CAL.json", help="record written by 'calibrate --save'")
+    _add_capture_options(mea)
+    _add_hint_options(mea)
+    mea.add_argument("--json", action="store_true", help="one JSON object per capture per line on stdout")
+
+    rep = sub.add_parser("repeat", parents=[common],
+                         help="repeatability: distances before and after compensation, their mean and std")
+    rep.add_argument("captures", nargs="+", help="capture files of one target, measured repeatedly")
+    rep.add_argument("--calibration", metavar="CAL.json", help="stored calibration (default: calibrate on the first)")
+    _add_capture_options(rep)
+    _add_hint_options(rep)
+    rep.add_argument("--json", action="store_true", help="one JSON object per capture per line, then the summary")
+
+    cmp_ = sub.add_parser("compare", parents=[common],
+                          help="run every search strategy on one capture: speed, result, uncertainty")
+    cmp_.add_argument("capture", help="capture file")
+    _add_capture_options(cmp_)
     _add_preparation_options(cmp_)
     cmp_.add_argument("--steps", type=int, help="emcee: steps per walker")
     cmp_.add_argument("--json", action="store_true", help="one JSON object per strategy per line on stdout")
 
-    demo = sub.add_parser("demo", help="simulate the paper's Table-1 scene at full size and calibrate it")
+    con = sub.add_parser("convert", parents=[common], help="convert a capture between formats (by suffix)")
+    con.add_argument("input", help="capture file to read")
+    con.add_argument("output", help="capture file to write (.npz, .h5, .mat, .csv, .i16)")
+    _add_capture_options(con)
+    con.add_argument("--mat-version", default="5", choices=("5", "7.3"), help="MATLAB file version for .mat")
+
+    rpt = sub.add_parser("report", parents=[common], help="figures and an HTML page of a calibration")
+    rpt.add_argument("captures", nargs="+", help="capture files (several: repeat statistics too)")
+    rpt.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for the PNGs and index.html")
+    _add_capture_options(rpt)
+    _add_calibration_options(rpt, json_option=False)
+
+    demo = sub.add_parser("demo", parents=[common], help="simulate the paper's Table-1 scene at full size and calibrate it")
     demo.add_argument("--scene", default="paper-table1", help="preset or .toml scene (default paper-table1)")
     demo.add_argument("--seed", type=int, default=0, help="noise seed, for scenes with noise (default 0)")
     _add_calibration_options(demo)
     return parser
+
+
+def _add_capture_options(p):
+    p.add_argument("--fs", type=float, help="sampling rate (Hz), for files that do not hold it (CSV, raw)")
+    p.add_argument("--reference-delay", type=float, dest="reference_delay_s",
+                   help="reference delay tau_ref (s), for files that do not hold it")
+    p.add_argument("--reference-scale", type=float, help="reference units per count (raw counts)")
+    p.add_argument("--measurement-scale", type=float, help="measurement units per count (raw counts)")
+
+
+def _add_hint_options(p):
+    p.add_argument("--fiber-range", type=float, dest="fiber_range_m", help="hint: end-face range (m)")
+    p.add_argument("--target-range", type=float, dest="target_range_m",
+                   help="hint: target range on the reference-resampled axis, fibre included (m)")
+
+
+def _load(path, args):
+    from .capture import load_capture
+    from .progress import log
+
+    start = time.perf_counter()
+    capture = load_capture(path, fs=args.fs, reference_delay_s=args.reference_delay_s,
+                           reference_scale=args.reference_scale, measurement_scale=args.measurement_scale)
+    log(f"{path}: {capture.n_samples:,} samples a channel loaded in {time.perf_counter() - start:.2f} s")
+    return capture, time.perf_counter() - start
 
 
 ESTIMATOR_OPTIONS = {  # command-line flag -> estimator option
@@ -63,7 +127,7 @@ ESTIMATOR_OPTIONS = {  # command-line flag -> estimator option
 }
 
 
-def _add_calibration_options(p):
+def _add_calibration_options(p, *, json_option: bool = True):
     import estimators
 
     p.add_argument("--method", default="sweep", help=f"search strategy: {', '.join(estimators.METHODS)} (default sweep)")
@@ -76,8 +140,9 @@ def _add_calibration_options(p):
     p.add_argument("--steps", type=int, help="emcee: steps per walker")
     p.add_argument("--mcmc-seed", type=int, dest="mcmc_seed", help="emcee: seed of the sampler")
     _add_preparation_options(p)
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("-o", "--output", help="also write the JSON record to this file (atomically)")
+    if json_option:
+        p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+        p.add_argument("-o", "--output", help="also write the JSON record to this file (atomically)")
 
 
 def _add_preparation_options(p):
@@ -88,16 +153,19 @@ def _add_preparation_options(p):
                    help="modulated clock: synthetic (default, the paper's Discussion) or end-face (the paper's main method)")
     p.add_argument("--density", type=float, help="synthetic clock density (half cycles per sample)")
     p.add_argument("--window", default="rectangular", help="spectral window (default rectangular, as the paper)")
-    p.add_argument("--fiber-range", type=float, dest="fiber_range_m", help="hint: end-face range (m)")
-    p.add_argument("--target-range", type=float, dest="target_range_m",
-                   help="hint: target range on the reference-resampled axis, fibre included (m)")
+    _add_hint_options(p)
     p.add_argument("--half-width", type=float, dest="half_width_bins", help="band-pass half width (bins)")
 
 
 def main(argv=None) -> int:
+    from .progress import configure
+
     try:
         args = build_parser().parse_args(argv)
-        return {"simulate": _simulate, "calibrate": _calibrate, "compare": _compare, "demo": _demo}[args.command](args)
+        configure(quiet=args.quiet, verbose=args.verbose)
+        commands = {"simulate": _simulate, "calibrate": _calibrate, "measure": _measure, "repeat": _repeat,
+                    "compare": _compare, "convert": _convert, "report": _report_command, "demo": _demo}
+        return commands[args.command](args)
     except InputError as exc:
         print(f"calib: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -130,9 +198,20 @@ def _simulate(args) -> int:
             reference_snr_db=args.reference_snr_db if args.reference_snr_db is not None else noise.reference_snr_db,
             measurement_snr_db=(args.measurement_snr_db if args.measurement_snr_db is not None
                                 else noise.measurement_snr_db)))
+    if args.target_air_range_m is not None:
+        from .scene import Reflector
+
+        reflectors, done = [], False
+        for r in scene.reflectors:
+            if r.kind == "target" and not done:
+                r, done = Reflector(**{**r.__dict__, "range_m": args.target_air_range_m}), True
+            reflectors.append(r)
+        if not done:
+            raise InputError("--target-air-range: the scene has no target")
+        scene = scene.replace(reflectors=tuple(reflectors))
     start = time.perf_counter()
     capture = simulate(scene, rng=args.seed)
-    path = save_capture(capture, args.output)
+    path = save_capture(capture, args.output, mat_version=args.mat_version)
     summary = {"output": str(path), "scene": scene.name, "samples": capture.n_samples, "fs": capture.fs,
                "reference_delay_s": capture.reference_delay_s, "elapsed_s": time.perf_counter() - start,
                "truth": scene.truth()}
@@ -175,16 +254,21 @@ def _calibrate(args) -> int:
     import estimators
 
     from .calibration import calibrate
-    from .capture import load_capture
 
     kwargs = _calibration_kwargs(args)
     estimators.get(kwargs["method"], order=args.order or 1, **_estimator_options(kwargs))  # fail fast
     start = time.perf_counter()
-    capture = load_capture(args.capture)
-    loaded = time.perf_counter() - start
+    capture, loaded = _load(args.capture, args)
     result = calibrate(capture, **kwargs)
     result = result.replace(elapsed_s=time.perf_counter() - start, timings_s=dict(result.timings_s, load=loaded))
+    _log_timings(result)
     record = dict(result.to_dict(), capture=str(args.capture))
+    if args.save:
+        from .calfile import Calibration
+
+        Calibration.from_result(result, capture, source=args.capture, settings=_estimator_options(kwargs),
+                                window=args.window, density=args.density).save(args.save)
+        record["calibration_file"] = str(args.save)
     _write_output(args, record)
     if args.json:
         _print_json(record)
@@ -217,9 +301,8 @@ COMPARED_ORDER2 = (
 
 def _compare(args) -> int:
     from .calibration import calibrate_prepared, prepare, scene_order
-    from .capture import load_capture
 
-    capture = load_capture(args.capture)
+    capture, _ = _load(args.capture, args)
     order = args.order or scene_order(capture)
     start = time.perf_counter()
     prepared = prepare(capture, **_preparation_kwargs(args))
@@ -245,6 +328,111 @@ def _compare(args) -> int:
             print(f"{label:30}{k:>26}{d:>30}{result.fwhm_m * 1e6:11.2f}{result.nfev:8d}{elapsed:10.3f}  "
                   f"{result.status.name.lower()}")
     return worst
+
+
+def _log_timings(result) -> None:
+    from .progress import log
+
+    log("stages: " + ", ".join(f"{k} {v:.3f} s" for k, v in result.timings_s.items())
+        + f"; {result.nfev} evaluations; {result.status.name.lower()}")
+
+
+def _measure(args) -> int:
+    from .calfile import Calibration
+    from .progress import progress
+
+    calibration = Calibration.load(args.calibration)
+    rows = []
+    with progress(len(args.captures), "measure") as bar:
+        for path in args.captures:
+            capture, _ = _load(path, args)
+            result = calibration.apply(capture, fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
+            record = dict(result.to_dict(), capture=str(path), calibration=str(args.calibration))
+            rows.append(record)
+            bar.update()
+            if args.json:
+                _print_json(record)
+    if not args.json:
+        print(f"{'capture':40}{'distance (m)':>18}{'std (um)':>12}{'FWHM (um)':>12}{'targets':>9}")
+        for r in rows:
+            print(f"{r['capture'][-40:]:40}{r['distance_m']:18.9f}{r['distance_std_m'] * 1e6:12.3f}"
+                  f"{r['fwhm_m'] * 1e6:12.2f}{len(r['targets']):9d}")
+    return EXIT_OK
+
+
+def _repeat(args) -> int:
+    import numpy as np
+
+    from .calfile import Calibration
+    from .calibration import calibrate
+    from .progress import progress
+
+    captures = [_load(path, args)[0] for path in args.captures]
+    if args.calibration:
+        calibration = Calibration.load(args.calibration)
+    else:
+        first = calibrate(captures[0], fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
+        calibration = Calibration.from_result(first, captures[0], source=args.captures[0])
+    rows = []
+    with progress(len(captures), "repeat") as bar:
+        for path, capture in zip(args.captures, captures):
+            result = calibration.apply(capture, fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
+            rows.append({"capture": str(path), "uncompensated_distance_m": result.uncompensated_distance_m,
+                         "distance_m": result.distance_m, "distance_std_m": result.distance_std_m})
+            bar.update()
+    before = np.array([r["uncompensated_distance_m"] for r in rows])
+    after = np.array([r["distance_m"] for r in rows])
+    ddof = 1 if len(rows) > 1 else 0
+    summary = {"captures": len(rows), "coefficient": calibration.coefficient,
+               "before": {"mean_m": before.mean(), "std_m": before.std(ddof=ddof)},
+               "after": {"mean_m": after.mean(), "std_m": after.std(ddof=ddof)},
+               "calibrated_on": args.calibration or str(args.captures[0])}
+    if args.json:
+        for r in rows:
+            _print_json(r)
+        _print_json({"summary": summary})
+    else:
+        print(f"{'capture':40}{'before (m)':>16}{'after (m)':>16}")
+        for r in rows:
+            print(f"{r['capture'][-40:]:40}{r['uncompensated_distance_m']:16.9f}{r['distance_m']:16.9f}")
+        print(f"{'mean':40}{before.mean():16.9f}{after.mean():16.9f}")
+        print(f"{'std (um)':40}{before.std(ddof=ddof) * 1e6:16.3f}{after.std(ddof=ddof) * 1e6:16.3f}")
+    return EXIT_OK
+
+
+def _convert(args) -> int:
+    from .capture import save_capture
+
+    capture, _ = _load(args.input, args)
+    path = save_capture(capture, args.output, mat_version=args.mat_version)
+    print(f"wrote {path}: {capture.n_samples:,} samples a channel, fs {capture.fs:g} Hz, "
+          f"reference delay {capture.reference_delay_s:.9g} s", file=sys.stderr)
+    return EXIT_OK
+
+
+def _report_command(args) -> int:
+    from .calfile import Calibration
+    from .calibration import calibrate_prepared, prepare, scene_order
+    from .report import write_report
+
+    kwargs = _calibration_kwargs(args)
+    captures = [_load(path, args)[0] for path in args.captures]
+    order = args.order or scene_order(captures[0])
+    preparation = {k: kwargs[k] for k in ("clock", "density", "window", "fiber_range_m", "target_range_m",
+                                          "half_width_bins")}
+    prepared = prepare(captures[0], **preparation)
+    result = calibrate_prepared(prepared, kwargs["method"], bounds=kwargs["bounds"], order=order,
+                                **_estimator_options(kwargs))
+    repeats = []
+    if len(captures) > 1 and result.success:
+        calibration = Calibration.from_result(result, captures[0], window=args.window, density=args.density)
+        for path, capture in zip(args.captures, captures):
+            m = calibration.apply(capture, fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
+            repeats.append({"capture": str(path), "uncompensated_distance_m": m.uncompensated_distance_m,
+                            "distance_m": m.distance_m, "distance_std_m": m.distance_std_m})
+    index = write_report(args.output, prepared, result, repeats=repeats, title=str(args.captures[0]))
+    print(f"wrote {index}", file=sys.stderr)
+    return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
 
 
 def _demo(args) -> int:

@@ -25,6 +25,7 @@ import scipy.fft
 import scipy.signal
 
 from .errors import InputError
+from .progress import progress
 
 WINDOWS = ("rectangular", "hann", "hamming", "blackman", "blackmanharris", "flattop")
 TAYLOR_ORDER = 12
@@ -190,6 +191,14 @@ def blocked_band_signal(x, lo: float, hi: float, *, oversample: float = 4.0, tap
     rotation = np.exp(-2j * np.pi * carrier * (starts % block) / block)
     out = np.empty((blocks, hop // decimation), dtype=np.complex128)
     placed = np.zeros((BLOCKS_PER_BATCH, grid), dtype=np.complex128)
+    with progress(-(-blocks // BLOCKS_PER_BATCH), "reference phase") as bar:
+        _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rotation, placed, out, bar)
+    values = out.reshape(-1)[: -(-size // decimation)]
+    return BandSignal(values=values, carrier_bin=carrier, n_fft=block, spacing=float(decimation))
+
+
+def _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rotation, placed, out, bar):
+    blocks = len(starts)
     for first in range(0, blocks, BLOCKS_PER_BATCH):
         batch = _frames(x, starts[first:first + BLOCKS_PER_BATCH], block)
         spectra = scipy.fft.rfft(batch, axis=-1, workers=fft_workers())
@@ -197,8 +206,7 @@ def blocked_band_signal(x, lo: float, hi: float, *, oversample: float = 4.0, tap
         placed[: batch.shape[0], slots] = spectra[:, lo_bin:hi_bin + 1] * weights
         values = scipy.fft.ifft(placed[: batch.shape[0]], axis=-1, workers=fft_workers())
         out[first:first + batch.shape[0]] = values[:, keep] * rotation[first:first + batch.shape[0], None]
-    values = out.reshape(-1)[: -(-size // decimation)]
-    return BandSignal(values=values, carrier_bin=carrier, n_fft=block, spacing=float(decimation))
+        bar.update()
 
 
 def _frames(x, starts, block):

@@ -25,6 +25,7 @@ import numpy as np
 
 from calib._jax import float64
 from calib.errors import InputError
+from calib.progress import progress
 from calib.result import Status, search_result
 
 MIN_AUTOCORR_TIMES = 50
@@ -103,7 +104,9 @@ class Emcee:
             moves = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
             sampler = emcee.EnsembleSampler(self.walkers, ndim, log_prob, vectorize=True, moves=moves)
             sampler.random_state = np.random.RandomState(self.seed).get_state()
-            sampler.run_mcmc(start, self.steps, progress=False)
+            with progress(self.steps, "emcee") as bar:
+                for _ in sampler.sample(start, iterations=self.steps):
+                    bar.update()
 
         tau = np.asarray(sampler.get_autocorr_time(tol=0), dtype=float)
         tau_max = float(np.nanmax(tau)) if np.all(np.isfinite(tau)) else float(self.steps)

@@ -1,0 +1,186 @@
+"""Calibrate once, then apply: a calibration is an object and a versioned JSON file.
+
+``Calibration.from_result`` keeps what a later measurement needs (the
+coefficient(s) with their uncertainty, ``tau_ref``, the clock and window)
+and what an engineer needs to trust it (method and settings, the input
+file's name and sha256, package versions, UTC time, the distance range the
+calibrating capture covered). :meth:`Calibration.apply` measures a new
+capture with the stored coefficient: no search.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import math
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .capture import Capture, write_json
+from .errors import InputError
+from .result import CalibrationResult, Status
+
+SCHEMA = "fmcw-calib.calibration"
+SCHEMA_VERSION = 1
+TAU_REF_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A calibrated modulation coefficient and where it came from.
+
+    Attributes
+    ----------
+    coefficient, coefficient_std : float
+        ``k`` and its one-sigma uncertainty (1/sample).
+    coefficient2, coefficient2_std : float
+        ``k2`` (0 and NaN for a first-order calibration).
+    order : int
+    reference_delay_s : float
+        ``tau_ref`` of the instrument it belongs to (a capture with another
+        reference is refused).
+    clock, window : str
+    density : float or None
+        Synthetic clock density, if one was asked for.
+    method : str
+    settings : dict
+        Estimator options.
+    source : dict
+        Calibrating capture: file name, sha256, samples, fs.
+    calibration_target : dict
+        What the calibration measured on it (distance, FWHM, ...).
+    validity : dict
+        Air distances the calibrating capture covered, end-face range,
+        unambiguous range.
+    versions : dict
+    created_utc : str
+    """
+
+    coefficient: float
+    coefficient_std: float
+    reference_delay_s: float
+    coefficient2: float = 0.0
+    coefficient2_std: float = math.nan
+    order: int = 1
+    clock: str = "synthetic"
+    window: str = "rectangular"
+    density: float | None = None
+    method: str = ""
+    settings: dict[str, Any] = field(default_factory=dict)
+    source: dict[str, Any] = field(default_factory=dict)
+    calibration_target: dict[str, Any] = field(default_factory=dict)
+    validity: dict[str, Any] = field(default_factory=dict)
+    versions: dict[str, str] = field(default_factory=dict)
+    created_utc: str = ""
+
+    @classmethod
+    def from_result(cls, result: CalibrationResult, capture: Capture, *, source: str | Path | None = None,
+                    settings: dict | None = None, window: str = "rectangular", density: float | None = None):
+        """The calibration ``result`` found on ``capture`` (read from ``source``, if a file)."""
+        if not result.success:
+            raise InputError(f"the calibration did not succeed ({result.status.name.lower()}: {result.message}); "
+                             "nothing to save")
+        distances = [t["distance_m"] for t in result.targets] or [result.distance_m]
+        src: dict[str, Any] = {"samples": capture.n_samples, "fs": capture.fs}
+        if source is not None:
+            path = Path(source)
+            src.update(file=path.name, path=str(path.resolve()), sha256=sha256(path))
+        return cls(
+            coefficient=result.coefficient, coefficient_std=result.coefficient_std,
+            coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
+            reference_delay_s=capture.reference_delay_s, clock=result.clock, window=window, density=density,
+            method=result.method, settings=dict(settings or {}), source=src,
+            calibration_target={"distance_m": result.distance_m, "distance_std_m": result.distance_std_m,
+                                "fwhm_m": result.fwhm_m, "reference_fwhm_m": result.reference_fwhm_m,
+                                "fiber_range_m": result.fiber_range_m, "status": result.status.name.lower()},
+            validity={"air_distance_m": [min(distances), max(distances)], "fiber_range_m": result.fiber_range_m,
+                      "max_range_m": 299_792_458.0 * capture.reference_delay_s / 2},
+            versions=package_versions(),
+            created_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, **asdict(self)}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the record (JSON, atomically)."""
+        return write_json(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Calibration":
+        path = Path(path)
+        if not path.exists():
+            raise InputError(f"{path}: no such calibration file")
+        try:
+            data = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise InputError(f"{path}: not a calibration file (not JSON)") from None
+        if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+            raise InputError(f"{path}: not a calibration file (schema {data.get('schema')!r} is not {SCHEMA!r})"
+                             if isinstance(data, dict) else f"{path}: not a calibration file")
+        if data.get("schema_version") != SCHEMA_VERSION:
+            raise InputError(f"{path}: calibration schema version {data.get('schema_version')!r}; this fmcw-calib "
+                             f"reads version {SCHEMA_VERSION}")
+        known = set(cls.__dataclass_fields__)
+        try:
+            return cls(**{k: (math.nan if v is None and k.endswith("_std") else v)
+                          for k, v in data.items() if k in known})
+        except TypeError as exc:
+            raise InputError(f"{path}: incomplete calibration record ({exc})") from None
+
+    def apply(self, capture: Capture, *, fiber_range_m: float | None = None,
+              target_range_m: float | None = None) -> CalibrationResult:
+        """Measure ``capture`` with this calibration's coefficient(s): no search."""
+        from .calibration import measure_target, prepare
+
+        if abs(capture.reference_delay_s / self.reference_delay_s - 1) > TAU_REF_TOLERANCE:
+            raise InputError(f"the capture's reference delay ({capture.reference_delay_s:.9g} s) is not the "
+                             f"calibration's ({self.reference_delay_s:.9g} s): the coefficient belongs to another "
+                             "reference interferometer")
+        start = time.perf_counter()
+        prepared = prepare(capture, window=self.window, clock=self.clock, density=self.density,
+                           fiber_range_m=fiber_range_m, target_range_m=target_range_m)
+        targets = [measure_target(prepared, fit, separated, noise, self, self.order)
+                   for fit, separated, noise in prepared.all_targets()]
+        primary = next(t for t in targets if t["range_m"] == prepared.target.range_m)
+        lo, hi = self.validity.get("air_distance_m", [-math.inf, math.inf])
+        inside = all(lo - 0.1 * max(hi, 1e-3) <= t["distance_m"] <= hi + 0.1 * max(hi, 1e-3) for t in targets)
+        message = "measured with a stored calibration" if inside else (
+            f"measured with a stored calibration, outside the distance range it was made on ({lo:.4g}-{hi:.4g} m)")
+        return CalibrationResult(
+            x=np.array([self.coefficient] + ([self.coefficient2] if self.order == 2 else [])),
+            fun=-primary["amplitude"],
+            success=True, status=Status.CONVERGED, message=message, nfev=len(targets), nit=0,
+            method="calibration", coefficient=self.coefficient, coefficient2=self.coefficient2,
+            coefficient_std=self.coefficient_std, coefficient2_std=self.coefficient2_std,
+            peak_amplitude=primary["amplitude"], distance_m=primary["distance_m"],
+            distance_std_m=primary["distance_std_m"], fwhm_m=primary["fwhm_m"],
+            reference_fwhm_m=prepared.fiber.fwhm_m, fiber_range_m=prepared.fiber.range_m,
+            uncompensated_distance_m=prepared.uncompensated_distance_m, uncompensated_fwhm_m=prepared.target.fwhm_m,
+            elapsed_s=time.perf_counter() - start, timings_s=dict(prepared.timings_s), clock=self.clock,
+            order=self.order, noise_sigma=prepared.noise_sigma, targets=sorted(targets, key=lambda t: t["range_m"]))
+
+
+def sha256(path: str | Path, chunk: int = 1 << 22) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in ("fmcw-calib", "numpy", "scipy", "jax", "optimistix", "nlopt", "emcee"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            continue
+    return out

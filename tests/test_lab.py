@@ -1,0 +1,159 @@
+"""From the bench to the lab: calibration files, measurement without search, repeats, reports, progress."""
+
+import io
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import calib
+from calib import Calibration, InputError
+from calib.cli import main
+from calib.scene import Noise, Reflector
+
+from conftest import small_table1
+
+
+def _at(distance, **changes):
+    scene = small_table1(**changes)
+    return scene.replace(reflectors=scene.reflectors[:3] + (Reflector("target", distance, 0.6),))
+
+
+@pytest.fixture(scope="module")
+def rail(tmp_path_factory):
+    """The paper's rail: five target positions 1 mm apart (target 10 dB per sample)."""
+    folder = tmp_path_factory.mktemp("rail")
+    paths = []
+    for i in range(5):
+        scene = _at(6.5 + 1e-3 * i, noise=Noise(measurement_snr_db=10.0))
+        paths.append(calib.save_capture(calib.simulate(scene, rng=i), folder / f"pos{i}.npz"))
+    return paths
+
+
+def test_calibrate_once_then_measure_without_search(rail, tmp_path):
+    record = tmp_path / "cal.json"
+    assert main(["calibrate", str(rail[0]), "--save", str(record), "-q"]) == 0
+    data = json.loads(record.read_text())
+    assert data["schema"] == "fmcw-calib.calibration" and data["schema_version"] == 1
+    for key in ("coefficient", "coefficient_std", "reference_delay_s", "method", "settings", "versions",
+                "created_utc", "validity"):
+        assert key in data
+    assert data["source"]["file"] == "pos0.npz" and len(data["source"]["sha256"]) == 64
+    assert data["created_utc"].endswith("+00:00")
+    assert data["validity"]["air_distance_m"][0] == pytest.approx(6.5, abs=1e-5)
+
+    calibration = Calibration.load(record)
+    for i, path in enumerate(rail[1:], start=1):
+        result = calibration.apply(calib.load_capture(path))
+        assert result.nfev == 1 and result.method == "calibration"
+        assert abs(result.distance_m - (6.5 + 1e-3 * i)) < 4 * result.distance_std_m
+        assert result.distance_std_m > calibration.coefficient_std * 0   # a real, positive uncertainty
+
+
+def test_measure_cli_one_object_per_capture(rail, tmp_path, capsys):
+    record = tmp_path / "cal.json"
+    assert main(["calibrate", str(rail[0]), "--save", str(record), "-q", "--json"]) == 0
+    capsys.readouterr()
+    assert main(["measure", *map(str, rail[1:]), "--calibration", str(record), "--json"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 4
+    errors = [json.loads(line)["distance_m"] - (6.5 + 1e-3 * i) for i, line in enumerate(lines, start=1)]
+    assert max(abs(e) for e in errors) < 2e-6          # the paper: errors within 20 um
+
+
+def test_repeat_statistics(tmp_path, capsys):
+    paths = [calib.save_capture(calib.simulate(_at(6.5, noise=Noise(measurement_snr_db=0.0)), rng=50 + i),
+                                tmp_path / f"r{i}.npz") for i in range(4)]
+    assert main(["repeat", *map(str, paths), "--json"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.strip().splitlines()]
+    assert len(lines) == 5 and "summary" in lines[-1]
+    summary = lines[-1]["summary"]
+    assert summary["before"]["mean_m"] < summary["after"]["mean_m"]             # uncompensated reads short
+    assert summary["after"]["mean_m"] == pytest.approx(6.5, abs=1e-6)
+    assert summary["after"]["std_m"] < 1e-6
+
+
+def test_refusals(tmp_path, small_capture):
+    (tmp_path / "junk.json").write_text("{}")
+    with pytest.raises(InputError, match="not a calibration file"):
+        Calibration.load(tmp_path / "junk.json")
+    (tmp_path / "future.json").write_text(json.dumps({"schema": "fmcw-calib.calibration", "schema_version": 99}))
+    with pytest.raises(InputError, match="schema version"):
+        Calibration.load(tmp_path / "future.json")
+    other = Calibration(coefficient=2e-11, coefficient_std=1e-14, reference_delay_s=4e-7)
+    with pytest.raises(InputError, match="another reference"):
+        other.apply(small_capture)
+    failed = calib.calibrate(small_capture, bounds=[(3e-11, 6e-11)], points=7)
+    with pytest.raises(InputError, match="did not succeed"):
+        Calibration.from_result(failed, small_capture)
+
+
+def test_report_writes_figures_and_a_page(tmp_path, small_capture):
+    pytest.importorskip("matplotlib")
+    path = calib.save_capture(small_capture, tmp_path / "c.npz")
+    out = tmp_path / "report"
+    assert main(["report", str(path), str(path), "-o", str(out), "--method", "emcee", "--steps", "700",
+                 "--walkers", "16", "-q"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["index.html", "objective.png", "peaks.png", "posterior.png", "repeat.png", "spectrum.png"]
+    page = (out / "index.html").read_text()
+    assert all(f'src="{n}"' in page for n in names if n.endswith(".png"))
+
+
+def test_every_figure_has_labels_units_and_a_title(small_prepared):
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from calib import plots
+
+    result = calib.calibration.calibrate_prepared(small_prepared, "emcee", steps=150, walkers=16)
+    axes = [plots.plot_spectrum(small_prepared), plots.plot_peaks(small_prepared, result),
+            plots.plot_objective(small_prepared, result),
+            plots.plot_repeat([{"uncompensated_distance_m": 6.4998, "distance_m": 6.5}] * 3)]
+    for ax in axes:
+        assert ax.get_title() and "(" in ax.get_xlabel() and "(" in ax.get_ylabel()
+    fig = plots.plot_corner(result)
+    assert fig._suptitle.get_text() and all(a.get_xlabel() for a in fig.axes[-2:])
+    given = plt.subplots()[1]
+    assert plots.plot_spectrum(small_prepared, ax=given) is given
+    plt.close("all")
+
+
+def test_progress_only_on_a_terminal(monkeypatch):
+    from calib import progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty = Tty()
+    monkeypatch.setattr(sys, "stderr", tty)
+    progress.configure()
+    with progress.progress(3, "work") as bar:
+        for _ in range(3):
+            bar.update()
+    assert "work [" in tty.getvalue() and tty.getvalue().endswith("\r\033[K")   # drawn, then wiped
+    progress.configure(quiet=True)
+    tty.truncate(0), tty.seek(0)
+    with progress.progress(3, "work") as bar:
+        bar.update()
+    assert tty.getvalue() == ""
+    progress.configure()
+    plain = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", plain)
+    with progress.progress(3, "work") as bar:
+        bar.update()
+    assert plain.getvalue() == ""
+
+
+def test_quiet_verbose_and_clean_json(rail):
+    proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(rail[0]), "--json", "-v", "--points", "5"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0
+    json.loads(proc.stdout)                           # stdout: the JSON object only
+    assert "stages:" in proc.stderr                   # --verbose logs on stderr
+    quiet = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(rail[0]), "-q", "--points", "5"],
+                           capture_output=True, text=True, timeout=300)
+    assert quiet.returncode == 0 and quiet.stderr == ""
