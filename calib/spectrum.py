@@ -276,10 +276,12 @@ def evaluate(spec: LocalSpectrum, freqs, *, xp=np):
     """DTFT (normalised, see :class:`LocalSpectrum`) at ``freqs`` (cycles/sample, inside the band)."""
     freqs = xp.asarray(freqs)
     u = ((freqs - spec.center) / spec.half_width)[..., None]
-    # Horner over the Taylor orders (no u**p: its derivative is NaN at u = 0 for p = 0)
-    per_block = spec.moments[:, TAYLOR_ORDER]
-    for order in range(TAYLOR_ORDER - 1, -1, -1):
-        per_block = per_block * u + spec.moments[:, order]    # (..., blocks)
+    if xp is np:   # one matrix product: fewest numpy calls
+        per_block = (u ** np.arange(TAYLOR_ORDER + 1)) @ spec.moments.T
+    else:          # Horner, which XLA fuses (and u**p has a NaN derivative at u = 0 for p = 0)
+        per_block = spec.moments[:, TAYLOR_ORDER]
+        for order in range(TAYLOR_ORDER - 1, -1, -1):
+            per_block = per_block * u + spec.moments[:, order]    # (..., blocks)
     phases = xp.exp(-2j * np.pi * freqs[..., None] * spec.block_centers)
     return spec.scale * xp.sum(per_block * phases, axis=-1)
 

@@ -2,9 +2,9 @@
 
 The paper (section 3, Figures 4 and 8) compares five coefficients spaced
 evenly around the expected one; ``Sweep(points=5)`` does that over the
-bounds. The default is a dense grid stepped by the objective's resolution
-(:meth:`calib.compensation.AirProblem.coefficient_resolution`: 1 rad of
-residual phase; the peak in ``k`` is several of these wide),
+bounds. The default is a dense grid stepped by two of the objective's
+resolutions (:meth:`calib.compensation.AirProblem.coefficient_resolution`:
+1 rad of residual phase each; the peak in ``k`` is ~20 of them wide),
 and an optional ``finish`` estimator polishes the best grid point within its
 neighbours, like ``scipy.optimize.brute(..., finish=...)``. With two
 coefficients the grid covers both, a step of one resolution in each (the
@@ -24,6 +24,10 @@ from calib.errors import InputError
 from calib.result import Status, search_result
 
 MAX_DENSE_POINTS = 4001
+DENSE_STEP_RESOLUTIONS = 2.0
+"""Dense grid step in resolutions (1 rad of residual phase each). The main lobe of the objective in k
+is ~20 resolutions wide and a 1-resolution offset costs ~0.5 % of the peak: the best of a 2-resolution
+grid always sits next to the optimum, and the finish polishes between its neighbours."""
 MAX_GRID_2D = (161, 41)
 FLAT_RELATIVE = 1e-9
 
@@ -35,7 +39,7 @@ class Sweep:
     Parameters
     ----------
     points : int or None
-        Grid size; ``None`` for a dense grid at the objective's resolution
+        Grid size; ``None`` for a dense grid at two of the objective's resolutions
         (at least 21 points, at most 4001); 5 is the paper's sweep.
     finish : estimator or None
         Local strategy run in the bracket around the best grid point.
@@ -117,7 +121,7 @@ class Sweep:
             if int(self.points) < 3:
                 raise InputError(f"a sweep needs at least 3 points, got {self.points}")
             return int(self.points)
-        step = objective.problem.coefficient_resolution()
+        step = DENSE_STEP_RESOLUTIONS * objective.problem.coefficient_resolution()
         return int(min(MAX_DENSE_POINTS, max(21, math.ceil((hi - lo) / step) + 1)))
 
     @property
