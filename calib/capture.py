@@ -112,11 +112,15 @@ def load_capture(path: str | os.PathLike, *, fs: float | None = None, reference_
     """
     from . import formats
 
+    from .progress import progress
+
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such capture file")
-    fields = formats.read(path, fs=fs, reference_delay_s=reference_delay_s, reference_scale=reference_scale,
-                          measurement_scale=measurement_scale)
+    with progress(1, f"loading {path.name}") as bar:
+        fields = formats.read(path, fs=fs, reference_delay_s=reference_delay_s, reference_scale=reference_scale,
+                              measurement_scale=measurement_scale)
+        bar.update()
     try:
         return Capture(**fields)
     except InputError as exc:

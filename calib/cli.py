@@ -461,8 +461,8 @@ def _demo(args) -> int:
 
 def _report(result, *, title: str, truth: dict | None = None) -> str:
     um = 1e6
-    lines = [title, f"method       {result.method}: {result.message} ({result.nfev} evaluations, "
-                    f"{result.elapsed_s:.2f} s)"]
+    lines = [title, f"method       {result.method}, {result.clock} clock: {result.message} "
+                    f"({result.nfev} evaluations, {result.elapsed_s:.2f} s)"]
     k_line = f"coefficient  k = {result.coefficient:.6e} ± {result.coefficient_std:.2e}"
     if truth is not None:
         k_line += (f"   (scene: {truth['coefficient']:.6e}, "

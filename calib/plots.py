@@ -44,13 +44,15 @@ def plot_spectrum(prepared, *, ax=None, points: int = 6000):
     ranges = (np.arange(shown.size) * block + block / 2) / size * prepared.range_per_cycle_m
     ax.semilogy(ranges, np.maximum(shown, 1e-12), lw=0.7, color="0.3", label="spectrum (block maxima)")
     fiber_range = prepared.fiber.range_m
-    for peak in prepared.peaks:
+    for i, peak in enumerate(prepared.peaks):
         r = peak.frequency * prepared.range_per_cycle_m
         kind = "end face" if abs(r - fiber_range) < 1e-3 else ("target" if r > fiber_range else "fibre / leakage")
         colour = {"end face": "tab:blue", "target": "tab:red", "fibre / leakage": "tab:gray"}[kind]
         ax.plot(r, peak.amplitude, "v", color=colour, ms=8)
-        ax.annotate(f"{kind}\n{r:.4f} m", (r, peak.amplitude), textcoords="offset points", xytext=(0, 10),
-                    ha="center", fontsize=7, color=colour)
+        ax.annotate(f"{kind}\n{r:.4f} m", (r, peak.amplitude), textcoords="offset points",
+                    xytext=(0, 10 + 22 * (i % 2)), ha="center", fontsize=7, color=colour)
+    top = max(p.amplitude for p in prepared.peaks)
+    ax.set_ylim(max(1e-12, float(np.percentile(shown, 1))) / 3, top * 30)
     ax.set_xlabel("range on the reference-resampled axis (m)")
     ax.set_ylabel("amplitude (measurement units)")
     ax.set_title("Distance spectrum after reference resampling")
@@ -143,9 +145,9 @@ def plot_corner(result, *, fig=None, bins: int = 40):
                 ax.axis("off")
             elif i == j:
                 ax.hist(data[:, i], bins=bins, color="tab:blue", histtype="step")
-                for q in ([16, 84], [2.5, 97.5]):
+                for q, style in (([16, 84], "--"), ([2.5, 97.5], ":")):
                     for v in np.percentile(data[:, i], q):
-                        ax.axvline(v, color="k", ls=":" if q[0] < 10 else "--", lw=0.8)
+                        ax.axvline(v, color="k", ls=style, lw=0.8)
                 ax.set_yticks([])
             else:
                 ax.hist2d(data[:, j], data[:, i], bins=bins, cmap="Blues")
@@ -154,7 +156,7 @@ def plot_corner(result, *, fig=None, bins: int = 40):
             if j == 0 and i > 0:
                 ax.set_ylabel(units.get(names[i], names[i]))
     fig.suptitle(f"Posterior (emcee): {result.chain.get('effective_samples', 0):.0f} effective samples; "
-                 "dashed 95 %, dotted 68 %")
+                 "dashed: 68 % interval, dotted: 95 %")
     return fig
 
 

@@ -30,13 +30,17 @@ class _Bar:
         self.total, self.label, self.stream = max(1, int(total)), label, stream
         self.done = 0
         self.start = self.last = time.perf_counter()
+        self._draw(self.start)
 
     def update(self, n: int = 1) -> None:
         self.done += n
         now = time.perf_counter()
-        if self.stream is None or (now - self.last < 0.1 and self.done < self.total):
+        if now - self.last < 0.1 and self.done < self.total:
             return
         self.last = now
+        self._draw(now)
+
+    def _draw(self, now: float) -> None:
         fraction = min(1.0, self.done / self.total)
         width = 30
         filled = int(round(width * fraction))
