@@ -1,7 +1,7 @@
 """Speed against error: every strategy, noise levels and seeds, the Cramer-Rao bound, and a plain-SciPy peer.
 
     python benchmarks/suite.py [--seeds 20] [--peer-seeds 3] [--scenes paper-table1 paper-experiment small]
-                               [--out benchmarks/out]
+                               [--out benchmarks/out] [--resume]
 
 For each scene (full-size ``paper-table1`` and ``paper-experiment``, and a
 small one), each noise level (noise-free; target 10 dB with the reference at
@@ -94,7 +94,18 @@ def cramer_rao(scene) -> float:
     return float(math.sqrt(cov[-1, -1]))
 
 
-def run(scenes, seeds: int, peer_seeds: int, log) -> list[dict]:
+def run(scenes, seeds: int, peer_seeds: int, log, checkpoint: Path | None = None) -> list[dict]:
+    """Every run, as rows; with ``checkpoint``, each finished capture's rows are appended there (JSON lines)
+    and captures already in it are not run again, so an interrupted suite resumes where it stopped."""
+    done = {}
+    if checkpoint is not None and checkpoint.exists():
+        for line in checkpoint.read_text().splitlines():
+            try:
+                group = json.loads(line)
+            except json.JSONDecodeError:   # a line cut off by the interruption
+                continue
+            done[(group["scene"], group["noise"], group["seed"])] = [   # JSON wrote non-finite floats as null
+                {key: math.nan if value is None else value for key, value in r.items()} for r in group["runs"]]
     runs, warm = [], set()
     for scene_name in scenes:
         base = scene_by_name(scene_name)
@@ -105,6 +116,10 @@ def run(scenes, seeds: int, peer_seeds: int, log) -> list[dict]:
             truth = scene.truth()
             count = 1 if noise_name == "noise-free" else seeds
             for seed in range(count):
+                if (scene_name, noise_name, seed) in done:
+                    runs.extend(done[(scene_name, noise_name, seed)])
+                    continue
+                first = len(runs)
                 t0 = time.perf_counter()
                 capture = calib.simulate(scene, rng=10_000 + seed)
                 simulate_s = time.perf_counter() - t0
@@ -132,6 +147,10 @@ def run(scenes, seeds: int, peer_seeds: int, log) -> list[dict]:
                                          r["elapsed_s"] - r["prepare_s"], r["nfev"], r["coefficient"],
                                          r["distance_m"], r["fwhm_m"] / r["reference_fwhm_m"], math.nan, math.nan,
                                          "grid"))
+                if checkpoint is not None:
+                    with checkpoint.open("a") as f:
+                        f.write(json.dumps(jsonable({"scene": scene_name, "noise": noise_name, "seed": seed,
+                                                     "runs": runs[first:]})) + "\n")
                 log(f"{scene_name} | {noise_name} | seed {seed}: simulated in {simulate_s:.1f} s, "
                     f"{len(runs)} runs so far")
                 del capture, prepared
@@ -266,11 +285,17 @@ def main(argv=None) -> int:
     parser.add_argument("--peer-seeds", type=int, default=3)
     parser.add_argument("--scenes", nargs="+", default=["paper-table1", "paper-experiment", "small"])
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "out")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the captures already run in OUT/runs.jsonl (same code, same settings) "
+                             "and run only the rest")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     log = lambda message: print(message, file=sys.stderr, flush=True)
     start = time.perf_counter()
-    runs = run(args.scenes, args.seeds, args.peer_seeds, log)
+    checkpoint = args.out / "runs.jsonl"
+    if not args.resume:
+        checkpoint.unlink(missing_ok=True)
+    runs = run(args.scenes, args.seeds, args.peer_seeds, log, checkpoint)
     rows = summarise(runs)
     (args.out / "suite.json").write_text(json.dumps(jsonable({"rows": rows, "runs": runs}), indent=1,
                                                     allow_nan=False))
