@@ -128,7 +128,8 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synt
         Modulated clock (:mod:`calib.compensation`). ``synthetic`` (default):
         the fitted end-face tone, the paper's Discussion; in white measurement
         noise it reaches the joint-model bound (the benchmark suite: RMS over
-        bound ~0.9, against ~1.5 for the end-face clock at a -10 dB target).
+        bound 0.90-1.06, against 1.30-1.88 for the end-face clock at a -10 dB
+        target).
         ``end-face``: the paper's main method, the measured end-face phase;
         better when the reference is noisy and the measurement clean (it
         cancels the clock jitter the two share).

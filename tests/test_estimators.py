@@ -101,12 +101,15 @@ def test_laplace_of_the_joint_likelihood_is_the_fisher_covariance(noisy_prepared
 
 @pytest.mark.slow
 def test_uncertainties_are_honest_over_seeds(noisy_scene):
-    """Over 40 noise seeds the truth lies inside the 68 % interval in 55-80 % of them (k and distance),
-    for the Fisher estimate of both clocks and for the emcee posterior (its first 30 seeds)."""
+    """Over 120 noise seeds the truth lies inside the 68 % interval in 55-80 % of them (k and distance),
+    for the Fisher estimate of both clocks, and over 30 for the emcee posterior.
+
+    With 40 seeds an honest interval would fall outside 55-80 % by chance in about one metric of six
+    (binomial scatter 0.074); 120 seeds put 55 % three standard deviations below 68 %."""
     k0 = noisy_scene.coefficient
     bounds = [(0.3 * k0, 3 * k0)]
     inside = {name: [] for name in ("end-face", "synthetic", "emcee")}
-    for seed in range(40):
+    for seed in range(120):
         capture = calib.simulate(noisy_scene, rng=1000 + seed)
         for clock in ("end-face", "synthetic"):
             prepared = calib.prepare(capture, clock=clock)
@@ -120,6 +123,7 @@ def test_uncertainties_are_honest_over_seeds(noisy_scene):
                 inside["emcee"].append((lo_k < k0 < hi_k, lo_d < 6.5 < hi_d))
     for name, hits in inside.items():
         rates = np.mean(np.array(hits), axis=0)
+        print(name, "68 % coverage (k, distance):", rates)
         assert 0.55 <= rates[0] <= 0.80, (name, "coefficient", rates)
         assert 0.55 <= rates[1] <= 0.80, (name, "distance", rates)
 
