@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 import calib
+import estimators
 from calib.calibration import calibrate_prepared, default_bounds
 from calib.result import jsonable
 from calib.scene import C_M_PER_S, Noise
@@ -63,7 +64,8 @@ STRATEGIES = [  # (label, method, options, clock)
     ("sweep(5)+brent, end-face clock", "sweep", {"points": 5}, "end-face"),
     ("sweep(dense)+brent, end-face clock", "sweep", {}, "end-face"),
 ]
-PEERS = [("peer: SciPy, 5 points", 5), ("peer: SciPy, dense", None)]
+PEERS = [("peer: SciPy, 5 points", 5), ("peer: SciPy, dense", None)]   # dense: the dense sweep's grid size
+JAX_METHODS = ("optimistix", "emcee")
 
 
 def small_scene():
@@ -110,7 +112,6 @@ def run(scenes, seeds: int, peer_seeds: int, log, checkpoint: Path | None = None
     for scene_name in scenes:
         base = scene_by_name(scene_name)
         (lo, hi), = default_bounds(base.reference.tau_ref_s)
-        dense = int(math.ceil((hi - lo) / _resolution(base))) + 1
         for noise_name, noise in NOISE.items():
             scene = base.replace(noise=noise)
             truth = scene.truth()
@@ -128,11 +129,11 @@ def run(scenes, seeds: int, peer_seeds: int, log, checkpoint: Path | None = None
                     if clock not in prepared:
                         t0 = time.perf_counter()
                         prepared[clock] = (calib.prepare(capture, clock=clock), time.perf_counter() - t0)
-                        if (scene_name, clock) not in warm:   # compile the JAX strategies outside the timings
-                            for m in ("optimistix", "emcee"):
-                                calibrate_prepared(prepared[clock][0], m, **({"steps": 20} if m == "emcee" else {}))
-                            warm.add((scene_name, clock))
                     p, prepare_s = prepared[clock]
+                    if method in JAX_METHODS and (scene_name, clock, method) not in warm:
+                        # compile outside the timings
+                        calibrate_prepared(p, method, **({"steps": 20} if method == "emcee" else {}))
+                        warm.add((scene_name, clock, method))
                     t0 = time.perf_counter()
                     r = calibrate_prepared(p, method, **options)
                     search_s = time.perf_counter() - t0
@@ -140,6 +141,8 @@ def run(scenes, seeds: int, peer_seeds: int, log, checkpoint: Path | None = None
                                      r.nfev, r.coefficient, r.distance_m, r.fwhm_m / r.reference_fwhm_m,
                                      r.distance_std_m, r.coefficient_std, r.status.name.lower()))
                 if seed < peer_seeds:
+                    # the peer's dense grid: as many points as the dense sweep it is compared with
+                    dense = estimators.get("sweep").grid_size(prepared["end-face"][0].objective(), lo, hi)
                     for label, points in PEERS:
                         grid = np.linspace(lo, hi, points or dense)
                         r = peer_calibrate(capture, grid)
@@ -155,12 +158,6 @@ def run(scenes, seeds: int, peer_seeds: int, log, checkpoint: Path | None = None
                     f"{len(runs)} runs so far")
                 del capture, prepared
     return runs
-
-
-def _resolution(scene) -> float:
-    """The objective's coefficient resolution for a scene (as the dense sweep steps)."""
-    carrier = scene.targets[0].range_m / (C_M_PER_S * scene.reference.tau_ref_s)
-    return 1.0 / (2 * math.pi * carrier * scene.resampled_length**2)
 
 
 def _row(scene, noise, seed, label, truth, elapsed, search, nfev, k, d, fwhm_ratio, d_std, k_std, status):
