@@ -36,3 +36,11 @@ def register_pytrees() -> None:
         names = [f.name for f in dataclasses.fields(cls)]
         jax.tree_util.register_dataclass(cls, data_fields=[n for n in names if n not in static],
                                          meta_fields=[n for n in names if n in static])
+
+
+def jit(fn, **options):
+    """``jax.jit(fn)`` with the problem dataclasses registered as pytrees first (they may be its arguments)."""
+    import jax
+
+    register_pytrees()
+    return jax.jit(fn, **options)

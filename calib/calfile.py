@@ -26,6 +26,7 @@ import numpy as np
 from .capture import Capture, write_json
 from .errors import InputError
 from .result import CalibrationResult, Status
+from .scene import C_M_PER_S
 
 SCHEMA = "fmcw-calib.calibration"
 SCHEMA_VERSION = 1
@@ -101,7 +102,7 @@ class Calibration:
                                 "fwhm_m": result.fwhm_m, "reference_fwhm_m": result.reference_fwhm_m,
                                 "fiber_range_m": result.fiber_range_m, "status": result.status.name.lower()},
             validity={"air_distance_m": [min(distances), max(distances)], "fiber_range_m": result.fiber_range_m,
-                      "max_range_m": 299_792_458.0 * capture.reference_delay_s / 2},
+                      "max_range_m": C_M_PER_S * capture.reference_delay_s / 2},
             versions=package_versions(),
             created_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         )
@@ -147,9 +148,9 @@ class Calibration:
         start = time.perf_counter()
         prepared = prepare(capture, window=self.window, clock=self.clock, density=self.density,
                            fiber_range_m=fiber_range_m, target_range_m=target_range_m)
-        targets = [measure_target(prepared, fit, separated, noise, self, self.order)
+        targets = [measure_target(prepared, fit, separated, noise, self)
                    for fit, separated, noise in prepared.all_targets()]
-        primary = next(t for t in targets if t["range_m"] == prepared.target.range_m)
+        primary = targets[0]                  # all_targets() lists the calibrated target first
         lo, hi = self.validity.get("air_distance_m", [-math.inf, math.inf])
         inside = all(lo - 0.1 * max(hi, 1e-3) <= t["distance_m"] <= hi + 0.1 * max(hi, 1e-3) for t in targets)
         message = "measured with a stored calibration" if inside else (

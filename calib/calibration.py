@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -108,6 +108,26 @@ class Prepared:
     @property
     def uncompensated_distance_m(self) -> float:
         return self.target.range_m - self.fiber.range_m
+
+    def air_problem(self, separated: Separated | None = None, *, clock: str | None = None,
+                    count: int | None = None) -> AirProblem:
+        """The compensation problem of these bands (default: the primary target's) with this capture's settings."""
+        return air_problem(self.separated if separated is None else separated, fiber_frequency=self.fiber.frequency,
+                           range_per_cycle_m=self.range_per_cycle_m, clock=clock or self.problem.clock,
+                           density=self.density, window=self.window, count=count)
+
+    def with_clock(self, clock: str) -> Prepared:
+        """The same preparation with the other modulated clock (the one-off stages do not depend on it)."""
+        return replace(self, problem=self.air_problem(clock=clock))
+
+    def distance_scale(self, coefficient: float) -> float:
+        """Air range of the record's first sample to that of the sweep start: 1 unless the clock was trimmed.
+
+        A trimmed record starts ``n_s`` half cycles late, where the linear air
+        phase is ``r (1 - 2 k n_s)``: the factor is ``1 / (1 - 2 k n_s)``.
+        """
+        start = self.resampled.start_index
+        return 1.0 / (1.0 - 2.0 * coefficient * start) if start else 1.0
 
     def all_targets(self) -> list[tuple[PeakFit, Separated, float]]:
         """Every target beyond the end face (the primary first): its peak, its bands, its noise power."""
@@ -309,37 +329,31 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
                                 coefficient_std=uncertainty.std("coefficient"),
                                 coefficient2_std=uncertainty.std("coefficient2") if order == 2 else math.nan,
                                 distance_std_m=uncertainty.std("distance_m"))
-    start = prepared.resampled.start_index
-    if start:  # a trimmed record starts n_s half cycles late: the linear air phase there is r (1 - 2 k n_s)
-        scale = 1.0 / (1.0 - 2.0 * result.coefficient * start)
-        result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
+    scale = prepared.distance_scale(result.coefficient)
+    result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
     primary = {"range_m": prepared.target.range_m, "distance_m": result.distance_m,
                "distance_std_m": result.distance_std_m, "fwhm_m": result.fwhm_m, "amplitude": result.peak_amplitude,
                "uncompensated_distance_m": result.uncompensated_distance_m}
-    others = [measure_target(prepared, fit, separated, noise, result, order)
+    others = [measure_target(prepared, fit, separated, noise, result)
               for fit, separated, noise in prepared.others]
     result = result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
     return _flat_check(result)
 
 
-def measure_target(prepared: Prepared, fit: PeakFit, separated: Separated, noise: float, calibrated, order: int):
+def measure_target(prepared: Prepared, fit: PeakFit, separated: Separated, noise: float, calibrated):
     """Distance of another target with the coefficient(s) ``calibrated`` found: no search.
 
     Its uncertainty: its own noise at a known coefficient, plus the calibrated
     coefficient's uncertainty carried through this target's own slope of
     distance against coefficient (both from its Fisher covariance).
     """
-    problem = air_problem(separated, fiber_frequency=prepared.fiber.frequency,
-                          range_per_cycle_m=prepared.range_per_cycle_m, clock=prepared.problem.clock,
-                          density=prepared.density, window=prepared.window)
-    e = Objective(problem).evaluate(calibrated.coefficient, calibrated.coefficient2)
+    e = Objective(prepared.air_problem(separated)).evaluate(calibrated.coefficient, calibrated.coefficient2)
     own = fisher_uncertainty(prepared, e.coefficient, e.distance_m, e.amplitude, order=1,
                              target=(separated, noise)).covariance       # (k, R) of this target alone
     slope = own[0, 1] / own[0, 0]
     conditional = own[1, 1] - own[0, 1] ** 2 / own[0, 0]
     std = math.sqrt(max(conditional, 0.0) + (slope * calibrated.coefficient_std) ** 2)
-    start = prepared.resampled.start_index
-    scale = 1.0 / (1.0 - 2.0 * calibrated.coefficient * start) if start else 1.0
+    scale = prepared.distance_scale(calibrated.coefficient)
     return {"range_m": fit.range_m, "distance_m": e.distance_m * scale, "distance_std_m": std * scale,
             "fwhm_m": e.fwhm_m, "amplitude": e.amplitude, "uncompensated_distance_m": fit.range_m - prepared.fiber.range_m}
 

@@ -72,7 +72,7 @@ class Capture:
         object.__setattr__(self, "fs", _positive_scalar(self.fs, "fs", "sampling rate in Hz"))
         object.__setattr__(self, "reference_delay_s", _positive_scalar(
             self.reference_delay_s, "reference_delay_s", "reference group delay tau_ref in s"))
-        for name in ("reference_scale", "measurement_scale"):
+        for name in OPTIONAL_SCALARS:
             object.__setattr__(self, name, _positive_scalar(getattr(self, name), name, "units per count"))
 
     @property

@@ -365,21 +365,15 @@ def _repeat(args) -> int:
 
     from .calfile import Calibration
     from .calibration import calibrate
-    from .progress import progress
 
-    captures = [_load(path, args)[0] for path in args.captures]
+    first = None
     if args.calibration:
         calibration = Calibration.load(args.calibration)
     else:
-        first = calibrate(captures[0], fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
-        calibration = Calibration.from_result(first, captures[0], source=args.captures[0])
-    rows = []
-    with progress(len(captures), "repeat") as bar:
-        for path, capture in zip(args.captures, captures):
-            result = calibration.apply(capture, fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
-            rows.append({"capture": str(path), "uncompensated_distance_m": result.uncompensated_distance_m,
-                         "distance_m": result.distance_m, "distance_std_m": result.distance_std_m})
-            bar.update()
+        first = _load(args.captures[0], args)[0]
+        found = calibrate(first, fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
+        calibration = Calibration.from_result(found, first)
+    rows = _apply_rows(calibration, args.captures, args, first=first)
     before = np.array([r["uncompensated_distance_m"] for r in rows])
     after = np.array([r["distance_m"] for r in rows])
     ddof = 1 if len(rows) > 1 else 0
@@ -400,6 +394,22 @@ def _repeat(args) -> int:
     return EXIT_OK
 
 
+def _apply_rows(calibration, paths, args, *, first=None) -> list[dict]:
+    """Distance of each capture before and after compensation with ``calibration`` (no search), loading one
+    capture at a time; ``first``, when given, is the capture of ``paths[0]``, already loaded."""
+    from .progress import progress
+
+    rows = []
+    with progress(len(paths), "repeat") as bar:
+        for i, path in enumerate(paths):
+            capture = first if i == 0 and first is not None else _load(path, args)[0]
+            result = calibration.apply(capture, fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
+            rows.append({"capture": str(path), "uncompensated_distance_m": result.uncompensated_distance_m,
+                         "distance_m": result.distance_m, "distance_std_m": result.distance_std_m})
+            bar.update()
+    return rows
+
+
 def _convert(args) -> int:
     from .capture import save_capture
 
@@ -416,20 +426,15 @@ def _report_command(args) -> int:
     from .report import write_report
 
     kwargs = _calibration_kwargs(args)
-    captures = [_load(path, args)[0] for path in args.captures]
-    order = args.order or scene_order(captures[0])
-    preparation = {k: kwargs[k] for k in ("clock", "density", "window", "fiber_range_m", "target_range_m",
-                                          "half_width_bins")}
-    prepared = prepare(captures[0], **preparation)
+    first = _load(args.captures[0], args)[0]
+    order = args.order or scene_order(first)
+    prepared = prepare(first, **_preparation_kwargs(args))
     result = calibrate_prepared(prepared, kwargs["method"], bounds=kwargs["bounds"], order=order,
                                 **_estimator_options(kwargs))
     repeats = []
-    if len(captures) > 1 and result.success:
-        calibration = Calibration.from_result(result, captures[0], window=args.window, density=args.density)
-        for path, capture in zip(args.captures, captures):
-            m = calibration.apply(capture, fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
-            repeats.append({"capture": str(path), "uncompensated_distance_m": m.uncompensated_distance_m,
-                            "distance_m": m.distance_m, "distance_std_m": m.distance_std_m})
+    if len(args.captures) > 1 and result.success:
+        calibration = Calibration.from_result(result, first, window=args.window, density=args.density)
+        repeats = _apply_rows(calibration, args.captures, args, first=first)
     index = write_report(args.output, prepared, result, repeats=repeats, title=str(args.captures[0]))
     print(f"wrote {index}", file=sys.stderr)
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL

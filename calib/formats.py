@@ -29,10 +29,10 @@ from typing import Any
 
 import numpy as np
 
+from .capture import OPTIONAL_SCALARS, REQUIRED_KEYS as FIELDS
 from .errors import InputError
 
-FIELDS = ("reference", "measurement", "fs", "reference_delay_s")
-SCALARS = ("fs", "reference_delay_s", "reference_scale", "measurement_scale")
+SCALARS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS
 SUFFIXES = (".npz", ".h5", ".hdf5", ".mat", ".csv", ".txt", ".i16")
 
 
@@ -87,7 +87,7 @@ def _merge(path, fields, options):
 
 def _read_npz(path):
     with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as npz:
-        fields = {k: npz[k] for k in FIELDS + SCALARS[2:] if k in npz.files}
+        fields = {k: npz[k] for k in FIELDS + OPTIONAL_SCALARS if k in npz.files}
         if "metadata" in npz.files:
             fields["metadata"] = _metadata(str(npz["metadata"]), path)
     return fields
@@ -160,7 +160,7 @@ def _read_mat(path):
             return _read_mat73(path)
         raise
     fields = {k: np.asarray(data[k]).reshape(-1) if k in ("reference", "measurement") else data[k]
-              for k in FIELDS + SCALARS[2:] if k in data}
+              for k in FIELDS + OPTIONAL_SCALARS if k in data}
     if "metadata" in data:
         fields["metadata"] = _metadata(str(data["metadata"]), path)
     return fields
@@ -170,7 +170,7 @@ def _read_mat73(path):
     h5py = _h5py()
     fields: dict[str, Any] = {}
     with h5py.File(path, "r") as f:
-        for key in FIELDS + SCALARS[2:]:
+        for key in FIELDS + OPTIONAL_SCALARS:
             if key in f:
                 value = np.asarray(f[key][()]).T          # MATLAB is column-major: undo h5py's view
                 fields[key] = value.reshape(-1) if key in ("reference", "measurement") else value.reshape(-1)[0]
@@ -305,7 +305,7 @@ def _write_raw(path, capture, *, final=None, **_):
 # -- helpers -------------------------------------------------------------------------
 
 def _scales(capture) -> dict[str, float]:
-    return {k: float(getattr(capture, k)) for k in SCALARS[2:] if getattr(capture, k) != 1.0}
+    return {k: float(getattr(capture, k)) for k in OPTIONAL_SCALARS if getattr(capture, k) != 1.0}
 
 
 def _metadata(raw: str, path) -> dict:

@@ -115,10 +115,9 @@ def _batched_log_likelihood():
     import jax
     import jax.numpy as jnp
 
-    from ._jax import register_pytrees
+    from ._jax import jit
 
-    register_pytrees()
-    return jax.jit(lambda model, thetas: jax.vmap(lambda theta: model.log_likelihood(theta, xp=jnp))(thetas))
+    return jit(lambda model, thetas: jax.vmap(lambda theta: model.log_likelihood(theta, xp=jnp))(thetas))
 
 
 def joint_model(prepared, *, order: int = 1) -> JointModel:

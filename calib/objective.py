@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jax import float64
+from ._jax import float64, jit
 from .compensation import SEARCH_HALF_WIDTH_BINS, AirProblem, compensate
 from .spectrum import coarse_peak, evaluate, half_max_points, local_spectrum, refine_peak
 
@@ -152,19 +152,11 @@ def batched_amplitude(problem: AirProblem, ks, k2s=None):
 
 @functools.cache
 def _jitted_amplitude():
-    import jax
-
-    from ._jax import register_pytrees
-
-    register_pytrees()
-    return jax.jit(jax_amplitude)
+    return jit(jax_amplitude)
 
 
 @functools.cache
 def _jitted_batch():
     import jax
 
-    from ._jax import register_pytrees
-
-    register_pytrees()
-    return jax.jit(lambda problem, ks, k2s: jax.vmap(lambda k, k2: jax_amplitude(problem, k, k2))(ks, k2s))
+    return jit(lambda problem, ks, k2s: jax.vmap(lambda k, k2: jax_amplitude(problem, k, k2))(ks, k2s))

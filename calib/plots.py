@@ -35,10 +35,12 @@ def _axes(ax):
 
 def plot_spectrum(prepared, *, ax=None, points: int = 6000):
     """The distance spectrum after reference resampling, every detected peak marked."""
+    from .spectrum import amplitude_spectrum, fft_workers
+
     ax = _axes(ax)
     y = prepared.resampled.samples
     size = y.size
-    amplitude = np.abs(scipy.fft.rfft(y)) * 2 / size
+    amplitude = amplitude_spectrum(scipy.fft.rfft(y, workers=fft_workers()), size)
     block = max(1, amplitude.size // points)
     shown = amplitude[: block * (amplitude.size // block)].reshape(-1, block).max(axis=1)
     ranges = (np.arange(shown.size) * block + block / 2) / size * prepared.range_per_cycle_m
@@ -64,6 +66,7 @@ def plot_peaks(prepared, result, *, ax=None, reach_bins: float = 6.0):
     """End-face and target peaks before and after compensation, overlaid on the air-distance axis."""
     from .compensation import SEARCH_HALF_WIDTH_BINS, compensate
     from .objective import FWHM_REACH_BINS
+    from .calibration import PEAK_REACH_BINS
     from .spectrum import evaluate, local_spectrum
 
     ax = _axes(ax)
@@ -73,11 +76,11 @@ def plot_peaks(prepared, result, *, ax=None, reach_bins: float = 6.0):
     offsets = np.linspace(-reach_bins, reach_bins, 601) / size
     um = 1e6
     centre = result.distance_m
-    spec = local_spectrum(y, prepared.target.frequency, 16.0 / size)
+    spec = local_spectrum(y, prepared.target.frequency, PEAK_REACH_BINS / size)
     before = np.abs(evaluate(spec, prepared.target.frequency + offsets))
     before_axis = (prepared.target.frequency + offsets) * per_cycle - prepared.fiber.range_m
     ax.plot((before_axis - centre) * um, before, color="tab:orange", label="target, before compensation")
-    fib = local_spectrum(y, prepared.fiber.frequency, 16.0 / size)
+    fib = local_spectrum(y, prepared.fiber.frequency, PEAK_REACH_BINS / size)
     face = np.abs(evaluate(fib, prepared.fiber.frequency + offsets))
     ax.plot(offsets * per_cycle * um, face, color="tab:blue", ls="--",
             label="end face (shifted onto the target)")

@@ -8,7 +8,6 @@ from pathlib import Path
 
 from .capture import atomic_path
 from .plots import _pyplot, plot_corner, plot_objective, plot_peaks, plot_repeat, plot_spectrum
-from .result import jsonable
 
 
 def _save(fig, path: Path) -> Path:
@@ -61,7 +60,7 @@ def write_report(directory, prepared, result, *, repeats=(), title: str = "") ->
     table = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
     images = "\n".join(f'<figure><img src="{name}" alt="{html.escape(caption)}"><figcaption>{html.escape(caption)}'
                        f"</figcaption></figure>" for name, caption in figures)
-    record = html.escape(json.dumps(jsonable(result.to_dict()), indent=1))
+    record = html.escape(json.dumps(result.to_dict(), indent=1))
     page = f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>fmcw-calib report: {html.escape(title)}</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:auto}} th{{text-align:left;padding-right:1em}}

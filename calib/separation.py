@@ -88,6 +88,13 @@ class Separated:
         return np.interp(n, self.positions, self.fiber_phase)
 
 
+def default_half_width(own_bin: int, other_bins, zoom: float) -> float:
+    """Band half width (bins of ``N``) around ``own_bin``: 0.45 of the distance to the nearest of
+    ``other_bins`` (bins of the padded spectrum, ``zoom`` per bin of ``N``), at most :data:`MAX_HALF_WIDTH_BINS`."""
+    gaps = [abs(int(own_bin) - int(b)) / zoom for b in other_bins if int(b) != int(own_bin)]
+    return min([MAX_HALF_WIDTH_BINS] + [0.45 * g for g in gaps])
+
+
 def separate(spectrum: np.ndarray, n_fft: int, size: int, fiber_bin: int, target_bin: int, *,
              neighbours_bins=(), half_width_bins: float | None = None, fiber_tone=None) -> Separated:
     """Cut the end face and the target out of ``spectrum = rfft(y, n_fft)`` and form ``z_air``.
@@ -112,13 +119,11 @@ def separate(spectrum: np.ndarray, n_fft: int, size: int, fiber_bin: int, target
     """
     zoom = n_fft / size
     others = sorted(set(int(b) for b in neighbours_bins) | {int(fiber_bin), int(target_bin)})
-    widths = []
-    for own in (int(fiber_bin), int(target_bin)):
-        gaps = [abs(own - b) / zoom for b in others if b != own]
-        gaps.append(own / zoom)  # DC side
-        gaps.append((spectrum.size - 1 - own) / zoom)
-        width = 0.45 * min(gaps) if half_width_bins is None else float(half_width_bins)
-        widths.append(min(width, MAX_HALF_WIDTH_BINS) if half_width_bins is None else width)
+    others += [0, spectrum.size - 1]  # the DC and Nyquist ends bound a band too
+    if half_width_bins is None:
+        widths = [default_half_width(own, others, zoom) for own in (fiber_bin, target_bin)]
+    else:
+        widths = [float(half_width_bins)] * 2
     if min(widths) < MIN_HALF_WIDTH_BINS:
         raise InputError(
             f"the end face and the target (or a neighbouring peak) are only {2 * min(widths) / 0.45:.0f} bins "
@@ -150,8 +155,7 @@ def peak_chirp(spectrum: np.ndarray, n_fft: int, size: int, peak_bin: int, *, ne
     the quadratic phase over the record, its error from the fit's residuals.
     """
     zoom = n_fft / size
-    gaps = [abs(int(peak_bin) - int(b)) / zoom for b in neighbours_bins if int(b) != int(peak_bin)]
-    half = int(math.floor(min([MAX_HALF_WIDTH_BINS] + [0.45 * g for g in gaps]) * zoom))
+    half = int(math.floor(default_half_width(peak_bin, neighbours_bins, zoom) * zoom))
     if half < MIN_HALF_WIDTH_BINS * zoom:
         return 0.0, math.inf
     lo, hi = max(1, peak_bin - half), min(spectrum.size - 2, peak_bin + half)

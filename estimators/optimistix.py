@@ -55,7 +55,7 @@ class Optimistix:
         import jax.numpy as jnp
         import optimistix as optx
 
-        from calib.compensation import air_problem, stack_problems
+        from calib.compensation import stack_problems
 
         if self.solver not in SOLVERS:
             raise InputError(f"unknown optimistix solver {self.solver!r}; choose one of {', '.join(SOLVERS)}")
@@ -65,9 +65,7 @@ class Optimistix:
         problems = [o.problem for o in objectives]
         if len({p.count for p in problems}) > 1:  # one output count for the whole batch
             count = max(p.count for p in problems)
-            problems = [air_problem(o.prepared.separated, fiber_frequency=o.prepared.fiber.frequency,
-                                    range_per_cycle_m=o.prepared.range_per_cycle_m, clock=p.clock,
-                                    window=o.prepared.window, count=count) for o, p in zip(objectives, problems)]
+            problems = [o.prepared.air_problem(clock=p.clock, count=count) for o, p in zip(objectives, problems)]
         lo = np.array([b[0] for b in bounds])
         hi = np.array([b[1] for b in bounds])
         scale = np.array([[p.coefficient_resolution(order + 1) for order in range(dim)] for p in problems])
@@ -101,10 +99,9 @@ def _solver(solver: str, rtol: float, atol: float, max_steps: int, grid: int, di
     import jax.numpy as jnp
     import optimistix as optx
 
-    from calib._jax import register_pytrees
+    from calib._jax import jit
     from calib.objective import jax_amplitude
 
-    register_pytrees()
 
     def solve_one(problem, scale, u_hi, lo):
         def neg_log_amplitude(u, args):
@@ -131,5 +128,4 @@ def _solver(solver: str, rtol: float, atol: float, max_steps: int, grid: int, di
             u = sol.value
         return u, neg_log_amplitude(u, None), sol.result._value, sol.stats["num_steps"], values[best]
 
-    in_axes = (0, 0, 0, None)
-    return jax.jit(jax.vmap(solve_one, in_axes=in_axes))
+    return jit(jax.vmap(solve_one, in_axes=(0, 0, 0, None)))

@@ -45,9 +45,9 @@ def small_prepared(small_capture):
 
 
 @pytest.fixture(scope="session")
-def small_endface_prepared(small_capture):
+def small_endface_prepared(small_prepared):
     """The paper's own clock: the measured end-face phase."""
-    return calib.prepare(small_capture, clock="end-face")
+    return small_prepared.with_clock("end-face")
 
 
 @pytest.fixture

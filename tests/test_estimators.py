@@ -110,9 +110,9 @@ def test_uncertainties_are_honest_over_seeds(noisy_scene):
     bounds = [(0.3 * k0, 3 * k0)]
     inside = {name: [] for name in ("end-face", "synthetic", "emcee")}
     for seed in range(120):
-        capture = calib.simulate(noisy_scene, rng=1000 + seed)
+        synthetic = calib.prepare(calib.simulate(noisy_scene, rng=1000 + seed), clock="synthetic")
         for clock in ("end-face", "synthetic"):
-            prepared = calib.prepare(capture, clock=clock)
+            prepared = synthetic.with_clock(clock)
             r = calibrate_prepared(prepared, "brent", bounds=bounds)
             inside[clock].append((abs(r.coefficient - k0) < r.coefficient_std,
                                   abs(r.distance_m - 6.5) < r.distance_std_m))
