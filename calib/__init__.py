@@ -2,8 +2,8 @@
 
 Data flow, one module per stage::
 
-    capture -> reference (stage-1 resampling) -> spectrum -> separation
-            -> compensation (modulated clock) -> objective -> estimators -> calibration
+    capture -> reference (stage-1 resampling) -> spectrum -> peaks -> separation
+            -> compensation (modulated clock) -> objective -> estimators -> calibration -> distance
 
 >>> import calib
 >>> capture = calib.simulate(calib.preset("paper-table1"))       # doctest: +SKIP
@@ -13,12 +13,14 @@ Data flow, one module per stage::
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
-from ._jax import float64
 from .calfile import Calibration
-from .calibration import Prepared, calibrate, default_bounds, prepare
-from .capture import Capture, load_capture, save_capture
+from .calibration import Prepared, calibrate, prepare
+from .capture import Capture
 from .errors import InputError
+from .formats import load_capture, save_capture
+from .jaxtools import float64
 from .objective import Evaluation, Objective
+from .physics import default_bounds
 from .resample import resample
 from .result import CalibrationResult, Status
 from .scene import Scene, load_scene, preset

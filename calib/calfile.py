@@ -23,10 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from .capture import Capture, write_json
+from .calibration import prepare
+from .capture import Capture
+from .distance import measure_target
 from .errors import InputError
+from .fileio import write_json
+from .physics import max_range_m
 from .result import CalibrationResult, Status
-from .scene import C_M_PER_S
 
 SCHEMA = "fmcw-calib.calibration"
 SCHEMA_VERSION = 1
@@ -102,7 +105,7 @@ class Calibration:
                                 "fwhm_m": result.fwhm_m, "reference_fwhm_m": result.reference_fwhm_m,
                                 "fiber_range_m": result.fiber_range_m, "status": result.status.name.lower()},
             validity={"air_distance_m": [min(distances), max(distances)], "fiber_range_m": result.fiber_range_m,
-                      "max_range_m": C_M_PER_S * capture.reference_delay_s / 2},
+                      "max_range_m": max_range_m(capture.reference_delay_s)},
             versions=package_versions(),
             created_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         )
@@ -139,8 +142,6 @@ class Calibration:
     def apply(self, capture: Capture, *, fiber_range_m: float | None = None,
               target_range_m: float | None = None) -> CalibrationResult:
         """Measure ``capture`` with this calibration's coefficient(s): no search."""
-        from .calibration import measure_target, prepare
-
         if abs(capture.reference_delay_s / self.reference_delay_s - 1) > TAU_REF_TOLERANCE:
             raise InputError(f"the capture's reference delay ({capture.reference_delay_s:.9g} s) is not the "
                              f"calibration's ({self.reference_delay_s:.9g} s): the coefficient belongs to another "
@@ -148,17 +149,16 @@ class Calibration:
         start = time.perf_counter()
         prepared = prepare(capture, window=self.window, clock=self.clock, density=self.density,
                            fiber_range_m=fiber_range_m, target_range_m=target_range_m)
-        targets = [measure_target(prepared, fit, separated, noise, self)
-                   for fit, separated, noise in prepared.all_targets()]
-        primary = targets[0]                  # all_targets() lists the calibrated target first
+        targets = [measure_target(prepared, target, self) for target in prepared.targets]
+        primary = targets[0]                  # the primary target comes first
         lo, hi = self.validity.get("air_distance_m", [-math.inf, math.inf])
         inside = all(lo - 0.1 * max(hi, 1e-3) <= t["distance_m"] <= hi + 0.1 * max(hi, 1e-3) for t in targets)
-        message = "measured with a stored calibration" if inside else (
+        note = "measured with a stored calibration" if inside else (
             f"measured with a stored calibration, outside the distance range it was made on ({lo:.4g}-{hi:.4g} m)")
         return CalibrationResult(
             x=np.array([self.coefficient] + ([self.coefficient2] if self.order == 2 else [])),
             fun=-primary["amplitude"],
-            success=True, status=Status.CONVERGED, message=message, nfev=len(targets), nit=0,
+            status=Status.CONVERGED, note=note, nfev=len(targets), nit=0,
             method="calibration", coefficient=self.coefficient, coefficient2=self.coefficient2,
             coefficient_std=self.coefficient_std, coefficient2_std=self.coefficient2_std,
             peak_amplitude=primary["amplitude"], distance_m=primary["distance_m"],

@@ -1,6 +1,6 @@
 """Captures: the two DAQ channels and the metadata every later stage reads.
 
-The default file format is ``.npz`` (others: :mod:`calib.formats`) with
+A capture holds (the key schema of every file format, :mod:`calib.formats`):
 
 * ``reference``: the reference-interferometer beat, 1-D, any real dtype;
 * ``measurement``: the measurement-interferometer beat, 1-D, same length;
@@ -12,17 +12,13 @@ The default file format is ``.npz`` (others: :mod:`calib.formats`) with
   but for the amplitudes they report;
 * ``metadata`` (optional): a JSON string (the simulator stores the scene's truth).
 
-Other keys are ignored. :func:`load_capture` checks all of it and says which
-key is wrong and how; nothing downstream depends on who wrote the file.
+Other keys are ignored. :class:`Capture` checks all of it and says which key
+is wrong and how; nothing downstream depends on who wrote the file.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -80,86 +76,8 @@ class Capture:
         return int(self.reference.size)
 
     @property
-    def duration_s(self) -> float:
-        return self.n_samples / self.fs
-
-    @property
     def nbytes(self) -> int:
         return int(self.reference.nbytes + self.measurement.nbytes)
-
-
-def save_capture(capture: Capture, path: str | os.PathLike, **options) -> Path:
-    """Write ``capture`` to ``path`` in the format its suffix names (:mod:`calib.formats`), atomically.
-
-    ``options``: ``mat_version="7.3"`` for an HDF5-based MATLAB file.
-    """
-    from . import formats
-
-    path = Path(path)
-    formats.check_writable(path)
-    with atomic_path(path) as tmp:
-        formats.write(tmp, path, capture, **options)
-    return path
-
-
-def load_capture(path: str | os.PathLike, *, fs: float | None = None, reference_delay_s: float | None = None,
-                 reference_scale: float | None = None, measurement_scale: float | None = None) -> Capture:
-    """Read and validate a capture file of any supported format (:mod:`calib.formats`).
-
-    The options supply what a file lacks (a CSV without a header, raw int16
-    counts without a sidecar); a file and an option that disagree are refused.
-    Raises :class:`InputError` saying what is wrong.
-    """
-    from . import formats
-
-    from .progress import progress
-
-    path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: no such capture file")
-    with progress(1, f"loading {path.name}") as bar:
-        fields = formats.read(path, fs=fs, reference_delay_s=reference_delay_s, reference_scale=reference_scale,
-                              measurement_scale=measurement_scale)
-        bar.update()
-    try:
-        return Capture(**fields)
-    except InputError as exc:
-        raise InputError(f"{path}: {exc}") from None
-
-
-def write_json(path: str | os.PathLike, record) -> Path:
-    """Write ``record`` as JSON (numpy scalars cast, no NaN) atomically: the old file or the new, never half."""
-    from .result import jsonable
-
-    path = Path(path)
-    text = json.dumps(jsonable(record), indent=1, allow_nan=False)
-    with atomic_path(path) as tmp:
-        tmp.write_text(text + "\n")
-    return path
-
-
-class atomic_path:
-    """Context manager yielding a temporary path that replaces ``path`` on success."""
-
-    def __init__(self, path: Path):
-        self.path = Path(path)
-
-    def __enter__(self) -> Path:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
-        os.close(fd)
-        self.tmp = Path(tmp)
-        return self.tmp
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(self.tmp, 0o666 & ~umask)   # mkstemp's 0600 is for the temporary only
-            os.replace(self.tmp, self.path)
-        else:
-            self.tmp.unlink(missing_ok=True)
-        return False
 
 
 def _channel(x, name: str) -> np.ndarray:

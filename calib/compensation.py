@@ -1,4 +1,4 @@
-"""The compensation: modulated clock and resampling of the air signal (physics.md, section 4, steps 5-6).
+"""The compensation: modulated clock and resampling of the air signal (docs/model.md, section 4, steps 5-6).
 
 Modulated clock ``psi_k(n) = psi_0(n) * (1 - k*n [+ k2*n**2])`` with
 
@@ -36,7 +36,8 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 import scipy.fft
 
-from .errors import InputError
+from .errors import InputError, check_choice
+from .jaxtools import pytree
 from .resample import resample
 from .separation import Separated
 from .spectrum import check_window, window as window_weights
@@ -48,6 +49,7 @@ SEARCH_HALF_WIDTH_BINS = 24.0
 """Half width of the band searched for the compensated peak (bins of the record)."""
 
 
+@pytree
 @dataclass(frozen=True)
 class AirProblem:
     """Everything one evaluation of the compensated spectrum needs (arrays numpy or JAX).
@@ -76,6 +78,8 @@ class AirProblem:
         Output samples ``Q``.
     clock : str
         ``"end-face"`` or ``"synthetic"``.
+    window : str
+        Spectral window over the compensated record.
     """
 
     air: object
@@ -89,8 +93,9 @@ class AirProblem:
     weights: object
     count: int
     clock: str
+    window: str = "rectangular"
 
-    STATIC = ("count", "clock")
+    STATIC = ("count", "clock", "window")
 
     def as_xp(self, xp) -> "AirProblem":
         """The same problem with its arrays in namespace ``xp``."""
@@ -105,6 +110,10 @@ class AirProblem:
     def with_parts(self, parts: dict) -> "AirProblem":
         return replace(self, **parts)
 
+    def with_count(self, count: int) -> "AirProblem":
+        """The same problem read on ``count`` output samples (captures batched together need one count)."""
+        return replace(self, count=int(count), weights=output_weights(int(count), self.window))
+
     def coefficient_resolution(self, order: int = 1) -> float:
         """Change of ``k`` (order 1) or ``k2`` (order 2) that leaves 1 rad of residual phase over the record.
 
@@ -114,11 +123,6 @@ class AirProblem:
         """
         scale = 2 * math.pi * abs(self.carrier) * (self.last + 1) ** (order + 1)
         return 1.0 / scale
-
-    @property
-    def bin_radians(self) -> float:
-        """One bin of the compensated spectrum, in ``kappa`` (rad of air phase per rad of ``psi``)."""
-        return 2 * math.pi / self.clock_end
 
 
 def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle_m: float,
@@ -143,8 +147,7 @@ def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle
         leaves it unaliased (the end-face clock's air band is both bands wide,
         the synthetic clock's only the target's).
     """
-    if clock not in CLOCKS:
-        raise InputError(f"unknown clock {clock!r}; choose one of {', '.join(CLOCKS)}")
+    check_choice(clock, CLOCKS, "clock")
     check_window(window)
     valid = separated.valid_points
     positions = separated.positions[:valid]
@@ -169,18 +172,22 @@ def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle
         half_band = separated.half_widths_bins[1] + (separated.half_widths_bins[0] if clock == "end-face" else 0.0)
         count = scipy.fft.next_fast_len(int(math.ceil(OUTPUT_OVERSAMPLE * 2 * (half_band + 2))))
     count = int(count)
-    weights = np.ones(count)
-    weights[[0, -1]] = 0.5
-    shape = window_weights(window, count)
-    if shape is not None:
-        weights = weights * shape
     return AirProblem(
         air=air, carrier=carrier, spacing=separated.spacing,
         clock_base=base, clock_end=end, last=last,
         kappa0=2 * carrier / density,
         range_per_radian_m=density * range_per_cycle_m / 2,
-        weights=weights, count=count, clock=clock,
+        weights=output_weights(count, window), count=count, clock=clock, window=window,
     )
+
+
+def output_weights(count: int, window: str) -> np.ndarray:
+    """Weights of the ``count`` compensated samples: trapezoid ends (the record spans exactly ``[0, psi_k(N-1)]``)
+    times the spectral window."""
+    weights = np.ones(count)
+    weights[[0, -1]] = 0.5
+    shape = window_weights(window, count)
+    return weights if shape is None else weights * shape
 
 
 def stack_problems(problems: list[AirProblem]) -> AirProblem:
@@ -191,7 +198,7 @@ def stack_problems(problems: list[AirProblem]) -> AirProblem:
     signal repeats its last value; neither is read, since every crossing lies
     before ``n = N - 1``.
     """
-    if len({(p.count, p.clock) for p in problems}) != 1:
+    if len({(p.count, p.clock, p.window) for p in problems}) != 1:
         raise InputError("captures batched together need the same output count and clock")
     size = max(p.air.shape[0] for p in problems)
     stacked: dict = {}

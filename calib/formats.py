@@ -1,4 +1,5 @@
-"""Capture file formats: readers and writers that all end in the same :class:`~calib.capture.Capture` checks.
+"""Capture files: :func:`load_capture` and :func:`save_capture`, whose readers and writers all end in the same
+:class:`~calib.capture.Capture` checks.
 
 ==========  ==================================================================================
 suffix      layout
@@ -22,6 +23,7 @@ supply; a file and an option that disagree are refused.
 from __future__ import annotations
 
 import json
+import os
 import re
 import zipfile
 from pathlib import Path
@@ -29,11 +31,46 @@ from typing import Any
 
 import numpy as np
 
-from .capture import OPTIONAL_SCALARS, REQUIRED_KEYS as FIELDS
+from .capture import OPTIONAL_SCALARS, REQUIRED_KEYS as FIELDS, Capture
 from .errors import InputError
+from .fileio import atomic_path, write_json
+from .progress import progress
 
 SCALARS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS
 SUFFIXES = (".npz", ".h5", ".hdf5", ".mat", ".csv", ".txt", ".i16")
+
+
+def load_capture(path: str | os.PathLike, *, fs: float | None = None, reference_delay_s: float | None = None,
+                 reference_scale: float | None = None, measurement_scale: float | None = None) -> Capture:
+    """Read and validate a capture file of any supported format.
+
+    The options supply what a file lacks (a CSV without a header, raw int16
+    counts without a sidecar); a file and an option that disagree are refused.
+    Raises :class:`InputError` saying what is wrong.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such capture file")
+    with progress(1, f"loading {path.name}") as bar:
+        fields = read(path, fs=fs, reference_delay_s=reference_delay_s, reference_scale=reference_scale,
+                      measurement_scale=measurement_scale)
+        bar.update()
+    try:
+        return Capture(**fields)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
+def save_capture(capture: Capture, path: str | os.PathLike, **options) -> Path:
+    """Write ``capture`` to ``path`` in the format its suffix names, atomically.
+
+    ``options``: ``mat_version="7.3"`` for an HDF5-based MATLAB file.
+    """
+    path = Path(path)
+    check_writable(path)
+    with atomic_path(path) as tmp:
+        write(tmp, path, capture, **options)
+    return path
 
 
 def read(path: Path, **options) -> dict[str, Any]:
@@ -297,8 +334,6 @@ def _write_raw(path, capture, *, final=None, **_):
     interleaved.tofile(path)
     side = {"fs": capture.fs, "reference_delay_s": capture.reference_delay_s, **scales, "layout": "int16 LE, "
             "interleaved reference/measurement", "metadata": capture.metadata}
-    from .capture import write_json
-
     write_json(_sidecar(final or path), side)
 
 

@@ -32,12 +32,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .compensation import AirProblem, air_problem, compensate
-from .objective import FWHM_REACH_BINS
-from .compensation import SEARCH_HALF_WIDTH_BINS
-from .spectrum import LocalSpectrum, evaluate, local_spectrum
+from .compensation import AirProblem, air_problem
+from .dtft import LocalSpectrum, evaluate, local_spectrum
+from .jaxtools import jit, pytree
+from .objective import compensated_spectrum
+from .uncertainty import NoiseModel
+
+FIBER_REACH_BINS = 16.0
+"""Half width (bins) of the local DTFT the end-face term is read on."""
 
 
+@pytree
 @dataclass(frozen=True)
 class JointModel:
     """Everything the joint log-likelihood needs (arrays numpy or JAX).
@@ -67,10 +72,6 @@ class JointModel:
 
     STATIC = ("order",)
 
-    @property
-    def names(self) -> tuple[str, ...]:
-        return ("fiber_frequency", "coefficient") + (("coefficient2",) if self.order == 2 else ()) + ("distance_m",)
-
     def problem_at(self, fiber_frequency, xp=np) -> AirProblem:
         """The synthetic-clock problem for an end-face frequency ``f_f`` (density ``2 f_f``)."""
         density = 2 * fiber_frequency
@@ -87,10 +88,8 @@ class JointModel:
         distance = theta[-1]
         fiber = evaluate(self.fiber_spectrum, f_f, xp=xp)
         problem = self.problem_at(f_f, xp)
-        output, step = compensate(problem, k, k2, xp=xp)
-        reach = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
-        spec = local_spectrum(output, 0.0, reach / problem.count, weights=problem.weights, xp=xp)
-        nu = (distance / problem.range_per_radian_m - problem.kappa0) * step / (2 * math.pi)
+        _, spec, step = compensated_spectrum(problem, k, k2, xp=xp)
+        nu = (distance / problem.range_per_radian_m - problem.kappa0) * step / (2 * math.pi)   # inverse of air_range
         target = evaluate(spec, nu, xp=xp)
         return (_power(fiber) / self.noise_fiber) + (_power(target) / self.noise_target)
 
@@ -115,9 +114,30 @@ def _batched_log_likelihood():
     import jax
     import jax.numpy as jnp
 
-    from ._jax import jit
-
     return jit(lambda model, thetas: jax.vmap(lambda theta: model.log_likelihood(theta, xp=jnp))(thetas))
+
+
+@dataclass(frozen=True)
+class PosteriorModel:
+    """What a posterior sampler needs of one capture.
+
+    Attributes
+    ----------
+    model : JointModel
+        The joint log-likelihood.
+    noise : NoiseModel
+        Its white-noise model with the synthetic clock (the likelihood's own):
+        the Fisher covariance there scales a sampler's start.
+    fiber_frequency : float
+        Fitted end-face frequency (cycles per sample), the nuisance parameter's estimate.
+    size : int
+        Reference-resampled samples ``N``.
+    """
+
+    model: JointModel
+    noise: NoiseModel
+    fiber_frequency: float
+    size: int
 
 
 def joint_model(prepared, *, order: int = 1) -> JointModel:
@@ -126,7 +146,7 @@ def joint_model(prepared, *, order: int = 1) -> JointModel:
     template = air_problem(sep, fiber_frequency=prepared.fiber.frequency,
                            range_per_cycle_m=prepared.range_per_cycle_m, clock="synthetic")
     size = prepared.resampled.size
-    fiber_spectrum = local_spectrum(prepared.resampled.samples, prepared.fiber.frequency, 16.0 / size)
+    fiber_spectrum = local_spectrum(prepared.resampled.samples, prepared.fiber.frequency, FIBER_REACH_BINS / size)
     return JointModel(fiber_spectrum=fiber_spectrum, template=template, target_carrier=sep.target.carrier,
                       range_per_cycle_m=prepared.range_per_cycle_m, noise_fiber=prepared.noise_fiber,
                       noise_target=prepared.noise_target, order=order)

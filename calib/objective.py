@@ -18,16 +18,21 @@ from __future__ import annotations
 import functools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jax import float64, jit
 from .compensation import SEARCH_HALF_WIDTH_BINS, AirProblem, compensate
-from .spectrum import coarse_peak, evaluate, half_max_points, local_spectrum, refine_peak
+from .dtft import coarse_peak, evaluate, half_max_points, local_spectrum, refine_peak
+from .errors import InputError
+from .jaxtools import float64, jit
 
 COARSE_ZOOM = 2
 FWHM_REACH_BINS = 12.0
+SPECTRUM_REACH_BINS = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
+"""Half width (bins of the compensated record) of the local spectrum read at each evaluation: the band the peak
+is searched in, and room for its half-maximum points."""
 
 
 @dataclass(frozen=True)
@@ -55,17 +60,38 @@ class Evaluation:
     distance_m: float
 
 
+def compensated_spectrum(problem: AirProblem, k, k2=0.0, *, xp=np):
+    """The compensated record at ``(k, k2)`` and its local spectrum around the target.
+
+    Returns
+    -------
+    output : array (complex)
+        The compensated record (:func:`calib.compensation.compensate`).
+    spec : LocalSpectrum
+        Its DTFT within :data:`SPECTRUM_REACH_BINS` of baseband (cycles per output sample).
+    step : float
+        Clock phase per output sample (rad): frequency ``nu`` is the air range
+        :func:`air_range` gives.
+    """
+    output, step = compensate(problem, k, k2, xp=xp)
+    spec = local_spectrum(output, 0.0, SPECTRUM_REACH_BINS / problem.count, weights=problem.weights, xp=xp)
+    return output, spec, step
+
+
+def air_range(problem: AirProblem, nu, step):
+    """Air range (m) of frequency ``nu`` (cycles per output sample) of the compensated record."""
+    return (problem.kappa0 + 2 * math.pi * nu / step) * problem.range_per_radian_m
+
+
 def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = True):
     """Amplitude, FWHM (m) and air range (m) of the compensated peak at ``(k, k2)``.
 
     ``xp`` is ``numpy`` or ``jax.numpy``; under JAX, the amplitude is
     differentiable in ``k`` and ``k2``.
     """
-    output, step = compensate(problem, k, k2, xp=xp)
+    output, spec, step = compensated_spectrum(problem, k, k2, xp=xp)
     count = problem.count
-    reach = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
-    spec = local_spectrum(output, 0.0, reach / count, weights=problem.weights, xp=xp)
-    coarse = coarse_peak(output, problem.weights, reach / count, zoom=COARSE_ZOOM, xp=xp)
+    coarse = coarse_peak(output, problem.weights, SPECTRUM_REACH_BINS / count, zoom=COARSE_ZOOM, xp=xp)
     inside = xp.abs(coarse.freqs) <= SEARCH_HALF_WIDTH_BINS / count      # the peak is searched within
     guess = coarse.freqs[xp.argmax(xp.where(inside, coarse.magnitudes, -1.0))]
     peak, _ = refine_peak(spec, guess, 1.0 / (COARSE_ZOOM * count), xp=xp)
@@ -75,7 +101,7 @@ def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = Tr
         peak = jax.lax.stop_gradient(peak)
     amplitude = xp.abs(evaluate(spec, peak, xp=xp))
     to_range = 2 * math.pi / step * problem.range_per_radian_m
-    distance = (problem.kappa0 + 2 * math.pi * peak / step) * problem.range_per_radian_m
+    distance = air_range(problem, peak, step)
     if not with_fwhm:
         return amplitude, None, distance
     left, right = half_max_points(spec, peak, amplitude, 0.0, walk=(coarse.freqs, coarse.magnitudes), xp=xp)
@@ -88,11 +114,24 @@ class Objective:
 
     Estimators minimise :meth:`__call__` (``-amplitude``, scipy's convention)
     or ask :meth:`evaluate` for the whole :class:`Evaluation`.
+
+    Attributes
+    ----------
+    problem : AirProblem
+    order : int
+        Number of coefficients searched.
+    posterior : callable, optional
+        ``posterior(order)`` builds the capture's joint posterior model
+        (:class:`calib.likelihood.PosteriorModel`) for the estimators that
+        sample it; :meth:`calib.Prepared.objective` sets it.
+    history : list of Evaluation
+    elapsed_s : float
+        Time spent in :meth:`evaluate`.
     """
 
     problem: AirProblem
     order: int = 1
-    prepared: object = None
+    posterior: Callable[[int], object] | None = None
     history: list[Evaluation] = field(default_factory=list)
     elapsed_s: float = 0.0
 
@@ -113,9 +152,15 @@ class Objective:
         k2 = float(x[1]) if x.size > 1 else 0.0
         return -self.evaluate(float(x[0]), k2).amplitude
 
-    def best(self) -> Evaluation:
-        """The evaluation with the highest peak so far."""
-        return max(self.history, key=lambda e: e.amplitude)
+    def best(self, since: int = 0) -> Evaluation | None:
+        """The evaluation with the highest peak among those from number ``since`` on (``None`` if there are none)."""
+        return max(self.history[since:], key=lambda e: e.amplitude, default=None)
+
+    def posterior_model(self, order: int | None = None):
+        """The joint posterior model of the capture with ``order`` coefficients (default the objective's)."""
+        if self.posterior is None:
+            raise InputError("this objective has no posterior model: build it with calib.prepare(...).objective()")
+        return self.posterior(self.order if order is None else order)
 
     def jax_amplitude(self):
         """A jitted JAX function ``(k, k2) -> amplitude``, differentiable, in float64.

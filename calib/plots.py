@@ -6,7 +6,6 @@ what it shows, with units on its axes.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import scipy.fft
@@ -14,7 +13,8 @@ import scipy.fft
 from .errors import InputError
 
 
-def _pyplot():
+def pyplot():
+    """``matplotlib.pyplot`` on a non-interactive backend, or :class:`InputError` naming the ``[plot]`` extra."""
     try:
         import matplotlib
 
@@ -28,7 +28,7 @@ def _pyplot():
 
 def _axes(ax):
     if ax is None:
-        plt = _pyplot()
+        plt = pyplot()
         _, ax = plt.subplots(figsize=(8, 4.5))
     return ax
 
@@ -64,10 +64,9 @@ def plot_spectrum(prepared, *, ax=None, points: int = 6000):
 
 def plot_peaks(prepared, result, *, ax=None, reach_bins: float = 6.0):
     """End-face and target peaks before and after compensation, overlaid on the air-distance axis."""
-    from .compensation import SEARCH_HALF_WIDTH_BINS, compensate
-    from .objective import FWHM_REACH_BINS
-    from .calibration import PEAK_REACH_BINS
-    from .spectrum import evaluate, local_spectrum
+    from .dtft import evaluate, local_spectrum
+    from .objective import SPECTRUM_REACH_BINS, air_range, compensated_spectrum
+    from .peaks import PEAK_REACH_BINS
 
     ax = _axes(ax)
     y = prepared.resampled.samples
@@ -85,11 +84,9 @@ def plot_peaks(prepared, result, *, ax=None, reach_bins: float = 6.0):
     ax.plot(offsets * per_cycle * um, face, color="tab:blue", ls="--",
             label="end face (shifted onto the target)")
     problem = prepared.problem
-    output, step = compensate(problem, result.coefficient, result.coefficient2)
-    reach = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
-    comp = local_spectrum(output, 0.0, reach / problem.count, weights=problem.weights)
-    nu = np.linspace(-reach, reach, 2001) / problem.count
-    after_axis = (problem.kappa0 + 2 * math.pi * nu / step) * problem.range_per_radian_m
+    _, comp, step = compensated_spectrum(problem, result.coefficient, result.coefficient2)
+    nu = np.linspace(-SPECTRUM_REACH_BINS, SPECTRUM_REACH_BINS, 2001) / problem.count
+    after_axis = air_range(problem, nu, step)
     keep = np.abs(after_axis - centre) < reach_bins * per_cycle / size
     ax.plot((after_axis[keep] - centre) * um, np.abs(evaluate(comp, nu[keep])), color="tab:red",
             label="target, after compensation")
@@ -129,7 +126,7 @@ def plot_corner(result, *, fig=None, bins: int = 40):
     """Corner plot of the posterior samples (coefficient(s), distance), 68 % and 95 % intervals marked."""
     if result.samples is None:
         raise InputError("no posterior samples: the corner plot needs --method emcee")
-    plt = _pyplot()
+    plt = pyplot()
     samples = np.asarray(result.samples)
     names = list(result.covariance_names) or [f"x{i}" for i in range(samples.shape[1])]
     units = {"coefficient": "k (1/sample)", "coefficient2": "k2 (1/sample^2)", "distance_m": "distance (um, rel.)"}

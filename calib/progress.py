@@ -19,6 +19,11 @@ def configure(*, quiet: bool = False, verbose: bool = False) -> None:
     _state["quiet"], _state["verbose"] = bool(quiet), bool(verbose) and not quiet
 
 
+def enabled_notes() -> bool:
+    """Whether short notes on stderr ("wrote X") are wanted: not with ``quiet``."""
+    return not _state["quiet"]
+
+
 def log(message: str) -> None:
     """A line on stderr with ``--verbose``."""
     if _state["verbose"]:

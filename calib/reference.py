@@ -1,9 +1,9 @@
 """Stage 1, reference resampling: sample the measurement at every peak and valley of the reference.
 
 The reference phase is the Hilbert phase of the reference beat, band-limited
-to the beat (physics.md, section 4, step 1): the beat's band is read off an
+to the beat (docs/model.md, section 4, step 1): the beat's band is read off an
 averaged periodogram of short segments, then cut out by overlap-save in
-blocks (:func:`calib.spectrum.blocked_band_signal`), each block returning
+blocks (:func:`blocked_band_signal`), each block returning
 only its band at baseband on a coarse grid: the analytic signal without one
 long FFT of the channel. Band-limiting keeps the
 phase monotone under detector noise; the coarse grid keeps it cheap. The
@@ -14,16 +14,19 @@ anti-alias filter of the new sampling rate.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
 import scipy.signal
 
+from .bands import BandSignal, band_mask
 from .capture import Capture
 from .errors import InputError
+from .progress import progress
 from .resample import resample
-from .spectrum import blocked_band_signal, fft_workers
+from .spectrum import fft_workers
 
 PHASE_OVERSAMPLE = 4
 """Coarse phase grid points per bin of beat bandwidth (>= 2 avoids aliasing the baseband)."""
@@ -190,3 +193,73 @@ def beat_band(reference: np.ndarray) -> tuple[float, float]:
     margin = max(4, (hi - lo) // 8)
     lo, hi = max(1, lo - margin), min(power.size - 2, hi + margin)
     return lo / length, hi / length
+
+
+# -- the beat band of a long record, blockwise ------------------------------------------
+
+BLOCK = 1 << 16
+BLOCK_MARGIN = 1 << 12
+BLOCKS_PER_BATCH = 16
+
+
+def blocked_band_signal(x, lo: float, hi: float, *, oversample: float = 4.0, taper: float = 0.125,
+                        block: int = BLOCK, margin: int = BLOCK_MARGIN) -> BandSignal:
+    """The band ``lo..hi`` (cycles per sample) of a long real signal, decimated, without one long FFT.
+
+    Overlap-save with the same zero-phase mask as :func:`band_signal`, applied
+    to blocks of ``block`` samples that overlap by ``2 * margin`` (the mask's
+    kernel is far shorter) and are transformed a batch at a time. Each block
+    keeps only its band's bins and returns to the time domain on a grid
+    ``D = block / grid`` times coarser; block phases are referred to one
+    global carrier. The ends are zero-extended (linear, not circular, filtering).
+    """
+    size = x.shape[0]
+    lo_bin, hi_bin = int(math.floor(lo * block)), int(math.ceil(hi * block))
+    if not 0 < lo_bin < hi_bin < block // 2:
+        raise InputError(f"band {lo:.4g}..{hi:.4g} cycles/sample does not fit blocks of {block} samples")
+    width = hi_bin - lo_bin + 1
+    decimation = max(1, 2 ** int(math.floor(math.log2(block / (oversample * width)))))
+    decimation = min(decimation, margin)
+    grid = block // decimation
+    hop = block - 2 * margin
+    blocks = -(-size // hop)
+    carrier = (lo_bin + hi_bin) // 2
+    bins = np.arange(lo_bin, hi_bin + 1)
+    weights = band_mask(bins, lo_bin, hi_bin, taper) * (2.0 * grid / block)
+    slots = (bins - carrier) % grid
+    keep = slice(margin // decimation, (margin + hop) // decimation)
+    starts = np.arange(blocks) * hop - margin                 # original index of each block's first sample
+    rotation = np.exp(-2j * np.pi * carrier * (starts % block) / block)
+    out = np.empty((blocks, hop // decimation), dtype=np.complex128)
+    placed = np.zeros((BLOCKS_PER_BATCH, grid), dtype=np.complex128)
+    with progress(-(-blocks // BLOCKS_PER_BATCH), "reference phase") as bar:
+        _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rotation, placed, out, bar)
+    values = out.reshape(-1)[: -(-size // decimation)]
+    return BandSignal(values=values, carrier_bin=carrier, n_fft=block, spacing=float(decimation))
+
+
+def _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rotation, placed, out, bar):
+    blocks = len(starts)
+    for first in range(0, blocks, BLOCKS_PER_BATCH):
+        batch = _frames(x, starts[first:first + BLOCKS_PER_BATCH], block)
+        spectra = scipy.fft.rfft(batch, axis=-1, workers=fft_workers())
+        placed[: batch.shape[0]] = 0.0
+        placed[: batch.shape[0], slots] = spectra[:, lo_bin:hi_bin + 1] * weights
+        values = scipy.fft.ifft(placed[: batch.shape[0]], axis=-1, workers=fft_workers())
+        out[first:first + batch.shape[0]] = values[:, keep] * rotation[first:first + batch.shape[0], None]
+        bar.update()
+
+
+def _frames(x, starts, block):
+    """Blocks ``x[s : s + block]`` for each start, zero beyond the record; a view when all lie inside."""
+    if starts[0] >= 0 and starts[-1] + block <= x.shape[0]:
+        hop = int(starts[1] - starts[0]) if len(starts) > 1 else block
+        view = x[int(starts[0]):]
+        return np.lib.stride_tricks.as_strided(view, shape=(len(starts), block),
+                                               strides=(hop * view.strides[0], view.strides[0]), writeable=False)
+    out = np.zeros((len(starts), block), dtype=np.float64)
+    for row, start in enumerate(starts):
+        lo, hi = max(0, int(start)), min(x.shape[0], int(start) + block)
+        if hi > lo:
+            out[row, lo - int(start):hi - int(start)] = x[lo:hi]
+    return out

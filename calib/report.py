@@ -6,8 +6,8 @@ import html
 import json
 from pathlib import Path
 
-from .capture import atomic_path
-from .plots import _pyplot, plot_corner, plot_objective, plot_peaks, plot_repeat, plot_spectrum
+from .fileio import atomic_path, write_text
+from .plots import plot_corner, plot_objective, plot_peaks, plot_repeat, plot_spectrum, pyplot
 
 
 def _save(fig, path: Path) -> Path:
@@ -18,7 +18,7 @@ def _save(fig, path: Path) -> Path:
 
 def write_report(directory, prepared, result, *, repeats=(), title: str = "") -> Path:
     """PNG figures and ``index.html`` in ``directory``; returns the page's path."""
-    plt = _pyplot()
+    plt = pyplot()
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     figures = []
@@ -70,7 +70,4 @@ img{{max-width:100%}} pre{{background:#f4f4f4;padding:1em;overflow:auto;font-siz
 {images}
 <h2>Record</h2><pre>{record}</pre></body></html>
 """
-    index = out / "index.html"
-    with atomic_path(index) as tmp:
-        tmp.write_text(page)
-    return index
+    return write_text(out / "index.html", page)

@@ -1,6 +1,6 @@
 """The one resampling core: sample a signal where a monotone clock phase crosses equal steps.
 
-Both clocks of the method are this operation (physics.md, sections 2 and 4):
+Both clocks of the method are this operation (docs/model.md, sections 2 and 4):
 
 * stage 1, the reference clock: sample the measurement where the reference
   phase crosses ``Phi_0 + pi*n`` (every peak and valley);

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from .fileio import jsonable
+
 
 class Status(enum.Enum):
     """Why a search stopped; the value is the message a user reads."""
@@ -27,7 +29,7 @@ class Status(enum.Enum):
         return self in (Status.CONVERGED, Status.GRID, Status.ROUNDOFF)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class CalibrationResult:
     """Outcome of a calibration (or of one estimator's search, which fills the first block).
 
@@ -37,18 +39,21 @@ class CalibrationResult:
         Best coefficients ``[k]`` or ``[k, k2]``.
     fun : float
         Objective at ``x``: minus the compensated peak amplitude.
-    success : bool
     status : Status
-    message : str
+        Why the search stopped; :attr:`success` and :attr:`message` follow from it.
+    note : str
+        What the strategy adds to the status's message (e.g. nlopt's return code).
     nfev : int
         Objective evaluations (the final report included).
+    njev : int
+        Gradient evaluations (gradient-based strategies; 0 for the others).
     nit : int
         Iterations of the strategy (grid points for a sweep).
     method : str
     grid, scores : numpy.ndarray or None
         Coefficients a sweep evaluated and their peak amplitudes.
     coefficient : float
-        ``k`` (1/sample); physics.md, section 3.
+        ``k`` (1/sample); docs/model.md, section 3.
     coefficient2 : float
         ``k2`` (1/sample**2); 0 for a first-order calibration.
     bounds : tuple
@@ -99,12 +104,12 @@ class CalibrationResult:
 
     x: np.ndarray
     fun: float
-    success: bool
     status: Status
-    message: str
     nfev: int
     nit: int
     method: str
+    note: str = ""
+    njev: int = 0
     grid: np.ndarray | None = None
     scores: np.ndarray | None = None
     coefficient: float = math.nan
@@ -134,44 +139,75 @@ class CalibrationResult:
     snr_target: float = math.nan
     targets: list[dict[str, float]] = field(default_factory=list)
 
+    @property
+    def success(self) -> bool:
+        return self.status.success
+
+    @property
+    def message(self) -> str:
+        """The status's message, and the strategy's note in parentheses."""
+        return f"{self.status.value} ({self.note})" if self.note else self.status.value
+
     def replace(self, **changes) -> "CalibrationResult":
         return replace(self, **changes)
+
+    def with_status(self, status: Status, note: str = "") -> "CalibrationResult":
+        """The same result with another status; the old note went with the old status."""
+        return replace(self, status=status, note=note)
 
     def to_dict(self, *, arrays: bool = False) -> dict[str, Any]:
         """JSON-ready dict: numpy scalars cast, NaN as ``None``, ``status`` as its name."""
         out: dict[str, Any] = {}
         for f in fields(self):
-            value = getattr(self, f.name)
             if f.name in ("grid", "scores", "samples") and not arrays:
                 continue
-            out[f.name] = value
-        out["status"] = self.status.name.lower()
+            out[f.name] = getattr(self, f.name)
+        out.update(success=self.success, status=self.status.name.lower(), message=self.message)
         return jsonable(out)
 
+    def __repr__(self) -> str:
+        """scipy's ``OptimizeResult`` listing: one aligned line per set field, arrays and records summarised."""
+        rows = [("success", repr(self.success)), ("status", self.status.name.lower()), ("message", self.message)]
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name not in ("status", "note") and not _unset(f, value):
+                rows.append((f.name, _summary(value)))
+        width = max(len(name) for name, _ in rows)
+        return "\n".join(f"{name:>{width}}: {text}" for name, text in rows)
 
-def search_result(*, x, fun, status: Status, nfev: int, nit: int, method: str, message: str | None = None,
+
+def _unset(f, value) -> bool:
+    """True when a field still holds its default (NaN included) or an empty container."""
+    if value is None or (isinstance(value, (dict, list, tuple, str)) and not value):
+        return True
+    if isinstance(value, float) and isinstance(f.default, float):
+        return value == f.default or (math.isnan(value) and math.isnan(f.default))
+    return False
+
+
+def _summary(value) -> str:
+    """One short line for a value of the listing."""
+    if isinstance(value, np.ndarray):
+        if value.size <= 4:
+            return np.array2string(value, precision=6, separator=", ")
+        return f"<array {value.dtype} {value.shape}>"
+    if isinstance(value, float):
+        return f"{value:.7g}"
+    if isinstance(value, dict):
+        keys = list(value)
+        shown = ", ".join(f"{k}: {_summary(value[k])}" if isinstance(value[k], (float, int)) else str(k)
+                          for k in keys[:4])
+        return "{" + shown + (f", ... ({len(keys)} keys)" if len(keys) > 4 else "") + "}"
+    if isinstance(value, list):
+        return f"[{len(value)} {'item' if len(value) == 1 else 'items'}]"
+    if isinstance(value, tuple):
+        return "(" + ", ".join(_summary(v) for v in value) + ("," if len(value) == 1 else "") + ")"
+    return repr(value)
+
+
+def search_result(*, x, fun, status: Status, nfev: int, nit: int, method: str, note: str = "",
                   **extra) -> CalibrationResult:
     """An estimator's result: the search block filled, the domain fields left for :func:`calib.calibrate`."""
     x = np.atleast_1d(np.asarray(x, dtype=float))
-    return CalibrationResult(x=x, fun=float(fun), success=status.success, status=status,
-                             message=message or status.value, nfev=int(nfev), nit=int(nit), method=method, **extra)
-
-
-def jsonable(value):
-    """Plain Python types for ``json.dumps(..., allow_nan=False)``; non-finite floats become ``None``."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, enum.Enum):
-        return value.name.lower()
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        value = float(value)
-        return value if math.isfinite(value) else None
-    return value
+    return CalibrationResult(x=x, fun=float(fun), status=status, note=note, nfev=int(nfev), nit=int(nit),
+                             method=method, **extra)

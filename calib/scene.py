@@ -1,6 +1,6 @@
 """Declarative scenes: what a simulated dual-interferometer FMCW capture contains.
 
-A scene models only what it declares (``../shared/docs/physics.md``, section 1):
+A scene models only what it declares (docs/model.md, section 1):
 the sweep, the sampling rate, the fibre reference interferometer, the
 reflectors of the measurement interferometer, and optionally noise and
 imperfections. A scene without noise has none and costs nothing for it.
@@ -12,17 +12,15 @@ TOML file with the same field names (see ``calib/presets/*.toml``).
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from . import physics
 from .errors import InputError
-
-C_M_PER_S = 299_792_458.0
-"""Speed of light in vacuum (m/s); air is treated as vacuum (physics.md, section 1)."""
+from .physics import C_M_PER_S, RECTANGULAR_FWHM_BINS
 
 REFLECTOR_KINDS = ("leakage", "port", "end-face", "target")
 
@@ -97,7 +95,7 @@ class Reference:
     """
 
     tau_ref_s: float
-    vg_m_per_s: float = 2.0437e8
+    vg_m_per_s: float = physics.NOMINAL_VG_M_PER_S
     beta2_s2_per_m: float = 23e-27
     beta3_s3_per_m: float = 0.0
     amplitude: float = 1.0
@@ -116,7 +114,7 @@ class Reference:
     @property
     def max_range_m(self) -> float:
         """Unambiguous range ``R_max = c * tau_ref / 2`` of the resampled spectrum (m)."""
-        return C_M_PER_S * self.tau_ref_s / 2
+        return physics.max_range_m(self.tau_ref_s)
 
 
 @dataclass(frozen=True)
@@ -161,7 +159,7 @@ class Reflector:
 class Noise:
     """White Gaussian detector noise, given as per-sample SNR of a real tone.
 
-    ``SNR = A**2 / (2 * sigma**2)`` (physics.md, section 6), in dB. The
+    ``SNR = A**2 / (2 * sigma**2)`` (docs/model.md, section 6), in dB. The
     reference SNR refers to the reference beat; the measurement SNR refers to
     the (first) target's beat, the tone whose frequency is the distance.
     ``None`` means no noise on that channel.
@@ -291,24 +289,19 @@ class Scene:
 
     @property
     def coefficient(self) -> float:
-        """Modulation coefficient ``k = +/- pi * beta2 * vg / (2 * tau_ref)`` (physics.md, section 3).
-
-        First order in ``beta2``; positive for an up-sweep with ``beta2 > 0``.
-        """
+        """Modulation coefficient ``k`` (:func:`calib.physics.coefficient`); positive for an up-sweep with ``beta2 > 0``."""
         ref = self.reference
-        return self.sweep.sign * math.pi * ref.beta2_s2_per_m * ref.vg_m_per_s / (2 * ref.tau_ref_s)
+        return physics.coefficient(ref.beta2_s2_per_m, ref.vg_m_per_s, ref.tau_ref_s, sign=self.sweep.sign)
 
     @property
     def coefficient2(self) -> float:
-        """Second coefficient of ``1 - k n + k2 n**2``: ``2 k**2 - pi**2 vg beta3 / (6 tau_ref**2)``.
+        """Second coefficient ``k2`` (:func:`calib.physics.coefficient2`), the same for either sweep direction.
 
-        Inverting ``Phi_ref(dw) = +/- pi n`` to second order; the same for
-        either sweep direction. Negligible unless the scene declares a large
-        ``beta3`` (its phase over the record is ``pi r k2 N**3``).
+        Negligible unless the scene declares a large ``beta3`` (its phase over
+        the record is ``pi r k2 N**3``).
         """
         ref = self.reference
-        k = math.pi * ref.beta2_s2_per_m * ref.vg_m_per_s / (2 * ref.tau_ref_s)
-        return 2 * k * k - math.pi**2 * ref.vg_m_per_s * ref.beta3_s3_per_m / (6 * ref.tau_ref_s**2)
+        return physics.coefficient2(ref.beta2_s2_per_m, ref.beta3_s3_per_m, ref.vg_m_per_s, ref.tau_ref_s)
 
     @property
     def resampled_length(self) -> int:
@@ -344,9 +337,37 @@ class Scene:
     def replace(self, **changes) -> "Scene":
         return dataclasses.replace(self, **changes)
 
+    def with_overrides(self, *, measurement_snr_db: float | None = None, reference_snr_db: float | None = None,
+                       target_air_range_m: float | None = None) -> "Scene":
+        """The scene with the noise levels and the (first) target's air range replaced where given."""
+        scene = self
+        if measurement_snr_db is not None or reference_snr_db is not None:
+            noise = scene.noise
+            scene = scene.replace(noise=Noise(
+                reference_snr_db=reference_snr_db if reference_snr_db is not None else noise.reference_snr_db,
+                measurement_snr_db=measurement_snr_db if measurement_snr_db is not None else noise.measurement_snr_db))
+        if target_air_range_m is not None:
+            targets = [i for i, r in enumerate(scene.reflectors) if r.kind == "target"]
+            if not targets:
+                raise InputError("--target-air-range: the scene has no target")
+            reflectors = list(scene.reflectors)
+            reflectors[targets[0]] = dataclasses.replace(reflectors[targets[0]], range_m=target_air_range_m)
+            scene = scene.replace(reflectors=tuple(reflectors))
+        return scene
 
-RECTANGULAR_FWHM_BINS = 1.2067
-"""FWHM of the rectangular-window amplitude spectrum of a tone, in bins (physics.md, section 5)."""
+
+def order_from_metadata(metadata) -> int:
+    """2 when a simulated capture's metadata says its scene declares third-order dispersion, else 1.
+
+    Reads the layout :func:`calib.simulate` stores (the scene as a dict); a
+    capture from anywhere else has no such key and gets 1.
+    """
+    scene = metadata.get("scene") if isinstance(metadata, dict) else None
+    try:
+        beta3 = float(scene["reference"]["beta3_s3_per_m"])
+    except (TypeError, KeyError, ValueError):
+        return 1
+    return 2 if beta3 != 0 else 1
 
 
 def _polyval(coeffs, t):
@@ -367,7 +388,7 @@ PRESETS = ("paper-table1", "paper-experiment")
 
 
 def preset(name: str) -> Scene:
-    """A named scene (``paper-table1``, ``paper-experiment``; physics.md, section 5)."""
+    """A named scene (``paper-table1``, ``paper-experiment``; docs/model.md, section 5)."""
     if name not in PRESETS:
         raise InputError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)} or give a .toml file")
     text = resources.files("calib").joinpath("presets", f"{name}.toml").read_text()

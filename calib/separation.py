@@ -1,4 +1,4 @@
-"""Band separation and the phase operation (physics.md, section 4, steps 3 and 4).
+"""Band separation and the phase operation (docs/model.md, section 4, steps 3 and 4).
 
 Each of the two peaks (fibre end face, target) is cut out of the spectrum of
 the reference-resampled measurement by a zero-phase (linear-phase, delay
@@ -23,7 +23,7 @@ import numpy as np
 import scipy.fft
 
 from .errors import InputError
-from .spectrum import BandSignal, band_signal, tone_spectrum
+from .bands import BandSignal, band_signal, tone_spectrum
 
 MAX_HALF_WIDTH_BINS = 128
 """Default cap on each band's half width (bins of the unpadded spectrum).
@@ -144,32 +144,3 @@ def separate(spectrum: np.ndarray, n_fft: int, size: int, fiber_bin: int, target
     phase = phase - phase[0]
     return Separated(fiber=fiber, target=target, air=air, fiber_phase=phase, size=int(size),
                      half_widths_bins=(half[0] / zoom, half[1] / zoom))
-
-
-def peak_chirp(spectrum: np.ndarray, n_fft: int, size: int, peak_bin: int, *, neighbours_bins=()) -> tuple[float, float]:
-    """Quadratic phase (rad, over the record) of one peak, and its standard deviation.
-
-    After reference resampling a fibre path is a pure tone; a path through air
-    carries the chirp ``pi r k n**2``. The peak's band, at baseband, is fitted
-    with ``phi0 + a x + b x**2`` (``x = n / N``, weights ``|z|**2``); ``b`` is
-    the quadratic phase over the record, its error from the fit's residuals.
-    """
-    zoom = n_fft / size
-    half = int(math.floor(default_half_width(peak_bin, neighbours_bins, zoom) * zoom))
-    if half < MIN_HALF_WIDTH_BINS * zoom:
-        return 0.0, math.inf
-    lo, hi = max(1, peak_bin - half), min(spectrum.size - 2, peak_bin + half)
-    band = band_signal(spectrum, n_fft, lo, hi, oversample=GRID_OVERSAMPLE)
-    inside = band.positions <= size - 1
-    z = band.values[inside]
-    x = band.positions[inside] / size
-    weights = np.abs(z) ** 2
-    phase = np.unwrap(np.angle(z))
-    basis = np.stack([np.ones_like(x), x, x * x], axis=1)
-    gram = basis.T @ (weights[:, None] * basis)
-    coef = np.linalg.solve(gram, basis.T @ (weights * phase))
-    residual = phase - basis @ coef
-    dof = max(1, x.size - 3)
-    variance = float(np.sum(weights * residual**2) / dof)
-    cov = variance * np.linalg.inv(gram)
-    return float(coef[2]), float(math.sqrt(max(cov[2, 2], 0.0)))

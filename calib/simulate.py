@@ -1,4 +1,4 @@
-"""Simulate a capture from a :class:`~calib.scene.Scene` (physics.md, section 1).
+"""Simulate a capture from a :class:`~calib.scene.Scene` (docs/model.md, section 1).
 
 Quasi-static beat phases, with ``D(dw) = beta1*dw + beta2*dw**2/2 + beta3*dw**3/6``
 the fibre's propagation phase per metre:
@@ -21,7 +21,8 @@ import json
 import numpy as np
 
 from .capture import Capture
-from .scene import C_M_PER_S, Scene
+from .physics import C_M_PER_S
+from .scene import Scene
 
 CHUNK_SAMPLES = 1 << 19
 

@@ -1,6 +1,6 @@
 """Uncertainty of a calibration: noise level, and the Fisher covariance of (k, [k2], distance).
 
-The model (physics.md, sections 4 and 6): after reference resampling the data
+The model (docs/model.md, sections 4 and 6): after reference resampling the data
 are white Gaussian noise of variance ``sigma**2`` per sample plus an end-face
 tone ``A_f cos(2 pi f_f n + phi_f)`` and a target whose phase is
 ``2 pi f_f n + pi r n (1 - k n [+ k2 n**2]) + phi_t`` (``r = tau_air/tau_ref``).
@@ -19,7 +19,7 @@ exact in closed form from small Gram matrices:
 * ``synthetic`` clock (the fitted end-face tone replaces the end face): the
   air phase error is ``p_t - slope(p_f) n``; the covariance is the inverse
   Fisher information of the joint model, the honest bound for a
-  self-calibrated distance (four times the pure-tone error; physics.md, 6);
+  self-calibrated distance (four times the pure-tone error; docs/model.md, 6);
 * ``end-face`` clock (the paper): the measured end-face phase also clocks the
   air signal, which adds ``-(1 + kappa) p_f`` to its phase; the covariance
   carries that term as well (the clock is data, not model).
@@ -33,6 +33,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from .spectrum import window as window_weights
 
 LN2 = math.log(2.0)
 
@@ -62,10 +64,60 @@ class Uncertainty:
         i = self.names.index(name)
         return float(math.sqrt(max(self.covariance[i, i], 0.0)))
 
-    @property
-    def correlation(self) -> np.ndarray:
-        d = np.sqrt(np.maximum(np.diag(self.covariance), 1e-300))
-        return self.covariance / np.outer(d, d)
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """The white-noise model of the end face and one target, as the Fisher covariance needs it.
+
+    Attributes
+    ----------
+    size : int
+        Reference-resampled samples ``N``.
+    noise_fiber, noise_target : float
+        ``P = 4 sigma**2 / N`` near the end face and near the target (:func:`noise_power`).
+    fiber_amplitude : float
+        Fitted end-face amplitude.
+    fiber_range_m : float
+        End-face range on the reference-resampled axis (m).
+    air_carrier : float
+        Air-signal frequency of the target band (cycles per sample).
+    range_per_cycle_m : float
+        ``c * tau_ref``.
+    window : str
+        Spectral window over the record (the least-squares weights).
+    clock : {"end-face", "synthetic"}
+        The modulated clock the estimate was made with.
+    """
+
+    size: int
+    noise_fiber: float
+    noise_target: float
+    fiber_amplitude: float
+    fiber_range_m: float
+    air_carrier: float
+    range_per_cycle_m: float
+    window: str
+    clock: str
+
+
+def fisher_uncertainty(noise: NoiseModel, distance_m: float, amplitude: float, *, order: int = 1) -> Uncertainty:
+    """Fisher covariance of ``(k, [k2], distance)`` at an estimate: the target's air range and compensated amplitude.
+
+    The per-sample phase-noise variance of each tone is ``2 sigma**2 / A**2``
+    (:func:`fisher_covariance`); the target's amplitude is the estimate's.
+    """
+    size = noise.size
+    sigma2_f = noise.noise_fiber * size / 4
+    sigma2_t = noise.noise_target * size / 4
+    amplitude_f = noise.fiber_amplitude
+    amplitude_t = max(amplitude, 1e-300)
+    cov = fisher_covariance(size=size, order=order, kappa=distance_m / noise.fiber_range_m,
+                            carrier=noise.air_carrier, range_per_cycle_m=noise.range_per_cycle_m,
+                            phase_var_fiber=2 * sigma2_f / amplitude_f**2, phase_var_target=2 * sigma2_t / amplitude_t**2,
+                            clock=noise.clock, weights=window_weights(noise.window, size))
+    names = ("coefficient",) + (("coefficient2",) if order == 2 else ()) + ("distance_m",)
+    return Uncertainty(covariance=cov, names=names, noise_sigma=math.sqrt(sigma2_t),
+                       snr_fiber=amplitude_f**2 / (2 * sigma2_f), snr_target=amplitude_t**2 / (2 * sigma2_t))
 
 
 def noise_power(amplitude: np.ndarray, *, size: int, n_fft: int, center_bin: int, exclude_bins,

@@ -1,9 +1,9 @@
 """Search strategies for the modulation coefficient, all on the one shared objective.
 
-Each strategy is a small immutable object holding only its settings; the
-objective (one prepared capture) and the bounds are arguments of
-``minimize(objective, bounds)``, which returns a :class:`calib.CalibrationResult`
-with scipy's fields filled.
+Each strategy is a small immutable object holding only its settings
+(:class:`Estimator`); the objective (one prepared capture) and the bounds are
+arguments of ``minimize(objective, bounds)``, which returns a
+:class:`calib.CalibrationResult` with scipy's fields filled.
 
 ========== =====================================================================
 sweep      the paper's grid (5 points, or dense), polished by a local strategy
@@ -18,52 +18,47 @@ from __future__ import annotations
 
 import dataclasses
 
-from calib.errors import InputError
+from calib.errors import InputError, check_choice
 
+from .base import Bounds, Estimator
 from .brent import Brent
 from .emcee import Emcee
 from .nlopt import NLopt
 from .optimistix import Optimistix
-from .sweep import Sweep
+from .sweep import GridSweep, dense_sweep
 
-METHODS = ("sweep", "brent", "nlopt", "optimistix", "emcee")
-_CLASSES = {"sweep": Sweep, "brent": Brent, "nlopt": NLopt, "optimistix": Optimistix, "emcee": Emcee}
+CLASSES: dict[str, type] = {cls.name: cls for cls in (GridSweep, Brent, NLopt, Optimistix, Emcee)}
+METHODS = tuple(CLASSES)
+"""Names of the strategies (``--method``)."""
+NONE = "none"
+"""An estimator option (a sweep's ``finish``) given as ``"none"``: no estimator."""
 
 
-def get(name: str, *, order: int = 1, **options):
+def get(name: str, **options) -> Estimator:
     """The estimator called ``name`` with ``options``; unknown names and options fail clearly.
 
-    ``finish`` (sweep) and ``start`` (emcee) may name another method.
-    Defaults depend on ``order``: two coefficients use LN_BOBYQA in nlopt and
-    as the sweep's finish.
+    An option that takes an estimator (a sweep's ``finish``, emcee's
+    ``start``) also takes a method name, or ``"none"``; ``None`` values are
+    left at the default.
     """
-    if name not in _CLASSES:
-        raise InputError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}")
-    cls = _CLASSES[name]
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(k for k, v in options.items() if k not in names and v is not None)
+    check_choice(name, METHODS, "method")
+    cls = CLASSES[name]
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(k for k, v in options.items() if k not in fields and v is not None)
     if unknown:
-        raise InputError(f"method {name!r} has no option(s) {unknown}; it takes {sorted(names)}")
-    settings = {k: v for k, v in options.items() if v is not None}
-    if name == "sweep":
-        finish = settings.get("finish", "brent" if order == 1 else "nlopt")
-        settings["finish"] = _nested(finish, order)
-    if name == "nlopt" and order == 2:
-        settings.setdefault("algorithm", "LN_BOBYQA")
-    if name == "emcee" and "start" in settings:
-        settings["start"] = _nested(settings["start"], order)
+        raise InputError(f"method {name!r} has no option(s) {unknown}; it takes {sorted(fields)}")
+    settings = {}
+    for key, value in options.items():
+        if value is None:
+            continue
+        if fields[key].metadata.get("estimator") and isinstance(value, str) and value != fields[key].default:
+            value = None if value == NONE else get(value)
+        settings[key] = value
     try:
         return cls(**settings)
     except TypeError as exc:
         raise InputError(f"method {name!r}: {exc}") from None
 
 
-def _nested(spec, order):
-    if spec is None or spec == "none":
-        return None
-    if isinstance(spec, str):
-        return get(spec, order=order)
-    return spec
-
-
-__all__ = ["Brent", "Emcee", "METHODS", "NLopt", "Optimistix", "Sweep", "get"]
+__all__ = ["Bounds", "Brent", "Emcee", "Estimator", "GridSweep", "METHODS", "NLopt", "Optimistix", "dense_sweep",
+           "get"]

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import scipy.optimize
 
 from calib.errors import InputError
 from calib.result import Status, search_result
 
-EDGE_FRACTION = 1e-3
+from .base import EDGE_FRACTION, best_seen, near_edge
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,7 @@ class Brent:
     xatol: float = 1e-4
     maxiter: int = 200
     widen: int = 4
-    name = "brent"
+    name: ClassVar[str] = "brent"
 
     def minimize(self, objective, bounds):
         (lo, hi), *rest = bounds
@@ -55,11 +56,11 @@ class Brent:
             if not found.success:
                 status = Status.MAX_EVALUATIONS
                 break
-            on_edge = min(found.x, 1.0 - found.x) < max(EDGE_FRACTION, 10 * self.xatol * resolution / width)
-            if not on_edge:
+            if not near_edge([x], [(lo, hi)], max(EDGE_FRACTION, 10 * self.xatol * resolution / width)):
                 status = Status.CONVERGED
                 break
             status = Status.EDGE
             lo, hi = x - width, x + width
-        return search_result(x=[x], fun=found.fun, status=status, nfev=objective.nfev - start, nit=nit,
-                             method=self.name)
+        result = search_result(x=[x], fun=found.fun, status=status, nfev=objective.nfev - start, nit=nit,
+                               method=self.name)
+        return best_seen(result, objective, start)

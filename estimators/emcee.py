@@ -1,6 +1,7 @@
 """An emcee posterior over the coefficient(s) and the distance, with the end-face frequency as nuisance.
 
-The likelihood is the joint model of :mod:`calib.likelihood`: the end face a
+The likelihood is the joint model of :mod:`calib.likelihood`, which the
+objective carries (:meth:`calib.objective.Objective.posterior_model`): the end face a
 tone, the target a chirped tone, both in white Gaussian noise, amplitudes and
 phases maximised out (the squared peak amplitude over the noise power,
 Bretthorst 1988); flat priors inside the bounds. The walkers start in a small
@@ -18,15 +19,20 @@ scene at 0 dB).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from calib._jax import float64
 from calib.errors import InputError
+from calib.jaxtools import float64
+from calib.likelihood import batched_log_likelihood
 from calib.progress import progress
 from calib.result import Status, search_result
+from calib.uncertainty import fisher_uncertainty, tone_frequency_std
+
+from .base import Estimator
+from .sweep import dense_sweep
 
 MIN_AUTOCORR_TIMES = 50
 
@@ -44,47 +50,36 @@ class Emcee:
     seed : int
         Seeds the walkers' start and the sampler's own random state.
     start : estimator, optional
-        Point estimator for the start (default: dense sweep polished by Brent).
+        Point estimator for the start (default: the dense sweep, :func:`estimators.sweep.dense_sweep`).
     """
 
     walkers: int = 32
     steps: int = 800
     seed: int = 0
-    start: Any = None
-    name = "emcee"
+    start: Estimator | None = field(default=None, metadata={"estimator": True})
+    name: ClassVar[str] = "emcee"
 
     def minimize(self, objective, bounds):
         import emcee
         import jax.numpy as jnp
 
-        from calib.calibration import fisher_uncertainty
-        from calib.likelihood import batched_log_likelihood, joint_model
-        from calib.uncertainty import tone_frequency_std
-
-        prepared = objective.prepared
-        if prepared is None:
-            raise InputError("emcee needs the prepared capture (use calib.calibrate or Prepared.objective())")
         order = len(bounds)
         ndim = order + 2
         if self.walkers < 2 * ndim + 2 or self.walkers % 2:
             raise InputError(f"emcee needs an even number of walkers, at least {2 * ndim + 2}")
         if self.steps < 10:
             raise InputError("emcee needs at least 10 steps")
-        start_estimator = self.start
-        if start_estimator is None:
-            from . import get
-
-            start_estimator = get("sweep", order=order)
+        posterior = objective.posterior_model(order)
+        start_estimator = self.start if self.start is not None else dense_sweep(order)
         first = objective.nfev
         point = start_estimator.minimize(objective, bounds)
         guess = objective.evaluate(point.x[0], point.x[1] if order == 2 else 0.0)
-        model = joint_model(prepared, order=order)
+        model = posterior.model
 
         # scales of the start ball: Fisher errors of the joint model (its clock is the fitted tone)
-        size = prepared.resampled.size
-        fisher = fisher_uncertainty(prepared, guess.coefficient, guess.distance_m, guess.amplitude, order=order,
-                                    clock="synthetic")
-        center = np.array([prepared.fiber.frequency, *point.x[:order], guess.distance_m])
+        size = posterior.size
+        fisher = fisher_uncertainty(posterior.noise, guess.distance_m, guess.amplitude, order=order)
+        center = np.array([posterior.fiber_frequency, *point.x[:order], guess.distance_m])
         scales = np.array([tone_frequency_std(fisher.snr_fiber, size), *np.sqrt(np.diag(fisher.covariance))])
         lows = np.array([center[0] - 5.0 / size, *(b[0] for b in bounds), center[-1] - 5e3 * scales[-1]])
         highs = np.array([center[0] + 5.0 / size, *(b[1] for b in bounds), center[-1] + 5e3 * scales[-1]])
@@ -132,7 +127,7 @@ class Emcee:
         std = np.sqrt(np.diag(covariance))
         return search_result(
             x=median[:order], fun=-guess.amplitude, status=status, nfev=nfev, nit=self.steps, method=self.name,
-            message=f"{status.value} ({n_effective:.0f} effective samples, autocorrelation {tau_max:.1f} steps)",
+            note=f"{n_effective:.0f} effective samples, autocorrelation {tau_max:.1f} steps",
             coefficient=float(median[0]), coefficient2=float(median[1]) if order == 2 else 0.0,
             distance_m=float(median[-1]), coefficient_std=float(std[0]),
             coefficient2_std=float(std[1]) if order == 2 else math.nan, distance_std_m=float(std[-1]),

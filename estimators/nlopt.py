@@ -10,11 +10,14 @@ dimensions and are refused for one coefficient; bad arguments surface as
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-from calib.errors import InputError
+from calib.errors import InputError, check_choice
 from calib.result import Status, search_result
+
+from .base import best_seen, near_edge
 
 ALGORITHMS = ("LN_SBPLX", "LN_COBYLA", "LN_NELDERMEAD", "GN_DIRECT_L", "LN_BOBYQA", "LN_NEWUOA_BOUND", "LN_PRAXIS")
 MULTI_DIMENSIONAL = ("LN_BOBYQA", "LN_NEWUOA", "LN_NEWUOA_BOUND")
@@ -39,10 +42,11 @@ class NLopt:
 
     Parameters
     ----------
-    algorithm : str
-        ``LN_SBPLX`` (default), ``LN_COBYLA``, ``LN_NELDERMEAD``, ``GN_DIRECT_L``
-        (global over the bounds), ``LN_BOBYQA`` / ``LN_NEWUOA_BOUND`` (two
-        coefficients), ``LN_PRAXIS``.
+    algorithm : str, optional
+        ``LN_SBPLX`` (the default for one coefficient), ``LN_COBYLA``,
+        ``LN_NELDERMEAD``, ``GN_DIRECT_L`` (global over the bounds),
+        ``LN_BOBYQA`` (the default for two) / ``LN_NEWUOA_BOUND`` (two or
+        more coefficients), ``LN_PRAXIS``.
     xtol : float, optional
         Absolute tolerance, in units of the objective's resolution (default
         1e-4). DIRECT's boxes shrink globally and rarely meet it: it stops
@@ -54,20 +58,23 @@ class NLopt:
         Evaluation budget; default 600 (local), 3000 (DIRECT).
     """
 
-    algorithm: str = "LN_SBPLX"
+    algorithm: str | None = None
     xtol: float = 1e-4
     ftol: float = 1e-12
     maxeval: int | None = None
-    name = "nlopt"
+    name: ClassVar[str] = "nlopt"
+
+    def __post_init__(self):
+        if self.algorithm is not None:
+            check_choice(self.algorithm, ALGORITHMS, "nlopt algorithm")
 
     def minimize(self, objective, bounds):
         import nlopt
 
-        if self.algorithm not in ALGORITHMS:
-            raise InputError(f"unknown nlopt algorithm {self.algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
         dim = len(bounds)
-        if self.algorithm in MULTI_DIMENSIONAL and dim < 2:
-            raise InputError(f"{self.algorithm} needs two or more coefficients: use --order 2, or LN_SBPLX, "
+        algorithm = self.algorithm or ("LN_SBPLX" if dim == 1 else "LN_BOBYQA")
+        if algorithm in MULTI_DIMENSIONAL and dim < 2:
+            raise InputError(f"{algorithm} needs two or more coefficients: use --order 2, or LN_SBPLX, "
                              "LN_COBYLA, LN_NELDERMEAD or GN_DIRECT_L for one")
         lo = np.array([b[0] for b in bounds], dtype=float)
         hi = np.array([b[1] for b in bounds], dtype=float)
@@ -81,13 +88,13 @@ class NLopt:
         def fun(u, grad):
             return float(objective(coefficients(u)))
 
-        opt = nlopt.opt(getattr(nlopt, self.algorithm), dim)
+        opt = nlopt.opt(getattr(nlopt, algorithm), dim)
         opt.set_exceptions_enabled(False)
         try:
             opt.set_lower_bounds(list((lo - center) / scale))
             opt.set_upper_bounds(list((hi - center) / scale))
             opt.set_min_objective(fun)
-            is_global = self.algorithm.startswith("GN_")
+            is_global = algorithm.startswith("GN_")
             opt.set_xtol_abs(self.xtol)
             if is_global:
                 opt.set_ftol_rel(self.ftol)
@@ -97,17 +104,10 @@ class NLopt:
         except (nlopt.invalid_argument, ValueError) as exc:
             raise InputError(f"nlopt refused its arguments: {exc}") from None
         code = opt.last_optimize_result()
-        status = status_of(code)
-        x = coefficients(u)
-        fun_x = opt.last_optimum_value()
-        new = objective.history[start:]
-        if new:
-            best = max(new, key=lambda e: e.amplitude)
-            if not np.isfinite(fun_x) or -best.amplitude < fun_x:
-                x = np.array([best.coefficient, best.coefficient2][:dim])
-                fun_x = -best.amplitude
-        if status is Status.CONVERGED and np.any(np.minimum(x - lo, hi - x) < 1e-3 * (hi - lo)):
-            status = Status.EDGE
-        return search_result(x=x, fun=fun_x, status=status, nfev=objective.nfev - start,
-                             nit=objective.nfev - start, method=f"nlopt:{self.algorithm}",
-                             message=f"{status.value} (nlopt code {code})")
+        result = search_result(x=coefficients(u), fun=opt.last_optimum_value(), status=status_of(code),
+                               nfev=objective.nfev - start, nit=objective.nfev - start, method=f"nlopt:{algorithm}",
+                               note=f"nlopt code {code}")
+        result = best_seen(result, objective, start)
+        if result.status is Status.CONVERGED and near_edge(result.x, bounds):
+            result = result.with_status(Status.EDGE, result.note)
+        return result

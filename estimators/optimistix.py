@@ -3,7 +3,9 @@
 The derivative is that of the true peak amplitude with respect to the
 coefficients (:meth:`calib.Objective.jax_amplitude`). A vmapped coarse grid
 over the bounds gives the start; the solve is jitted; several captures are
-solved at once with ``vmap`` (:meth:`Optimistix.minimize_many`).
+solved at once with ``vmap`` (:meth:`Optimistix.minimize_many`). Each BFGS
+step evaluates the objective and its gradient once (``nfev`` and ``njev``);
+golden section evaluates the objective only.
 
 optimistix 0.1.0's ``GoldenSearch`` diverges on a bracket that does not start
 at 0 (upstream issue 236): the golden solver works in the shifted variable
@@ -14,12 +16,17 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-from calib._jax import float64
-from calib.errors import InputError
+from calib.compensation import stack_problems
+from calib.errors import InputError, check_choice
+from calib.jaxtools import float64, jit
+from calib.objective import jax_amplitude
 from calib.result import Status, search_result
+
+from .base import best_so_far, near_edge
 
 SOLVERS = ("bfgs", "golden")
 
@@ -45,7 +52,10 @@ class Optimistix:
     atol: float = 1e-6
     max_steps: int = 256
     grid: int = 41
-    name = "optimistix"
+    name: ClassVar[str] = "optimistix"
+
+    def __post_init__(self):
+        check_choice(self.solver, SOLVERS, "optimistix solver")
 
     def minimize(self, objective, bounds):
         return self.minimize_many([objective], bounds)[0]
@@ -55,17 +65,12 @@ class Optimistix:
         import jax.numpy as jnp
         import optimistix as optx
 
-        from calib.compensation import stack_problems
-
-        if self.solver not in SOLVERS:
-            raise InputError(f"unknown optimistix solver {self.solver!r}; choose one of {', '.join(SOLVERS)}")
         dim = len(bounds)
         if self.solver == "golden" and dim != 1:
             raise InputError("the golden-section solver searches one coefficient; use solver bfgs for two")
         problems = [o.problem for o in objectives]
-        if len({p.count for p in problems}) > 1:  # one output count for the whole batch
-            count = max(p.count for p in problems)
-            problems = [o.prepared.air_problem(clock=p.clock, count=count) for o, p in zip(objectives, problems)]
+        count = max(p.count for p in problems)          # one output count for the whole batch
+        problems = [p if p.count == count else p.with_count(count) for p in problems]
         lo = np.array([b[0] for b in bounds])
         hi = np.array([b[1] for b in bounds])
         scale = np.array([[p.coefficient_resolution(order + 1) for order in range(dim)] for p in problems])
@@ -74,21 +79,27 @@ class Optimistix:
             batch = stack_problems(problems).as_xp(jnp)
             outputs = solve(batch, jnp.asarray(scale), jnp.asarray((hi[None, :] - lo[None, :]) / scale),
                             jnp.asarray(lo))
-            u, fun, codes, steps, start_value = map(np.asarray, outputs)
+            u, fun, codes, steps, start, start_value = map(np.asarray, outputs)
         results = []
         ok = int(optx.RESULTS.successful._value)
         max_steps = int(optx.RESULTS.nonlinear_max_steps_reached._value)
-        for i, objective in enumerate(objectives):
-            x = lo + np.clip(u[i], 0.0, (hi - lo) / scale[i]) * scale[i]
+        gradients = self.solver == "bfgs"
+        for i in range(len(objectives)):
+            def to_x(v, scale=scale[i]):       # scaled, shifted variable -> coefficients, clipped to the bounds
+                return lo + np.clip(v, 0.0, (hi - lo) / scale) * scale
+
             status = Status.CONVERGED if codes[i] == ok else (
                 Status.MAX_EVALUATIONS if codes[i] == max_steps else Status.FAILED)
-            if not np.isfinite(fun[i]) or fun[i] > start_value[i]:  # never lose the grid's start
-                status = Status.FAILED if status is Status.CONVERGED else status
-            if status is Status.CONVERGED and np.any(np.minimum(x - lo, hi - x) < 1e-3 * (hi - lo)):
-                status = Status.EDGE
-            nfev = self.grid + 2 * int(steps[i])  # value and gradient per step
-            results.append(search_result(x=x, fun=-float(np.exp(-fun[i])), status=status, nfev=nfev,
-                                         nit=int(steps[i]), method=f"optimistix:{self.solver}"))
+            if status is Status.CONVERGED and not (np.isfinite(fun[i]) and fun[i] <= start_value[i]):
+                status = Status.FAILED                   # the solve ended worse than its start
+            steps_i = int(steps[i])
+            result = search_result(x=to_x(u[i]), fun=-float(np.exp(-fun[i])), status=status,
+                                   nfev=self.grid + steps_i, nit=steps_i, method=f"optimistix:{self.solver}",
+                                   njev=steps_i if gradients else 0)
+            result = best_so_far(result, to_x(start[i]), -float(np.exp(-start_value[i])))
+            if result.status is Status.CONVERGED and near_edge(result.x, bounds):
+                result = result.with_status(Status.EDGE)
+            results.append(result)
         return results
 
 
@@ -98,10 +109,6 @@ def _solver(solver: str, rtol: float, atol: float, max_steps: int, grid: int, di
     import jax
     import jax.numpy as jnp
     import optimistix as optx
-
-    from calib._jax import jit
-    from calib.objective import jax_amplitude
-
 
     def solve_one(problem, scale, u_hi, lo):
         def neg_log_amplitude(u, args):
@@ -113,6 +120,7 @@ def _solver(solver: str, rtol: float, atol: float, max_steps: int, grid: int, di
         rest = [0.5 * u_hi[1]] if dim == 2 else []
         values = jax.vmap(lambda g: neg_log_amplitude(jnp.asarray([g] + rest), None))(points)
         best = jnp.argmin(values)
+        start = jnp.asarray([points[best]] + rest)
         if solver == "golden":
             step = u_hi[0] / (grid - 1)
             lower = jnp.maximum(points[best] - step, 0.0)
@@ -123,9 +131,9 @@ def _solver(solver: str, rtol: float, atol: float, max_steps: int, grid: int, di
                                 options={"lower": 0.0, "upper": upper - lower}, max_steps=max_steps, throw=False)
             u = jnp.atleast_1d(sol.value + lower)
         else:
-            sol = optx.minimise(neg_log_amplitude, optx.BFGS(rtol=rtol, atol=atol),
-                                jnp.asarray([points[best]] + rest), max_steps=max_steps, throw=False)
+            sol = optx.minimise(neg_log_amplitude, optx.BFGS(rtol=rtol, atol=atol), start, max_steps=max_steps,
+                                throw=False)
             u = sol.value
-        return u, neg_log_amplitude(u, None), sol.result._value, sol.stats["num_steps"], values[best]
+        return u, neg_log_amplitude(u, None), sol.result._value, sol.stats["num_steps"], start, values[best]
 
     return jit(jax.vmap(solve_one, in_axes=(0, 0, 0, None)))

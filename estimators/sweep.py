@@ -1,27 +1,32 @@
 """The paper's sweep: evaluate a grid of coefficients and keep the highest peak.
 
 The paper (section 3, Figures 4 and 8) compares five coefficients spaced
-evenly around the expected one; ``Sweep(points=5)`` does that over the
+evenly around the expected one; ``GridSweep(points=5)`` does that over the
 bounds. The default is a dense grid stepped by two of the objective's
 resolutions (:meth:`calib.compensation.AirProblem.coefficient_resolution`:
 1 rad of residual phase each; the peak in ``k`` is ~20 of them wide),
-and an optional ``finish`` estimator polishes the best grid point within its
-neighbours, like ``scipy.optimize.brute(..., finish=...)``. With two
-coefficients the grid covers both, a step of one resolution in each (the
-coefficients are strongly correlated: a cubic residual is partly undone by a
-quadratic one), and the finish searches the box of the best point's neighbours.
+and a ``finish`` estimator polishes the best grid point within its
+neighbours, like ``scipy.optimize.brute(..., finish=...)``: by default Brent
+for one coefficient, NLopt's BOBYQA for two. With two coefficients the grid
+covers both, a step of one resolution in each (the coefficients are strongly
+correlated: a cubic residual is partly undone by a quadratic one), and the
+finish searches the box of the best point's neighbours.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from calib.errors import InputError
 from calib.result import Status, search_result
+
+from .base import Estimator, best_so_far
+from .brent import Brent
+from .nlopt import NLopt
 
 MAX_DENSE_POINTS = 4001
 DENSE_STEP_RESOLUTIONS = 2.0
@@ -32,24 +37,36 @@ MAX_GRID_2D = (161, 41)
 FLAT_RELATIVE = 1e-9
 
 
+AUTO = "auto"
+"""``finish`` default: :func:`default_finish` for the number of coefficients."""
+
+
+def default_finish(order: int) -> Estimator:
+    """The polish of a dense grid: Brent for one coefficient, NLopt's BOBYQA for two."""
+    return Brent() if order == 1 else NLopt(algorithm="LN_BOBYQA")
+
+
 @dataclass(frozen=True)
-class Sweep:
-    """Grid search over the first coefficient.
+class GridSweep:
+    """Grid search over the coefficient(s) (``--method sweep``), polished by a local strategy.
 
     Parameters
     ----------
     points : int or None
         Grid size; ``None`` for a dense grid at two of the objective's resolutions
         (at least 21 points, at most 4001); 5 is the paper's sweep.
-    finish : estimator or None
-        Local strategy run in the bracket around the best grid point.
+    finish : estimator, ``"auto"`` or None
+        Local strategy run in the bracket around the best grid point;
+        ``"auto"`` (default): :func:`default_finish`; ``None``: the grid's best point.
     """
 
     points: int | None = None
-    finish: Any = None
-    name = "sweep"
+    finish: Estimator | str | None = field(default=AUTO, metadata={"estimator": True})
+    name: ClassVar[str] = "sweep"
 
     def minimize(self, objective, bounds):
+        if self.finish == AUTO:
+            return GridSweep(self.points, default_finish(len(bounds))).minimize(objective, bounds)
         if len(bounds) == 2:
             return self._minimize_2d(objective, bounds)
         (lo, hi), = bounds
@@ -98,23 +115,17 @@ class Sweep:
         return self._finish(objective, result, box, bounds, start)
 
     def _finish(self, objective, result, bracket, bounds, start):
-        status = result.status
-        if self.finish is None or status is Status.FLAT:
+        if self.finish is None or result.status is Status.FLAT:
             return result
         polished = self.finish.minimize(objective, bracket)
         inside = all(lo <= x <= hi for x, (lo, hi) in zip(polished.x, bounds))
-        grid, scores = result.grid, result.scores
-        best_score = -result.fun
-        final_status = status if status is Status.EDGE else polished.status
-        if not inside:
-            final_status = Status.EDGE
-        if not -polished.fun >= best_score or not inside:  # never lose the grid's best point
-            return result.replace(status=final_status, success=final_status.success, message=final_status.value,
-                                  nfev=objective.nfev - start)
-        return polished.replace(status=final_status, success=final_status.success,
-                                message=final_status.value if final_status is not polished.status else polished.message,
-                                nfev=objective.nfev - start, nit=result.nit + polished.nit, method=self.label,
-                                grid=grid, scores=scores)
+        if not inside:        # the polish left the bounds: the grid's best point, on the edge
+            return result.replace(nfev=objective.nfev - start).with_status(Status.EDGE)
+        if result.status is Status.EDGE:
+            polished = polished.with_status(Status.EDGE)
+        polished = best_so_far(polished, result.x, result.fun)
+        return polished.replace(nfev=objective.nfev - start, nit=result.nit + polished.nit, method=self.label,
+                                grid=result.grid, scores=result.scores)
 
     def grid_size(self, objective, lo: float, hi: float) -> int:
         if self.points is not None:
@@ -128,3 +139,8 @@ class Sweep:
     def label(self) -> str:
         base = f"sweep({self.points})" if self.points else "sweep(dense)"
         return f"{base}+{self.finish.name}" if self.finish is not None else base
+
+
+def dense_sweep(order: int = 1) -> GridSweep:
+    """The default strategy: a dense grid polished by :func:`default_finish`."""
+    return GridSweep(finish=default_finish(order))

@@ -7,7 +7,7 @@ import pytest
 
 import calib
 from calib import InputError
-from calib.scene import C_M_PER_S
+from calib.physics import C_M_PER_S
 
 from conftest import small_table1
 

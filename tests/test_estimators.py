@@ -8,10 +8,11 @@ import pytest
 import calib
 import estimators
 from calib import InputError, Status
-from calib.calibration import calibrate_prepared, default_bounds
-from calib.scene import C_M_PER_S, Reference
+from calib.calibration import calibrate_prepared, model_order
+from calib.physics import C_M_PER_S, default_bounds
+from calib.scene import Reference
 
-from conftest import down_sweep, small_table1
+from conftest import small_table1
 
 STRATEGIES = [
     ("sweep", {}),
@@ -81,8 +82,8 @@ def test_laplace_of_the_joint_likelihood_is_the_fisher_covariance(noisy_prepared
     import jax
     import jax.numpy as jnp
 
-    from calib.calibration import fisher_uncertainty
     from calib.likelihood import joint_model
+    from calib.uncertainty import fisher_uncertainty
 
     prepared = calib.prepare(calib.simulate(noisy_scene, rng=3), clock="synthetic")
     r = calibrate_prepared(prepared, "brent", bounds=[(0.3e-11, 6e-11)])
@@ -94,7 +95,7 @@ def test_laplace_of_the_joint_likelihood_is_the_fisher_covariance(noisy_prepared
         f = lambda z: jm.log_likelihood(jnp.asarray(theta) + z * jnp.asarray(scale), xp=jnp)
         hessian = np.asarray(jax.hessian(f)(jnp.zeros(3)))
     covariance = np.linalg.inv(-hessian) * np.outer(scale, scale)
-    fisher = fisher_uncertainty(prepared, r.coefficient, r.distance_m, r.peak_amplitude).covariance
+    fisher = fisher_uncertainty(prepared.noise_model(), r.distance_m, r.peak_amplitude).covariance
     assert math.sqrt(covariance[1, 1]) == pytest.approx(math.sqrt(fisher[0, 0]), rel=0.1)
     assert math.sqrt(covariance[2, 2]) == pytest.approx(math.sqrt(fisher[1, 1]), rel=0.1)
 
@@ -196,7 +197,7 @@ def test_two_coefficients_for_third_order_dispersion():
     scene = scene.replace(reference=Reference(tau_ref_s=scene.reference.tau_ref_s, beta3_s3_per_m=5e-39))
     assert abs(math.pi * 0.13 * scene.coefficient2 * scene.resampled_length**3) > 3  # rad: it matters
     capture = calib.simulate(scene)
-    assert calib.calibration.scene_order(capture) == 2
+    assert model_order(capture) == 2
     r = calib.calibrate(capture)                       # the scene asks for order 2
     assert r.order == 2 and r.success
     assert r.coefficient == pytest.approx(scene.coefficient, rel=0.01)

@@ -9,9 +9,9 @@ import pytest
 
 import calib
 from calib import InputError
-from calib.calibration import PREPARE_OPTIONS, calibrate_prepared, scene_order
+from calib.calibration import PREPARE_OPTIONS, calibrate_prepared, model_order
 
-from cases import HARD_CASES, WRONG_FILES, WRONG_OPTIONS, base, check
+from cases import HARD_CASES, WRONG_FILES, WRONG_OPTIONS, check
 
 PARAMS = [(case, strategy) for case in HARD_CASES for strategy in case.strategies]
 
@@ -24,7 +24,7 @@ def _prepared(name):
     if case.capture is not None:
         capture = case.capture(capture)
     options = {k: v for k, v in case.options.items() if k in PREPARE_OPTIONS}
-    return scene, calib.prepare(capture, **options), scene_order(capture)
+    return scene, calib.prepare(capture, **options), model_order(capture)
 
 
 @pytest.mark.parametrize("case, strategy", PARAMS, ids=[f"{c.name} | {s}" for c, s in PARAMS])
@@ -75,7 +75,7 @@ def test_results_are_written_atomically(tmp_path, monkeypatch):
     """An interrupted write leaves the old file (or none), never half of one."""
     import json
 
-    from calib.capture import write_json
+    from calib.fileio import write_json
 
     path = write_json(tmp_path / "result.json", {"distance_m": 6.5})
     real_write = type(path).write_text

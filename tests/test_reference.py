@@ -5,9 +5,10 @@ import pytest
 
 import calib
 from calib import InputError
-from calib.calibration import fit_peak
+from calib.peaks import fit_peak
 from calib.reference import reference_phase, resample_measurement
-from calib.scene import C_M_PER_S, Noise, Reflector
+from calib.physics import C_M_PER_S
+from calib.scene import Noise, Reflector
 
 from conftest import small_table1
 

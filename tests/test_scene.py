@@ -6,7 +6,8 @@ import pytest
 
 import calib
 from calib import InputError
-from calib.scene import C_M_PER_S, load_scene, scene_from_dict
+from calib.physics import C_M_PER_S
+from calib.scene import load_scene, scene_from_dict
 
 
 def test_table1_check_values(table1_scene):

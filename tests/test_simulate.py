@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 import calib
-from calib.scene import C_M_PER_S, Imperfections, Noise, Reflector
+from calib.physics import C_M_PER_S
+from calib.scene import Imperfections, Noise, Reflector
 
 from conftest import small_table1
 

@@ -1,11 +1,12 @@
-"""Distance spectrum: exact local DTFT, true peaks, FWHM, band signals, peak detection."""
+"""Distance spectrum: exact local DTFT, true peaks, FWHM, band signals, peak detection, windows."""
 
 import numpy as np
 import pytest
 import scipy.signal
 
-from calib import spectrum as S
-from calib.scene import RECTANGULAR_FWHM_BINS
+from calib import bands, dtft as S, spectrum
+from calib.peaks import detect_peaks
+from calib.physics import RECTANGULAR_FWHM_BINS
 
 import reference_impl as ref
 
@@ -81,8 +82,8 @@ def test_band_signal_is_the_analytic_tone_at_baseband():
     f0 = 2000.3 / size
     x = 1.3 * np.cos(2 * np.pi * f0 * n + 0.2) + 0.8 * np.cos(2 * np.pi * 9000.7 / size * n)
     n_fft = int(size * 1.25)
-    spectrum = np.fft.rfft(x, n_fft)
-    band = S.band_signal(spectrum, n_fft, int(f0 * n_fft) - 300, int(f0 * n_fft) + 300, oversample=4)
+    full = np.fft.rfft(x, n_fft)
+    band = bands.band_signal(full, n_fft, int(f0 * n_fft) - 300, int(f0 * n_fft) + 300, oversample=4)
     analytic = band.values * np.exp(2j * np.pi * band.carrier * band.positions)
     inside = (band.positions > 0.05 * size) & (band.positions < 0.95 * size)
     expected = 1.3 * np.exp(1j * (2 * np.pi * f0 * band.positions[inside] + 0.2))
@@ -96,8 +97,8 @@ def test_detect_peaks_keeps_reflections_and_rejects_sidelobes_and_ripple():
     x = sum(a * np.cos(2 * np.pi * f * n) for f, a in tones)
     x += 0.4 * np.cos(2 * np.pi * (0.3 * n + 1.5 * n**2 / size**2))  # chirp-broadened over ~3 bins, with ripple
     n_fft = int(size * 1.25)
-    amplitude = S.amplitude_spectrum(np.fft.rfft(x, n_fft), size)
-    peaks = S.detect_peaks(amplitude, size=size, n_fft=n_fft, min_frequency=8 / size)
+    amplitude = spectrum.amplitude_spectrum(np.fft.rfft(x, n_fft), size)
+    peaks = detect_peaks(amplitude, size=size, n_fft=n_fft, min_frequency=8 / size)
     found = [p.frequency for p in peaks]
     assert len(found) == 5, found
     for (f, _), g in zip(tones, found):
@@ -106,13 +107,13 @@ def test_detect_peaks_keeps_reflections_and_rejects_sidelobes_and_ripple():
 
 def test_detect_peaks_in_noise_only_finds_nothing(rng):
     size = 100000
-    amplitude = S.amplitude_spectrum(np.fft.rfft(rng.standard_normal(size)), size)
-    assert S.detect_peaks(amplitude, size=size, n_fft=size) == []
+    amplitude = spectrum.amplitude_spectrum(np.fft.rfft(rng.standard_normal(size)), size)
+    assert detect_peaks(amplitude, size=size, n_fft=size) == []
 
 
 def test_sidelobe_envelope_bounds_the_rectangular_window():
     d = np.array([1.5, 2.5, 10.5, 100.5, 5000.5])
-    bound = S.sidelobe_envelope("rectangular", d)
+    bound = spectrum.sidelobe_envelope("rectangular", d)
     exact = np.abs(np.sinc(d))
     assert np.all(bound >= exact * 0.999)
     assert np.all(bound <= 1.5 / (np.pi * (d - 1)))

@@ -1,0 +1,103 @@
+"""Band signals: a band of a one-sided spectrum as a decimated analytic signal at baseband.
+
+The band-pass is zero-phase: the band's bins are kept untouched in the
+middle and roll off with a raised cosine at its edges, so the kernel is short
+and the content near the band's centre is exact. Used to cut the end face and
+the targets out of the distance spectrum (:mod:`calib.separation`), to test a
+peak for chirp (:mod:`calib.peaks`), and, blockwise, to follow the reference
+beat (:mod:`calib.reference`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import scipy.fft
+
+from .errors import InputError
+from .spectrum import fft_workers
+
+
+class BandSignal(NamedTuple):
+    """A band of a one-sided spectrum as a decimated analytic signal at baseband.
+
+    ``values[j] = z(j * spacing) * exp(-2j*pi*carrier*j*spacing)``, where ``z``
+    is the analytic signal of the band (a real tone ``A cos`` gives ``|z| = A``).
+
+    Attributes
+    ----------
+    values : numpy.ndarray (complex)
+    carrier_bin : int
+        Demodulation frequency in bins of ``n_fft``.
+    n_fft : int
+        Transform length of the spectrum (the signal zero-padded to it).
+    spacing : float
+        Grid step in samples of the signal, ``n_fft / values.size``.
+    """
+
+    values: np.ndarray
+    carrier_bin: int
+    n_fft: int
+    spacing: float
+
+    @property
+    def carrier(self) -> float:
+        """Demodulation frequency (cycles per sample)."""
+        return self.carrier_bin / self.n_fft
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.arange(self.values.size) * self.spacing
+
+
+def band_mask(bins, lo: int, hi: int, taper: float = 0.125):
+    """Zero-phase band-pass weights on ``bins``: 1 inside ``lo..hi``, raised-cosine edges over ``taper`` of the width."""
+    width = hi - lo + 1
+    edge = max(1.0, taper * width)
+    distance = np.minimum(bins - lo, hi - bins) + 0.5
+    return np.where(distance >= edge, 1.0, 0.5 - 0.5 * np.cos(np.pi * np.clip(distance, 0, None) / edge))
+
+
+def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4.0, size: int | None = None,
+                taper: float = 0.125, subtract=None) -> BandSignal:
+    """Zero-phase band-pass of bins ``lo..hi`` of ``spectrum = rfft(x, n_fft)``, decimated.
+
+    The band keeps its bins untouched in the middle and rolls off with a
+    raised cosine over a fraction ``taper`` of its width at each edge, so the
+    filter kernel is short and the band's content near its centre is exact.
+    ``subtract(bins)``, if given, is removed from those bins first (a known
+    neighbour's spectrum: its sidelobes then leave no tail in the band).
+    """
+    lo, hi = int(lo), int(hi)
+    if not 0 < lo < hi < len(spectrum):
+        raise InputError(f"band {lo}..{hi} does not fit a spectrum of {len(spectrum)} bins")
+    width = hi - lo + 1
+    size = int(size or scipy.fft.next_fast_len(int(math.ceil(oversample * width))))
+    if size < width:
+        raise InputError(f"band of {width} bins does not fit a grid of {size} points")
+    carrier = (lo + hi) // 2
+    bins = np.arange(lo, hi + 1)
+    placed = np.zeros(size, dtype=np.complex128)
+    content = spectrum[lo:hi + 1] if subtract is None else spectrum[lo:hi + 1] - subtract(bins)
+    placed[(bins - carrier) % size] = content * band_mask(bins, lo, hi, taper)
+    values = scipy.fft.ifft(placed, workers=fft_workers()) * (2.0 * size / n_fft)
+    return BandSignal(values=values, carrier_bin=carrier, n_fft=int(n_fft), spacing=n_fft / size)
+
+
+def tone_spectrum(frequency: float, phasor: complex, size: int, n_fft: int, bins) -> np.ndarray:
+    """``rfft`` bins of the real tone ``Re(phasor * exp(2j pi f n))``, ``n = 0 .. size-1``, zero-padded to ``n_fft``.
+
+    Both the tone and its image: ``(c/2) D(b/n_fft - f) + (conj(c)/2) D(b/n_fft + f)``
+    with the Dirichlet sum ``D(x) = sum_n exp(-2j pi x n)``.
+    """
+    def dirichlet(x):
+        x = np.asarray(x, dtype=float)
+        denominator = np.sin(np.pi * x)
+        safe = np.where(np.abs(denominator) > 1e-300, denominator, 1.0)
+        ratio = np.where(np.abs(denominator) > 1e-300, np.sin(np.pi * x * size) / safe, float(size))
+        return np.exp(-1j * np.pi * x * (size - 1)) * ratio
+
+    b = np.asarray(bins, dtype=float) / n_fft
+    return 0.5 * phasor * dirichlet(b - frequency) + 0.5 * np.conj(phasor) * dirichlet(b + frequency)

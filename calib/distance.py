@@ -1,0 +1,38 @@
+"""The last stage: the distance of a target with a known coefficient, no search.
+
+Used for every target but the one a calibration searched on, and for every
+target of a capture measured with a stored calibration
+(:meth:`calib.Calibration.apply`).
+"""
+
+from __future__ import annotations
+
+import math
+
+from .objective import Objective
+from .uncertainty import fisher_uncertainty
+
+
+def measure_target(prepared, target, calibrated) -> dict[str, float]:
+    """Distance of ``target`` (a :class:`calib.calibration.Target` of ``prepared``) with the coefficient(s)
+    ``calibrated`` found (anything with ``coefficient``, ``coefficient2`` and ``coefficient_std``).
+
+    Its uncertainty: its own noise at a known coefficient, plus the calibrated
+    coefficient's uncertainty carried through this target's own slope of
+    distance against coefficient (both from its Fisher covariance).
+
+    Returns
+    -------
+    dict
+        ``range_m`` (on the reference-resampled axis), ``distance_m``,
+        ``distance_std_m``, ``fwhm_m``, ``amplitude``, ``uncompensated_distance_m``.
+    """
+    e = Objective(prepared.air_problem(target.separated)).evaluate(calibrated.coefficient, calibrated.coefficient2)
+    own = fisher_uncertainty(prepared.noise_model(target), e.distance_m, e.amplitude, order=1).covariance  # (k, R)
+    slope = own[0, 1] / own[0, 0]
+    conditional = own[1, 1] - own[0, 1] ** 2 / own[0, 0]
+    std = math.sqrt(max(conditional, 0.0) + (slope * calibrated.coefficient_std) ** 2)
+    scale = prepared.distance_scale(calibrated.coefficient)
+    fit = target.fit
+    return {"range_m": fit.range_m, "distance_m": e.distance_m * scale, "distance_std_m": std * scale,
+            "fwhm_m": e.fwhm_m, "amplitude": e.amplitude, "uncompensated_distance_m": fit.range_m - prepared.fiber.range_m}

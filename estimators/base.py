@@ -1,0 +1,70 @@
+"""The estimator contract, and the two rules every strategy shares.
+
+An estimator is a small immutable object holding only its settings; the
+objective (one prepared capture) and the bounds are the arguments of
+``minimize``, so one estimator serves many captures::
+
+    class Estimator(Protocol):
+        name: ClassVar[str]
+        def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult: ...
+
+The rules: a search never loses the best point it has seen
+(:func:`best_so_far`), and an optimum on a bound is a status, not a result
+(:func:`near_edge`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+
+from calib.objective import Objective
+from calib.result import CalibrationResult
+
+Bounds = Sequence[tuple[float, float]]
+"""One ``(lo, hi)`` pair per coefficient."""
+
+EDGE_FRACTION = 1e-3
+"""An optimum within this fraction of the bounds' width from a bound is on the edge."""
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """A search strategy on the shared objective."""
+
+    name: ClassVar[str]
+
+    def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
+        """Search ``bounds`` for the coefficient(s) that maximise the compensated peak (minimise ``objective``)."""
+        ...
+
+
+def best_so_far(result: CalibrationResult, x, fun: float) -> CalibrationResult:
+    """``result``, or the same result moved to the point ``x`` (objective ``fun``) where that one is lower.
+
+    Every strategy passes the best point it saw apart from its answer (the
+    grid's best, its own history, its start), so a polish that wanders off,
+    a solver that ends worse than it started, or a round-off stop never
+    loses it.
+    """
+    if np.isfinite(result.fun) and result.fun <= fun:
+        return result
+    return result.replace(x=np.atleast_1d(np.asarray(x, dtype=float)), fun=float(fun))
+
+
+def best_seen(result: CalibrationResult, objective: Objective, since: int) -> CalibrationResult:
+    """:func:`best_so_far` with the best of ``objective``'s evaluations from number ``since`` on."""
+    seen = objective.best(since)
+    if seen is None:
+        return result
+    return best_so_far(result, [seen.coefficient, seen.coefficient2][: result.x.size], -seen.amplitude)
+
+
+def near_edge(x, bounds: Bounds, fraction: float = EDGE_FRACTION) -> bool:
+    """True when any coefficient of ``x`` lies within ``fraction`` of its bounds' width from a bound."""
+    lo = np.array([b[0] for b in bounds], dtype=float)
+    hi = np.array([b[1] for b in bounds], dtype=float)
+    x = np.atleast_1d(np.asarray(x, dtype=float))[: lo.size]
+    return bool(np.any(np.minimum(x - lo, hi - x) < fraction * (hi - lo)))
