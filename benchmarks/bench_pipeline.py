@@ -136,7 +136,9 @@ def main(argv=None) -> int:
     print(f"accuracy:                      k {figures['coefficient_error_rel']:+.2e} rel, "
           f"distance {figures['distance_error_m'] * 1e9:+.2f} nm, FWHM ratio {figures['fwhm_ratio']:.5f}")
     if args.json:
-        args.json.write_text(json.dumps(calib.result.jsonable(figures), indent=2, allow_nan=False))
+        from calib.fileio import dumps
+
+        args.json.write_text(dumps(figures, indent=2))
     return 0
 
 

@@ -38,9 +38,10 @@ import numpy as np
 
 import calib
 import estimators
-from calib.calibration import calibrate_prepared, default_bounds
-from calib.result import jsonable
-from calib.scene import C_M_PER_S, Noise
+from calib.calibration import calibrate_prepared
+from calib.fileio import jsonable
+from calib.physics import C_M_PER_S, default_bounds
+from calib.scene import Noise
 from calib.uncertainty import fisher_covariance
 
 sys.path.insert(0, str(Path(__file__).parent))

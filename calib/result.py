@@ -180,28 +180,29 @@ def _unset(f, value) -> bool:
     """True when a field still holds its default (NaN included) or an empty container."""
     if value is None or (isinstance(value, (dict, list, tuple, str)) and not value):
         return True
-    if isinstance(value, float) and isinstance(f.default, float):
-        return value == f.default or (math.isnan(value) and math.isnan(f.default))
-    return False
+    if isinstance(value, float) and isinstance(f.default, float) and math.isnan(value) and math.isnan(f.default):
+        return True
+    return isinstance(value, (int, float, str)) and type(value) is type(f.default) and value == f.default
 
 
-def _summary(value) -> str:
-    """One short line for a value of the listing."""
+def _summary(value, *, digits: int | None = None) -> str:
+    """One short line for a value of the listing: floats in full (a distance to the nanometre), ``digits``
+    significant digits inside records, arrays beyond four values and records beyond four keys summarised."""
     if isinstance(value, np.ndarray):
-        if value.size <= 4:
-            return np.array2string(value, precision=6, separator=", ")
+        if value.ndim == 1 and value.size <= 4:
+            return "[" + ", ".join(_summary(float(v)) for v in value) + "]"
         return f"<array {value.dtype} {value.shape}>"
     if isinstance(value, float):
-        return f"{value:.7g}"
+        return repr(value) if digits is None else f"{value:.{digits}g}"
     if isinstance(value, dict):
         keys = list(value)
-        shown = ", ".join(f"{k}: {_summary(value[k])}" if isinstance(value[k], (float, int)) else str(k)
+        shown = ", ".join(f"{k}: {_summary(value[k], digits=4)}" if isinstance(value[k], (float, int)) else str(k)
                           for k in keys[:4])
         return "{" + shown + (f", ... ({len(keys)} keys)" if len(keys) > 4 else "") + "}"
     if isinstance(value, list):
         return f"[{len(value)} {'item' if len(value) == 1 else 'items'}]"
     if isinstance(value, tuple):
-        return "(" + ", ".join(_summary(v) for v in value) + ("," if len(value) == 1 else "") + ")"
+        return "(" + ", ".join(_summary(v, digits=digits) for v in value) + ("," if len(value) == 1 else "") + ")"
     return repr(value)
 
 

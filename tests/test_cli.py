@@ -45,24 +45,28 @@ def test_calibrate_json(capture_file):
     assert "NaN" not in proc.stdout
 
 
-@pytest.mark.parametrize("args", [
-    ["--method", "nlopt", "--algorithm", "LN_COBYLA"],
-    ["--method", "optimistix", "--solver", "golden", "--bounds", "1e-11", "4e-11"],
-    ["--method", "emcee", "--walkers", "16", "--steps", "200", "--bounds", "1e-11", "4e-11"],
+@pytest.mark.parametrize("args, status", [
+    (["--method", "nlopt", "--algorithm", "LN_COBYLA"], "converged"),
+    (["--method", "optimistix", "--solver", "golden", "--bounds", "1e-11", "4e-11"], "converged"),
+    # 200 steps of 16 walkers are fewer than 50 autocorrelation times: a status, exit 1, and still a result
+    (["--method", "emcee", "--walkers", "16", "--steps", "200", "--bounds", "1e-11", "4e-11"], "chain_short"),
 ])
-def test_calibrate_any_method_json(capture_file, args):
+def test_calibrate_any_method_json(capture_file, args, status):
     proc = run("calibrate", str(capture_file), "--json", *args)
-    assert proc.returncode in (0, 1), proc.stderr
+    assert proc.returncode == (0 if status == "converged" else 1), proc.stderr
     record = json.loads(proc.stdout)
+    assert record["status"] == status and record["success"] is (status == "converged")
     assert REQUIRED <= set(record) and record["coefficient_std"] > 0 and record["distance_std_m"] > 0
     assert abs(record["distance_m"] - 6.5) < 1e-6
 
 
 def test_compare_prints_one_object_per_strategy(capture_file):
     proc = run("compare", str(capture_file), "--json", "--steps", "100", "--bounds", "1e-11", "4e-11")
-    assert proc.returncode in (0, 1), proc.stderr
     records = [json.loads(line) for line in proc.stdout.strip().splitlines()]
     assert len(records) == 10
+    # 100 emcee steps are too short a chain: its status says so, and the exit status is 1 for it alone
+    assert [r["label"] for r in records if not r["success"]] == ["emcee"] and records[-1]["status"] == "chain_short"
+    assert proc.returncode == 1, proc.stderr
     assert {r["method"].split(":")[0].split("(")[0] for r in records} >= {"sweep", "brent", "nlopt", "optimistix",
                                                                           "emcee"}
     for r in records:

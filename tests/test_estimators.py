@@ -72,9 +72,16 @@ def test_emcee_summary_and_intervals(noisy_prepared, noisy_scene):
     assert lo95 < lo68 < r.distance_m < hi68 < hi95
     assert (hi68 - lo68) / 2 == pytest.approx(r.distance_std_m, rel=0.15)
     assert r.samples.shape[1] == 2
-    # seeded: the same chain twice
-    again = calibrate_prepared(noisy_prepared, "emcee", bounds=[(0.3e-11, 6e-11)])
-    assert again.distance_m == r.distance_m
+
+
+
+def test_emcee_is_seeded(noisy_prepared):
+    """The same seed gives the same chain, another seed another (short chains: the seeding is what is tested)."""
+    short = dict(bounds=[(0.3e-11, 6e-11)], walkers=16, steps=40)
+    first, again = (calibrate_prepared(noisy_prepared, "emcee", **short) for _ in range(2))
+    other = calibrate_prepared(noisy_prepared, "emcee", seed=1, **short)
+    assert np.array_equal(first.samples, again.samples) and first.distance_m == again.distance_m
+    assert not np.array_equal(first.samples, other.samples) and other.distance_m != first.distance_m
 
 
 def test_laplace_of_the_joint_likelihood_is_the_fisher_covariance(noisy_prepared, noisy_scene):

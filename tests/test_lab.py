@@ -1,11 +1,11 @@
 """From the bench to the lab: calibration files, measurement without search, repeats, reports, progress."""
 
+import dataclasses
 import io
 import json
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 import calib
@@ -49,7 +49,13 @@ def test_calibrate_once_then_measure_without_search(rail, tmp_path):
         result = calibration.apply(calib.load_capture(path))
         assert result.nfev == 1 and result.method == "calibration"
         assert abs(result.distance_m - (6.5 + 1e-3 * i)) < 4 * result.distance_std_m
-        assert result.distance_std_m > calibration.coefficient_std * 0   # a real, positive uncertainty
+    # The stated std carries the stored coefficient's uncertainty: with it, the same as calibrating this
+    # capture itself (the same SNR); with a perfectly known coefficient, clearly smaller.
+    capture = calib.load_capture(rail[1])
+    measured = calibration.apply(capture).distance_std_m
+    assert measured == pytest.approx(calib.calibrate(capture).distance_std_m, rel=0.1)
+    exact = dataclasses.replace(calibration, coefficient_std=0.0).apply(capture).distance_std_m
+    assert 0 < exact < 0.7 * measured
 
 
 def test_measure_cli_one_object_per_capture(rail, tmp_path, capsys):
@@ -60,7 +66,8 @@ def test_measure_cli_one_object_per_capture(rail, tmp_path, capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 4
     errors = [json.loads(line)["distance_m"] - (6.5 + 1e-3 * i) for i, line in enumerate(lines, start=1)]
-    assert max(abs(e) for e in errors) < 2e-6          # the paper: errors within 20 um
+    # the paper's rail reports errors within 20 um; this simulated one (target 10 dB per sample) within 2 um
+    assert max(abs(e) for e in errors) < 2e-6
 
 
 def test_repeat_statistics(tmp_path, capsys):
