@@ -17,7 +17,6 @@ time (JAX compiled by a first run).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile

@@ -142,9 +142,14 @@ FINISHES = ("brent", "nlopt", "optimistix", "none")
 
 
 def _add_calibration_options(p, *, json_option: bool = True):
+    import dataclasses
+
     import estimators
-    from estimators.nlopt import ALGORITHMS
+    from estimators.nlopt import ALGORITHMS, MAXEVAL_GLOBAL, MAXEVAL_LOCAL
     from estimators.optimistix import SOLVERS
+
+    emcee = {f.name: f.default for f in dataclasses.fields(estimators.Emcee)}
+    solver = {f.name: f.default for f in dataclasses.fields(estimators.Optimistix)}["solver"]
 
     p.add_argument("--method", default="sweep", type=_choice("method", estimators.METHODS),
                    choices=estimators.METHODS, help="search strategy")
@@ -153,12 +158,13 @@ def _add_calibration_options(p, *, json_option: bool = True):
                    help="sweep: local strategy that polishes the best point (default brent; nlopt for --order 2)")
     p.add_argument("--algorithm", type=_choice("nlopt algorithm", ALGORITHMS), choices=ALGORITHMS,
                    help="nlopt: the algorithm (default LN_SBPLX; LN_BOBYQA for --order 2)")
-    p.add_argument("--maxeval", type=int, help="nlopt: evaluation budget (default 600; 3000 for GN_DIRECT_L)")
+    p.add_argument("--maxeval", type=int,
+                   help=f"nlopt: evaluation budget (default {MAXEVAL_LOCAL}; {MAXEVAL_GLOBAL} for GN_DIRECT_L)")
     p.add_argument("--solver", type=_choice("optimistix solver", SOLVERS), choices=SOLVERS,
-                   help="optimistix: the solver (default bfgs)")
-    p.add_argument("--walkers", type=int, help="emcee: walkers (default 32)")
-    p.add_argument("--steps", type=int, help="emcee: steps per walker (default 800)")
-    p.add_argument("--mcmc-seed", type=int, dest="mcmc_seed", help="emcee: seed of the sampler (default 0)")
+                   help=f"optimistix: the solver (default {solver})")
+    p.add_argument("--walkers", type=int, help=f"emcee: walkers (default {emcee['walkers']})")
+    p.add_argument("--steps", type=int, help=f"emcee: steps per walker (default {emcee['steps']})")
+    p.add_argument("--mcmc-seed", type=int, dest="mcmc_seed", help=f"emcee: seed of the sampler (default {emcee['seed']})")
     _add_preparation_options(p)
     if json_option:
         p.add_argument("--json", action="store_true", help="print one JSON object on stdout")

@@ -114,16 +114,15 @@ def refine_peak(spec: LocalSpectrum, guess, spacing: float, *, points: int = 1, 
 class Coarse(NamedTuple):
     """The zero-padded spectrum near a peak: a start for :func:`refine_peak` and a walk for :func:`half_max_points`."""
 
-    frequency: object    # of the largest bin
     freqs: object        # the bins kept, ascending
     magnitudes: object   # their normalised |X|
 
 
 def coarse_peak(x, weights, search: float, *, zoom: int = 4, xp=np) -> Coarse:
-    """Largest bin of the ``zoom``-times zero-padded spectrum within ``+/- search`` (cycles per sample).
+    """The ``zoom``-times zero-padded spectrum within ``+/- search`` (cycles per sample).
 
-    Lands within ``1 / (2 * zoom)`` bin of the largest maximum there: a guess
-    for :func:`refine_peak` with ``spacing = 1 / (zoom * len(x))``.
+    Its largest bin lands within ``1 / (2 * zoom)`` bin of the largest maximum
+    there: a guess for :func:`refine_peak` with ``spacing = 1 / (zoom * len(x))``.
     Magnitudes are normalised like :func:`evaluate` (complex input).
     """
     size = x.shape[0]
@@ -135,7 +134,7 @@ def coarse_peak(x, weights, search: float, *, zoom: int = 4, xp=np) -> Coarse:
     window = xp.concatenate([spectrum[n_fft - reach:], spectrum[:reach + 1]])
     magnitudes = xp.abs(window) / total
     freqs = (xp.arange(2 * reach + 1) - reach) / n_fft
-    return Coarse(freqs[xp.argmax(magnitudes)], freqs, magnitudes)
+    return Coarse(freqs, magnitudes)
 
 
 def half_max_points(spec: LocalSpectrum, peak, amplitude, spacing: float, *, points: int = 0, walk=None,

@@ -12,7 +12,6 @@ coefficient is calibrated on (:func:`choose_peaks`).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -107,7 +106,6 @@ def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_ra
                          min_frequency=MIN_FREQUENCY_BINS / size)
     neighbours = [p.bin for p in peaks]
 
-    @functools.cache
     def reflection(i: int) -> Reflection:
         fitted = fit_peak(spec.samples, peaks[i].frequency, weights=spec.weights, range_per_cycle_m=range_per_cycle_m)
         return Reflection(peaks[i], fitted)

@@ -57,10 +57,6 @@ class ClockPhase:
     offset: int = 0
     start_half_cycles: float = 0.0
 
-    @property
-    def rising(self) -> bool:
-        return bool(self.phase[-1] > self.phase[0])
-
 
 @dataclass(frozen=True)
 class ReferenceResampled:

@@ -21,6 +21,8 @@ from .base import best_seen, near_edge
 
 ALGORITHMS = ("LN_SBPLX", "LN_COBYLA", "LN_NELDERMEAD", "GN_DIRECT_L", "LN_BOBYQA", "LN_NEWUOA_BOUND", "LN_PRAXIS")
 MULTI_DIMENSIONAL = ("LN_BOBYQA", "LN_NEWUOA", "LN_NEWUOA_BOUND")
+MAXEVAL_LOCAL, MAXEVAL_GLOBAL = 600, 3000
+"""Default evaluation budgets of the local algorithms and of DIRECT."""
 
 
 def status_of(code: int) -> Status:
@@ -55,7 +57,7 @@ class NLopt:
         Relative tolerance on the peak amplitude for the global algorithms
         (1e-12 moves the coefficient by ~3e-6 of itself in the paper's scene).
     maxeval : int, optional
-        Evaluation budget; default 600 (local), 3000 (DIRECT).
+        Evaluation budget; default :data:`MAXEVAL_LOCAL` (local), :data:`MAXEVAL_GLOBAL` (DIRECT).
     """
 
     algorithm: str | None = None
@@ -98,7 +100,8 @@ class NLopt:
             opt.set_xtol_abs(self.xtol)
             if is_global:
                 opt.set_ftol_rel(self.ftol)
-            opt.set_maxeval(int(self.maxeval if self.maxeval is not None else (3000 if is_global else 600)))
+            opt.set_maxeval(int(self.maxeval if self.maxeval is not None
+                                else (MAXEVAL_GLOBAL if is_global else MAXEVAL_LOCAL)))
             opt.set_initial_step(list((hi - lo) / scale / 8))
             u = opt.optimize(np.zeros(dim))
         except (nlopt.invalid_argument, ValueError) as exc:

@@ -54,7 +54,7 @@ def test_down_sweep_resamples_the_same_points():
     down = scene.replace(sweep=scene.sweep.__class__(**{**scene.sweep.__dict__, "direction": "down"}))
     capture = calib.simulate(down)
     clock = reference_phase(capture.reference, capture.fs)
-    assert clock.rising
+    assert clock.phase[-1] > clock.phase[0]        # rising
     assert resample_measurement(capture, clock=clock).size == pytest.approx(down.resampled_length, abs=3)
 
 

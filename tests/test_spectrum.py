@@ -58,10 +58,11 @@ def test_coarse_peak_within_half_a_zoomed_bin():
     f0 = 17.3 / size
     x = np.exp(2j * np.pi * f0 * np.arange(size))
     coarse = S.coarse_peak(x, None, 30 / size, zoom=4)
-    assert abs(coarse.frequency - f0) * size <= 0.125 + 1e-9
+    largest = coarse.freqs[np.argmax(coarse.magnitudes)]
+    assert abs(largest - f0) * size <= 0.125 + 1e-9
     assert coarse.magnitudes.max() == pytest.approx(1.0, rel=0.02)        # normalised like evaluate()
     spec = S.local_spectrum(x, 0.0, 40 / size)
-    f, a = S.refine_peak(spec, coarse.frequency, 0.25 / size)
+    f, a = S.refine_peak(spec, largest, 0.25 / size)
     walked = S.half_max_points(spec, f, a, 0.0, walk=(coarse.freqs, coarse.magnitudes))
     stepped = S.half_max_points(spec, f, a, 0.25 / size, points=20)
     np.testing.assert_allclose(walked, stepped, rtol=0, atol=1e-6 / size)
