@@ -140,7 +140,7 @@ def run(scenes, seeds: int, peer_seeds: int, log, checkpoint: Path | None = None
                     search_s = time.perf_counter() - t0
                     runs.append(_row(scene_name, noise_name, seed, label, truth, prepare_s + search_s, search_s,
                                      r.nfev, r.coefficient, r.distance_m, r.fwhm_m / r.reference_fwhm_m,
-                                     r.distance_std_m, r.coefficient_std, r.status.name.lower()))
+                                     r.distance_std_m, r.coefficient_std, r.status.name.lower(), r.njev))
                 if seed < peer_seeds:
                     # the peer's dense grid: as many points as the dense sweep it is compared with
                     dense = estimators.get("sweep").grid_size(prepared["end-face"][0].objective(), lo, hi)
@@ -161,9 +161,9 @@ def run(scenes, seeds: int, peer_seeds: int, log, checkpoint: Path | None = None
     return runs
 
 
-def _row(scene, noise, seed, label, truth, elapsed, search, nfev, k, d, fwhm_ratio, d_std, k_std, status):
+def _row(scene, noise, seed, label, truth, elapsed, search, nfev, k, d, fwhm_ratio, d_std, k_std, status, njev=0):
     return {"scene": scene, "noise": noise, "seed": seed, "strategy": label, "elapsed_s": elapsed, "search_s": search,
-            "nfev": int(nfev), "coefficient_error_rel": k / truth["coefficient"] - 1,
+            "nfev": int(nfev), "njev": int(njev), "coefficient_error_rel": k / truth["coefficient"] - 1,
             "distance_error_m": d - truth["target_air_ranges_m"][0], "fwhm_ratio": fwhm_ratio,
             "distance_std_m": d_std, "coefficient_std_rel": k_std / abs(truth["coefficient"]), "status": status}
 
@@ -192,7 +192,7 @@ def summarise(runs: list[dict]) -> list[dict]:
             "stated_distance_std_m": float(np.mean(stated)) if stated else math.nan,
             "median_fwhm_ratio": statistics.median(r["fwhm_ratio"] for r in group),
             "bound_m": bound, "rms_over_bound": rms / bound if bound > 0 else math.nan,
-            "success_rate": float(np.mean([r["status"] in ("converged", "grid", "roundoff") for r in group])),
+            "success_rate": float(np.mean([calib.Status[r["status"].upper()].success for r in group])),
         })
     return rows
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from .capture import Capture
 from .compensation import AirProblem, air_problem
-from .distance import measure_target
+from .distance import measure_target, target_record
 from .errors import InputError
 from .likelihood import PosteriorModel, joint_model
 from .objective import Objective
@@ -29,7 +29,7 @@ from .result import CalibrationResult, Status
 from .scene import order_from_metadata
 from .separation import Separated, separate
 from .spectrum import check_window, distance_spectrum
-from .uncertainty import NoiseModel, fisher_uncertainty, noise_power
+from .uncertainty import NoiseModel, fisher_uncertainty, noise_power, noise_variance
 
 PREPARE_OPTIONS = ("window", "clock", "density", "fiber_range_m", "target_range_m", "half_width_bins")
 """Options of :func:`prepare` (the rest of :func:`calibrate`'s go to the estimator)."""
@@ -112,7 +112,7 @@ class Prepared:
     @property
     def noise_sigma(self) -> float:
         """Noise per reference-resampled sample, near the target (``P = 4 sigma**2 / N``)."""
-        return math.sqrt(self.noise_target * self.resampled.size / 4)
+        return math.sqrt(noise_variance(self.noise_target, self.resampled.size))
 
     @property
     def uncompensated_distance_m(self) -> float:
@@ -249,7 +249,7 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     window, clock, density, fiber_range_m, target_range_m, half_width_bins
         See :func:`prepare`.
     **options
-        Settings of the estimator (e.g. ``points=5`` for the paper's sweep).
+        Settings of the estimator (e.g. ``points=5, finish="none"`` for the paper's sweep).
 
     Returns
     -------
@@ -311,9 +311,8 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
                                 distance_std_m=uncertainty.std("distance_m"))
     scale = prepared.distance_scale(result.coefficient)
     result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
-    primary = {"range_m": prepared.target.range_m, "distance_m": result.distance_m,
-               "distance_std_m": result.distance_std_m, "fwhm_m": result.fwhm_m, "amplitude": result.peak_amplitude,
-               "uncompensated_distance_m": result.uncompensated_distance_m}
+    primary = target_record(prepared, prepared.target, distance_m=result.distance_m,
+                            distance_std_m=result.distance_std_m, fwhm_m=result.fwhm_m, amplitude=result.peak_amplitude)
     others = [measure_target(prepared, target, result) for target in prepared.targets[1:]]
     result = result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
     return flat_check(result)

@@ -32,8 +32,9 @@ class _Help(argparse.HelpFormatter):
 
     def _get_help_string(self, action):
         text = action.help or ""
-        if action.default not in (None, False, argparse.SUPPRESS) and "%(default)" not in text \
-                and action.option_strings:
+        default = action.default
+        if default is not None and default is not False and default is not argparse.SUPPRESS \
+                and "%(default)" not in text and action.option_strings:
             text += " (default: %(default)s)"
         return text
 
@@ -145,8 +146,9 @@ def _add_calibration_options(p, *, json_option: bool = True):
     import dataclasses
 
     import estimators
-    from estimators.nlopt import ALGORITHMS, MAXEVAL_GLOBAL, MAXEVAL_LOCAL
+    from estimators.nlopt import ALGORITHMS, DEFAULT_ALGORITHMS, MAXEVAL_GLOBAL, MAXEVAL_LOCAL
     from estimators.optimistix import SOLVERS
+    from estimators.sweep import default_finish
 
     emcee = {f.name: f.default for f in dataclasses.fields(estimators.Emcee)}
     solver = {f.name: f.default for f in dataclasses.fields(estimators.Optimistix)}["solver"]
@@ -155,9 +157,10 @@ def _add_calibration_options(p, *, json_option: bool = True):
                    choices=estimators.METHODS, help="search strategy")
     p.add_argument("--points", type=int, help="sweep: grid points (5: the paper's sweep; default dense)")
     p.add_argument("--finish", type=_choice("finish", FINISHES), choices=FINISHES,
-                   help="sweep: local strategy that polishes the best point (default brent; nlopt for --order 2)")
+                   help=f"sweep: local strategy that polishes the best point (default {default_finish(1).name}; "
+                        f"{default_finish(2).name} for --order 2)")
     p.add_argument("--algorithm", type=_choice("nlopt algorithm", ALGORITHMS), choices=ALGORITHMS,
-                   help="nlopt: the algorithm (default LN_SBPLX; LN_BOBYQA for --order 2)")
+                   help=f"nlopt: the algorithm (default {DEFAULT_ALGORITHMS[1]}; {DEFAULT_ALGORITHMS[2]} for --order 2)")
     p.add_argument("--maxeval", type=int,
                    help=f"nlopt: evaluation budget (default {MAXEVAL_LOCAL}; {MAXEVAL_GLOBAL} for GN_DIRECT_L)")
     p.add_argument("--solver", type=_choice("optimistix solver", SOLVERS), choices=SOLVERS,
@@ -236,6 +239,11 @@ def _preparation_kwargs(args) -> dict:
 
 def _hints(args) -> dict:
     return dict(fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
+
+
+def _loader(args):
+    """``load(path)`` with the command's format options, for the workflows that load one capture at a time."""
+    return lambda path: _load(path, args)[0]
 
 
 def _bounds(args):
@@ -363,7 +371,7 @@ def _measure(args) -> int:
 
     calibration = Calibration.load(args.calibration)
     records = []
-    for path, result in apply_to_files(calibration, args.captures, load=lambda p: _load(p, args)[0], **_hints(args)):
+    for path, result in apply_to_files(calibration, args.captures, load=_loader(args), **_hints(args)):
         record = dict(result.to_dict(), capture=str(path), calibration=str(args.calibration))
         records.append(record)
         if args.json:
@@ -377,7 +385,7 @@ def _repeat(args) -> int:
     from .calfile import Calibration
     from .calibration import calibrate
     from .render import repeat_table
-    from .workflows import apply_to_files, repeat_row, repeat_summary
+    from .workflows import repeat_rows, repeat_summary
 
     first = None
     if args.calibration:
@@ -385,9 +393,7 @@ def _repeat(args) -> int:
     else:
         first = _load(args.captures[0], args)[0]
         calibration = Calibration.from_result(calibrate(first, **_hints(args)), first)
-    rows = [repeat_row(path, result) for path, result in
-            apply_to_files(calibration, args.captures, load=lambda p: _load(p, args)[0], first=first,
-                           label="repeat", **_hints(args))]
+    rows = repeat_rows(calibration, args.captures, load=_loader(args), first=first, **_hints(args))
     summary = repeat_summary(rows, coefficient=calibration.coefficient,
                              calibrated_on=args.calibration or str(args.captures[0]))
     if args.json:
@@ -413,7 +419,7 @@ def _report(args) -> int:
     from .calfile import Calibration
     from .calibration import calibrate_prepared, model_order, prepare
     from .report import write_report
-    from .workflows import apply_to_files, repeat_row
+    from .workflows import repeat_rows
 
     first = _load(args.captures[0], args)[0]
     prepared = prepare(first, **_preparation_kwargs(args))
@@ -422,9 +428,7 @@ def _report(args) -> int:
     repeats = []
     if len(args.captures) > 1 and result.success:
         calibration = Calibration.from_result(result, first, window=args.window, density=args.density)
-        repeats = [repeat_row(path, r) for path, r in
-                   apply_to_files(calibration, args.captures, load=lambda p: _load(p, args)[0], first=first,
-                                  label="repeat", **_hints(args))]
+        repeats = repeat_rows(calibration, args.captures, load=_loader(args), first=first, **_hints(args))
     index = write_report(args.output, prepared, result, repeats=repeats, title=str(args.captures[0]))
     _said(f"wrote {index}")
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL

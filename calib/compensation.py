@@ -193,13 +193,13 @@ def output_weights(count: int, window: str) -> np.ndarray:
 def stack_problems(problems: list[AirProblem]) -> AirProblem:
     """Several captures' problems as one whose arrays and numbers gain a leading batch axis (for ``vmap``).
 
-    They need the same ``count`` and clock. Shorter grids are padded at the
+    They need the same ``count``, clock and window. Shorter grids are padded at the
     end: the clock continues its last slope (it stays monotone) and the air
     signal repeats its last value; neither is read, since every crossing lies
     before ``n = N - 1``.
     """
     if len({(p.count, p.clock, p.window) for p in problems}) != 1:
-        raise InputError("captures batched together need the same output count and clock")
+        raise InputError("captures batched together need the same output count, clock and window")
     size = max(p.air.shape[0] for p in problems)
     stacked: dict = {}
     for name in problems[0].parts():

@@ -33,6 +33,12 @@ def measure_target(prepared, target, calibrated) -> dict[str, float]:
     conditional = own[1, 1] - own[0, 1] ** 2 / own[0, 0]
     std = math.sqrt(max(conditional, 0.0) + (slope * calibrated.coefficient_std) ** 2)
     scale = prepared.distance_scale(calibrated.coefficient)
-    fit = target.fit
-    return {"range_m": fit.range_m, "distance_m": e.distance_m * scale, "distance_std_m": std * scale,
-            "fwhm_m": e.fwhm_m, "amplitude": e.amplitude, "uncompensated_distance_m": fit.range_m - prepared.fiber.range_m}
+    return target_record(prepared, target.fit, distance_m=e.distance_m * scale, distance_std_m=std * scale,
+                         fwhm_m=e.fwhm_m, amplitude=e.amplitude)
+
+
+def target_record(prepared, fit, *, distance_m: float, distance_std_m: float, fwhm_m: float,
+                  amplitude: float) -> dict[str, float]:
+    """One entry of a result's ``targets``: the target's peak ``fit`` and what was measured of it."""
+    return {"range_m": fit.range_m, "distance_m": distance_m, "distance_std_m": distance_std_m, "fwhm_m": fwhm_m,
+            "amplitude": amplitude, "uncompensated_distance_m": fit.range_m - prepared.fiber.range_m}

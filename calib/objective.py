@@ -123,7 +123,8 @@ class Objective:
     posterior : callable, optional
         ``posterior(order)`` builds the capture's joint posterior model
         (:class:`calib.likelihood.PosteriorModel`) for the estimators that
-        sample it; :meth:`calib.Prepared.objective` sets it.
+        sample it; :meth:`calib.Prepared.objective` sets it (and so keeps the
+        capture's record, which the model is built from, alive).
     history : list of Evaluation
     elapsed_s : float
         Time spent in :meth:`evaluate`.
@@ -153,8 +154,9 @@ class Objective:
         return -self.evaluate(float(x[0]), k2).amplitude
 
     def best(self, since: int = 0) -> Evaluation | None:
-        """The evaluation with the highest peak among those from number ``since`` on (``None`` if there are none)."""
-        return max(self.history[since:], key=lambda e: e.amplitude, default=None)
+        """The evaluation with the highest finite peak among those from number ``since`` on (``None`` if none)."""
+        finite = (e for e in self.history[since:] if math.isfinite(e.amplitude))
+        return max(finite, key=lambda e: e.amplitude, default=None)
 
     def posterior_model(self, order: int | None = None):
         """The joint posterior model of the capture with ``order`` coefficients (default the objective's)."""

@@ -6,7 +6,6 @@ what it shows, with units on its axes.
 
 from __future__ import annotations
 
-
 import numpy as np
 import scipy.fft
 

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import html
-import json
 from pathlib import Path
 
-from .fileio import atomic_path, write_text
+from .fileio import atomic_path, dumps, write_text
 from .plots import plot_corner, plot_objective, plot_peaks, plot_repeat, plot_spectrum, pyplot
 
 
@@ -60,7 +59,7 @@ def write_report(directory, prepared, result, *, repeats=(), title: str = "") ->
     table = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
     images = "\n".join(f'<figure><img src="{name}" alt="{html.escape(caption)}"><figcaption>{html.escape(caption)}'
                        f"</figcaption></figure>" for name, caption in figures)
-    record = html.escape(json.dumps(result.to_dict(), indent=1))
+    record = html.escape(dumps(result.to_dict(), indent=1))
     page = f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>fmcw-calib report: {html.escape(title)}</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:auto}} th{{text-align:left;padding-right:1em}}

@@ -349,7 +349,7 @@ class Scene:
         if target_air_range_m is not None:
             targets = [i for i, r in enumerate(scene.reflectors) if r.kind == "target"]
             if not targets:
-                raise InputError("--target-air-range: the scene has no target")
+                raise InputError("cannot set the target's air range: the scene has no target")
             reflectors = list(scene.reflectors)
             reflectors[targets[0]] = dataclasses.replace(reflectors[targets[0]], range_m=target_air_range_m)
             scene = scene.replace(reflectors=tuple(reflectors))

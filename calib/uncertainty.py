@@ -107,8 +107,8 @@ def fisher_uncertainty(noise: NoiseModel, distance_m: float, amplitude: float, *
     (:func:`fisher_covariance`); the target's amplitude is the estimate's.
     """
     size = noise.size
-    sigma2_f = noise.noise_fiber * size / 4
-    sigma2_t = noise.noise_target * size / 4
+    sigma2_f = noise_variance(noise.noise_fiber, size)
+    sigma2_t = noise_variance(noise.noise_target, size)
     amplitude_f = noise.fiber_amplitude
     amplitude_t = max(amplitude, 1e-300)
     cov = fisher_covariance(size=size, order=order, kappa=distance_m / noise.fiber_range_m,
@@ -139,6 +139,11 @@ def noise_power(amplitude: np.ndarray, *, size: int, n_fft: int, center_bin: int
     if values.size < 64:
         values = np.sort(amplitude[int(8 * zoom):] ** 2)[: max(64, amplitude.size // 2)]
     return float(np.median(values) / LN2)
+
+
+def noise_variance(power: float, size: int) -> float:
+    """Noise variance ``sigma**2`` per sample from the mean squared normalised amplitude ``P = 4 sigma**2 / N``."""
+    return power * size / 4
 
 
 def tone_frequency_std(snr: float, size: int) -> float:

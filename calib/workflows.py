@@ -1,7 +1,7 @@
 """Lab workflows on the library: every strategy on one capture, and many captures with one calibration.
 
-The command line, the report and (later) the service call these; they print
-nothing. Captures are loaded one at a time by a ``load(path)`` the caller
+The command line (``compare``, ``measure``, ``repeat``, ``report``) calls
+these, and a service would call the same; they print nothing. Captures are loaded one at a time by a ``load(path)`` the caller
 passes (with its format options), so only one is in memory at once.
 """
 
@@ -74,10 +74,12 @@ def apply_to_files(calibration: Calibration, paths: Sequence, *, load: Callable[
             bar.update()
 
 
-def repeat_row(path, result: CalibrationResult) -> dict:
-    """One capture of a repeatability run: its distance before and after compensation."""
-    return {"capture": str(path), "uncompensated_distance_m": result.uncompensated_distance_m,
-            "distance_m": result.distance_m, "distance_std_m": result.distance_std_m}
+def repeat_rows(calibration: Calibration, paths: Sequence, *, load: Callable[[object], Capture],
+                first: Capture | None = None, **hints) -> list[dict]:
+    """A repeatability run: each capture's distance before and after compensation with ``calibration``."""
+    return [{"capture": str(path), "uncompensated_distance_m": result.uncompensated_distance_m,
+             "distance_m": result.distance_m, "distance_std_m": result.distance_std_m}
+            for path, result in apply_to_files(calibration, paths, load=load, first=first, label="repeat", **hints)]
 
 
 def repeat_summary(rows: Iterable[dict], *, coefficient: float, calibrated_on: str) -> dict:

@@ -31,7 +31,8 @@ CLASSES: dict[str, type] = {cls.name: cls for cls in (GridSweep, Brent, NLopt, O
 METHODS = tuple(CLASSES)
 """Names of the strategies (``--method``)."""
 NONE = "none"
-"""An estimator option (a sweep's ``finish``) given as ``"none"``: no estimator."""
+"""An estimator option given as ``"none"`` is ``None``: no polish for a sweep's ``finish``, the default start
+(the dense sweep) for emcee's ``start``."""
 
 
 def get(name: str, **options) -> Estimator:

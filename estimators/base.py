@@ -49,7 +49,7 @@ def best_so_far(result: CalibrationResult, x, fun: float) -> CalibrationResult:
     a solver that ends worse than it started, or a round-off stop never
     loses it.
     """
-    if np.isfinite(result.fun) and result.fun <= fun:
+    if not np.isfinite(fun) or (np.isfinite(result.fun) and result.fun <= fun):
         return result
     return result.replace(x=np.atleast_1d(np.asarray(x, dtype=float)), fun=float(fun))
 

@@ -21,6 +21,8 @@ from .base import best_seen, near_edge
 
 ALGORITHMS = ("LN_SBPLX", "LN_COBYLA", "LN_NELDERMEAD", "GN_DIRECT_L", "LN_BOBYQA", "LN_NEWUOA_BOUND", "LN_PRAXIS")
 MULTI_DIMENSIONAL = ("LN_BOBYQA", "LN_NEWUOA", "LN_NEWUOA_BOUND")
+DEFAULT_ALGORITHMS = {1: "LN_SBPLX", 2: "LN_BOBYQA"}
+"""The algorithm when none is named, by the number of coefficients."""
 MAXEVAL_LOCAL, MAXEVAL_GLOBAL = 600, 3000
 """Default evaluation budgets of the local algorithms and of DIRECT."""
 
@@ -74,7 +76,7 @@ class NLopt:
         import nlopt
 
         dim = len(bounds)
-        algorithm = self.algorithm or ("LN_SBPLX" if dim == 1 else "LN_BOBYQA")
+        algorithm = self.algorithm or DEFAULT_ALGORITHMS[min(dim, 2)]
         if algorithm in MULTI_DIMENSIONAL and dim < 2:
             raise InputError(f"{algorithm} needs two or more coefficients: use --order 2, or LN_SBPLX, "
                              "LN_COBYLA, LN_NELDERMEAD or GN_DIRECT_L for one")

@@ -3,9 +3,10 @@
 The derivative is that of the true peak amplitude with respect to the
 coefficients (:meth:`calib.Objective.jax_amplitude`). A vmapped coarse grid
 over the bounds gives the start; the solve is jitted; several captures are
-solved at once with ``vmap`` (:meth:`Optimistix.minimize_many`). Each BFGS
-step evaluates the objective and its gradient once (``nfev`` and ``njev``);
-golden section evaluates the objective only.
+solved at once with ``vmap`` (:meth:`Optimistix.minimize_many`). ``nfev``
+counts the start grid, one value per step and the value at the solution;
+each BFGS step also evaluates the gradient once (``njev``), golden section
+none.
 
 optimistix 0.1.0's ``GoldenSearch`` diverges on a bracket that does not start
 at 0 (upstream issue 236): the golden solver works in the shifted variable
@@ -94,7 +95,7 @@ class Optimistix:
                 status = Status.FAILED                   # the solve ended worse than its start
             steps_i = int(steps[i])
             result = search_result(x=to_x(u[i]), fun=-float(np.exp(-fun[i])), status=status,
-                                   nfev=self.grid + steps_i, nit=steps_i, method=f"optimistix:{self.solver}",
+                                   nfev=self.grid + steps_i + 1, nit=steps_i, method=f"optimistix:{self.solver}",
                                    njev=steps_i if gradients else 0)
             result = best_so_far(result, to_x(start[i]), -float(np.exp(-start_value[i])))
             if result.status is Status.CONVERGED and near_edge(result.x, bounds):

@@ -1,7 +1,7 @@
 """The paper's sweep: evaluate a grid of coefficients and keep the highest peak.
 
 The paper (section 3, Figures 4 and 8) compares five coefficients spaced
-evenly around the expected one; ``GridSweep(points=5)`` does that over the
+evenly around the expected one; ``GridSweep(points=5, finish=None)`` does that over the
 bounds. The default is a dense grid stepped by two of the objective's
 resolutions (:meth:`calib.compensation.AirProblem.coefficient_resolution`:
 1 rad of residual phase each; the peak in ``k`` is ~20 of them wide),
@@ -42,8 +42,8 @@ AUTO = "auto"
 
 
 def default_finish(order: int) -> Estimator:
-    """The polish of a dense grid: Brent for one coefficient, NLopt's BOBYQA for two."""
-    return Brent() if order == 1 else NLopt(algorithm="LN_BOBYQA")
+    """The polish of a grid: Brent for one coefficient, NLopt (its default for two: BOBYQA) for two."""
+    return Brent() if order == 1 else NLopt()
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ class GridSweep:
     ----------
     points : int or None
         Grid size; ``None`` for a dense grid at two of the objective's resolutions
-        (at least 21 points, at most 4001); 5 is the paper's sweep.
+        (at least 21 points, at most 4001); 5 with ``finish=None`` is the paper's sweep.
     finish : estimator, ``"auto"`` or None
         Local strategy run in the bracket around the best grid point;
         ``"auto"`` (default): :func:`default_finish`; ``None``: the grid's best point.
@@ -86,7 +86,7 @@ class GridSweep:
         result = search_result(x=[grid[best]], fun=-scores[best], status=status, nfev=objective.nfev - start,
                                nit=grid.size, method=self.label, grid=grid, scores=scores)
         bracket = ((grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]),)
-        return self._finish(objective, result, bracket, bounds, start)
+        return self._finish(objective, result, bracket, bounds)
 
     def _minimize_2d(self, objective, bounds):
         (lo, hi), (lo2, hi2) = bounds
@@ -112,19 +112,19 @@ class GridSweep:
                                grid=np.stack(np.meshgrid(grid1, grid2, indexing="ij"), axis=-1).reshape(-1, 2),
                                scores=scores.ravel())
         box = ((grid1[max(i - 1, 0)], grid1[min(i + 1, n1 - 1)]), (grid2[max(j - 1, 0)], grid2[min(j + 1, n2 - 1)]))
-        return self._finish(objective, result, box, bounds, start)
+        return self._finish(objective, result, box, bounds)
 
-    def _finish(self, objective, result, bracket, bounds, start):
+    def _finish(self, objective, result, bracket, bounds):
         if self.finish is None or result.status is Status.FLAT:
             return result
         polished = self.finish.minimize(objective, bracket)
         inside = all(lo <= x <= hi for x, (lo, hi) in zip(polished.x, bounds))
         if not inside:        # the polish left the bounds: the grid's best point, on the edge
-            return result.replace(nfev=objective.nfev - start).with_status(Status.EDGE)
-        if result.status is Status.EDGE:
+            return result.replace(nfev=result.nfev + polished.nfev).with_status(Status.EDGE)
+        if result.status is Status.EDGE and polished.status is not Status.EDGE:
             polished = polished.with_status(Status.EDGE)
         polished = best_so_far(polished, result.x, result.fun)
-        return polished.replace(nfev=objective.nfev - start, nit=result.nit + polished.nit, method=self.label,
+        return polished.replace(nfev=result.nfev + polished.nfev, nit=result.nit + polished.nit, method=self.label,
                                 grid=result.grid, scores=result.scores)
 
     def grid_size(self, objective, lo: float, hi: float) -> int:
@@ -137,8 +137,11 @@ class GridSweep:
 
     @property
     def label(self) -> str:
+        """The method's name in results: ``sweep(5)``, ``sweep(dense)+brent``, ..."""
         base = f"sweep({self.points})" if self.points else "sweep(dense)"
-        return f"{base}+{self.finish.name}" if self.finish is not None else base
+        if self.finish is None:
+            return base
+        return f"{base}+{self.finish if self.finish == AUTO else self.finish.name}"
 
 
 def dense_sweep(order: int = 1) -> GridSweep:

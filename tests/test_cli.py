@@ -127,3 +127,23 @@ def test_import_does_not_touch_jax():
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
     code = "import calib, jax; print(jax.config.jax_enable_x64)"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
+
+
+def test_help_lists_choices_and_defaults(capsys):
+    for command in ("calibrate", "demo"):
+        with pytest.raises(SystemExit) as done:
+            main([command, "--help"])
+        assert done.value.code == 0
+        text = " ".join(capsys.readouterr().out.split())
+        assert "{sweep,brent,nlopt,optimistix,emcee}" in text and "(default: sweep)" in text
+        assert "{rectangular,hann," in text and "(default: rectangular)" in text
+        assert "emcee: walkers (default 32)" in text
+    assert "(default: 0)" in text                                     # demo --seed: a default of 0 is shown too
+
+
+def test_quiet_silences_the_notes(tmp_path, scene_file, capsys):
+    out = tmp_path / "q.npz"
+    assert main(["simulate", str(scene_file), "-o", str(out), "--seed", "1", "-q"]) == 0
+    assert capsys.readouterr().err == "" and out.exists()
+    assert main(["convert", str(out), str(tmp_path / "q.h5")]) == 0
+    assert "wrote" in capsys.readouterr().err                          # without -q the note is there

@@ -74,7 +74,6 @@ def test_emcee_summary_and_intervals(noisy_prepared, noisy_scene):
     assert r.samples.shape[1] == 2
 
 
-
 def test_emcee_is_seeded(noisy_prepared):
     """The same seed gives the same chain, another seed another (short chains: the seeding is what is tested)."""
     short = dict(bounds=[(0.3e-11, 6e-11)], walkers=16, steps=40)
@@ -164,6 +163,26 @@ def test_flat_objective_of_a_short_sweep():
     short = scene.replace(sweep=scene.sweep.__class__(nu0_hz=193.54e12, mu_hz_per_s=(6.3e11,), duration_s=0.02))
     r = calib.calibrate(calib.simulate(short))
     assert r.status is Status.FLAT and not r.success
+
+
+def test_the_best_point_is_never_lost(small_prepared):
+    """A search's answer moves to a better point it saw, never to a worse or non-finite one."""
+    from estimators.base import best_so_far
+
+    found = calibrate_prepared(small_prepared, "brent")
+    assert best_so_far(found, [1.0], found.fun + 1.0) is found
+    assert best_so_far(found, [1.0], math.nan) is found
+    better = best_so_far(found, [1.0], found.fun - 1.0)
+    assert better.x[0] == 1.0 and better.fun == found.fun - 1.0 and better.status is found.status
+    lost = found.replace(fun=math.nan)
+    assert best_so_far(lost, [1.0], -0.5).fun == -0.5
+
+
+def test_sweep_labels():
+    assert estimators.get("sweep").label == "sweep(dense)+auto"
+    assert estimators.get("sweep", points=5, finish="none").label == "sweep(5)"
+    assert estimators.get("sweep", finish="nlopt").label == "sweep(dense)+nlopt"
+    assert estimators.dense_sweep(2).label == "sweep(dense)+nlopt"
 
 
 def test_nlopt_refusals(small_prepared):

@@ -121,9 +121,10 @@ def test_gradient_evaluations_are_counted_apart(small_prepared, small_scene):
     grid = estimators.Optimistix().grid
     bfgs = calibrate_prepared(small_prepared, "optimistix", bounds=bounds)
     assert bfgs.nit > 0 and bfgs.njev == bfgs.nit
-    assert bfgs.nfev == grid + bfgs.nit + 1                   # the start grid, one value per step, the report
+    # the start grid, one value per step, the value at the solution, the final report
+    assert bfgs.nfev == grid + bfgs.nit + 2
     golden = calibrate_prepared(small_prepared, "optimistix", bounds=bounds, solver="golden")
-    assert golden.njev == 0 and golden.nfev == grid + golden.nit + 1
+    assert golden.njev == 0 and golden.nfev == grid + golden.nit + 2
     assert calibrate_prepared(small_prepared, "brent", bounds=bounds).njev == 0
 
 
