@@ -46,6 +46,8 @@ class Calibration:
         ``k`` and its one-sigma uncertainty (1/sample).
     coefficient2, coefficient2_std : float
         ``k2`` (0 and NaN for a first-order calibration).
+    coefficient_covariance : list of list of float, optional
+        Covariance of ``(k, k2)``, order 2 (the two are strongly correlated).
     order : int
     reference_delay_s : float
         ``tau_ref`` of the instrument it belongs to (a capture with another
@@ -72,6 +74,7 @@ class Calibration:
     reference_delay_s: float
     coefficient2: float = 0.0
     coefficient2_std: float = math.nan
+    coefficient_covariance: list[list[float]] | None = None
     order: int = 1
     clock: str = "synthetic"
     window: str = "rectangular"
@@ -99,6 +102,7 @@ class Calibration:
         return cls(
             coefficient=result.coefficient, coefficient_std=result.coefficient_std,
             coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
+            coefficient_covariance=result.coefficient_covariance_matrix().tolist() if result.order == 2 else None,
             reference_delay_s=capture.reference_delay_s, clock=result.clock, window=window, density=density,
             method=result.method, settings=dict(settings or {}), source=src,
             calibration_target={"distance_m": result.distance_m, "distance_std_m": result.distance_std_m,
@@ -109,6 +113,12 @@ class Calibration:
             versions=package_versions(),
             created_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         )
+
+    def coefficient_covariance_matrix(self) -> np.ndarray:
+        """Covariance of the ``order`` coefficients (the stored matrix, or the stds alone)."""
+        if self.coefficient_covariance is not None:
+            return np.asarray(self.coefficient_covariance, dtype=float)
+        return np.diag([self.coefficient_std, self.coefficient2_std][: self.order]) ** 2
 
     def to_dict(self) -> dict[str, Any]:
         return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, **asdict(self)}

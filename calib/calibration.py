@@ -26,13 +26,17 @@ from .peaks import Peak, PeakFit, identify_peaks
 from .physics import C_M_PER_S, default_bounds
 from .reference import ReferenceResampled, resample_measurement
 from .result import CalibrationResult, Status
-from .scene import order_from_metadata
 from .separation import Separated, separate
 from .spectrum import check_window, distance_spectrum
 from .uncertainty import NoiseModel, fisher_uncertainty, noise_power, noise_variance
 
 PREPARE_OPTIONS = ("window", "clock", "density", "fiber_range_m", "target_range_m", "half_width_bins")
 """Options of :func:`prepare` (the rest of :func:`calibrate`'s go to the estimator)."""
+ORDER_THRESHOLD = 2.0
+"""Two coefficients when they raise the joint log-likelihood by more than 1 (the likelihood-ratio statistic
+``2 dlogL`` above 2, Akaike's criterion for one more parameter). A cubic residual left in the data biases the
+one-coefficient distance; the criterion errs towards the larger, unbiased model, whose uncertainty says what
+it costs."""
 
 
 @dataclass(frozen=True)
@@ -221,13 +225,69 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synt
                     noise_fiber=noise_fiber, timings_s=timings, density=density)
 
 
-def model_order(capture: Capture, order: int | None = None) -> int:
-    """The number of coefficients to search: ``order`` if given, else what the capture's metadata declares.
+@dataclass(frozen=True)
+class OrderTest:
+    """The nested-model test that chooses the number of coefficients from the data.
 
-    Default 1, or 2 when a simulated capture's scene declares ``beta3``
-    (:func:`calib.scene.order_from_metadata`).
+    Both models are fitted by the dense sweep (:func:`estimators.dense_sweep`;
+    two coefficients along the ``k``-``k2`` ridge through the one-coefficient
+    optimum). With amplitudes and phases maximised out the joint
+    log-likelihood is ``|a_f|**2 / P_f + |a_t|**2 / P_t`` (:mod:`calib.likelihood`);
+    the end-face term is the same in both, so the likelihood-ratio statistic
+    is ``2 (A_2**2 - A_1**2) / P_t`` with ``A`` the compensated target peaks,
+    ``chi**2`` with one degree of freedom when one coefficient suffices.
+
+    Attributes
+    ----------
+    order : int
+        The order chosen: 2 when ``statistic > threshold``.
+    statistic, threshold, p_value : float
+    fits : dict
+        Each order's search result (``1`` and ``2``).
     """
-    return order_from_metadata(capture.metadata) if order is None else order
+
+    order: int
+    statistic: float
+    threshold: float
+    p_value: float
+    fits: dict[int, CalibrationResult]
+
+    def record(self) -> dict:
+        """What a result reports of the test: the statistic, and both fits."""
+        return {"chosen": self.order, "statistic": self.statistic, "threshold": self.threshold,
+                "p_value": self.p_value,
+                "fits": {str(order): {"coefficient": float(r.x[0]), "coefficient2": float(r.x[1]) if r.x.size > 1 else 0.0,
+                                      "peak_amplitude": -r.fun, "status": r.status.name.lower()}
+                         for order, r in self.fits.items()}}
+
+
+def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_THRESHOLD) -> OrderTest:
+    """Choose one or two coefficients for ``prepared`` by the likelihood-ratio test of :class:`OrderTest`.
+
+    ``bounds``: one pair, the first coefficient's (default :func:`calib.physics.default_bounds`); the second's
+    are the default.
+    """
+    import scipy.stats
+
+    from estimators import dense_sweep
+    from estimators.sweep import RIDGE
+
+    tau_ref = prepared.range_per_cycle_m / C_M_PER_S
+    both = default_bounds(tau_ref, 2)
+    if bounds is not None:
+        both = check_bounds(bounds, 1) + both[1:]
+    first = dense_sweep(1).minimize(prepared.objective(1), both[:1])
+    # the second fit along the ridge through the first: k within RIDGE * N * |k2| of it
+    (lo, hi), (lo2, hi2) = both
+    reach = RIDGE * prepared.resampled.size * max(abs(lo2), abs(hi2)) \
+        + 4 * prepared.problem.coefficient_resolution(1)
+    k1 = float(first.x[0])
+    second = dense_sweep(2).minimize(prepared.objective(2), ((max(lo, k1 - reach), min(hi, k1 + reach)), (lo2, hi2)))
+    statistic = 2 * (second.fun**2 - first.fun**2) / prepared.noise_target
+    order = 2 if second.success and statistic > threshold else 1     # NaN: 1
+    p_value = float(scipy.stats.chi2.sf(max(statistic, 0.0), 1))
+    return OrderTest(order=order, statistic=float(statistic), threshold=threshold, p_value=p_value,
+                     fits={1: first, 2: second})
 
 
 def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int | None = None,
@@ -245,7 +305,8 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     bounds : sequence of (float, float), optional
         Search bounds per coefficient; default :func:`calib.physics.default_bounds`.
     order : {1, 2}, optional
-        Number of coefficients: 2 for third-order dispersion (:func:`model_order`).
+        Number of coefficients: 2 for third-order dispersion. Default: from the
+        data (:func:`choose_order`).
     window, clock, density, fiber_range_m, target_range_m, half_width_bins
         See :func:`prepare`.
     **options
@@ -257,7 +318,6 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     """
     import estimators
 
-    order = model_order(capture, order)
     estimators.get(method, **options)  # unknown method or option: fail before the work
     start = time.perf_counter()
     prepared = prepare(capture, window=window, clock=clock, density=density, fiber_range_m=fiber_range_m,
@@ -266,24 +326,39 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     return result.replace(elapsed_s=time.perf_counter() - start)
 
 
-def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None, order: int = 1,
-                       **options) -> CalibrationResult:
-    """The search and the report on a prepared capture (many methods can share one preparation)."""
+def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None, order: int | None = None,
+                       order_test: OrderTest | None = None, **options) -> CalibrationResult:
+    """The search and the report on a prepared capture (many methods can share one preparation).
+
+    ``order=None`` takes the order from the data (:func:`choose_order`; or
+    ``order_test``, the test already made on this preparation); ``bounds``
+    are then one pair, for ``k``.
+    """
     import estimators
 
-    if order not in (1, 2):
+    if order is None and bounds is not None and len(tuple(bounds)) != 1:
+        raise InputError(f"{len(tuple(bounds))} pair(s) of bounds for an order the data choose: give one pair "
+                         "(for k), or the order too (--order 2 with two pairs, one per coefficient)")
+    if order not in (None, 1, 2):
         raise InputError(f"order must be 1 or 2, got {order}")
     estimator = estimators.get(method, **options)
+    search_start = time.perf_counter()
+    if order is None:
+        order_test = order_test or choose_order(prepared, bounds)
+        order = min(order_test.order, estimator.max_order)     # and a status, below, when that is short
+    else:
+        order_test = None
     tau_ref = prepared.range_per_cycle_m / C_M_PER_S
     bounds = check_bounds(bounds if bounds is not None else default_bounds(tau_ref, order), order)
     objective = prepared.objective(order)
-    search_start = time.perf_counter()
-    found = estimator.minimize(objective, bounds)
+    reuse = order_test is not None and method == "sweep" and not options
+    found = order_test.fits[order] if reuse else estimator.minimize(objective, bounds)  # the default search: made
+    tested = sum(r.nfev for o, r in order_test.fits.items() if not (reuse and o == order)) if order_test else 0
     x = found.x
     final = objective.evaluate(x[0], x[1] if x.size > 1 else 0.0)
     timings = dict(prepared.timings_s, search=time.perf_counter() - search_start)
     result = found.replace(
-        nfev=found.nfev + 1,  # the estimator's evaluations and the final report
+        nfev=found.nfev + tested + 1,  # the estimator's evaluations, the order test's others, the final report
         fun=-final.amplitude,
         coefficient=final.coefficient,
         coefficient2=final.coefficient2,
@@ -298,6 +373,7 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
         timings_s=timings,
         clock=prepared.problem.clock,
         order=order,
+        order_test=order_test.record() if order_test is not None else {},
     )
     if math.isfinite(found.coefficient):  # the estimator reports its own (posterior) estimate
         result = result.replace(coefficient=found.coefficient, coefficient2=found.coefficient2)
@@ -315,6 +391,9 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
                             distance_std_m=result.distance_std_m, fwhm_m=result.fwhm_m, amplitude=result.peak_amplitude)
     others = [measure_target(prepared, target, result) for target in prepared.targets[1:]]
     result = result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
+    if order_test is not None and order < order_test.order and result.success:
+        result = result.with_status(Status.ORDER, f"likelihood ratio {order_test.statistic:.1f} "
+                                                  f"> {order_test.threshold:g}")
     return flat_check(result)
 
 

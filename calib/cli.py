@@ -180,7 +180,9 @@ def _add_preparation_options(p):
 
     p.add_argument("--bounds", type=float, nargs="+", metavar="X",
                    help="search bounds: LO HI for k, or LO HI LO2 HI2 with --order 2 (default from physics)")
-    p.add_argument("--order", type=int, choices=(1, 2), help="coefficients to search (2: third-order dispersion)")
+    p.add_argument("--order", type=int, choices=(1, 2),
+                   help="coefficients to search (2: third-order dispersion; default: the data choose, by a "
+                        "likelihood-ratio test)")
     p.add_argument("--clock", default="synthetic", choices=CLOCKS,
                    help="modulated clock: synthetic (the paper's Discussion) or end-face (the paper's main method)")
     p.add_argument("--density", type=float, help="synthetic clock density (half cycles per sample)")
@@ -341,12 +343,11 @@ def _calibrate(args) -> int:
 
 
 def _compare(args) -> int:
-    from .calibration import model_order, prepare
+    from .calibration import prepare
     from .render import COMPARE_HEADER, compare_row
     from .workflows import compare
 
     capture, _ = _load(args.capture, args)
-    order = model_order(capture, args.order)
     start = time.perf_counter()
     prepared = prepare(capture, **_preparation_kwargs(args))
     prepare_s = time.perf_counter() - start
@@ -354,7 +355,7 @@ def _compare(args) -> int:
         _said(f"{args.capture}: prepared in {prepare_s:.2f} s (stages shared by every strategy below)")
         print(COMPARE_HEADER)
     worst = EXIT_OK
-    for label, result in compare(prepared, order=order, bounds=_bounds(args), steps=args.steps):
+    for label, result in compare(prepared, order=args.order, bounds=_bounds(args), steps=args.steps):
         if not result.success:
             worst = EXIT_UNSUCCESSFUL
         if args.json:
@@ -417,13 +418,13 @@ def _convert(args) -> int:
 
 def _report(args) -> int:
     from .calfile import Calibration
-    from .calibration import calibrate_prepared, model_order, prepare
+    from .calibration import calibrate_prepared, prepare
     from .report import write_report
     from .workflows import repeat_rows
 
     first = _load(args.captures[0], args)[0]
     prepared = prepare(first, **_preparation_kwargs(args))
-    result = calibrate_prepared(prepared, args.method, bounds=_bounds(args), order=model_order(first, args.order),
+    result = calibrate_prepared(prepared, args.method, bounds=_bounds(args), order=args.order,
                                 **_estimator_options(args))
     repeats = []
     if len(args.captures) > 1 and result.success:

@@ -9,17 +9,20 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .objective import Objective
 from .uncertainty import fisher_uncertainty
 
 
 def measure_target(prepared, target, calibrated) -> dict[str, float]:
     """Distance of ``target`` (a :class:`calib.calibration.Target` of ``prepared``) with the coefficient(s)
-    ``calibrated`` found (anything with ``coefficient``, ``coefficient2`` and ``coefficient_std``).
+    ``calibrated`` found (a :class:`calib.CalibrationResult` or a :class:`calib.Calibration`).
 
-    Its uncertainty: its own noise at a known coefficient, plus the calibrated
-    coefficient's uncertainty carried through this target's own slope of
-    distance against coefficient (both from its Fisher covariance).
+    Its uncertainty: its own noise at known coefficients, plus the calibrated
+    coefficients' covariance carried through this target's own slopes of
+    distance against them (both from its Fisher covariance, of the
+    calibration's order).
 
     Returns
     -------
@@ -27,11 +30,14 @@ def measure_target(prepared, target, calibrated) -> dict[str, float]:
         ``range_m`` (on the reference-resampled axis), ``distance_m``,
         ``distance_std_m``, ``fwhm_m``, ``amplitude``, ``uncompensated_distance_m``.
     """
+    order = calibrated.order
     e = Objective(prepared.air_problem(target.separated)).evaluate(calibrated.coefficient, calibrated.coefficient2)
-    own = fisher_uncertainty(prepared.noise_model(target), e.distance_m, e.amplitude, order=1).covariance  # (k, R)
-    slope = own[0, 1] / own[0, 0]
-    conditional = own[1, 1] - own[0, 1] ** 2 / own[0, 0]
-    std = math.sqrt(max(conditional, 0.0) + (slope * calibrated.coefficient_std) ** 2)
+    own = fisher_uncertainty(prepared.noise_model(target), e.distance_m, e.amplitude, order=order).covariance
+    coefficients, distance = slice(0, order), order          # (k, [k2], R)
+    slope = np.linalg.solve(own[coefficients, coefficients], own[coefficients, distance])
+    conditional = own[distance, distance] - slope @ own[coefficients, distance]
+    carried = slope @ calibrated.coefficient_covariance_matrix() @ slope
+    std = math.sqrt(max(conditional, 0.0) + max(carried, 0.0))
     scale = prepared.distance_scale(calibrated.coefficient)
     return target_record(prepared, target.fit, distance_m=e.distance_m * scale, distance_std_m=std * scale,
                          fwhm_m=e.fwhm_m, amplitude=e.amplitude)

@@ -22,6 +22,13 @@ def calibration_text(result: CalibrationResult, *, title: str, truth: dict | Non
         k_line += (f"   (scene: {truth['coefficient']:.6e}, "
                    f"{100 * (result.coefficient / truth['coefficient'] - 1):+.3f} %)")
     lines.append(k_line)
+    if result.order == 2:
+        lines.append(f"             k2 = {result.coefficient2:.6e} ± {result.coefficient2_std:.2e}")
+    test = result.order_test
+    if test:
+        lines.append(f"order        {result.order}: likelihood ratio of two coefficients against one "
+                     f"{test['statistic']:.1f} ({'>' if test['chosen'] == 2 else '<='} {test['threshold']:g}, "
+                     f"p = {test['p_value']:.2g})")
     lines.append(f"end face     range {result.fiber_range_m:.6f} m, FWHM {result.reference_fwhm_m * UM:.2f} um")
     header = f"{'':22}{'before':>14}{'after':>14}"
     if truth is not None:

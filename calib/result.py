@@ -22,6 +22,8 @@ class Status(enum.Enum):
     MAX_EVALUATIONS = "maximum number of evaluations reached"
     ROUNDOFF = "nlopt stopped at its round-off limit: the best point found is returned"
     CHAIN_SHORT = "chain too short: fewer than 50 autocorrelation times; run more steps"
+    ORDER = ("the data need a second coefficient (third-order dispersion) that this method does not search: "
+             "use --method sweep, nlopt or optimistix, or --order 1 to force one")
     FAILED = "the search failed"
 
     @property
@@ -90,6 +92,9 @@ class CalibrationResult:
     samples : numpy.ndarray or None
         Thinned posterior samples of the coefficients and distance (not in JSON).
     clock, order : str, int
+    order_test : dict
+        When the order came from the data: the likelihood-ratio ``statistic``, its ``threshold`` and
+        ``p_value``, the order ``chosen`` and each order's fit (:func:`calib.calibration.choose_order`).
     noise_sigma : float
         Noise per reference-resampled sample, from the spectrum away from the peaks.
     snr_fiber, snr_target : float
@@ -138,6 +143,7 @@ class CalibrationResult:
     snr_fiber: float = math.nan
     snr_target: float = math.nan
     targets: list[dict[str, float]] = field(default_factory=list)
+    order_test: dict[str, Any] = field(default_factory=dict)
 
     @property
     def success(self) -> bool:
@@ -150,6 +156,12 @@ class CalibrationResult:
 
     def replace(self, **changes) -> "CalibrationResult":
         return replace(self, **changes)
+
+    def coefficient_covariance_matrix(self) -> np.ndarray:
+        """Covariance of the ``order`` coefficients (from :attr:`covariance`, or the stds alone)."""
+        if self.covariance is not None:
+            return np.asarray(self.covariance)[: self.order, : self.order]
+        return np.diag([self.coefficient_std, self.coefficient2_std][: self.order]) ** 2
 
     def with_status(self, status: Status, note: str = "") -> "CalibrationResult":
         """The same result with another status; the old note went with the old status."""

@@ -356,20 +356,6 @@ class Scene:
         return scene
 
 
-def order_from_metadata(metadata) -> int:
-    """2 when a simulated capture's metadata says its scene declares third-order dispersion, else 1.
-
-    Reads the layout :func:`calib.simulate` stores (the scene as a dict); a
-    capture from anywhere else has no such key and gets 1.
-    """
-    scene = metadata.get("scene") if isinstance(metadata, dict) else None
-    try:
-        beta3 = float(scene["reference"]["beta3_s3_per_m"])
-    except (TypeError, KeyError, ValueError):
-        return 1
-    return 2 if beta3 != 0 else 1
-
-
 def _polyval(coeffs, t):
     out = 0.0 * t + coeffs[-1]
     for c in reversed(coeffs[:-1]):

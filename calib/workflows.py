@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .calfile import Calibration
-from .calibration import Prepared, calibrate_prepared
+from .calibration import Prepared, calibrate_prepared, choose_order
 from .capture import Capture
 from .progress import progress
 from .result import CalibrationResult
@@ -47,16 +47,20 @@ class Compared(NamedTuple):
     result: CalibrationResult
 
 
-def compare(prepared: Prepared, *, order: int = 1, bounds=None, steps: int | None = None) -> Iterator[Compared]:
+def compare(prepared: Prepared, *, order: int | None = None, bounds=None,
+            steps: int | None = None) -> Iterator[Compared]:
     """Run every strategy (:data:`STRATEGIES`, or :data:`STRATEGIES_ORDER2`) on one prepared capture, in turn.
 
+    ``order=None``: from the data, one test for all (:func:`calib.calibration.choose_order`).
     ``steps`` sets emcee's chain length. A generator: each result comes as soon as its search ends.
     """
-    for label, method, options in (STRATEGIES if order == 1 else STRATEGIES_ORDER2):
+    test = choose_order(prepared, bounds) if order is None else None
+    chosen = test.order if test is not None else order
+    for label, method, options in (STRATEGIES if chosen == 1 else STRATEGIES_ORDER2):
         if method == "emcee" and steps is not None:
             options = dict(options, steps=steps)
         start = time.perf_counter()
-        result = calibrate_prepared(prepared, method, bounds=bounds, order=order, **options)
+        result = calibrate_prepared(prepared, method, bounds=bounds, order=order, order_test=test, **options)
         yield Compared(label, result.replace(elapsed_s=time.perf_counter() - start))
 
 

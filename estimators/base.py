@@ -35,6 +35,8 @@ class Estimator(Protocol):
     """A search strategy on the shared objective."""
 
     name: ClassVar[str]
+    max_order: int
+    """How many coefficients it can search (a class constant, or a property of its settings)."""
 
     def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
         """Search ``bounds`` for the coefficient(s) that maximise the compensated peak (minimise ``objective``)."""

@@ -36,6 +36,7 @@ class Brent:
     maxiter: int = 200
     widen: int = 4
     name: ClassVar[str] = "brent"
+    max_order: ClassVar[int] = 1
 
     def minimize(self, objective, bounds):
         (lo, hi), *rest = bounds

@@ -58,6 +58,7 @@ class Emcee:
     seed: int = 0
     start: Estimator | None = field(default=None, metadata={"estimator": True})
     name: ClassVar[str] = "emcee"
+    max_order: ClassVar[int] = 2
 
     def minimize(self, objective, bounds):
         import emcee

@@ -67,6 +67,7 @@ class NLopt:
     ftol: float = 1e-12
     maxeval: int | None = None
     name: ClassVar[str] = "nlopt"
+    max_order: ClassVar[int] = 2
 
     def __post_init__(self):
         if self.algorithm is not None:

@@ -58,6 +58,10 @@ class Optimistix:
     def __post_init__(self):
         check_choice(self.solver, SOLVERS, "optimistix solver")
 
+    @property
+    def max_order(self) -> int:
+        return 1 if self.solver == "golden" else 2
+
     def minimize(self, objective, bounds):
         return self.minimize_many([objective], bounds)[0]
 

@@ -24,7 +24,7 @@ import numpy as np
 from calib.errors import InputError
 from calib.result import Status, search_result
 
-from .base import Estimator, best_so_far
+from .base import Estimator, best_so_far, near_edge
 from .brent import Brent
 from .nlopt import NLopt
 
@@ -33,8 +33,14 @@ DENSE_STEP_RESOLUTIONS = 2.0
 """Dense grid step in resolutions (1 rad of residual phase each). The main lobe of the objective in k
 is ~20 resolutions wide and a 1-resolution offset costs ~0.5 % of the peak: the best of a 2-resolution
 grid always sits next to the optimum, and the finish polishes between its neighbours."""
-MAX_GRID_2D = (161, 41)
 FLAT_RELATIVE = 1e-9
+RIDGE = 1.5
+"""``x**3 = 1.5 x**2 + P3 / 20 + (linear)`` over ``x = n / N`` in ``[0, 1]``: a ``k2`` error ``dk2`` is undone, but for
+its ``P3 / 20`` part, by ``dk = RIDGE * N * dk2`` (and a change of distance)."""
+RIDGE_RESOLUTIONS = 20.0
+"""Along the ridge, one radian of the residual ``P3 / 20`` takes 20 of ``k2``'s resolutions."""
+POLISH_MOVES = 3
+"""How many times a two-coefficient polish may move its box to where it ended."""
 
 
 AUTO = "auto"
@@ -63,6 +69,7 @@ class GridSweep:
     points: int | None = None
     finish: Estimator | str | None = field(default=AUTO, metadata={"estimator": True})
     name: ClassVar[str] = "sweep"
+    max_order: ClassVar[int] = 2
 
     def minimize(self, objective, bounds):
         if self.finish == AUTO:
@@ -89,35 +96,65 @@ class GridSweep:
         return self._finish(objective, result, bracket, bounds)
 
     def _minimize_2d(self, objective, bounds):
+        """Two coefficients: a grid in ``k`` at ``k2 = 0``, then a grid along the ``k``-``k2`` ridge through its
+        best point, then the finish in a box around the ridge's best point.
+
+        A ``k2`` error leaves the cubic residual phase ``pi r dk2 n**3``; over the record all of it but
+        ``P3 / 20`` (the third shifted Legendre polynomial in ``n / N``) is undone by ``dk = RIDGE * N * dk2``
+        and a change of distance: the objective is a narrow ridge along that direction, flat over
+        ``RIDGE_RESOLUTIONS`` of ``k2``'s resolution per radian. A product grid steps across the ridge and
+        misses it; these two grids follow it.
+        """
         (lo, hi), (lo2, hi2) = bounds
         if not (hi > lo and hi2 > lo2):
             raise InputError(f"bounds {bounds} do not bracket anything: need lo < hi for both coefficients")
         start = objective.nfev
         problem = objective.problem
-        n1 = int(self.points) if self.points else int(np.clip(np.ceil((hi - lo) / problem.coefficient_resolution(1)) + 1,
-                                                               21, MAX_GRID_2D[0]))
-        n2 = int(np.clip(np.ceil((hi2 - lo2) / problem.coefficient_resolution(2)) + 1, 5, MAX_GRID_2D[1]))
-        grid1, grid2 = np.linspace(lo, hi, n1), np.linspace(lo2, hi2, n2)
-        scores = np.array([[objective.evaluate(k, k2).amplitude for k2 in grid2] for k in grid1])
-        i, j = np.unravel_index(int(np.nanargmax(scores)), scores.shape)
+        size = problem.last + 1
+        k2_start = min(max(0.0, lo2), hi2)
+        grid1 = np.linspace(lo, hi, self.grid_size(objective, lo, hi))
+        scores1 = np.array([objective.evaluate(k, k2_start).amplitude for k in grid1])
+        i = int(np.nanargmax(scores1))
+        step2 = DENSE_STEP_RESOLUTIONS * RIDGE_RESOLUTIONS * problem.coefficient_resolution(2)
+        count2 = self.points or int(np.clip(np.ceil((hi2 - lo2) / step2) + 1, 21, MAX_DENSE_POINTS))
+        grid2 = np.linspace(lo2, hi2, count2)
+        ridge = grid1[i] + RIDGE * size * (grid2 - k2_start)
+        on = (ridge >= lo) & (ridge <= hi)
+        scores2 = np.array([objective.evaluate(k, k2).amplitude if inside else np.nan
+                            for k, k2, inside in zip(ridge, grid2, on)])
+        j = int(np.nanargmax(scores2))
+        scores = np.concatenate([scores1, scores2])
+        grid = np.concatenate([np.column_stack([grid1, np.full(grid1.size, k2_start)]),
+                               np.column_stack([ridge, grid2])])
         spread = np.nanmax(scores) - np.nanmin(scores)
         if not spread > FLAT_RELATIVE * np.nanmax(np.abs(scores)):
             status = Status.FLAT
-        elif i in (0, n1 - 1) or j in (0, n2 - 1):
+        elif i in (0, grid1.size - 1) or j in (0, grid2.size - 1) or not (on[max(j - 1, 0)] and on[min(j + 1, grid2.size - 1)]):
             status = Status.EDGE
         else:
             status = Status.GRID
-        result = search_result(x=[grid1[i], grid2[j]], fun=-scores[i, j], status=status,
-                               nfev=objective.nfev - start, nit=scores.size, method=self.label,
-                               grid=np.stack(np.meshgrid(grid1, grid2, indexing="ij"), axis=-1).reshape(-1, 2),
-                               scores=scores.ravel())
-        box = ((grid1[max(i - 1, 0)], grid1[min(i + 1, n1 - 1)]), (grid2[max(j - 1, 0)], grid2[min(j + 1, n2 - 1)]))
-        return self._finish(objective, result, box, bounds)
+        x = [ridge[j], grid2[j]]
+        result = search_result(x=x, fun=-scores2[j], status=status, nfev=objective.nfev - start,
+                               nit=int(np.isfinite(scores).sum()), method=self.label, grid=grid, scores=scores)
+        half = (DENSE_STEP_RESOLUTIONS * problem.coefficient_resolution(1) + RIDGE * size * step2, step2)
+        return self._finish(objective, result, _box(x, half, bounds), bounds, half=half)
 
-    def _finish(self, objective, result, bracket, bounds):
+    def _finish(self, objective, result, bracket, bounds, *, half=None):
+        """Polish the grid's best point within ``bracket``. With ``half`` (half widths per coefficient), a
+        polish that ends on its box's edge inside the bounds moves the box there and polishes again: the
+        edge of a box is not the edge of the bounds."""
         if self.finish is None or result.status is Status.FLAT:
             return result
         polished = self.finish.minimize(objective, bracket)
+        nfev, nit = polished.nfev, polished.nit
+        for _ in range(POLISH_MOVES if half is not None else 0):
+            if polished.status is not Status.EDGE or near_edge(polished.x, bounds):
+                break
+            polished = self.finish.minimize(objective, _box(polished.x, half, bounds))
+            nfev, nit = nfev + polished.nfev, nit + polished.nit
+        polished = polished.replace(nfev=nfev, nit=nit)
+        if half is not None and polished.status is Status.EDGE and not near_edge(polished.x, bounds):
+            polished = polished.with_status(Status.MAX_EVALUATIONS, "the polish kept reaching the edge of its box")
         inside = all(lo <= x <= hi for x, (lo, hi) in zip(polished.x, bounds))
         if not inside:        # the polish left the bounds: the grid's best point, on the edge
             return result.replace(nfev=result.nfev + polished.nfev).with_status(Status.EDGE)
@@ -147,3 +184,8 @@ class GridSweep:
 def dense_sweep(order: int = 1) -> GridSweep:
     """The default strategy: a dense grid polished by :func:`default_finish`."""
     return GridSweep(finish=default_finish(order))
+
+
+def _box(x, half, bounds) -> tuple[tuple[float, float], ...]:
+    """The box ``x +/- half`` (per coefficient), clipped to ``bounds``."""
+    return tuple((max(lo, c - h), min(hi, c + h)) for c, h, (lo, hi) in zip(x, half, bounds))

@@ -91,7 +91,12 @@ HARD_CASES = [
          k_rel=None, distance_m=None),
     Case("no dispersion (beta2 = 0)", lambda: with_reference(base(), beta2_s2_per_m=0.0), sigmas=4.0,
          k_rel=None, distance_m=1e-6),
-    Case("strong dispersion, 10x the paper's coefficient", lambda: with_reference(base(), beta2_s2_per_m=230e-27)),
+    # 10x the dispersion makes k2 = 2 k**2 matter: order 1 is 8 sigma off (321 nm at 39 nm), the data choose order 2
+    Case("strong dispersion, 10x the paper's coefficient", lambda: with_reference(base(), beta2_s2_per_m=230e-27),
+         strategies=("sweep", "nlopt", "optimistix")),
+    Case("strong dispersion, a one-coefficient strategy says it cannot",
+         lambda: with_reference(base(), beta2_s2_per_m=230e-27), k_rel=None, distance_m=None, status=Status.ORDER,
+         strategies=("brent",)),
     Case("long reference, c tau_ref = 400 m", lambda: with_reference(base(fs_hz=4.0e6),
                                                                      tau_ref_s=4 * TABLE1.reference.tau_ref_s)),
     Case("down-sweep (negative coefficient)", lambda: with_sweep(base(), direction="down")),

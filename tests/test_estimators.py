@@ -8,7 +8,7 @@ import pytest
 import calib
 import estimators
 from calib import InputError, Status
-from calib.calibration import calibrate_prepared, model_order
+from calib.calibration import calibrate_prepared
 from calib.physics import C_M_PER_S, default_bounds
 from calib.scene import Reference
 
@@ -223,9 +223,9 @@ def test_two_coefficients_for_third_order_dispersion():
     scene = scene.replace(reference=Reference(tau_ref_s=scene.reference.tau_ref_s, beta3_s3_per_m=5e-39))
     assert abs(math.pi * 0.13 * scene.coefficient2 * scene.resampled_length**3) > 3  # rad: it matters
     capture = calib.simulate(scene)
-    assert model_order(capture) == 2
-    r = calib.calibrate(capture)                       # the scene asks for order 2
+    r = calib.calibrate(capture)                       # the data ask for order 2
     assert r.order == 2 and r.success
+    assert r.order_test["chosen"] == 2 and r.order_test["statistic"] > r.order_test["threshold"]
     assert r.coefficient == pytest.approx(scene.coefficient, rel=0.01)
     assert r.coefficient2 == pytest.approx(scene.coefficient2, rel=0.05)
     assert abs(r.distance_m - 6.5) < 1e-6

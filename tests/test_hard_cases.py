@@ -9,7 +9,7 @@ import pytest
 
 import calib
 from calib import InputError
-from calib.calibration import PREPARE_OPTIONS, calibrate_prepared, model_order
+from calib.calibration import PREPARE_OPTIONS, calibrate_prepared
 
 from cases import HARD_CASES, WRONG_FILES, WRONG_OPTIONS, check
 
@@ -24,7 +24,7 @@ def _prepared(name):
     if case.capture is not None:
         capture = case.capture(capture)
     options = {k: v for k, v in case.options.items() if k in PREPARE_OPTIONS}
-    return scene, calib.prepare(capture, **options), model_order(capture)
+    return scene, calib.prepare(capture, **options), None      # the order: from the data
 
 
 @pytest.mark.parametrize("case, strategy", PARAMS, ids=[f"{c.name} | {s}" for c, s in PARAMS])

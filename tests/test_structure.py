@@ -119,13 +119,13 @@ def test_gradient_evaluations_are_counted_apart(small_prepared, small_scene):
     k0 = small_scene.coefficient
     bounds = [(0.3 * k0, 3 * k0)]
     grid = estimators.Optimistix().grid
-    bfgs = calibrate_prepared(small_prepared, "optimistix", bounds=bounds)
+    bfgs = calibrate_prepared(small_prepared, "optimistix", bounds=bounds, order=1)
     assert bfgs.nit > 0 and bfgs.njev == bfgs.nit
     # the start grid, one value per step, the value at the solution, the final report
     assert bfgs.nfev == grid + bfgs.nit + 2
-    golden = calibrate_prepared(small_prepared, "optimistix", bounds=bounds, solver="golden")
+    golden = calibrate_prepared(small_prepared, "optimistix", bounds=bounds, order=1, solver="golden")
     assert golden.njev == 0 and golden.nfev == grid + golden.nit + 2
-    assert calibrate_prepared(small_prepared, "brent", bounds=bounds).njev == 0
+    assert calibrate_prepared(small_prepared, "brent", bounds=bounds, order=1).njev == 0
 
 
 def test_result_repr_is_short_and_readable(small_prepared):

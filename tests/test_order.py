@@ -1,0 +1,98 @@
+"""The number of coefficients comes from the data (a nested-model test), never from the file's metadata."""
+
+import math
+
+import pytest
+
+import calib
+from calib import Status
+from calib.calibration import calibrate_prepared, choose_order
+from calib.scene import Noise, Reference
+
+from conftest import down_sweep, small_table1
+
+VOLATILE = ("elapsed_s", "timings_s")
+
+
+def _with_beta3(scene, beta3):
+    return scene.replace(reference=Reference(tau_ref_s=scene.reference.tau_ref_s, beta3_s3_per_m=beta3))
+
+
+def _stripped(capture):
+    """The four physical keys only: what a DAQ file holds."""
+    return calib.Capture(reference=capture.reference, measurement=capture.measurement, fs=capture.fs,
+                         reference_delay_s=capture.reference_delay_s)
+
+
+def test_metadata_decides_nothing():
+    """A simulated capture and the same capture stripped of its metadata give the identical result."""
+    capture = calib.simulate(_with_beta3(small_table1(noise=Noise(measurement_snr_db=20.0)), 5e-39), rng=2)
+    assert capture.metadata["scene"]["reference"]["beta3_s3_per_m"] == 5e-39
+    full, bare = calib.calibrate(capture).to_dict(), calib.calibrate(_stripped(capture)).to_dict()
+    for key in VOLATILE:
+        full.pop(key), bare.pop(key)
+    assert full == bare and full["order"] == 2
+
+
+@pytest.mark.parametrize("direction", ["up", "down"])
+def test_realistic_third_order_dispersion_is_found_in_the_data(direction):
+    """Standard fibre's beta3 (0.1 ps^3/km) at 20 dB: one coefficient is microns off (tens of sigma), and the
+    test chooses two, right within their uncertainty."""
+    scene = _with_beta3(small_table1(noise=Noise(measurement_snr_db=20.0)), 1e-40)
+    scene = down_sweep(scene) if direction == "down" else scene
+    prepared = calib.prepare(_stripped(calib.simulate(scene, rng=11)))
+    one = calibrate_prepared(prepared, order=1)
+    assert abs(one.distance_m - 6.5) > 5 * one.distance_std_m          # what a metadata-free order 1 would give
+    result = calibrate_prepared(prepared)
+    assert result.order == 2 and result.success
+    test = result.order_test
+    assert test["chosen"] == 2 and test["statistic"] > test["threshold"] and test["p_value"] < 1e-6
+    assert set(test["fits"]) == {"1", "2"} and test["fits"]["1"]["coefficient"] == pytest.approx(one.coefficient)
+    assert abs(result.distance_m - 6.5) < 3 * result.distance_std_m
+    assert abs(result.coefficient - scene.coefficient) < 3 * result.coefficient_std
+    assert abs(result.coefficient2 - scene.coefficient2) < 3 * result.coefficient2_std
+
+
+def test_no_third_order_dispersion_keeps_one_coefficient(small_prepared):
+    test = choose_order(small_prepared)
+    assert test.order == 1 and test.statistic < test.threshold
+    result = calibrate_prepared(small_prepared)
+    assert result.order == 1 and result.order_test["chosen"] == 1 and abs(result.distance_m - 6.5) < 1e-7
+
+
+def test_forced_order_has_no_test(small_prepared):
+    result = calibrate_prepared(small_prepared, order=1)
+    assert result.order == 1 and result.order_test == {}
+
+
+def test_a_one_coefficient_strategy_says_when_the_data_need_two():
+    scene = _with_beta3(small_table1(), 5e-39)
+    prepared = calib.prepare(calib.simulate(scene))
+    brent = calibrate_prepared(prepared, "brent")
+    assert brent.status is Status.ORDER and not brent.success and brent.order == 1
+    assert "likelihood ratio" in brent.message
+    golden = calibrate_prepared(prepared, "optimistix", solver="golden")
+    assert golden.status is Status.ORDER
+    assert calibrate_prepared(prepared, "brent", order=1).success     # forced: the user's choice
+
+
+def test_two_pairs_of_bounds_need_the_order_too(small_prepared):
+    with pytest.raises(calib.InputError, match="--order 2"):
+        calibrate_prepared(small_prepared, bounds=[(1e-11, 3e-11), (-1e-17, 1e-17)])
+    result = calibrate_prepared(small_prepared, bounds=[(1e-11, 3e-11), (-1e-17, 1e-17)], order=2)
+    assert result.order == 2 and math.isfinite(result.coefficient2_std)
+
+
+def test_measuring_with_a_two_coefficient_calibration_carries_both(tmp_path):
+    """The record keeps the (k, k2) covariance; a measurement's std carries it (with order-2 slopes)."""
+    scene = _with_beta3(small_table1(noise=Noise(measurement_snr_db=20.0)), 1e-40)
+    first = _stripped(calib.simulate(scene, rng=21))
+    result = calib.calibrate(first)
+    assert result.order == 2
+    record = calib.Calibration.from_result(result, first).save(tmp_path / "cal.json")
+    calibration = calib.Calibration.load(record)
+    assert len(calibration.coefficient_covariance) == 2
+    other = _stripped(calib.simulate(scene, rng=22))
+    measured = calibration.apply(other)
+    assert abs(measured.distance_m - 6.5) < 3 * measured.distance_std_m
+    assert measured.distance_std_m == pytest.approx(calib.calibrate(other).distance_std_m, rel=0.25)
