@@ -251,13 +251,40 @@ class OrderTest:
     threshold: float
     p_value: float
     fits: dict[int, CalibrationResult]
+    distances_m: dict[int, float]
+
+    def weight(self, order: int) -> float:
+        """Akaike weight of the model with ``order`` coefficients: ``1 / (1 + exp(-/+ (statistic - 2) / 2))``."""
+        log_odds = (self.statistic - 2.0) / 2.0            # log(w2 / w1) = dlogL - (one more parameter)
+        w2 = 1.0 / (1.0 + math.exp(-log_odds)) if math.isfinite(log_odds) else float(log_odds > 0)
+        return w2 if order == 2 else 1.0 - w2
+
+    def selection_variance(self, distance_m: float) -> float:
+        """What choosing two coefficients from the data adds to the distance's variance (m**2).
+
+        Noise alone raises the likelihood ratio above the threshold one time in
+        six; just above it the choice is nearly a coin toss, and the chosen
+        two-coefficient distance carries what the choice did (measured: none
+        of those captures had the truth within its plain one-sigma interval).
+        Its variance is widened by the rejected model's Akaike weight times
+        the squared shift between the two distances (Burnham and Anderson's
+        unconditional variance, about the chosen model): nothing where the data
+        are decisive, half the squared shift at the threshold. A choice of one
+        coefficient adds nothing: its distance does not depend on the second
+        coefficient's estimate, and widening it would overstate every capture
+        without a cubic residual.
+        """
+        if self.order == 1:
+            return 0.0
+        return self.weight(1) * (distance_m - self.distances_m[1]) ** 2
 
     def record(self) -> dict:
         """What a result reports of the test: the statistic, and both fits."""
         return {"chosen": self.order, "statistic": self.statistic, "threshold": self.threshold,
                 "p_value": self.p_value,
                 "fits": {str(order): {"coefficient": float(r.x[0]), "coefficient2": float(r.x[1]) if r.x.size > 1 else 0.0,
-                                      "peak_amplitude": -r.fun, "status": r.status.name.lower()}
+                                      "peak_amplitude": -r.fun, "distance_m": self.distances_m[order],
+                                      "weight": self.weight(order), "status": r.status.name.lower()}
                          for order, r in self.fits.items()}}
 
 
@@ -286,8 +313,11 @@ def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_TH
     statistic = 2 * (second.fun**2 - first.fun**2) / prepared.noise_target
     order = 2 if second.success and statistic > threshold else 1     # NaN: 1
     p_value = float(scipy.stats.chi2.sf(max(statistic, 0.0), 1))
+    scale = prepared.distance_scale(k1)
+    distances = {1: prepared.objective(1).evaluate(k1).distance_m * scale,
+                 2: prepared.objective(2).evaluate(*second.x).distance_m * prepared.distance_scale(second.x[0])}
     return OrderTest(order=order, statistic=float(statistic), threshold=threshold, p_value=p_value,
-                     fits={1: first, 2: second})
+                     fits={1: first, 2: second}, distances_m=distances)
 
 
 def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int | None = None,
@@ -349,7 +379,11 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
     else:
         order_test = None
     tau_ref = prepared.range_per_cycle_m / C_M_PER_S
-    bounds = check_bounds(bounds if bounds is not None else default_bounds(tau_ref, order), order)
+    if bounds is None:
+        bounds = default_bounds(tau_ref, order)
+    elif order_test is not None:      # one pair given, for k; k2's (if the data need it) from physics
+        bounds = check_bounds(bounds, 1) + default_bounds(tau_ref, order)[1:]
+    bounds = check_bounds(bounds, order)
     objective = prepared.objective(order)
     reuse = order_test is not None and method == "sweep" and not options
     found = order_test.fits[order] if reuse else estimator.minimize(objective, bounds)  # the default search: made
@@ -387,6 +421,9 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
                                 distance_std_m=uncertainty.std("distance_m"))
     scale = prepared.distance_scale(result.coefficient)
     result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
+    if order_test is not None and order == order_test.order:
+        result = result.replace(distance_std_m=math.sqrt(result.distance_std_m**2
+                                                         + order_test.selection_variance(result.distance_m)))
     primary = target_record(prepared, prepared.target, distance_m=result.distance_m,
                             distance_std_m=result.distance_std_m, fwhm_m=result.fwhm_m, amplitude=result.peak_amplitude)
     others = [measure_target(prepared, target, result) for target in prepared.targets[1:]]

@@ -237,4 +237,5 @@ def test_two_coefficients_for_third_order_dispersion():
     assert bobyqa.method == "nlopt:LN_BOBYQA"
     assert bobyqa.coefficient2 == pytest.approx(scene.coefficient2, rel=0.05)
     with pytest.raises(InputError, match="one coefficient"):
-        calib.calibrate(capture, method="brent")
+        calib.calibrate(capture, method="brent", order=2)       # forced: a request it cannot meet
+    assert calib.calibrate(capture, method="brent").status is Status.ORDER   # from the data: a status
