@@ -45,7 +45,7 @@ class Calibration:
     coefficient, coefficient_std : float
         ``k`` and its one-sigma uncertainty (1/sample).
     coefficient2, coefficient2_std : float
-        ``k2`` (0 and NaN for a first-order calibration).
+        ``k2`` (``2 k**2`` and NaN for a first-order calibration).
     coefficient_covariance : list of list of float, optional
         Covariance of ``(k, k2)``, order 2 (the two are strongly correlated).
     order : int

@@ -23,12 +23,12 @@ from .errors import InputError
 from .likelihood import PosteriorModel, joint_model
 from .objective import Objective
 from .peaks import Peak, PeakFit, identify_peaks
-from .physics import C_M_PER_S, default_bounds
+from .physics import C_M_PER_S, default_bounds, tied_coefficient2
 from .reference import ReferenceResampled, resample_measurement
 from .result import CalibrationResult, Status
 from .separation import Separated, separate
 from .spectrum import check_window, distance_spectrum
-from .uncertainty import NoiseModel, fisher_uncertainty, noise_power, noise_variance
+from .uncertainty import NoiseModel, effective_noise_power, fisher_uncertainty, noise_power, noise_variance
 
 PREPARE_OPTIONS = ("window", "clock", "density", "fiber_range_m", "target_range_m", "half_width_bins")
 """Options of :func:`prepare` (the rest of :func:`calibrate`'s go to the estimator)."""
@@ -37,6 +37,11 @@ ORDER_THRESHOLD = 2.0
 ``2 dlogL`` above 2, Akaike's criterion for one more parameter). A cubic residual left in the data biases the
 one-coefficient distance; the criterion errs towards the larger, unbiased model, whose uncertainty says what
 it costs."""
+ORDER_DISTANCE_FLOOR = 2e-4
+"""...and when they move the distance by more than this fraction of the range resolution ``c tau_ref / N``
+(22 nm in the paper's scene). Noise-free captures leave processing residuals (band edges, interpolation) that
+a second coefficient absorbs by a likelihood ratio of up to ~40 while moving the distance by 2-11 nm (the hard
+cases of tests/cases.py); a second coefficient that moves nothing a user can see is not taken."""
 
 
 @dataclass(frozen=True)
@@ -206,7 +211,7 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synt
     tone = (fiber.frequency, fiber.phasor) if np.isfinite(fiber.phasor) else None
     separate_bands = functools.partial(separate, spec.spectrum, spec.n_fft, spec.size, choice.fiber.peak.bin,
                                        neighbours_bins=neighbours, half_width_bins=half_width_bins, fiber_tone=tone)
-    noise_near = functools.partial(noise_power, spec.rectangular, size=spec.size, n_fft=spec.n_fft,
+    noise_near = functools.partial(noise_power, spec.noise_amplitude, size=spec.size, n_fft=spec.n_fft,
                                    exclude_bins=neighbours)
 
     def target(reflection) -> Target:
@@ -240,7 +245,8 @@ class OrderTest:
     Attributes
     ----------
     order : int
-        The order chosen: 2 when ``statistic > threshold``.
+        The order chosen: 2 when ``statistic > threshold`` and the two distances differ by more than
+        :data:`ORDER_DISTANCE_FLOOR` of the resolution.
     statistic, threshold, p_value : float
     fits : dict
         Each order's search result (``1`` and ``2``).
@@ -282,7 +288,7 @@ class OrderTest:
         """What a result reports of the test: the statistic, and both fits."""
         return {"chosen": self.order, "statistic": self.statistic, "threshold": self.threshold,
                 "p_value": self.p_value,
-                "fits": {str(order): {"coefficient": float(r.x[0]), "coefficient2": float(r.x[1]) if r.x.size > 1 else 0.0,
+                "fits": {str(order): {"coefficient": float(r.x[0]), "coefficient2": float(r.x[1]) if r.x.size > 1 else tied_coefficient2(float(r.x[0])),
                                       "peak_amplitude": -r.fun, "distance_m": self.distances_m[order],
                                       "weight": self.weight(order), "status": r.status.name.lower()}
                          for order, r in self.fits.items()}}
@@ -297,7 +303,7 @@ def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_TH
     import scipy.stats
 
     from estimators import dense_sweep
-    from estimators.sweep import RIDGE
+    from estimators.base import RIDGE
 
     tau_ref = prepared.range_per_cycle_m / C_M_PER_S
     both = default_bounds(tau_ref, 2)
@@ -310,12 +316,15 @@ def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_TH
         + 4 * prepared.problem.coefficient_resolution(1)
     k1 = float(first.x[0])
     second = dense_sweep(2).minimize(prepared.objective(2), ((max(lo, k1 - reach), min(hi, k1 + reach)), (lo2, hi2)))
-    statistic = 2 * (second.fun**2 - first.fun**2) / prepared.noise_target
-    order = 2 if second.success and statistic > threshold else 1     # NaN: 1
+    noise = effective_noise_power(prepared.noise_target, -first.fun, prepared.resampled.size)
+    statistic = 2 * (second.fun**2 - first.fun**2) / noise
     p_value = float(scipy.stats.chi2.sf(max(statistic, 0.0), 1))
     scale = prepared.distance_scale(k1)
     distances = {1: prepared.objective(1).evaluate(k1).distance_m * scale,
                  2: prepared.objective(2).evaluate(*second.x).distance_m * prepared.distance_scale(second.x[0])}
+    resolution = prepared.range_per_cycle_m / prepared.resampled.size
+    visible = abs(distances[2] - distances[1]) > ORDER_DISTANCE_FLOOR * resolution
+    order = 2 if second.success and statistic > threshold and visible else 1     # NaN: 1
     return OrderTest(order=order, statistic=float(statistic), threshold=threshold, p_value=p_value,
                      fits={1: first, 2: second}, distances_m=distances)
 
@@ -389,7 +398,7 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
     found = order_test.fits[order] if reuse else estimator.minimize(objective, bounds)  # the default search: made
     tested = sum(r.nfev for o, r in order_test.fits.items() if not (reuse and o == order)) if order_test else 0
     x = found.x
-    final = objective.evaluate(x[0], x[1] if x.size > 1 else 0.0)
+    final = objective.evaluate(x[0], x[1] if x.size > 1 else None)
     timings = dict(prepared.timings_s, search=time.perf_counter() - search_start)
     result = found.replace(
         nfev=found.nfev + tested + 1,  # the estimator's evaluations, the order test's others, the final report

@@ -36,6 +36,7 @@ from .compensation import AirProblem, air_problem
 from .dtft import LocalSpectrum, evaluate, local_spectrum
 from .jaxtools import jit, pytree
 from .objective import compensated_spectrum
+from .physics import tied_coefficient2
 from .uncertainty import NoiseModel
 
 FIBER_REACH_BINS = 16.0
@@ -84,7 +85,7 @@ class JointModel:
     def log_likelihood(self, theta, xp=np):
         """``log L`` at ``theta = (f_f, k, [k2], R_air)``."""
         f_f, k = theta[0], theta[1]
-        k2 = theta[2] if self.order == 2 else 0.0
+        k2 = theta[2] if self.order == 2 else tied_coefficient2(k)
         distance = theta[-1]
         fiber = evaluate(self.fiber_spectrum, f_f, xp=xp)
         problem = self.problem_at(f_f, xp)

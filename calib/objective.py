@@ -27,6 +27,7 @@ from .compensation import SEARCH_HALF_WIDTH_BINS, AirProblem, compensate
 from .dtft import coarse_peak, evaluate, half_max_points, local_spectrum, refine_peak
 from .errors import InputError
 from .jaxtools import float64, jit
+from .physics import tied_coefficient2
 
 COARSE_ZOOM = 2
 FWHM_REACH_BINS = 12.0
@@ -140,9 +141,12 @@ class Objective:
     def nfev(self) -> int:
         return len(self.history)
 
-    def evaluate(self, k, k2=0.0) -> Evaluation:
+    def evaluate(self, k, k2=None) -> Evaluation:
+        """The objective at ``(k, k2)``; ``k2`` omitted: the one-coefficient model's, ``2 k**2``."""
         start = time.perf_counter()
-        amplitude, fwhm, distance = evaluate_peak(self.problem, float(k), float(k2))
+        k = float(k)
+        k2 = tied_coefficient2(k) if k2 is None else float(k2)
+        amplitude, fwhm, distance = evaluate_peak(self.problem, k, k2)
         result = Evaluation(float(k), float(k2), float(amplitude), float(fwhm), float(distance))
         self.elapsed_s += time.perf_counter() - start
         self.history.append(result)
@@ -150,8 +154,7 @@ class Objective:
 
     def __call__(self, x) -> float:
         x = np.atleast_1d(np.asarray(x, dtype=float))
-        k2 = float(x[1]) if x.size > 1 else 0.0
-        return -self.evaluate(float(x[0]), k2).amplitude
+        return -self.evaluate(float(x[0]), float(x[1]) if x.size > 1 else None).amplitude
 
     def best(self, since: int = 0) -> Evaluation | None:
         """The evaluation with the highest finite peak among those from number ``since`` on (``None`` if none)."""
@@ -176,7 +179,7 @@ class Objective:
         with float64():
             problem = self.problem.as_xp(jnp)
         single = _jitted_amplitude()
-        return lambda k, k2=0.0: single(problem, k, k2)
+        return lambda k, k2=None: single(problem, k, tied_coefficient2(k) if k2 is None else k2)
 
 
 def jax_amplitude(problem: AirProblem, k, k2=0.0):

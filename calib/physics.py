@@ -46,6 +46,18 @@ def coefficient2(beta2_s2_per_m: float, beta3_s3_per_m: float, vg_m_per_s: float
     return 2 * k * k - math.pi**2 * vg_m_per_s * beta3_s3_per_m / (6 * tau_ref_s**2)
 
 
+def tied_coefficient2(k):
+    """The second coefficient ``beta2`` alone gives, ``2 k**2`` (:func:`coefficient2` without ``beta3``).
+
+    A one-coefficient model is ``1 - k n + 2 k**2 n**2``: exact for a fibre
+    without third-order dispersion, so that a second free coefficient is
+    needed only for ``beta3``. (With ``1 - k n`` alone, the best ``k`` would sit
+    ``1.5 N 2 k**2`` off the fibre's: 6e-5 of it in the paper's scene.)
+    Works on numbers and on traced JAX values.
+    """
+    return 2 * k * k
+
+
 def max_range_m(tau_ref_s: float) -> float:
     """Unambiguous range ``c * tau_ref / 2`` of the reference-resampled spectrum (m)."""
     return C_M_PER_S * tau_ref_s / 2

@@ -57,7 +57,8 @@ class CalibrationResult:
     coefficient : float
         ``k`` (1/sample); docs/model.md, section 3.
     coefficient2 : float
-        ``k2`` (1/sample**2); 0 for a first-order calibration.
+        ``k2`` (1/sample**2); for a first-order calibration the one ``beta2`` alone gives, ``2 k**2``
+        (:func:`calib.physics.tied_coefficient2`).
     bounds : tuple
         Search bounds, one ``(lo, hi)`` per coefficient.
     peak_amplitude : float

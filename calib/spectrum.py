@@ -23,6 +23,10 @@ from .errors import check_choice
 WINDOWS = ("rectangular", "hann", "hamming", "blackman", "blackmanharris", "flattop")
 ZERO_PAD = 1.25
 """Resampled measurement zero-padded by this factor: room for the band-pass kernels' tails."""
+NOISE_WINDOW = "blackmanharris"
+"""Window of the spectrum the noise is read from: sidelobes 92 dB down, so that strong peaks' leakage is not
+counted as noise (a rectangular window's sidelobes, falling as 1/d, lie above the noise of a 10 dB target
+hundreds of bins away)."""
 
 
 def fft_workers() -> int:
@@ -80,8 +84,9 @@ class DistanceSpectrum:
         ``rfft(y, n_fft)``, rectangular window: what bands are cut from.
     amplitude : numpy.ndarray
         Normalised amplitude in ``window`` (a tone ``A cos`` reads ``~A``): what peaks are found on.
-    rectangular : numpy.ndarray
-        Normalised amplitude, rectangular window (``amplitude`` itself when that is the window).
+    noise_amplitude : numpy.ndarray
+        Amplitude in :data:`NOISE_WINDOW`, normalised so that white noise reads the mean square it has in the
+        rectangular window, ``4 sigma**2 / N``: what the noise is read from (:func:`calib.uncertainty.noise_power`).
     n_fft : int
     window : str
     weights : numpy.ndarray or None
@@ -91,7 +96,7 @@ class DistanceSpectrum:
     samples: np.ndarray
     spectrum: np.ndarray
     amplitude: np.ndarray
-    rectangular: np.ndarray
+    noise_amplitude: np.ndarray
     n_fft: int
     window: str
     weights: np.ndarray | None
@@ -107,10 +112,12 @@ def distance_spectrum(y: np.ndarray, window_name: str = "rectangular", *, zero_p
     n_fft = scipy.fft.next_fast_len(int(math.ceil(zero_pad * size)), real=True)
     spectrum = scipy.fft.rfft(y, n_fft, workers=fft_workers())
     weights = window(window_name, size)
-    rectangular = amplitude_spectrum(spectrum, float(size))
     if weights is None:
-        amplitude = rectangular
+        amplitude = amplitude_spectrum(spectrum, float(size))
     else:
         amplitude = amplitude_spectrum(scipy.fft.rfft(y * weights, n_fft, workers=fft_workers()), float(weights.sum()))
-    return DistanceSpectrum(samples=y, spectrum=spectrum, amplitude=amplitude, rectangular=rectangular, n_fft=n_fft,
+    quiet = window(NOISE_WINDOW, size)
+    noise = amplitude_spectrum(scipy.fft.rfft(y * quiet, n_fft, workers=fft_workers()),
+                               math.sqrt(size * float(np.sum(quiet * quiet))))
+    return DistanceSpectrum(samples=y, spectrum=spectrum, amplitude=amplitude, noise_amplitude=noise, n_fft=n_fft,
                             window=window_name, weights=weights)

@@ -37,6 +37,16 @@ import numpy as np
 from .spectrum import window as window_weights
 
 LN2 = math.log(2.0)
+MAX_SNR_PER_SAMPLE = 1e5
+"""The method's own accuracy, as a per-sample SNR no tone is credited beyond (50 dB).
+
+Noise-free captures leave only the processing's errors (band-pass edges,
+interpolation, the truncated series of the reference inversion): on the
+full-size presets 0.1 to 3 nm of distance and 2e-5 of ``k``, where a
+noise-free spectrum's floor would state a tenth of a nanometre. The Fisher
+information of a 50 dB tone covers them (measured on the small Table-1
+scene: two coefficients stay calibrated from 20 dB to noise-free); real
+captures, 30 dB per sample and below, are not touched."""
 
 
 @dataclass(frozen=True)
@@ -104,16 +114,21 @@ def fisher_uncertainty(noise: NoiseModel, distance_m: float, amplitude: float, *
     """Fisher covariance of ``(k, [k2], distance)`` at an estimate: the target's air range and compensated amplitude.
 
     The per-sample phase-noise variance of each tone is ``2 sigma**2 / A**2``
-    (:func:`fisher_covariance`); the target's amplitude is the estimate's.
+    (:func:`fisher_covariance`), ``sigma`` no less than :data:`MAX_SNR_PER_SAMPLE`
+    allows; the target's amplitude is the estimate's. The reported noise and
+    SNR are the measured ones.
     """
     size = noise.size
     sigma2_f = noise_variance(noise.noise_fiber, size)
     sigma2_t = noise_variance(noise.noise_target, size)
     amplitude_f = noise.fiber_amplitude
     amplitude_t = max(amplitude, 1e-300)
+    credited_f = noise_variance(effective_noise_power(noise.noise_fiber, amplitude_f, size), size)
+    credited_t = noise_variance(effective_noise_power(noise.noise_target, amplitude_t, size), size)
     cov = fisher_covariance(size=size, order=order, kappa=distance_m / noise.fiber_range_m,
                             carrier=noise.air_carrier, range_per_cycle_m=noise.range_per_cycle_m,
-                            phase_var_fiber=2 * sigma2_f / amplitude_f**2, phase_var_target=2 * sigma2_t / amplitude_t**2,
+                            phase_var_fiber=2 * credited_f / amplitude_f**2,
+                            phase_var_target=2 * credited_t / amplitude_t**2,
                             clock=noise.clock, weights=window_weights(noise.window, size))
     names = ("coefficient",) + (("coefficient2",) if order == 2 else ()) + ("distance_m",)
     return Uncertainty(covariance=cov, names=names, noise_sigma=math.sqrt(sigma2_t),
@@ -144,6 +159,11 @@ def noise_power(amplitude: np.ndarray, *, size: int, n_fft: int, center_bin: int
 def noise_variance(power: float, size: int) -> float:
     """Noise variance ``sigma**2`` per sample from the mean squared normalised amplitude ``P = 4 sigma**2 / N``."""
     return power * size / 4
+
+
+def effective_noise_power(power: float, amplitude: float, size: int) -> float:
+    """``P``, but no less than a tone of ``amplitude`` at :data:`MAX_SNR_PER_SAMPLE` leaves: ``2 A**2 / (eta N)``."""
+    return max(power, 2 * amplitude**2 / (MAX_SNR_PER_SAMPLE * size))
 
 
 def tone_frequency_std(snr: float, size: int) -> float:

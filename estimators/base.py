@@ -28,6 +28,12 @@ Bounds = Sequence[tuple[float, float]]
 
 EDGE_FRACTION = 1e-3
 """An optimum within this fraction of the bounds' width from a bound is on the edge."""
+RIDGE = 1.5
+"""``x**3 = 1.5 x**2 + P3 / 20 + (linear)`` over ``x = n / N`` in ``[0, 1]``: a ``k2`` error ``dk2`` is undone, but for
+its ``P3 / 20`` part, by ``dk = RIDGE * N * dk2`` (and a change of distance): the objective in ``(k, k2)`` is a
+narrow ridge along that direction."""
+RIDGE_RESOLUTIONS = 20.0
+"""Along the ridge, one radian of the residual ``P3 / 20`` takes 20 of ``k2``'s resolutions."""
 
 
 @runtime_checkable
@@ -41,6 +47,16 @@ class Estimator(Protocol):
     def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
         """Search ``bounds`` for the coefficient(s) that maximise the compensated peak (minimise ``objective``)."""
         ...
+
+
+def search_basis(problem, dim: int) -> np.ndarray:
+    """The steps a local search moves by (columns): one resolution of ``k``; with two coefficients, one radian
+    along the ``k``-``k2`` ridge, which makes the objective nearly isotropic in these coordinates."""
+    resolution = problem.coefficient_resolution(1)
+    if dim == 1:
+        return np.array([[resolution]])
+    along = RIDGE_RESOLUTIONS * problem.coefficient_resolution(2)
+    return np.array([[resolution, RIDGE * (problem.last + 1) * along], [0.0, along]])
 
 
 def best_so_far(result: CalibrationResult, x, fun: float) -> CalibrationResult:

@@ -27,6 +27,7 @@ import numpy as np
 from calib.errors import InputError
 from calib.jaxtools import float64
 from calib.likelihood import batched_log_likelihood
+from calib.physics import tied_coefficient2
 from calib.progress import progress
 from calib.result import Status, search_result
 from calib.uncertainty import fisher_uncertainty, tone_frequency_std
@@ -74,7 +75,7 @@ class Emcee:
         start_estimator = self.start if self.start is not None else dense_sweep(order)
         first = objective.nfev
         point = start_estimator.minimize(objective, bounds)
-        guess = objective.evaluate(point.x[0], point.x[1] if order == 2 else 0.0)
+        guess = objective.evaluate(point.x[0], point.x[1] if order == 2 else None)
         model = posterior.model
 
         # scales of the start ball: Fisher errors of the joint model (its clock is the fitted tone)
@@ -129,7 +130,7 @@ class Emcee:
         return search_result(
             x=median[:order], fun=-guess.amplitude, status=status, nfev=nfev, nit=self.steps, method=self.name,
             note=f"{n_effective:.0f} effective samples, autocorrelation {tau_max:.1f} steps",
-            coefficient=float(median[0]), coefficient2=float(median[1]) if order == 2 else 0.0,
+            coefficient=float(median[0]), coefficient2=float(median[1]) if order == 2 else tied_coefficient2(float(median[0])),
             distance_m=float(median[-1]), coefficient_std=float(std[0]),
             coefficient2_std=float(std[1]) if order == 2 else math.nan, distance_std_m=float(std[-1]),
             covariance=covariance, covariance_names=names[1:], intervals=intervals, chain=summary,

@@ -17,7 +17,7 @@ import numpy as np
 from calib.errors import InputError, check_choice
 from calib.result import Status, search_result
 
-from .base import best_seen, near_edge
+from .base import best_seen, near_edge, search_basis
 
 ALGORITHMS = ("LN_SBPLX", "LN_COBYLA", "LN_NELDERMEAD", "GN_DIRECT_L", "LN_BOBYQA", "LN_NEWUOA_BOUND", "LN_PRAXIS")
 MULTI_DIMENSIONAL = ("LN_BOBYQA", "LN_NEWUOA", "LN_NEWUOA_BOUND")
@@ -42,7 +42,7 @@ def status_of(code: int) -> Status:
 
 @dataclass(frozen=True)
 class NLopt:
-    """One NLopt algorithm, in coefficients scaled by the objective's resolution.
+    """One NLopt algorithm, in coefficients scaled by the objective's resolution (or along the ridge).
 
     Parameters
     ----------
@@ -60,12 +60,17 @@ class NLopt:
         (1e-12 moves the coefficient by ~3e-6 of itself in the paper's scene).
     maxeval : int, optional
         Evaluation budget; default :data:`MAXEVAL_LOCAL` (local), :data:`MAXEVAL_GLOBAL` (DIRECT).
+    ridge : bool
+        Two coefficients: move in coordinates along and across the ``k``-``k2`` ridge
+        (:func:`estimators.base.search_basis`), where the objective is nearly isotropic; for a polish near
+        the optimum (the sweep's finish). Otherwise each coefficient in units of its resolution.
     """
 
     algorithm: str | None = None
     xtol: float = 1e-4
     ftol: float = 1e-12
     maxeval: int | None = None
+    ridge: bool = False
     name: ClassVar[str] = "nlopt"
     max_order: ClassVar[int] = 2
 
@@ -83,12 +88,15 @@ class NLopt:
                              "LN_COBYLA, LN_NELDERMEAD or GN_DIRECT_L for one")
         lo = np.array([b[0] for b in bounds], dtype=float)
         hi = np.array([b[1] for b in bounds], dtype=float)
-        scale = np.array([objective.problem.coefficient_resolution(order + 1) for order in range(dim)])
+        basis = search_basis(objective.problem, dim) if self.ridge else np.diag(
+            [objective.problem.coefficient_resolution(order + 1) for order in range(dim)])
         center = 0.5 * (lo + hi)
+        corners = np.linalg.solve(basis, (np.array(np.meshgrid(*zip(lo, hi))).reshape(dim, -1).T - center).T)
+        u_lo, u_hi = corners.min(axis=1), corners.max(axis=1)    # the box's image, and a little more
         start = objective.nfev
 
         def coefficients(u):
-            return center + np.asarray(u, dtype=float) * scale
+            return np.clip(center + basis @ np.asarray(u, dtype=float), lo, hi)
 
         def fun(u, grad):
             return float(objective(coefficients(u)))
@@ -96,8 +104,8 @@ class NLopt:
         opt = nlopt.opt(getattr(nlopt, algorithm), dim)
         opt.set_exceptions_enabled(False)
         try:
-            opt.set_lower_bounds(list((lo - center) / scale))
-            opt.set_upper_bounds(list((hi - center) / scale))
+            opt.set_lower_bounds(list(u_lo))
+            opt.set_upper_bounds(list(u_hi))
             opt.set_min_objective(fun)
             is_global = algorithm.startswith("GN_")
             opt.set_xtol_abs(self.xtol)
@@ -105,7 +113,7 @@ class NLopt:
                 opt.set_ftol_rel(self.ftol)
             opt.set_maxeval(int(self.maxeval if self.maxeval is not None
                                 else (MAXEVAL_GLOBAL if is_global else MAXEVAL_LOCAL)))
-            opt.set_initial_step(list((hi - lo) / scale / 8))
+            opt.set_initial_step(list((u_hi - u_lo) / 8))
             u = opt.optimize(np.zeros(dim))
         except (nlopt.invalid_argument, ValueError) as exc:
             raise InputError(f"nlopt refused its arguments: {exc}") from None

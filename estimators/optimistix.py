@@ -25,6 +25,7 @@ from calib.compensation import stack_problems
 from calib.errors import InputError, check_choice
 from calib.jaxtools import float64, jit
 from calib.objective import jax_amplitude
+from calib.physics import tied_coefficient2
 from calib.result import Status, search_result
 
 from .base import best_so_far, near_edge
@@ -118,7 +119,7 @@ def _solver(solver: str, rtol: float, atol: float, max_steps: int, grid: int, di
     def solve_one(problem, scale, u_hi, lo):
         def neg_log_amplitude(u, args):
             k = lo + jnp.clip(u, 0.0, u_hi) * scale  # flat outside: the solver stops at a bound
-            return -jnp.log(jax_amplitude(problem, k[0], k[1] if dim == 2 else 0.0))
+            return -jnp.log(jax_amplitude(problem, k[0], k[1] if dim == 2 else tied_coefficient2(k[0])))
 
         # coarse start: a grid over the first coefficient (the second at the centre of its bounds)
         points = jnp.linspace(0.0, u_hi[0], grid)

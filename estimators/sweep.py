@@ -22,9 +22,10 @@ from typing import ClassVar
 import numpy as np
 
 from calib.errors import InputError
+from calib.physics import tied_coefficient2
 from calib.result import Status, search_result
 
-from .base import Estimator, best_so_far, near_edge
+from .base import RIDGE, RIDGE_RESOLUTIONS, Estimator, best_so_far, near_edge
 from .brent import Brent
 from .nlopt import NLopt
 
@@ -34,11 +35,6 @@ DENSE_STEP_RESOLUTIONS = 2.0
 is ~20 resolutions wide and a 1-resolution offset costs ~0.5 % of the peak: the best of a 2-resolution
 grid always sits next to the optimum, and the finish polishes between its neighbours."""
 FLAT_RELATIVE = 1e-9
-RIDGE = 1.5
-"""``x**3 = 1.5 x**2 + P3 / 20 + (linear)`` over ``x = n / N`` in ``[0, 1]``: a ``k2`` error ``dk2`` is undone, but for
-its ``P3 / 20`` part, by ``dk = RIDGE * N * dk2`` (and a change of distance)."""
-RIDGE_RESOLUTIONS = 20.0
-"""Along the ridge, one radian of the residual ``P3 / 20`` takes 20 of ``k2``'s resolutions."""
 POLISH_MOVES = 3
 """How many times a two-coefficient polish may move its box to where it ended."""
 
@@ -48,8 +44,8 @@ AUTO = "auto"
 
 
 def default_finish(order: int) -> Estimator:
-    """The polish of a grid: Brent for one coefficient, NLopt (its default for two: BOBYQA) for two."""
-    return Brent() if order == 1 else NLopt()
+    """The polish of a grid: Brent for one coefficient; for two, NLopt (its default: BOBYQA) along the ridge."""
+    return Brent() if order == 1 else NLopt(ridge=True)
 
 
 @dataclass(frozen=True)
@@ -96,8 +92,8 @@ class GridSweep:
         return self._finish(objective, result, bracket, bounds)
 
     def _minimize_2d(self, objective, bounds):
-        """Two coefficients: a grid in ``k`` at ``k2 = 0``, then a grid along the ``k``-``k2`` ridge through its
-        best point, then the finish in a box around the ridge's best point.
+        """Two coefficients: a grid in ``k`` of the one-coefficient model (``k2 = 2 k**2``), then a grid along the
+        ``k``-``k2`` ridge through its best point, then the finish in a box around the ridge's best point.
 
         A ``k2`` error leaves the cubic residual phase ``pi r dk2 n**3``; over the record all of it but
         ``P3 / 20`` (the third shifted Legendre polynomial in ``n / N``) is undone by ``dk = RIDGE * N * dk2``
@@ -111,10 +107,10 @@ class GridSweep:
         start = objective.nfev
         problem = objective.problem
         size = problem.last + 1
-        k2_start = min(max(0.0, lo2), hi2)
         grid1 = np.linspace(lo, hi, self.grid_size(objective, lo, hi))
-        scores1 = np.array([objective.evaluate(k, k2_start).amplitude for k in grid1])
+        scores1 = np.array([objective.evaluate(k).amplitude for k in grid1])    # the one-coefficient model
         i = int(np.nanargmax(scores1))
+        k2_start = min(max(tied_coefficient2(grid1[i]), lo2), hi2)
         step2 = DENSE_STEP_RESOLUTIONS * RIDGE_RESOLUTIONS * problem.coefficient_resolution(2)
         count2 = self.points or int(np.clip(np.ceil((hi2 - lo2) / step2) + 1, 21, MAX_DENSE_POINTS))
         grid2 = np.linspace(lo2, hi2, count2)
@@ -124,7 +120,7 @@ class GridSweep:
                             for k, k2, inside in zip(ridge, grid2, on)])
         j = int(np.nanargmax(scores2))
         scores = np.concatenate([scores1, scores2])
-        grid = np.concatenate([np.column_stack([grid1, np.full(grid1.size, k2_start)]),
+        grid = np.concatenate([np.column_stack([grid1, tied_coefficient2(grid1)]),
                                np.column_stack([ridge, grid2])])
         spread = np.nanmax(scores) - np.nanmin(scores)
         if not spread > FLAT_RELATIVE * np.nanmax(np.abs(scores)):

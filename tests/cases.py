@@ -47,7 +47,7 @@ class Case:
 
     ``k_rel`` / ``distance_m``: absolute tolerances (relative for k), or
     ``sigmas``: the truth within that many stated standard deviations (noisy
-    cases). ``status``: the expected status (``None``: any success).
+    cases). ``status``: the expected status, or a tuple of acceptable ones (``None``: any success).
     ``distances``: the air ranges of all targets, for several-target scenes.
     """
 
@@ -56,7 +56,7 @@ class Case:
     k_rel: float | None = 0.01
     distance_m: float | None = 1e-6
     sigmas: float | None = None
-    status: Status | None = None
+    status: Status | tuple[Status, ...] | None = None
     options: dict = field(default_factory=dict)
     capture: Callable[[Any], Any] | None = None   # turns the simulated capture into the one calibrated
     strategies: tuple[str, ...] = ("sweep", "brent", "nlopt", "optimistix")
@@ -91,12 +91,9 @@ HARD_CASES = [
          k_rel=None, distance_m=None),
     Case("no dispersion (beta2 = 0)", lambda: with_reference(base(), beta2_s2_per_m=0.0), sigmas=4.0,
          k_rel=None, distance_m=1e-6),
-    # 10x the dispersion makes k2 = 2 k**2 matter: order 1 is 8 sigma off (321 nm at 39 nm), the data choose order 2
+    # 10x the dispersion makes k2 = 2 k**2 matter (0.03 rad over the record): the one-coefficient model carries it
     Case("strong dispersion, 10x the paper's coefficient", lambda: with_reference(base(), beta2_s2_per_m=230e-27),
-         strategies=("sweep", "nlopt", "optimistix")),
-    Case("strong dispersion, a one-coefficient strategy says it cannot",
-         lambda: with_reference(base(), beta2_s2_per_m=230e-27), k_rel=None, distance_m=None, status=Status.ORDER,
-         strategies=("brent",)),
+         distance_m=0.1e-6),
     Case("long reference, c tau_ref = 400 m", lambda: with_reference(base(fs_hz=4.0e6),
                                                                      tau_ref_s=4 * TABLE1.reference.tau_ref_s)),
     Case("down-sweep (negative coefficient)", lambda: with_sweep(base(), direction="down")),
@@ -118,8 +115,9 @@ HARD_CASES = [
          lambda: with_reference(base(), beta3_s3_per_m=5e-39), strategies=("sweep", "nlopt", "optimistix")),
     Case("int16 counts with a scale, DC offsets, clipped samples", base, capture=_raw_counts),
     Case("float32 samples with DC offsets", base, capture=_float32),
+    # 16 ms: 7.5e3 resampled samples, too few to place k (noise-free: the grid's best is the bound)
     Case("2**14 samples", lambda: with_sweep(base(), duration_s=2**14 / 1e6), k_rel=None, distance_m=None,
-         status=Status.FLAT, strategies=("sweep",)),
+         status=(Status.FLAT, Status.EDGE), strategies=("sweep",)),
     Case("2**18 samples", lambda: with_sweep(base(), duration_s=2**18 / 1e6), k_rel=None, distance_m=None,
          sigmas=4.0, strategies=("sweep",)),
     Case("2**20 samples", lambda: with_sweep(base(), duration_s=2**20 / 1e6), k_rel=None, distance_m=None,
@@ -195,7 +193,8 @@ def check(case: Case, scene, result) -> None:
     """Assert that ``result`` is right for ``case`` (tolerances or status)."""
     truth_k, truth_d = scene.coefficient, true_distances(scene)
     if case.status is not None:
-        assert result.status is case.status, (case.name, result.status, result.message)
+        expected = case.status if isinstance(case.status, tuple) else (case.status,)
+        assert result.status in expected, (case.name, result.status, result.message)
     else:
         assert result.success, (case.name, result.status, result.message)
     if case.k_rel is not None:

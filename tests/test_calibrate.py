@@ -116,16 +116,16 @@ def test_edge_and_flat_are_statuses_not_crashes(small_capture):
     edge = calib.calibrate(small_capture, bounds=[(3e-11, 6e-11)], points=7)
     assert edge.status is calib.Status.EDGE and not edge.success
     assert edge.coefficient == pytest.approx(3e-11, rel=0.05)
-    # 20 ms of sweep leave no measurable chirp: every strategy says the objective is flat, and still
+    # 20 ms of sweep at 20 dB leave no measurable chirp: every strategy says the objective is flat, and still
     # reports the distance it reads (the chirp cannot move it either)
-    scene = small_table1()
+    scene = small_table1(noise=calib.scene.Noise(measurement_snr_db=20.0))
     short = calib.simulate(scene.replace(sweep=scene.sweep.__class__(nu0_hz=193.54e12, mu_hz_per_s=(6.3e11,),
-                                                                      duration_s=0.02)))
+                                                                      duration_s=0.02)), rng=1)
     for method in ("sweep", "brent", "nlopt"):
         flat = calib.calibrate(short, method=method)
         assert flat.status is calib.Status.FLAT and not flat.success, method
         assert flat.coefficient_std > 0.5 * (flat.bounds[0][1] - flat.bounds[0][0]), method
-        assert abs(flat.distance_m - 6.5) < 1e-5, method
+        assert abs(flat.distance_m - 6.5) < 1e-4, method     # 10 mm resolution; 20 dB: microns
 
 
 def test_unknown_method_and_option(small_capture):

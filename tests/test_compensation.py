@@ -7,6 +7,7 @@ import pytest
 import calib
 from calib.compensation import air_problem
 from calib.objective import Objective, evaluate_peak
+from calib.physics import tied_coefficient2
 
 import reference_impl as ref
 
@@ -89,5 +90,5 @@ def test_every_evaluation_reports_amplitude_fwhm_distance(small_prepared):
     e = objective.history[-1]
     assert value == -e.amplitude and objective.nfev == 1
     assert np.isfinite(e.fwhm_m) and np.isfinite(e.distance_m)
-    amplitude, fwhm, distance = evaluate_peak(small_prepared.problem, 2e-11)
+    amplitude, fwhm, distance = evaluate_peak(small_prepared.problem, 2e-11, tied_coefficient2(2e-11))
     assert (amplitude, fwhm, distance) == (e.amplitude, e.fwhm_m, e.distance_m)

@@ -10,7 +10,7 @@ import estimators
 from calib import InputError, Status
 from calib.calibration import calibrate_prepared
 from calib.physics import C_M_PER_S, default_bounds
-from calib.scene import Reference
+from calib.scene import Noise, Reference
 
 from conftest import small_table1
 
@@ -158,11 +158,15 @@ def test_statuses_not_surprises(small_prepared, small_scene, noisy_prepared):
 
 
 def test_flat_objective_of_a_short_sweep():
-    """20 ms of sweep leave no measurable chirp: the coefficient is not determined."""
-    scene = small_table1()
+    """20 ms of sweep at 20 dB leave no measurable chirp: the coefficient is not determined. Noise-free, the
+    same sweep does say something of it (the method's own floor, 50 dB per sample): right within that."""
+    scene = small_table1(noise=Noise(measurement_snr_db=20.0))
     short = scene.replace(sweep=scene.sweep.__class__(nu0_hz=193.54e12, mu_hz_per_s=(6.3e11,), duration_s=0.02))
-    r = calib.calibrate(calib.simulate(short))
+    r = calib.calibrate(calib.simulate(short, rng=1))
     assert r.status is Status.FLAT and not r.success
+    clean = calib.calibrate(calib.simulate(short.replace(noise=Noise())))
+    assert abs(clean.coefficient - scene.coefficient) < 3 * clean.coefficient_std
+    assert clean.coefficient_std > 0.5 * abs(scene.coefficient)       # and it says how little that is
 
 
 def test_the_best_point_is_never_lost(small_prepared):
