@@ -35,12 +35,16 @@ class BandSignal(NamedTuple):
         Transform length of the spectrum (the signal zero-padded to it).
     spacing : float
         Grid step in samples of the signal, ``n_fft / values.size``.
+    bins : int
+        Width of the band (bins of ``n_fft``): its independent samples over ``n`` samples of the signal are
+        ``bins * n / n_fft`` (the grid oversamples it).
     """
 
     values: np.ndarray
     carrier_bin: int
     n_fft: int
     spacing: float
+    bins: int = 0
 
     @property
     def carrier(self) -> float:
@@ -52,7 +56,34 @@ class BandSignal(NamedTuple):
         return np.arange(self.values.size) * self.spacing
 
 
-def band_mask(bins, lo: int, hi: int, taper: float = 0.125):
+def phase_fit(band: BandSignal, size: int, degree: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted least-squares polynomial of the unwrapped baseband phase of ``band``, in ``x = n / N``.
+
+    Only grid points up to ``N - 1 = size - 1`` count; weights ``|z|**2`` (the
+    band-pass transients at the ends weigh little). Returns the coefficients
+    ``c[0] + c[1] x + ...`` (rad) and their covariance, the phase noise
+    estimated from the fit's residuals. The grid oversamples the band (its
+    neighbouring points are not independent): the covariance is scaled by the
+    grid points per independent sample of the band (:attr:`BandSignal.bins`).
+    """
+    inside = band.positions <= size - 1
+    z, x = band.values[inside], band.positions[inside] / size
+    weights = np.abs(z) ** 2
+    phase = np.unwrap(np.angle(z))
+    basis = np.vander(x, degree + 1, increasing=True)
+    gram = basis.T @ (weights[:, None] * basis)
+    coef = np.linalg.solve(gram, basis.T @ (weights * phase))
+    residual = phase - basis @ coef
+    independent = band.bins * (1 - BAND_TAPER) * size / band.n_fft if band.bins else x.size
+    variance = float(np.sum(weights * residual**2) / max(1, x.size - degree - 1))
+    return coef, variance * max(1.0, x.size / independent) * np.linalg.inv(gram)
+
+
+BAND_TAPER = 0.125
+"""Fraction of a band's width over which each edge of its mask rolls off."""
+
+
+def band_mask(bins, lo: int, hi: int, taper: float = BAND_TAPER):
     """Zero-phase band-pass weights on ``bins``: 1 inside ``lo..hi``, raised-cosine edges over ``taper`` of the width."""
     width = hi - lo + 1
     edge = max(1.0, taper * width)
@@ -61,7 +92,7 @@ def band_mask(bins, lo: int, hi: int, taper: float = 0.125):
 
 
 def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4.0, size: int | None = None,
-                taper: float = 0.125, subtract=None) -> BandSignal:
+                taper: float = BAND_TAPER, subtract=None) -> BandSignal:
     """Zero-phase band-pass of bins ``lo..hi`` of ``spectrum = rfft(x, n_fft)``, decimated.
 
     The band keeps its bins untouched in the middle and rolls off with a
@@ -83,7 +114,7 @@ def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4
     content = spectrum[lo:hi + 1] if subtract is None else spectrum[lo:hi + 1] - subtract(bins)
     placed[(bins - carrier) % size] = content * band_mask(bins, lo, hi, taper)
     values = scipy.fft.ifft(placed, workers=fft_workers()) * (2.0 * size / n_fft)
-    return BandSignal(values=values, carrier_bin=carrier, n_fft=int(n_fft), spacing=n_fft / size)
+    return BandSignal(values=values, carrier_bin=carrier, n_fft=int(n_fft), spacing=n_fft / size, bins=width)
 
 
 def tone_spectrum(frequency: float, phasor: complex, size: int, n_fft: int, bins) -> np.ndarray:

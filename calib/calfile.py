@@ -151,7 +151,14 @@ class Calibration:
 
     def apply(self, capture: Capture, *, fiber_range_m: float | None = None,
               target_range_m: float | None = None) -> CalibrationResult:
-        """Measure ``capture`` with this calibration's coefficient(s): no search."""
+        """Measure ``capture`` with this calibration's coefficient(s): no search.
+
+        The end face is looked for where the calibrating capture had it (its
+        range, unless ``fiber_range_m`` says otherwise): the instrument's own
+        fibre does not move between captures.
+        """
+        if fiber_range_m is None:
+            fiber_range_m = self.calibration_target.get("fiber_range_m")
         if abs(capture.reference_delay_s / self.reference_delay_s - 1) > TAU_REF_TOLERANCE:
             raise InputError(f"the capture's reference delay ({capture.reference_delay_s:.9g} s) is not the "
                              f"calibration's ({self.reference_delay_s:.9g} s): the coefficient belongs to another "
@@ -165,10 +172,12 @@ class Calibration:
         inside = all(lo - 0.1 * max(hi, 1e-3) <= t["distance_m"] <= hi + 0.1 * max(hi, 1e-3) for t in targets)
         note = "measured with a stored calibration" if inside else (
             f"measured with a stored calibration, outside the distance range it was made on ({lo:.4g}-{hi:.4g} m)")
+        status = Status.AMBIGUOUS if prepared.ambiguity else Status.CONVERGED
+        note = prepared.ambiguity or note
         return CalibrationResult(
             x=np.array([self.coefficient] + ([self.coefficient2] if self.order == 2 else [])),
             fun=-primary["amplitude"],
-            status=Status.CONVERGED, note=note, nfev=len(targets), nit=0,
+            status=status, note=note, nfev=len(targets), nit=0,
             method="calibration", coefficient=self.coefficient, coefficient2=self.coefficient2,
             coefficient_std=self.coefficient_std, coefficient2_std=self.coefficient2_std,
             peak_amplitude=primary["amplitude"], distance_m=primary["distance_m"],

@@ -17,16 +17,17 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .capture import Capture
-from .compensation import AirProblem, air_problem
+from .compensation import CLOCKS, AirProblem, air_problem
 from .distance import measure_target, target_record
-from .errors import InputError
+from .errors import InputError, check_choice
 from .likelihood import PosteriorModel, joint_model
 from .objective import Objective
 from .peaks import Peak, PeakFit, identify_peaks
 from .physics import C_M_PER_S, default_bounds, tied_coefficient2
 from .reference import ReferenceResampled, resample_measurement
 from .result import CalibrationResult, Status
-from .separation import Separated, separate
+from .bands import phase_fit
+from .separation import START_DEGREE, Separated, separate
 from .spectrum import check_window, distance_spectrum
 from .uncertainty import NoiseModel, effective_noise_power, fisher_uncertainty, noise_power, noise_variance
 
@@ -42,6 +43,57 @@ ORDER_DISTANCE_FLOOR = 2e-4
 (22 nm in the paper's scene). Noise-free captures leave processing residuals (band edges, interpolation) that
 a second coefficient absorbs by a likelihood ratio of up to ~40 while moving the distance by 2-11 nm (the hard
 cases of tests/cases.py); a second coefficient that moves nothing a user can see is not taken."""
+
+
+CLOCK_THRESHOLD = 16.27
+"""The end face is not a tone when its phase's terms beyond the line (degrees 2 to :data:`START_DEGREE`) are
+nonzero at p < 0.001 (chi-squared with 3 degrees of freedom)..."""
+CLOCK_DISTANCE_FLOOR = ORDER_DISTANCE_FLOOR
+"""...and when taking the end face for a tone would move the distance by more than this fraction of the
+resolution (the distance scale from its mean frequency instead of its start's)."""
+
+
+@dataclass(frozen=True)
+class ClockTest:
+    """Is the end face a pure tone after reference resampling? The answer picks the modulated clock.
+
+    A tone: the synthetic clock (the fitted tone; it reaches the joint-model bound). Not a tone (a drifting
+    reference, a delay fibre unlike the reference, ...): the end-face clock, whose scale is the end face's
+    frequency at the sweep start, which follows what the end face shares with the target.
+
+    Attributes
+    ----------
+    clock : str
+        The clock chosen.
+    statistic : float
+        ``c' C^-1 c`` of the end-face phase's terms beyond the line (``c``, covariance ``C`` from the fit's
+        residuals), chi-squared with ``START_DEGREE - 1`` degrees of freedom for a tone.
+    threshold : float
+    shift_m : float
+        How far the distance moves between the two scales (the end face's mean and start frequencies).
+    """
+
+    clock: str
+    statistic: float
+    threshold: float
+    shift_m: float
+
+    def record(self) -> dict:
+        return {"chosen": self.clock, "statistic": self.statistic, "threshold": self.threshold,
+                "shift_m": self.shift_m}
+
+
+def choose_clock(separated: Separated, *, fiber_frequency: float, air_range_m: float,
+                 resolution_m: float) -> ClockTest:
+    """Test the end face for a tone (:class:`ClockTest`) and choose the clock."""
+    coef, cov = phase_fit(separated.fiber, separated.size, degree=START_DEGREE)
+    beyond = coef[2:]
+    statistic = float(beyond @ np.linalg.solve(cov[2:, 2:], beyond))
+    start = separated.fiber_start_frequency()
+    shift = air_range_m * (fiber_frequency - start) / start
+    tone = not (statistic > CLOCK_THRESHOLD and abs(shift) > CLOCK_DISTANCE_FLOOR * resolution_m)
+    return ClockTest(clock="synthetic" if tone else "end-face", statistic=statistic, threshold=CLOCK_THRESHOLD,
+                     shift_m=float(shift))
 
 
 @dataclass(frozen=True)
@@ -89,6 +141,10 @@ class Prepared:
     timings_s : dict
     density : float or None
         Synthetic clock density asked for.
+    clock_test : ClockTest or None
+        With ``clock="auto"``: the test that chose the clock.
+    ambiguity : str
+        Empty, or why the end face is not sure (:func:`calib.peaks.choose_peaks`).
     """
 
     resampled: ReferenceResampled
@@ -102,6 +158,8 @@ class Prepared:
     noise_fiber: float
     timings_s: dict[str, float] = field(default_factory=dict)
     density: float | None = None
+    clock_test: ClockTest | None = None
+    ambiguity: str = ""
 
     @property
     def target(self) -> PeakFit:
@@ -163,7 +221,7 @@ class Prepared:
         return 1.0 / (1.0 - 2.0 * coefficient * start) if start else 1.0
 
 
-def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synthetic", density: float | None = None,
+def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "auto", density: float | None = None,
             fiber_range_m: float | None = None, target_range_m: float | None = None,
             half_width_bins: float | None = None) -> Prepared:
     """Run the one-off stages on a capture.
@@ -173,8 +231,10 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synt
     capture : Capture
     window : str
         Spectral window of every distance spectrum (``rectangular``, as the paper).
-    clock : {"synthetic", "end-face"}
-        Modulated clock (:mod:`calib.compensation`). ``synthetic`` (default):
+    clock : {"auto", "synthetic", "end-face"}
+        Modulated clock (:mod:`calib.compensation`). ``auto`` (default): the
+        synthetic clock when the end face is a tone, else the end-face clock
+        (:func:`choose_clock`). ``synthetic``:
         the fitted end-face tone, the paper's Discussion; in white measurement
         noise it reaches the joint-model bound (the benchmark suite: RMS over
         bound 0.90-1.06, against 1.30-1.88 for the end-face clock at a -10 dB
@@ -191,6 +251,7 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synt
         Band-pass half width (bins); default from the peak spacing.
     """
     check_window(window)
+    check_choice(clock, ("auto",) + CLOCKS, "clock")
     timings: dict[str, float] = {}
     start = time.perf_counter()
     resampled = resample_measurement(capture)
@@ -221,13 +282,20 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "synt
 
     primary = target(choice.target)
     others = [target(r) for i, r in enumerate(choice.targets) if i != choice.primary]
+    clock_test = None
+    if clock == "auto":
+        clock_test = choose_clock(primary.separated, fiber_frequency=fiber.frequency,
+                                  air_range_m=primary.fit.range_m - fiber.range_m,
+                                  resolution_m=range_per_cycle / spec.size)
+        clock = clock_test.clock
     problem = air_problem(primary.separated, fiber_frequency=fiber.frequency, range_per_cycle_m=range_per_cycle,
                           clock=clock, density=density, window=window)
     noise_fiber = noise_near(center_bin=choice.fiber.peak.bin, half_width_bins=max(primary.separated.half_widths_bins))
     timings["separation"] = time.perf_counter() - start
     return Prepared(resampled=resampled, n_fft=spec.n_fft, peaks=choice.peaks, fiber=fiber,
                     targets=(primary, *others), problem=problem, range_per_cycle_m=range_per_cycle, window=window,
-                    noise_fiber=noise_fiber, timings_s=timings, density=density)
+                    noise_fiber=noise_fiber, timings_s=timings, density=density, clock_test=clock_test,
+                    ambiguity=choice.ambiguity)
 
 
 @dataclass(frozen=True)
@@ -330,7 +398,7 @@ def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_TH
 
 
 def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int | None = None,
-              window: str = "rectangular", clock: str = "synthetic", density: float | None = None,
+              window: str = "rectangular", clock: str = "auto", density: float | None = None,
               fiber_range_m: float | None = None, target_range_m: float | None = None,
               half_width_bins: float | None = None, **options) -> CalibrationResult:
     """Find the modulation coefficient of a capture and the compensated target distance.
@@ -415,6 +483,7 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
         uncompensated_fwhm_m=prepared.target.fwhm_m,
         timings_s=timings,
         clock=prepared.problem.clock,
+        clock_test=prepared.clock_test.record() if prepared.clock_test is not None else {},
         order=order,
         order_test=order_test.record() if order_test is not None else {},
     )
@@ -437,6 +506,8 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
                             distance_std_m=result.distance_std_m, fwhm_m=result.fwhm_m, amplitude=result.peak_amplitude)
     others = [measure_target(prepared, target, result) for target in prepared.targets[1:]]
     result = result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
+    if prepared.ambiguity and result.success:
+        result = result.with_status(Status.AMBIGUOUS, prepared.ambiguity)
     if order_test is not None and order < order_test.order and result.success:
         result = result.with_status(Status.ORDER, f"likelihood ratio {order_test.statistic:.1f} "
                                                   f"> {order_test.threshold:g}")

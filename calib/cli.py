@@ -183,8 +183,9 @@ def _add_preparation_options(p):
     p.add_argument("--order", type=int, choices=(1, 2),
                    help="coefficients to search (2: third-order dispersion; default: the data choose, by a "
                         "likelihood-ratio test)")
-    p.add_argument("--clock", default="synthetic", choices=CLOCKS,
-                   help="modulated clock: synthetic (the paper's Discussion) or end-face (the paper's main method)")
+    p.add_argument("--clock", default="auto", choices=("auto",) + CLOCKS,
+                   help="modulated clock: auto (synthetic when the end face is a tone, else end-face), synthetic "
+                        "(the fitted end-face tone, the paper's Discussion) or end-face (the paper's main method)")
     p.add_argument("--density", type=float, help="synthetic clock density (half cycles per sample)")
     p.add_argument("--window", default="rectangular", type=_choice("window", WINDOWS), choices=WINDOWS,
                    help="spectral window (rectangular, as the paper)")

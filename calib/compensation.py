@@ -134,7 +134,9 @@ def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle
     ----------
     separated : Separated
     fiber_frequency : float
-        True (sub-bin) end-face frequency ``f_fib`` (cycles per sample).
+        True (sub-bin) end-face frequency ``f_fib`` (cycles per sample): the synthetic clock's tone. The
+        end-face clock's scale is the end face's own frequency at ``n = 0``
+        (:meth:`calib.separation.Separated.fiber_start_frequency`), which differs when the end face is chirped.
     range_per_cycle_m : float
         ``c * tau_ref`` (m): range of one cycle per sample.
     clock : {"end-face", "synthetic"}
@@ -155,7 +157,7 @@ def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle
     if clock == "end-face":
         base = separated.fiber_phase[:valid]
         end = float(separated.fiber_phase_at(last))
-        density = 2 * fiber_frequency
+        density = 2 * separated.fiber_start_frequency()     # the scale at n = 0, where tau_ref is known
         air, carrier = separated.air[:valid], separated.air_carrier
     else:
         density = 2 * fiber_frequency if density is None else float(density)

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .bands import band_signal
+from .bands import band_signal, phase_fit
 from .dtft import evaluate, half_max_points, local_spectrum, refine_peak
 from .errors import InputError
 from .separation import GRID_OVERSAMPLE, MIN_HALF_WIDTH_BINS, default_half_width
@@ -30,6 +30,9 @@ HINT_TOLERANCE = 0.05
 """A range hint names the peak within this fraction of it (and 1 mm)."""
 PEAK_REACH_BINS = 16.0
 """Half width (bins) of the local DTFT a peak is fitted on."""
+DYNAMIC_RANGE_DB = 100.0
+"""Peaks more than this far below the strongest are not reflections: beyond a 16-bit DAQ's range, a feature
+there is leakage of a window or the numerical floor of a noise-free capture, whatever its local floor says."""
 CHIRPED_RAD = 0.1
 """A peak whose quadratic phase over the record exceeds this (and 5 sigma) is an air path, not a fibre one."""
 
@@ -74,12 +77,15 @@ class PeakChoice:
         Every peak beyond the end face, nearest first.
     primary : int
         Index in ``targets`` of the target the coefficient is calibrated on.
+    ambiguity : str
+        Empty, or why the end face is not sure (:func:`choose_peaks`).
     """
 
     peaks: list[Peak]
     fiber: Reflection
     targets: tuple[Reflection, ...]
     primary: int
+    ambiguity: str = ""
 
     @property
     def target(self) -> Reflection:
@@ -110,14 +116,14 @@ def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_ra
         fitted = fit_peak(spec.samples, peaks[i].frequency, weights=spec.weights, range_per_cycle_m=range_per_cycle_m)
         return Reflection(peaks[i], fitted)
 
-    def chirped(i: int) -> bool:
-        quadratic, std = peak_chirp(spec.spectrum, n_fft, size, peaks[i].bin, neighbours_bins=neighbours)
-        return abs(quadratic) > max(CHIRPED_RAD, 5 * std)
+    def chirp(i: int) -> tuple[float, float]:
+        return peak_chirp(spec.spectrum, n_fft, size, peaks[i].bin, neighbours_bins=neighbours)
 
-    fiber_i, target_is, primary_i = choose_peaks(peaks, chirped, range_per_cycle_m, fiber_range_m, target_range_m)
+    fiber_i, target_is, primary_i, ambiguity = choose_peaks(peaks, chirp, range_per_cycle_m, fiber_range_m,
+                                                            target_range_m)
     fiber = reflection(fiber_i)
     return PeakChoice(peaks=peaks, fiber=fiber, targets=tuple(reflection(i) for i in target_is),
-                      primary=target_is.index(primary_i))
+                      primary=target_is.index(primary_i), ambiguity=ambiguity)
 
 
 def local_floor(values: np.ndarray, block: int) -> np.ndarray:
@@ -158,6 +164,9 @@ def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: s
     local = (body[1:-1] > body[:-2]) & (body[1:-1] >= body[2:]) & (body[1:-1] > snr * floor[1:-1])
     candidates = np.flatnonzero(local) + start + 1
     candidates = candidates[np.argsort(amplitude[candidates])[::-1]][:4096]
+    if candidates.size:
+        floor_of_range = amplitude[candidates[0]] * 10 ** (-DYNAMIC_RANGE_DB / 20)
+        candidates = candidates[amplitude[candidates] > floor_of_range]
     accepted: list[int] = []
     reach = int(valley_reach * n_fft / size)
     for c in candidates:
@@ -199,31 +208,40 @@ def peak_chirp(spectrum: np.ndarray, n_fft: int, size: int, peak_bin: int, *, ne
         return 0.0, math.inf
     lo, hi = max(1, peak_bin - half), min(spectrum.size - 2, peak_bin + half)
     band = band_signal(spectrum, n_fft, lo, hi, oversample=GRID_OVERSAMPLE)
-    inside = band.positions <= size - 1
-    z = band.values[inside]
-    x = band.positions[inside] / size
-    weights = np.abs(z) ** 2
-    phase = np.unwrap(np.angle(z))
-    basis = np.stack([np.ones_like(x), x, x * x], axis=1)
-    gram = basis.T @ (weights[:, None] * basis)
-    coef = np.linalg.solve(gram, basis.T @ (weights * phase))
-    residual = phase - basis @ coef
-    dof = max(1, x.size - 3)
-    variance = float(np.sum(weights * residual**2) / dof)
-    cov = variance * np.linalg.inv(gram)
+    coef, cov = phase_fit(band, size)
     return float(coef[2]), float(math.sqrt(max(cov[2, 2], 0.0)))
 
 
-def choose_peaks(peaks: list[Peak], chirped, range_per_cycle: float, fiber_hint, target_hint):
-    """Indices of the end face, of every target behind it, and of the primary target (the one calibrated on).
+def weighted_median(values, weights) -> float:
+    """The value below which half the total weight lies."""
+    order = np.argsort(values)
+    cumulative = np.cumsum(np.asarray(weights)[order])
+    return float(np.asarray(values)[order][np.searchsorted(cumulative, 0.5 * cumulative[-1])])
+
+
+def choose_peaks(peaks: list[Peak], chirp, range_per_cycle: float, fiber_hint, target_hint):
+    """Indices of the end face, of every target behind it, and of the primary target; and what is ambiguous.
 
     The primary target is the farthest strong peak (or the one nearest
     ``target_hint``). The end face is the peak nearest ``fiber_hint``; or else
-    the farthest peak before the primary target that carries no chirp
-    (``chirped(i)`` false: fibre paths are pure tones after reference
-    resampling, air paths are not), falling back to the peak just before the
-    primary target. Every peak beyond the end face is a target. Without
-    dispersion nothing is chirped: with several targets, give ``fiber_hint``.
+    the farthest *fibre-like* peak before the primary target. After reference
+    resampling every fibre path carries the same chirp per metre of range:
+    none for a stable reference and one fibre type, ``a T`` (drift) or
+    ``eps k`` (a delay fibre unlike the reference) otherwise; an air path
+    carries the dispersion chirp on top. ``chirp(i)`` is a peak's quadratic
+    phase over the record and its std (:func:`peak_chirp`); the common chirp
+    per metre is the precision-weighted median over the candidates (an air
+    path among them does not move it), and a candidate is
+    fibre-like within 5 sigma, 0.1 rad or a quarter of its own fibre chirp.
+    Every peak beyond the end face is a target.
+
+    Returns
+    -------
+    fiber, targets, primary : int, list of int, int
+    ambiguity : str
+        Empty, or why the choice is not sure: no fibre-like peak, or a stronger
+        peak than the chosen end face before the target (it could be the end
+        face). The choice is made anyway; the calibration's status says so.
     """
     max_range = range_per_cycle / 2
     for name, hint in (("fiber_range_m", fiber_hint), ("target_range_m", target_hint)):
@@ -241,11 +259,36 @@ def choose_peaks(peaks: list[Peak], chirped, range_per_cycle: float, fiber_hint,
         return i
 
     primary = nearest(target_hint, "target_range_m") if target_hint is not None else len(peaks) - 1
+    ambiguity = ""
     if fiber_hint is not None:
         fiber = nearest(fiber_hint, "fiber_range_m")
+    elif primary >= 1:
+        candidates = list(range(primary))
+        chirps = {i: chirp(i) for i in candidates}
+        slopes = np.array([chirps[i][0] / ranges[i] for i in candidates])
+        precision = np.array([(ranges[i] / max(chirps[i][1], 1e-12)) ** 2 for i in candidates])   # 1 / var(slope)
+        per_metre = weighted_median(slopes, precision)
+        per_metre_std = 1 / math.sqrt(precision.sum())
+
+        def fibre_like(i):
+            b, std = chirps[i]
+            spread = math.hypot(std, per_metre_std * ranges[i])
+            return abs(b - per_metre * ranges[i]) < max(CHIRPED_RAD, 5 * spread, 0.25 * abs(per_metre) * ranges[i])
+
+        like = [i for i in candidates if fibre_like(i)]
+        strongest = max(candidates, key=lambda i: peaks[i].amplitude)
+        fiber = like[-1] if like else strongest
+        if not like:
+            ambiguity = "no peak before the target looks like a fibre path (all carry unlike chirps)"
+        elif strongest != fiber:
+            ambiguity = (f"the end face is taken at {ranges[fiber]:.6g} m (the farthest fibre-like peak), but the "
+                         f"peak at {ranges[strongest]:.6g} m is stronger")
+        if ambiguity:
+            listed = ", ".join(f"{ranges[i]:.6g} m" for i in candidates)
+            ambiguity += f"; end-face candidates {listed}: give --fiber-range M (and --target-range M)"
     else:
-        fiber = next((i for i in range(primary - 1, -1, -1) if not chirped(i)), primary - 1)
+        fiber = -1
     if fiber < 0 or fiber >= primary:
         raise InputError("no end-face peak before the target: the end face must lie nearer than the target "
                          f"(peaks at {', '.join(f'{r:.6g}' for r in ranges)} m)")
-    return fiber, list(range(fiber + 1, len(peaks))), primary
+    return fiber, list(range(fiber + 1, len(peaks))), primary, ambiguity

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.fft
 import scipy.signal
 
-from .bands import BandSignal, band_mask
+from .bands import BAND_TAPER, BandSignal, band_mask
 from .capture import Capture
 from .errors import InputError
 from .progress import progress
@@ -198,7 +198,7 @@ BLOCK_MARGIN = 1 << 12
 BLOCKS_PER_BATCH = 16
 
 
-def blocked_band_signal(x, lo: float, hi: float, *, oversample: float = 4.0, taper: float = 0.125,
+def blocked_band_signal(x, lo: float, hi: float, *, oversample: float = 4.0, taper: float = BAND_TAPER,
                         block: int = BLOCK, margin: int = BLOCK_MARGIN) -> BandSignal:
     """The band ``lo..hi`` (cycles per sample) of a long real signal, decimated, without one long FFT.
 
@@ -231,7 +231,7 @@ def blocked_band_signal(x, lo: float, hi: float, *, oversample: float = 4.0, tap
     with progress(-(-blocks // BLOCKS_PER_BATCH), "reference phase") as bar:
         _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rotation, placed, out, bar)
     values = out.reshape(-1)[: -(-size // decimation)]
-    return BandSignal(values=values, carrier_bin=carrier, n_fft=block, spacing=float(decimation))
+    return BandSignal(values=values, carrier_bin=carrier, n_fft=block, spacing=float(decimation), bins=width)
 
 
 def _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rotation, placed, out, bar):

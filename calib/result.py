@@ -22,6 +22,7 @@ class Status(enum.Enum):
     MAX_EVALUATIONS = "maximum number of evaluations reached"
     ROUNDOFF = "nlopt stopped at its round-off limit: the best point found is returned"
     CHAIN_SHORT = "chain too short: fewer than 50 autocorrelation times; run more steps"
+    AMBIGUOUS = "the end face or the target is ambiguous: the note lists the candidates and the option that settles it"
     ORDER = ("the data need a second coefficient (third-order dispersion) that this method does not search: "
              "use --method sweep, nlopt or optimistix, or --order 1 to force one")
     FAILED = "the search failed"
@@ -93,6 +94,9 @@ class CalibrationResult:
     samples : numpy.ndarray or None
         Thinned posterior samples of the coefficients and distance (not in JSON).
     clock, order : str, int
+    clock_test : dict
+        With ``clock="auto"``: the end face's test for a tone, the clock ``chosen``
+        (:func:`calib.calibration.choose_clock`).
     order_test : dict
         When the order came from the data: the likelihood-ratio ``statistic``, its ``threshold`` and
         ``p_value``, the order ``chosen`` and each order's fit (:func:`calib.calibration.choose_order`).
@@ -145,6 +149,7 @@ class CalibrationResult:
     snr_target: float = math.nan
     targets: list[dict[str, float]] = field(default_factory=list)
     order_test: dict[str, Any] = field(default_factory=dict)
+    clock_test: dict[str, Any] = field(default_factory=dict)
 
     @property
     def success(self) -> bool:

@@ -23,7 +23,7 @@ import numpy as np
 import scipy.fft
 
 from .errors import InputError
-from .bands import BandSignal, band_signal, tone_spectrum
+from .bands import BandSignal, band_signal, phase_fit, tone_spectrum
 
 MAX_HALF_WIDTH_BINS = 128
 """Default cap on each band's half width (bins of the unpadded spectrum).
@@ -34,6 +34,13 @@ compensated/end-face FWHM ratio of 1.0019, 1.0010, 1.0005 and distance errors
 of -3.7, -3.4, -3.3 nm; the output record, and each evaluation, grows with W.
 """
 MIN_HALF_WIDTH_BINS = 8
+START_DEGREE = 4
+"""Degree of the polynomial of the end-face phase whose slope at ``n = 0`` is the end-face clock's scale
+(:meth:`Separated.fiber_start_frequency`). A delay fibre unlike the reference leaves ``n**2`` (and ``n**3``
+with beta3); a drifting reference leaves ``a n t(n)``, which a nonlinear sweep makes more than cubic. Measured
+on the Table-1 sweep at 20 dB (four seeds, ``tests/realistic.py``), the distance off by: degree 2, 50 sigma at
+a drift of 1e-6/s; 3, 5-8 sigma; 4, 0.3-3 sigma; 5, under 2 sigma, but each degree costs precision (the
+stated std 20, 25, 38, 61 nm); a delay fibre of another type is right from degree 2."""
 GRID_OVERSAMPLE = 4.0
 
 
@@ -86,6 +93,17 @@ class Separated:
     def fiber_phase_at(self, n) -> np.ndarray:
         """End-face phase at sample positions ``n`` (linear between grid points)."""
         return np.interp(n, self.positions, self.fiber_phase)
+
+    def fiber_start_frequency(self, degree: int = START_DEGREE) -> float:
+        """End-face frequency at the sweep start ``n = 0`` (cycles per sample), from a polynomial fit of its phase.
+
+        A pure tone's is its peak's; an end face chirped by a drifting reference
+        or a delay fibre unlike the reference has its peak at the record's mean
+        frequency, ``1 + a T`` (drift) or ``1 + eps k N`` (fibres) of the start's,
+        where ``tau_ref`` is known: 2e-6 of 6.5 m is 13 um.
+        """
+        coef, _ = phase_fit(self.fiber, self.size, degree=degree)     # at baseband
+        return float(self.fiber.carrier + coef[1] / (2 * np.pi * self.size))
 
 
 def default_half_width(own_bin: int, other_bins, zoom: float) -> float:

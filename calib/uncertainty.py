@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .separation import START_DEGREE
 from .spectrum import window as window_weights
 
 LN2 = math.log(2.0)
@@ -214,10 +215,11 @@ def fisher_covariance(*, size: int, order: int, kappa: float, carrier: float, ra
     stride = max(1, size // max_points)
     points = -(-size // stride)
     w = None if weights is None else np.asarray(weights)[::stride][:points]
-    basis, w = _gram(points, order + 1, w)
+    basis, w = _gram(points, max(order + 1, START_DEGREE), w)
     deg = order + 1
     fit = _projector(basis, w, list(range(deg + 1)))         # target / air phase: 1, x, x^2 (, x^3)
-    line = _projector(basis, w, [0, 1])                       # end-face frequency: 1, x
+    line = _projector(basis, w, [0, 1])                       # a pure tone's frequency: 1, x
+    start = _projector(basis, w, list(range(START_DEGREE + 1)))   # the end face's frequency at n = 0
     n_scale = size                                            # x = n / N
     # Linear functionals (rows over the subsampled record) of the estimates' errors.
     # R_air: (c tau / 2 pi) * slope of the air phase per sample at n = 0.
@@ -236,8 +238,8 @@ def fisher_covariance(*, size: int, order: int, kappa: float, carrier: float, ra
         rows_t.append(fit[3] / (pr * n_scale**3))
         rows_f.append(-(1 + kappa) * fit[3] / (pr * n_scale**3) if clock == "end-face" else np.zeros(points))
     rows_t.append(fit[1] * to_range)
-    if clock == "end-face":
-        rows_f.append((-(1 + kappa) * fit[1] + kappa * slope_f) * to_range)
+    if clock == "end-face":      # the scale: the end face's own frequency at n = 0
+        rows_f.append((-(1 + kappa) * fit[1] + kappa * start[1]) * to_range)
     else:
         rows_f.append(-slope_f * to_range)
     a_t, a_f = np.array(rows_t), np.array(rows_f)

@@ -212,3 +212,52 @@ def check(case: Case, scene, result) -> None:
         elif math.isfinite(result.coefficient_std) and result.status is not Status.FLAT:
             assert abs(result.coefficient - truth_k) < case.sigmas * result.coefficient_std, (
                 case.name, result.coefficient, result.coefficient_std)
+
+
+# -- what a real instrument adds: captures built with plain numpy (tests/realistic.py) --------------------
+
+from realistic import Instrument  # noqa: E402  (the builder lives beside this table)
+
+_AT_20_DB = Instrument(target_snr_db=20.0)
+
+
+@dataclass(frozen=True)
+class Imperfection:
+    """One departure from the ideal instrument, and what "right" means for it.
+
+    ``inside``: the model covers it, so the result must succeed within ``within_m`` of the truth (noise-free
+    captures, ``within_m`` absolute). Otherwise the rule of every result: a success lies within
+    3 stated sigma + 50 nm of the truth; where the method cannot be right, the status is not success.
+    """
+
+    name: str
+    instrument: Instrument
+    inside: bool = False
+    within_m: float = 0.1e-6
+
+
+IMPERFECTIONS = [
+    Imperfection("clean, noise-free", Instrument(), inside=True),
+    Imperfection("standard fibre's beta3, up-sweep, noise-free", Instrument(beta3_s3_per_m=1e-40), inside=True),
+    Imperfection("standard fibre's beta3, down-sweep, noise-free", Instrument(beta3_s3_per_m=1e-40, direction=-1),
+                 inside=True),
+    Imperfection("power envelope and DC offsets, noise-free", Instrument(envelope=(0.2, -0.05), dc=(0.3, -0.2)),
+                 inside=True),
+    Imperfection("clean, 20 dB", _AT_20_DB),
+    Imperfection("standard fibre's beta3, 20 dB, up", _AT_20_DB.with_(beta3_s3_per_m=1e-40)),
+    Imperfection("standard fibre's beta3, 20 dB, down", _AT_20_DB.with_(beta3_s3_per_m=1e-40, direction=-1)),
+    Imperfection("reference drift 1e-8 per s", _AT_20_DB.with_(drift_per_s=1e-8)),
+    Imperfection("reference drift 1e-7 per s", _AT_20_DB.with_(drift_per_s=1e-7)),
+    Imperfection("reference drift 1e-6 per s", _AT_20_DB.with_(drift_per_s=1e-6)),
+    Imperfection("delay fibre beta2 +1 %", _AT_20_DB.with_(delay_beta2_s2_per_m=23e-27 * 1.01)),
+    Imperfection("delay fibre beta2 +3 %", _AT_20_DB.with_(delay_beta2_s2_per_m=23e-27 * 1.03)),
+    Imperfection("delay fibre of another type (5 ps^2/km)", _AT_20_DB.with_(delay_beta2_s2_per_m=5e-27)),
+    Imperfection("laser linewidth 50 kHz", _AT_20_DB.with_(linewidth_hz=5e4)),
+    Imperfection("laser linewidth 200 kHz", _AT_20_DB.with_(linewidth_hz=2e5)),
+    Imperfection("envelope and DC, 20 dB", _AT_20_DB.with_(envelope=(0.2, -0.05), dc=(0.3, -0.2))),
+    Imperfection("k-clock near Nyquist (beat at 0.38 fs)", _AT_20_DB.with_(fs_hz=7.0e5)),
+    Imperfection("14-bit ADC", _AT_20_DB.with_(adc_bits=14)),
+    Imperfection("all at once: beta3, drift 1e-7, delay fibre +1 %, 100 kHz, envelope, 14 bits",
+                 _AT_20_DB.with_(beta3_s3_per_m=1e-40, drift_per_s=1e-7, delay_beta2_s2_per_m=23e-27 * 1.01,
+                                 linewidth_hz=1e5, envelope=(0.2, -0.05), dc=(0.3, -0.2), adc_bits=14)),
+]
