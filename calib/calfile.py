@@ -52,6 +52,8 @@ class Calibration:
     reference_delay_s : float
         ``tau_ref`` of the instrument it belongs to (a capture with another
         reference is refused).
+    reference_delay_std_s : float
+        Its standard uncertainty, as given when calibrating (a systematic part of every distance).
     clock, window : str
     density : float or None
         Synthetic clock density, if one was asked for.
@@ -75,6 +77,7 @@ class Calibration:
     coefficient2: float = 0.0
     coefficient2_std: float = math.nan
     coefficient_covariance: list[list[float]] | None = None
+    reference_delay_std_s: float = 0.0
     order: int = 1
     clock: str = "synthetic"
     window: str = "rectangular"
@@ -89,7 +92,8 @@ class Calibration:
 
     @classmethod
     def from_result(cls, result: CalibrationResult, capture: Capture, *, source: str | Path | None = None,
-                    settings: dict | None = None, window: str = "rectangular", density: float | None = None):
+                    settings: dict | None = None, window: str = "rectangular", density: float | None = None,
+                    reference_delay_std_s: float = 0.0):
         """The calibration ``result`` found on ``capture`` (read from ``source``, if a file)."""
         if not result.success:
             raise InputError(f"the calibration did not succeed ({result.status.name.lower()}: {result.message}); "
@@ -103,7 +107,8 @@ class Calibration:
             coefficient=result.coefficient, coefficient_std=result.coefficient_std,
             coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
             coefficient_covariance=result.coefficient_covariance_matrix().tolist() if result.order == 2 else None,
-            reference_delay_s=capture.reference_delay_s, clock=result.clock, window=window, density=density,
+            reference_delay_s=capture.reference_delay_s, reference_delay_std_s=reference_delay_std_s,
+            clock=result.clock, window=window, density=density,
             method=result.method, settings=dict(settings or {}), source=src,
             calibration_target={"distance_m": result.distance_m, "distance_std_m": result.distance_std_m,
                                 "fwhm_m": result.fwhm_m, "reference_fwhm_m": result.reference_fwhm_m,
@@ -165,7 +170,8 @@ class Calibration:
                              "reference interferometer")
         start = time.perf_counter()
         prepared = prepare(capture, window=self.window, clock=self.clock, density=self.density,
-                           fiber_range_m=fiber_range_m, target_range_m=target_range_m)
+                           fiber_range_m=fiber_range_m, target_range_m=target_range_m,
+                           reference_delay_std_s=self.reference_delay_std_s)
         targets = [measure_target(prepared, target, self) for target in prepared.targets]
         primary = targets[0]                  # the primary target comes first
         lo, hi = self.validity.get("air_distance_m", [-math.inf, math.inf])

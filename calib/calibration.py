@@ -31,7 +31,8 @@ from .separation import START_DEGREE, Separated, separate
 from .spectrum import check_window, distance_spectrum
 from .uncertainty import NoiseModel, effective_noise_power, fisher_uncertainty, noise_power, noise_variance
 
-PREPARE_OPTIONS = ("window", "clock", "density", "fiber_range_m", "target_range_m", "half_width_bins")
+PREPARE_OPTIONS = ("window", "clock", "density", "fiber_range_m", "target_range_m", "half_width_bins",
+                   "reference_delay_std_s")
 """Options of :func:`prepare` (the rest of :func:`calibrate`'s go to the estimator)."""
 ORDER_THRESHOLD = 2.0
 """Two coefficients when they raise the joint log-likelihood by more than 1 (the likelihood-ratio statistic
@@ -145,6 +146,8 @@ class Prepared:
         With ``clock="auto"``: the test that chose the clock.
     ambiguity : str
         Empty, or why the end face is not sure (:func:`calib.peaks.choose_peaks`).
+    reference_delay_std_relative : float
+        ``tau_ref``'s relative uncertainty, as given (every distance is proportional to it).
     """
 
     resampled: ReferenceResampled
@@ -160,6 +163,7 @@ class Prepared:
     density: float | None = None
     clock_test: ClockTest | None = None
     ambiguity: str = ""
+    reference_delay_std_relative: float = 0.0
 
     @property
     def target(self) -> PeakFit:
@@ -211,6 +215,12 @@ class Prepared:
         """The same preparation with the other modulated clock (the one-off stages do not depend on it)."""
         return replace(self, problem=self.air_problem(clock=clock))
 
+    def systematic_relative(self) -> float:
+        """The distance's systematic uncertainty as a fraction of it: ``tau_ref``'s, and the end-face clock's
+        scale beyond its polynomial (:meth:`calib.separation.Separated.fiber_start_excess`)."""
+        clock = self.separated.fiber_start_excess() if self.problem.clock == "end-face" else 0.0
+        return math.hypot(self.reference_delay_std_relative, clock)
+
     def distance_scale(self, coefficient: float) -> float:
         """Air range of the record's first sample to that of the sweep start: 1 unless the clock was trimmed.
 
@@ -223,7 +233,7 @@ class Prepared:
 
 def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "auto", density: float | None = None,
             fiber_range_m: float | None = None, target_range_m: float | None = None,
-            half_width_bins: float | None = None) -> Prepared:
+            half_width_bins: float | None = None, reference_delay_std_s: float = 0.0) -> Prepared:
     """Run the one-off stages on a capture.
 
     Parameters
@@ -249,8 +259,12 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "auto
         reference-resampled axis (the target's includes the fibre).
     half_width_bins : float, optional
         Band-pass half width (bins); default from the peak spacing.
+    reference_delay_std_s : float
+        Standard uncertainty of ``reference_delay_s`` (s): a systematic part of every distance.
     """
     check_window(window)
+    if not (math.isfinite(reference_delay_std_s) and reference_delay_std_s >= 0):
+        raise InputError(f"reference_delay_std_s must be >= 0 (s), got {reference_delay_std_s}")
     check_choice(clock, ("auto",) + CLOCKS, "clock")
     timings: dict[str, float] = {}
     start = time.perf_counter()
@@ -295,7 +309,8 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "auto
     return Prepared(resampled=resampled, n_fft=spec.n_fft, peaks=choice.peaks, fiber=fiber,
                     targets=(primary, *others), problem=problem, range_per_cycle_m=range_per_cycle, window=window,
                     noise_fiber=noise_fiber, timings_s=timings, density=density, clock_test=clock_test,
-                    ambiguity=choice.ambiguity)
+                    ambiguity=choice.ambiguity,
+                    reference_delay_std_relative=reference_delay_std_s / capture.reference_delay_s)
 
 
 @dataclass(frozen=True)
@@ -326,6 +341,7 @@ class OrderTest:
     p_value: float
     fits: dict[int, CalibrationResult]
     distances_m: dict[int, float]
+    distance_stds_m: dict[int, float]
 
     def weight(self, order: int) -> float:
         """Akaike weight of the model with ``order`` coefficients: ``1 / (1 + exp(-/+ (statistic - 2) / 2))``."""
@@ -333,24 +349,30 @@ class OrderTest:
         w2 = 1.0 / (1.0 + math.exp(-log_odds)) if math.isfinite(log_odds) else float(log_odds > 0)
         return w2 if order == 2 else 1.0 - w2
 
-    def selection_variance(self, distance_m: float) -> float:
-        """What choosing two coefficients from the data adds to the distance's variance (m**2).
+    def averaged(self, distance_m: float, distance_std_m: float) -> tuple[float, float]:
+        """The distance and its std averaged over both models (Burnham and Anderson 2002, eq. 4.9).
 
-        Noise alone raises the likelihood ratio above the threshold one time in
-        six; just above it the choice is nearly a coin toss, and the chosen
-        two-coefficient distance carries what the choice did (measured: none
-        of those captures had the truth within its plain one-sigma interval).
-        Its variance is widened by the rejected model's Akaike weight times
-        the squared shift between the two distances (Burnham and Anderson's
-        unconditional variance, about the chosen model): nothing where the data
-        are decisive, half the squared shift at the threshold. A choice of one
-        coefficient adds nothing: its distance does not depend on the second
-        coefficient's estimate, and widening it would overstate every capture
-        without a cubic residual.
+        ``distance_m`` and ``distance_std_m`` are the chosen model's (its own
+        search and uncertainty); the other model's come from the test. With
+        Akaike weights ``w``: ``d = sum w_i d_i`` and
+        ``std = sum w_i sqrt(std_i**2 + (d_i - d)**2)``. A choice of order is
+        uncertain near the threshold: noise alone raises the likelihood ratio
+        above it one time in six, and a real cubic residual that biases the
+        one-coefficient distance by several sigma stays below it now and then.
+        Averaging carries that uncertainty, and nothing where the data are
+        decisive. Measured on the small Table-1 scene (80 seeds each):
+        without ``beta3`` at 20 and 0 dB the one-sigma coverage is 0.79 and
+        0.81 (stated over RMS 0.99, 1.15); with standard fibre's ``beta3`` at
+        0 and -10 dB, 0.62 and 0.56 (0.91, 0.85), where choosing one model gave
+        0.74 and 0.34, errors of 7.6 sigma, and under no ``beta3`` at 20 dB
+        0.59 (0.63).
         """
-        if self.order == 1:
-            return 0.0
-        return self.weight(1) * (distance_m - self.distances_m[1]) ** 2
+        d = dict(self.distances_m)
+        std = dict(self.distance_stds_m)
+        d[self.order], std[self.order] = distance_m, distance_std_m
+        w = {o: self.weight(o) for o in d}
+        mean = sum(w[o] * d[o] for o in d)
+        return mean, sum(w[o] * math.sqrt(std[o] ** 2 + (d[o] - mean) ** 2) for o in d)
 
     def record(self) -> dict:
         """What a result reports of the test: the statistic, and both fits."""
@@ -358,6 +380,7 @@ class OrderTest:
                 "p_value": self.p_value,
                 "fits": {str(order): {"coefficient": float(r.x[0]), "coefficient2": float(r.x[1]) if r.x.size > 1 else tied_coefficient2(float(r.x[0])),
                                       "peak_amplitude": -r.fun, "distance_m": self.distances_m[order],
+                                      "distance_std_m": self.distance_stds_m[order],
                                       "weight": self.weight(order), "status": r.status.name.lower()}
                          for order, r in self.fits.items()}}
 
@@ -388,19 +411,23 @@ def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_TH
     statistic = 2 * (second.fun**2 - first.fun**2) / noise
     p_value = float(scipy.stats.chi2.sf(max(statistic, 0.0), 1))
     scale = prepared.distance_scale(k1)
-    distances = {1: prepared.objective(1).evaluate(k1).distance_m * scale,
-                 2: prepared.objective(2).evaluate(*second.x).distance_m * prepared.distance_scale(second.x[0])}
+    evaluations = {1: prepared.objective(1).evaluate(k1), 2: prepared.objective(2).evaluate(*second.x)}
+    scales = {1: scale, 2: prepared.distance_scale(second.x[0])}
+    distances = {o: e.distance_m * scales[o] for o, e in evaluations.items()}
+    stds = {o: fisher_uncertainty(prepared.noise_model(), e.distance_m, e.amplitude, order=o).std("distance_m")
+            * scales[o] for o, e in evaluations.items()}
     resolution = prepared.range_per_cycle_m / prepared.resampled.size
     visible = abs(distances[2] - distances[1]) > ORDER_DISTANCE_FLOOR * resolution
     order = 2 if second.success and statistic > threshold and visible else 1     # NaN: 1
     return OrderTest(order=order, statistic=float(statistic), threshold=threshold, p_value=p_value,
-                     fits={1: first, 2: second}, distances_m=distances)
+                     fits={1: first, 2: second}, distances_m=distances, distance_stds_m=stds)
 
 
 def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int | None = None,
               window: str = "rectangular", clock: str = "auto", density: float | None = None,
               fiber_range_m: float | None = None, target_range_m: float | None = None,
-              half_width_bins: float | None = None, **options) -> CalibrationResult:
+              half_width_bins: float | None = None, reference_delay_std_s: float = 0.0,
+              **options) -> CalibrationResult:
     """Find the modulation coefficient of a capture and the compensated target distance.
 
     Parameters
@@ -414,7 +441,7 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     order : {1, 2}, optional
         Number of coefficients: 2 for third-order dispersion. Default: from the
         data (:func:`choose_order`).
-    window, clock, density, fiber_range_m, target_range_m, half_width_bins
+    window, clock, density, fiber_range_m, target_range_m, half_width_bins, reference_delay_std_s
         See :func:`prepare`.
     **options
         Settings of the estimator (e.g. ``points=5, finish="none"`` for the paper's sweep).
@@ -428,7 +455,8 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     estimators.get(method, **options)  # unknown method or option: fail before the work
     start = time.perf_counter()
     prepared = prepare(capture, window=window, clock=clock, density=density, fiber_range_m=fiber_range_m,
-                       target_range_m=target_range_m, half_width_bins=half_width_bins)
+                       target_range_m=target_range_m, half_width_bins=half_width_bins,
+                       reference_delay_std_s=reference_delay_std_s)
     result = calibrate_prepared(prepared, method, bounds=bounds, order=order, **options)
     return result.replace(elapsed_s=time.perf_counter() - start)
 
@@ -499,9 +527,17 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
                                 distance_std_m=uncertainty.std("distance_m"))
     scale = prepared.distance_scale(result.coefficient)
     result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
-    if order_test is not None and order == order_test.order:
-        result = result.replace(distance_std_m=math.sqrt(result.distance_std_m**2
-                                                         + order_test.selection_variance(result.distance_m)))
+    if order_test is not None and order == order_test.order:      # the order was the data's choice
+        distance, distance_std = order_test.averaged(result.distance_m, result.distance_std_m)
+        result = result.replace(distance_m=distance, distance_std_m=distance_std,
+                                intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
+                                                    result.distance_std_m, distance, distance_std))
+    systematic = prepared.systematic_relative() * abs(result.distance_m)
+    total = math.hypot(result.distance_std_m, systematic)
+    result = result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
+                            distance_std_m=total,
+                            intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
+                                                result.distance_std_m, result.distance_m, total))
     primary = target_record(prepared, prepared.target, distance_m=result.distance_m,
                             distance_std_m=result.distance_std_m, fwhm_m=result.fwhm_m, amplitude=result.peak_amplitude)
     others = [measure_target(prepared, target, result) for target in prepared.targets[1:]]
@@ -512,6 +548,15 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
         result = result.with_status(Status.ORDER, f"likelihood ratio {order_test.statistic:.1f} "
                                                   f"> {order_test.threshold:g}")
     return flat_check(result)
+
+
+def _rescaled(intervals: dict, name: str, center: float, std: float, new_center: float, new_std: float) -> dict:
+    """Credible intervals of ``name`` moved from ``center`` to ``new_center`` and widened by ``new_std / std``."""
+    if name not in intervals or not std > 0:
+        return intervals
+    factor = new_std / std
+    moved = {level: [new_center + (v - center) * factor for v in bounds] for level, bounds in intervals[name].items()}
+    return dict(intervals, **{name: moved})
 
 
 def flat_check(result: CalibrationResult) -> CalibrationResult:

@@ -191,6 +191,9 @@ def _add_preparation_options(p):
                    help="spectral window (rectangular, as the paper)")
     _add_hint_options(p)
     p.add_argument("--half-width", type=float, dest="half_width_bins", help="band-pass half width (bins)")
+    p.add_argument("--reference-delay-std", type=float, default=0.0, dest="reference_delay_std_s",
+                   help="standard uncertainty of tau_ref (s): a systematic part of every distance, which is "
+                        "proportional to tau_ref")
 
 
 def main(argv=None) -> int:
@@ -237,7 +240,8 @@ def _load(path, args):
 
 def _preparation_kwargs(args) -> dict:
     return dict(clock=args.clock, density=args.density, window=args.window, fiber_range_m=args.fiber_range_m,
-                target_range_m=args.target_range_m, half_width_bins=args.half_width_bins)
+                target_range_m=args.target_range_m, half_width_bins=args.half_width_bins,
+                reference_delay_std_s=args.reference_delay_std_s)
 
 
 def _hints(args) -> dict:
@@ -332,7 +336,8 @@ def _calibrate(args) -> int:
         from .calfile import Calibration
 
         Calibration.from_result(result, capture, source=args.capture, settings=_estimator_options(args),
-                                window=args.window, density=args.density).save(args.save)
+                                window=args.window, density=args.density,
+                                reference_delay_std_s=args.reference_delay_std_s).save(args.save)
         record["calibration_file"] = str(args.save)
     _write_output(args, record)
     if args.json:

@@ -22,7 +22,8 @@ def measure_target(prepared, target, calibrated) -> dict[str, float]:
     Its uncertainty: its own noise at known coefficients, plus the calibrated
     coefficients' covariance carried through this target's own slopes of
     distance against them (both from its Fisher covariance, of the
-    calibration's order).
+    calibration's order), and the systematic part
+    (:meth:`calib.calibration.Prepared.systematic_relative`).
 
     Returns
     -------
@@ -38,6 +39,7 @@ def measure_target(prepared, target, calibrated) -> dict[str, float]:
     conditional = own[distance, distance] - slope @ own[coefficients, distance]
     carried = slope @ calibrated.coefficient_covariance_matrix() @ slope
     std = math.sqrt(max(conditional, 0.0) + max(carried, 0.0))
+    std = math.hypot(std, prepared.systematic_relative() * e.distance_m)
     scale = prepared.distance_scale(calibrated.coefficient)
     return target_record(prepared, target.fit, distance_m=e.distance_m * scale, distance_std_m=std * scale,
                          fwhm_m=e.fwhm_m, amplitude=e.amplitude)

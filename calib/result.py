@@ -65,7 +65,9 @@ class CalibrationResult:
     peak_amplitude : float
         Compensated target peak amplitude (units of the measurement channel).
     distance_m : float
-        Compensated air range of the target beyond the fibre end face (m).
+        Compensated air range of the target beyond the fibre end face (m). When the data chose the
+        order, averaged over both models with their Akaike weights, and ``distance_std_m`` with it
+        (:meth:`calib.calibration.OrderTest.averaged`); each model's own is in ``order_test``.
     fwhm_m : float
         FWHM of the compensated target peak (m).
     reference_fwhm_m : float
@@ -82,7 +84,13 @@ class CalibrationResult:
         One-sigma uncertainties: the posterior's for emcee, the Fisher
         information of the joint model at the optimum for the point
         estimators (:mod:`calib.uncertainty`). The distance's includes what
-        the coefficient's uncertainty and the end face's do to it.
+        the coefficient's uncertainty and the end face's do to it, and its
+        systematic part: ``distance_std_m**2 = distance_std_stat_m**2 + distance_std_sys_m**2``.
+    distance_std_stat_m : float
+        The white-noise part (and the choice of order: :meth:`calib.calibration.OrderTest.averaged`).
+    distance_std_sys_m : float
+        What the noise does not cover: ``tau_ref``'s own uncertainty (``distance ~ tau_ref``), and the
+        end-face clock's scale beyond its polynomial (:meth:`calib.separation.Separated.fiber_start_excess`).
     covariance : numpy.ndarray or None
         Covariance of ``covariance_names`` (coefficients, then distance).
     intervals : dict
@@ -137,6 +145,8 @@ class CalibrationResult:
     coefficient_std: float = math.nan
     coefficient2_std: float = math.nan
     distance_std_m: float = math.nan
+    distance_std_stat_m: float = math.nan
+    distance_std_sys_m: float = 0.0
     covariance: np.ndarray | None = None
     covariance_names: tuple[str, ...] = ()
     intervals: dict[str, dict[str, list[float]]] = field(default_factory=dict)

@@ -105,6 +105,20 @@ class Separated:
         coef, _ = phase_fit(self.fiber, self.size, degree=degree)     # at baseband
         return float(self.fiber.carrier + coef[1] / (2 * np.pi * self.size))
 
+    def fiber_start_excess(self, degree: int = START_DEGREE) -> float:
+        """How far the start frequency moves with one more degree, beyond the noise of that move (relative).
+
+        The fits are nested: the difference of their slopes at ``n = 0`` has
+        the variance of the difference of theirs. What exceeds it is model
+        error (a drift stronger than the degree follows): a systematic part of
+        the end-face clock's scale, as a fraction of the start frequency.
+        """
+        fits = [phase_fit(self.fiber, self.size, degree=d) for d in (degree, degree + 1)]
+        shift = fits[0][0][1] - fits[1][0][1]
+        noise = max(fits[1][1][1, 1] - fits[0][1][1, 1], 0.0)
+        excess = math.sqrt(max(shift**2 - noise, 0.0)) / (2 * np.pi * self.size)
+        return float(excess / self.fiber_start_frequency(degree))
+
 
 def default_half_width(own_bin: int, other_bins, zoom: float) -> float:
     """Band half width (bins of ``N``) around ``own_bin``: 0.45 of the distance to the nearest of

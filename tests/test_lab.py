@@ -53,7 +53,7 @@ def test_calibrate_once_then_measure_without_search(rail, tmp_path):
     # capture itself (the same SNR); with a perfectly known coefficient, clearly smaller.
     capture = calib.load_capture(rail[1])
     measured = calibration.apply(capture).distance_std_m
-    assert measured == pytest.approx(calib.calibrate(capture).distance_std_m, rel=0.1)
+    assert measured == pytest.approx(calib.calibrate(capture, order=calibration.order).distance_std_m, rel=0.1)
     exact = dataclasses.replace(calibration, coefficient_std=0.0).apply(capture).distance_std_m
     assert 0 < exact < 0.7 * measured
 
