@@ -1,7 +1,7 @@
 """Speed against error: every strategy, noise levels and seeds, the Cramer-Rao bound, and a plain-SciPy peer.
 
     python benchmarks/suite.py [--seeds 20] [--peer-seeds 3] [--scenes paper-table1 paper-experiment small]
-                               [--out benchmarks/out] [--resume]
+                               [--imperfection-seeds 8] [--out benchmarks/out] [--resume]
 
 For each scene (full-size ``paper-table1`` and ``paper-experiment``, and a
 small one), each noise level (noise-free; target 10 dB with the reference at
@@ -17,7 +17,14 @@ error, median FWHM ratio (compensated target / end face), mean stated
 ``distance_std_m`` against the observed scatter, and the Cramer-Rao bound of
 the joint (end-face tone + chirped target) model with the RMS error over it.
 
-Output: a Markdown table on stdout; ``suite.json`` (every row and every run)
+Then the imperfection cases of ``tests/cases.py`` (captures of a real
+instrument built with plain numpy, ``tests/realistic.py``), with default
+settings but the method (brent), each clock and both criteria (the peak's
+amplitude and its FWHM): RMS error, mean stated std, one-sigma coverage,
+how many were flagged, and how many successes broke the rule (outside 3
+sigma + 50 nm).
+
+Output: Markdown tables on stdout; ``suite.json`` (every row and every run)
 and ``speed_error.png`` (elapsed time against distance RMS error, one marker
 per strategy, one colour per noise level) in ``--out``. Run
 ``bench_pipeline.py`` for the whole-calibration speed, memory and
@@ -47,6 +54,14 @@ from calib.uncertainty import fisher_covariance
 sys.path.insert(0, str(Path(__file__).parent))
 from peer_scipy import peer_calibrate  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
+from cases import IMPERFECTIONS  # noqa: E402   the plain-numpy instrument (tests/realistic.py), not calib.simulate
+from realistic import build  # noqa: E402
+
+IMPERFECTION_SETTINGS = (("auto", "amplitude"), ("synthetic", "amplitude"), ("end-face", "amplitude"),
+                         ("auto", "fwhm"))
+"""(clock, criterion) of each imperfection run; method brent (the FWHM criterion's cheapest search)."""
+
 NOISE = {
     "noise-free": Noise(),
     "target 10 dB / ref 30 dB": Noise(measurement_snr_db=10.0, reference_snr_db=30.0),
@@ -62,6 +77,7 @@ STRATEGIES = [  # (label, method, options, clock)
     ("nlopt GN_DIRECT_L", "nlopt", {"algorithm": "GN_DIRECT_L"}, "synthetic"),
     ("optimistix BFGS", "optimistix", {}, "synthetic"),
     ("emcee", "emcee", {}, "synthetic"),
+    ("brent, FWHM criterion", "brent", {"criterion": "fwhm"}, "synthetic"),
     ("sweep(5)+brent, end-face clock", "sweep", {"points": 5}, "end-face"),
     ("sweep(dense)+brent, end-face clock", "sweep", {}, "end-face"),
 ]
@@ -197,6 +213,69 @@ def summarise(runs: list[dict]) -> list[dict]:
     return rows
 
 
+def run_imperfections(seeds: int, log) -> list[dict]:
+    """Every imperfection case of tests/cases.py (captures built with plain numpy, not by calib), default
+    settings but the method (brent) with each clock (``auto`` chooses) and, with ``auto``, the FWHM criterion:
+    one row per capture and setting."""
+    runs = []
+    for case in IMPERFECTIONS:
+        truth = case.instrument.distance_m
+        noisy = case.instrument.target_snr_db is not None or case.instrument.linewidth_hz > 0
+        for seed in range(seeds if noisy else 1):
+            capture = build(case.instrument, rng=20_000 + seed)
+            for clock, criterion in IMPERFECTION_SETTINGS:
+                t0 = time.perf_counter()
+                try:
+                    r = calib.calibrate(capture, "brent", clock=clock, criterion=criterion)
+                except calib.InputError as e:
+                    runs.append({"case": case.name, "clock": clock, "criterion": criterion, "seed": seed,
+                                 "status": "input_error", "error": str(e), "success": False})
+                    continue
+                runs.append({"case": case.name, "clock": clock, "criterion": criterion, "seed": seed,
+                             "elapsed_s": time.perf_counter() - t0,
+                             "chosen_clock": r.clock, "order": r.order, "status": r.status.name.lower(),
+                             "success": r.success, "distance_error_m": r.distance_m - truth,
+                             "distance_std_m": r.distance_std_m})
+        log(f"imperfections | {case.name}: {len(runs)} runs so far")
+    return runs
+
+
+def summarise_imperfections(runs: list[dict]) -> list[dict]:
+    """Per case and clock, over the successful runs: RMS error, mean stated std, one-sigma coverage, and how
+    many were flagged (not success) or broke the rule (a success outside 3 sigma + 50 nm)."""
+    rows = []
+    for case in dict.fromkeys(r["case"] for r in runs):
+        for clock, criterion in IMPERFECTION_SETTINGS:
+            group = [r for r in runs if (r["case"], r["clock"], r["criterion"]) == (case, clock, criterion)]
+            good = [r for r in group if r["success"]]
+            errors = np.array([r["distance_error_m"] for r in good])
+            stds = np.array([r["distance_std_m"] for r in good])
+            rows.append({
+                "case": case, "clock": clock, "criterion": criterion, "runs": len(group), "successes": len(good),
+                "median_elapsed_s": statistics.median(r["elapsed_s"] for r in good) if good else math.nan,
+                "chosen": ",".join(sorted({r.get("chosen_clock", "-") for r in good})) or "-",
+                "orders": ",".join(sorted({str(r["order"]) for r in good})) or "-",
+                "distance_rms_m": float(np.sqrt(np.mean(errors**2))) if good else math.nan,
+                "stated_distance_std_m": float(np.mean(stds)) if good else math.nan,
+                "coverage": float(np.mean(np.abs(errors) < stds)) if good else math.nan,
+                "rule_broken": int(np.sum(np.abs(errors) > 3 * stds + 50e-9)) if good else 0,
+            })
+    return rows
+
+
+def markdown_imperfections(rows: list[dict]) -> str:
+    header = ("| case | clock | criterion | runs | success | clock chosen | order | median time (s) | d RMS (nm) "
+              "| stated std (nm) | 1-sigma coverage | outside 3 sigma + 50 nm |")
+    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    for r in rows:
+        nm = lambda v: "" if not np.isfinite(v) else f"{v * 1e9:.1f}"
+        cov = "" if not np.isfinite(r["coverage"]) else f"{r['coverage']:.2f}"
+        t = "" if not np.isfinite(r["median_elapsed_s"]) else f"{r['median_elapsed_s']:.2f}"
+        lines.append(f"| {r['case']} | {r['clock']} | {r['criterion']} | {r['runs']} | {r['successes']} "
+                     f"| {r['chosen']} | {r['orders']} | {t} | {nm(r['distance_rms_m'])} | {nm(r['stated_distance_std_m'])} | {cov} | {r['rule_broken']} |")
+    return "\n".join(lines)
+
+
 def _order(strategy: str) -> int:
     labels = [s[0] for s in STRATEGIES] + [p[0] for p in PEERS]
     return labels.index(strategy) if strategy in labels else len(labels)
@@ -282,6 +361,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--peer-seeds", type=int, default=3)
     parser.add_argument("--scenes", nargs="+", default=["paper-table1", "paper-experiment", "small"])
+    parser.add_argument("--imperfection-seeds", type=int, default=8,
+                        help="seeds per noisy imperfection case (tests/cases.py; 0: skip them)")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "out")
     parser.add_argument("--resume", action="store_true",
                         help="keep the captures already run in OUT/runs.jsonl (same code, same settings) "
@@ -295,14 +376,21 @@ def main(argv=None) -> int:
         checkpoint.unlink(missing_ok=True)
     runs = run(args.scenes, args.seeds, args.peer_seeds, log, checkpoint)
     rows = summarise(runs)
-    (args.out / "suite.json").write_text(json.dumps(jsonable({"rows": rows, "runs": runs}), indent=1,
+    imperfect = run_imperfections(args.imperfection_seeds, log) if args.imperfection_seeds > 0 else []
+    imperfect_rows = summarise_imperfections(imperfect)
+    (args.out / "suite.json").write_text(json.dumps(jsonable({"rows": rows, "runs": runs,
+                                                              "imperfection_rows": imperfect_rows,
+                                                              "imperfection_runs": imperfect}), indent=1,
                                                     allow_nan=False))
     plotted = plot(rows, args.out / "speed_error.png")
     print(markdown(rows))
     print()
     for line in speedups(rows):
         print(line)
-    print(f"\n{len(runs)} runs in {time.perf_counter() - start:.0f} s; rows in {args.out / 'suite.json'}"
+    if imperfect_rows:
+        print("\nImperfections (tests/cases.py, captures built with plain numpy), brent, per clock and criterion:\n")
+        print(markdown_imperfections(imperfect_rows))
+    print(f"\n{len(runs) + len(imperfect)} runs in {time.perf_counter() - start:.0f} s; rows in {args.out / 'suite.json'}"
           + (f", plot in {args.out / 'speed_error.png'}" if plotted else ""))
     return 0
 

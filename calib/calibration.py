@@ -20,8 +20,8 @@ from .capture import Capture
 from .compensation import CLOCKS, AirProblem, air_problem
 from .distance import measure_target, target_record
 from .errors import InputError, check_choice
-from .likelihood import PosteriorModel, joint_model
-from .objective import Objective
+from .likelihood import PosteriorModel, joint_model, target_model
+from .objective import CRITERIA, Objective
 from .peaks import Peak, PeakFit, identify_peaks
 from .physics import C_M_PER_S, default_bounds, tied_coefficient2
 from .reference import ReferenceResampled, resample_measurement
@@ -29,11 +29,18 @@ from .result import CalibrationResult, Status
 from .bands import phase_fit
 from .separation import START_DEGREE, Separated, separate
 from .spectrum import check_window, distance_spectrum
-from .uncertainty import NoiseModel, effective_noise_power, fisher_uncertainty, noise_power, noise_variance
+from .uncertainty import MAX_SNR_PER_SAMPLE, NoiseModel, raw_noise_sigma, effective_noise_power, fisher_uncertainty, noise_power, noise_variance
 
 PREPARE_OPTIONS = ("window", "clock", "density", "fiber_range_m", "target_range_m", "half_width_bins",
                    "reference_delay_std_s")
 """Options of :func:`prepare` (the rest of :func:`calibrate`'s go to the estimator)."""
+BOOTSTRAP_REPLICATES = 24
+"""Noise replicates of an uncertainty without a closed form (``criterion="fwhm"``): the std to ~15 %."""
+BOOTSTRAP_REACH_RESOLUTIONS = 8.0
+"""Half width (coefficient resolutions) of a replicate's one-coefficient search around the data's optimum."""
+AMPLITUDE_ONLY = {"optimistix": "follows the amplitude's gradient (the FWHM's has none through JAX here)",
+                  "emcee": "samples the likelihood, whose criterion is the amplitude"}
+"""Methods whose criterion is the amplitude by construction."""
 ORDER_THRESHOLD = 2.0
 """Two coefficients when they raise the joint log-likelihood by more than 1 (the likelihood-ratio statistic
 ``2 dlogL`` above 2, Akaike's criterion for one more parameter). A cubic residual left in the data biases the
@@ -148,6 +155,10 @@ class Prepared:
         Empty, or why the end face is not sure (:func:`calib.peaks.choose_peaks`).
     reference_delay_std_relative : float
         ``tau_ref``'s relative uncertainty, as given (every distance is proportional to it).
+    half_width_bins : float or None
+        The band half width asked for (``None``: from the peak spacing).
+    capture : Capture or None
+        The capture it was prepared from (:meth:`replicate` adds noise to its measurement channel).
     """
 
     resampled: ReferenceResampled
@@ -164,6 +175,8 @@ class Prepared:
     clock_test: ClockTest | None = None
     ambiguity: str = ""
     reference_delay_std_relative: float = 0.0
+    half_width_bins: float | None = None
+    capture: Capture | None = field(default=None, repr=False, compare=False)
 
     @property
     def target(self) -> PeakFit:
@@ -189,11 +202,14 @@ class Prepared:
     def uncompensated_distance_m(self) -> float:
         return self.target.range_m - self.fiber.range_m
 
-    def objective(self, order: int = 1) -> Objective:
-        return Objective(self.problem, order=order, posterior=self.posterior_model)
+    def objective(self, order: int = 1, criterion: str = "amplitude") -> Objective:
+        return Objective(self.problem, order=order, posterior=self.posterior_model, criterion=criterion)
 
     def posterior_model(self, order: int = 1) -> PosteriorModel:
-        """The joint posterior model of the primary target (:mod:`calib.likelihood`)."""
+        """The posterior model of the primary target on the prepared clock (:mod:`calib.likelihood`)."""
+        if self.problem.clock == "end-face":
+            return PosteriorModel(model=target_model(self, order=order), noise=self.noise_model(),
+                                  fiber_frequency=None, size=self.resampled.size)
         return PosteriorModel(model=joint_model(self, order=order), noise=self.noise_model(clock="synthetic"),
                               fiber_frequency=self.fiber.frequency, size=self.resampled.size)
 
@@ -214,6 +230,53 @@ class Prepared:
     def with_clock(self, clock: str) -> Prepared:
         """The same preparation with the other modulated clock (the one-off stages do not depend on it)."""
         return replace(self, problem=self.air_problem(clock=clock))
+
+    def replicate(self, rng: np.random.Generator, sigma: float | None = None) -> Prepared:
+        """The capture with white noise of its own level added to the raw measurement channel, resampled on
+        the same clock and prepared again the same way (the end face, target and clock as chosen here): one
+        replicate of a parametric bootstrap.
+
+        Conditional on the data, an estimate's spread over replicates is its
+        sampling spread at the data's noise level (linear regime): the
+        uncertainty of estimators without a closed form (``criterion="fwhm"``).
+        The noise goes in before reference resampling, which leaves it
+        neither white nor stationary (more raw samples per resampled one where
+        the sweep is slow): white noise added after it understates the FWHM
+        criterion's spread by 1.4x (measured on the small Table-1 scene at
+        20 dB). ``sigma`` (raw units): default :meth:`raw_noise_sigma`.
+        """
+        if self.capture is None:
+            raise InputError("replicates need the capture: prepare it with calib.prepare(capture)")
+        sigma = self.raw_noise_sigma() if sigma is None else sigma
+        raw = self.capture.measurement
+        noisy = replace(self.capture, measurement=raw + sigma * rng.standard_normal(raw.size))
+        resampled = resample_measurement(noisy, clock=self.resampled.clock)
+        return prepare_resampled(resampled, window=self.window, clock=self.problem.clock, density=self.density,
+                                 fiber_range_m=self.fiber.range_m, target_range_m=self.target.range_m,
+                                 half_width_bins=self.half_width_bins,
+                                 reference_delay_std_s=self.reference_delay_std_relative * self.resampled.tau_ref_s)
+
+    def raw_noise_sigma(self) -> float:
+        """White noise of the raw measurement channel (its units), from the band above its fastest beat
+        (:func:`calib.uncertainty.raw_noise_sigma`), no less than a 50 dB target leaves
+        (:data:`calib.uncertainty.MAX_SNR_PER_SAMPLE`, as for the Fisher covariance).
+
+        Raises
+        ------
+        InputError
+            When the beats fill the raw band (nothing but noise nowhere to read it from).
+        """
+        capture = self.capture
+        fs = capture.fs
+        fastest = 2 * max(p.frequency for p in self.peaks) * self.resampled.clock.band_hz[1] / fs
+        sigma = raw_noise_sigma(capture.measurement, above=1.25 * fastest)
+        if not math.isfinite(sigma):
+            raise InputError(f"the measurement's beats reach {fastest * fs:.4g} Hz of the {fs / 2:.4g} Hz band: "
+                             "no noise-only band in the raw channel to set the replicates' noise from; "
+                             "use --criterion amplitude")
+        scale = capture.measurement_scale
+        floor = self.target.amplitude / scale / math.sqrt(2 * MAX_SNR_PER_SAMPLE)     # the method's own accuracy
+        return max(sigma, floor)
 
     def systematic_relative(self) -> float:
         """The distance's systematic uncertainty as a fraction of it: ``tau_ref``'s, and the end-face clock's
@@ -266,15 +329,25 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "auto
     if not (math.isfinite(reference_delay_std_s) and reference_delay_std_s >= 0):
         raise InputError(f"reference_delay_std_s must be >= 0 (s), got {reference_delay_std_s}")
     check_choice(clock, ("auto",) + CLOCKS, "clock")
-    timings: dict[str, float] = {}
     start = time.perf_counter()
     resampled = resample_measurement(capture)
-    timings["reference_resampling"] = time.perf_counter() - start
+    elapsed = time.perf_counter() - start
+    prepared = prepare_resampled(resampled, window=window, clock=clock, density=density, fiber_range_m=fiber_range_m,
+                                 target_range_m=target_range_m, half_width_bins=half_width_bins,
+                                 reference_delay_std_s=reference_delay_std_s)
+    return replace(prepared, timings_s={"reference_resampling": elapsed, **prepared.timings_s}, capture=capture)
 
+
+def prepare_resampled(resampled: ReferenceResampled, *, window: str = "rectangular", clock: str = "auto",
+                      density: float | None = None, fiber_range_m: float | None = None,
+                      target_range_m: float | None = None, half_width_bins: float | None = None,
+                      reference_delay_std_s: float = 0.0) -> Prepared:
+    """The stages of :func:`prepare` after reference resampling (its options), on a resampled record."""
+    timings: dict[str, float] = {}
     start = time.perf_counter()
     y = resampled.samples
     y -= y.mean()   # a DC offset's sidelobes would reach every band: take it out (a real offset, not a peak)
-    range_per_cycle = C_M_PER_S * capture.reference_delay_s
+    range_per_cycle = C_M_PER_S * resampled.tau_ref_s
     spec = distance_spectrum(y, window)
     choice = identify_peaks(spec, range_per_cycle_m=range_per_cycle, fiber_range_m=fiber_range_m,
                             target_range_m=target_range_m)
@@ -309,8 +382,8 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "auto
     return Prepared(resampled=resampled, n_fft=spec.n_fft, peaks=choice.peaks, fiber=fiber,
                     targets=(primary, *others), problem=problem, range_per_cycle_m=range_per_cycle, window=window,
                     noise_fiber=noise_fiber, timings_s=timings, density=density, clock_test=clock_test,
-                    ambiguity=choice.ambiguity,
-                    reference_delay_std_relative=reference_delay_std_s / capture.reference_delay_s)
+                    ambiguity=choice.ambiguity, half_width_bins=half_width_bins,
+                    reference_delay_std_relative=reference_delay_std_s / resampled.tau_ref_s)
 
 
 @dataclass(frozen=True)
@@ -427,7 +500,7 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
               window: str = "rectangular", clock: str = "auto", density: float | None = None,
               fiber_range_m: float | None = None, target_range_m: float | None = None,
               half_width_bins: float | None = None, reference_delay_std_s: float = 0.0,
-              **options) -> CalibrationResult:
+              criterion: str = "amplitude", **options) -> CalibrationResult:
     """Find the modulation coefficient of a capture and the compensated target distance.
 
     Parameters
@@ -443,6 +516,10 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
         data (:func:`choose_order`).
     window, clock, density, fiber_range_m, target_range_m, half_width_bins, reference_delay_std_s
         See :func:`prepare`.
+    criterion : {"amplitude", "fwhm"}
+        What a coefficient is judged by: the compensated peak's amplitude
+        (default, the paper's peak-variation criterion) or its FWHM
+        (:func:`calibrate_prepared`).
     **options
         Settings of the estimator (e.g. ``points=5, finish="none"`` for the paper's sweep).
 
@@ -457,19 +534,32 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     prepared = prepare(capture, window=window, clock=clock, density=density, fiber_range_m=fiber_range_m,
                        target_range_m=target_range_m, half_width_bins=half_width_bins,
                        reference_delay_std_s=reference_delay_std_s)
-    result = calibrate_prepared(prepared, method, bounds=bounds, order=order, **options)
+    result = calibrate_prepared(prepared, method, bounds=bounds, order=order, criterion=criterion, **options)
     return result.replace(elapsed_s=time.perf_counter() - start)
 
 
 def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None, order: int | None = None,
-                       order_test: OrderTest | None = None, **options) -> CalibrationResult:
+                       order_test: OrderTest | None = None, criterion: str = "amplitude",
+                       replicates: int = BOOTSTRAP_REPLICATES, **options) -> CalibrationResult:
     """The search and the report on a prepared capture (many methods can share one preparation).
 
     ``order=None`` takes the order from the data (:func:`choose_order`; or
     ``order_test``, the test already made on this preparation); ``bounds``
-    are then one pair, for ``k``.
+    are then one pair, for ``k``. ``criterion="fwhm"`` judges a coefficient
+    by the compensated peak's FWHM (minimised) instead of its amplitude; the
+    FWHM estimate has no closed-form uncertainty, so its covariance is that
+    of the same search over ``replicates`` noise replicates
+    (:meth:`Prepared.replicate`, :func:`bootstrap_covariance`); and it is
+    biased (on the noise-free small Table-1 scene by -13 nm, 16 times its
+    replicate std): its distance's departure from the amplitude criterion's
+    on the same data is a systematic term of the distance.
     """
     import estimators
+
+    check_choice(criterion, CRITERIA, "criterion")
+    if criterion != "amplitude" and method in AMPLITUDE_ONLY:
+        raise InputError(f"--criterion {criterion} needs a derivative-free point estimator (sweep, brent, nlopt): "
+                         f"{method} {AMPLITUDE_ONLY[method]}")
 
     if order is None and bounds is not None and len(tuple(bounds)) != 1:
         raise InputError(f"{len(tuple(bounds))} pair(s) of bounds for an order the data choose: give one pair "
@@ -489,8 +579,8 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
     elif order_test is not None:      # one pair given, for k; k2's (if the data need it) from physics
         bounds = check_bounds(bounds, 1) + default_bounds(tau_ref, order)[1:]
     bounds = check_bounds(bounds, order)
-    objective = prepared.objective(order)
-    reuse = order_test is not None and method == "sweep" and not options
+    objective = prepared.objective(order, criterion)
+    reuse = order_test is not None and method == "sweep" and not options and criterion == "amplitude"
     found = order_test.fits[order] if reuse else estimator.minimize(objective, bounds)  # the default search: made
     tested = sum(r.nfev for o, r in order_test.fits.items() if not (reuse and o == order)) if order_test else 0
     x = found.x
@@ -511,6 +601,7 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
         uncompensated_fwhm_m=prepared.target.fwhm_m,
         timings_s=timings,
         clock=prepared.problem.clock,
+        criterion=criterion,
         clock_test=prepared.clock_test.record() if prepared.clock_test is not None else {},
         order=order,
         order_test=order_test.record() if order_test is not None else {},
@@ -520,6 +611,16 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
     uncertainty = fisher_uncertainty(prepared.noise_model(), result.distance_m, final.amplitude, order=order)
     result = result.replace(noise_sigma=uncertainty.noise_sigma, snr_fiber=uncertainty.snr_fiber,
                             snr_target=uncertainty.snr_target)
+    criterion_shift = 0.0
+    if criterion != "amplitude":
+        fields, spent = bootstrap_covariance(prepared, estimator, bounds, result.x, criterion, replicates)
+        # the criterion's own bias: how far the amplitude criterion's distance is on the same data
+        reference = prepared.objective(order)
+        found_a = estimator.minimize(reference, bounds)
+        d_a = reference.evaluate(found_a.x[0], found_a.x[1] if order == 2 else None).distance_m
+        criterion_shift = abs(result.distance_m - d_a)
+        result = result.replace(**fields, nfev=result.nfev + spent + reference.nfev,
+                                note=_joined(result.note, f"uncertainty from {replicates} noise replicates"))
     if result.covariance is None:  # point estimators: the Fisher information at the optimum
         result = result.replace(covariance=uncertainty.covariance, covariance_names=uncertainty.names,
                                 coefficient_std=uncertainty.std("coefficient"),
@@ -532,7 +633,7 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
         result = result.replace(distance_m=distance, distance_std_m=distance_std,
                                 intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
                                                     result.distance_std_m, distance, distance_std))
-    systematic = prepared.systematic_relative() * abs(result.distance_m)
+    systematic = math.hypot(prepared.systematic_relative() * abs(result.distance_m), criterion_shift * scale)
     total = math.hypot(result.distance_std_m, systematic)
     result = result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
                             distance_std_m=total,
@@ -548,6 +649,44 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
         result = result.with_status(Status.ORDER, f"likelihood ratio {order_test.statistic:.1f} "
                                                   f"> {order_test.threshold:g}")
     return flat_check(result)
+
+
+def bootstrap_covariance(prepared: Prepared, estimator, bounds, x, criterion: str,
+                         replicates: int = BOOTSTRAP_REPLICATES, seed: int = 0) -> dict:
+    """Covariance of ``(k, [k2], distance)`` of a search over noise replicates (a parametric bootstrap).
+
+    Each replicate is the capture with white noise of its own level added to
+    its raw measurement channel (:meth:`Prepared.replicate`), searched the same way (one coefficient:
+    within :data:`BOOTSTRAP_REACH_RESOLUTIONS` of the data's optimum ``x``);
+    their spread is the estimate's sampling spread. Returns the fields of a
+    result (covariance, its names and the stds) and the evaluations spent.
+    """
+    order = len(x)
+    if replicates < 4:
+        raise InputError(f"need at least 4 noise replicates for an uncertainty, got {replicates}")
+    rng = np.random.default_rng(seed)
+    sigma = prepared.raw_noise_sigma()
+    if order == 1:      # the replicates' optimum lies in the data's basin: search near it
+        (lo, hi), = bounds
+        reach = BOOTSTRAP_REACH_RESOLUTIONS * prepared.problem.coefficient_resolution(1)
+        bounds = [(max(lo, x[0] - reach), min(hi, x[0] + reach))]
+    rows, spent = [], 0
+    for _ in range(replicates):
+        twin = prepared.replicate(rng, sigma)
+        objective = twin.objective(order, criterion)
+        found = estimator.minimize(objective, bounds)
+        e = objective.evaluate(found.x[0], found.x[1] if order == 2 else None)
+        rows.append([*found.x[:order], e.distance_m])
+        spent += objective.nfev
+    covariance = np.atleast_2d(np.cov(np.array(rows), rowvar=False))
+    names = ("coefficient",) + (("coefficient2",) if order == 2 else ()) + ("distance_m",)
+    std = np.sqrt(np.diag(covariance))
+    return dict(covariance=covariance, covariance_names=names, coefficient_std=float(std[0]),
+                coefficient2_std=float(std[1]) if order == 2 else math.nan, distance_std_m=float(std[-1])), spent
+
+
+def _joined(*notes: str) -> str:
+    return "; ".join(n for n in notes if n)
 
 
 def _rescaled(intervals: dict, name: str, center: float, std: float, new_center: float, new_std: float) -> dict:

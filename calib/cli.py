@@ -100,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_capture_options(cmp_)
     _add_preparation_options(cmp_)
     cmp_.add_argument("--steps", type=int, help="emcee: steps per walker")
+    cmp_.add_argument("--no-fwhm", action="store_false", dest="fwhm",
+                      help="leave out the FWHM-criterion rows (each costs 24 noise replicates of its search)")
     cmp_.add_argument("--json", action="store_true", help="one JSON object per strategy per line on stdout")
 
     con = command("convert", help="convert a capture between formats (by suffix)")
@@ -176,6 +178,7 @@ def _add_calibration_options(p, *, json_option: bool = True):
 
 def _add_preparation_options(p):
     from .compensation import CLOCKS
+    from .objective import CRITERIA
     from .spectrum import WINDOWS
 
     p.add_argument("--bounds", type=float, nargs="+", metavar="X",
@@ -183,6 +186,10 @@ def _add_preparation_options(p):
     p.add_argument("--order", type=int, choices=(1, 2),
                    help="coefficients to search (2: third-order dispersion; default: the data choose, by a "
                         "likelihood-ratio test)")
+    p.add_argument("--criterion", default="amplitude", choices=CRITERIA,
+                   help="what a coefficient is judged by: the compensated peak's amplitude (the paper's peak "
+                        "variation; closed-form uncertainty) or its FWHM (uncertainty from 24 noise replicates: "
+                        "~25x the search time; sweep, brent and nlopt)")
     p.add_argument("--clock", default="auto", choices=("auto",) + CLOCKS,
                    help="modulated clock: auto (synthetic when the end face is a tone, else end-face), synthetic "
                         "(the fitted end-face tone, the paper's Discussion) or end-face (the paper's main method)")
@@ -268,8 +275,8 @@ def _estimator_options(args) -> dict:
 
 
 def _calibration_kwargs(args) -> dict:
-    return dict(method=args.method, bounds=_bounds(args), order=args.order, **_preparation_kwargs(args),
-                **_estimator_options(args))
+    return dict(method=args.method, bounds=_bounds(args), order=args.order, criterion=args.criterion,
+                **_preparation_kwargs(args), **_estimator_options(args))
 
 
 def _print_json(record: dict) -> None:
@@ -361,7 +368,8 @@ def _compare(args) -> int:
         _said(f"{args.capture}: prepared in {prepare_s:.2f} s (stages shared by every strategy below)")
         print(COMPARE_HEADER)
     worst = EXIT_OK
-    for label, result in compare(prepared, order=args.order, bounds=_bounds(args), steps=args.steps):
+    for label, result in compare(prepared, order=args.order, bounds=_bounds(args), steps=args.steps,
+                                 fwhm=args.fwhm):
         if not result.success:
             worst = EXIT_UNSUCCESSFUL
         if args.json:
@@ -431,7 +439,7 @@ def _report(args) -> int:
     first = _load(args.captures[0], args)[0]
     prepared = prepare(first, **_preparation_kwargs(args))
     result = calibrate_prepared(prepared, args.method, bounds=_bounds(args), order=args.order,
-                                **_estimator_options(args))
+                                criterion=args.criterion, **_estimator_options(args))
     repeats = []
     if len(args.captures) > 1 and result.success:
         calibration = Calibration.from_result(result, first, window=args.window, density=args.density)

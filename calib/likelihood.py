@@ -101,11 +101,49 @@ class JointModel:
                        template=self.template.as_xp(xp))
 
 
+@pytree
+@dataclass(frozen=True)
+class TargetModel:
+    """The target term alone, on a clock that is data: the end-face clock (arrays numpy or JAX).
+
+    The end-face clock is the measured end-face phase, not a model with a
+    frequency to fit: ``log L(k, [k2], R) = |a_t(k, k2, R)|**2 / P_t`` with
+    the clock held at the data. The end face's own noise, which the clock
+    carries into every estimate, is added to the posterior's covariance from
+    its closed form (:func:`calib.uncertainty.fisher_uncertainty`, ``part="fiber"``).
+
+    Attributes
+    ----------
+    problem : AirProblem
+        The end-face-clock problem of the capture.
+    noise_target : float
+    order : int
+    """
+
+    problem: AirProblem
+    noise_target: float
+    order: int = 1
+
+    STATIC = ("order",)
+
+    def log_likelihood(self, theta, xp=np):
+        """``log L`` at ``theta = (k, [k2], R_air)``."""
+        k = theta[0]
+        k2 = theta[1] if self.order == 2 else tied_coefficient2(k)
+        problem = self.problem
+        _, spec, step = compensated_spectrum(problem, k, k2, xp=xp)
+        nu = (theta[-1] / problem.range_per_radian_m - problem.kappa0) * step / (2 * math.pi)
+        return _power(evaluate(spec, nu, xp=xp)) / self.noise_target
+
+    def as_xp(self, xp) -> "TargetModel":
+        return replace(self, problem=self.problem.as_xp(xp))
+
+
 def _power(z):
     return z.real**2 + z.imag**2
 
 
-def batched_log_likelihood(model: JointModel, thetas):
+def batched_log_likelihood(model: JointModel | TargetModel, thetas):
     """``log L`` at each row of ``thetas`` through JAX (jitted once per shape; inside ``calib.float64()``)."""
     return _batched_log_likelihood()(model, thetas)
 
@@ -124,21 +162,35 @@ class PosteriorModel:
 
     Attributes
     ----------
-    model : JointModel
-        The joint log-likelihood.
+    model : JointModel or TargetModel
+        The log-likelihood: the joint model (synthetic clock, the end-face
+        frequency a nuisance parameter) or the target term on the end-face clock.
     noise : NoiseModel
-        Its white-noise model with the synthetic clock (the likelihood's own):
-        the Fisher covariance there scales a sampler's start.
-    fiber_frequency : float
-        Fitted end-face frequency (cycles per sample), the nuisance parameter's estimate.
+        Its white-noise model, of the model's clock: the Fisher covariance
+        there scales a sampler's start (and, for the end-face clock, gives
+        what the clock's own noise adds).
+    fiber_frequency : float or None
+        Fitted end-face frequency (cycles per sample), the nuisance parameter's
+        estimate; ``None`` for the end-face clock (no nuisance parameter).
     size : int
         Reference-resampled samples ``N``.
     """
 
-    model: JointModel
+    model: JointModel | TargetModel
     noise: NoiseModel
-    fiber_frequency: float
+    fiber_frequency: float | None
     size: int
+
+    @property
+    def clock(self) -> str:
+        return self.noise.clock
+
+
+def target_model(prepared, *, order: int = 1) -> TargetModel:
+    """The target term of a :class:`calib.Prepared` capture on its end-face clock."""
+    if prepared.problem.clock != "end-face":
+        raise ValueError("the target model is the end-face clock's; the synthetic clock has the joint model")
+    return TargetModel(problem=prepared.problem, noise_target=prepared.noise_target, order=order)
 
 
 def joint_model(prepared, *, order: int = 1) -> JointModel:

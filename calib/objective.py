@@ -31,6 +31,13 @@ from .physics import tied_coefficient2
 
 COARSE_ZOOM = 2
 FWHM_REACH_BINS = 12.0
+CRITERIA = ("amplitude", "fwhm")
+"""What a coefficient is judged by (the paper's two): the compensated peak's amplitude (maximised, the
+default: the likelihood's own, with a closed-form uncertainty) or its FWHM (minimised)."""
+FWHM_CRITERION_ROUNDS = 5
+"""Refinements of the half-maximum points when the FWHM is the criterion: over a few standard deviations of
+``k`` it changes by ~1e-7 of itself, where the linear interpolation of 3 rounds leaves kinks and false local
+minima (measured on the small Table-1 scene: smooth and parabolic from 5 rounds on, 25 % more per evaluation)."""
 SPECTRUM_REACH_BINS = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
 """Half width (bins of the compensated record) of the local spectrum read at each evaluation: the band the peak
 is searched in, and room for its half-maximum points."""
@@ -60,6 +67,12 @@ class Evaluation:
     fwhm_m: float
     distance_m: float
 
+    def score(self, criterion: str = "amplitude") -> float:
+        """Higher is better: the amplitude, or minus the FWHM (``-inf`` where the peak has no FWHM in the band)."""
+        if criterion == "amplitude":
+            return self.amplitude
+        return -self.fwhm_m if math.isfinite(self.fwhm_m) else -math.inf
+
 
 def compensated_spectrum(problem: AirProblem, k, k2=0.0, *, xp=np):
     """The compensated record at ``(k, k2)`` and its local spectrum around the target.
@@ -84,11 +97,14 @@ def air_range(problem: AirProblem, nu, step):
     return (problem.kappa0 + 2 * math.pi * nu / step) * problem.range_per_radian_m
 
 
-def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = True):
+def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = True, fwhm_rounds: int = 3):
     """Amplitude, FWHM (m) and air range (m) of the compensated peak at ``(k, k2)``.
 
     ``xp`` is ``numpy`` or ``jax.numpy``; under JAX, the amplitude is
-    differentiable in ``k`` and ``k2``.
+    differentiable in ``k`` and ``k2``. ``fwhm_rounds`` refinements of the
+    half-maximum points (:func:`calib.dtft.half_max_points`): 3 leave the
+    FWHM right to ~1e-7 of itself, enough to report it; as the criterion
+    (:data:`CRITERIA`) it needs :data:`FWHM_CRITERION_ROUNDS`.
     """
     output, spec, step = compensated_spectrum(problem, k, k2, xp=xp)
     count = problem.count
@@ -105,7 +121,8 @@ def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = Tr
     distance = air_range(problem, peak, step)
     if not with_fwhm:
         return amplitude, None, distance
-    left, right = half_max_points(spec, peak, amplitude, 0.0, walk=(coarse.freqs, coarse.magnitudes), xp=xp)
+    left, right = half_max_points(spec, peak, amplitude, 0.0, walk=(coarse.freqs, coarse.magnitudes),
+                                  rounds=fwhm_rounds, xp=xp)
     return amplitude, (right - left) * to_range, distance
 
 
@@ -113,7 +130,8 @@ def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = Tr
 class Objective:
     """The objective of one prepared capture; counts and keeps every evaluation.
 
-    Estimators minimise :meth:`__call__` (``-amplitude``, scipy's convention)
+    Estimators minimise :meth:`__call__` (minus the criterion's score:
+    ``-amplitude`` or the FWHM, scipy's convention), rank by :meth:`score`,
     or ask :meth:`evaluate` for the whole :class:`Evaluation`.
 
     Attributes
@@ -126,6 +144,8 @@ class Objective:
         (:class:`calib.likelihood.PosteriorModel`) for the estimators that
         sample it; :meth:`calib.Prepared.objective` sets it (and so keeps the
         capture's record, which the model is built from, alive).
+    criterion : {"amplitude", "fwhm"}
+        What a coefficient is judged by (:data:`CRITERIA`).
     history : list of Evaluation
     elapsed_s : float
         Time spent in :meth:`evaluate`.
@@ -134,8 +154,13 @@ class Objective:
     problem: AirProblem
     order: int = 1
     posterior: Callable[[int], object] | None = None
+    criterion: str = "amplitude"
     history: list[Evaluation] = field(default_factory=list)
     elapsed_s: float = 0.0
+
+    def __post_init__(self):
+        if self.criterion not in CRITERIA:
+            raise InputError(f"unknown criterion {self.criterion!r}; choose one of {', '.join(CRITERIA)}")
 
     @property
     def nfev(self) -> int:
@@ -146,7 +171,8 @@ class Objective:
         start = time.perf_counter()
         k = float(k)
         k2 = tied_coefficient2(k) if k2 is None else float(k2)
-        amplitude, fwhm, distance = evaluate_peak(self.problem, k, k2)
+        amplitude, fwhm, distance = evaluate_peak(self.problem, k, k2, fwhm_rounds=3 if self.criterion == "amplitude"
+                                                  else FWHM_CRITERION_ROUNDS)
         result = Evaluation(float(k), float(k2), float(amplitude), float(fwhm), float(distance))
         self.elapsed_s += time.perf_counter() - start
         self.history.append(result)
@@ -154,12 +180,16 @@ class Objective:
 
     def __call__(self, x) -> float:
         x = np.atleast_1d(np.asarray(x, dtype=float))
-        return -self.evaluate(float(x[0]), float(x[1]) if x.size > 1 else None).amplitude
+        return -self.score(float(x[0]), float(x[1]) if x.size > 1 else None)
+
+    def score(self, k, k2=None) -> float:
+        """The criterion's score at ``(k, k2)``, higher better (:meth:`Evaluation.score`)."""
+        return self.evaluate(k, k2).score(self.criterion)
 
     def best(self, since: int = 0) -> Evaluation | None:
-        """The evaluation with the highest finite peak among those from number ``since`` on (``None`` if none)."""
-        finite = (e for e in self.history[since:] if math.isfinite(e.amplitude))
-        return max(finite, key=lambda e: e.amplitude, default=None)
+        """The evaluation with the best finite score among those from number ``since`` on (``None`` if none)."""
+        finite = (e for e in self.history[since:] if math.isfinite(e.score(self.criterion)))
+        return max(finite, key=lambda e: e.score(self.criterion), default=None)
 
     def posterior_model(self, order: int | None = None):
         """The joint posterior model of the capture with ``order`` coefficients (default the objective's)."""

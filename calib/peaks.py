@@ -33,6 +33,10 @@ PEAK_REACH_BINS = 16.0
 DYNAMIC_RANGE_DB = 100.0
 """Peaks more than this far below the strongest are not reflections: beyond a 16-bit DAQ's range, a feature
 there is leakage of a window or the numerical floor of a noise-free capture, whatever its local floor says."""
+TARGET_FLOOR_DB = 60.0
+"""Without a hint, the target is the farthest peak within this of the strongest. A fainter peak beyond it (a
+resampler image, stray light, a ghost of the ADC) is not taken for the target, nor silently dropped: the
+result is ambiguous and names ``--target-range``."""
 CHIRPED_RAD = 0.1
 """A peak whose quadratic phase over the record exceeds this (and 5 sigma) is an air path, not a fibre one."""
 
@@ -222,8 +226,9 @@ def weighted_median(values, weights) -> float:
 def choose_peaks(peaks: list[Peak], chirp, range_per_cycle: float, fiber_hint, target_hint):
     """Indices of the end face, of every target behind it, and of the primary target; and what is ambiguous.
 
-    The primary target is the farthest strong peak (or the one nearest
-    ``target_hint``). The end face is the peak nearest ``fiber_hint``; or else
+    The primary target is the farthest peak within :data:`TARGET_FLOOR_DB`
+    of the strongest (or the one nearest ``target_hint``); a fainter peak
+    beyond it makes the choice ambiguous. The end face is the peak nearest ``fiber_hint``; or else
     the farthest *fibre-like* peak before the primary target. After reference
     resampling every fibre path carries the same chirp per metre of range:
     none for a stable reference and one fibre type, ``a T`` (drift) or
@@ -239,9 +244,10 @@ def choose_peaks(peaks: list[Peak], chirp, range_per_cycle: float, fiber_hint, t
     -------
     fiber, targets, primary : int, list of int, int
     ambiguity : str
-        Empty, or why the choice is not sure: no fibre-like peak, or a stronger
+        Empty, or why the choice is not sure: no fibre-like peak, a stronger
         peak than the chosen end face before the target (it could be the end
-        face). The choice is made anyway; the calibration's status says so.
+        face), or faint peaks beyond the target. The choice is made anyway;
+        the calibration's status says so.
     """
     max_range = range_per_cycle / 2
     for name, hint in (("fiber_range_m", fiber_hint), ("target_range_m", target_hint)):
@@ -258,8 +264,21 @@ def choose_peaks(peaks: list[Peak], chirp, range_per_cycle: float, fiber_hint, t
             raise InputError(f"no peak near {name} = {hint} m (nearest at {ranges[i]:.6g} m)")
         return i
 
-    primary = nearest(target_hint, "target_range_m") if target_hint is not None else len(peaks) - 1
     ambiguity = ""
+    if target_hint is not None:
+        primary = nearest(target_hint, "target_range_m")
+        last = len(peaks)
+    else:
+        top = max(p.amplitude for p in peaks)
+        strong = [i for i, p in enumerate(peaks) if p.amplitude >= top * 10 ** (-TARGET_FLOOR_DB / 20)]
+        primary = strong[-1]
+        last = primary + 1
+        if last < len(peaks):
+            faint = ", ".join(f"{ranges[i]:.6g} m ({20 * math.log10(peaks[i].amplitude / top):.0f} dB)"
+                              for i in range(last, len(peaks)))
+            ambiguity = (f"the target is taken at {ranges[primary]:.6g} m, the farthest peak within "
+                         f"{TARGET_FLOOR_DB:.0f} dB of the strongest; fainter peaks lie beyond it at {faint} "
+                         "(a faint target, or a resampler image or stray light): give --target-range M")
     if fiber_hint is not None:
         fiber = nearest(fiber_hint, "fiber_range_m")
     elif primary >= 1:
@@ -278,17 +297,19 @@ def choose_peaks(peaks: list[Peak], chirp, range_per_cycle: float, fiber_hint, t
         like = [i for i in candidates if fibre_like(i)]
         strongest = max(candidates, key=lambda i: peaks[i].amplitude)
         fiber = like[-1] if like else strongest
+        end_face_doubt = ""
         if not like:
-            ambiguity = "no peak before the target looks like a fibre path (all carry unlike chirps)"
+            end_face_doubt = "no peak before the target looks like a fibre path (all carry unlike chirps)"
         elif strongest != fiber:
-            ambiguity = (f"the end face is taken at {ranges[fiber]:.6g} m (the farthest fibre-like peak), but the "
+            end_face_doubt = (f"the end face is taken at {ranges[fiber]:.6g} m (the farthest fibre-like peak), but the "
                          f"peak at {ranges[strongest]:.6g} m is stronger")
-        if ambiguity:
+        if end_face_doubt:
             listed = ", ".join(f"{ranges[i]:.6g} m" for i in candidates)
-            ambiguity += f"; end-face candidates {listed}: give --fiber-range M (and --target-range M)"
+            end_face_doubt += f"; end-face candidates {listed}: give --fiber-range M (and --target-range M)"
+            ambiguity = "; ".join(a for a in (end_face_doubt, ambiguity) if a)
     else:
         fiber = -1
     if fiber < 0 or fiber >= primary:
         raise InputError("no end-face peak before the target: the end face must lie nearer than the target "
                          f"(peaks at {', '.join(f'{r:.6g}' for r in ranges)} m)")
-    return fiber, list(range(fiber + 1, len(peaks))), primary, ambiguity
+    return fiber, list(range(fiber + 1, last)), primary, ambiguity

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 import scipy.signal
+import scipy.stats
 
 from .bands import BAND_TAPER, BandSignal, band_mask
 from .capture import Capture
@@ -151,6 +152,16 @@ SEGMENTS = 256
 SEGMENT = 4096
 
 
+BEAT_KURTOSIS = 2.2
+"""Kurtosis of a channel's samples below which a broadband channel is a beat, not noise: a sinusoid of any phase
+history has samples of kurtosis 1.5 (the arcsine law), Gaussian noise 3."""
+
+
+def sample_kurtosis(x: np.ndarray) -> float:
+    """Kurtosis (Pearson's, 3 for Gaussian noise) of the samples of ``x``."""
+    return float(scipy.stats.kurtosis(np.asarray(x, dtype=np.float64), fisher=False))
+
+
 def beat_band(reference: np.ndarray) -> tuple[float, float]:
     """Frequencies ``(lo, hi)`` (cycles per sample) of the reference beat.
 
@@ -176,9 +187,16 @@ def beat_band(reference: np.ndarray) -> tuple[float, float]:
     floor = float(np.percentile(body, 10))  # a beat may cover most of the spectrum: not the median
     level = float(power[peak])
     if level < 100 * floor:
+        contrast = f"{10 * np.log10(level / max(floor, 1e-300)):.1f} dB"
+        if sample_kurtosis(segments.ravel()) < BEAT_KURTOSIS:
+            raise InputError(
+                f"the reference channel's beat is spread over the whole band (its peak only {contrast} over the "
+                "floor), yet its samples are those of a sinusoid, not of noise: a beat whose frequency jitters faster than the sampling can "
+                "follow, i.e. laser frequency noise too fast for this reference delay and sampling rate; no usable "
+                "clock (sample faster, use a shorter reference delay or a narrower-linewidth laser)")
         raise InputError(
             "the reference channel shows no beat above its noise floor "
-            f"(peak {10 * np.log10(level / max(floor, 1e-300)):.1f} dB over the floor): no usable clock")
+            f"(peak {contrast} over the floor): no usable clock")
     above = power > np.sqrt(level * floor)
     lo = peak
     while lo > skip and above[lo - 1]:

@@ -15,7 +15,8 @@ UM = 1e6
 
 def calibration_text(result: CalibrationResult, *, title: str, truth: dict | None = None) -> str:
     """The coefficient, the end face, the target before and after compensation (beside a scene's truth, if given)."""
-    lines = [title, f"method       {result.method}, {result.clock} clock: {result.message} "
+    criterion = ", FWHM criterion" if result.criterion == "fwhm" else ""
+    lines = [title, f"method       {result.method}, {result.clock} clock{criterion}: {result.message} "
                     f"({result.nfev} evaluations, {result.elapsed_s:.2f} s)"]
     k_line = f"coefficient  k = {result.coefficient:.6e} ± {result.coefficient_std:.2e}"
     if truth is not None:

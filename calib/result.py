@@ -86,11 +86,15 @@ class CalibrationResult:
         estimators (:mod:`calib.uncertainty`). The distance's includes what
         the coefficient's uncertainty and the end face's do to it, and its
         systematic part: ``distance_std_m**2 = distance_std_stat_m**2 + distance_std_sys_m**2``.
+    criterion : str
+        What the coefficient was judged by: ``amplitude`` (the paper's peak
+        variation) or ``fwhm`` (uncertainty from noise replicates).
     distance_std_stat_m : float
         The white-noise part (and the choice of order: :meth:`calib.calibration.OrderTest.averaged`).
     distance_std_sys_m : float
-        What the noise does not cover: ``tau_ref``'s own uncertainty (``distance ~ tau_ref``), and the
-        end-face clock's scale beyond its polynomial (:meth:`calib.separation.Separated.fiber_start_excess`).
+        What the noise does not cover: ``tau_ref``'s own uncertainty (``distance ~ tau_ref``), the
+        end-face clock's scale beyond its polynomial (:meth:`calib.separation.Separated.fiber_start_excess`),
+        and with ``criterion="fwhm"`` that criterion's departure from the amplitude criterion's distance.
     covariance : numpy.ndarray or None
         Covariance of ``covariance_names`` (coefficients, then distance).
     intervals : dict
@@ -146,6 +150,7 @@ class CalibrationResult:
     coefficient2_std: float = math.nan
     distance_std_m: float = math.nan
     distance_std_stat_m: float = math.nan
+    criterion: str = "amplitude"
     distance_std_sys_m: float = 0.0
     covariance: np.ndarray | None = None
     covariance_names: tuple[str, ...] = ()

@@ -190,6 +190,10 @@ class Imperfections:
     laser_linewidth_hz : float
         Lorentzian linewidth of the laser (Hz): a Wiener phase noise that each
         path sees as ``phi(t) - phi(t - tau_p)``.
+    delay_fiber_beta2_s2_per_m, delay_fiber_beta3_s3_per_m : float or None
+        Dispersion of delay fibre 2 (the measurement interferometer's), when
+        it is not the reference's fibre (another batch or type); ``None``: the
+        reference's. The end face then carries a chirp of its own.
     """
 
     envelope: tuple[float, ...] = ()
@@ -198,6 +202,8 @@ class Imperfections:
     video_phase: bool = False
     tau_ref_drift_per_s: float = 0.0
     laser_linewidth_hz: float = 0.0
+    delay_fiber_beta2_s2_per_m: float | None = None
+    delay_fiber_beta3_s3_per_m: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "envelope", tuple(float(c) for c in self.envelope))
@@ -370,11 +376,11 @@ def _require(ok: bool, message: str) -> None:
 
 # -- loading -------------------------------------------------------------------------
 
-PRESETS = ("paper-table1", "paper-experiment")
+PRESETS = ("paper-table1", "paper-experiment", "realistic")
 
 
 def preset(name: str) -> Scene:
-    """A named scene (``paper-table1``, ``paper-experiment``; docs/model.md, section 5)."""
+    """A named scene (``paper-table1``, ``paper-experiment``, ``realistic``; docs/model.md, sections 5 and 7)."""
     if name not in PRESETS:
         raise InputError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)} or give a .toml file")
     text = resources.files("calib").joinpath("presets", f"{name}.toml").read_text()

@@ -5,7 +5,9 @@ the fibre's propagation phase per metre:
 
 * reference: ``Phi_ref = x_ref * D(dw)``, ``x_ref = tau_ref * vg``;
 * an all-fibre path of round-trip length ``x_p``: ``Phi_p = x_p * D(dw)``;
-* a target: ``Phi_tgt = x_fib * D(dw) + tau_air * dw``.
+* a target: ``Phi_tgt = x_fib * D(dw) + tau_air * dw``;
+* the measurement paths use delay fibre 2's own ``D`` where the scene gives
+  it one (``imperfections.delay_fiber_beta2_s2_per_m`` and ``..._beta3_...``).
 
 Each channel is ``sum_p A_p cos(Phi_p + phase_p)`` plus whatever the scene
 declares (noise, envelope, quantisation, video phase, drift, vibration,
@@ -16,6 +18,7 @@ random streams do not depend on the chunk size.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -57,6 +60,11 @@ def simulate(scene: Scene, *, rng=None, chunk_samples: int = CHUNK_SAMPLES) -> C
     sigma_ref, sigma_meas = _noise_sigmas(scene)
     max_delay_s = max([ref.tau_ref_s * 1.01] + [p["max_delay_s"] for p in paths])
     laser = _LaserPhase(imp.laser_linewidth_hz, scene.fs_hz, max_delay_s, phase_rng)
+    delay_fiber = ref
+    if imp.delay_fiber_beta2_s2_per_m is not None or imp.delay_fiber_beta3_s3_per_m is not None:
+        delay_fiber = dataclasses.replace(
+            ref, beta2_s2_per_m=_or(imp.delay_fiber_beta2_s2_per_m, ref.beta2_s2_per_m),
+            beta3_s3_per_m=_or(imp.delay_fiber_beta3_s3_per_m, ref.beta3_s3_per_m))
 
     for start in range(0, n, chunk_samples):
         stop = min(n, start + chunk_samples)
@@ -64,6 +72,7 @@ def simulate(scene: Scene, *, rng=None, chunk_samples: int = CHUNK_SAMPLES) -> C
         dw = 2 * np.pi * scene.sweep.offset_hz(t)
         speed = scene.sweep.speed(t) if imp.video_phase else None
         prop, group = _propagation(ref, dw)
+        prop_d, group_d = _propagation(delay_fiber, dw) if delay_fiber is not ref else (prop, group)
         laser_phase = laser.next_chunk(t)
 
         x_ref = ref.opd_m * (1.0 + imp.tau_ref_drift_per_s * t) if imp.tau_ref_drift_per_s else ref.opd_m
@@ -73,8 +82,8 @@ def simulate(scene: Scene, *, rng=None, chunk_samples: int = CHUNK_SAMPLES) -> C
 
         chunk_meas = np.zeros_like(t)
         for p in paths:
-            phase = p["x_fib_m"] * prop + p["phase_rad"]
-            delay = p["x_fib_m"] * group
+            phase = p["x_fib_m"] * prop_d + p["phase_rad"]
+            delay = p["x_fib_m"] * group_d
             if p["air_m"] is not None:
                 air_delay = 2 * p["air_m"] / C_M_PER_S
                 if p["vibration_m"]:
@@ -105,6 +114,10 @@ def simulate(scene: Scene, *, rng=None, chunk_samples: int = CHUNK_SAMPLES) -> C
         reference_delay_s=float(ref.tau_ref_s),
         metadata={"source": "calib.simulate", "truth": scene.truth(), "scene": json.loads(json.dumps(_scene_dict(scene)))},
     )
+
+
+def _or(value, default):
+    return default if value is None else value
 
 
 def _propagation(ref, dw):
@@ -190,6 +203,4 @@ class _LaserPhase:
 
 
 def _scene_dict(scene: Scene):
-    import dataclasses
-
     return dataclasses.asdict(scene)

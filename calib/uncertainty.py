@@ -111,14 +111,18 @@ class NoiseModel:
     clock: str
 
 
-def fisher_uncertainty(noise: NoiseModel, distance_m: float, amplitude: float, *, order: int = 1) -> Uncertainty:
+def fisher_uncertainty(noise: NoiseModel, distance_m: float, amplitude: float, *, order: int = 1,
+                       part: str = "both") -> Uncertainty:
     """Fisher covariance of ``(k, [k2], distance)`` at an estimate: the target's air range and compensated amplitude.
 
     The per-sample phase-noise variance of each tone is ``2 sigma**2 / A**2``
     (:func:`fisher_covariance`), ``sigma`` no less than :data:`MAX_SNR_PER_SAMPLE`
     allows; the target's amplitude is the estimate's. The reported noise and
-    SNR are the measured ones.
+    SNR are the measured ones. ``part="fiber"`` keeps only what the end face's
+    noise contributes (the covariance is the sum of the two bands' terms).
     """
+    if part not in ("both", "fiber"):
+        raise ValueError(f"part must be 'both' or 'fiber', got {part!r}")
     size = noise.size
     sigma2_f = noise_variance(noise.noise_fiber, size)
     sigma2_t = noise_variance(noise.noise_target, size)
@@ -129,7 +133,7 @@ def fisher_uncertainty(noise: NoiseModel, distance_m: float, amplitude: float, *
     cov = fisher_covariance(size=size, order=order, kappa=distance_m / noise.fiber_range_m,
                             carrier=noise.air_carrier, range_per_cycle_m=noise.range_per_cycle_m,
                             phase_var_fiber=2 * credited_f / amplitude_f**2,
-                            phase_var_target=2 * credited_t / amplitude_t**2,
+                            phase_var_target=2 * credited_t / amplitude_t**2 if part == "both" else 0.0,
                             clock=noise.clock, weights=window_weights(noise.window, size))
     names = ("coefficient",) + (("coefficient2",) if order == 2 else ()) + ("distance_m",)
     return Uncertainty(covariance=cov, names=names, noise_sigma=math.sqrt(sigma2_t),
@@ -155,6 +159,24 @@ def noise_power(amplitude: np.ndarray, *, size: int, n_fft: int, center_bin: int
     if values.size < 64:
         values = np.sort(amplitude[int(8 * zoom):] ** 2)[: max(64, amplitude.size // 2)]
     return float(np.median(values) / LN2)
+
+
+def raw_noise_sigma(channel: np.ndarray, *, above: float, segment: int = 4096) -> float:
+    """Standard deviation of a raw channel's white noise, from its spectrum above ``above`` (cycles per sample).
+
+    Welch's median-averaged periodogram (Hann segments): for white noise of
+    variance ``sigma**2`` the one-sided density is ``2 sigma**2``. Above every
+    beat only noise (detector, ADC) is left; NaN when less than 32 bins of the
+    spectrum lie between ``above`` and Nyquist.
+    """
+    import scipy.signal
+
+    x = np.asarray(channel, dtype=np.float64)
+    freqs, density = scipy.signal.welch(x - x.mean(), fs=1.0, nperseg=min(segment, x.size), average="median")
+    band = (freqs > above) & (freqs < 0.49)
+    if np.count_nonzero(band) < 32:
+        return math.nan
+    return float(math.sqrt(np.median(density[band]) / 2))
 
 
 def noise_variance(power: float, size: int) -> float:

@@ -31,6 +31,10 @@ STRATEGIES = (  # (label, method, options): the strategies `compare` runs, one c
     ("optimistix BFGS", "optimistix", {"solver": "bfgs"}),
     ("emcee", "emcee", {}),
 )
+STRATEGIES_FWHM = (  # the second criterion: the peak's FWHM, one coefficient
+    ("sweep (dense) + brent, FWHM", "sweep", {}),
+    ("brent, FWHM", "brent", {}),
+)
 STRATEGIES_ORDER2 = (  # two coefficients
     ("sweep (dense) + nlopt BOBYQA", "sweep", {}),
     ("nlopt LN_BOBYQA", "nlopt", {"algorithm": "LN_BOBYQA"}),
@@ -48,19 +52,26 @@ class Compared(NamedTuple):
 
 
 def compare(prepared: Prepared, *, order: int | None = None, bounds=None,
-            steps: int | None = None) -> Iterator[Compared]:
+            steps: int | None = None, fwhm: bool = True) -> Iterator[Compared]:
     """Run every strategy (:data:`STRATEGIES`, or :data:`STRATEGIES_ORDER2`) on one prepared capture, in turn.
 
     ``order=None``: from the data, one test for all (:func:`calib.calibration.choose_order`).
-    ``steps`` sets emcee's chain length. A generator: each result comes as soon as its search ends.
+    ``steps`` sets emcee's chain length. With one coefficient and ``fwhm``, the
+    :data:`STRATEGIES_FWHM` follow (the FWHM criterion, with its replicate
+    uncertainty). A generator: each result comes as soon as its search ends.
     """
     test = choose_order(prepared, bounds) if order is None else None
     chosen = test.order if test is not None else order
-    for label, method, options in (STRATEGIES if chosen == 1 else STRATEGIES_ORDER2):
+    runs = [(label, method, options, "amplitude")
+            for label, method, options in (STRATEGIES if chosen == 1 else STRATEGIES_ORDER2)]
+    if chosen == 1 and fwhm:
+        runs += [(label, method, options, "fwhm") for label, method, options in STRATEGIES_FWHM]
+    for label, method, options, criterion in runs:
         if method == "emcee" and steps is not None:
             options = dict(options, steps=steps)
         start = time.perf_counter()
-        result = calibrate_prepared(prepared, method, bounds=bounds, order=order, order_test=test, **options)
+        result = calibrate_prepared(prepared, method, bounds=bounds, order=order, order_test=test,
+                                    criterion=criterion, **options)
         yield Compared(label, result.replace(elapsed_s=time.perf_counter() - start))
 
 

@@ -77,7 +77,8 @@ def best_seen(result: CalibrationResult, objective: Objective, since: int) -> Ca
     seen = objective.best(since)
     if seen is None:
         return result
-    return best_so_far(result, [seen.coefficient, seen.coefficient2][: result.x.size], -seen.amplitude)
+    return best_so_far(result, [seen.coefficient, seen.coefficient2][: result.x.size],
+                       -seen.score(objective.criterion))
 
 
 def near_edge(x, bounds: Bounds, fraction: float = EDGE_FRACTION) -> bool:

@@ -1,10 +1,14 @@
-"""An emcee posterior over the coefficient(s) and the distance, with the end-face frequency as nuisance.
+"""An emcee posterior over the coefficient(s) and the distance, of the model of the clock the result reports.
 
-The likelihood is the joint model of :mod:`calib.likelihood`, which the
-objective carries (:meth:`calib.objective.Objective.posterior_model`): the end face a
-tone, the target a chirped tone, both in white Gaussian noise, amplitudes and
-phases maximised out (the squared peak amplitude over the noise power,
-Bretthorst 1988); flat priors inside the bounds. The walkers start in a small
+The likelihood is the one the objective carries
+(:meth:`calib.objective.Objective.posterior_model`, :mod:`calib.likelihood`):
+with the synthetic clock the joint model, the end face a tone whose
+frequency is a nuisance parameter, the target a chirped tone, both in white
+Gaussian noise, amplitudes and phases maximised out (the squared peak
+amplitude over the noise power, Bretthorst 1988); with the end-face clock
+the target term on that clock, which is data held fixed, and the end face's
+noise that the clock carries added to the covariance and the intervals from
+its closed form. Flat priors inside the bounds. The walkers start in a small
 ball around a point estimate (distinct points, scaled by the Fisher errors),
 the log-probability is vectorised (``vectorize=True``) over a jitted
 ``jax.vmap``, the sampler is seeded explicitly, and burn-in and thinning
@@ -67,24 +71,31 @@ class Emcee:
 
         order = len(bounds)
         ndim = order + 2
-        if self.walkers < 2 * ndim + 2 or self.walkers % 2:
+        if self.walkers < 2 * ndim + 2 or self.walkers % 2:     # ndim with the nuisance: either clock
             raise InputError(f"emcee needs an even number of walkers, at least {2 * ndim + 2}")
         if self.steps < 10:
             raise InputError("emcee needs at least 10 steps")
         posterior = objective.posterior_model(order)
+        nuisance = posterior.fiber_frequency is not None     # the synthetic clock's end-face frequency
+        ndim = order + 1 + nuisance
         start_estimator = self.start if self.start is not None else dense_sweep(order)
         first = objective.nfev
         point = start_estimator.minimize(objective, bounds)
         guess = objective.evaluate(point.x[0], point.x[1] if order == 2 else None)
         model = posterior.model
 
-        # scales of the start ball: Fisher errors of the joint model (its clock is the fitted tone)
+        # scales of the start ball: Fisher errors of the model (its clock is the fitted tone, or the end face)
         size = posterior.size
         fisher = fisher_uncertainty(posterior.noise, guess.distance_m, guess.amplitude, order=order)
-        center = np.array([posterior.fiber_frequency, *point.x[:order], guess.distance_m])
-        scales = np.array([tone_frequency_std(fisher.snr_fiber, size), *np.sqrt(np.diag(fisher.covariance))])
-        lows = np.array([center[0] - 5.0 / size, *(b[0] for b in bounds), center[-1] - 5e3 * scales[-1]])
-        highs = np.array([center[0] + 5.0 / size, *(b[1] for b in bounds), center[-1] + 5e3 * scales[-1]])
+        center = np.array([*point.x[:order], guess.distance_m])
+        scales = np.sqrt(np.diag(fisher.covariance))
+        lows = np.array([*(b[0] for b in bounds), center[-1] - 5e3 * scales[-1]])
+        highs = np.array([*(b[1] for b in bounds), center[-1] + 5e3 * scales[-1]])
+        if nuisance:
+            f_f = posterior.fiber_frequency
+            center, lows, highs = (np.concatenate([[v], a]) for v, a in
+                                   ((f_f, center), (f_f - 5.0 / size, lows), (f_f + 5.0 / size, highs)))
+            scales = np.concatenate([[tone_frequency_std(fisher.snr_fiber, size)], scales])
 
         with float64():
             jmodel = model.as_xp(jnp)
@@ -112,13 +123,19 @@ class Emcee:
         chain = sampler.get_chain(discard=burn, thin=thin, flat=True)
         short = self.steps < MIN_AUTOCORR_TIMES * tau_max
         status = Status.CHAIN_SHORT if short else Status.CONVERGED
-        names = ("fiber_frequency", "coefficient") + (("coefficient2",) if order == 2 else ()) + ("distance_m",)
-        quantities = chain[:, 1:]          # the nuisance f_f is marginalised out
+        names = ("fiber_frequency",) * nuisance + ("coefficient",) + (("coefficient2",) if order == 2 else ()) \
+            + ("distance_m",)
+        quantities = chain[:, int(nuisance):]          # the nuisance f_f is marginalised out
         median = np.median(quantities, axis=0)
-        covariance = np.atleast_2d(np.cov(quantities, rowvar=False))
+        sampled = np.atleast_2d(np.cov(quantities, rowvar=False))
+        # the end-face clock is data held fixed: its noise's share comes from the closed form
+        clocked = 0.0 if nuisance else fisher_uncertainty(posterior.noise, guess.distance_m, guess.amplitude,
+                                                          order=order, part="fiber").covariance
+        covariance = sampled + clocked
+        widen = np.sqrt(np.diag(covariance) / np.diag(sampled))
         intervals = {}
-        for i, name in enumerate(names[1:]):
-            q = np.percentile(quantities[:, i], [2.5, 16, 84, 97.5])
+        for i, name in enumerate(names[int(nuisance):]):
+            q = median[i] + widen[i] * (np.percentile(quantities[:, i], [2.5, 16, 84, 97.5]) - median[i])
             intervals[name] = {"68": [float(q[1]), float(q[2])], "95": [float(q[0]), float(q[3])]}
         n_effective = (self.steps - burn) * self.walkers / tau_max
         summary = {"walkers": self.walkers, "steps": self.steps, "burn_in": burn, "thin": thin,
@@ -133,5 +150,5 @@ class Emcee:
             coefficient=float(median[0]), coefficient2=float(median[1]) if order == 2 else tied_coefficient2(float(median[0])),
             distance_m=float(median[-1]), coefficient_std=float(std[0]),
             coefficient2_std=float(std[1]) if order == 2 else math.nan, distance_std_m=float(std[-1]),
-            covariance=covariance, covariance_names=names[1:], intervals=intervals, chain=summary,
+            covariance=covariance, covariance_names=names[int(nuisance):], intervals=intervals, chain=summary,
             samples=quantities)

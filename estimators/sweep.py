@@ -77,7 +77,7 @@ class GridSweep:
             raise InputError(f"bounds ({lo}, {hi}) do not bracket anything: need lo < hi")
         start = objective.nfev
         grid = np.linspace(lo, hi, self.grid_size(objective, lo, hi))
-        scores = np.array([objective.evaluate(k).amplitude for k in grid])
+        scores = _finite(objective.score(k) for k in grid)
         best = int(np.nanargmax(scores))
         spread = np.nanmax(scores) - np.nanmin(scores)
         if not spread > FLAT_RELATIVE * np.nanmax(np.abs(scores)):
@@ -108,7 +108,7 @@ class GridSweep:
         problem = objective.problem
         size = problem.last + 1
         grid1 = np.linspace(lo, hi, self.grid_size(objective, lo, hi))
-        scores1 = np.array([objective.evaluate(k).amplitude for k in grid1])    # the one-coefficient model
+        scores1 = _finite(objective.score(k) for k in grid1)    # the one-coefficient model
         i = int(np.nanargmax(scores1))
         k2_start = min(max(tied_coefficient2(grid1[i]), lo2), hi2)
         step2 = DENSE_STEP_RESOLUTIONS * RIDGE_RESOLUTIONS * problem.coefficient_resolution(2)
@@ -116,8 +116,7 @@ class GridSweep:
         grid2 = np.linspace(lo2, hi2, count2)
         ridge = grid1[i] + RIDGE * size * (grid2 - k2_start)
         on = (ridge >= lo) & (ridge <= hi)
-        scores2 = np.array([objective.evaluate(k, k2).amplitude if inside else np.nan
-                            for k, k2, inside in zip(ridge, grid2, on)])
+        scores2 = _finite(objective.score(k, k2) if inside else np.nan for k, k2, inside in zip(ridge, grid2, on))
         j = int(np.nanargmax(scores2))
         scores = np.concatenate([scores1, scores2])
         grid = np.concatenate([np.column_stack([grid1, tied_coefficient2(grid1)]),
@@ -185,3 +184,13 @@ def dense_sweep(order: int = 1) -> GridSweep:
 def _box(x, half, bounds) -> tuple[tuple[float, float], ...]:
     """The box ``x +/- half`` (per coefficient), clipped to ``bounds``."""
     return tuple((max(lo, c - h), min(hi, c + h)) for c, h, (lo, hi) in zip(x, half, bounds))
+
+
+def _finite(scores) -> np.ndarray:
+    """Scores as an array, ``-inf`` (a peak without an FWHM in the band) as NaN: unknown, not the worst."""
+    out = np.array(list(scores), dtype=float)
+    out[~np.isfinite(out)] = np.nan
+    if np.isnan(out).all():
+        raise InputError("no point of the grid has a score: the peak is wider than the search band everywhere; "
+                         "use --criterion amplitude")
+    return out

@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pytest
 
-import calib
 from calib import Capture, InputError, load_capture, save_capture
 
 

@@ -63,9 +63,11 @@ def test_calibrate_any_method_json(capture_file, args, status):
 def test_compare_prints_one_object_per_strategy(capture_file):
     proc = run("compare", str(capture_file), "--json", "--steps", "100", "--bounds", "1e-11", "4e-11")
     records = [json.loads(line) for line in proc.stdout.strip().splitlines()]
-    assert len(records) == 10
+    assert len(records) == 12      # ten strategies, then two of them on the FWHM criterion
     # 100 emcee steps are too short a chain: its status says so, and the exit status is 1 for it alone
-    assert [r["label"] for r in records if not r["success"]] == ["emcee"] and records[-1]["status"] == "chain_short"
+    assert [r["label"] for r in records if not r["success"]] == ["emcee"] and records[9]["status"] == "chain_short"
+    assert [r["criterion"] for r in records] == ["amplitude"] * 10 + ["fwhm"] * 2
+    assert all("noise replicates" in r["message"] for r in records[10:])
     assert proc.returncode == 1, proc.stderr
     assert {r["method"].split(":")[0].split("(")[0] for r in records} >= {"sweep", "brent", "nlopt", "optimistix",
                                                                           "emcee"}
@@ -73,7 +75,7 @@ def test_compare_prints_one_object_per_strategy(capture_file):
         assert REQUIRED <= set(r)
         if r["status"] != "grid":  # the paper's unpolished 5-point sweep keeps a grid point
             assert abs(r["distance_m"] - 6.5) < 1e-6, r["label"]
-    table = run("compare", str(capture_file), "--steps", "100", "--bounds", "1e-11", "4e-11")
+    table = run("compare", str(capture_file), "--steps", "100", "--bounds", "1e-11", "4e-11", "--no-fwhm")
     assert "optimistix BFGS" in table.stdout and "status" in table.stdout
 
 

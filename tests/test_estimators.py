@@ -74,6 +74,28 @@ def test_emcee_summary_and_intervals(noisy_prepared, noisy_scene):
     assert r.samples.shape[1] == 2
 
 
+def test_emcee_samples_the_model_of_the_clock_it_reports():
+    """A chirped end face (a delay fibre of another type): the end-face clock. emcee samples the target on
+    that clock (no end-face frequency to marginalise) and adds the clock's own noise from its closed form:
+    its std is the Fisher one of the end-face clock, and the truth lies within it; the synthetic clock's
+    joint model would be off by micrometres here (test_realistic)."""
+    from cases import IMPERFECTIONS
+    from realistic import build
+
+    case = next(c for c in IMPERFECTIONS if "another type" in c.name)
+    prepared = calib.prepare(build(case.instrument.with_(target_snr_db=0.0), rng=3))
+    assert prepared.problem.clock == "end-face" and prepared.posterior_model().fiber_frequency is None
+    point = calibrate_prepared(prepared, "sweep", order=1)
+    r = calibrate_prepared(prepared, "emcee", order=1, walkers=16, steps=600)
+    assert r.clock == "end-face" and r.status is Status.CONVERGED
+    assert r.covariance_names == ("coefficient", "distance_m") and r.samples.shape[1] == 2
+    assert r.distance_std_m == pytest.approx(point.distance_std_m, rel=0.15)
+    assert r.coefficient_std == pytest.approx(point.coefficient_std, rel=0.15)
+    assert abs(r.distance_m - case.instrument.distance_m) < 3 * r.distance_std_m
+    lo, hi = r.intervals["distance_m"]["68"]
+    assert (hi - lo) / 2 == pytest.approx(r.distance_std_m, rel=0.15)
+
+
 def test_emcee_is_seeded(noisy_prepared):
     """The same seed gives the same chain, another seed another (short chains: the seeding is what is tested)."""
     short = dict(bounds=[(0.3e-11, 6e-11)], walkers=16, steps=40)
@@ -272,3 +294,69 @@ def test_two_coefficients_for_third_order_dispersion():
     with pytest.raises(InputError, match="one coefficient"):
         calib.calibrate(capture, method="brent", order=2)       # forced: a request it cannot meet
     assert calib.calibrate(capture, method="brent").status is Status.ORDER   # from the data: a status
+
+
+def test_the_fwhm_criterion():
+    """The paper's second criterion: the coefficient that narrows the compensated peak most. Its FWHM is smooth
+    (parabolic near the optimum, no false minima: 5 refinements of the half-maximum points), every
+    derivative-free strategy finds the same optimum, and its uncertainty comes from noise replicates: near
+    the amplitude criterion's Fisher std (the two criteria are nearly equally efficient here) and with the
+    truth inside 3 sigma."""
+    from cases import IMPERFECTIONS
+    from realistic import build
+
+    case = next(c for c in IMPERFECTIONS if c.name == "clean, 20 dB")
+    prepared = calib.prepare(build(case.instrument, rng=0))
+    amplitude = calibrate_prepared(prepared, "brent", order=1)
+    objective = prepared.objective(1, "fwhm")
+    ks = amplitude.coefficient + np.linspace(-7, 7, 29) * amplitude.coefficient_std
+    widths = np.array([objective.evaluate(k).fwhm_m for k in ks])
+    fit = np.polyfit(ks - ks.mean(), widths, 2)
+    residual = widths - np.polyval(fit, ks - ks.mean())
+    assert fit[0] > 0 and np.std(residual) < 0.02 * np.ptp(widths)
+    results = [calibrate_prepared(prepared, m, order=1, criterion="fwhm", replicates=12) for m in ("brent", "sweep")]
+    for r in results:
+        assert r.success and r.criterion == "fwhm" and "12 noise replicates" in r.message
+        assert abs(r.distance_m - case.instrument.distance_m) < 3 * r.distance_std_m
+        assert 0.6 < r.distance_std_m / amplitude.distance_std_m < 1.7
+        assert r.nfev > 12 * 5      # the replicates' searches are counted
+    assert results[0].coefficient == pytest.approx(results[1].coefficient, abs=0.2 * results[0].coefficient_std)
+    for method in ("optimistix", "emcee"):
+        with pytest.raises(InputError, match="--criterion fwhm needs a derivative-free"):
+            calibrate_prepared(prepared, method, criterion="fwhm")
+    with pytest.raises(InputError, match="criterion"):
+        calibrate_prepared(prepared, "brent", criterion="width")
+
+
+def test_raw_noise_sigma_reads_the_band_above_the_beats():
+    """White noise of a known sigma under a strong slow chirp: the band above the chirp gives sigma back
+    (closed form: one-sided density 2 sigma**2); a channel whose beats fill the band gives NaN."""
+    from calib.uncertainty import raw_noise_sigma
+
+    rng = np.random.default_rng(0)
+    n = np.arange(1 << 20)
+    beat = 5.0 * np.cos(2 * np.pi * (0.02 * n + 0.1 * n**2 / (2 * n.size)))     # 0.02 .. 0.12 cycles/sample
+    assert raw_noise_sigma(beat + 0.3 * rng.standard_normal(n.size), above=0.15) == pytest.approx(0.3, rel=0.02)
+    assert math.isnan(raw_noise_sigma(beat, above=0.486))      # under 32 bins left below 0.49
+
+
+@pytest.mark.slow
+def test_the_fwhm_criterion_is_honest_over_seeds():
+    """30 seeds at 20 dB (captures built with plain numpy): the FWHM criterion's stated distance std (replicates
+    plus its departure from the amplitude criterion) covers the truth in 50-90 % of them and is 0.7-1.5 of the
+    RMS error. Measured over 40: coverage 0.75, stated/RMS 0.96; with white noise added after resampling and
+    without the departure term it was 0.45 and 0.75."""
+    from cases import IMPERFECTIONS
+    from realistic import build
+
+    base = next(c for c in IMPERFECTIONS if c.name == "clean, 20 dB").instrument
+    errors, stds = [], []
+    for seed in range(30):
+        prepared = calib.prepare(build(base, rng=3000 + seed))
+        r = calibrate_prepared(prepared, "brent", order=1, criterion="fwhm")
+        errors.append(r.distance_m - base.distance_m)
+        stds.append(r.distance_std_m)
+    errors, stds = np.array(errors), np.array(stds)
+    coverage, ratio = np.mean(np.abs(errors) < stds), stds.mean() / np.sqrt(np.mean(errors**2))
+    print(f"FWHM criterion at 20 dB: coverage {coverage:.2f}, stated/RMS {ratio:.2f}")
+    assert 0.5 <= coverage <= 0.9 and 0.7 <= ratio <= 1.5

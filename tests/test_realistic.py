@@ -1,6 +1,7 @@
 """Captures of a real instrument that calib did not write (tests/realistic.py): right within the stated
 uncertainty, or a status that says why not. The table is tests/cases.py's IMPERFECTIONS."""
 
+import numpy as np
 import pytest
 
 import calib
@@ -8,6 +9,7 @@ import calib
 from cases import IMPERFECTIONS
 from realistic import build
 
+CLEAN_20_DB = next(c.instrument for c in IMPERFECTIONS if c.name == "clean, 20 dB")
 SLACK_M = 50e-9
 """The rule's allowance beyond 3 sigma: the method's floor on noise-free captures (tens of nanometres)."""
 
@@ -42,7 +44,7 @@ def test_right_or_flagged(case, window):
 def test_the_clock_follows_the_end_face():
     """A tone of an end face: the synthetic clock; a chirped one (a delay fibre unlike the reference): the
     end-face clock, whose scale is the end face's frequency at the sweep start."""
-    tone = calib.calibrate(build(IMPERFECTIONS[4].instrument, rng=1))
+    tone = calib.calibrate(build(CLEAN_20_DB, rng=1))
     assert tone.clock == "synthetic" and tone.clock_test["chosen"] == "synthetic"
     other = next(c for c in IMPERFECTIONS if "another type" in c.name)
     chirped = calib.calibrate(build(other.instrument, rng=1))
@@ -54,9 +56,48 @@ def test_the_clock_follows_the_end_face():
 def test_an_unsure_end_face_is_a_status_not_a_guess():
     """A port reflection stronger than the end face: the farthest fibre-like peak is taken, and the result
     says the choice is ambiguous and how to settle it; the hint settles it."""
-    inst = IMPERFECTIONS[4].instrument.with_(fibre_peaks=((0.5, 0.3), (1.5, 2.0)))
+    inst = CLEAN_20_DB.with_(fibre_peaks=((0.5, 0.3), (1.5, 2.0)))
     result = calib.calibrate(build(inst, rng=1))
     assert result.status is calib.Status.AMBIGUOUS and not result.success
     assert "--fiber-range" in result.message and "1.5 m" in result.message and "10 m" in result.message
     settled = calib.calibrate(build(inst, rng=1), fiber_range_m=10.0)
     assert settled.success and abs(settled.distance_m - inst.distance_m) < 3 * settled.distance_std_m + SLACK_M
+
+
+def test_a_faint_peak_beyond_the_target_is_not_taken_for_it():
+    """A peak 72 dB below the end face beyond the target (a resampler image, stray light): the target is the
+    farthest peak within 60 dB of the strongest, the result is ambiguous and names the faint peak and
+    --target-range; with the hint the faint peak is the target, measured with its own (large) std."""
+    inst = CLEAN_20_DB.with_(targets=((6.5, 0.6), (12.0, 5e-4)), target_snr_db=40.0)
+    result = calib.calibrate(build(inst, rng=1))
+    assert result.status is calib.Status.AMBIGUOUS and not result.success
+    assert "--target-range" in result.message and "21.9997 m (-72 dB)" in result.message, result.message
+    assert abs(result.distance_m - 6.5) < 3 * result.distance_std_m + SLACK_M   # the strong one was used
+    assert [round(t["distance_m"], 1) for t in result.targets] == [6.5]
+    hinted = calib.calibrate(build(inst, rng=1), target_range_m=22.0)
+    assert hinted.success and abs(hinted.distance_m - 12.0) < 3 * hinted.distance_std_m + SLACK_M
+    assert hinted.distance_std_m > 100 * result.distance_std_m
+
+
+def test_frequency_noise_too_fast_for_the_clock_says_so():
+    """A 1 MHz linewidth through a 100 m reference sampled at 1 MHz: the beat's frequency jitters over the
+    whole band, so no clock can follow it. The error says that (not "no beat", not "1 strong peak"); a
+    channel of noise alone still reads "no beat"."""
+    inst = CLEAN_20_DB.with_(linewidth_hz=1e6)
+    with pytest.raises(calib.InputError, match="laser frequency noise too fast"):
+        calib.calibrate(build(inst, rng=1))
+    noise = build(inst, rng=1)
+    noise = calib.Capture(reference=np.random.default_rng(0).standard_normal(noise.reference.size),
+                          measurement=noise.measurement, fs=noise.fs, reference_delay_s=noise.reference_delay_s)
+    with pytest.raises(calib.InputError, match="no beat above its noise floor"):
+        calib.calibrate(noise)
+
+
+@pytest.mark.parametrize("window", ["rectangular", "hann"])
+def test_no_resampler_images_near_nyquist(window):
+    """A k-clock beat up to 0.49 fs (raw over resampled rate 1.2, noise-free: nothing hides an image): the
+    spectrum holds the four reflections and nothing else."""
+    case = next(c for c in IMPERFECTIONS if c.name.startswith("k-clock at 0.49 fs"))
+    prepared = calib.prepare(build(case.instrument), window=window)
+    ranges = [p.frequency * prepared.range_per_cycle_m for p in prepared.peaks]
+    assert np.allclose(ranges, [0.5, 1.5, 10.0, 16.5], atol=1e-3), ranges

@@ -87,3 +87,31 @@ def test_full_size_memory_is_bounded(table1_capture):
     """The full Table-1 capture is two 16-million-sample float64 channels, nothing more."""
     assert table1_capture.n_samples == 16_000_000
     assert table1_capture.nbytes == 2 * 16_000_000 * 8
+
+
+def test_a_delay_fibre_of_its_own():
+    """Delay fibre 2 with the reference's beta2 given explicitly is the default capture, sample for sample;
+    another fibre type chirps the end face, so the data choose the end-face clock, and the distance stays
+    right (the scene's truth is description: the calibration reads only the two channels)."""
+    import dataclasses
+
+    scene = small_table1(noise=Noise(measurement_snr_db=20.0))
+    same = scene.replace(imperfections=dataclasses.replace(
+        scene.imperfections, delay_fiber_beta2_s2_per_m=scene.reference.beta2_s2_per_m))
+    a, b = calib.simulate(scene, rng=3), calib.simulate(same, rng=3)
+    assert np.array_equal(a.measurement, b.measurement) and np.array_equal(a.reference, b.reference)
+    other = scene.replace(imperfections=dataclasses.replace(scene.imperfections, delay_fiber_beta2_s2_per_m=5e-27))
+    capture = calib.simulate(other, rng=3)
+    assert not np.allclose(capture.measurement, a.measurement)
+    result = calib.calibrate(calib.Capture(reference=capture.reference, measurement=capture.measurement,
+                                           fs=capture.fs, reference_delay_s=capture.reference_delay_s))
+    assert result.clock == "end-face" and result.success
+    assert abs(result.distance_m - 6.5) < 3 * result.distance_std_m + 50e-9
+
+
+def test_the_realistic_preset():
+    """`calib demo --scene realistic` runs a preset with what a bench adds (docs/model.md, section 7)."""
+    scene = calib.preset("realistic")
+    imp = scene.imperfections
+    assert scene.reference.beta3_s3_per_m == 1e-40 and imp.laser_linewidth_hz == 1e5 and imp.adc_bits == 14
+    assert imp.tau_ref_drift_per_s > 0 and imp.envelope and imp.delay_fiber_beta2_s2_per_m is not None
