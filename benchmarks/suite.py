@@ -19,8 +19,7 @@ the joint (end-face tone + chirped target) model with the RMS error over it.
 
 Then the imperfection cases of ``tests/cases.py`` (captures of a real
 instrument built with plain numpy, ``tests/realistic.py``), with default
-settings but the method (brent), each clock and both criteria (the peak's
-amplitude and its FWHM): RMS error, mean stated std, one-sigma coverage,
+settings, each clock and both criteria (the peak's amplitude and its FWHM): RMS error, mean stated std, one-sigma coverage,
 how many were flagged, and how many successes broke the rule (outside 3
 sigma + 50 nm).
 
@@ -60,7 +59,8 @@ from realistic import build  # noqa: E402
 
 IMPERFECTION_SETTINGS = (("auto", "amplitude"), ("synthetic", "amplitude"), ("end-face", "amplitude"),
                          ("auto", "fwhm"))
-"""(clock, criterion) of each imperfection run; method brent (the FWHM criterion's cheapest search)."""
+"""(clock, criterion) of each imperfection run, with the default method (the sweep; it searches two coefficients
+when the data need them)."""
 
 NOISE = {
     "noise-free": Noise(),
@@ -215,8 +215,8 @@ def summarise(runs: list[dict]) -> list[dict]:
 
 def run_imperfections(seeds: int, log) -> list[dict]:
     """Every imperfection case of tests/cases.py (captures built with plain numpy, not by calib), default
-    settings but the method (brent) with each clock (``auto`` chooses) and, with ``auto``, the FWHM criterion:
-    one row per capture and setting."""
+    settings with each clock (``auto`` chooses) and, with ``auto``, the FWHM criterion: one row per capture and
+    setting."""
     runs = []
     for case in IMPERFECTIONS:
         truth = case.instrument.distance_m
@@ -226,7 +226,7 @@ def run_imperfections(seeds: int, log) -> list[dict]:
             for clock, criterion in IMPERFECTION_SETTINGS:
                 t0 = time.perf_counter()
                 try:
-                    r = calib.calibrate(capture, "brent", clock=clock, criterion=criterion)
+                    r = calib.calibrate(capture, clock=clock, criterion=criterion)
                 except calib.InputError as e:
                     runs.append({"case": case.name, "clock": clock, "criterion": criterion, "seed": seed,
                                  "status": "input_error", "error": str(e), "success": False})
@@ -388,7 +388,8 @@ def main(argv=None) -> int:
     for line in speedups(rows):
         print(line)
     if imperfect_rows:
-        print("\nImperfections (tests/cases.py, captures built with plain numpy), brent, per clock and criterion:\n")
+        print("\nImperfections (tests/cases.py, captures built with plain numpy), default method, per clock and "
+              "criterion:\n")
         print(markdown_imperfections(imperfect_rows))
     print(f"\n{len(runs) + len(imperfect)} runs in {time.perf_counter() - start:.0f} s; rows in {args.out / 'suite.json'}"
           + (f", plot in {args.out / 'speed_error.png'}" if plotted else ""))

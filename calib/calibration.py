@@ -150,7 +150,8 @@ class Prepared:
     density : float or None
         Synthetic clock density asked for.
     clock_test : ClockTest or None
-        With ``clock="auto"``: the test that chose the clock.
+        The end face's test for a tone: with ``clock="auto"`` it chose the
+        clock; a forced synthetic clock it rejects makes the result's status ``clock``.
     ambiguity : str
         Empty, or why the end face is not sure (:func:`calib.peaks.choose_peaks`).
     reference_delay_std_relative : float
@@ -369,11 +370,11 @@ def prepare_resampled(resampled: ReferenceResampled, *, window: str = "rectangul
 
     primary = target(choice.target)
     others = [target(r) for i, r in enumerate(choice.targets) if i != choice.primary]
-    clock_test = None
+    # the test runs whatever the clock: a forced synthetic clock on an end face that is no tone is flagged
+    clock_test = choose_clock(primary.separated, fiber_frequency=fiber.frequency,
+                              air_range_m=primary.fit.range_m - fiber.range_m,
+                              resolution_m=range_per_cycle / spec.size)
     if clock == "auto":
-        clock_test = choose_clock(primary.separated, fiber_frequency=fiber.frequency,
-                                  air_range_m=primary.fit.range_m - fiber.range_m,
-                                  resolution_m=range_per_cycle / spec.size)
         clock = clock_test.clock
     problem = air_problem(primary.separated, fiber_frequency=fiber.frequency, range_per_cycle_m=range_per_cycle,
                           clock=clock, density=density, window=window)
@@ -645,6 +646,11 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
     result = result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
     if prepared.ambiguity and result.success:
         result = result.with_status(Status.AMBIGUOUS, prepared.ambiguity)
+    test = prepared.clock_test
+    if result.success and result.clock == "synthetic" and test is not None and test.clock == "end-face":
+        result = result.with_status(Status.CLOCK, f"statistic {test.statistic:.3g} > {test.threshold:.4g}, the "
+                                                  f"end face's start frequency moves the distance by "
+                                                  f"{test.shift_m * 1e6:.3g} um")
     if order_test is not None and order < order_test.order and result.success:
         result = result.with_status(Status.ORDER, f"likelihood ratio {order_test.statistic:.1f} "
                                                   f"> {order_test.threshold:g}")

@@ -23,6 +23,8 @@ class Status(enum.Enum):
     ROUNDOFF = "nlopt stopped at its round-off limit: the best point found is returned"
     CHAIN_SHORT = "chain too short: fewer than 50 autocorrelation times; run more steps"
     AMBIGUOUS = "the end face or the target is ambiguous: the note lists the candidates and the option that settles it"
+    CLOCK = ("the end face is not a tone after reference resampling (a drifting reference, a delay fibre unlike "
+             "the reference): the synthetic clock assumes one and is biased here; use --clock auto or end-face")
     ORDER = ("the data need a second coefficient (third-order dispersion) that this method does not search: "
              "use --method sweep, nlopt or optimistix, or --order 1 to force one")
     FAILED = "the search failed"

@@ -51,6 +51,7 @@ def test_the_clock_follows_the_end_face():
     assert chirped.clock == "end-face" and chirped.clock_test["statistic"] > chirped.clock_test["threshold"]
     forced = calib.calibrate(build(other.instrument, rng=1), clock="synthetic")
     assert abs(forced.distance_m - other.instrument.distance_m) > 100 * forced.distance_std_m   # why it matters
+    assert forced.status is calib.Status.CLOCK and not forced.success and "--clock auto" in forced.message
 
 
 def test_an_unsure_end_face_is_a_status_not_a_guess():
