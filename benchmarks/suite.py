@@ -329,7 +329,7 @@ def plot(rows: list[dict], path: Path) -> bool:
         print("matplotlib not installed (pip install '.[plot]'): no plot", file=sys.stderr)
         return False
     scenes = sorted({r["scene"] for r in rows})
-    fig, axes = plt.subplots(1, len(scenes), figsize=(6.5 * len(scenes), 5.5), squeeze=False)
+    fig, axes = plt.subplots(1, len(scenes), figsize=(max(6.5 * len(scenes), 9.0), 7.0), squeeze=False)
     markers = "osD^v<>p*hXP"
     strategies = sorted({r["strategy"] for r in rows}, key=_order)
     colours = {noise: c for noise, c in zip(NOISE, ("tab:green", "tab:blue", "tab:red"))}
@@ -349,8 +349,8 @@ def plot(rows: list[dict], path: Path) -> bool:
     handles = [plt.Line2D([], [], color="k", marker=markers[i % len(markers)], ls="", label=s)
                for i, s in enumerate(strategies)]
     handles += [plt.Line2D([], [], color=c, marker="o", ls="", label=n) for n, c in colours.items()]
-    fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8)
-    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8)
+    fig.tight_layout(rect=(0, 0.2, 1, 1))        # room for the legend's rows under the axes
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
