@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import prepare
+from .calibration import clock_doubt, prepare
 from .capture import Capture
 from .distance import measure_target
 from .errors import InputError
@@ -178,8 +178,9 @@ class Calibration:
         inside = all(lo - 0.1 * max(hi, 1e-3) <= t["distance_m"] <= hi + 0.1 * max(hi, 1e-3) for t in targets)
         note = "measured with a stored calibration" if inside else (
             f"measured with a stored calibration, outside the distance range it was made on ({lo:.4g}-{hi:.4g} m)")
-        status = Status.AMBIGUOUS if prepared.ambiguity else Status.CONVERGED
-        note = prepared.ambiguity or note
+        doubt = clock_doubt(prepared)        # a stored synthetic clock on an end face that has become chirped
+        status = Status.AMBIGUOUS if prepared.ambiguity else Status.CLOCK if doubt else Status.CONVERGED
+        note = prepared.ambiguity or doubt or note
         return CalibrationResult(
             x=np.array([self.coefficient] + ([self.coefficient2] if self.order == 2 else [])),
             fun=-primary["amplitude"],
@@ -191,6 +192,7 @@ class Calibration:
             reference_fwhm_m=prepared.fiber.fwhm_m, fiber_range_m=prepared.fiber.range_m,
             uncompensated_distance_m=prepared.uncompensated_distance_m, uncompensated_fwhm_m=prepared.target.fwhm_m,
             elapsed_s=time.perf_counter() - start, timings_s=dict(prepared.timings_s), clock=self.clock,
+            clock_test=prepared.clock_test.record() if prepared.clock_test is not None else {},
             order=self.order, noise_sigma=prepared.noise_sigma, targets=sorted(targets, key=lambda t: t["range_m"]))
 
 

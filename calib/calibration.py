@@ -646,11 +646,9 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
     result = result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
     if prepared.ambiguity and result.success:
         result = result.with_status(Status.AMBIGUOUS, prepared.ambiguity)
-    test = prepared.clock_test
-    if result.success and result.clock == "synthetic" and test is not None and test.clock == "end-face":
-        result = result.with_status(Status.CLOCK, f"statistic {test.statistic:.3g} > {test.threshold:.4g}, the "
-                                                  f"end face's start frequency moves the distance by "
-                                                  f"{test.shift_m * 1e6:.3g} um")
+    doubt = clock_doubt(prepared)
+    if result.success and doubt:
+        result = result.with_status(Status.CLOCK, doubt)
     if order_test is not None and order < order_test.order and result.success:
         result = result.with_status(Status.ORDER, f"likelihood ratio {order_test.statistic:.1f} "
                                                   f"> {order_test.threshold:g}")
@@ -693,6 +691,15 @@ def bootstrap_covariance(prepared: Prepared, estimator, bounds, x, criterion: st
 
 def _joined(*notes: str) -> str:
     return "; ".join(n for n in notes if n)
+
+
+def clock_doubt(prepared: Prepared) -> str:
+    """Why the prepared synthetic clock is wrong for this capture (its end face is no tone), or empty."""
+    test = prepared.clock_test
+    if prepared.problem.clock != "synthetic" or test is None or test.clock != "end-face":
+        return ""
+    return (f"statistic {test.statistic:.3g} > {test.threshold:.4g}, the end face's start frequency moves the "
+            f"distance by {test.shift_m * 1e6:.3g} um")
 
 
 def _rescaled(intervals: dict, name: str, center: float, std: float, new_center: float, new_std: float) -> dict:

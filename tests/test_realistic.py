@@ -102,3 +102,19 @@ def test_no_resampler_images_near_nyquist(window):
     prepared = calib.prepare(build(case.instrument), window=window)
     ranges = [p.frequency * prepared.range_per_cycle_m for p in prepared.peaks]
     assert np.allclose(ranges, [0.5, 1.5, 10.0, 16.5], atol=1e-3), ranges
+
+
+def test_a_stored_synthetic_clock_on_an_end_face_that_drifted_is_flagged():
+    """Calibrated on a tone of an end face (synthetic clock), then measured on a capture whose reference
+    drifts by 1e-6 per second: the stored clock no longer fits, and the measurement says so."""
+    from calib.calfile import Calibration
+
+    capture = build(CLEAN_20_DB, rng=1)
+    result = calib.calibrate(capture)
+    assert result.clock == "synthetic" and result.success
+    calibration = Calibration.from_result(result, capture)
+    same = calibration.apply(build(CLEAN_20_DB, rng=2))
+    assert same.status is calib.Status.CONVERGED
+    drifted = calibration.apply(build(CLEAN_20_DB.with_(drift_per_s=1e-6), rng=2))
+    assert drifted.status is calib.Status.CLOCK and not drifted.success and "--clock auto" in drifted.message
+    assert drifted.clock_test["chosen"] == "end-face"
