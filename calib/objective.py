@@ -34,6 +34,8 @@ FWHM_REACH_BINS = 12.0
 CRITERIA = ("amplitude", "fwhm")
 """What a coefficient is judged by (the paper's two): the compensated peak's amplitude (maximised, the
 default: the likelihood's own, with a closed-form uncertainty) or its FWHM (minimised)."""
+FWHM_REPORT_ROUNDS = 3
+"""Refinements of the half-maximum points for the FWHM an evaluation reports (right to ~1e-7 of itself)."""
 FWHM_CRITERION_ROUNDS = 5
 """Refinements of the half-maximum points when the FWHM is the criterion: over a few standard deviations of
 ``k`` it changes by ~1e-7 of itself, where the linear interpolation of 3 rounds leaves kinks and false local
@@ -97,7 +99,8 @@ def air_range(problem: AirProblem, nu, step):
     return (problem.kappa0 + 2 * math.pi * nu / step) * problem.range_per_radian_m
 
 
-def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = True, fwhm_rounds: int = 3):
+def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = True,
+                  fwhm_rounds: int = FWHM_REPORT_ROUNDS):
     """Amplitude, FWHM (m) and air range (m) of the compensated peak at ``(k, k2)``.
 
     ``xp`` is ``numpy`` or ``jax.numpy``; under JAX, the amplitude is
@@ -171,8 +174,8 @@ class Objective:
         start = time.perf_counter()
         k = float(k)
         k2 = tied_coefficient2(k) if k2 is None else float(k2)
-        amplitude, fwhm, distance = evaluate_peak(self.problem, k, k2, fwhm_rounds=3 if self.criterion == "amplitude"
-                                                  else FWHM_CRITERION_ROUNDS)
+        rounds = FWHM_REPORT_ROUNDS if self.criterion == "amplitude" else FWHM_CRITERION_ROUNDS
+        amplitude, fwhm, distance = evaluate_peak(self.problem, k, k2, fwhm_rounds=rounds)
         result = Evaluation(float(k), float(k2), float(amplitude), float(fwhm), float(distance))
         self.elapsed_s += time.perf_counter() - start
         self.history.append(result)
