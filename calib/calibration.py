@@ -46,6 +46,14 @@ ORDER_THRESHOLD = 2.0
 ``2 dlogL`` above 2, Akaike's criterion for one more parameter). A cubic residual left in the data biases the
 one-coefficient distance; the criterion errs towards the larger, unbiased model, whose uncertainty says what
 it costs."""
+AVERAGE_PENALTY = 0.0
+"""The penalty on the likelihood ratio in the averaging weights (:meth:`OrderTest.weight`): none, where
+Akaike's weights take 2. The two-coefficient fit is unbiased with or without ``beta3``, the one-coefficient
+fit only without; a penalty pulls the average towards the fit that may be biased. Measured on the small
+Table-1 scene (60 seeds each, default settings): with Akaike's 2 the one-sigma coverage was 0.78 without
+``beta3`` (0.82 on the 100 seeds of the slow test at 0 dB, above the 80 % the stated std must not exceed)
+and 0.57 and 0.55 with standard fibre's at 0 and -10 dB; with none 0.75, 0.60 and 0.58, at a stated std
+1.16 times larger without ``beta3``. The order reported stays Akaike's (:data:`ORDER_THRESHOLD`)."""
 ORDER_DISTANCE_FLOOR = 2e-4
 """...and when they move the distance by more than this fraction of the range resolution ``c tau_ref / N``
 (22 nm in the paper's scene). Noise-free captures leave processing residuals (band edges, interpolation) that
@@ -418,8 +426,9 @@ class OrderTest:
     distance_stds_m: dict[int, float]
 
     def weight(self, order: int) -> float:
-        """Akaike weight of the model with ``order`` coefficients: ``1 / (1 + exp(-/+ (statistic - 2) / 2))``."""
-        log_odds = (self.statistic - 2.0) / 2.0            # log(w2 / w1) = dlogL - (one more parameter)
+        """Weight of the model with ``order`` coefficients in the average: ``1 / (1 + exp(-/+ (statistic - c) / 2))``,
+        ``c`` = :data:`AVERAGE_PENALTY`."""
+        log_odds = (self.statistic - AVERAGE_PENALTY) / 2.0     # log(w2 / w1) = dlogL - penalty / 2
         w2 = 1.0 / (1.0 + math.exp(-log_odds)) if math.isfinite(log_odds) else float(log_odds > 0)
         return w2 if order == 2 else 1.0 - w2
 
@@ -428,18 +437,18 @@ class OrderTest:
 
         ``distance_m`` and ``distance_std_m`` are the chosen model's (its own
         search and uncertainty); the other model's come from the test. With
-        Akaike weights ``w``: ``d = sum w_i d_i`` and
+        the weights ``w`` of :meth:`weight`: ``d = sum w_i d_i`` and
         ``std = sum w_i sqrt(std_i**2 + (d_i - d)**2)``. A choice of order is
         uncertain near the threshold: noise alone raises the likelihood ratio
         above it one time in six, and a real cubic residual that biases the
         one-coefficient distance by several sigma stays below it now and then.
         Averaging carries that uncertainty, and nothing where the data are
-        decisive. Measured on the small Table-1 scene (80 seeds each):
-        without ``beta3`` at 20 and 0 dB the one-sigma coverage is 0.79 and
-        0.81 (stated over RMS 0.99, 1.15); with standard fibre's ``beta3`` at
-        0 and -10 dB, 0.62 and 0.56 (0.91, 0.85), where choosing one model gave
-        0.74 and 0.34, errors of 7.6 sigma, and under no ``beta3`` at 20 dB
-        0.59 (0.63).
+        decisive. Measured on the small Table-1 scene (60 seeds each, default
+        settings): without ``beta3`` the one-sigma coverage is 0.75 at every SNR
+        from -10 to +30 dB (stated over RMS 1.00); with standard fibre's
+        ``beta3`` 0.67, 0.60 and 0.58 at +20, 0 and -10 dB (0.97, 0.91, 0.99).
+        Choosing one model gave 0.47 without ``beta3`` and 0.25 with it at
+        -10 dB.
         """
         d = dict(self.distances_m)
         std = dict(self.distance_stds_m)
@@ -457,6 +466,25 @@ class OrderTest:
                                       "distance_std_m": self.distance_stds_m[order],
                                       "weight": self.weight(order), "status": r.status.name.lower()}
                          for order, r in self.fits.items()}}
+
+
+def target_share(prepared: Prepared, evaluation) -> float:
+    """The target's share of the second coefficient's variance, ``Var_t(k2) / Var(k2)`` (Fisher, order 2).
+
+    ``2 (A_2**2 - A_1**2) / P_t`` counts the target's white noise alone. The
+    end-face clock carries the end face's phase noise into the air phase as
+    well (``(1 + kappa)`` times it: :func:`calib.uncertainty.fisher_covariance`),
+    so under one coefficient the statistic is that share's inverse times
+    ``chi**2(1)``: measured on the realistic 20 dB capture (24 seeds), a mean of
+    2.07 and order 2 chosen in 29 % of them, against 0.72 and 8 % on the
+    synthetic clock. Scaled by the share it is ``chi**2(1)`` again; 1 on the
+    synthetic clock, whose coefficients the end face's noise does not reach.
+    """
+    fisher = functools.partial(fisher_uncertainty, prepared.noise_model(), evaluation.distance_m,
+                               evaluation.amplitude, order=2)
+    total = fisher().covariance[1, 1]
+    fiber = fisher(part="fiber").covariance[1, 1]
+    return float(min(max(1.0 - fiber / total, 0.0), 1.0)) if total > 0 else 1.0
 
 
 def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_THRESHOLD) -> OrderTest:
@@ -482,10 +510,10 @@ def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_TH
     k1 = float(first.x[0])
     second = dense_sweep(2).minimize(prepared.objective(2), ((max(lo, k1 - reach), min(hi, k1 + reach)), (lo2, hi2)))
     noise = effective_noise_power(prepared.noise_target, -first.fun, prepared.resampled.size)
-    statistic = 2 * (second.fun**2 - first.fun**2) / noise
+    evaluations = {1: prepared.objective(1).evaluate(k1), 2: prepared.objective(2).evaluate(*second.x)}
+    statistic = 2 * (second.fun**2 - first.fun**2) / noise * target_share(prepared, evaluations[2])
     p_value = float(scipy.stats.chi2.sf(max(statistic, 0.0), 1))
     scale = prepared.distance_scale(k1)
-    evaluations = {1: prepared.objective(1).evaluate(k1), 2: prepared.objective(2).evaluate(*second.x)}
     scales = {1: scale, 2: prepared.distance_scale(second.x[0])}
     distances = {o: e.distance_m * scales[o] for o, e in evaluations.items()}
     stds = {o: fisher_uncertainty(prepared.noise_model(), e.distance_m, e.amplitude, order=o).std("distance_m")

@@ -41,6 +41,13 @@ with beta3); a drifting reference leaves ``a n t(n)``, which a nonlinear sweep m
 on the Table-1 sweep at 20 dB (four seeds, ``tests/realistic.py``), the distance off by: degree 2, 50 sigma at
 a drift of 1e-6/s; 3, 5-8 sigma; 4, 0.3-3 sigma; 5, under 2 sigma, but each degree costs precision (the
 stated std 20, 25, 38, 61 nm); a delay fibre of another type is right from degree 2."""
+START_EXCESS_THRESHOLD = 3.84
+"""The move of the start frequency with one more degree is model error when its square exceeds this many times
+its variance (chi-squared with one degree of freedom, p < 0.05). Counting any positive excess
+(``shift**2 - noise > 0``) put a noise-sized systematic term on about 40 % of clean captures: on the small
+Table-1 scene with the end-face clock, a stated std 1.31 times the RMS error, coverage 0.80-0.82. On the
+realistic captures of tests/cases.py (three seeds each, drift up to 1e-6/s included) the squared move over its
+variance was 0.0-3.9, noise alone: drift of that size leaves the degree-4 scale within its noise."""
 GRID_OVERSAMPLE = 4.0
 
 
@@ -111,12 +118,15 @@ class Separated:
         The fits are nested: the difference of their slopes at ``n = 0`` has
         the variance of the difference of theirs. What exceeds it is model
         error (a drift stronger than the degree follows): a systematic part of
-        the end-face clock's scale, as a fraction of the start frequency.
+        the end-face clock's scale, as a fraction of the start frequency,
+        counted when the move is significant (:data:`START_EXCESS_THRESHOLD`).
         """
         fits = [phase_fit(self.fiber, self.size, degree=d) for d in (degree, degree + 1)]
         shift = fits[0][0][1] - fits[1][0][1]
         noise = max(fits[1][1][1, 1] - fits[0][1][1, 1], 0.0)
-        excess = math.sqrt(max(shift**2 - noise, 0.0)) / (2 * np.pi * self.size)
+        if not shift**2 > START_EXCESS_THRESHOLD * noise:
+            return 0.0
+        excess = math.sqrt(shift**2 - noise) / (2 * np.pi * self.size)
         return float(excess / self.fiber_start_frequency(degree))
 
 

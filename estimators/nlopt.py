@@ -40,6 +40,15 @@ def status_of(code: int) -> Status:
     return Status.FAILED
 
 
+XTOL = 1e-6
+"""Default step tolerance in resolutions (one radian of residual phase each; along the ridge, one radian of
+its ``P3 / 20``). The statistical std is ~``1 / sqrt(N * SNR)`` of them: 1e-4 at 20 dB per sample on the small
+Table-1 scene, 3e-5 at 30 dB, less on larger records. With 1e-4 the two-coefficient polish under a Hann
+window stopped up to 1.6e-8 of the peak short of its top (the realistic 20 dB capture, 24 seeds): distances
+2.5 std apart on both sides of the truth, none within one std; 1e-5 and 1e-6 find the top to 1e-14 at ~15
+more evaluations."""
+
+
 @dataclass(frozen=True)
 class NLopt:
     """One NLopt algorithm, in coefficients scaled by the objective's resolution (or along the ridge).
@@ -53,7 +62,7 @@ class NLopt:
         more coefficients), ``LN_PRAXIS``.
     xtol : float, optional
         Absolute tolerance, in units of the objective's resolution (default
-        1e-4). DIRECT's boxes shrink globally and rarely meet it: it stops
+        :data:`XTOL`). DIRECT's boxes shrink globally and rarely meet it: it stops
         when the best peak improves by less than ``ftol`` (relative).
     ftol : float
         Relative tolerance on the peak amplitude for the global algorithms
@@ -67,7 +76,7 @@ class NLopt:
     """
 
     algorithm: str | None = None
-    xtol: float = 1e-4
+    xtol: float = XTOL
     ftol: float = 1e-12
     maxeval: int | None = None
     ridge: bool = False

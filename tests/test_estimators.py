@@ -161,12 +161,11 @@ def test_uncertainties_are_honest_over_seeds(noisy_scene):
 @pytest.mark.parametrize("snr_db, first_seed", [(0.0, 5000), (20.0, 7000)])
 def test_default_settings_are_honest(snr_db, first_seed):
     """100 seeds, default settings (the clock, the order and the noise from the data) and each clock forced:
-    the truth inside the stated one-sigma interval of the distance in 55-85 % of them, and the mean stated
+    the truth inside the stated one-sigma interval of the distance in 55-80 % of them, and the mean stated
     std within 0.7-1.5 of the RMS error.
 
-    Above 80 %: averaging the two orders' distances (calib.calibration.OrderTest.averaged) is deliberately
-    conservative without beta3 (measured 0.79-0.82, stated/RMS 1.0-1.2), so that with it (standard fibre's,
-    at 0 and -10 dB) the coverage stays 0.56-0.62 instead of 0.34 and errors of 7.6 sigma."""
+    The two orders' distances are averaged (calib.calibration.OrderTest.averaged); with Akaike's weights
+    (calib.calibration.AVERAGE_PENALTY = 2) these seeds gave 0.82 at 0 dB, a stated std 1.16 times the RMS."""
     scene = small_table1(noise=Noise(measurement_snr_db=snr_db))
     runs = {name: [] for name in ("default", "synthetic", "end-face")}
     for seed in range(100):
@@ -176,13 +175,16 @@ def test_default_settings_are_honest(snr_db, first_seed):
             r = calibrate_prepared(p)
             runs[name].append((r.distance_m - 6.5, r.distance_std_m, r.coefficient - scene.coefficient,
                                r.coefficient_std, r.order))
+    measured = {}
     for name, rows in runs.items():
         rows = np.array(rows)
         coverage = float(np.mean(np.abs(rows[:, 0]) < rows[:, 1]))
         ratio = float(rows[:, 1].mean() / np.sqrt(np.mean(rows[:, 0] ** 2)))
         print(f"{snr_db:+.0f} dB {name}: distance coverage {coverage:.2f}, stated/RMS {ratio:.2f}, "
               f"k coverage {np.mean(np.abs(rows[:, 2]) < rows[:, 3]):.2f}, order 2 in {np.mean(rows[:, 4] == 2):.2f}")
-        assert 0.55 <= coverage <= 0.85, (snr_db, name, coverage)
+        measured[name] = coverage, ratio
+    for name, (coverage, ratio) in measured.items():
+        assert 0.55 <= coverage <= 0.80, (snr_db, name, coverage)
         assert 0.7 <= ratio <= 1.5, (snr_db, name, ratio)
 
 

@@ -96,3 +96,28 @@ def test_measuring_with_a_two_coefficient_calibration_carries_both(tmp_path):
     measured = calibration.apply(other)
     assert abs(measured.distance_m - 6.5) < 3 * measured.distance_std_m
     assert measured.distance_std_m == pytest.approx(calib.calibrate(other).distance_std_m, rel=0.25)
+
+
+def test_the_statistic_is_chi_squared_on_either_clock():
+    """Without beta3 the likelihood ratio is chi-squared with one degree of freedom (mean 1) on both clocks.
+
+    The end-face clock carries the end face's noise into the air phase; counting the target's noise alone
+    (before calib.calibration.target_share) gave a mean of 2.07 over these seeds and two coefficients in 29 %
+    of them, and a distance 3.4 sigma off under drift with a Hann window (tests/test_realistic.py)."""
+    import numpy as np
+
+    from calib.calibration import target_share
+    from cases import IMPERFECTIONS
+    from realistic import build
+
+    clean = next(c.instrument for c in IMPERFECTIONS if c.name == "clean, 20 dB")
+    stats = {"end-face": [], "synthetic": []}
+    for seed in range(30):
+        synthetic = calib.prepare(build(clean, rng=100 + seed), clock="synthetic")
+        for clock in stats:
+            stats[clock].append(choose_order(synthetic.with_clock(clock)).statistic)
+    share = target_share(synthetic.with_clock("end-face"), synthetic.objective(2).evaluate(clean.coefficient, 0.0))
+    assert 0.3 < share < 0.8      # the end face's noise is a large part of the air phase's here
+    for clock, values in stats.items():
+        print(clock, np.round(values, 2), np.mean(values))
+        assert 0.5 < np.mean(values) < 1.6, (clock, np.mean(values))

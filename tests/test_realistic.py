@@ -25,12 +25,7 @@ def _judge(case, result):
                                                                  result.clock, result.order)
 
 
-KNOWN = {("reference drift 1e-6 per s", "hann"):
-         "drift 1e-6/s with a Hann window: the data choose two coefficients (weight 0.99) and move the distance "
-         "by 325 nm to +432 nm at a stated 127 nm (seed 2; 3.4 sigma): not understood yet"}
-PARAMS = [pytest.param(case, window, id=f"{case.name}-{window}",
-                       marks=[pytest.mark.xfail(strict=True, reason=KNOWN[case.name, window])]
-                       if (case.name, window) in KNOWN else [])
+PARAMS = [pytest.param(case, window, id=f"{case.name}-{window}")
           for case in IMPERFECTIONS for window in ("rectangular", "hann")]
 
 
