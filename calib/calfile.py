@@ -69,6 +69,11 @@ class Calibration:
         unambiguous range.
     versions : dict
     created_utc : str
+    input_layout : dict
+        How the calibrating capture was read (:meth:`calib.layout.Layout.record`: the mapping options that
+        differ from the defaults); ``calib measure`` reads new files of the same layout with it.
+    input_options : dict
+        Scalars the capture file lacked and the options supplied (``fs``, ``reference_delay_s``, scales).
     """
 
     coefficient: float
@@ -89,11 +94,14 @@ class Calibration:
     validity: dict[str, Any] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
     created_utc: str = ""
+    input_layout: dict[str, Any] = field(default_factory=dict)
+    input_options: dict[str, float] = field(default_factory=dict)
 
     @classmethod
     def from_result(cls, result: CalibrationResult, capture: Capture, *, source: str | Path | None = None,
                     settings: dict | None = None, window: str = "rectangular", density: float | None = None,
-                    reference_delay_std_s: float = 0.0):
+                    reference_delay_std_s: float = 0.0, input_layout: dict | None = None,
+                    input_options: dict | None = None):
         """The calibration ``result`` found on ``capture`` (read from ``source``, if a file)."""
         if not result.success:
             raise InputError(f"the calibration did not succeed ({result.status.name.lower()}: {result.message}); "
@@ -117,6 +125,7 @@ class Calibration:
                       "max_range_m": max_range_m(capture.reference_delay_s)},
             versions=package_versions(),
             created_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            input_layout=dict(input_layout or {}), input_options=dict(input_options or {}),
         )
 
     def coefficient_covariance_matrix(self) -> np.ndarray:

@@ -18,8 +18,11 @@ import sys
 import time
 
 from .errors import InputError, check_choice
+from .layout import BYTEORDERS, DTYPES, FORMATS, Layout, layout_options
 
 EXIT_OK, EXIT_UNSUCCESSFUL, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 70
+READING_OPTIONS = ("fs", "reference_delay_s", "reference_scale", "measurement_scale")
+"""Options that supply a scalar the capture file lacks (stored in a calibration beside its input layout)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -104,6 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
                       help="leave out the FWHM-criterion rows (each costs 24 noise replicates of its search)")
     cmp_.add_argument("--json", action="store_true", help="one JSON object per strategy per line on stdout")
 
+    ins = command("inspect", help="what a capture file holds, and what the tool would read from it")
+    ins.add_argument("capture", help="capture file of any format")
+    _add_capture_options(ins)
+
     con = command("convert", help="convert a capture between formats (by suffix)")
     con.add_argument("input", help="capture file to read")
     con.add_argument("output", help="capture file to write (.npz, .h5, .mat, .csv, .i16)")
@@ -124,11 +131,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_capture_options(p):
-    p.add_argument("--fs", type=float, help="sampling rate (Hz), for files that do not hold it (CSV, raw)")
-    p.add_argument("--reference-delay", type=float, dest="reference_delay_s",
+    g = p.add_argument_group("reading the capture (what a calibration saved with --save remembers)")
+    g.add_argument("--fs", type=float, help="sampling rate (Hz), for files that do not hold it (CSV, raw)")
+    g.add_argument("--reference-delay", type=float, dest="reference_delay_s",
                    help="reference delay tau_ref (s), for files that do not hold it")
-    p.add_argument("--reference-scale", type=float, help="reference units per count (raw counts)")
-    p.add_argument("--measurement-scale", type=float, help="measurement units per count (raw counts)")
+    g.add_argument("--reference-scale", type=float, help="reference units per count (raw counts)")
+    g.add_argument("--measurement-scale", type=float, help="measurement units per count (raw counts)")
+    g.add_argument("--format", choices=FORMATS, help="file format (default: by suffix; raw: binary of any suffix)")
+    g.add_argument("--reference-key", metavar="KEY", help="npz key, HDF5 path (/acq/run_001/aux) or MATLAB "
+                   "variable/struct field (data.aux) of the reference channel (default: reference)")
+    g.add_argument("--measurement-key", metavar="KEY", help="the same for the measurement channel "
+                   "(default: measurement)")
+    g.add_argument("--fs-key", metavar="NAME", help="name of the sampling rate: an attribute (file, group or "
+                   "dataset), a one-element dataset or a CSV '# NAME = ...' line (default: fs)")
+    g.add_argument("--reference-delay-key", metavar="NAME", help="the same for tau_ref (default: reference_delay_s)")
+    g.add_argument("--channels-in", metavar="KEY", help="one (N, C) or (C, N) array holding the channels: "
+                   "columns (or rows) --reference-channel and --measurement-channel")
+    g.add_argument("--columns", metavar="REF,MEAS", help="CSV/TXT: the two columns, by header name or 0-based index")
+    g.add_argument("--dtype", choices=DTYPES, help="raw binary: sample type")
+    g.add_argument("--channels", type=int, help="raw binary: interleaved channels per frame (default 2)")
+    g.add_argument("--offset", type=int, metavar="BYTES", help="raw binary: header bytes to skip (default 0)")
+    g.add_argument("--byteorder", choices=BYTEORDERS, help="raw binary: byte order (default little)")
+    g.add_argument("--reference-channel", type=int, metavar="I", help="0-based channel of the reference (default 0)")
+    g.add_argument("--measurement-channel", type=int, metavar="J",
+                   help="0-based channel of the measurement (default 1)")
 
 
 def _add_hint_options(p):
@@ -210,7 +236,7 @@ def main(argv=None) -> int:
         args = build_parser().parse_args(argv)
         configure(quiet=args.quiet, verbose=args.verbose)
         commands = {"simulate": _simulate, "calibrate": _calibrate, "measure": _measure, "repeat": _repeat,
-                    "compare": _compare, "convert": _convert, "report": _report, "demo": _demo}
+                    "compare": _compare, "inspect": _inspect, "convert": _convert, "report": _report, "demo": _demo}
         return commands[args.command](args)
     except InputError as exc:
         print(f"calib: error: {exc}", file=sys.stderr)
@@ -234,13 +260,23 @@ def main(argv=None) -> int:
 
 # -- helpers shared by the commands ------------------------------------------------------
 
-def _load(path, args):
+def _reading(args, calibration=None) -> tuple[Layout, dict]:
+    """The input mapping and the reading options of the command line, on top of what ``calibration`` stored."""
+    layout = layout_options(args)
+    options = {k: getattr(args, k) for k in READING_OPTIONS if getattr(args, k, None) is not None}
+    if calibration is not None:
+        layout = Layout.from_record(calibration.input_layout).merged(layout)
+        options = {**calibration.input_options, **options}
+    return layout, options
+
+
+def _load(path, args, calibration=None):
     from .formats import load_capture
     from .progress import log
 
+    layout, options = _reading(args, calibration)
     start = time.perf_counter()
-    capture = load_capture(path, fs=args.fs, reference_delay_s=args.reference_delay_s,
-                           reference_scale=args.reference_scale, measurement_scale=args.measurement_scale)
+    capture = load_capture(path, layout=layout, **options)
     log(f"{path}: {capture.n_samples:,} samples a channel loaded in {time.perf_counter() - start:.2f} s")
     return capture, time.perf_counter() - start
 
@@ -255,9 +291,9 @@ def _hints(args) -> dict:
     return dict(fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
 
 
-def _loader(args):
+def _loader(args, calibration=None):
     """``load(path)`` with the command's format options, for the workflows that load one capture at a time."""
-    return lambda path: _load(path, args)[0]
+    return lambda path: _load(path, args, calibration)[0]
 
 
 def _bounds(args):
@@ -342,9 +378,11 @@ def _calibrate(args) -> int:
     if args.save:
         from .calfile import Calibration
 
+        layout, options = _reading(args)
         Calibration.from_result(result, capture, source=args.capture, settings=_estimator_options(args),
                                 window=args.window, density=args.density,
-                                reference_delay_std_s=args.reference_delay_std_s).save(args.save)
+                                reference_delay_std_s=args.reference_delay_std_s,
+                                input_layout=layout.record(), input_options=options).save(args.save)
         record["calibration_file"] = str(args.save)
     _write_output(args, record)
     if args.json:
@@ -386,7 +424,8 @@ def _measure(args) -> int:
 
     calibration = Calibration.load(args.calibration)
     records = []
-    for path, result in apply_to_files(calibration, args.captures, load=_loader(args), **_hints(args)):
+    for path, result in apply_to_files(calibration, args.captures, load=_loader(args, calibration),
+                                       **_hints(args)):
         record = dict(result.to_dict(), capture=str(path), calibration=str(args.calibration))
         records.append(record)
         if args.json:
@@ -408,7 +447,8 @@ def _repeat(args) -> int:
     else:
         first = _load(args.captures[0], args)[0]
         calibration = Calibration.from_result(calibrate(first, **_hints(args)), first)
-    rows = repeat_rows(calibration, args.captures, load=_loader(args), first=first, **_hints(args))
+    rows = repeat_rows(calibration, args.captures, load=_loader(args, calibration if args.calibration else None),
+                       first=first, **_hints(args))
     summary = repeat_summary(rows, coefficient=calibration.coefficient,
                              calibrated_on=args.calibration or str(args.captures[0]))
     if args.json:
@@ -418,6 +458,15 @@ def _repeat(args) -> int:
     else:
         print(repeat_table(rows, summary))
     return EXIT_OK
+
+
+def _inspect(args) -> int:
+    from .formats import inspect_capture
+
+    layout, options = _reading(args)
+    text, readable = inspect_capture(args.capture, layout, **options)
+    print(text)
+    return EXIT_OK if readable else EXIT_USAGE
 
 
 def _convert(args) -> int:

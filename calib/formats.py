@@ -2,26 +2,32 @@
 :class:`~calib.capture.Capture` checks.
 
 ==========  ==================================================================================
-suffix      layout
+suffix      layout (the defaults; :class:`calib.layout.Layout` maps any other)
 ==========  ==================================================================================
-``.npz``    keys ``reference``, ``measurement``, ``fs``, ``reference_delay_s`` (the default)
-``.h5``     HDF5 (h5py, the ``[hdf5]`` extra): datasets ``reference``, ``measurement``; attributes
-            ``fs``, ``reference_delay_s`` (and the scales) on the file or on the datasets
-``.mat``    MATLAB, the same variable names: v5 (scipy.io) or v7.3 (HDF5, column-major: transposed)
-``.csv``    two columns, reference then measurement; ``# fs = ...``, ``# reference_delay_s = ...``
+``.npz``    keys ``reference``, ``measurement``, ``fs``, ``reference_delay_s``
+``.h5``     HDF5 (h5py, the ``[hdf5]`` extra): datasets ``reference``, ``measurement`` (at any depth);
+            ``fs``, ``reference_delay_s`` (and the scales) as attributes on the file, on a group
+            above the datasets or on the datasets, or as one-element datasets
+``.mat``    MATLAB, the same variable names (struct fields as ``data.aux``): v5 (scipy.io) or
+            v7.3 (HDF5, column-major: transposed)
+``.csv``    two columns, reference then measurement (``--columns`` picks two of more, by header
+            name or 0-based index; any delimiter); ``# fs = ...``, ``# reference_delay_s = ...``
             (and ``# metadata = {json}``) header lines, or the ``--fs``/``--reference-delay`` options
 ``.i16``    raw little-endian int16 counts, the two channels interleaved; ``fs``,
             ``reference_delay_s`` and the scales (units per count) in a sidecar ``.i16.json``
-            or from the options
+            or from the options. Any other raw binary: ``--format raw --dtype ... --channels N
+            --offset BYTES --byteorder little|big``
 ==========  ==================================================================================
 
 Optional everywhere: ``reference_scale`` and ``measurement_scale`` (units per
 count) and ``metadata`` (JSON). What a file lacks, the caller's options
-supply; a file and an option that disagree are refused.
+supply; a file and an option that disagree are refused. A key that is missing
+or ambiguous is refused with the list of what the file holds.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -34,31 +40,65 @@ import numpy as np
 from .capture import OPTIONAL_SCALARS, REQUIRED_KEYS as FIELDS, Capture
 from .errors import InputError
 from .fileio import atomic_path, write_json
+from .layout import Contents, Entry, Layout, describe, resolve
 from .progress import progress
 
 SCALARS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS
 SUFFIXES = (".npz", ".h5", ".hdf5", ".mat", ".csv", ".txt", ".i16")
+FORMAT_OF_SUFFIX = {".npz": "npz", ".h5": "hdf5", ".hdf5": "hdf5", ".mat": "mat", ".csv": "csv", ".txt": "csv",
+                    ".i16": "raw"}
 
 
-def load_capture(path: str | os.PathLike, *, fs: float | None = None, reference_delay_s: float | None = None,
-                 reference_scale: float | None = None, measurement_scale: float | None = None) -> Capture:
+def load_capture(path: str | os.PathLike, *, layout: Layout | None = None, fs: float | None = None,
+                 reference_delay_s: float | None = None, reference_scale: float | None = None,
+                 measurement_scale: float | None = None) -> Capture:
     """Read and validate a capture file of any supported format.
 
-    The options supply what a file lacks (a CSV without a header, raw int16
-    counts without a sidecar); a file and an option that disagree are refused.
-    Raises :class:`InputError` saying what is wrong.
+    ``layout`` says where the channels and scalars are (default: the names
+    of the table above). The options supply what a file lacks (a CSV without
+    a header, raw counts without a sidecar); a file and an option that
+    disagree are refused. Raises :class:`InputError` saying what is wrong.
     """
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such capture file")
     with progress(1, f"loading {path.name}") as bar:
-        fields = read(path, fs=fs, reference_delay_s=reference_delay_s, reference_scale=reference_scale,
-                      measurement_scale=measurement_scale)
+        fields, _ = read(path, layout, fs=fs, reference_delay_s=reference_delay_s, reference_scale=reference_scale,
+                         measurement_scale=measurement_scale)
         bar.update()
     try:
         return Capture(**fields)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
+
+
+def inspect_capture(path: str | os.PathLike, layout: Layout | None = None, **options) -> tuple[str, bool]:
+    """What ``path`` holds (datasets, shapes, dtypes, attributes) and what the tool reads from it with
+    ``layout`` and ``options``, or why it cannot (``calib inspect``); and whether it can."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such capture file")
+    layout = layout or Layout()
+    kind = format_of(path, layout)
+    lines = [f"{path}: {path.stat().st_size:,} bytes, read as {kind}"]
+    try:
+        if kind in CONTAINERS:
+            with CONTAINERS[kind](path) as (contents, _):
+                lines.append(contents.listing())
+        fields, sources = read(path, layout, **options)
+        capture = Capture(**fields)
+    except InputError as exc:
+        lines.append(f"cannot read a capture: {exc}")
+        return "\n".join(lines), False
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, TypeError) as exc:
+        lines.append(f"cannot read a capture: not a readable {kind} file ({exc})")
+        return "\n".join(lines), False
+    lines.append(f"reads {capture.n_samples:,} samples a channel ({capture.reference.dtype}, "
+                 f"{capture.measurement.dtype}): {describe(sources)}")
+    lines.append(f"fs = {capture.fs!r} Hz, reference_delay_s = {capture.reference_delay_s!r} s")
+    if not layout.is_default():
+        lines.append(f"mapping: {json.dumps(layout.record())}")
+    return "\n".join(lines), True
 
 
 def save_capture(capture: Capture, path: str | os.PathLike, **options) -> Path:
@@ -73,20 +113,39 @@ def save_capture(capture: Capture, path: str | os.PathLike, **options) -> Path:
     return path
 
 
-def read(path: Path, **options) -> dict[str, Any]:
-    """The fields of a capture file, by suffix; ``options`` supply (not override) missing scalars."""
-    suffix = path.suffix.lower()
-    if suffix not in SUFFIXES:
-        raise InputError(f"{path}: unsupported capture format {path.suffix!r}; use one of {', '.join(SUFFIXES)}")
-    reader = {".npz": _read_npz, ".h5": _read_hdf5, ".hdf5": _read_hdf5, ".mat": _read_mat, ".csv": _read_csv,
-              ".txt": _read_csv, ".i16": _read_raw}[suffix]
+def format_of(path: Path, layout: Layout) -> str:
+    """The format ``layout`` names, or the one of ``path``'s suffix."""
+    if layout.format is not None:
+        return layout.format
+    kind = FORMAT_OF_SUFFIX.get(path.suffix.lower())
+    if kind is None:
+        raise InputError(f"{path}: unsupported capture format {path.suffix!r}; use one of {', '.join(SUFFIXES)}, "
+                         "or --format raw --dtype TYPE --channels N for raw binary of any suffix")
+    return kind
+
+
+def read(path: Path, layout: Layout | None = None, **options) -> tuple[dict[str, Any], dict[str, str]]:
+    """The fields of a capture file and where each came from; ``options`` supply (not override) missing scalars."""
+    layout = layout or Layout()
+    kind = format_of(path, layout)
+    holds = ""
     try:
-        fields = reader(path)
-    except InputError:
-        raise
+        if kind in CONTAINERS:
+            with CONTAINERS[kind](path) as (contents, metadata):
+                fields, sources = resolve(contents, layout)
+                holds = f"; {contents.listing()}"
+                if metadata is not None:
+                    fields["metadata"] = _metadata(metadata, path)
+        elif kind == "csv":
+            fields, sources = _read_csv(path, layout)
+        else:
+            fields, sources = _read_raw(path, layout)
+    except InputError as exc:
+        message = str(exc)
+        raise InputError(message if message.startswith(str(path)) else f"{path}: {message}") from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, TypeError) as exc:
-        raise InputError(f"{path}: not a readable {suffix} capture (truncated or not a capture: {exc})") from None
-    return _merge(path, fields, options)
+        raise InputError(f"{path}: not a readable {kind} capture (truncated or not a capture: {exc})") from None
+    return _merge(path, fields, options, sources, holds)
 
 
 def check_writable(path: Path) -> None:
@@ -103,31 +162,39 @@ def write(target: Path, final: Path, capture, **options) -> None:
     writers[final.suffix.lower()](target, capture, final=final, **options)
 
 
-def _merge(path, fields, options):
+def _merge(path, fields, options, sources, holds=""):
     for key, value in options.items():
         if value is None:
             continue
         if key in fields and fields[key] is not None:
             if not np.isclose(float(np.asarray(fields[key]).reshape(-1)[0]), float(value), rtol=1e-9, atol=0):
                 raise InputError(f"{path}: the file gives {key} = {float(np.asarray(fields[key]).reshape(-1)[0])!r} "
-                                 f"but the option says {value!r}; drop the option or fix the file")
+                                 f"({sources.get(key, 'the file')}) but the option says {value!r}; drop the "
+                                 "option or fix the file")
         else:
             fields[key] = value
+            sources[key] = "option"
     missing = [k for k in FIELDS if fields.get(k) is None]
     if missing:
-        hint = " (give --fs / --reference-delay)" if any(k in ("fs", "reference_delay_s") for k in missing) else ""
-        raise InputError(f"{path}: missing key(s) {', '.join(missing)}; a capture holds {', '.join(FIELDS)}{hint}")
-    return fields
+        hint = (" (give --fs / --reference-delay, or --fs-key / --reference-delay-key for a name the file uses)"
+                if any(k in ("fs", "reference_delay_s") for k in missing) else "")
+        raise InputError(f"{path}: missing {', '.join(missing)}; a capture holds {', '.join(FIELDS)}{hint}{holds}")
+    return fields, sources
 
 
 # -- npz -----------------------------------------------------------------------------
 
-def _read_npz(path):
+@contextlib.contextmanager
+def _npz_contents(path):
     with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as npz:
-        fields = {k: npz[k] for k in FIELDS + OPTIONAL_SCALARS if k in npz.files}
-        if "metadata" in npz.files:
-            fields["metadata"] = _metadata(str(npz["metadata"]), path)
-    return fields
+        entries, metadata = {}, None
+        for key in npz.files:
+            value = npz[key]
+            if key == "metadata":
+                metadata = str(value)
+                continue
+            entries[key] = Entry(key, tuple(value.shape), str(value.dtype), lambda v=value: v)
+        yield Contents(f"an npz archive of {len(entries)} arrays", entries), metadata
 
 
 def _write_npz(path, capture, **_):
@@ -149,23 +216,43 @@ def _h5py():
     return h5py
 
 
-def _read_hdf5(path):
+@contextlib.contextmanager
+def _hdf5_contents(path, *, matlab: bool = False):
+    """Datasets and attributes of an HDF5 file; ``matlab``: a v7.3 MAT-file (column-major: shapes reversed
+    and values transposed; its bookkeeping left out)."""
     h5py = _h5py()
-    fields: dict[str, Any] = {}
     with h5py.File(path, "r") as f:
-        for name in ("reference", "measurement"):
-            if name in f:
-                fields[name] = f[name][()]
-        sources = [f.attrs] + [f[n].attrs for n in ("reference", "measurement") if n in f]
-        for key in SCALARS:
-            for attrs in sources:
-                if key in attrs:
-                    fields[key] = attrs[key]
-                    break
-        if "metadata" in f.attrs:
-            raw = f.attrs["metadata"]
-            fields["metadata"] = _metadata(raw.decode() if isinstance(raw, bytes) else str(raw), path)
-    return fields
+        entries: dict[str, Entry] = {}
+        attributes: dict[str, dict[str, Any]] = {}
+        metadata = None
+
+        def own(attrs) -> dict[str, Any]:
+            return {k: v for k, v in attrs.items() if not (matlab and k.startswith("MATLAB_"))}
+
+        def visit(name, obj):
+            nonlocal metadata
+            if matlab and name.startswith("#"):
+                return
+            path_ = "/" + name
+            if isinstance(obj, h5py.Dataset):
+                if matlab and name == "metadata":
+                    metadata = "".join(chr(c) for c in np.asarray(obj[()]).T.reshape(-1))
+                    return
+                shape = tuple(reversed(obj.shape)) if matlab else tuple(obj.shape)
+                read = (lambda o=obj: np.asarray(o[()]).T) if matlab else (lambda o=obj: o[()])
+                entries[path_] = Entry(path_, shape, str(obj.dtype), read)
+            attrs = own(obj.attrs)
+            if attrs:
+                attributes[path_] = attrs
+        root = own(f.attrs)
+        if "metadata" in root:
+            raw = root.pop("metadata")
+            metadata = raw.decode() if isinstance(raw, bytes) else str(raw)
+        if root:
+            attributes["/"] = root
+        f.visititems(visit)
+        kind = "a MATLAB v7.3 file" if matlab else "an HDF5 file"
+        yield Contents(f"{kind} of {len(entries)} datasets", entries, attributes), metadata
 
 
 def _write_hdf5(path, capture, **_):
@@ -185,36 +272,42 @@ def _write_hdf5(path, capture, **_):
 MAT73_HEADER = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created by: fmcw-calib. HDF5 schema 1.00 ."
 
 
-def _read_mat(path):
+def _mat_version(path) -> str:
+    with open(path, "rb") as fh:
+        head = fh.read(128)
+    return "7.3" if b"MATLAB 7.3" in head[:116] or head[:8] == b"\x89HDF\r\n\x1a\n" else "5"
+
+
+@contextlib.contextmanager
+def _mat_contents(path):
+    """MATLAB variables, struct fields as ``data.aux``; v7.3 files are HDF5."""
+    if _mat_version(path) == "7.3":
+        with _hdf5_contents(path, matlab=True) as found:
+            yield found
+        return
     import scipy.io
 
-    try:
-        data = scipy.io.loadmat(path, squeeze_me=True)
-    except NotImplementedError:          # v7.3 files are HDF5
-        return _read_mat73(path)
-    except ValueError as exc:
-        if "HDF" in str(exc) or "7.3" in str(exc):
-            return _read_mat73(path)
-        raise
-    fields = {k: np.asarray(data[k]).reshape(-1) if k in ("reference", "measurement") else data[k]
-              for k in FIELDS + OPTIONAL_SCALARS if k in data}
-    if "metadata" in data:
-        fields["metadata"] = _metadata(str(data["metadata"]), path)
-    return fields
+    data = scipy.io.loadmat(path, simplify_cells=True)
+    entries: dict[str, Entry] = {}
+    metadata = None
 
+    def walk(prefix, value):
+        if isinstance(value, dict):
+            for key, sub in value.items():
+                walk(f"{prefix}.{key}" if prefix else key, sub)
+            return
+        arr = np.asarray(value)
+        if arr.dtype.kind in "iufb":
+            entries[prefix] = Entry(prefix, tuple(arr.shape), str(arr.dtype), lambda a=arr: a)
 
-def _read_mat73(path):
-    h5py = _h5py()
-    fields: dict[str, Any] = {}
-    with h5py.File(path, "r") as f:
-        for key in FIELDS + OPTIONAL_SCALARS:
-            if key in f:
-                value = np.asarray(f[key][()]).T          # MATLAB is column-major: undo h5py's view
-                fields[key] = value.reshape(-1) if key in ("reference", "measurement") else value.reshape(-1)[0]
-        if "metadata" in f:
-            chars = np.asarray(f["metadata"][()]).T.reshape(-1)
-            fields["metadata"] = _metadata("".join(chr(c) for c in chars), path)
-    return fields
+    for key, value in data.items():
+        if key.startswith("__"):
+            continue
+        if key == "metadata" and isinstance(value, str):
+            metadata = value
+            continue
+        walk(key, value)
+    yield Contents(f"a MATLAB v5 file of {len(entries)} variables and fields", entries), metadata
 
 
 def _write_mat(path, capture, *, mat_version: str = "5", final=None, **_):
@@ -251,36 +344,91 @@ def _write_mat73(path, capture):
 
 # -- CSV -----------------------------------------------------------------------------
 
-HEADER = re.compile(r"#\s*([A-Za-z_]+)\s*[=:]\s*([-+0-9.eE]+)")
+HEADER = re.compile(r"#\s*([A-Za-z_][A-Za-z0-9_]*)\s*[=:]\s*([-+0-9.eE]+)")
 
 
-def _read_csv(path):
-    fields: dict[str, Any] = {}
-    comments = 0
-    with open(path) as fh:
-        first = ""
-        for line in fh:
-            if not line.startswith("#"):
-                first = line
-                break
-            comments += 1
-            if line.startswith("# metadata = "):
-                fields["metadata"] = _metadata(line[len("# metadata = "):].strip(), path)
-                continue
-            match = HEADER.match(line.strip())
-            if match and match.group(1) in SCALARS:
-                fields[match.group(1)] = float(match.group(2))
-    delimiter = "," if "," in first else None
-    names = 1 if first and re.search(r"[A-DF-Za-df-z]", first) else 0     # a row of column names
-    skip = comments + names                                                  # numpy counts comment lines too
+DELIMITERS = (",", ";", "\t", "|", None)          # None: runs of whitespace
+
+
+def _fields(line: str, delimiter):
+    return [f.strip().strip('"').strip("'") for f in (line.split(delimiter) if delimiter else line.split())]
+
+
+def _numeric(parts) -> bool:
     try:
-        table = np.loadtxt(path, comments="#", delimiter=delimiter, skiprows=skip, ndmin=2)
+        [float(p) for p in parts]
+    except ValueError:
+        return False
+    return len(parts) >= 2
+
+
+def _read_csv(path, layout: Layout):
+    """Two columns of a delimited text file: ``layout.columns`` (names or 0-based indices), or the only two."""
+    attributes: dict[str, Any] = {}
+    metadata = None
+    header: list[str] = []
+    skip = 0
+    delimiter = None
+    with open(path, errors="replace") as fh:
+        for line in fh:
+            text = line.strip()
+            if text.startswith("#"):
+                skip += 1
+                if text.startswith("# metadata = "):
+                    metadata = text[len("# metadata = "):]
+                    continue
+                match = HEADER.match(text)
+                if match:
+                    attributes[match.group(1)] = float(match.group(2))
+                continue
+            if not text:
+                skip += 1
+                continue
+            found = next((d for d in DELIMITERS if _numeric(_fields(text, d))), "none")
+            if found != "none":
+                delimiter = found
+                break
+            header = [text]
+            skip += 1
+        else:
+            raise InputError("no rows of numbers (a capture is two or more numeric columns)")
+        width = len(_fields(text, delimiter))
+    names = _fields(header[0], delimiter) if header else []
+    names = names if len(names) == width else [str(i) for i in range(width)]
+    listing = ", ".join(f"{i} {n!r}" if n != str(i) else str(i) for i, n in enumerate(names))
+    if layout.columns is None:
+        if width != 2:
+            raise InputError(f"{width} columns ({listing}); say which hold the reference and the measurement "
+                             "with --columns REFERENCE,MEASUREMENT (header names or 0-based indices)")
+        picks = (0, 1)
+    else:
+        picks = tuple(_column(c, names, listing) for c in layout.columns)
+    try:
+        table = np.loadtxt(path, comments="#", delimiter=delimiter, skiprows=skip, usecols=picks, ndmin=2)
     except ValueError as exc:
-        raise InputError(f"{path}: not two numeric columns ({exc})") from None
-    if table.shape[1] != 2:
-        raise InputError(f"{path}: {table.shape[1]} columns; a CSV capture has two (reference, measurement)")
-    fields["reference"], fields["measurement"] = table[:, 0].copy(), table[:, 1].copy()
-    return fields
+        raise InputError(f"columns {picks[0]} and {picks[1]} are not numeric all the way down ({exc})") from None
+    fields: dict[str, Any] = {"reference": table[:, 0].copy(), "measurement": table[:, 1].copy()}
+    sources = {"reference": f"column {picks[0]} {names[picks[0]]!r}",
+               "measurement": f"column {picks[1]} {names[picks[1]]!r}"}
+    for name in SCALARS:
+        key = layout.key(name)
+        if key in attributes:
+            fields[name], sources[name] = attributes[key], f"header line '# {key} = ...'"
+        elif key != name:
+            raise InputError(f"no header line '# {key} = ...' for {name}; the header gives "
+                             f"{', '.join(attributes) or 'none'}")
+    if metadata is not None:
+        fields["metadata"] = _metadata(metadata, path)
+    return fields, sources
+
+
+def _column(spec: str, names: list[str], listing: str) -> int:
+    if spec in names:
+        return names.index(spec)
+    if spec.isdigit() and int(spec) < len(names):
+        return int(spec)
+    raise InputError(f"no column {spec!r}; the file has {len(names)} columns ({listing}): give --columns by "
+                     "header name or 0-based index")
 
 
 def _write_csv(path, capture, **_):
@@ -293,27 +441,48 @@ def _write_csv(path, capture, **_):
         np.savetxt(fh, np.column_stack([capture.reference, capture.measurement]), delimiter=",", fmt="%.17g")
 
 
-# -- raw int16 -----------------------------------------------------------------------
+# -- raw binary ---------------------------------------------------------------------
 
 def _sidecar(path: Path) -> Path:
     return path.with_name(path.name + ".json")
 
 
-def _read_raw(path):
-    counts = np.fromfile(path, dtype="<i2")
-    if counts.size % 2:
-        raise InputError(f"{path}: an odd number of int16 values; raw captures interleave two channels")
-    fields: dict[str, Any] = {"reference": counts[0::2], "measurement": counts[1::2]}
+def _read_raw(path, layout: Layout):
+    """Interleaved channels of one sample type after ``layout.offset`` bytes; ``.i16``: int16, two channels."""
+    dtype = layout.dtype or ("int16" if path.suffix.lower() == ".i16" else None)
+    if dtype is None:
+        raise InputError("raw binary needs its sample type: --dtype int16|int32|float32|float64 (and --channels "
+                         "N, --offset BYTES, --byteorder little|big as they are)")
+    channels = int(layout.channels or 2)
+    for name in ("reference_channel", "measurement_channel"):
+        if getattr(layout, name) >= channels:
+            raise InputError(f"--{name.replace('_', '-')} {getattr(layout, name)} is not one of the {channels} "
+                             "channels (0-based; --channels N)")
+    stored = np.dtype(dtype).newbyteorder("<" if layout.byteorder == "little" else ">")
+    size = path.stat().st_size - int(layout.offset)
+    frame = stored.itemsize * channels
+    if size < 0 or size % frame:
+        raise InputError(f"{path.stat().st_size:,} bytes less an offset of {layout.offset} are not whole frames of "
+                         f"{channels} {dtype} samples ({frame} bytes each): check --dtype, --channels and --offset")
+    data = np.fromfile(path, dtype=stored, offset=int(layout.offset)).reshape(-1, channels)
+    native = stored.newbyteorder("=")
+    fields: dict[str, Any] = {"reference": data[:, layout.reference_channel].astype(native),
+                              "measurement": data[:, layout.measurement_channel].astype(native)}
+    what = f"of {channels} {layout.byteorder}-endian {dtype} after {layout.offset} bytes"
+    sources = {"reference": f"channel {layout.reference_channel} {what}",
+               "measurement": f"channel {layout.measurement_channel} {what}"}
     side = _sidecar(path)
     if side.exists():
         try:
             info = json.loads(side.read_text())
         except json.JSONDecodeError:
             raise InputError(f"{side}: not valid JSON") from None
-        fields.update({k: info[k] for k in SCALARS if k in info})
+        for name in SCALARS:
+            if layout.key(name) in info:
+                fields[name], sources[name] = info[layout.key(name)], f"{side.name}"
         if isinstance(info.get("metadata"), dict):
             fields["metadata"] = info["metadata"]
-    return fields
+    return fields, sources
 
 
 def _write_raw(path, capture, *, final=None, **_):
@@ -335,6 +504,9 @@ def _write_raw(path, capture, *, final=None, **_):
     side = {"fs": capture.fs, "reference_delay_s": capture.reference_delay_s, **scales, "layout": "int16 LE, "
             "interleaved reference/measurement", "metadata": capture.metadata}
     write_json(_sidecar(final or path), side)
+
+
+CONTAINERS = {"npz": _npz_contents, "hdf5": _hdf5_contents, "mat": _mat_contents}
 
 
 # -- helpers -------------------------------------------------------------------------

@@ -32,8 +32,8 @@ def test_plain_numpy_file_with_any_real_dtype(tmp_path):
 
 
 @pytest.mark.parametrize("change, message", [
-    (lambda d: d.pop("fs"), "missing key"),
-    (lambda d: d.update(reference=np.zeros((2, 2048))), "1-D"),
+    (lambda d: d.pop("fs"), "(?s)missing fs; .* --fs-key .*reference_delay_s \\(\\) float64"),
+    (lambda d: d.update(reference=np.zeros((2, 2048))), "not one channel; .* --channels-in reference"),
     (lambda d: d.update(measurement=d["measurement"][:-1]), "same length"),
     (lambda d: d["measurement"].__setitem__(7, np.nan), "NaN or inf"),
     (lambda d: d.update(reference=d["reference"].astype(complex)), "real numeric"),

@@ -69,7 +69,7 @@ def test_raw_int16_counts_with_a_scale(tmp_path):
     capture = load_capture(path, fs=1e6, reference_delay_s=3e-7, measurement_scale=1e-4)
     assert capture.measurement.dtype == np.int16 and capture.measurement_scale == 1e-4
     (tmp_path / "odd.i16").write_bytes(b"\x00\x01\x02")
-    with pytest.raises(InputError, match="odd number"):
+    with pytest.raises(InputError, match="not whole frames of 2 int16 samples"):
         load_capture(tmp_path / "odd.i16", fs=1e6, reference_delay_s=3e-7)
 
 
