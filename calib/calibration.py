@@ -25,7 +25,7 @@ from .objective import CRITERIA, Objective
 from .peaks import Peak, PeakFit, identify_peaks
 from .physics import C_M_PER_S, default_bounds, tied_coefficient2
 from .reference import ReferenceResampled, resample_measurement
-from .result import CalibrationResult, Status
+from .result import CalibrationResult, Status, html_table
 from .bands import phase_fit
 from .separation import START_DEGREE, Separated, separate
 from .spectrum import check_window, distance_spectrum
@@ -50,10 +50,10 @@ AVERAGE_PENALTY = 0.0
 """The penalty on the likelihood ratio in the averaging weights (:meth:`OrderTest.weight`): none, where
 Akaike's weights take 2. The two-coefficient fit is unbiased with or without ``beta3``, the one-coefficient
 fit only without; a penalty pulls the average towards the fit that may be biased. Measured on the small
-Table-1 scene (60 seeds each, default settings): with Akaike's 2 the one-sigma coverage was 0.78 without
-``beta3`` (0.82 on the 100 seeds of the slow test at 0 dB, above the 80 % the stated std must not exceed)
-and 0.57 and 0.55 with standard fibre's at 0 and -10 dB; with none 0.75, 0.60 and 0.58, at a stated std
-1.16 times larger without ``beta3``. The order reported stays Akaike's (:data:`ORDER_THRESHOLD`)."""
+Table-1 scene (default settings): with Akaike's 2 the one-sigma coverage was 0.82 without ``beta3`` (100
+seeds at 0 dB) and 0.57 and 0.55 with standard fibre's at 0 and -10 dB (60 seeds); with none 0.80, 0.60 and
+0.58, at a stated std 1.16 times larger without ``beta3`` (:meth:`OrderTest.averaged` for the rest). The order
+reported stays Akaike's (:data:`ORDER_THRESHOLD`)."""
 ORDER_DISTANCE_FLOOR = 2e-4
 """...and when they move the distance by more than this fraction of the range resolution ``c tau_ref / N``
 (22 nm in the paper's scene). Noise-free captures leave processing residuals (band edges, interpolation) that
@@ -186,6 +186,33 @@ class Prepared:
     reference_delay_std_relative: float = 0.0
     half_width_bins: float | None = None
     capture: Capture | None = field(default=None, repr=False, compare=False)
+
+    def _rows(self) -> list[tuple[str, str]]:
+        """What a notebook shows of a preparation: the record, the clock, the peaks, the noise."""
+        um = 1e6
+        rows = [("samples", f"{self.resampled.size:,} reference-resampled (spectrum of {self.n_fft:,})"),
+                ("clock", f"{self.problem.clock}" + (f" ({self.clock_test.statistic:.1f} against "
+                                                      f"{self.clock_test.threshold:g})" if self.clock_test else "")),
+                ("window", self.window),
+                ("end face", f"{self.fiber.range_m:.6f} m, FWHM {self.fiber.fwhm_m * um:.2f} µm"),
+                ("targets", "; ".join(f"{t.fit.range_m - self.fiber.range_m:.7f} m beyond the end face"
+                                      for t in self.targets)),
+                ("peaks", f"{len(self.peaks)} strong"),
+                ("noise sigma", f"{self.noise_sigma:.3g} per sample near the target"),
+                ("tau_ref", f"{self.range_per_cycle_m / C_M_PER_S:.9g} s")]
+        if self.ambiguity:
+            rows.append(("ambiguity", self.ambiguity))
+        if self.timings_s:
+            rows.append(("timings", ", ".join(f"{k} {v:.3f} s" for k, v in self.timings_s.items())))
+        return rows
+
+    def __repr__(self) -> str:
+        rows = self._rows()
+        width = max(len(name) for name, _ in rows)
+        return "Prepared\n" + "\n".join(f"{name:>{width}}: {text}" for name, text in rows)
+
+    def _repr_html_(self) -> str:
+        return html_table(self._rows(), "Prepared capture")
 
     @property
     def target(self) -> PeakFit:
@@ -433,29 +460,34 @@ class OrderTest:
         return w2 if order == 2 else 1.0 - w2
 
     def averaged(self, distance_m: float, distance_std_m: float) -> tuple[float, float]:
-        """The distance and its std averaged over both models (Burnham and Anderson 2002, eq. 4.9).
+        """The distance and its std averaged over both models (after Burnham and Anderson 2002, eq. 4.9).
 
         ``distance_m`` and ``distance_std_m`` are the chosen model's (its own
         search and uncertainty); the other model's come from the test. With
-        the weights ``w`` of :meth:`weight`: ``d = sum w_i d_i`` and
-        ``std = sum w_i sqrt(std_i**2 + (d_i - d)**2)``. A choice of order is
-        uncertain near the threshold: noise alone raises the likelihood ratio
-        above it one time in six, and a real cubic residual that biases the
-        one-coefficient distance by several sigma stays below it now and then.
-        Averaging carries that uncertainty, and nothing where the data are
-        decisive. Measured on the small Table-1 scene (60 seeds each, default
-        settings): without ``beta3`` the one-sigma coverage is 0.75 at every SNR
-        from -10 to +30 dB (stated over RMS 1.00); with standard fibre's
-        ``beta3`` 0.67, 0.60 and 0.58 at +20, 0 and -10 dB (0.97, 0.91, 0.99).
-        Choosing one model gave 0.47 without ``beta3`` and 0.25 with it at
-        -10 dB.
+        the weights ``w`` of :meth:`weight`: ``d = w_1 d_1 + w_2 d_2`` and
+        ``std = w_1 sqrt(std_1**2 + (d_1 - d)**2) + w_2 std_2``: the
+        two-coefficient distance is unbiased with or without ``beta3``, so only
+        the one-coefficient distance's departure from the mean is model
+        uncertainty (eq. 4.9 adds ``(d_2 - d)**2`` to the second term too:
+        coverage 0.80-0.81 without ``beta3`` at 0 dB, above the 80 % a stated
+        std must not exceed). A choice of order is uncertain near the
+        threshold: noise alone raises the likelihood ratio above it one time in
+        six, and a real cubic residual that biases the one-coefficient distance
+        by several sigma stays below it now and then. Averaging carries that
+        uncertainty, and nothing where the data are decisive. Measured on the
+        small Table-1 scene, default settings (the synthetic clock chosen every
+        time), 100 seeds at 0 and +20 dB without ``beta3``, 60 at each SNR with
+        standard fibre's: one-sigma coverage 0.78 and 0.75 without, 0.67, 0.58
+        and 0.58 at +20, 0 and -10 dB with (stated std over RMS error
+        0.90-1.11); the end-face clock 0.77, 0.76, 0.67, 0.63, 0.67. Choosing
+        one model gave 0.47 without ``beta3`` and 0.25 with it at -10 dB.
         """
         d = dict(self.distances_m)
         std = dict(self.distance_stds_m)
         d[self.order], std[self.order] = distance_m, distance_std_m
         w = {o: self.weight(o) for o in d}
         mean = sum(w[o] * d[o] for o in d)
-        return mean, sum(w[o] * math.sqrt(std[o] ** 2 + (d[o] - mean) ** 2) for o in d)
+        return mean, w[1] * math.sqrt(std[1] ** 2 + (d[1] - mean) ** 2) + w[2] * std[2]
 
     def record(self) -> dict:
         """What a result reports of the test: the statistic, and both fits."""

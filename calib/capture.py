@@ -71,6 +71,26 @@ class Capture:
         for name in OPTIONAL_SCALARS:
             object.__setattr__(self, name, _positive_scalar(getattr(self, name), name, "units per count"))
 
+    def _rows(self) -> list[tuple[str, str]]:
+        rows = [("samples", f"{self.n_samples:,} a channel ({self.n_samples / self.fs:.6g} s)"),
+                ("fs", f"{self.fs:.9g} Hz"), ("reference_delay_s", f"{self.reference_delay_s:.9g} s"),
+                ("reference", f"<array {self.reference.dtype} ({self.n_samples},)>"),
+                ("measurement", f"<array {self.measurement.dtype} ({self.n_samples},)>")]
+        rows += [(name, f"{getattr(self, name):.6g}") for name in OPTIONAL_SCALARS if getattr(self, name) != 1.0]
+        if self.metadata:
+            keys = list(self.metadata)
+            rows.append(("metadata", "{" + ", ".join(keys[:6]) + (f", ... ({len(keys)} keys)" if len(keys) > 6
+                                                                   else "") + "}"))
+        return rows
+
+    def __repr__(self) -> str:
+        return "Capture(" + ", ".join(f"{name}={text}" for name, text in self._rows()) + ")"
+
+    def _repr_html_(self) -> str:
+        from .result import html_table
+
+        return html_table(self._rows(), "Capture")
+
     @property
     def n_samples(self) -> int:
         return int(self.reference.size)

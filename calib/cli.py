@@ -117,9 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_capture_options(con)
     con.add_argument("--mat-version", default="5", choices=("5", "7.3"), help="MATLAB file version for .mat")
 
-    rpt = command("report", help="figures and an HTML page of a calibration")
-    rpt.add_argument("captures", nargs="+", help="capture files (several: repeat statistics too)")
-    rpt.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for the PNGs and index.html")
+    rpt = command("report", help="one self-contained HTML page of a calibration (figures embedded)")
+    rpt.add_argument("captures", nargs="+", help="capture files (several: a table of each and repeat statistics)")
+    rpt.add_argument("-o", "--output", required=True, metavar="PAGE.html",
+                     help="the page to write (a directory: DIR/index.html)")
     _add_capture_options(rpt)
     _add_calibration_options(rpt, json_option=False)
 
@@ -366,7 +367,7 @@ def _calibrate(args) -> int:
 
     from .calibration import calibrate
     from .progress import log
-    from .render import calibration_text, timings_text
+    from .render import timings_text
 
     estimators.get(args.method, **_estimator_options(args))  # fail fast, before loading
     start = time.perf_counter()
@@ -388,7 +389,7 @@ def _calibrate(args) -> int:
     if args.json:
         _print_json(record)
     else:
-        print(calibration_text(result, title=f"{args.capture}: {capture.n_samples:,} samples at "
+        print(result.summary(f"{args.capture}: {capture.n_samples:,} samples at "
                                              f"{capture.fs / 1e6:g} MHz, tau_ref {capture.reference_delay_s * 1e9:.6g} ns"))
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
 
@@ -480,27 +481,36 @@ def _convert(args) -> int:
 
 
 def _report(args) -> int:
-    from .calfile import Calibration
+    from . import __version__
+    from .calfile import Calibration, sha256
     from .calibration import calibrate_prepared, prepare
     from .report import write_report
     from .workflows import repeat_rows
 
     first = _load(args.captures[0], args)[0]
+    start = time.perf_counter()
     prepared = prepare(first, **_preparation_kwargs(args))
     result = calibrate_prepared(prepared, args.method, bounds=_bounds(args), order=args.order,
                                 criterion=args.criterion, **_estimator_options(args))
+    result = result.replace(elapsed_s=time.perf_counter() - start)
     repeats = []
     if len(args.captures) > 1 and result.success:
         calibration = Calibration.from_result(result, first, window=args.window, density=args.density)
         repeats = repeat_rows(calibration, args.captures, load=_loader(args), first=first, **_hints(args))
-    index = write_report(args.output, prepared, result, repeats=repeats, title=str(args.captures[0]))
+    settings = {k: v for k, v in dict(method=args.method, order=args.order, criterion=args.criterion,
+                                      bounds=_bounds(args), **_preparation_kwargs(args),
+                                      **_estimator_options(args)).items() if v not in (None, 0.0)}
+    layout, options = _reading(args)
+    settings.update(layout.record(), **options)
+    inputs = [(str(path), sha256(path)) for path in args.captures]
+    index = write_report(args.output, prepared, result, repeats=repeats, inputs=inputs, settings=settings,
+                         title=str(args.captures[0]), version=__version__)
     _said(f"wrote {index}")
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
 
 
 def _demo(args) -> int:
     from .calibration import calibrate
-    from .render import calibration_text
     from .scene import load_scene
     from .simulate import simulate
 
@@ -517,7 +527,7 @@ def _demo(args) -> int:
     if args.json:
         _print_json(record)
     else:
-        print(calibration_text(result, title=f"{scene.name}: {capture.n_samples:,} samples at "
+        print(result.summary(f"{scene.name}: {capture.n_samples:,} samples at "
                                              f"{capture.fs / 1e6:g} MHz (simulated in {simulated:.2f} s)", truth=truth))
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
 

@@ -1,18 +1,23 @@
-"""Progress on stderr: a bar that shows only on a terminal, and logs for ``--verbose``.
+"""Progress on stderr (``tqdm``) for steps longer than about a second, and logs for ``--verbose``.
 
 The library calls :func:`progress` around long steps (the reference's blocks,
-MCMC steps, batches of captures). Nothing is written when stderr is not a
-terminal or when :func:`configure` was told ``quiet``; stdout is never
-touched, so ``--json`` output stays clean.
+the sweep's grid, MCMC steps, the strategies of ``compare``, captures of a
+batch). ``tqdm.auto`` draws a widget in Jupyter and a text bar, with its ETA,
+on a terminal; nothing is drawn when stderr is neither, when the step ends
+within :data:`DELAY_S`, or after :func:`configure` was told ``quiet``. Stdout
+is never touched, so ``--json`` output stays clean.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
-import time
 
 _state = {"quiet": False, "verbose": False}
+DELAY_S = float(os.environ.get("CALIB_PROGRESS_DELAY_S", "1.0"))
+"""A bar appears only once its step has taken this long (short steps stay silent); the environment variable
+``CALIB_PROGRESS_DELAY_S`` sets it (0: every bar)."""
 
 
 def configure(*, quiet: bool = False, verbose: bool = False) -> None:
@@ -30,52 +35,48 @@ def log(message: str) -> None:
         print(message, file=sys.stderr, flush=True)
 
 
-class _Bar:
-    def __init__(self, total: int, label: str, stream):
-        self.total, self.label, self.stream = max(1, int(total)), label, stream
-        self.done = 0
-        self.start = self.last = time.perf_counter()
-        self._draw(self.start)
-
-    def update(self, n: int = 1) -> None:
-        self.done += n
-        now = time.perf_counter()
-        if now - self.last < 0.1 and self.done < self.total:
-            return
-        self.last = now
-        self._draw(now)
-
-    def _draw(self, now: float) -> None:
-        fraction = min(1.0, self.done / self.total)
-        width = 30
-        filled = int(round(width * fraction))
-        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {100 * fraction:3.0f}% "
-                          f"{now - self.start:5.1f} s")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.stream is not None:
-            self.stream.write("\r\033[K")   # the bar disappears when the step is done
-            self.stream.flush()
-
-
-class _Silent:
-    def update(self, n: int = 1) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
+def _in_notebook() -> bool:
+    shell = sys.modules.get("IPython")
+    if shell is None or "ipykernel" not in sys.modules:
+        return False
+    ip = shell.get_ipython()
+    return ip is not None and type(ip).__name__ == "ZMQInteractiveShell"
 
 
 def enabled() -> bool:
-    return not _state["quiet"] and hasattr(sys.stderr, "isatty") and sys.stderr.isatty()
+    """Bars are drawn: not ``quiet``, and stderr a terminal or a Jupyter kernel's."""
+    if _state["quiet"]:
+        return False
+    return bool(getattr(sys.stderr, "isatty", lambda: False)()) or _in_notebook()
+
+
+def _screen() -> dict:
+    """tqdm's own guess of the screen, but 100 x 24 where stderr is a terminal of no size (a bare
+    pseudo-terminal reports 0 x 0, and tqdm then draws nothing)."""
+    try:
+        size = os.get_terminal_size(sys.stderr.fileno())
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return {"ncols": 100, "nrows": 24} if size.columns == 0 or size.lines == 0 else {}
 
 
 @contextlib.contextmanager
 def progress(total: int, label: str):
-    """``with progress(n, "label") as bar: ... bar.update()``: a bar on a terminal, nothing otherwise."""
-    bar = _Bar(total, label, sys.stderr) if enabled() else _Silent()
+    """``with progress(n, "label") as bar: ... bar.update()``: a bar with its ETA when :func:`enabled`."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=max(1, int(total)), desc=label, file=sys.stderr, disable=not enabled(), leave=False,
+               delay=DELAY_S, **_screen())
     try:
         yield bar
     finally:
         bar.close()
+
+
+def tracked(items, label: str, total: int | None = None):
+    """``items``, one bar step each (:func:`progress`)."""
+    items = list(items) if total is None and not hasattr(items, "__len__") else items
+    with progress(len(items) if total is None else total, label) as bar:
+        for item in items:
+            yield item
+            bar.update()

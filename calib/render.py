@@ -1,4 +1,5 @@
-"""Text the command line prints: a calibration, a comparison of strategies, measurement and repeat tables.
+"""Text the command line prints: a comparison of strategies, measurement and repeat tables (a calibration's
+is :meth:`calib.result.CalibrationResult.summary`).
 
 Every function returns a string (one line or a block); printing is the
 caller's. JSON output is :func:`calib.fileio.dumps` of the same records.
@@ -6,52 +7,7 @@ caller's. JSON output is :func:`calib.fileio.dumps` of the same records.
 
 from __future__ import annotations
 
-import math
-
-from .result import CalibrationResult
-
-UM = 1e6
-
-
-def calibration_text(result: CalibrationResult, *, title: str, truth: dict | None = None) -> str:
-    """The coefficient, the end face, the target before and after compensation (beside a scene's truth, if given)."""
-    criterion = ", FWHM criterion" if result.criterion == "fwhm" else ""
-    lines = [title, f"method       {result.method}, {result.clock} clock{criterion}: {result.message} "
-                    f"({result.nfev} evaluations, {result.elapsed_s:.2f} s)"]
-    k_line = f"coefficient  k = {result.coefficient:.6e} ± {result.coefficient_std:.2e}"
-    if truth is not None:
-        k_line += (f"   (scene: {truth['coefficient']:.6e}, "
-                   f"{100 * (result.coefficient / truth['coefficient'] - 1):+.3f} %)")
-    lines.append(k_line)
-    if result.order == 2:
-        lines.append(f"             k2 = {result.coefficient2:.6e} ± {result.coefficient2_std:.2e}")
-    test = result.order_test
-    if test:
-        lines.append(f"order        {result.order}: likelihood ratio of two coefficients against one "
-                     f"{test['statistic']:.1f} ({'>' if test['chosen'] == 2 else '<='} {test['threshold']:g}, "
-                     f"p = {test['p_value']:.2g})")
-    lines.append(f"end face     range {result.fiber_range_m:.6f} m, FWHM {result.reference_fwhm_m * UM:.2f} um")
-    header = f"{'':22}{'before':>14}{'after':>14}"
-    if truth is not None:
-        header += f"{'scene':>14}"
-    lines.append(header)
-    distance = f"{'target distance (m)':22}{result.uncompensated_distance_m:14.7f}{result.distance_m:14.7f}"
-    fwhm = f"{'target FWHM (um)':22}{result.uncompensated_fwhm_m * UM:14.2f}{result.fwhm_m * UM:14.2f}"
-    ranges = (truth.get("target_air_ranges_m") or [math.nan]) if truth is not None else None
-    if truth is not None:
-        distance += f"{ranges[0]:14.7f}"
-        fwhm += f"{truth['rectangular_fwhm_m'] * UM:14.2f}"
-    lines += [distance, fwhm, f"{'distance std (um)':22}{'':14}{result.distance_std_m * UM:14.3f}"]
-    if len(result.targets) > 1:
-        lines.append("all targets (one coefficient): " + "; ".join(
-            f"{t['distance_m']:.7f} ± {t['distance_std_m'] * UM:.3f} um (at {t['range_m']:.4f} m)"
-            for t in result.targets))
-    if truth is not None:
-        lines.append(f"{'distance error (um)':22}{(result.uncompensated_distance_m - ranges[0]) * UM:14.3f}"
-                     f"{(result.distance_m - ranges[0]) * UM:14.3f}")
-    timings = ", ".join(f"{k} {v:.3f}" for k, v in result.timings_s.items())
-    lines.append(f"elapsed      {result.elapsed_s:.3f} s ({timings})")
-    return "\n".join(lines)
+from .result import UM, CalibrationResult
 
 
 def timings_text(result: CalibrationResult) -> str:

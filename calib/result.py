@@ -12,6 +12,9 @@ import numpy as np
 from .fileio import jsonable
 
 
+UM = 1e6
+
+
 class Status(enum.Enum):
     """Why a search stopped; the value is the message a user reads."""
 
@@ -200,6 +203,63 @@ class CalibrationResult:
         out.update(success=self.success, status=self.status.name.lower(), message=self.message)
         return jsonable(out)
 
+    def summary(self, title: str = "", *, truth: dict | None = None) -> str:
+        """The text ``calib calibrate`` prints: the coefficient, the end face, the target before and after
+        compensation (beside a scene's truth, if given), the time."""
+        result = self
+        criterion = ", FWHM criterion" if result.criterion == "fwhm" else ""
+        lines = [title] if title else []
+        lines += [f"method       {result.method}, {result.clock} clock{criterion}: {result.message} "
+                        f"({result.nfev} evaluations, {result.elapsed_s:.2f} s)"]
+        k_line = f"coefficient  k = {result.coefficient:.6e} ± {result.coefficient_std:.2e}"
+        if truth is not None:
+            k_line += (f"   (scene: {truth['coefficient']:.6e}, "
+                       f"{100 * (result.coefficient / truth['coefficient'] - 1):+.3f} %)")
+        lines.append(k_line)
+        if result.order == 2:
+            lines.append(f"             k2 = {result.coefficient2:.6e} ± {result.coefficient2_std:.2e}")
+        test = result.order_test
+        if test:
+            lines.append(f"order        {result.order}: likelihood ratio of two coefficients against one "
+                         f"{test['statistic']:.1f} ({'>' if test['chosen'] == 2 else '<='} {test['threshold']:g}, "
+                         f"p = {test['p_value']:.2g})")
+        lines.append(f"end face     range {result.fiber_range_m:.6f} m, FWHM {result.reference_fwhm_m * UM:.2f} um")
+        header = f"{'':22}{'before':>14}{'after':>14}"
+        if truth is not None:
+            header += f"{'scene':>14}"
+        lines.append(header)
+        distance = f"{'target distance (m)':22}{result.uncompensated_distance_m:14.7f}{result.distance_m:14.7f}"
+        fwhm = f"{'target FWHM (um)':22}{result.uncompensated_fwhm_m * UM:14.2f}{result.fwhm_m * UM:14.2f}"
+        ranges = (truth.get("target_air_ranges_m") or [math.nan]) if truth is not None else None
+        if truth is not None:
+            distance += f"{ranges[0]:14.7f}"
+            fwhm += f"{truth['rectangular_fwhm_m'] * UM:14.2f}"
+        lines += [distance, fwhm, f"{'distance std (um)':22}{'':14}{result.distance_std_m * UM:14.3f}"]
+        if len(result.targets) > 1:
+            lines.append("all targets (one coefficient): " + "; ".join(
+                f"{t['distance_m']:.7f} ± {t['distance_std_m'] * UM:.3f} um (at {t['range_m']:.4f} m)"
+                for t in result.targets))
+        if truth is not None:
+            lines.append(f"{'distance error (um)':22}{(result.uncompensated_distance_m - ranges[0]) * UM:14.3f}"
+                         f"{(result.distance_m - ranges[0]) * UM:14.3f}")
+        timings = ", ".join(f"{k} {v:.3f}" for k, v in result.timings_s.items())
+        lines.append(f"elapsed      {result.elapsed_s:.3f} s ({timings})")
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        """A small table for notebooks: the coefficient and distance with their stds, the FWHM before and after,
+        the status, the method and the time."""
+        um = 1e6
+        rows = [("coefficient k", f"{self.coefficient:.6e} ± {self.coefficient_std:.2e}")]
+        if self.order == 2:
+            rows.append(("k2", f"{self.coefficient2:.6e} ± {self.coefficient2_std:.2e}"))
+        rows += [("distance", f"{self.distance_m:.7f} m ± {self.distance_std_m * um:.3f} µm"),
+                 ("FWHM before / after", f"{self.uncompensated_fwhm_m * um:.2f} / {self.fwhm_m * um:.2f} µm"),
+                 ("status", f"{self.status.name.lower()}: {self.message}"),
+                 ("method", f"{self.method}, {self.clock} clock, order {self.order}"),
+                 ("time", f"{self.elapsed_s:.3f} s, {self.nfev} evaluations")]
+        return html_table(rows, "CalibrationResult")
+
     def __repr__(self) -> str:
         """scipy's ``OptimizeResult`` listing: one aligned line per set field, arrays and records summarised."""
         rows = [("success", repr(self.success)), ("status", self.status.name.lower()), ("message", self.message)]
@@ -239,6 +299,15 @@ def _summary(value, *, digits: int | None = None) -> str:
     if isinstance(value, tuple):
         return "(" + ", ".join(_summary(v, digits=digits) for v in value) + ("," if len(value) == 1 else "") + ")"
     return repr(value)
+
+
+def html_table(rows, caption: str) -> str:
+    """``<table>`` of (name, value) rows, escaped: the notebooks' ``_repr_html_``."""
+    import html
+
+    body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th><td style='text-align:left'>"
+                   f"{html.escape(str(v))}</td></tr>" for k, v in rows)
+    return f"<table><caption style='text-align:left'><b>{html.escape(caption)}</b></caption>{body}</table>"
 
 
 def search_result(*, x, fun, status: Status, nfev: int, nit: int, method: str, note: str = "",

@@ -16,7 +16,7 @@ import numpy as np
 from .calfile import Calibration
 from .calibration import Prepared, calibrate_prepared, choose_order
 from .capture import Capture
-from .progress import progress
+from .progress import progress, tracked
 from .result import CalibrationResult
 
 STRATEGIES = (  # (label, method, options): the strategies `compare` runs, one coefficient
@@ -66,7 +66,7 @@ def compare(prepared: Prepared, *, order: int | None = None, bounds=None,
             for label, method, options in (STRATEGIES if chosen == 1 else STRATEGIES_ORDER2)]
     if chosen == 1 and fwhm:
         runs += [(label, method, options, "fwhm") for label, method, options in STRATEGIES_FWHM]
-    for label, method, options, criterion in runs:
+    for label, method, options, criterion in tracked(runs, "compare"):
         if method == "emcee" and steps is not None:
             options = dict(options, steps=steps)
         start = time.perf_counter()

@@ -22,6 +22,7 @@ from typing import ClassVar
 import numpy as np
 
 from calib.errors import InputError
+from calib.progress import tracked
 from calib.physics import tied_coefficient2
 from calib.result import Status, search_result
 
@@ -77,7 +78,7 @@ class GridSweep:
             raise InputError(f"bounds ({lo}, {hi}) do not bracket anything: need lo < hi")
         start = objective.nfev
         grid = np.linspace(lo, hi, self.grid_size(objective, lo, hi))
-        scores = _finite(objective.score(k) for k in grid)
+        scores = _finite(objective.score(k) for k in tracked(grid, "sweep grid"))
         best = int(np.nanargmax(scores))
         spread = np.nanmax(scores) - np.nanmin(scores)
         if not spread > FLAT_RELATIVE * np.nanmax(np.abs(scores)):
@@ -108,7 +109,7 @@ class GridSweep:
         problem = objective.problem
         size = problem.last + 1
         grid1 = np.linspace(lo, hi, self.grid_size(objective, lo, hi))
-        scores1 = _finite(objective.score(k) for k in grid1)    # the one-coefficient model
+        scores1 = _finite(objective.score(k) for k in tracked(grid1, "sweep grid"))    # the one-coefficient model
         i = int(np.nanargmax(scores1))
         k2_start = min(max(tied_coefficient2(grid1[i]), lo2), hi2)
         step2 = DENSE_STEP_RESOLUTIONS * RIDGE_RESOLUTIONS * problem.coefficient_resolution(2)
@@ -116,7 +117,8 @@ class GridSweep:
         grid2 = np.linspace(lo2, hi2, count2)
         ridge = grid1[i] + RIDGE * size * (grid2 - k2_start)
         on = (ridge >= lo) & (ridge <= hi)
-        scores2 = _finite(objective.score(k, k2) if inside else np.nan for k, k2, inside in zip(ridge, grid2, on))
+        scores2 = _finite(objective.score(k, k2) if inside else np.nan
+                          for k, k2, inside in tracked(zip(ridge, grid2, on), "sweep ridge", total=grid2.size))
         j = int(np.nanargmax(scores2))
         scores = np.concatenate([scores1, scores2])
         grid = np.concatenate([np.column_stack([grid1, tied_coefficient2(grid1)]),

@@ -164,8 +164,9 @@ def test_default_settings_are_honest(snr_db, first_seed):
     the truth inside the stated one-sigma interval of the distance in 55-80 % of them, and the mean stated
     std within 0.7-1.5 of the RMS error.
 
-    The two orders' distances are averaged (calib.calibration.OrderTest.averaged); with Akaike's weights
-    (calib.calibration.AVERAGE_PENALTY = 2) these seeds gave 0.82 at 0 dB, a stated std 1.16 times the RMS."""
+    The two orders' distances are averaged (calib.calibration.OrderTest.averaged): with Akaike's weights
+    (calib.calibration.AVERAGE_PENALTY = 2) these seeds gave 0.82 at 0 dB; with Burnham and Anderson's
+    eq. 4.9 as it stands (the second model's spread counted too) 0.80 and 0.81 (the end-face clock)."""
     scene = small_table1(noise=Noise(measurement_snr_db=snr_db))
     runs = {name: [] for name in ("default", "synthetic", "end-face")}
     for seed in range(100):

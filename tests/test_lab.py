@@ -97,16 +97,36 @@ def test_refusals(tmp_path, small_capture):
         Calibration.from_result(failed, small_capture)
 
 
-def test_report_writes_figures_and_a_page(tmp_path, small_capture):
+def test_report_is_one_self_contained_page(tmp_path, small_capture, small_scene):
+    """One HTML file: provenance (version, UTC time, every input with its sha256, the settings), a table of
+    every capture, the figures as data URIs, and no reference to any other file."""
     pytest.importorskip("matplotlib")
-    path = calib.save_capture(small_capture, tmp_path / "c.npz")
-    out = tmp_path / "report"
-    assert main(["report", str(path), str(path), "-o", str(out), "--method", "emcee", "--steps", "700",
+    import hashlib
+    import re
+
+    first = calib.save_capture(small_capture, tmp_path / "first.npz")
+    second = calib.save_capture(calib.simulate(small_scene, rng=4), tmp_path / "second.npz")
+    out = tmp_path / "out" / "report.html"
+    assert main(["report", str(first), str(second), "-o", str(out), "--method", "emcee", "--steps", "700",
                  "--walkers", "16", "-q"]) == 0
-    names = sorted(p.name for p in out.iterdir())
-    assert names == ["index.html", "objective.png", "peaks.png", "posterior.png", "repeat.png", "spectrum.png"]
-    page = (out / "index.html").read_text()
-    assert all(f'src="{n}"' in page for n in names if n.endswith(".png"))
+    assert sorted(p.name for p in out.parent.iterdir()) == ["report.html"]
+    page = out.read_text()
+    sources = re.findall(r'(?:src|href)\s*=\s*"([^"]*)"', page)
+    assert len(sources) == 5 and all(s.startswith("data:image/png;base64,") for s in sources)
+    assert "url(" not in page and "<link" not in page and "<script" not in page
+    for path in (first, second):
+        assert hashlib.sha256(path.read_bytes()).hexdigest() in page and path.name in page
+    assert f"fmcw-calib {calib.__version__}" in page and "created (UTC)" in page and "method=emcee" in page
+    assert "<th>file</th>" in page and "second.npz</td>" in page and "µm" in page
+    assert main(["report", str(first), "-o", str(tmp_path / "dir"), "-q"]) == 0
+    assert (tmp_path / "dir" / "index.html").exists()
+
+
+def test_spectrum_labels_do_not_overlap():
+    from calib.plots import label_levels
+
+    assert label_levels([0.1, 0.5, 0.9]) == [0, 0, 0]
+    assert label_levels([0.10, 0.12, 0.14, 0.40, 0.41]) == [0, 1, 2, 0, 1]
 
 
 def test_every_figure_has_labels_units_and_a_title(small_prepared):
@@ -129,6 +149,8 @@ def test_every_figure_has_labels_units_and_a_title(small_prepared):
 
 
 def test_progress_only_on_a_terminal(monkeypatch):
+    """tqdm on a (fake) terminal, with its count and ETA; nothing with quiet, on a plain stream, or for a step
+    shorter than DELAY_S."""
     from calib import progress
 
     class Tty(io.StringIO):
@@ -137,22 +159,61 @@ def test_progress_only_on_a_terminal(monkeypatch):
 
     tty = Tty()
     monkeypatch.setattr(sys, "stderr", tty)
+    monkeypatch.setattr(progress, "DELAY_S", 0.0)
     progress.configure()
-    with progress.progress(3, "work") as bar:
-        for _ in range(3):
-            bar.update()
-    assert "work [" in tty.getvalue() and tty.getvalue().endswith("\r\033[K")   # drawn, then wiped
+    for _ in progress.tracked(range(3), "work"):
+        pass
+    drawn = tty.getvalue()
+    assert "work:" in drawn and "/3 [00:00<" in drawn, drawn     # the count, the time and the ETA
     progress.configure(quiet=True)
     tty.truncate(0), tty.seek(0)
     with progress.progress(3, "work") as bar:
         bar.update()
     assert tty.getvalue() == ""
     progress.configure()
+    monkeypatch.setattr(progress, "DELAY_S", 60.0)
+    with progress.progress(3, "work") as bar:
+        bar.update()
+    assert tty.getvalue() == ""                    # a short step draws nothing
     plain = io.StringIO()
     monkeypatch.setattr(sys, "stderr", plain)
+    monkeypatch.setattr(progress, "DELAY_S", 0.0)
     with progress.progress(3, "work") as bar:
         bar.update()
     assert plain.getvalue() == ""
+
+
+def test_cli_progress_on_a_terminal_not_with_json_or_quiet(rail):
+    """A pseudo-terminal on stderr: the bars of a calibration show (the sweep's grid, with its ETA); with -q
+    nothing, and with --json stdout holds the JSON object alone."""
+    import os
+    import pty
+
+    def run(*extra):
+        master, slave = pty.openpty()
+        env = dict(os.environ, CALIB_PROGRESS_DELAY_S="0", COLUMNS="120")
+        proc = subprocess.Popen([sys.executable, "-m", "calib", "calibrate", str(rail[0]), "--points", "5", *extra],
+                                stdout=subprocess.PIPE, stderr=slave, env=env)
+        os.close(slave)
+        chunks = []
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+        out, _ = proc.communicate(timeout=300)
+        os.close(master)
+        return proc.returncode, out.decode(), b"".join(chunks).decode(errors="replace")
+
+    code, out, err = run()
+    assert code == 0 and "sweep grid" in err and ("it/s" in err or "s/it" in err), err
+    code, out, err = run("-q")
+    assert code == 0 and err == ""
+    code, out, err = run("--json")
+    assert code == 0 and json.loads(out)["success"] and "sweep grid" in err
 
 
 def test_quiet_verbose_and_clean_json(rail):
@@ -164,3 +225,35 @@ def test_quiet_verbose_and_clean_json(rail):
     quiet = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(rail[0]), "-q", "--points", "5"],
                            capture_output=True, text=True, timeout=300)
     assert quiet.returncode == 0 and quiet.stderr == ""
+
+
+def test_notebook_reprs_are_short_and_html_tables(small_capture, small_prepared):
+    """Capture, the prepared capture and the result: short text reprs (arrays and records summarised) and a
+    small HTML table each; result.summary() is the text ``calib calibrate`` prints."""
+    from calib.calibration import calibrate_prepared
+
+    result = calibrate_prepared(small_prepared, "brent", order=1)
+    big = small_capture.__class__(reference=small_capture.reference, measurement=small_capture.measurement,
+                                  fs=small_capture.fs, reference_delay_s=small_capture.reference_delay_s,
+                                  metadata={f"key{i}": "x" * 500 for i in range(20)})
+    for obj in (small_capture, big, small_prepared, result):
+        text = repr(obj)
+        assert len(text) < 2000, (type(obj).__name__, len(text))
+        page = obj._repr_html_()
+        assert page.startswith("<table>") and page.endswith("</table>") and len(page) < 4000
+    assert "<array float64 (" in repr(small_capture) and "... (20 keys)" in repr(big)
+    page = result._repr_html_()
+    for shown in ("coefficient k", f"{result.coefficient:.6e} ± {result.coefficient_std:.2e}", "distance",
+                  "FWHM before / after", "status", "converged", "method", "time"):
+        assert shown in page, shown
+    assert "end face" in small_prepared._repr_html_() and "clock" in repr(small_prepared)
+    text = result.summary("title line")
+    assert text.splitlines()[0] == "title line" and "coefficient  k = " in text and "distance std (um)" in text
+
+
+def test_the_cli_prints_the_summary(rail, capsys):
+    from calib.cli import main
+
+    assert main(["calibrate", str(rail[0]), "--points", "5", "-q"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[1].startswith("method       sweep(5)") and printed[2].startswith("coefficient  k = ")
