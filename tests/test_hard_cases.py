@@ -57,7 +57,9 @@ def test_cli_refuses_with_exit_2_and_writes_nothing(tmp_path, name, build, messa
     proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(path), "--json", "-o", str(out)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and proc.stdout == ""
-    assert len(proc.stderr.strip().splitlines()) == 1 and message in proc.stderr and "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert lines[0].startswith("calib: error: ") and message in lines[0] and "Traceback" not in proc.stderr
+    assert all(line.startswith("  ") for line in lines[1:])      # what the file holds, if anything, indented
     assert not out.exists() and list(tmp_path.iterdir()) == [path]
 
 
