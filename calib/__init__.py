@@ -13,6 +13,7 @@ Data flow, one module per stage::
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
+from .batches import batch
 from .calfile import Calibration
 from .calibration import Prepared, calibrate, prepare
 from .capture import Capture
@@ -33,6 +34,6 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
 
 __all__ = [
     "Calibration", "CalibrationResult", "Capture", "Evaluation", "InputError", "Objective", "Prepared", "Scene", "Status",
-    "__version__", "calibrate", "default_bounds", "float64", "load_capture", "load_scene", "prepare", "preset",
+    "__version__", "batch", "calibrate", "default_bounds", "float64", "load_capture", "load_scene", "prepare", "preset",
     "resample", "save_capture", "simulate",
 ]

@@ -107,6 +107,21 @@ def build_parser() -> argparse.ArgumentParser:
                       help="leave out the FWHM-criterion rows (each costs 24 noise replicates of its search)")
     cmp_.add_argument("--json", action="store_true", help="one JSON object per strategy per line on stdout")
 
+    bat = command("batch", help="calibrate (or measure, with --calibration) many captures on Dask, a row each")
+    bat.add_argument("paths", nargs="+", help="capture files, directories (their capture files) and globs")
+    bat.add_argument("--output", required=True, metavar="ROWS.jsonl|.csv",
+                     help="one row per capture, written as each finishes")
+    bat.add_argument("--calibration", metavar="CAL.json", help="measure with this calibration (no search)")
+    where = bat.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="local cluster: process workers, one thread each "
+                       "(default: the core count)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler instead")
+    bat.add_argument("--keep-going", action="store_true",
+                     help="a row for every capture (exit 1 if any failed); default: stop at the first failure")
+    bat.add_argument("--resume", action="store_true", help="skip captures whose sha256 has a row in the output")
+    _add_capture_options(bat)
+    _add_calibration_options(bat, json_option=False)
+
     ins = command("inspect", help="what a capture file holds, and what the tool would read from it")
     ins.add_argument("capture", help="capture file of any format")
     _add_capture_options(ins)
@@ -237,7 +252,7 @@ def main(argv=None) -> int:
         args = build_parser().parse_args(argv)
         configure(quiet=args.quiet, verbose=args.verbose)
         commands = {"simulate": _simulate, "calibrate": _calibrate, "measure": _measure, "repeat": _repeat,
-                    "compare": _compare, "inspect": _inspect, "convert": _convert, "report": _report, "demo": _demo}
+                    "compare": _compare, "batch": _batch, "inspect": _inspect, "convert": _convert, "report": _report, "demo": _demo}
         return commands[args.command](args)
     except InputError as exc:
         print(f"calib: error: {exc}", file=sys.stderr)
@@ -459,6 +474,45 @@ def _repeat(args) -> int:
     else:
         print(repeat_table(rows, summary))
     return EXIT_OK
+
+
+def _batch(args) -> int:
+    from .batches import RowWriter, batch_spec, done_digests, expand, run_batch
+    from .calfile import Calibration, sha256
+
+    files = expand(args.paths)
+    calibration = Calibration.load(args.calibration) if args.calibration else None
+    layout, options = _reading(args)
+    kwargs = _calibration_kwargs(args)
+    spec = batch_spec(calibration=calibration, layout=layout, reading=options, hints=_hints(args),
+                      calibrate_options=None if calibration else kwargs)
+    if calibration is None:
+        import estimators
+
+        estimators.get(args.method, **_estimator_options(args))  # fail fast, before any worker starts
+    if args.resume:
+        done = done_digests(args.output)
+        skipped = [f for f in files if sha256(f) in done]
+        files = [f for f in files if f not in skipped]
+        _said(f"--resume: {len(skipped)} of {len(skipped) + len(files)} captures already have a row in {args.output}")
+    writer = RowWriter(args.output, append=args.resume)
+    failed, first_error = 0, None
+    try:
+        for row in run_batch(files, spec, workers=args.workers, scheduler=args.scheduler, keep_going=args.keep_going):
+            writer.write(row)
+            if "error" in row or not row.get("success"):
+                failed += 1
+                if "error" in row and first_error is None:
+                    first_error = row
+    finally:
+        writer.close()
+    _said(f"wrote {args.output}: {len(files)} captures, {failed} not successful")
+    if first_error is not None and not args.keep_going:
+        message = first_error["error"]
+        where = "" if message.startswith(first_error["file"]) else f"{first_error['file']}: "
+        print(f"calib: error: {where}{message}", file=sys.stderr)
+        return EXIT_USAGE if first_error.get("error_kind") == "input" else EXIT_INTERNAL
+    return EXIT_UNSUCCESSFUL if failed else EXIT_OK
 
 
 def _inspect(args) -> int:

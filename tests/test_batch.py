@@ -1,0 +1,74 @@
+"""Many captures on Dask (calib batch): a row each, written as each finishes; the same numbers as calibrate."""
+
+import json
+
+import numpy as np
+import pytest
+
+import calib
+from calib.cli import main
+from calib.scene import Noise
+
+from conftest import small_table1
+
+pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def captures(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("batch")
+    scene = small_table1(noise=Noise(measurement_snr_db=20.0))
+    paths = [calib.save_capture(calib.simulate(scene, rng=10 + i), folder / f"run{i}.npz") for i in range(3)]
+    data = paths[0].read_bytes()
+    cut = folder / "cut.npz"
+    cut.write_bytes(data[: len(data) // 3])
+    return folder, paths, cut
+
+
+def _rows(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_keep_going_gives_a_row_each_and_calibrate_s_numbers(captures, tmp_path, capsys):
+    folder, paths, cut = captures
+    out = tmp_path / "rows.jsonl"
+    assert main(["batch", str(folder), "--output", str(out), "--keep-going", "--workers", "2", "-q"]) == 1
+    rows = {r["file"]: r for r in _rows(out)}
+    assert sorted(rows) == sorted(str(p) for p in [*paths, cut])
+    assert "truncated" in rows[str(cut)]["error"] and "coefficient" not in rows[str(cut)]
+    for path in paths:
+        alone = calib.calibrate(calib.load_capture(path))
+        row = rows[str(path)]
+        assert row["success"] and row["coefficient"] == pytest.approx(alone.coefficient, rel=1e-9)
+        assert row["distance_m"] == pytest.approx(alone.distance_m, rel=1e-12) and len(row["sha256"]) == 64
+    # --resume runs only what has no row: drop one, run again
+    kept = [r for r in _rows(out) if r["file"] != str(paths[1])]
+    out.write_text("".join(json.dumps(r) + "\n" for r in kept))
+    assert main(["batch", str(folder), "--output", str(out), "--keep-going", "--resume", "--workers", "1"]) == 0
+    assert "3 of 4 captures already have a row" in capsys.readouterr().err
+    again = _rows(out)
+    assert len(again) == 4 and again[-1]["file"] == str(paths[1]) and again[-1]["success"]
+
+
+def test_the_first_failure_stops_a_batch(captures, tmp_path, capsys):
+    _, _, cut = captures
+    out = tmp_path / "rows.csv"
+    assert main(["batch", str(cut), "--output", str(out), "--workers", "1", "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("calib: error: ") and "truncated" in err and len(err.splitlines()) == 1
+    header, row = out.read_text().splitlines()
+    assert header.startswith("file,sha256,success,status") and "truncated" in row
+    assert main(["batch", str(tmp_path / "nothing*.npz"), "--output", str(out), "-q"]) == 2
+
+
+def test_python_api_with_an_existing_client(captures):
+    distributed = pytest.importorskip("distributed")
+    folder, paths, _ = captures
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        rows = calib.batch([str(p) for p in paths[:2]], client=client, method="brent", order=1)
+        assert client.status == "running"            # the caller's client is left open
+    rows = rows.to_dict("records") if hasattr(rows, "to_dict") else rows
+    assert [r["file"] for r in rows] == [str(p) for p in paths[:2]]
+    assert all(r["success"] and r["method"].startswith("brent") for r in rows)
+    assert np.isfinite([r["coefficient_std"] for r in rows]).all()
