@@ -196,6 +196,11 @@ def batch(paths, *, calibration=None, client=None, workers: int | None = None, s
     files = expand([paths] if isinstance(paths, (str, os.PathLike)) else paths)
     if isinstance(calibration, (str, os.PathLike)):
         calibration = Calibration.load(calibration)
+    if calibration is not None:         # the stored mapping, with the caller's on top
+        from .layout import Layout
+
+        layout = Layout.from_record(calibration.input_layout).merged((layout or Layout()).record())
+        reading = {**calibration.input_options, **(reading or {})}
     spec = batch_spec(calibration=calibration, layout=layout, reading=reading, hints=hints,
                       calibrate_options=calibrate_options)
     rows = {row["file"]: row for row in run_batch(files, spec, client=client, workers=workers, scheduler=scheduler,
@@ -210,15 +215,13 @@ def batch(paths, *, calibration=None, client=None, workers: int | None = None, s
 
 def batch_spec(*, calibration=None, layout=None, reading: dict | None = None, hints: dict | None = None,
                calibrate_options: dict | None = None) -> dict:
-    """What every worker needs to read and calibrate (or measure) a capture, as plain data."""
+    """What every worker needs to read and calibrate (or measure) a capture, as plain data (``layout`` and
+    ``reading`` as they are: the caller merges them with what ``calibration`` stored)."""
     from dataclasses import asdict
 
     from .layout import Layout
 
     layout = layout or Layout()
-    if calibration is not None:
-        layout = Layout.from_record(calibration.input_layout).merged(layout)
-        reading = {**calibration.input_options, **(reading or {})}
     return {"layout": layout.record(), "options": dict(reading or {}),
             "calibration": None if calibration is None else asdict(calibration),
             "hints": dict(hints or {}), "calibrate": dict(calibrate_options or {})}

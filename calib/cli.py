@@ -18,7 +18,7 @@ import sys
 import time
 
 from .errors import InputError, check_choice
-from .layout import BYTEORDERS, DTYPES, FORMATS, Layout, layout_options
+from .layout import BYTEORDERS, DTYPES, FORMATS, Layout, given_options
 
 EXIT_OK, EXIT_UNSUCCESSFUL, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 70
 READING_OPTIONS = ("fs", "reference_delay_s", "reference_scale", "measurement_scale")
@@ -276,23 +276,26 @@ def main(argv=None) -> int:
 
 # -- helpers shared by the commands ------------------------------------------------------
 
-def _reading(args, calibration=None) -> tuple[Layout, dict]:
-    """The input mapping and the reading options of the command line, on top of what ``calibration`` stored."""
-    layout = layout_options(args)
+def _reading(args, calibration=None) -> tuple[Layout, dict, dict]:
+    """The input mapping and the reading options of the command line, on top of what ``calibration`` stored;
+    and where each option came from."""
+    given = given_options(args)
     options = {k: getattr(args, k) for k in READING_OPTIONS if getattr(args, k, None) is not None}
-    if calibration is not None:
-        layout = Layout.from_record(calibration.input_layout).merged(layout)
-        options = {**calibration.input_options, **options}
-    return layout, options
+    if calibration is None:
+        return Layout.from_record(given), options, {}
+    layout = Layout.from_record(calibration.input_layout).merged(given)
+    stored = {k: v for k, v in calibration.input_options.items() if k not in options}
+    origins = {k: f"the calibration file's input_options ({k} = {v!r})" for k, v in stored.items()}
+    return layout, {**stored, **options}, origins
 
 
 def _load(path, args, calibration=None):
     from .formats import load_capture
     from .progress import log
 
-    layout, options = _reading(args, calibration)
+    layout, options, origins = _reading(args, calibration)
     start = time.perf_counter()
-    capture = load_capture(path, layout=layout, **options)
+    capture = load_capture(path, layout=layout, origins=origins, **options)
     log(f"{path}: {capture.n_samples:,} samples a channel loaded in {time.perf_counter() - start:.2f} s")
     return capture, time.perf_counter() - start
 
@@ -394,7 +397,7 @@ def _calibrate(args) -> int:
     if args.save:
         from .calfile import Calibration
 
-        layout, options = _reading(args)
+        layout, options, _ = _reading(args)
         Calibration.from_result(result, capture, source=args.capture, settings=_estimator_options(args),
                                 window=args.window, density=args.density,
                                 reference_delay_std_s=args.reference_delay_std_s,
@@ -482,10 +485,9 @@ def _batch(args) -> int:
 
     files = expand(args.paths)
     calibration = Calibration.load(args.calibration) if args.calibration else None
-    layout, options = _reading(args)
-    kwargs = _calibration_kwargs(args)
+    layout, options, _ = _reading(args, calibration)
     spec = batch_spec(calibration=calibration, layout=layout, reading=options, hints=_hints(args),
-                      calibrate_options=None if calibration else kwargs)
+                      calibrate_options=None if calibration else _calibration_kwargs(args))
     if calibration is None:
         import estimators
 
@@ -518,7 +520,7 @@ def _batch(args) -> int:
 def _inspect(args) -> int:
     from .formats import inspect_capture
 
-    layout, options = _reading(args)
+    layout, options, _ = _reading(args)
     text, readable = inspect_capture(args.capture, layout, **options)
     print(text)
     return EXIT_OK if readable else EXIT_USAGE
@@ -554,7 +556,7 @@ def _report(args) -> int:
     settings = {k: v for k, v in dict(method=args.method, order=args.order, criterion=args.criterion,
                                       bounds=_bounds(args), **_preparation_kwargs(args),
                                       **_estimator_options(args)).items() if v not in (None, 0.0)}
-    layout, options = _reading(args)
+    layout, options, _ = _reading(args)
     settings.update(layout.record(), **options)
     inputs = [(str(path), sha256(path)) for path in args.captures]
     index = write_report(args.output, prepared, result, repeats=repeats, inputs=inputs, settings=settings,

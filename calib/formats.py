@@ -40,7 +40,7 @@ import numpy as np
 from .capture import OPTIONAL_SCALARS, REQUIRED_KEYS as FIELDS, Capture
 from .errors import InputError
 from .fileio import atomic_path, write_json
-from .layout import Contents, Entry, Layout, describe, resolve
+from .layout import Contents, Entry, Layout, describe, number, resolve
 from .progress import progress
 
 SCALARS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS
@@ -51,7 +51,7 @@ FORMAT_OF_SUFFIX = {".npz": "npz", ".h5": "hdf5", ".hdf5": "hdf5", ".mat": "mat"
 
 def load_capture(path: str | os.PathLike, *, layout: Layout | None = None, fs: float | None = None,
                  reference_delay_s: float | None = None, reference_scale: float | None = None,
-                 measurement_scale: float | None = None) -> Capture:
+                 measurement_scale: float | None = None, origins: dict | None = None) -> Capture:
     """Read and validate a capture file of any supported format.
 
     ``layout`` says where the channels and scalars are (default: the names
@@ -64,7 +64,7 @@ def load_capture(path: str | os.PathLike, *, layout: Layout | None = None, fs: f
         raise InputError(f"{path}: no such capture file")
     with progress(1, f"loading {path.name}") as bar:
         fields, _ = read(path, layout, fs=fs, reference_delay_s=reference_delay_s, reference_scale=reference_scale,
-                         measurement_scale=measurement_scale)
+                         measurement_scale=measurement_scale, origins=origins)
         bar.update()
     try:
         return Capture(**fields)
@@ -109,7 +109,9 @@ def save_capture(capture: Capture, path: str | os.PathLike, **options) -> Path:
     path = Path(path)
     check_writable(path)
     with atomic_path(path) as tmp:
-        write(tmp, path, capture, **options)
+        after = write(tmp, path, capture, **options)
+    if after is not None:          # a sidecar, written once the data it describes is in place
+        after()
     return path
 
 
@@ -124,8 +126,10 @@ def format_of(path: Path, layout: Layout) -> str:
     return kind
 
 
-def read(path: Path, layout: Layout | None = None, **options) -> tuple[dict[str, Any], dict[str, str]]:
-    """The fields of a capture file and where each came from; ``options`` supply (not override) missing scalars."""
+def read(path: Path, layout: Layout | None = None, *, origins: dict | None = None,
+         **options) -> tuple[dict[str, Any], dict[str, str]]:
+    """The fields of a capture file and where each came from; ``options`` supply (not override) missing scalars
+    (``origins``: where an option came from, for the message when it disagrees with the file)."""
     layout = layout or Layout()
     kind = format_of(path, layout)
     holds = ""
@@ -145,7 +149,7 @@ def read(path: Path, layout: Layout | None = None, **options) -> tuple[dict[str,
         raise InputError(message if message.startswith(str(path)) else f"{path}: {message}") from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{path}: not a readable {kind} capture (truncated or not a capture: {exc})") from None
-    return _merge(path, fields, options, sources, holds)
+    return _merge(path, fields, options, sources, holds, origins)
 
 
 def check_writable(path: Path) -> None:
@@ -153,24 +157,27 @@ def check_writable(path: Path) -> None:
         raise InputError(f"{path}: cannot write format {path.suffix!r}; use one of {', '.join(SUFFIXES)}")
 
 
-def write(target: Path, final: Path, capture, **options) -> None:
+def write(target: Path, final: Path, capture, **options):
     """Write ``capture`` to ``target`` in the format of ``final``'s suffix (``target`` is a temporary
-    that the caller renames to ``final``: the write is atomic)."""
+    that the caller renames to ``final``: the write is atomic). Returns what to write once ``final`` is in
+    place (the raw format's sidecar), or ``None``."""
     check_writable(final)
     writers = {".npz": _write_npz, ".h5": _write_hdf5, ".hdf5": _write_hdf5, ".mat": _write_mat, ".csv": _write_csv,
                ".txt": _write_csv, ".i16": _write_raw}
-    writers[final.suffix.lower()](target, capture, final=final, **options)
+    return writers[final.suffix.lower()](target, capture, final=final, **options)
 
 
-def _merge(path, fields, options, sources, holds=""):
+def _merge(path, fields, options, sources, holds="", origins=None):
+    origins = origins or {}
     for key, value in options.items():
         if value is None:
             continue
         if key in fields and fields[key] is not None:
-            if not np.isclose(float(np.asarray(fields[key]).reshape(-1)[0]), float(value), rtol=1e-9, atol=0):
-                raise InputError(f"{path}: the file gives {key} = {float(np.asarray(fields[key]).reshape(-1)[0])!r} "
-                                 f"({sources.get(key, 'the file')}) but the option says {value!r}; drop the "
-                                 "option or fix the file")
+            given = number(fields[key], f"{key} ({sources.get(key, 'the file')})")
+            if not np.isclose(given, float(value), rtol=1e-9, atol=0):
+                origin = origins.get(key, "the option")
+                raise InputError(f"{path}: the file gives {key} = {given!r} ({sources.get(key, 'the file')}) but "
+                                 f"{origin} says {value!r}; drop {origin} or fix the file")
         else:
             fields[key] = value
             sources[key] = "option"
@@ -297,7 +304,7 @@ def _mat_contents(path):
                 walk(f"{prefix}.{key}" if prefix else key, sub)
             return
         arr = np.asarray(value)
-        if arr.dtype.kind in "iufb":
+        if arr.dtype.kind in "iufbc":
             entries[prefix] = Entry(prefix, tuple(arr.shape), str(arr.dtype), lambda a=arr: a)
 
     for key, value in data.items():
@@ -344,7 +351,7 @@ def _write_mat73(path, capture):
 
 # -- CSV -----------------------------------------------------------------------------
 
-HEADER = re.compile(r"#\s*([A-Za-z_][A-Za-z0-9_]*)\s*[=:]\s*([-+0-9.eE]+)")
+HEADER = re.compile(r"#\s*([A-Za-z_][A-Za-z0-9_]*)\s*[=:]\s*(.*?)\s*$")
 
 
 DELIMITERS = (",", ";", "\t", "|", None)          # None: runs of whitespace
@@ -379,7 +386,7 @@ def _read_csv(path, layout: Layout):
                     continue
                 match = HEADER.match(text)
                 if match:
-                    attributes[match.group(1)] = float(match.group(2))
+                    attributes[match.group(1)] = match.group(2)
                 continue
             if not text:
                 skip += 1
@@ -413,7 +420,8 @@ def _read_csv(path, layout: Layout):
     for name in SCALARS:
         key = layout.key(name)
         if key in attributes:
-            fields[name], sources[name] = attributes[key], f"header line '# {key} = ...'"
+            sources[name] = f"header line '# {key} = {attributes[key]}'"
+            fields[name] = number(attributes[key], sources[name])
         elif key != name:
             raise InputError(f"no header line '# {key} = ...' for {name}; the header gives "
                              f"{', '.join(attributes) or 'none'}")
@@ -503,7 +511,7 @@ def _write_raw(path, capture, *, final=None, **_):
     interleaved.tofile(path)
     side = {"fs": capture.fs, "reference_delay_s": capture.reference_delay_s, **scales, "layout": "int16 LE, "
             "interleaved reference/measurement", "metadata": capture.metadata}
-    write_json(_sidecar(final or path), side)
+    return lambda: write_json(_sidecar(final or path), side)
 
 
 CONTAINERS = {"npz": _npz_contents, "hdf5": _hdf5_contents, "mat": _mat_contents}

@@ -94,6 +94,12 @@ class Layout:
         if self.reference_channel == self.measurement_channel:
             raise InputError(f"--reference-channel and --measurement-channel are both {self.reference_channel}: "
                              "the two channels must differ")
+        if self.columns is not None and self.columns[0] == self.columns[1]:
+            raise InputError(f"--columns names {self.columns[0]!r} twice: the reference and the measurement are "
+                             "two columns")
+        if self.reference_key is not None and self.reference_key == self.measurement_key:
+            raise InputError(f"--reference-key and --measurement-key are both {self.reference_key!r}: the two "
+                             "channels are two datasets")
         if self.channels_in is not None and (self.reference_key or self.measurement_key):
             raise InputError("--channels-in names one array holding both channels: leave out "
                              "--reference-key/--measurement-key")
@@ -116,17 +122,26 @@ class Layout:
 
     @classmethod
     def from_record(cls, record: dict | None) -> "Layout":
-        record = dict(record or {})
-        unknown = sorted(set(record) - {f.name for f in fields(cls)})
-        if unknown:
-            raise InputError(f"unknown input-mapping option(s) {', '.join(unknown)} in the calibration file")
-        if record.get("columns") is not None:
-            record["columns"] = tuple(record["columns"])
-        return cls(**record)
+        """The layout a calibration file stored (:meth:`record`), its types checked."""
+        if record is None:
+            return cls()
+        if not isinstance(record, dict):
+            raise InputError(f"the stored input layout must be an object of options, got {type(record).__name__}")
+        return cls(**_typed(record))
 
-    def merged(self, other: "Layout") -> "Layout":
-        """This layout with ``other``'s non-default options on top."""
-        return replace(self, **{k: (tuple(v) if isinstance(v, list) else v) for k, v in other.record().items()})
+    def merged(self, given: dict) -> "Layout":
+        """This (stored) layout with the options ``given`` on the command line on top, defaults included.
+
+        Channel keys and ``channels_in`` replace each other as a group: a file
+        mapped by keys now replaces a stored array of channels, and the other way.
+        """
+        given = _typed(given)
+        base = self
+        if {"reference_key", "measurement_key"} & set(given):
+            base = replace(base, channels_in=None)
+        if "channels_in" in given:
+            base = replace(base, reference_key=None, measurement_key=None)
+        return replace(base, **given)
 
     def is_default(self) -> bool:
         return not self.record()
@@ -178,14 +193,24 @@ class Contents:
             raise InputError(f"no dataset {name!r} ({option} maps it); {self.listing()}")
         return entry
 
-    def lookup(self, name: str) -> Entry | None:
-        wanted = _normal(name)
-        exact = [e for p, e in self.entries.items() if _normal(p) == wanted]
+    def lookup(self, name: str, *, within: tuple[str, ...] | None = None) -> Entry | None:
+        """The dataset ``name`` names: its exact path, the path with ``.`` for ``/`` (struct fields), or a
+        last part unique in the file (``within``: only in those groups). Refused where two match."""
+        raw = str(name).strip().strip("/")
+        exact = [e for p, e in self.entries.items() if p.strip("/") == raw]
         if exact:
             return exact[0]
-        if "/" in wanted:
+        dotted = [e for p, e in self.entries.items() if _normal(p) == _normal(raw)]
+        if len(dotted) > 1:
+            raise InputError(f"{name!r} names {len(dotted)} datasets: {', '.join(e.path for e in dotted)}; "
+                             "give the exact path")
+        if dotted:
+            return dotted[0]
+        if "/" in raw or "." in raw:
             return None
-        tail = [e for p, e in self.entries.items() if _normal(p).rsplit("/", 1)[-1] == wanted]
+        tail = [e for p, e in self.entries.items() if _normal(p).rsplit("/", 1)[-1] == raw]
+        if within is not None:
+            tail = [e for e in tail if _parent(e.path) in within]
         if len(tail) > 1:
             raise InputError(f"{name!r} names {len(tail)} datasets: {', '.join(e.path for e in tail)}; "
                              "give the full path")
@@ -196,23 +221,26 @@ class Contents:
         file, on a group above the datasets ``near``, or on one of them); ``None`` if nowhere; refused where
         two places disagree."""
         found = []
-        entry = self.lookup(name)
+        above = tuple(dict.fromkeys(group for path in near for group in _ancestors(path)))
+        entry = self.lookup(name, within=above)
+        if entry is None and "/" not in name and "." not in name:
+            elsewhere = [e.path for p, e in self.entries.items() if _normal(p).rsplit("/", 1)[-1] == name]
+            if elsewhere:
+                raise InputError(f"{name!r} is a dataset only away from the channels' group ({', '.join(elsewhere)}); "
+                                 "if it belongs to these channels, give its path")
         if entry is not None:
             if entry.size != 1:
                 raise InputError(f"{entry.path} {entry.shape} holds {entry.size} values; {name!r} must be one "
                                  "number (map another with the option)")
             found.append((entry.read(), entry.path))
-        owners = ["/"]
-        for path in near:
-            parts = _normal(path).split("/")
-            owners += ["/" + "/".join(parts[:i]) for i in range(1, len(parts))] + [path]
+        owners = list(above) + list(near)
         for owner in dict.fromkeys(owners):
             attrs = self.attributes.get(owner, {})
             if name in attrs:
                 found.append((attrs[name], f"{owner}@{name}"))
         if not found:
             return None
-        values = [_number(v, where) for v, where in found]
+        values = [number(v, where) for v, where in found]
         if any(not np.isclose(v, values[0], rtol=1e-9, atol=0) for v in values[1:]):
             places = ", ".join(f"{where} = {v!r}" for v, (_, where) in zip(values, found))
             raise InputError(f"{name} is given in {len(found)} places that disagree ({places}); map one "
@@ -224,7 +252,45 @@ def _normal(path: str) -> str:
     return str(path).strip().strip("/").replace(".", "/")
 
 
-def _number(value, where: str) -> float:
+def _parent(path: str) -> str:
+    parts = str(path).strip("/").split("/")
+    return "/" + "/".join(parts[:-1])
+
+
+def _ancestors(path: str) -> list[str]:
+    """The groups above dataset ``path``, the file's root ``/`` first."""
+    parts = str(path).strip("/").split("/")
+    return ["/"] + ["/" + "/".join(parts[:i]) for i in range(1, len(parts))]
+
+
+INT_FIELDS = ("channels", "offset", "reference_channel", "measurement_channel")
+
+
+def _typed(record: dict) -> dict:
+    """``record``'s layout options with their types checked (a hand-edited calibration file included)."""
+    known = {f.name for f in fields(Layout)}
+    unknown = sorted(set(record) - known)
+    if unknown:
+        raise InputError(f"unknown input-mapping option(s) {', '.join(unknown)}")
+    out = {}
+    for key, value in record.items():
+        if key in INT_FIELDS:
+            if isinstance(value, bool) or not isinstance(value, (int, float, str)) or not str(value).strip().isdigit():
+                raise InputError(f"input-mapping option {key} must be a whole number >= 0, got {value!r}")
+            out[key] = int(value)
+        elif key == "columns":
+            if not isinstance(value, (list, tuple)) or len(value) != 2:
+                raise InputError(f"input-mapping option columns must be two column names or indices, got {value!r}")
+            out[key] = tuple(str(v) for v in value)
+        elif value is not None and not isinstance(value, str):
+            raise InputError(f"input-mapping option {key} must be a name, got {value!r}")
+        else:
+            out[key] = value
+    return out
+
+
+def number(value, where: str) -> float:
+    """``value`` (a file's attribute, dataset or header text) as one float, or :class:`InputError` naming ``where``."""
     arr = np.asarray(value)
     if arr.dtype.kind in "SUO":
         try:
@@ -244,8 +310,9 @@ def _short(value) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def channels_of(contents: Contents, layout: Layout) -> tuple[dict[str, np.ndarray], dict[str, str]]:
-    """The reference and measurement of ``contents`` per ``layout``, and where each came from."""
+def channels_of(contents: Contents, layout: Layout) -> tuple[dict[str, np.ndarray], dict[str, str], tuple]:
+    """The reference and measurement of ``contents`` per ``layout``, where each came from, and the paths of the
+    datasets they are in."""
     if layout.channels_in is not None:
         entry = contents.find(layout.channels_in, option="--channels-in")
         if len(entry.shape) != 2:
@@ -262,8 +329,8 @@ def channels_of(contents: Contents, layout: Layout) -> tuple[dict[str, np.ndarra
         out = {"reference": np.ascontiguousarray(pick(layout.reference_channel)),
                "measurement": np.ascontiguousarray(pick(layout.measurement_channel))}
         return out, {"reference": f"{entry.path} {what} {layout.reference_channel}",
-                     "measurement": f"{entry.path} {what} {layout.measurement_channel}"}
-    out, sources = {}, {}
+                     "measurement": f"{entry.path} {what} {layout.measurement_channel}"}, (entry.path,)
+    out, sources, paths = {}, {}, []
     for name in ("reference", "measurement"):
         option = f"--{name}-key"
         key = layout.key(name)
@@ -277,7 +344,13 @@ def channels_of(contents: Contents, layout: Layout) -> tuple[dict[str, np.ndarra
                              f"{entry.path}")
         out[name] = np.asarray(entry.read()).reshape(-1)
         sources[name] = entry.path
-    return out, sources
+        paths.append(entry.path)
+    by_tail = [layout.key(n) for n in ("reference", "measurement") if "/" not in layout.key(n).strip("/")
+               and "." not in layout.key(n)]
+    if len(by_tail) == 2 and _parent(paths[0]) != _parent(paths[1]):
+        raise InputError(f"the reference ({paths[0]}) and the measurement ({paths[1]}) are in different groups: "
+                         "if they are one capture's, give both paths (--reference-key, --measurement-key)")
+    return out, sources, tuple(paths)
 
 
 def scalars_of(contents: Contents, layout: Layout, near: tuple[str, ...]) -> tuple[dict, dict]:
@@ -297,8 +370,7 @@ def scalars_of(contents: Contents, layout: Layout, near: tuple[str, ...]) -> tup
 
 def resolve(contents: Contents, layout: Layout) -> tuple[dict, dict]:
     """The capture fields of a container file, and where each came from."""
-    channels, sources = channels_of(contents, layout)
-    near = tuple(sources[n].split(" ")[0] for n in ("reference", "measurement"))
+    channels, sources, near = channels_of(contents, layout)
     scalars, scalar_sources = scalars_of(contents, layout, near)
     return {**channels, **scalars}, {**sources, **scalar_sources}
 
@@ -308,8 +380,8 @@ def describe(record: dict[str, str]) -> str:
     return ", ".join(f"{k} <- {v}" for k, v in record.items())
 
 
-def layout_options(args) -> Layout:
-    """The :class:`Layout` of the command-line mapping options (argparse namespace)."""
+def given_options(args) -> dict[str, Any]:
+    """The mapping options given on the command line (argparse namespace), defaults left out only when not typed."""
     columns = getattr(args, "columns", None)
     if isinstance(columns, str):
         columns = tuple(columns.split(","))
@@ -321,7 +393,7 @@ def layout_options(args) -> Layout:
                   offset=getattr(args, "offset", None), byteorder=getattr(args, "byteorder", None),
                   reference_channel=getattr(args, "reference_channel", None),
                   measurement_channel=getattr(args, "measurement_channel", None))
-    return Layout(**{k: v for k, v in values.items() if v is not None})
+    return {k: v for k, v in values.items() if v is not None}
 
 
-__all__ = ["Layout", "Contents", "Entry", "resolve", "describe", "layout_options"]
+__all__ = ["Layout", "Contents", "Entry", "resolve", "describe", "given_options"]

@@ -15,7 +15,15 @@ import os
 import sys
 
 _state = {"quiet": False, "verbose": False}
-DELAY_S = float(os.environ.get("CALIB_PROGRESS_DELAY_S", "1.0"))
+def _delay(default: float = 1.0) -> float:
+    try:
+        value = float(os.environ.get("CALIB_PROGRESS_DELAY_S", default))
+    except ValueError:
+        return default
+    return value if value >= 0 else default
+
+
+DELAY_S = _delay()
 """A bar appears only once its step has taken this long (short steps stay silent); the environment variable
 ``CALIB_PROGRESS_DELAY_S`` sets it (0: every bar)."""
 

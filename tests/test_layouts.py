@@ -205,3 +205,47 @@ def test_inspect_shows_the_layout_and_what_is_read(signals, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "reference <- /acq/run_001/aux" in out and "fs <- /acq/run_001@sample_rate" in out
     assert "reference_delay_s <- /acq/tau_ref" in out
+
+
+def test_nothing_is_read_from_the_wrong_place(signals, tmp_path):
+    """A scalar or a channel found by its last name only where it belongs to the channels; numbers in headers
+    whole; stored mappings overridden by what is typed, defaults included (found in review)."""
+    import h5py
+    import scipy.io
+
+    ref, meas, fs, tau = signals
+    with h5py.File(tmp_path / "space.h5", "w") as f:       # a group name with a space, a decoy fs nearby
+        f["run 1/reference"], f["run 1/measurement"] = ref, meas
+        f["run 1"].attrs["fs"], f.create_group("run").attrs["fs"] = fs, 5 * fs
+    assert load_capture(tmp_path / "space.h5", reference_delay_s=tau).fs == fs
+    with h5py.File(tmp_path / "sibling.h5", "w") as f:     # fs only beside another run's channels
+        f["run_001/reference"], f["run_001/measurement"] = ref, meas
+        f["run_002/fs"], f["run_002/reference_delay_s"] = 2 * fs, tau
+    with pytest.raises(InputError, match="only away from the channels' group"):
+        load_capture(tmp_path / "sibling.h5")
+    with h5py.File(tmp_path / "split.h5", "w") as f:
+        f["run_001/reference"], f["run_002/measurement"] = ref, meas
+    with pytest.raises(InputError, match="in different groups"):
+        load_capture(tmp_path / "split.h5", fs=fs, reference_delay_s=tau)
+    (tmp_path / "mhz.csv").write_text("# fs = 1.5 MHz\n" + "\n".join(f"{a},{b}" for a, b in zip(ref, meas)))
+    with pytest.raises(InputError, match="'# fs = 1.5 MHz' is '1.5 MHz', not a number"):
+        load_capture(tmp_path / "mhz.csv", reference_delay_s=tau)
+    with pytest.raises(InputError, match="twice"):
+        Layout(columns=("a", "a"))
+    with pytest.raises(InputError, match="both 'x'"):
+        Layout(reference_key="x", measurement_key="x")
+    stored = Layout(channels_in="data", reference_channel=1, measurement_channel=0)
+    assert stored.merged({"reference_channel": 0, "measurement_channel": 1}).reference_channel == 0
+    assert stored.merged({"reference_key": "a", "measurement_key": "b"}).channels_in is None
+    for bad in ({"offset": "abc"}, {"offset": None}, {"channels": [2]}, {"reference_key": 3}, {"nope": 1}):
+        with pytest.raises(InputError):
+            Layout.from_record(bad)
+    scipy.io.savemat(tmp_path / "complex.mat", {"reference": ref.astype(complex), "measurement": meas, "fs": fs,
+                                                "reference_delay_s": tau})
+    with pytest.raises(InputError, match="real numeric"):
+        load_capture(tmp_path / "complex.mat")
+    calib.save_capture(calib.Capture(reference=ref, measurement=meas, fs=fs, reference_delay_s=tau),
+                       tmp_path / "c.i16")
+    side = tmp_path / "c.i16.json"
+    side.write_text(side.read_text().replace(f'"fs": {fs!r}', '"fs": "fast"'))
+    assert main(["convert", str(tmp_path / "c.i16"), str(tmp_path / "out.npz"), "--fs", "1e6", "-q"]) == 2
