@@ -20,6 +20,7 @@ from .capture import Capture
 from .errors import InputError
 from .formats import load_capture, save_capture
 from .jaxtools import float64
+from .joint import calibrate_joint
 from .objective import Evaluation, Objective
 from .physics import default_bounds
 from .resample import resample
@@ -34,6 +35,6 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
 
 __all__ = [
     "Calibration", "CalibrationResult", "Capture", "Evaluation", "InputError", "Objective", "Prepared", "Scene", "Status",
-    "__version__", "batch", "calibrate", "default_bounds", "float64", "load_capture", "load_scene", "prepare", "preset",
+    "__version__", "batch", "calibrate", "calibrate_joint", "default_bounds", "float64", "load_capture", "load_scene", "prepare", "preset",
     "resample", "save_capture", "simulate",
 ]

@@ -79,7 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
 
     cal = command("calibrate", help="find the dispersion coefficient of a capture and the target distance")
-    cal.add_argument("capture", help="capture file (.npz, .h5, .mat, .csv, .i16)")
+    cal.add_argument("capture", nargs="?", help="capture file (.npz, .h5, .mat, .csv, .i16)")
+    cal.add_argument("--joint", nargs="+", metavar="FILE", help="calibrate one coefficient over these captures "
+                     "(and the positional one) of one instrument, a distance each")
     _add_capture_options(cal)
     _add_calibration_options(cal)
     cal.add_argument("--save", metavar="CAL.json", help="write the calibration record (to apply with 'calib measure')")
@@ -380,8 +382,38 @@ def _simulate(args) -> int:
     return EXIT_OK
 
 
+def _calibrate_joint(args) -> int:
+    from .joint import calibrate_joint
+
+    paths = ([args.capture] if args.capture else []) + list(args.joint)
+    if args.save:
+        raise InputError("--save stores one capture's calibration; a joint calibration's record is its --json")
+    captures = [_load(path, args)[0] for path in paths]
+    result = calibrate_joint(captures, labels=[str(p) for p in paths], order=args.order, bounds=_bounds(args),
+                             **_preparation_kwargs(args))
+    record = result.to_dict()
+    _write_output(args, record)
+    if args.json:
+        _print_json(record)
+    else:
+        lines = [f"joint calibration over {len(paths)} captures: {result.message}",
+                 f"coefficient  k = {result.coefficient:.6e} ± {result.coefficient_std:.2e} (order {result.order})"]
+        if result.order == 2:
+            lines.append(f"             k2 = {result.coefficient2:.6e} ± {result.coefficient2_std:.2e}")
+        lines.append(f"{'capture':40}{'distance (m)':>16}{'std (um)':>12}{'FWHM (um)':>12}")
+        lines += [f"{c['file'][-40:]:40}{c['distance_m']:16.7f}{c['distance_std_m'] * 1e6:12.3f}"
+                  f"{c['fwhm_m'] * 1e6:12.2f}" for c in result.captures]
+        print("\n".join(lines))
+    return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
+
+
 def _calibrate(args) -> int:
     import estimators
+
+    if args.joint:
+        return _calibrate_joint(args)
+    if not args.capture:
+        raise InputError("calibrate needs a capture file (or --joint FILE...)")
 
     from .calibration import calibrate
     from .progress import log
