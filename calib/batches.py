@@ -125,7 +125,8 @@ class RowWriter:
 
 
 def _client(client=None, *, workers: int | None = None, scheduler: str | None = None):
-    """The caller's client, one of ``scheduler``'s, or a fresh local cluster's (closed by the caller)."""
+    """The caller's client (and ``None``: theirs to close), one of ``scheduler``'s (and ``False``: the client to
+    close, not the cluster), or a fresh local cluster's (and the cluster: both to close)."""
     try:
         from distributed import Client, LocalCluster
     except ImportError:
@@ -134,7 +135,7 @@ def _client(client=None, *, workers: int | None = None, scheduler: str | None = 
         return client, None
     if scheduler is not None:
         try:
-            return Client(scheduler, timeout="20s"), None
+            return Client(scheduler, timeout="20s"), False
         except (OSError, TimeoutError) as exc:
             raise InputError(f"no Dask scheduler answers at {scheduler} ({exc}); start one with 'dask scheduler'") \
                 from None
@@ -175,6 +176,7 @@ def run_batch(paths: Sequence[str], spec: dict, *, client=None, workers: int | N
             future.cancel()
         if cluster is not None:
             client.close()
+        if cluster:
             cluster.close()
 
 

@@ -72,3 +72,74 @@ def test_python_api_with_an_existing_client(captures):
     assert [r["file"] for r in rows] == [str(p) for p in paths[:2]]
     assert all(r["success"] and r["method"].startswith("brent") for r in rows)
     assert np.isfinite([r["coefficient_std"] for r in rows]).all()
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A real scheduler and two workers (``dask scheduler``, ``dask worker --nworkers 2``) on 127.0.0.1,
+    torn down after."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    address_file = tmp_path / "scheduler.json"
+    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
+    scheduler = subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                  "--no-dashboard", "--scheduler-file", str(address_file)],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                                 start_new_session=True)
+    procs = [scheduler]
+    try:
+        for _ in range(300):
+            if address_file.exists() and address_file.stat().st_size:
+                break
+            time.sleep(0.1)
+        address = json.loads(address_file.read_text())["address"]
+        procs.append(subprocess.Popen([sys.executable, "-m", "dask", "worker", address, "--nworkers", "2",
+                                       "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard"],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                                      start_new_session=True))
+        yield address
+    finally:
+        for proc in reversed(procs):
+            try:
+                os.killpg(proc.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        for proc in procs:
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+
+
+def test_a_real_scheduler_and_a_worker_killed_mid_batch(captures, dask_cluster, tmp_path):
+    """The same rows on an existing cluster; a worker killed while the batch runs: every row still comes."""
+    import os
+    import signal
+
+    distributed = pytest.importorskip("distributed")
+    folder, paths, _ = captures
+    with distributed.Client(dask_cluster, timeout="30s") as client:
+        client.wait_for_workers(2, timeout=60)
+        pids = list(client.run(os.getpid).values())
+        killed = []
+
+        def kill_one(row):
+            if not killed:                       # after the first row: a worker dies with work queued
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+
+        from calib.batches import batch_spec, run_batch
+        files = [str(p) for p in paths] * 2       # six captures (three files twice)
+        rows = list(run_batch(files, batch_spec(calibrate_options={"method": "brent", "order": 1}), client=client,
+                              keep_going=True, on_row=kill_one))
+    assert killed and len(rows) == 6 and all(r["success"] for r in rows)
+    out = tmp_path / "rows.jsonl"
+    assert main(["batch", *map(str, paths), "--output", str(out), "--scheduler", dask_cluster, "--method", "brent",
+                 "--order", "1", "-q"]) == 0
+    by_file = {r["file"]: r for r in _rows(out)}
+    for row in rows:
+        assert by_file[row["file"]]["coefficient"] == pytest.approx(row["coefficient"], rel=1e-12)
