@@ -13,6 +13,7 @@ sha256, or the file and the one-line ``error`` of a capture that failed.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import glob
 import json
@@ -124,27 +125,32 @@ class RowWriter:
         self.fh.close()
 
 
-def _client(client=None, *, workers: int | None = None, scheduler: str | None = None):
-    """The caller's client (and ``None``: theirs to close), one of ``scheduler``'s (and ``False``: the client to
-    close, not the cluster), or a fresh local cluster's (and the cluster: both to close)."""
+@contextlib.contextmanager
+def dask_client(client=None, *, workers: int | None = None, scheduler: str | None = None):
+    """The caller's ``client`` (left open), one of ``scheduler``'s (closed after), or a fresh local cluster's of
+    ``workers`` spawned processes, one thread each (both closed after)."""
     try:
         from distributed import Client, LocalCluster
     except ImportError:
         raise InputError("batches run on Dask: pip install 'dask[distributed]'") from None
     if client is not None:
-        return client, None
+        yield client
+        return
     if scheduler is not None:
         try:
-            return Client(scheduler, timeout="20s"), False
+            own = Client(scheduler, timeout="20s")
         except (OSError, TimeoutError) as exc:
             raise InputError(f"no Dask scheduler answers at {scheduler} ({exc}); start one with 'dask scheduler'") \
                 from None
+        with own:
+            yield own
+        return
     count = int(workers or os.cpu_count() or 1)
     if count < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
-    cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None)
-    return Client(cluster), cluster
+    with LocalCluster(n_workers=count, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster) as own:
+        yield own
 
 
 def run_batch(paths: Sequence[str], spec: dict, *, client=None, workers: int | None = None,
@@ -158,26 +164,21 @@ def run_batch(paths: Sequence[str], spec: dict, *, client=None, workers: int | N
 
     if not paths:
         return
-    client, cluster = _client(client, workers=workers, scheduler=scheduler)
-    futures = []
-    try:
+    with dask_client(client, workers=workers, scheduler=scheduler) as client:
         futures = client.map(run_one, list(paths), spec=spec, pure=False)
-        with progress(len(futures), "captures") as bar:
-            for future in as_completed(futures):
-                row = future.result()
-                bar.update()
-                if on_row is not None:
-                    on_row(row)
-                yield row
-                if "error" in row and not keep_going:
-                    break
-    finally:
-        for future in futures:
-            future.cancel()
-        if cluster is not None:
-            client.close()
-        if cluster:
-            cluster.close()
+        try:
+            with progress(len(futures), "captures") as bar:
+                for future in as_completed(futures):
+                    row = future.result()
+                    bar.update()
+                    if on_row is not None:
+                        on_row(row)
+                    yield row
+                    if "error" in row and not keep_going:
+                        break
+        finally:
+            for future in futures:
+                future.cancel()
 
 
 def batch(paths, *, calibration=None, client=None, workers: int | None = None, scheduler: str | None = None,

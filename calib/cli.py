@@ -121,6 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     bat.add_argument("--keep-going", action="store_true",
                      help="a row for every capture (exit 1 if any failed); default: stop at the first failure")
     bat.add_argument("--resume", action="store_true", help="skip captures whose sha256 has a row in the output")
+    bat.add_argument("--joint", action="store_true", help="one coefficient per instrument (captures grouped by "
+                     "reference delay, prepared on the workers, each group searched jointly): a row per instrument")
     _add_capture_options(bat)
     _add_calibration_options(bat, json_option=False)
 
@@ -524,6 +526,8 @@ def _batch(args) -> int:
         import estimators
 
         estimators.get(args.method, **_estimator_options(args))  # fail fast, before any worker starts
+    if args.joint:
+        return _batch_joint(args, files, spec, calibration)
     if args.resume:
         done = done_digests(args.output)
         skipped = [f for f in files if sha256(f) in done]
@@ -547,6 +551,24 @@ def _batch(args) -> int:
         print(f"calib: error: {where}{message}", file=sys.stderr)
         return EXIT_USAGE if first_error.get("error_kind") == "input" else EXIT_INTERNAL
     return EXIT_UNSUCCESSFUL if failed else EXIT_OK
+
+
+def _batch_joint(args, files, spec, calibration) -> int:
+    from .batches import RowWriter, dask_client
+    from .joint import joint_by_instrument
+
+    if calibration is not None or args.resume:
+        raise InputError("--joint calibrates: leave out --calibration and --resume")
+    with dask_client(workers=args.workers, scheduler=args.scheduler) as client:
+        records = joint_by_instrument(files, spec, client=client)
+    writer = RowWriter(args.output, append=False)
+    try:
+        for record in records:
+            writer.write(record)
+    finally:
+        writer.close()
+    _said(f"wrote {args.output}: {len(records)} instrument(s) over {len(files)} captures")
+    return EXIT_OK if all(r.get("success") for r in records) else EXIT_UNSUCCESSFUL
 
 
 def _inspect(args) -> int:

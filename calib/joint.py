@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .calfile import TAU_REF_TOLERANCE
-from .calibration import Prepared, calibrate_prepared, prepare
+from .calibration import PREPARE_OPTIONS, Prepared, calibrate_prepared, prepare
 from .capture import Capture
 from .distance import measure_target
 from .errors import InputError
@@ -107,6 +107,14 @@ def calibrate_joint(captures: Sequence[Capture], *, labels: Sequence[str] | None
         prepared = client.gather(client.map(prepare, captures, pure=False, **prepare_options))
     else:
         prepared = [prepare(c, **prepare_options) for c in captures]
+    return joint_from_prepared(prepared, labels=labels, order=order, bounds=bounds, start=start)
+
+
+def joint_from_prepared(prepared: Sequence[Prepared], *, labels: Sequence[str], order: int | None = None,
+                        bounds=None, start: float | None = None) -> JointResult:
+    """:func:`calibrate_joint` of captures already prepared (of one instrument: the caller checked)."""
+    start = time.perf_counter() if start is None else start
+    prepared, labels = list(prepared), list(labels)
     single = [calibrate_prepared(p, bounds=bounds, order=order) for p in prepared]
     signs = {math.copysign(1.0, r.coefficient) for r in single}
     if len(signs) > 1:
@@ -144,7 +152,7 @@ def calibrate_joint(captures: Sequence[Capture], *, labels: Sequence[str] | None
     return JointResult(coefficient=coefficients.coefficient, coefficient_std=float(stds[0]),
                        coefficient2=coefficients.coefficient2,
                        coefficient2_std=float(stds[1]) if order == 2 else math.nan, order=order, captures=records,
-                       status=status, message=note or f"one coefficient over {len(captures)} captures",
+                       status=status, message=note or f"one coefficient over {len(prepared)} captures",
                        nfev=evaluations[0] + sum(r.nfev for r in single), elapsed_s=time.perf_counter() - start,
                        single=[{"coefficient": r.coefficient, "coefficient_std": r.coefficient_std} for r in single])
 
@@ -180,3 +188,41 @@ def _joint_covariance(prepared: list[Prepared], objectives, best, order: int) ->
         own = fisher_uncertainty(p.noise_model(), e.distance_m, e.amplitude, order=order).covariance
         information += np.linalg.inv(own[:order, :order])
     return np.linalg.inv(information)
+
+
+def prepare_file(path: str, spec: dict) -> tuple[str, float, Prepared]:
+    """On a worker: the capture file ``path`` read and prepared per ``spec`` (:func:`calib.batches.batch_spec`);
+    its reference delay, to group the captures by instrument."""
+    from .formats import load_capture
+    from .layout import Layout
+
+    capture = load_capture(path, layout=Layout.from_record(spec.get("layout")), **spec.get("options", {}))
+    options = {k: v for k, v in spec.get("calibrate", {}).items() if k in PREPARE_OPTIONS}
+    return path, capture.reference_delay_s, prepare(capture, **options)
+
+
+def joint_by_instrument(paths: Sequence[str], spec: dict, *, client) -> list[dict]:
+    """The captures of ``paths`` prepared on the Dask ``client``'s workers, grouped by reference delay (one
+    instrument each), each group of two or more calibrated jointly here; one record per instrument."""
+    prepared = client.gather(client.map(prepare_file, list(paths), spec=spec, pure=False))
+    groups: list[list[tuple[str, float, Prepared]]] = []
+    for item in prepared:
+        for group in groups:
+            if abs(item[1] / group[0][1] - 1) <= TAU_REF_TOLERANCE:
+                group.append(item)
+                break
+        else:
+            groups.append([item])
+    options = spec.get("calibrate", {})
+    records = []
+    for group in groups:
+        instrument = {"reference_delay_s": group[0][1], "files": [path for path, _, _ in group]}
+        if len(group) < 2:
+            records.append({"instrument": instrument, "success": False, "status": "failed",
+                            "error": f"{group[0][0]}: the only capture of its instrument (reference delay "
+                                     f"{group[0][1]:.9g} s): a joint calibration needs two or more"})
+            continue
+        result = joint_from_prepared([p for _, _, p in group], labels=[path for path, _, _ in group],
+                                     order=options.get("order"), bounds=options.get("bounds"))
+        records.append({"instrument": instrument, **result.to_dict()})
+    return records

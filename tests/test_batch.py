@@ -143,3 +143,27 @@ def test_a_real_scheduler_and_a_worker_killed_mid_batch(captures, dask_cluster, 
     by_file = {r["file"]: r for r in _rows(out)}
     for row in rows:
         assert by_file[row["file"]]["coefficient"] == pytest.approx(row["coefficient"], rel=1e-12)
+
+
+def test_batch_joint_groups_by_instrument(captures, tmp_path):
+    """Two instruments (reference delays 1 and 1.2 tau) and one lone capture of a third: a joint row for each
+    of the first two, each as calibrate_joint gives it; the lone one an error row; exit 1."""
+    from calib.scene import Reference
+
+    folder, paths, _ = captures
+    scene = small_table1(noise=Noise(measurement_snr_db=20.0))
+    other = scene.replace(reference=Reference(tau_ref_s=1.2 * scene.reference.tau_ref_s))
+    third = scene.replace(reference=Reference(tau_ref_s=0.8 * scene.reference.tau_ref_s))
+    extra = [calib.save_capture(calib.simulate(other, rng=30 + i), tmp_path / f"b{i}.npz") for i in range(2)]
+    lone = calib.save_capture(calib.simulate(third, rng=40), tmp_path / "lone.npz")
+    out = tmp_path / "joint.jsonl"
+    files = [str(p) for p in (*paths[:2], *extra, lone)]
+    assert main(["batch", *files, "--joint", "--output", str(out), "--workers", "2", "-q"]) == 1
+    rows = _rows(out)
+    assert len(rows) == 3
+    by_files = {tuple(r["instrument"]["files"]): r for r in rows}
+    first = by_files[tuple(files[:2])]
+    direct = calib.calibrate_joint([calib.load_capture(p) for p in paths[:2]], labels=files[:2])
+    assert first["success"] and first["coefficient"] == pytest.approx(direct.coefficient, rel=1e-9)
+    assert by_files[tuple(files[2:4])]["success"]
+    assert "only capture of its instrument" in by_files[(files[4],)]["error"]
