@@ -98,7 +98,7 @@ def test_demo_json_on_a_small_scene(scene_file, capsys):
 
 @pytest.mark.parametrize("args, message", [
     (["calibrate", "missing.npz"], "no such capture"),
-    (["calibrate"], "required"),
+    (["calibrate"], "needs a capture file"),
     (["calibrate", "CAPTURE", "--method", "simplex"], "unknown method"),
     (["calibrate", "CAPTURE", "--bounds", "1", "0"], "do not bracket"),
     (["calibrate", "CAPTURE", "--window", "gaussian"], "unknown window"),
