@@ -51,18 +51,24 @@ def expand(paths: Iterable[str | os.PathLike]) -> list[str]:
     return list(dict.fromkeys(out))
 
 
+def load_spec_capture(path: str, spec: dict):
+    """The capture at ``path`` read as ``spec`` (:func:`batch_spec`) says: on a worker."""
+    from .formats import load_capture
+    from .layout import Layout
+
+    return load_capture(path, layout=Layout.from_record(spec.get("layout")), **spec.get("options", {}))
+
+
 def run_one(path: str, spec: dict) -> dict:
     """One capture's row (on a worker): calibrate, or measure with ``spec["calibration"]``; a failure is an
     ``error`` row with its one-line message, never an exception."""
     from .calfile import Calibration, sha256
     from .calibration import calibrate
-    from .formats import load_capture
-    from .layout import Layout
 
     row: dict[str, Any] = {"file": path}
     try:
         row["sha256"] = sha256(path)
-        capture = load_capture(path, layout=Layout.from_record(spec.get("layout")), **spec.get("options", {}))
+        capture = load_spec_capture(path, spec)
         if spec.get("calibration") is not None:
             calibration = Calibration(**spec["calibration"])
             result = calibration.apply(capture, **spec.get("hints", {}))
@@ -200,10 +206,7 @@ def batch(paths, *, calibration=None, client=None, workers: int | None = None, s
     if isinstance(calibration, (str, os.PathLike)):
         calibration = Calibration.load(calibration)
     if calibration is not None:         # the stored mapping, with the caller's on top
-        from .layout import Layout
-
-        layout = Layout.from_record(calibration.input_layout).merged((layout or Layout()).record())
-        reading = {**calibration.input_options, **(reading or {})}
+        layout, reading, _ = calibration.reading(layout.record() if layout is not None else None, reading)
     spec = batch_spec(calibration=calibration, layout=layout, reading=reading, hints=hints,
                       calibrate_options=calibrate_options)
     rows = {row["file"]: row for row in run_batch(files, spec, client=client, workers=workers, scheduler=scheduler,

@@ -128,6 +128,18 @@ class Calibration:
             input_layout=dict(input_layout or {}), input_options=dict(input_options or {}),
         )
 
+    def reading(self, given: dict | None = None, options: dict | None = None):
+        """How to read a capture of this calibration's layout: its stored mapping with the mapping options
+        ``given`` on top (defaults included), its stored scalars under the ``options`` given; and where each
+        stored scalar came from (for the message when a file disagrees)."""
+        from .layout import Layout
+
+        options = dict(options or {})
+        layout = Layout.from_record(self.input_layout).merged(dict(given or {}))
+        stored = {k: v for k, v in self.input_options.items() if k not in options}
+        origins = {k: f"the calibration file's input_options ({k} = {v!r})" for k, v in stored.items()}
+        return layout, {**stored, **options}, origins
+
     def coefficient_covariance_matrix(self) -> np.ndarray:
         """Covariance of the ``order`` coefficients (the stored matrix, or the stds alone)."""
         if self.coefficient_covariance is not None:

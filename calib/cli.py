@@ -287,10 +287,7 @@ def _reading(args, calibration=None) -> tuple[Layout, dict, dict]:
     options = {k: getattr(args, k) for k in READING_OPTIONS if getattr(args, k, None) is not None}
     if calibration is None:
         return Layout.from_record(given), options, {}
-    layout = Layout.from_record(calibration.input_layout).merged(given)
-    stored = {k: v for k, v in calibration.input_options.items() if k not in options}
-    origins = {k: f"the calibration file's input_options ({k} = {v!r})" for k, v in stored.items()}
-    return layout, {**stored, **options}, origins
+    return calibration.reading(given, options)
 
 
 def _load(path, args, calibration=None):

@@ -193,10 +193,9 @@ def _joint_covariance(prepared: list[Prepared], objectives, best, order: int) ->
 def prepare_file(path: str, spec: dict) -> tuple[str, float, Prepared]:
     """On a worker: the capture file ``path`` read and prepared per ``spec`` (:func:`calib.batches.batch_spec`);
     its reference delay, to group the captures by instrument."""
-    from .formats import load_capture
-    from .layout import Layout
+    from .batches import load_spec_capture
 
-    capture = load_capture(path, layout=Layout.from_record(spec.get("layout")), **spec.get("options", {}))
+    capture = load_spec_capture(path, spec)
     options = {k: v for k, v in spec.get("calibrate", {}).items() if k in PREPARE_OPTIONS}
     return path, capture.reference_delay_s, prepare(capture, **options)
 
