@@ -27,6 +27,7 @@ from .resample import resample
 from .result import CalibrationResult, Status
 from .scene import Scene, load_scene, preset
 from .simulate import simulate
+from .sweeps import calibrate_record, calibrate_sweeps, find_sweeps
 
 try:
     __version__ = _version("fmcw-calib")
@@ -35,6 +36,7 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
 
 __all__ = [
     "Calibration", "CalibrationResult", "Capture", "Evaluation", "InputError", "Objective", "Prepared", "Scene", "Status",
-    "__version__", "batch", "calibrate", "calibrate_joint", "default_bounds", "float64", "load_capture", "load_scene", "prepare", "preset",
+    "__version__", "batch", "calibrate", "calibrate_joint", "calibrate_record", "calibrate_sweeps", "default_bounds",
+    "find_sweeps", "float64", "load_capture", "load_scene", "prepare", "preset",
     "resample", "save_capture", "simulate",
 ]

@@ -20,11 +20,14 @@ import json
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .errors import InputError
 from .fileio import dumps, jsonable
 from .formats import SUFFIXES
+
+if TYPE_CHECKING:
+    from .calibration import Prepared
 
 CSV_COLUMNS = ("file", "sha256", "success", "status", "message", "coefficient", "coefficient_std", "coefficient2",
                "coefficient2_std", "order", "clock", "distance_m", "distance_std_m", "distance_std_stat_m",
@@ -63,7 +66,7 @@ def run_one(path: str, spec: dict) -> dict:
     """One capture's row (on a worker): calibrate, or measure with ``spec["calibration"]``; a failure is an
     ``error`` row with its one-line message, never an exception."""
     from .calfile import Calibration, sha256
-    from .calibration import calibrate
+    from .sweeps import calibrate_record
 
     row: dict[str, Any] = {"file": path}
     try:
@@ -73,7 +76,7 @@ def run_one(path: str, spec: dict) -> dict:
             calibration = Calibration(**spec["calibration"])
             result = calibration.apply(capture, **spec.get("hints", {}))
         else:
-            result = calibrate(capture, **spec.get("calibrate", {}))
+            result = calibrate_record(capture, **spec.get("calibrate", {}))
         row.update(result.to_dict())
     except InputError as exc:
         row.update(error=str(exc).splitlines()[0], error_kind="input")
@@ -231,3 +234,46 @@ def batch_spec(*, calibration=None, layout=None, reading: dict | None = None, hi
     return {"layout": layout.record(), "options": dict(reading or {}),
             "calibration": None if calibration is None else asdict(calibration),
             "hints": dict(hints or {}), "calibrate": dict(calibrate_options or {})}
+
+
+# -- joint calibration per instrument, prepared on the workers ---------------------------------
+
+
+def prepare_file(path: str, spec: dict) -> tuple[str, float, Prepared]:
+    """On a worker: the capture file ``path`` read and prepared per ``spec`` (:func:`calib.batches.batch_spec`);
+    its reference delay, to group the captures by instrument."""
+    from .calibration import PREPARE_OPTIONS, prepare
+
+    capture = load_spec_capture(path, spec)
+    options = {k: v for k, v in spec.get("calibrate", {}).items() if k in PREPARE_OPTIONS}
+    return path, capture.reference_delay_s, prepare(capture, **options)
+
+
+def joint_by_instrument(paths: Sequence[str], spec: dict, *, client) -> list[dict]:
+    """The captures of ``paths`` prepared on the Dask ``client``'s workers, grouped by reference delay (one
+    instrument each), each group of two or more calibrated jointly here; one record per instrument."""
+    from .calfile import TAU_REF_TOLERANCE
+    from .joint import joint_from_prepared
+
+    prepared = client.gather(client.map(prepare_file, list(paths), spec=spec, pure=False))
+    groups: list[list[tuple[str, float, Prepared]]] = []
+    for item in prepared:
+        for group in groups:
+            if abs(item[1] / group[0][1] - 1) <= TAU_REF_TOLERANCE:
+                group.append(item)
+                break
+        else:
+            groups.append([item])
+    options = spec.get("calibrate", {})
+    records = []
+    for group in groups:
+        instrument = {"reference_delay_s": group[0][1], "files": [path for path, _, _ in group]}
+        if len(group) < 2:
+            records.append({"instrument": instrument, "success": False, "status": "failed",
+                            "error": f"{group[0][0]}: the only capture of its instrument (reference delay "
+                                     f"{group[0][1]:.9g} s): a joint calibration needs two or more"})
+            continue
+        result = joint_from_prepared([p for _, _, p in group], labels=[path for path, _, _ in group],
+                                     order=options.get("order"), bounds=options.get("bounds"))
+        records.append({"instrument": instrument, **result.to_dict()})
+    return records

@@ -24,7 +24,7 @@ from .likelihood import PosteriorModel, joint_model, target_model
 from .objective import CRITERIA, Objective
 from .peaks import Peak, PeakFit, identify_peaks
 from .physics import C_M_PER_S, default_bounds, tied_coefficient2
-from .reference import ReferenceResampled, resample_measurement
+from .reference import ClockPhase, ReferenceResampled, resample_measurement
 from .result import CalibrationResult, Status, html_table
 from .bands import phase_fit
 from .separation import START_DEGREE, Separated, separate
@@ -332,7 +332,8 @@ class Prepared:
 
 def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "auto", density: float | None = None,
             fiber_range_m: float | None = None, target_range_m: float | None = None,
-            half_width_bins: float | None = None, reference_delay_std_s: float = 0.0) -> Prepared:
+            half_width_bins: float | None = None, reference_delay_std_s: float = 0.0,
+            reference_clock: ClockPhase | None = None) -> Prepared:
     """Run the one-off stages on a capture.
 
     Parameters
@@ -360,13 +361,15 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "auto
         Band-pass half width (bins); default from the peak spacing.
     reference_delay_std_s : float
         Standard uncertainty of ``reference_delay_s`` (s): a systematic part of every distance.
+    reference_clock : ClockPhase, optional
+        The reference phase, when already taken (:func:`calib.sweeps.find_sweeps` takes every sweep's at once).
     """
     check_window(window)
     if not (math.isfinite(reference_delay_std_s) and reference_delay_std_s >= 0):
         raise InputError(f"reference_delay_std_s must be >= 0 (s), got {reference_delay_std_s}")
     check_choice(clock, ("auto",) + CLOCKS, "clock")
     start = time.perf_counter()
-    resampled = resample_measurement(capture)
+    resampled = resample_measurement(capture, clock=reference_clock)
     elapsed = time.perf_counter() - start
     prepared = prepare_resampled(resampled, window=window, clock=clock, density=density, fiber_range_m=fiber_range_m,
                                  target_range_m=target_range_m, half_width_bins=half_width_bins,
@@ -561,7 +564,8 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
               window: str = "rectangular", clock: str = "auto", density: float | None = None,
               fiber_range_m: float | None = None, target_range_m: float | None = None,
               half_width_bins: float | None = None, reference_delay_std_s: float = 0.0,
-              criterion: str = "amplitude", **options) -> CalibrationResult:
+              criterion: str = "amplitude", reference_clock: ClockPhase | None = None,
+              **options) -> CalibrationResult:
     """Find the modulation coefficient of a capture and the compensated target distance.
 
     Parameters
@@ -575,7 +579,7 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     order : {1, 2}, optional
         Number of coefficients: 2 for third-order dispersion. Default: from the
         data (:func:`choose_order`).
-    window, clock, density, fiber_range_m, target_range_m, half_width_bins, reference_delay_std_s
+    window, clock, density, fiber_range_m, target_range_m, half_width_bins, reference_delay_std_s, reference_clock
         See :func:`prepare`.
     criterion : {"amplitude", "fwhm"}
         What a coefficient is judged by: the compensated peak's amplitude
@@ -594,7 +598,7 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     start = time.perf_counter()
     prepared = prepare(capture, window=window, clock=clock, density=density, fiber_range_m=fiber_range_m,
                        target_range_m=target_range_m, half_width_bins=half_width_bins,
-                       reference_delay_std_s=reference_delay_std_s)
+                       reference_delay_std_s=reference_delay_std_s, reference_clock=reference_clock)
     result = calibrate_prepared(prepared, method, bounds=bounds, order=order, criterion=criterion, **options)
     return result.replace(elapsed_s=time.perf_counter() - start)
 

@@ -85,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_capture_options(cal)
     _add_calibration_options(cal)
     cal.add_argument("--save", metavar="CAL.json", help="write the calibration record (to apply with 'calib measure')")
+    _add_sweep_options(cal)
 
     mea = command("measure", help="distances of captures with a stored calibration (no search)")
     mea.add_argument("captures", nargs="+", help="capture files")
@@ -125,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "reference delay, prepared on the workers, each group searched jointly): a row per instrument")
     _add_capture_options(bat)
     _add_calibration_options(bat, json_option=False)
+    _add_sweep_options(bat)
 
     ins = command("inspect", help="what a capture file holds, and what the tool would read from it")
     ins.add_argument("capture", help="capture file of any format")
@@ -188,6 +190,14 @@ ESTIMATOR_OPTIONS = {  # command-line flag -> estimator option
     "walkers": "walkers", "steps": "steps", "mcmc_seed": "seed",
 }
 FINISHES = ("brent", "nlopt", "optimistix", "none")
+
+
+def _add_sweep_options(p):
+    p.add_argument("--sweeps", default="auto", metavar="auto|N",
+                   help="sweeps in a record: 'auto' finds them from the reference (turns of a triangle, fly-backs of "
+                        "a sawtooth) and calibrates them jointly; N: the first N; 1: the record is one sweep, "
+                        "no looking")
+    p.add_argument("--sweep-index", type=int, metavar="I", help="calibrate sweep I (from 0) of the record alone")
 
 
 def _add_calibration_options(p, *, json_option: bool = True):
@@ -335,6 +345,12 @@ def _calibration_kwargs(args) -> dict:
                 **_preparation_kwargs(args), **_estimator_options(args))
 
 
+def _record_kwargs(args) -> dict:
+    """:func:`calib.sweeps.calibrate_record`'s: the calibration's and the sweeps'."""
+    return dict(_calibration_kwargs(args), sweeps=getattr(args, "sweeps", "auto"),
+                sweep_index=getattr(args, "sweep_index", None))
+
+
 def _print_json(record: dict) -> None:
     from .fileio import dumps
 
@@ -414,14 +430,24 @@ def _calibrate(args) -> int:
     if not args.capture:
         raise InputError("calibrate needs a capture file (or --joint FILE...)")
 
-    from .calibration import calibrate
     from .progress import log
     from .render import timings_text
+    from .sweeps import SweepsResult, calibrate_record
 
     estimators.get(args.method, **_estimator_options(args))  # fail fast, before loading
     start = time.perf_counter()
     capture, loaded = _load(args.capture, args)
-    result = calibrate(capture, **_calibration_kwargs(args))
+    result = calibrate_record(capture, **_record_kwargs(args))
+    header = (f"{args.capture}: {capture.n_samples:,} samples at {capture.fs / 1e6:g} MHz, "
+              f"tau_ref {capture.reference_delay_s * 1e9:.6g} ns")
+    if isinstance(result, SweepsResult):
+        if args.save:
+            raise InputError(f"--save stores a calibration of one sweep; this record holds {len(result.layout)} "
+                             "(its joint record is its --json): save one with --sweep-index I, or --sweeps 1")
+        record = dict(result.to_dict(), capture=str(args.capture))
+        _write_output(args, record)
+        _print_json(record) if args.json else print(result.summary(header))
+        return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
     result = result.replace(elapsed_s=time.perf_counter() - start, timings_s=dict(result.timings_s, load=loaded))
     log(timings_text(result))
     record = dict(result.to_dict(), capture=str(args.capture))
@@ -438,8 +464,7 @@ def _calibrate(args) -> int:
     if args.json:
         _print_json(record)
     else:
-        print(result.summary(f"{args.capture}: {capture.n_samples:,} samples at "
-                                             f"{capture.fs / 1e6:g} MHz, tau_ref {capture.reference_delay_s * 1e9:.6g} ns"))
+        print(result.summary(header))
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
 
 
@@ -518,7 +543,7 @@ def _batch(args) -> int:
     calibration = Calibration.load(args.calibration) if args.calibration else None
     layout, options, _ = _reading(args, calibration)
     spec = batch_spec(calibration=calibration, layout=layout, reading=options, hints=_hints(args),
-                      calibrate_options=None if calibration else _calibration_kwargs(args))
+                      calibrate_options=None if calibration else _record_kwargs(args))
     if calibration is None:
         import estimators
 
@@ -552,7 +577,7 @@ def _batch(args) -> int:
 
 def _batch_joint(args, files, spec, calibration) -> int:
     from .batches import RowWriter, dask_client
-    from .joint import joint_by_instrument
+    from .batches import joint_by_instrument
 
     if calibration is not None or args.resume:
         raise InputError("--joint calibrates: leave out --calibration and --resume")
@@ -617,9 +642,9 @@ def _report(args) -> int:
 
 
 def _demo(args) -> int:
-    from .calibration import calibrate
     from .scene import load_scene
     from .simulate import simulate
+    from .sweeps import calibrate_record
 
     scene = load_scene(args.scene)
     if not args.json:
@@ -627,7 +652,7 @@ def _demo(args) -> int:
     start = time.perf_counter()
     capture = simulate(scene, rng=args.seed)
     simulated = time.perf_counter() - start
-    result = calibrate(capture, **_calibration_kwargs(args))
+    result = calibrate_record(capture, **_calibration_kwargs(args))
     truth = scene.truth()
     record = dict(result.to_dict(), scene=scene.name, simulate_s=simulated, truth=truth)
     _write_output(args, record)

@@ -31,18 +31,26 @@ def measure_target(prepared, target, calibrated) -> dict[str, float]:
         ``range_m`` (on the reference-resampled axis), ``distance_m``,
         ``distance_std_m``, ``fwhm_m``, ``amplitude``, ``uncompensated_distance_m``.
     """
-    order = calibrated.order
-    e = Objective(prepared.air_problem(target.separated)).evaluate(calibrated.coefficient, calibrated.coefficient2)
-    own = fisher_uncertainty(prepared.noise_model(target), e.distance_m, e.amplitude, order=order).covariance
-    coefficients, distance = slice(0, order), order          # (k, [k2], R)
-    slope = np.linalg.solve(own[coefficients, coefficients], own[coefficients, distance])
-    conditional = own[distance, distance] - slope @ own[coefficients, distance]
+    e, conditional, slope = distance_at(prepared, target, calibrated)
     carried = slope @ calibrated.coefficient_covariance_matrix() @ slope
     std = math.sqrt(max(conditional, 0.0) + max(carried, 0.0))
     std = math.hypot(std, prepared.systematic_relative() * e.distance_m)
     scale = prepared.distance_scale(calibrated.coefficient)
     return target_record(prepared, target.fit, distance_m=e.distance_m * scale, distance_std_m=std * scale,
                          fwhm_m=e.fwhm_m, amplitude=e.amplitude)
+
+
+def distance_at(prepared, target, calibrated):
+    """The objective's evaluation of ``target`` at the coefficient(s) ``calibrated`` holds, the variance of its
+    distance given them, and the slope of its distance against them (from its Fisher covariance, of the
+    calibration's order: ``(k, [k2], R)``)."""
+    order = calibrated.order
+    e = Objective(prepared.air_problem(target.separated)).evaluate(calibrated.coefficient, calibrated.coefficient2)
+    own = fisher_uncertainty(prepared.noise_model(target), e.distance_m, e.amplitude, order=order).covariance
+    coefficients, distance = slice(0, order), order
+    slope = np.linalg.solve(own[coefficients, coefficients], own[coefficients, distance])
+    conditional = own[distance, distance] - slope @ own[coefficients, distance]
+    return e, float(conditional), slope
 
 
 def target_record(prepared, fit, *, distance_m: float, distance_std_m: float, fwhm_m: float,

@@ -26,11 +26,12 @@ from typing import Any
 import numpy as np
 
 from .calfile import TAU_REF_TOLERANCE
-from .calibration import PREPARE_OPTIONS, Prepared, calibrate_prepared, prepare
+from .calibration import Prepared, calibrate_prepared, prepare
 from .capture import Capture
 from .distance import measure_target
 from .errors import InputError
 from .fileio import jsonable
+from .physics import tied_coefficient2
 from .result import Status
 from .uncertainty import effective_noise_power, fisher_uncertainty
 
@@ -110,34 +111,125 @@ def calibrate_joint(captures: Sequence[Capture], *, labels: Sequence[str] | None
     return joint_from_prepared(prepared, labels=labels, order=order, bounds=bounds, start=start)
 
 
-def joint_from_prepared(prepared: Sequence[Prepared], *, labels: Sequence[str], order: int | None = None,
-                        bounds=None, start: float | None = None) -> JointResult:
-    """:func:`calibrate_joint` of captures already prepared (of one instrument: the caller checked)."""
-    start = time.perf_counter() if start is None else start
-    prepared, labels = list(prepared), list(labels)
-    single = [calibrate_prepared(p, bounds=bounds, order=order) for p in prepared]
-    signs = {math.copysign(1.0, r.coefficient) for r in single}
+@dataclass(frozen=True)
+class FrameMap:
+    """A capture's own coefficients from the shared ones: ``k' = d (k - 3 k2 N) / q``, ``k2' = k2 / q``,
+    ``q = 1 - 2 k N + 3 k2 N**2`` (a sweep starting ``N`` reference half cycles into the first sweep's frame,
+    in its direction ``d = +1`` or reversed, ``-1``: :mod:`calib.sweeps`). The identity (``d = 1, N = 0``)
+    for captures of one instrument, each a sweep from the same start."""
+
+    direction: int = 1
+    frame_start: float = 0.0
+
+    def q(self, k: float, k2: float) -> float:
+        n = self.frame_start
+        return 1.0 - 2.0 * k * n + 3.0 * k2 * n * n
+
+    def q_gradient(self, k: float, order: int) -> np.ndarray:
+        """``dq / d (k, [k2])`` (``k2`` tied to ``k``, ``2 k**2``, for order 1)."""
+        n = self.frame_start
+        return np.array([-2.0 * n + 12.0 * k * n * n]) if order == 1 else np.array([-2.0 * n, 3.0 * n * n])
+
+    def own(self, k: float, k2: float) -> tuple[float, float]:
+        q = self.q(k, k2)
+        return self.direction * (k - 3.0 * k2 * self.frame_start) / q, k2 / q
+
+    def shared(self, own_k: float, own_k2: float, order: int) -> tuple[float, float]:
+        """The inverse: the shared ``(k, k2)`` from this capture's own (``k2`` tied to ``k`` for order 1)."""
+        k, k2 = self.direction * own_k, own_k2
+        for _ in range(6):                  # q - 1 is ~1e-4: the fixed point converges at once
+            k2 = tied_coefficient2(k) if order == 1 else own_k2 * self.q(k, k2)
+            k = self.direction * own_k * self.q(k, k2) + 3.0 * k2 * self.frame_start
+        return k, (tied_coefficient2(k) if order == 1 else own_k2 * self.q(k, k2))
+
+    def jacobian(self, k: float, k2: float, order: int) -> np.ndarray:
+        """``d own / d shared`` of the searched coefficients (``order`` x ``order``), numerically."""
+        x = np.array([k, k2])
+        out = np.zeros((order, order))
+        for j in range(order):
+            h = 1e-6 * max(abs(x[j]), 1e-30)
+            up, down = x.copy(), x.copy()
+            up[j] += h
+            down[j] -= h
+            if order == 1:
+                up[1], down[1] = tied_coefficient2(up[0]), tied_coefficient2(down[0])
+            out[:, j] = (np.array(self.own(*up))[:order] - np.array(self.own(*down))[:order]) / (2 * h)
+        return out
+
+
+@dataclass
+class JointSearch:
+    """What :func:`joint_search` found: the shared coefficients and each capture's own fit and map."""
+
+    coefficients: JointCoefficients
+    single: list
+    maps: list[FrameMap]
+    objectives: list
+    message: str
+    nfev: int
+
+    def own(self, i: int) -> JointCoefficients:
+        """Capture ``i``'s own coefficients at the joint optimum, with their covariance."""
+        c = self.coefficients
+        m = self.maps[i]
+        k, k2 = m.own(c.coefficient, c.coefficient2)
+        jac = m.jacobian(c.coefficient, c.coefficient2, c.order)
+        return JointCoefficients(order=c.order, coefficient=k, coefficient2=k2, covariance=jac @ c.covariance @ jac.T)
+
+
+def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, bounds=None,
+                 maps: Sequence[FrameMap] | None = None) -> JointSearch:
+    """The shared coefficient(s) of ``prepared``: each calibrated alone first (the start and the spread),
+    then the sum of their log-likelihoods maximised; ``maps`` give each capture's own coefficients."""
+    prepared = list(prepared)
+    maps = list(maps) if maps is not None else [FrameMap()] * len(prepared)
+    single = [calibrate_prepared(p, bounds=_own_bounds(bounds, m), order=order) for p, m in zip(prepared, maps)]
+    signs = {math.copysign(1.0, m.direction * r.coefficient) for r, m in zip(single, maps)}
     if len(signs) > 1:
         raise InputError("the captures' coefficients have opposite signs (sweeps in opposite directions): "
                          "calibrate up- and down-sweeps apart, or flip the down-sweeps' sign")
     if order is None:
         order = 2 if sum(r.order == 2 for r in single) * 2 > len(single) else 1
-        single = [r if r.order == order else calibrate_prepared(p, bounds=bounds, order=order)
-                  for p, r in zip(prepared, single)]
+        single = [r if r.order == order else calibrate_prepared(p, bounds=_own_bounds(bounds, m), order=order)
+                  for p, r, m in zip(prepared, single, maps)]
     noise = [effective_noise_power(p.noise_target, r.peak_amplitude, p.resampled.size)
              for p, r in zip(prepared, single)]
     objectives = [p.objective(order) for p in prepared]
     evaluations = [0]
 
+    def shared(x) -> tuple[float, float]:
+        return float(x[0]), float(x[1]) if order == 2 else tied_coefficient2(float(x[0]))
+
     def log_likelihood(x) -> float:
         evaluations[0] += 1
-        k2 = x[1] if order == 2 else 0.0
-        return float(sum(o.evaluate(x[0], k2).amplitude ** 2 / n for o, n in zip(objectives, noise)))
+        k, k2 = shared(x)
+        return float(sum(o.evaluate(*m.own(k, k2)).amplitude ** 2 / n for o, m, n in zip(objectives, maps, noise)))
 
-    best, message = _maximise(log_likelihood, single, order)
-    covariance = _joint_covariance(prepared, objectives, best, order)
-    coefficients = JointCoefficients(order=order, coefficient=float(best[0]),
-                                     coefficient2=float(best[1]) if order == 2 else 0.0, covariance=covariance)
+    starts = np.array([m.shared(r.coefficient, r.coefficient2, order) for r, m in zip(single, maps)])
+    stds = np.array([[r.coefficient_std, r.coefficient2_std if order == 2 else 0.0] for r in single])
+    best, message = _maximise(log_likelihood, starts, stds, order)
+    k, k2 = shared(best)
+    covariance = _joint_covariance(prepared, objectives, maps, k, k2, order)
+    coefficients = JointCoefficients(order=order, coefficient=k, coefficient2=k2, covariance=covariance)
+    return JointSearch(coefficients=coefficients, single=single, maps=maps, objectives=objectives, message=message,
+                       nfev=evaluations[0] + sum(r.nfev for r in single))
+
+
+def _own_bounds(bounds, m: FrameMap):
+    """Bounds for a capture alone: a reversed capture's coefficient has the other sign."""
+    if bounds is None or m.direction > 0:
+        return bounds
+    pairs = [tuple(b) for b in bounds]
+    return [(-pairs[0][1], -pairs[0][0])] + pairs[1:]
+
+
+def joint_from_prepared(prepared: Sequence[Prepared], *, labels: Sequence[str], order: int | None = None,
+                        bounds=None, start: float | None = None) -> JointResult:
+    """:func:`calibrate_joint` of captures already prepared (of one instrument: the caller checked)."""
+    start = time.perf_counter() if start is None else start
+    prepared, labels = list(prepared), list(labels)
+    search = joint_search(prepared, order=order, bounds=bounds)
+    coefficients, single, order = search.coefficients, search.single, search.coefficients.order
     records = []
     for label, p, r in zip(labels, prepared, single):
         target = measure_target(p, p.targets[0], coefficients)
@@ -145,83 +237,52 @@ def joint_from_prepared(prepared: Sequence[Prepared], *, labels: Sequence[str], 
                         "fwhm_m": target["fwhm_m"], "uncompensated_distance_m": target["uncompensated_distance_m"],
                         "single_coefficient": r.coefficient, "single_coefficient_std": r.coefficient_std,
                         "single_status": r.status.name.lower()})
-    failed = [f"{label} ({r.status.name.lower()}: {r.message})" for label, r in zip(labels, single) if not r.success]
-    status = Status.CONVERGED if not failed and message == "" else Status.FAILED
-    note = message or ("" if not failed else "captures that did not calibrate alone: " + "; ".join(failed))
-    stds = np.sqrt(np.diag(covariance))
+    status, note = joint_status(search, labels)
+    stds = np.sqrt(np.diag(coefficients.covariance))
     return JointResult(coefficient=coefficients.coefficient, coefficient_std=float(stds[0]),
                        coefficient2=coefficients.coefficient2,
                        coefficient2_std=float(stds[1]) if order == 2 else math.nan, order=order, captures=records,
                        status=status, message=note or f"one coefficient over {len(prepared)} captures",
-                       nfev=evaluations[0] + sum(r.nfev for r in single), elapsed_s=time.perf_counter() - start,
+                       nfev=search.nfev, elapsed_s=time.perf_counter() - start,
                        single=[{"coefficient": r.coefficient, "coefficient_std": r.coefficient_std} for r in single])
 
 
-def _maximise(log_likelihood, single, order: int) -> tuple[np.ndarray, str]:
-    """The joint optimum near the captures' own: bounded Brent in ``k`` (order 1), Nelder-Mead in the
-    coefficients scaled by their widest single std (order 2)."""
+def joint_status(search: JointSearch, labels: Sequence[str]) -> tuple[Status, str]:
+    """Converged unless the joint search or a capture alone did not; the note says which."""
+    failed = [f"{label} ({r.status.name.lower()}: {r.message})" for label, r in zip(labels, search.single)
+              if not r.success]
+    status = Status.CONVERGED if not failed and search.message == "" else Status.FAILED
+    return status, search.message or ("" if not failed else "captures that did not calibrate alone: " + "; ".join(failed))
+
+
+def _maximise(log_likelihood, x: np.ndarray, stds: np.ndarray, order: int) -> tuple[np.ndarray, str]:
+    """The joint optimum near the captures' own (``x``, shared frame; ``stds`` their stds): bounded Brent in
+    ``k`` (order 1), Nelder-Mead in the coefficients scaled by their widest single std (order 2)."""
     import scipy.optimize
 
-    x = np.array([[r.coefficient, r.coefficient2] for r in single])
-    weights = np.array([1.0 / r.coefficient_std ** 2 for r in single])
+    weights = 1.0 / stds[:, 0] ** 2
     start = (weights[:, None] * x).sum(axis=0) / weights.sum()
     if order == 1:
-        reach = REACH_SIGMAS * max(r.coefficient_std for r in single)
+        reach = REACH_SIGMAS * stds[:, 0].max()
         lo, hi = x[:, 0].min() - reach, x[:, 0].max() + reach
         found = scipy.optimize.minimize_scalar(lambda k: -log_likelihood([k]), bounds=(lo, hi), method="bounded",
-                                               options={"xatol": 1e-4 * min(r.coefficient_std for r in single)})
+                                               options={"xatol": 1e-4 * stds[:, 0].min()})
         edge = min(found.x - lo, hi - found.x) < 1e-3 * (hi - lo)
         return np.array([found.x]), ("the joint optimum is on the edge of the captures' spread: they do not share "
                                      "one coefficient" if edge else "")
-    scale = np.array([max(r.coefficient_std for r in single), max(r.coefficient2_std for r in single)])
+    scale = stds.max(axis=0)
     found = scipy.optimize.minimize(lambda u: -log_likelihood(start + u * scale), np.zeros(2), method="Nelder-Mead",
                                     options={"xatol": 1e-4, "fatol": 1e-12, "maxfev": 2000})
     return start + found.x * scale, ("" if found.success else f"the joint search did not converge ({found.message})")
 
 
-def _joint_covariance(prepared: list[Prepared], objectives, best, order: int) -> np.ndarray:
-    """Inverse of the summed Fisher informations on the coefficients (each capture's distance profiled out)."""
+def _joint_covariance(prepared: list[Prepared], objectives, maps, k: float, k2: float, order: int) -> np.ndarray:
+    """Inverse of the summed Fisher informations on the shared coefficients (each capture's distance profiled
+    out, its information carried through its map's Jacobian)."""
     information = np.zeros((order, order))
-    k2 = best[1] if order == 2 else 0.0
-    for p, o in zip(prepared, objectives):
-        e = o.evaluate(best[0], k2)
+    for p, o, m in zip(prepared, objectives, maps):
+        e = o.evaluate(*m.own(k, k2))
         own = fisher_uncertainty(p.noise_model(), e.distance_m, e.amplitude, order=order).covariance
-        information += np.linalg.inv(own[:order, :order])
+        jac = m.jacobian(k, k2, order)
+        information += jac.T @ np.linalg.inv(own[:order, :order]) @ jac
     return np.linalg.inv(information)
-
-
-def prepare_file(path: str, spec: dict) -> tuple[str, float, Prepared]:
-    """On a worker: the capture file ``path`` read and prepared per ``spec`` (:func:`calib.batches.batch_spec`);
-    its reference delay, to group the captures by instrument."""
-    from .batches import load_spec_capture
-
-    capture = load_spec_capture(path, spec)
-    options = {k: v for k, v in spec.get("calibrate", {}).items() if k in PREPARE_OPTIONS}
-    return path, capture.reference_delay_s, prepare(capture, **options)
-
-
-def joint_by_instrument(paths: Sequence[str], spec: dict, *, client) -> list[dict]:
-    """The captures of ``paths`` prepared on the Dask ``client``'s workers, grouped by reference delay (one
-    instrument each), each group of two or more calibrated jointly here; one record per instrument."""
-    prepared = client.gather(client.map(prepare_file, list(paths), spec=spec, pure=False))
-    groups: list[list[tuple[str, float, Prepared]]] = []
-    for item in prepared:
-        for group in groups:
-            if abs(item[1] / group[0][1] - 1) <= TAU_REF_TOLERANCE:
-                group.append(item)
-                break
-        else:
-            groups.append([item])
-    options = spec.get("calibrate", {})
-    records = []
-    for group in groups:
-        instrument = {"reference_delay_s": group[0][1], "files": [path for path, _, _ in group]}
-        if len(group) < 2:
-            records.append({"instrument": instrument, "success": False, "status": "failed",
-                            "error": f"{group[0][0]}: the only capture of its instrument (reference delay "
-                                     f"{group[0][1]:.9g} s): a joint calibration needs two or more"})
-            continue
-        result = joint_from_prepared([p for _, _, p in group], labels=[path for path, _, _ in group],
-                                     order=options.get("order"), bounds=options.get("bounds"))
-        records.append({"instrument": instrument, **result.to_dict()})
-    return records

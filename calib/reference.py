@@ -99,11 +99,22 @@ def reference_phase(reference: np.ndarray, fs: float, *, oversample: int = PHASE
         When the channel has no beat to follow (flat, or no band stands out).
     """
     lo, hi = beat_band(reference)
-    band = blocked_band_signal(reference, lo, hi, oversample=oversample)
+    return clock_from_band(blocked_band_signal(reference, lo, hi, oversample=oversample), lo, hi, fs)
+
+
+def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float) -> ClockPhase:
+    """The clock of a one-sweep record from its beat's band signal (``lo..hi`` cycles per sample): trimmed to
+    where the beat is present, a dropout inside it refused."""
     first, last = _beat_extent(np.abs(band.values), band.spacing, fs)
-    phase = np.unwrap(np.angle(band.values)) + 2 * np.pi * band.carrier * band.positions
+    phase = band_phase(band)
     return ClockPhase(phase=phase[first:last + 1], spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
                       start_half_cycles=float(abs(phase[first] - phase[0]) / np.pi))
+
+
+def band_phase(band: BandSignal, start: int = 0, stop: int | None = None) -> np.ndarray:
+    """Unwrapped phase (rad) of the band signal's grid points ``start:stop``, carrier included."""
+    part = slice(start, stop)
+    return np.unwrap(np.angle(band.values[part])) + 2 * np.pi * band.carrier * band.positions[part]
 
 
 DROPOUT_FRACTION = 0.25
@@ -117,9 +128,7 @@ def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float) -> tuple[int,
     the ends: they are trimmed. Beat on both sides of a weak stretch longer
     than 1 % of the record is a dropout: the phase across it is lost.
     """
-    present = np.concatenate([[False], amplitude > DROPOUT_FRACTION * np.median(amplitude), [False]])
-    edges = np.flatnonzero(np.diff(present.astype(np.int8)))
-    starts, stops = edges[0::2], edges[1::2]                     # runs [start, stop)
+    starts, stops = beat_runs(amplitude)
     if starts.size == 0:
         raise InputError("the reference beat is missing: no usable clock")
     lengths = stops - starts
@@ -129,8 +138,16 @@ def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float) -> tuple[int,
         gap = np.argsort(lengths)[-2]
         lo, hi = sorted((int(stops[min(main, gap)]), int(starts[max(main, gap)])))
         raise InputError(f"the reference beat drops out between {lo * spacing / fs:.6g} s and {hi * spacing / fs:.6g} s: "
-                         "its phase breaks there; crop the capture around the dropout or repair the reference channel")
+                         "its phase breaks there; crop the capture around the dropout or repair the reference channel "
+                         "(if the record holds several sweeps: calib calibrate finds them with --sweeps auto)")
     return int(starts[main]), int(stops[main]) - 1
+
+
+def beat_runs(amplitude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Grid runs ``[start, stop)`` where the beat is present (above :data:`DROPOUT_FRACTION` of its median)."""
+    present = np.concatenate([[False], amplitude > DROPOUT_FRACTION * np.median(amplitude), [False]])
+    edges = np.flatnonzero(np.diff(present.astype(np.int8)))
+    return edges[0::2], edges[1::2]
 
 
 def resample_measurement(capture: Capture, *, clock: ClockPhase | None = None) -> ReferenceResampled:
@@ -150,6 +167,9 @@ def resample_measurement(capture: Capture, *, clock: ClockPhase | None = None) -
 
 SEGMENTS = 256
 SEGMENT = 4096
+BAND_HOLE = 8
+"""Bins below the level that the band may step over: the segments sample a long record's sweep, and a fast
+beat moves by more than a bin from one segment to the next (a record of several sweeps)."""
 
 
 BEAT_KURTOSIS = 2.2
@@ -199,10 +219,10 @@ def beat_band(reference: np.ndarray) -> tuple[float, float]:
             f"(peak {contrast} over the floor): no usable clock")
     above = power > np.sqrt(level * floor)
     lo = peak
-    while lo > skip and above[lo - 1]:
+    while lo > skip and above[max(skip, lo - BAND_HOLE):lo].any():
         lo -= 1
     hi = peak
-    while hi + 1 < power.size and above[hi + 1]:
+    while hi + 1 < power.size and above[hi + 1:hi + 1 + BAND_HOLE].any():
         hi += 1
     margin = max(4, (hi - lo) // 8)
     lo, hi = max(1, lo - margin), min(power.size - 2, hi + margin)

@@ -23,6 +23,7 @@ from .errors import InputError
 from .physics import C_M_PER_S, RECTANGULAR_FWHM_BINS
 
 REFLECTOR_KINDS = ("leakage", "port", "end-face", "target")
+SWEEP_SHAPES = ("single", "triangle", "sawtooth")
 
 
 @dataclass(frozen=True)
@@ -40,13 +41,31 @@ class Sweep:
     duration_s : float
         Sweep time T (s).
     direction : {"up", "down"}
-        ``"down"`` sweeps towards lower optical frequency (``dw < 0``).
+        ``"down"`` sweeps towards lower optical frequency (``dw < 0``): the
+        direction of the record's first sweep.
+    shape : {"single", "triangle", "sawtooth"}
+        ``"single"``: the record is one sweep. ``"triangle"``: ``count`` sweeps
+        back and forth over the same band, every other one the first's time
+        mirror (from ``nu0 +/- B`` back to ``nu0``), joined by turns of
+        ``turn_s`` in which the speed passes linearly through zero.
+        ``"sawtooth"``: ``count`` sweeps in the same direction, each from
+        ``nu0``, separated by fly-backs of ``gap_s`` in which the laser is
+        blanked (no beat on either channel; detector noise stays).
+    count : int
+        Number of sweeps in the record (1 for ``"single"``).
+    turn_s, gap_s : float
+        Turn time of a triangle, fly-back time of a sawtooth (s); default 1 %
+        of ``duration_s``.
     """
 
     nu0_hz: float
     mu_hz_per_s: tuple[float, ...]
     duration_s: float
     direction: str = "up"
+    shape: str = "single"
+    count: int = 1
+    turn_s: float | None = None
+    gap_s: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "mu_hz_per_s", tuple(float(c) for c in self.mu_hz_per_s))
@@ -54,24 +73,95 @@ class Sweep:
         _require(self.duration_s > 0, "sweep.duration_s must be positive (s)")
         _require(len(self.mu_hz_per_s) > 0, "sweep.mu_hz_per_s needs at least one coefficient (Hz/s)")
         _require(self.direction in ("up", "down"), f"sweep.direction must be 'up' or 'down', not {self.direction!r}")
+        _require(self.shape in SWEEP_SHAPES, f"sweep.shape must be one of {SWEEP_SHAPES}, not {self.shape!r}")
+        _require(isinstance(self.count, int) and self.count >= 1, "sweep.count must be a whole number >= 1")
+        _require(self.shape != "single" or self.count == 1, "a 'single' sweep has count = 1: use shape = "
+                 "'triangle' or 'sawtooth' for several sweeps in one record")
+        for name in ("turn_s", "gap_s"):
+            value = getattr(self, name)
+            _require(value is None or value > 0, f"sweep.{name} must be positive (s)")
 
     @property
     def sign(self) -> float:
         return 1.0 if self.direction == "up" else -1.0
 
-    def speed(self, t):
-        """Signed sweep speed ``d nu / dt`` (Hz/s) at times ``t`` (s)."""
+    @property
+    def pause_s(self) -> float:
+        """Time between one sweep's end and the next one's start (s): the turn or the fly-back."""
+        given = {"triangle": self.turn_s, "sawtooth": self.gap_s}.get(self.shape, 0.0)
+        return 0.01 * self.duration_s if given is None else float(given)
+
+    @property
+    def record_s(self) -> float:
+        """Length of the record: every sweep and the pauses between them (s)."""
+        return self.count * self.duration_s + (self.count - 1) * self.pause_s
+
+    def starts_s(self) -> list[float]:
+        """Start time of each sweep in the record (s)."""
+        return [i * (self.duration_s + self.pause_s) for i in range(self.count)]
+
+    def _one_speed(self, t):
         return self.sign * _polyval(self.mu_hz_per_s, t)
 
-    def offset_hz(self, t):
-        """Signed optical frequency offset ``nu(t) - nu0`` (Hz)."""
+    def _one_offset(self, t):
         integral = tuple(c / (i + 1) for i, c in enumerate(self.mu_hz_per_s))
         return self.sign * t * _polyval(integral, t)
 
+    def _pieces(self, t):
+        """Per time: the sweep it belongs to, the time into that sweep or pause, and whether it is a pause."""
+        import numpy as np
+
+        t = np.asarray(t, dtype=np.float64)
+        period = self.duration_s + self.pause_s
+        index = np.clip(np.floor(t / period), 0, self.count - 1)
+        local = t - index * period
+        return index, local, local > self.duration_s
+
+    def speed(self, t):
+        """Signed sweep speed ``d nu / dt`` (Hz/s) at times ``t`` (s) of the record."""
+        import numpy as np
+
+        if self.shape == "single":
+            return self._one_speed(t)
+        index, local, pause = self._pieces(t)
+        inside = np.minimum(local, self.duration_s)
+        u = local - self.duration_s
+        if self.shape == "sawtooth":
+            return np.where(pause, -self._one_offset(self.duration_s) / self.pause_s, self._one_speed(inside))
+        mirrored = index % 2 == 1
+        sweeping = np.where(mirrored, -self._one_speed(self.duration_s - inside), self._one_speed(inside))
+        end = np.where(mirrored, -self._one_speed(0.0), self._one_speed(self.duration_s))
+        return np.where(pause, end * (1 - 2 * u / self.pause_s), sweeping)
+
+    def offset_hz(self, t):
+        """Signed optical frequency offset ``nu(t) - nu0`` (Hz) at times ``t`` (s) of the record."""
+        import numpy as np
+
+        if self.shape == "single":
+            return self._one_offset(t)
+        index, local, pause = self._pieces(t)
+        inside = np.minimum(local, self.duration_s)
+        u = local - self.duration_s
+        top = self._one_offset(self.duration_s)
+        if self.shape == "sawtooth":
+            return np.where(pause, top * (1 - u / self.pause_s), self._one_offset(inside))
+        mirrored = index % 2 == 1
+        sweeping = np.where(mirrored, self._one_offset(self.duration_s - inside), self._one_offset(inside))
+        end = np.where(mirrored, -self._one_speed(0.0), self._one_speed(self.duration_s))
+        return np.where(pause, np.where(mirrored, 0.0, top) + end * (u - u * u / self.pause_s), sweeping)
+
+    def lit(self, t):
+        """1 where the laser is on, 0 in a sawtooth's fly-backs."""
+        import numpy as np
+
+        if self.shape != "sawtooth":
+            return None
+        return (~self._pieces(t)[2]).astype(np.float64)
+
     @property
     def bandwidth_hz(self) -> float:
-        """Swept bandwidth ``B = |nu(T) - nu0|`` (Hz)."""
-        return abs(float(self.offset_hz(self.duration_s)))
+        """Swept bandwidth ``B = |nu(T) - nu0|`` of one sweep (Hz)."""
+        return abs(float(self._one_offset(self.duration_s)))
 
 
 @dataclass(frozen=True)
@@ -267,14 +357,16 @@ class Scene:
     # -- derived quantities (the scene's truth) ------------------------------------
     @property
     def n_samples(self) -> int:
-        return int(round(self.sweep.duration_s * self.fs_hz))
+        return int(round(self.sweep.record_s * self.fs_hz))
 
     @property
     def max_speed_hz_per_s(self) -> float:
         import numpy as np
 
-        t = np.linspace(0.0, self.sweep.duration_s, 2049)
-        return float(np.max(np.abs(self.sweep.speed(t))))
+        t = np.linspace(0.0, self.sweep.record_s, 2049 * self.sweep.count)
+        speed = np.abs(self.sweep.speed(t))
+        lit = self.sweep.lit(t)
+        return float(np.max(speed if lit is None else speed * lit))     # a blanked fly-back beats nowhere
 
     @property
     def end_face(self) -> Reflector:
@@ -314,7 +406,7 @@ class Scene:
         """Expected number of reference-resampled samples, ``|Phi_ref(T)| / pi``."""
         import numpy as np
 
-        dw = 2 * np.pi * self.sweep.offset_hz(self.sweep.duration_s)
+        dw = 2 * np.pi * self.sweep._one_offset(self.sweep.duration_s)
         ref = self.reference
         phi = ref.opd_m * (dw / ref.vg_m_per_s + ref.beta2_s2_per_m * dw**2 / 2 + ref.beta3_s3_per_m * dw**3 / 6)
         return int(abs(phi) / np.pi) + 1
@@ -338,6 +430,30 @@ class Scene:
         if any(r.kind == "end-face" for r in self.reflectors):
             out["fiber_range_m"] = self.end_face.range_m
         out["target_air_ranges_m"] = [t.range_m for t in self.targets]
+        if self.sweep.count > 1:
+            out["sweeps"] = self.sweep_truths()
+        return out
+
+    def sweep_truths(self) -> list[dict[str, Any]]:
+        """Each sweep of the record: its start and end times, direction, and the reference delay and
+        coefficients at its own start frequency (a triangle's mirrored sweeps start at ``nu0 +/- B``, where
+        the group delay is ``tau_ref + x_ref (beta2 dw + beta3 dw**2 / 2)`` and ``beta2`` is ``beta2 + beta3 dw``)."""
+        import math
+
+        ref, sweep = self.reference, self.sweep
+        dw_top = 2 * math.pi * float(sweep._one_offset(sweep.duration_s))
+        out = []
+        for i, start in enumerate(sweep.starts_s()):
+            mirrored = sweep.shape == "triangle" and i % 2 == 1
+            dw = dw_top if mirrored else 0.0
+            tau = ref.tau_ref_s + ref.opd_m * (ref.beta2_s2_per_m * dw + ref.beta3_s3_per_m * dw * dw / 2)
+            beta2 = ref.beta2_s2_per_m + ref.beta3_s3_per_m * dw
+            vg = ref.opd_m / tau
+            sign = -sweep.sign if mirrored else sweep.sign
+            out.append({"start_s": start, "stop_s": start + sweep.duration_s,
+                        "direction": "up" if sign > 0 else "down", "tau_start_s": tau,
+                        "coefficient": physics.coefficient(beta2, vg, tau, sign=sign),
+                        "coefficient2": physics.coefficient2(beta2, ref.beta3_s3_per_m, vg, tau)})
         return out
 
     def replace(self, **changes) -> "Scene":

@@ -93,6 +93,10 @@ def simulate(scene: Scene, *, rng=None, chunk_samples: int = CHUNK_SAMPLES) -> C
             phase += _extra_phase(delay, speed, laser, laser_phase, t)
             chunk_meas += p["amplitude"] * np.cos(phase)
 
+        lit = scene.sweep.lit(t)
+        if lit is not None:         # a sawtooth's fly-back: the laser is blanked
+            chunk_ref *= lit
+            chunk_meas *= lit
         if imp.envelope:
             envelope = 1.0 + t * np.polyval(imp.envelope[::-1], t)
             chunk_ref *= envelope

@@ -1,0 +1,501 @@
+"""Records of several sweeps: find them from the reference, calibrate each, and one coefficient over all.
+
+A DAQ record may hold several sweeps (docs/model.md, section 8): a triangle
+(up, down, up, ... over one band, joined by turns where the sweep speed passes
+through zero) or a sawtooth (every sweep in one direction, from one start
+frequency, with the laser blanked during the fly-back between them). The
+reference tells them apart from a single sweep: its band-limited beat
+(:func:`calib.reference.blocked_band_signal`) vanishes at a turn, where its
+frequency falls through zero, and in a fly-back, where there is no light. The
+raw reference then tells the two apart: at a turn the beat is there at a low
+frequency; in a fly-back only noise is.
+
+Every sweep is resampled on its own stretch of the one reference phase and
+calibrated as a capture of its own. They share the fibre, so their
+coefficients are one: in the frame of the first sweep (``n`` reference half
+cycles from its start, where ``reference_delay_s`` is given) the air phase is
+``pi r n (1 - k n + k2 n**2)``, and a sweep that starts at ``n = N`` of that
+frame, in the same direction or reversed (``d = +1, -1``), carries in its own
+frame (``m`` half cycles from its start)::
+
+    q   = 1 - 2 k N + 3 k2 N**2          (its start's delay is tau_ref / q)
+    k'  = d (k - 3 k2 N) / q,   k2' = k2 / q,   r' = r q
+
+(the cubic phase expanded about ``N``: exact within the model). A triangle's
+turn is cut symmetrically about its turning point (where the raw reference
+is even in time), so the reversed sweep starts where the one before it ended;
+a sawtooth's sweeps start where the first did (``N = 0``, the laser's repeated
+start frequency). The joint coefficient maximises the sum of the sweeps'
+log-likelihoods (:func:`calib.joint.joint_from_prepared`); each sweep's
+distance is its own at the mapped coefficient, divided by ``q``, with the
+joint coefficient's covariance carried through both. Sweeps whose distances
+disagree beyond their uncertainties (a moving target, a sawtooth that does not
+restart where it started) give a status that says so.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import scipy.signal
+import scipy.stats
+
+from .bands import BandSignal
+from .capture import Capture
+from .errors import InputError
+from .fileio import jsonable
+from .reference import (PHASE_OVERSAMPLE, ClockPhase, band_phase, beat_band, beat_runs, blocked_band_signal,
+                        clock_from_band)
+from .result import Status
+
+MIN_RUN_FRACTION = 0.01
+"""A stretch of beat shorter than this fraction of the record is no sweep (a glitch in a turn or a fly-back)."""
+
+FULL_SWEEP = 0.9
+"""A sweep of fewer half cycles than this fraction of the longest one is partial (or broken by a dropout)."""
+
+TURN_LEVEL = 0.5
+"""Between two sweeps, a raw reference stronger than this fraction of the beat's RMS is a turn (the laser is
+on); weaker, a blanked fly-back."""
+
+EDGE_GRID = 8
+"""Grid points of the band signal left out next to where the beat vanishes (the band filter's transient)."""
+
+CONSISTENCY_P = 1e-3
+"""Sweeps whose distances scatter more than chi-squared allows at this p-value disagree."""
+
+
+@dataclass(frozen=True)
+class Span:
+    """One sweep of a record.
+
+    Attributes
+    ----------
+    start, stop : int
+        Raw samples ``[start, stop)`` of its capture.
+    direction : int
+        +1: the first sweep's direction; -1: reversed (a triangle's return).
+    frame_start : float
+        ``N``: reference half cycles from the first sweep's start (in the
+        first sweep's frame) to this sweep's first sample.
+    after : str
+        What separates it from the sweep before: ``""`` (the first), ``"turn"`` or ``"fly-back"``.
+    clock : ClockPhase
+        Its stretch of the reference phase (grid offset 0 at ``start``).
+    """
+
+    start: int
+    stop: int
+    direction: int
+    frame_start: float
+    after: str
+    clock: ClockPhase = field(repr=False)
+
+    def record(self, fs: float) -> dict[str, Any]:
+        return {"start_s": self.start / fs, "stop_s": self.stop / fs,
+                "direction": "same" if self.direction > 0 else "reversed", "after": self.after or None,
+                "frame_start_half_cycles": self.frame_start}
+
+
+@dataclass(frozen=True)
+class SweepLayout:
+    """The sweeps :func:`find_sweeps` found, and what it left out."""
+
+    spans: tuple[Span, ...]
+    fs: float
+    shape: str
+    dropped: str = ""
+
+    def __len__(self) -> int:
+        return len(self.spans)
+
+    def describe(self) -> str:
+        times = ", ".join(f"{s.start / self.fs:.6g}-{s.stop / self.fs:.6g} s" for s in self.spans)
+        return f"{len(self.spans)} sweep(s) ({self.shape}): {times}" + (f"; {self.dropped}" if self.dropped else "")
+
+
+def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> SweepLayout:
+    """The sweeps of ``capture`` from its reference: where the band-limited beat is present, and what lies
+    between (a turn or a fly-back).
+
+    Raises
+    ------
+    InputError
+        No beat; a partial first sweep (the frame of the others has no
+        origin); stretches of unequal length (a dropout, not sweeps).
+    """
+    reference = capture.reference
+    fs = capture.fs
+    lo, hi = beat_band(reference)
+    band = blocked_band_signal(reference, lo, hi, oversample=oversample)
+    amplitude = np.abs(band.values)
+    starts, stops = beat_runs(amplitude)
+    if starts.size == 0:
+        raise InputError("the reference beat is missing: no usable clock")
+    keep = (stops - starts) >= MIN_RUN_FRACTION * amplitude.size
+    starts, stops = starts[keep], stops[keep]
+    band_hz = (lo * fs, hi * fs)
+    if starts.size <= 1:      # one sweep: the whole record, trimmed (or refused) as a single capture's clock
+        clock = clock_from_band(band, lo, hi, fs)
+        return SweepLayout(spans=(Span(0, reference.size, 1, 0.0, "", clock),), fs=fs, shape="single")
+    runs = [(int(a), int(b)) for a, b in zip(starts, stops)]
+    beat_rms = float(np.median(amplitude[np.concatenate([np.arange(a, b) for a, b in runs])])) / math.sqrt(2)
+    kinds = [_boundary(reference, band, runs[i][1], runs[i + 1][0], beat_rms) for i in range(len(runs) - 1)]
+    cuts = _cuts(reference, band, runs, kinds)
+    spans = _spans(band, runs, kinds, cuts, band_hz, reference.size)
+    lengths = np.array([_half_cycles(s) for s in spans])
+    dropped = ""
+    longest = lengths.max()
+    if lengths[0] < FULL_SWEEP * longest:
+        raise InputError(f"the reference beat breaks at {spans[0].stop / fs:.6g} s into stretches of unequal length "
+                         f"(the first holds {lengths[0]:,.0f} reference half cycles, the longest {longest:,.0f}): "
+                         "either the record starts inside a sweep (the others then have no common start frequency "
+                         "to refer to: trigger the DAQ at a sweep start, or crop the record there) or the beat drops "
+                         "out inside one (crop the capture around the dropout or repair the reference channel)")
+    if lengths[-1] < FULL_SWEEP * longest:
+        dropped = f"the last sweep is partial ({lengths[-1]:,.0f} of {longest:,.0f} half cycles) and left out"
+        spans, lengths, kinds = spans[:-1], lengths[:-1], kinds[:-1]
+    short = [i for i, n in enumerate(lengths) if n < FULL_SWEEP * longest]
+    if short:
+        i = short[0]
+        raise InputError(f"the reference beat drops out inside a sweep: the stretch at {spans[i].start / fs:.6g}-"
+                         f"{spans[i].stop / fs:.6g} s holds {lengths[i]:,.0f} half cycles, the longest "
+                         f"{longest:,.0f}: not sweeps of one laser; crop the capture around the dropout or repair "
+                         "the reference channel")
+    shape = ("triangle" if set(kinds) == {"turn"} else "sawtooth" if set(kinds) == {"fly-back"} else "mixed") \
+        if kinds else "single"
+    return SweepLayout(spans=tuple(spans), fs=fs, shape=shape, dropped=dropped)
+
+
+def _boundary(reference, band: BandSignal, end: int, start: int, beat_rms: float) -> str:
+    """A turn (the beat still there at a low frequency) or a fly-back (no light) between grid points."""
+    lo, hi = int((end + EDGE_GRID) * band.spacing), int((start - EDGE_GRID) * band.spacing)
+    if hi - lo < 16:
+        lo, hi = int(end * band.spacing), int(start * band.spacing)
+    stretch = np.asarray(reference[lo:hi], dtype=np.float64)
+    level = float(np.std(stretch)) if stretch.size else 0.0
+    return "turn" if level > TURN_LEVEL * beat_rms else "fly-back"
+
+
+def _cuts(reference, band: BandSignal, runs, kinds):
+    """Per boundary: (raw sample where the sweep before ends, raw sample where the next one starts, the
+    half cycles between the next one's start and where its frame index is known)."""
+    cuts = []
+    for i, kind in enumerate(kinds):
+        end, start = runs[i][1], runs[i + 1][0]
+        if kind == "turn":
+            centre = _turning_point(reference, int(end * band.spacing), int(start * band.spacing))
+            reach = max(centre - (end - EDGE_GRID) * band.spacing, (start + EDGE_GRID) * band.spacing - centre)
+            begin = int(math.ceil((centre + reach) / band.spacing)) * band.spacing     # on the grid
+            cuts.append((2 * centre - begin, begin))         # the end mirrors the start about the turning point
+        else:
+            onset = _onset(reference, int(start * band.spacing), band.spacing)
+            begin = int(math.ceil(onset / band.spacing) + EDGE_GRID) * band.spacing
+            cuts.append((int((end - EDGE_GRID) * band.spacing), begin, onset))
+    return cuts
+
+
+def _turning_point(reference, lo: int, hi: int) -> float:
+    """Raw sample (to half a sample) about which the reference is even: where the sweep turns.
+
+    Near the turn the beat is ``cos(Phi_max - a (t - t0)**2)``: ``x(t0 + j) x(t0 - j)`` adds up, which the
+    self-convolution of the stretch shows at ``2 t0``.
+    """
+    width = hi - lo
+    lo, hi = max(0, lo - width), min(reference.size, hi + width)
+    x = np.asarray(reference[lo:hi], dtype=np.float64)
+    x = x - x.mean()
+    folded = scipy.signal.fftconvolve(x, x)            # folded[m] = sum_j x[j] x[m - j]
+    middle = np.arange(width, 3 * width)[: max(1, min(2 * width, folded.size - width))]
+    m = int(middle[np.argmax(folded[middle])])
+    return lo + m / 2.0
+
+
+def _onset(reference, near: int, spacing: float) -> float:
+    """Raw sample where the light comes back after a fly-back: the reference's envelope crosses half its lit
+    level, looked for a few grid steps around ``near``."""
+    reach = int(64 * spacing)
+    lo, hi = max(0, near - reach), min(reference.size, near + reach)
+    x = np.abs(np.asarray(reference[lo:hi], dtype=np.float64) - np.mean(reference[near:hi]))
+    window = max(4, int(spacing))
+    envelope = np.convolve(x, np.ones(window) / window, mode="same")
+    lit = float(np.median(envelope[-window * 8:])) if envelope.size > window * 8 else float(envelope.max())
+    above = np.flatnonzero(envelope > 0.5 * lit)
+    return float(lo + (above[0] if above.size else near - lo))
+
+
+def _spans(band: BandSignal, runs, kinds, cuts, band_hz, size: int) -> list[Span]:
+    """Each sweep's raw stretch (on the band signal's grid), its direction and frame index, and its slice of
+    the reference phase."""
+    spacing = band.spacing
+    spans: list[Span] = []
+    phases: list[np.ndarray] = []          # each sweep's phase from its first grid point to its run's end
+    firsts: list[int] = []
+    for i, (run_start, run_stop) in enumerate(runs):
+        if i == 0:
+            first, direction, frame = 0, 1, 0.0
+        elif kinds[i - 1] == "turn":
+            first = int(round(cuts[i - 1][1] / spacing))
+            prev = spans[-1]
+            at = cuts[i - 1][0] / spacing - firsts[-1]        # where the sweep before was cut: this start's mirror
+            advance = (np.interp(at, np.arange(phases[-1].size), phases[-1]) - phases[-1][0]) / math.pi
+            direction, frame = -prev.direction, prev.frame_start + prev.direction * advance
+        else:
+            onset = cuts[i - 1][2]
+            first = max(run_start, int(round(cuts[i - 1][1] / spacing)))
+            local = band_phase(band, first, first + 2)
+            rate = (local[1] - local[0]) / spacing / math.pi       # half cycles per raw sample at the start
+            direction, frame = spans[-1].direction, rate * (first * spacing - onset)
+        last = run_stop - 1 if i == len(cuts) else min(run_stop - 1, int(math.floor(cuts[i][0] / spacing)))
+        phase = band_phase(band, first, run_stop)
+        if i == 0:      # trimmed where the beat fades in, as a single capture's clock is
+            skip = run_start
+            clock = ClockPhase(phase=phase[skip:last + 1], spacing=spacing, band_hz=band_hz, offset=skip,
+                               start_half_cycles=float(abs(phase[skip] - phase[0]) / math.pi))
+        else:
+            clock = ClockPhase(phase=phase[:last + 1 - first], spacing=spacing, band_hz=band_hz)
+        spans.append(Span(start=int(round(first * spacing)), stop=min(size, int(round((last + 1) * spacing))),
+                          direction=direction, frame_start=float(frame), after="" if i == 0 else kinds[i - 1],
+                          clock=clock))
+        phases.append(phase)
+        firsts.append(first)
+    return spans
+
+
+def _half_cycles(span: Span) -> float:
+    return float(abs(span.clock.phase[-1] - span.clock.phase[0]) / math.pi + span.clock.start_half_cycles)
+
+
+def sweep_capture(capture: Capture, span: Span) -> Capture:
+    """The part of ``capture`` one sweep spans, as a capture of its own (views of the channels)."""
+    return replace(capture, reference=capture.reference[span.start:span.stop],
+                   measurement=capture.measurement[span.start:span.stop],
+                   metadata={**capture.metadata, "sweep": {"start": span.start, "stop": span.stop}})
+
+
+# -- calibration of a record of sweeps ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SweepsResult:
+    """The calibration of a record of sweeps: one coefficient (the first sweep's frame), a record per sweep,
+    and the sweeps' combined distance."""
+
+    layout: SweepLayout
+    joint: Any
+    sweeps: list[dict[str, Any]]
+    distance_m: float
+    distance_std_m: float
+    chi2: float
+    status: Status
+    message: str
+    elapsed_s: float
+
+    @property
+    def success(self) -> bool:
+        return self.status.success
+
+    @property
+    def coefficient(self) -> float:
+        return self.joint.coefficient
+
+    @property
+    def coefficient_std(self) -> float:
+        return self.joint.coefficient_std
+
+    def to_dict(self) -> dict[str, Any]:
+        joint = self.joint
+        return jsonable({
+            "coefficient": joint.coefficient, "coefficient_std": joint.coefficient_std,
+            "coefficient2": joint.coefficient2, "coefficient2_std": joint.coefficient2_std, "order": joint.order,
+            "distance_m": self.distance_m, "distance_std_m": self.distance_std_m,
+            "success": self.success, "status": self.status.name.lower(), "message": self.message,
+            "sweep_count": len(self.layout), "shape": self.layout.shape, "sweeps_chi2": self.chi2,
+            "nfev": joint.nfev, "elapsed_s": self.elapsed_s, "sweeps": self.sweeps,
+            "dropped": self.layout.dropped or None})
+
+    def summary(self, header: str = "", truth: dict | None = None) -> str:
+        um = 1e6
+        lines = [header] if header else []
+        lines += [f"{self.layout.describe()}",
+                  f"status: {self.status.name.lower()} ({self.message})",
+                  f"coefficient k = {self.coefficient:.6e} +- {self.coefficient_std:.2e} (first sweep's frame)",
+                  f"distance = {self.distance_m:.9f} m +- {self.distance_std_m * um:.3f} um "
+                  f"(over {len(self.sweeps)} sweeps, chi2 {self.chi2:.2f})"]
+        for i, s in enumerate(self.sweeps):
+            lines.append(f"  sweep {i} ({s['direction']}, {s['start_s']:.6g}-{s['stop_s']:.6g} s): k' "
+                         f"{s['coefficient']:.6e}, distance {s['distance_m']:.9f} m +- "
+                         f"{s['distance_std_m'] * um:.3f} um ({s['single_status']})")
+        if truth:
+            air = truth.get("target_air_ranges_m") or [math.nan]
+            lines.append(f"truth: k = {truth['coefficient']:.6e} (off by "
+                         f"{(self.coefficient - truth['coefficient']) / self.coefficient_std:+.2f} sigma), distance "
+                         f"{air[0]:.9f} m (off by {(self.distance_m - air[0]) / self.distance_std_m:+.2f} sigma)")
+        return "\n".join(lines)
+
+
+def select(layout: SweepLayout, sweeps: str | int = "auto", sweep_index: int | None = None) -> SweepLayout:
+    """The sweeps asked for: all (``"auto"``), the first ``N``, or the one at ``sweep_index``."""
+    spans = layout.spans
+    if sweep_index is not None:
+        if not 0 <= sweep_index < len(spans):
+            raise InputError(f"--sweep-index {sweep_index}: the record holds {layout.describe()}; "
+                             f"give 0..{len(spans) - 1}")
+        return replace(layout, spans=(spans[sweep_index],))
+    if sweeps != "auto":
+        count = int(sweeps)
+        if count < 1 or count > len(spans):
+            raise InputError(f"--sweeps {count}: the record holds {layout.describe()}")
+        return replace(layout, spans=spans[:count])
+    return layout
+
+
+def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_index: int | None = None,
+                     order: int | None = None, bounds=None, layout: SweepLayout | None = None,
+                     **prepare_options) -> SweepsResult:
+    """One coefficient over the sweeps of ``capture`` (:func:`find_sweeps`), a distance each and combined.
+
+    ``sweeps``: ``"auto"`` (all full sweeps) or how many of the first to use;
+    ``bounds``: for the first sweep's coefficient; ``prepare_options`` go to
+    :func:`calib.prepare`.
+    """
+    from .calibration import prepare
+    from .joint import FrameMap, joint_search, joint_status
+
+    start = time.perf_counter()
+    layout = select(layout or find_sweeps(capture), sweeps, sweep_index)
+    prepared = [prepare(sweep_capture(capture, s), reference_clock=s.clock, **prepare_options) for s in layout.spans]
+    maps = [FrameMap(s.direction, s.frame_start) for s in layout.spans]
+    labels = [f"sweep {i}" for i in range(len(maps))]
+    if order is None and any(s.direction < 0 for s in layout.spans):
+        order = 2       # up and down sweeps differ by beta3's dispersion slope: k2 is free (module docstring)
+    search = joint_search(prepared, order=order, bounds=bounds, maps=maps)
+    shared = search.coefficients
+    distances, gradients, conditional, records = [], [], [], []
+    for i, (span, p, r) in enumerate(zip(layout.spans, prepared, search.single)):
+        distance, gradient, variance, fwhm = _sweep_distance(p, search, i)
+        distances.append(distance)
+        gradients.append(gradient)
+        conditional.append(variance)
+        records.append({**span.record(capture.fs), "coefficient": search.own(i).coefficient,
+                        "distance_m": distance, "fwhm_m": fwhm, "single_coefficient": r.coefficient,
+                        "single_coefficient_std": r.coefficient_std, "single_distance_m": r.distance_m,
+                        "single_distance_std_m": r.distance_std_m, "single_status": r.status.name.lower()})
+    d = np.array(distances)
+    g = np.array(gradients)
+    cov = np.diag(conditional) + g @ shared.covariance @ g.T        # the sweeps share the coefficient
+    for record, var in zip(records, np.diag(cov)):
+        record["distance_std_m"] = math.sqrt(var)
+    inv = np.linalg.inv(cov)
+    ones = np.ones(d.size)
+    combined_var = 1.0 / float(ones @ inv @ ones)
+    combined = combined_var * float(ones @ inv @ d)
+    chi2 = float((d - combined) @ inv @ (d - combined))
+    tau_rel = prepared[0].reference_delay_std_relative      # one reference delay: all sweeps' distances scale
+    combined_std = math.hypot(math.sqrt(combined_var), tau_rel * abs(combined))
+    for record in records:
+        record["distance_std_m"] = math.hypot(record["distance_std_m"], tau_rel * abs(record["distance_m"]))
+    dof = d.size - 1
+    p_value = float(scipy.stats.chi2.sf(chi2, dof)) if dof else 1.0
+    status, message = joint_status(search, labels)
+    if status is Status.CONVERGED and p_value < CONSISTENCY_P:
+        status = Status.SWEEPS
+        message = (f"the sweeps' distances disagree (chi2 {chi2:.1f} over {dof} degrees of freedom, p "
+                   f"{p_value:.2g}): " + ", ".join(f"{x:.9f} +- {s['distance_std_m'] * 1e6:.3f} um"
+                                                  for x, s in zip(d, records)))
+    disagree = _coefficient_spread(search) if status is Status.CONVERGED else ""
+    if disagree:
+        status = Status.ORDER if shared.order == 1 and any(s.direction < 0 for s in layout.spans) else Status.SWEEPS
+        message = disagree + ("; up- and down-sweeps differ by third-order dispersion: use --order 2"
+                              if status is Status.ORDER else "")
+    elif status is Status.CONVERGED:
+        message = f"one coefficient over {d.size} sweeps ({layout.shape})"
+    stds = np.sqrt(np.diag(shared.covariance))
+    joint = _Joint(coefficient=shared.coefficient, coefficient_std=float(stds[0]), coefficient2=shared.coefficient2,
+                   coefficient2_std=float(stds[1]) if shared.order == 2 else math.nan, order=shared.order,
+                   nfev=search.nfev)
+    return SweepsResult(layout=layout, joint=joint, sweeps=records, distance_m=combined, distance_std_m=combined_std,
+                        chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start)
+
+
+@dataclass(frozen=True)
+class _Joint:
+    coefficient: float
+    coefficient_std: float
+    coefficient2: float
+    coefficient2_std: float
+    order: int
+    nfev: int
+
+
+def _coefficient_spread(search) -> str:
+    """Empty, or how the sweeps' own coefficients, carried to the first sweep's frame, scatter about the joint
+    one beyond their stds (chi-squared at :data:`CONSISTENCY_P`)."""
+    order = search.coefficients.order
+    frame = np.array([m.shared(r.coefficient, r.coefficient2, order)[0] for m, r in zip(search.maps, search.single)])
+    stds = np.array([r.coefficient_std for r in search.single])
+    chi2 = float(np.sum(((frame - search.coefficients.coefficient) / stds) ** 2))
+    dof = frame.size - 1
+    if not dof or scipy.stats.chi2.sf(chi2, dof) >= CONSISTENCY_P:
+        return ""
+    return (f"the sweeps disagree on the coefficient (chi2 {chi2:.1f} over {dof} degrees of freedom): "
+            + ", ".join(f"{k:.6e} +- {e:.1e}" for k, e in zip(frame, stds)))
+
+
+def _sweep_distance(prepared, search, i: int) -> tuple[float, np.ndarray, float, float]:
+    """Sweep ``i``'s distance in the first sweep's frame (its own divided by ``q``), its gradient against the
+    shared coefficients, its variance given them, and its FWHM.
+
+    The gradient has two parts: the own distance's slope against the own
+    coefficients (through the map's Jacobian) and ``1 / q``'s.
+    """
+    from .distance import distance_at
+
+    shared = search.coefficients
+    order = shared.order
+    m = search.maps[i]
+    own = search.own(i)
+    e, conditional, slope = distance_at(prepared, prepared.targets[0], own)
+    scale = prepared.distance_scale(own.coefficient)          # a clock trimmed at the sweep's start
+    q = m.q(shared.coefficient, shared.coefficient2)
+    jac = m.jacobian(shared.coefficient, shared.coefficient2, order)
+    dq = m.q_gradient(shared.coefficient, order)
+    distance = e.distance_m * scale / q
+    gradient = (slope @ jac) * scale / q - distance * dq / q
+    clock = prepared.separated.fiber_start_excess() if prepared.problem.clock == "end-face" else 0.0
+    variance = conditional * (scale / q) ** 2 + (clock * distance) ** 2
+    return distance, gradient, variance, e.fwhm_m
+
+
+def calibrate_record(capture: Capture, *, sweeps: str | int = "auto", sweep_index: int | None = None,
+                     method: str = "sweep", criterion: str = "amplitude", **options):
+    """:func:`calib.calibrate` of a record of one sweep; :func:`calibrate_sweeps` of several (or of one sweep
+    of several, ``sweep_index``), whose result has the same keys and a record per sweep.
+
+    ``sweeps``: ``"auto"`` (default) finds them; ``1`` takes the record for one
+    sweep without looking (a single capture's calibration, as before).
+    """
+    from .calibration import PREPARE_OPTIONS, calibrate
+
+    if sweeps != "auto":
+        try:
+            sweeps = int(sweeps)
+        except (TypeError, ValueError):
+            raise InputError(f"--sweeps takes 'auto' or a number of sweeps, not {sweeps!r}") from None
+    if sweeps == 1 and sweep_index is None:
+        return calibrate(capture, method, criterion=criterion, **options)
+    layout = find_sweeps(capture)
+    if layout.shape == "single" and sweep_index in (None, 0):
+        return calibrate(capture, method, criterion=criterion, reference_clock=layout.spans[0].clock, **options)
+    search = {k: v for k, v in options.items() if k not in PREPARE_OPTIONS + ("order", "bounds")}
+    if method != "sweep" or criterion != "amplitude" or search:
+        settings = ", ".join([f"--method {method}"] * (method != "sweep") + [f"--criterion {criterion}"] *
+                             (criterion != "amplitude") + sorted(search))
+        raise InputError(f"{layout.describe()}: the sweeps of a record are calibrated jointly with the default "
+                         f"search, without {settings}; calibrate one sweep's capture with them (cut out with "
+                         "calib.sweeps.sweep_capture) or leave them out")
+    return calibrate_sweeps(capture, sweeps=sweeps, sweep_index=sweep_index, layout=layout, **options)

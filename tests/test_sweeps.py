@@ -1,0 +1,234 @@
+"""Records of several sweeps: found from the reference, calibrated each, one coefficient over all.
+
+Captures from the simulator's triangle and sawtooth, and a triangle built here with plain numpy (a cosine
+turn the simulator does not make, real fibre's beta3, a target that moves between sweeps).
+"""
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import calib
+from calib.joint import FrameMap
+from calib.physics import C_M_PER_S, coefficient, coefficient2
+from calib.simulate import _propagation
+from calib.sweeps import calibrate_sweeps, find_sweeps, sweep_capture
+from tests.conftest import small_table1
+
+
+def multi_sweep_scene(shape, count=3, **noise):
+    scene = small_table1()
+    scene = scene.replace(sweep=dataclasses.replace(scene.sweep, shape=shape, count=count))
+    return scene.with_overrides(measurement_snr_db=noise.get("measurement", 20.0),
+                                reference_snr_db=noise.get("reference", 40.0))
+
+
+@pytest.fixture(scope="module", params=["triangle", "sawtooth"])
+def simulated(request):
+    scene = multi_sweep_scene(request.param)
+    return scene, calib.simulate(scene, rng=7)
+
+
+# -- plain numpy: a triangle with a cosine turn ----------------------------------------------------
+
+TAU_REF = 3.3356409519815204e-07
+VG = 2.0437e8
+BETA2 = 23e-27
+BETA3_SMF = 1.2e-40       # SMF-28 at 1550 nm: S = 0.09 ps/nm^2/km
+
+
+def numpy_triangle(count=2, *, fs=1e6, duration=2.0, turn=0.03, mu=7e11, beta3=BETA3_SMF, fiber_m=10.0,
+                   air_m=(6.5,), snr_db=20.0, seed=0, start=0.0):
+    """Both channels of a triangle record from the formulas of the model: ``Phi = x D(dw)`` on each path, the
+    speed through each turn ``mu cos(pi u / turn)``; ``air_m`` per sweep (a target that moves)."""
+    rng = np.random.default_rng(seed)
+    period = duration + turn
+    n = int(round((count * duration + (count - 1) * turn) * fs))
+    t = start + np.arange(n) / fs
+    index = np.minimum(t // period, count - 1)
+    u = t - index * period
+    top = mu * duration
+    odd = index % 2 == 1
+    sweeping = np.where(odd, top - mu * np.minimum(u, duration), mu * np.minimum(u, duration))
+    v = u - duration
+    turning = np.where(odd, -1.0, 1.0) * mu * turn / np.pi * np.sin(np.pi * v / turn) + np.where(odd, 0.0, top)
+    dw = 2 * np.pi * np.where(u > duration, turning, sweeping)
+    prop = dw / VG + BETA2 * dw**2 / 2 + beta3 * dw**3 / 6
+    x_ref, x_fib = TAU_REF * VG, 2 * VG * fiber_m / C_M_PER_S
+    air = np.asarray(air_m, dtype=float)[np.minimum(index.astype(int), len(air_m) - 1)]
+    sigma = 0.6 / math.sqrt(2 * 10 ** (snr_db / 10))
+    reference = np.cos(x_ref * prop) + 0.01 * rng.standard_normal(n)
+    measurement = (0.3 * np.cos(2 * VG * 0.4 / C_M_PER_S * prop) + np.cos(x_fib * prop)
+                   + 0.6 * np.cos(x_fib * prop + 2 * air / C_M_PER_S * dw) + sigma * rng.standard_normal(n))
+    return calib.Capture(reference=reference, measurement=measurement, fs=fs, reference_delay_s=TAU_REF)
+
+
+# -- the simulator's shapes -------------------------------------------------------------------------
+
+
+def test_triangle_frequency_is_continuous_and_mirrored():
+    sweep = multi_sweep_scene("triangle").sweep
+    t = np.linspace(0, sweep.record_s, 400_001)
+    offset = sweep.offset_hz(t)
+    step = np.abs(np.diff(offset)).max()
+    assert step < 1.01 * np.abs(sweep.speed(t)).max() * (t[1] - t[0])         # no jump anywhere
+    numeric = np.gradient(offset, t)
+    assert np.abs(numeric - sweep.speed(t))[1:-1].max() < 1e-3 * np.abs(sweep.speed(t)).max()
+    one = sweep.duration_s + sweep.pause_s
+    mirror = np.linspace(0, sweep.duration_s, 101)
+    assert np.allclose(sweep.offset_hz(one + mirror), sweep.offset_hz(sweep.duration_s - mirror), rtol=1e-12, atol=1.0)
+
+
+def test_sweep_truths_follow_the_group_delay_at_their_start():
+    scene = multi_sweep_scene("triangle", count=2)
+    ref = scene.reference
+    down = scene.sweep_truths()[1]
+    dw = 2 * np.pi * scene.sweep.bandwidth_hz
+    assert down["tau_start_s"] == pytest.approx(ref.tau_ref_s + ref.opd_m * ref.beta2_s2_per_m * dw, rel=1e-15)
+    # without beta3, k ~ beta2 x_ref / tau**2: the down-sweep's is -k (tau_ref / tau_start)**2
+    assert down["coefficient"] == pytest.approx(-scene.coefficient * (ref.tau_ref_s / down["tau_start_s"]) ** 2,
+                                                rel=1e-12)
+
+
+def test_the_frame_map_is_the_cubic_phase_expanded_about_the_sweep_start():
+    k, k2 = 2.2e-11, -3.6e-19
+    big_n = 9.2e5
+
+    def phase(n):
+        return n * (1 - k * n + k2 * n * n)          # / (pi r)
+
+    m = np.linspace(0, 9e5, 7)
+    for direction in (1, -1):
+        fm = FrameMap(direction, big_n)
+        own_k, own_k2 = fm.own(k, k2)
+        q = fm.q(k, k2)
+        carried = direction * (phase(big_n + direction * m) - phase(big_n))
+        assert np.allclose(carried, q * m * (1 - own_k * m + own_k2 * m * m), rtol=1e-12, atol=1e-6)
+        assert np.allclose(fm.shared(own_k, own_k2, 2), (k, k2), rtol=1e-12)
+    tied = FrameMap(-1, big_n)
+    assert tied.shared(*tied.own(k, 2 * k * k), 1)[0] == pytest.approx(k, rel=1e-13)
+
+
+def test_sweeps_are_found_where_the_simulator_put_them(simulated):
+    scene, capture = simulated
+    layout = find_sweeps(capture)
+    truths = scene.sweep_truths()
+    assert len(layout) == 3 and layout.shape == scene.sweep.shape
+    expected = [1, -1, 1] if scene.sweep.shape == "triangle" else [1, 1, 1]
+    assert [s.direction for s in layout.spans] == expected
+    for span, truth in zip(layout.spans, truths):
+        assert abs(span.start / capture.fs - truth["start_s"]) < 0.01 * scene.sweep.duration_s
+        dw = 2 * np.pi * scene.sweep.offset_hz(np.array([span.start / capture.fs]))
+        half_cycles = scene.reference.opd_m * _propagation(scene.reference, dw)[0][0] / np.pi
+        assert span.frame_start == pytest.approx(half_cycles, abs=2.0)      # 2 half cycles: ~1.5 nm at 16.5 m
+
+
+def test_joint_calibration_of_the_sweeps(simulated):
+    scene, capture = simulated
+    result = calibrate_sweeps(capture)
+    truth = scene.truth()
+    air = truth["target_air_ranges_m"][0]
+    assert result.status is calib.Status.CONVERGED, result.message
+    assert len(result.sweeps) == 3
+    assert abs(result.coefficient / truth["coefficient"] - 1) < 0.01
+    assert abs(result.coefficient - truth["coefficient"]) < 3 * result.coefficient_std
+    assert abs(result.distance_m - air) < 3 * result.distance_std_m
+    for record, sweep in zip(result.sweeps, scene.sweep_truths()):
+        assert abs(record["distance_m"] - air) < 3 * record["distance_std_m"]
+        assert abs(record["coefficient"] - sweep["coefficient"]) < 3 * result.coefficient_std
+    # each sweep alone (its own frame, tau_ref taken at its own start) would put a reversed sweep's
+    # distance 4e-5 of it off: the frame map is what makes them agree
+    if scene.sweep.shape == "triangle":
+        reversed_alone = result.sweeps[1]
+        assert abs(reversed_alone["single_distance_m"] - air) > 100 * reversed_alone["single_distance_std_m"]
+    json.dumps(result.to_dict(), allow_nan=False)
+
+
+def test_one_sweep_record_is_a_single_calibration(small_capture):
+    direct = calib.calibrate(small_capture)
+    found = calib.calibrate_record(small_capture)
+    assert isinstance(found, calib.CalibrationResult)
+    assert found.coefficient == direct.coefficient and found.distance_m == direct.distance_m
+
+
+# -- captures the simulator did not write ---------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def numpy_record():
+    return numpy_triangle(count=2)
+
+
+def test_numpy_triangle_with_real_beta3(numpy_record):
+    """A cosine turn and SMF-28's beta3: up and down sweeps differ by ~4 % in k; the joint fit (two
+    coefficients on a triangle) recovers the first sweep's k, k2 and the distance."""
+    result = calibrate_sweeps(numpy_record)
+    k = coefficient(BETA2, VG, TAU_REF)
+    k2 = coefficient2(BETA2, BETA3_SMF, VG, TAU_REF)
+    assert result.status is calib.Status.CONVERGED, result.message
+    assert [s["direction"] for s in result.sweeps] == ["same", "reversed"]
+    assert result.joint.order == 2
+    assert abs(result.coefficient - k) < 3 * result.coefficient_std and abs(result.coefficient / k - 1) < 0.01
+    assert abs(result.joint.coefficient2 - k2) < 3 * result.joint.coefficient2_std
+    assert abs(result.distance_m - 6.5) < 3 * result.distance_std_m
+    for record in result.sweeps:
+        assert abs(record["distance_m"] - 6.5) < 3 * record["distance_std_m"]
+
+
+def test_a_target_that_moves_between_sweeps_is_flagged():
+    record = numpy_triangle(count=2, air_m=(6.5, 6.5 + 2e-6), seed=1)
+    result = calibrate_sweeps(record)
+    assert result.status is calib.Status.SWEEPS
+    assert "disagree" in result.message and "6.50000" in result.message
+
+
+def test_partial_sweeps_at_the_ends(numpy_record):
+    fs = numpy_record.fs
+    late = dataclasses.replace(numpy_record, reference=numpy_record.reference[int(0.5 * fs):],
+                               measurement=numpy_record.measurement[int(0.5 * fs):])
+    with pytest.raises(calib.InputError, match="starts inside a sweep"):
+        find_sweeps(late)
+    three = numpy_triangle(count=3, seed=2)
+    cut = int((2 * 2.03 + 0.8) * fs)
+    short = dataclasses.replace(three, reference=three.reference[:cut], measurement=three.measurement[:cut])
+    layout = find_sweeps(short)
+    assert len(layout) == 2 and "partial" in layout.dropped
+
+
+def test_a_dropout_inside_one_sweep_is_not_taken_for_two(small_capture):
+    reference = small_capture.reference.copy()
+    n = reference.size
+    reference[int(0.3 * n):int(0.33 * n)] = 0.0
+    broken = dataclasses.replace(small_capture, reference=reference)
+    with pytest.raises(calib.InputError, match="drops out inside"):
+        find_sweeps(broken)
+
+
+def test_selecting_sweeps(numpy_record):
+    layout = find_sweeps(numpy_record)
+    with pytest.raises(calib.InputError, match="--sweep-index 5"):
+        calib.sweeps.select(layout, sweep_index=5)
+    one = calibrate_sweeps(numpy_record, sweep_index=1, layout=layout)
+    assert len(one.sweeps) == 1 and one.sweeps[0]["direction"] == "reversed"
+    assert abs(one.distance_m - 6.5) < 3 * one.distance_std_m
+    piece = sweep_capture(numpy_record, layout.spans[1])
+    assert piece.n_samples == layout.spans[1].stop - layout.spans[1].start
+
+
+def test_cli_on_a_triangle_record(tmp_path, numpy_record):
+    path = tmp_path / "triangle.npz"
+    calib.save_capture(numpy_record, path)
+    proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(path), "--json"], capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    record = json.loads(proc.stdout)
+    assert record["sweep_count"] == 2 and record["shape"] == "triangle" and record["status"] == "converged"
+    proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(path), "--sweeps", "1", "--save",
+                           str(tmp_path / "cal.json")], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2 and "drops out" in proc.stderr and "--sweeps auto" in proc.stderr
+    assert not (tmp_path / "cal.json").exists()
