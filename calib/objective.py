@@ -20,6 +20,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -58,7 +59,8 @@ class Evaluation:
     amplitude : float
         Peak amplitude of the compensated target (the target's beat amplitude units).
     fwhm_m : float
-        FWHM of the compensated target peak (m); NaN if wider than the search band.
+        FWHM of the compensated target peak (m); NaN if wider than the search band. Worked out when first
+        read (half of an evaluation's time, and a search by the amplitude reads it at one point only).
     distance_m : float
         Air range of the compensated target peak (m).
     """
@@ -66,8 +68,14 @@ class Evaluation:
     coefficient: float
     coefficient2: float
     amplitude: float
-    fwhm_m: float
+    fwhm: Any = field(repr=False, compare=False)      # the FWHM (m), or a function that works it out
     distance_m: float
+
+    @property
+    def fwhm_m(self) -> float:
+        if callable(self.fwhm):
+            object.__setattr__(self, "fwhm", float(self.fwhm()))
+        return self.fwhm
 
     def score(self, criterion: str = "amplitude") -> float:
         """Higher is better: the amplitude, or minus the FWHM (``-inf`` where the peak has no FWHM in the band)."""
@@ -99,9 +107,12 @@ def air_range(problem: AirProblem, nu, step):
     return (problem.kappa0 + 2 * math.pi * nu / step) * problem.range_per_radian_m
 
 
-def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = True,
+def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool | str = True,
                   fwhm_rounds: int = FWHM_REPORT_ROUNDS):
     """Amplitude, FWHM (m) and air range (m) of the compensated peak at ``(k, k2)``.
+
+    ``with_fwhm``: ``False`` leaves the FWHM out (``None``); ``"later"`` gives
+    a function that works it out when called.
 
     ``xp`` is ``numpy`` or ``jax.numpy``; under JAX, the amplitude is
     differentiable in ``k`` and ``k2``. ``fwhm_rounds`` refinements of the
@@ -124,9 +135,13 @@ def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool = Tr
     distance = air_range(problem, peak, step)
     if not with_fwhm:
         return amplitude, None, distance
-    left, right = half_max_points(spec, peak, amplitude, 0.0, walk=(coarse.freqs, coarse.magnitudes),
-                                  rounds=fwhm_rounds, xp=xp)
-    return amplitude, (right - left) * to_range, distance
+
+    def fwhm():
+        left, right = half_max_points(spec, peak, amplitude, 0.0, walk=(coarse.freqs, coarse.magnitudes),
+                                      rounds=fwhm_rounds, xp=xp)
+        return (right - left) * to_range
+
+    return amplitude, (fwhm if with_fwhm == "later" else fwhm()), distance
 
 
 @dataclass
@@ -175,8 +190,10 @@ class Objective:
         k = float(k)
         k2 = tied_coefficient2(k) if k2 is None else float(k2)
         rounds = FWHM_REPORT_ROUNDS if self.criterion == "amplitude" else FWHM_CRITERION_ROUNDS
-        amplitude, fwhm, distance = evaluate_peak(self.problem, k, k2, fwhm_rounds=rounds)
-        result = Evaluation(float(k), float(k2), float(amplitude), float(fwhm), float(distance))
+        amplitude, fwhm, distance = evaluate_peak(self.problem, k, k2, fwhm_rounds=rounds,
+                                                  with_fwhm="later" if self.criterion == "amplitude" else True)
+        result = Evaluation(float(k), float(k2), float(amplitude), fwhm if callable(fwhm) else float(fwhm),
+                            float(distance))
         self.elapsed_s += time.perf_counter() - start
         self.history.append(result)
         return result

@@ -132,9 +132,10 @@ def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_ra
 
 def local_floor(values: np.ndarray, block: int) -> np.ndarray:
     """Median of each block of ``block`` values, spread back over the block (a step-wise local floor)."""
-    blocks = -(-values.size // block)
-    padded = np.concatenate([values, np.full(blocks * block - values.size, np.nan)])
-    medians = np.nanmedian(padded.reshape(blocks, block), axis=1)
+    full = values.size // block
+    medians = np.median(values[: full * block].reshape(full, block), axis=1)    # one partition, not a loop
+    if values.size > full * block:
+        medians = np.append(medians, np.median(values[full * block:]))
     return np.repeat(medians, block)[: values.size]
 
 

@@ -114,7 +114,18 @@ def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float) -> ClockP
 def band_phase(band: BandSignal, start: int = 0, stop: int | None = None) -> np.ndarray:
     """Unwrapped phase (rad) of the band signal's grid points ``start:stop``, carrier included."""
     part = slice(start, stop)
-    return np.unwrap(np.angle(band.values[part])) + 2 * np.pi * band.carrier * band.positions[part]
+    return unwrap(np.angle(band.values[part])) + 2 * np.pi * band.carrier * band.positions[part]
+
+
+def unwrap(phase: np.ndarray) -> np.ndarray:
+    """``numpy.unwrap`` of a phase in ``(-pi, pi]`` (the same whole turns added, the same values but at a step
+    of exactly pi), in a quarter of its time: the turns are counted in integers."""
+    if phase.size < 2:
+        return phase.copy()
+    turns = np.rint(np.diff(phase) / (2 * np.pi))
+    out = phase.copy()
+    out[1:] -= 2 * np.pi * np.cumsum(turns)
+    return out
 
 
 DROPOUT_FRACTION = 0.25

@@ -73,3 +73,17 @@ def test_noisy_reference_keeps_a_monotone_clock():
 def test_reference_without_a_beat_is_refused(reference, message):
     with pytest.raises(InputError, match=message):
         reference_phase(reference, 1e6)
+
+
+def test_unwrap_adds_whole_turns_as_numpy_does():
+    """The reference phase's unwrap: the turns numpy.unwrap adds, counted in integers (no drift over millions
+    of grid points, where numpy's float corrections drift by microradians)."""
+    from calib.reference import unwrap
+
+    rng = np.random.default_rng(3)
+    true = np.cumsum(rng.uniform(0.0, 2.0, 1_000_000)) + np.cumsum(rng.normal(0.0, 0.1, 1_000_000))
+    wrapped = np.angle(np.exp(1j * true))
+    ours = unwrap(wrapped)
+    assert np.abs(ours - true).max() < 1e-9
+    assert np.abs(ours - np.unwrap(wrapped)).max() < 1e-5
+    assert np.array_equal(unwrap(wrapped[:1]), wrapped[:1]) and unwrap(wrapped[:0]).size == 0
