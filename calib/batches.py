@@ -62,15 +62,16 @@ def load_spec_capture(path: str, spec: dict):
     return load_capture(path, layout=Layout.from_record(spec.get("layout")), **spec.get("options", {}))
 
 
-def run_one(path: str, spec: dict) -> dict:
+def run_one(path: str, spec: dict, digest: str | None = None) -> dict:
     """One capture's row (on a worker): calibrate, or measure with ``spec["calibration"]``; a failure is an
-    ``error`` row with its one-line message, never an exception."""
+    ``error`` row with its one-line message, never an exception. ``digest``: the file's sha256, when the
+    client has it already (``--resume`` hashed every file)."""
     from .calfile import Calibration, sha256
     from .sweeps import calibrate_record
 
     row: dict[str, Any] = {"file": path}
     try:
-        row["sha256"] = sha256(path)
+        row["sha256"] = digest or sha256(path)
         capture = load_spec_capture(path, spec)
         if spec.get("calibration") is not None:
             calibration = Calibration(**spec["calibration"])
@@ -164,9 +165,10 @@ def dask_client(client=None, *, workers: int | None = None, scheduler: str | Non
 
 def run_batch(paths: Sequence[str], spec: dict, *, client=None, workers: int | None = None,
               scheduler: str | None = None, keep_going: bool = False,
-              on_row: Callable[[dict], None] | None = None) -> Iterator[dict]:
+              on_row: Callable[[dict], None] | None = None, digests: dict[str, str] | None = None) -> Iterator[dict]:
     """Rows of ``paths`` as they finish (:func:`run_one` on the cluster). Without ``keep_going`` the first
-    failed row ends the batch: it is yielded and the captures not yet done are cancelled."""
+    failed row ends the batch: it is yielded and the captures not yet done are cancelled. ``digests``: the
+    sha256 of files already hashed (the workers hash the others)."""
     from distributed import as_completed
 
     from .progress import progress
@@ -174,7 +176,8 @@ def run_batch(paths: Sequence[str], spec: dict, *, client=None, workers: int | N
     if not paths:
         return
     with dask_client(client, workers=workers, scheduler=scheduler) as client:
-        futures = client.map(run_one, list(paths), spec=spec, pure=False)
+        paths = list(paths)
+        futures = client.map(run_one, paths, [spec] * len(paths), [(digests or {}).get(p) for p in paths], pure=False)
         try:
             with progress(len(futures), "captures") as bar:
                 for future in as_completed(futures):

@@ -441,16 +441,11 @@ def _calibrate(args) -> int:
     header = (f"{args.capture}: {capture.n_samples:,} samples at {capture.fs / 1e6:g} MHz, "
               f"tau_ref {capture.reference_delay_s * 1e9:.6g} ns")
     if isinstance(result, SweepsResult):
-        if args.save:
-            raise InputError(f"--save stores a calibration of one sweep; this record holds {len(result.layout)} "
-                             "(its joint record is its --json): save one with --sweep-index I, or --sweeps 1")
         record = dict(result.to_dict(), capture=str(args.capture))
-        _write_output(args, record)
-        _print_json(record) if args.json else print(result.summary(header))
-        return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
-    result = result.replace(elapsed_s=time.perf_counter() - start, timings_s=dict(result.timings_s, load=loaded))
-    log(timings_text(result))
-    record = dict(result.to_dict(), capture=str(args.capture))
+    else:
+        result = result.replace(elapsed_s=time.perf_counter() - start, timings_s=dict(result.timings_s, load=loaded))
+        log(timings_text(result))
+        record = dict(result.to_dict(), capture=str(args.capture))
     if args.save:
         from .calfile import Calibration
 
@@ -550,15 +545,18 @@ def _batch(args) -> int:
         estimators.get(args.method, **_estimator_options(args))  # fail fast, before any worker starts
     if args.joint:
         return _batch_joint(args, files, spec, calibration)
+    digests = None
     if args.resume:
         done = done_digests(args.output)
-        skipped = [f for f in files if sha256(f) in done]
+        digests = {f: sha256(f) for f in files}         # hashed once: the workers are given them
+        skipped = [f for f in files if digests[f] in done]
         files = [f for f in files if f not in skipped]
         _said(f"--resume: {len(skipped)} of {len(skipped) + len(files)} captures already have a row in {args.output}")
     writer = RowWriter(args.output, append=args.resume)
     failed, first_error = 0, None
     try:
-        for row in run_batch(files, spec, workers=args.workers, scheduler=args.scheduler, keep_going=args.keep_going):
+        for row in run_batch(files, spec, workers=args.workers, scheduler=args.scheduler, keep_going=args.keep_going,
+                             digests=digests):
             writer.write(row)
             if "error" in row or not row.get("success"):
                 failed += 1

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .fileio import dumps, write_text
 from .plots import plot_corner, plot_objective, plot_peaks, plot_repeat, plot_spectrum, pyplot
-from .result import UM
+from .result import UM, html_table
 
 FIGURE_DPI = 110
 
@@ -25,12 +25,6 @@ def _data_uri(fig) -> str:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=FIGURE_DPI, bbox_inches="tight")
     return "data:image/png;base64," + base64.b64encode(buffer.getvalue()).decode("ascii")
-
-
-def _table(rows, header=None) -> str:
-    head = "" if header is None else "<tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>"
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in rows)
-    return f"<table>{head}{body}</table>"
 
 
 def report_path(output) -> Path:
@@ -98,7 +92,7 @@ def write_report(output, prepared, result, *, repeats=(), inputs=(), settings=No
         table = [(i + 1, Path(name).name, f"{r['uncompensated_distance_m']:.7f}", f"{r['distance_m']:.7f}",
                   f"{r['distance_std_m'] * UM:.3f}") for i, (name, r) in enumerate(zip(names, repeats))]
         captures = ("<h2>Captures</h2><p>Each measured with the coefficient calibrated on the first.</p>"
-                    + _table(table, ["#", "file", "before (m)", "after (m)", "std (µm)"]))
+                    + html_table(table, header=["#", "file", "before (m)", "after (m)", "std (µm)"]))
     images = "\n".join(f'<figure><img src="{uri}" alt="{html.escape(caption)}"><figcaption>{html.escape(caption)}'
                        f"</figcaption></figure>" for uri, caption in figures)
     record = html.escape(dumps(result.to_dict(), indent=1))
@@ -108,8 +102,8 @@ def write_report(output, prepared, result, *, repeats=(), inputs=(), settings=No
 td{{padding-right:1em}} img{{max-width:100%}} pre{{background:#f4f4f4;padding:1em;overflow:auto;font-size:80%}}
 .provenance{{color:#444;font-size:90%}}</style></head>
 <body><h1>Calibration report</h1><p>{html.escape(title)}</p>
-<div class="provenance">{_table(provenance)}</div>
-<h2>Result</h2>{_table(rows)}
+<div class="provenance">{html_table(provenance)}</div>
+<h2>Result</h2>{html_table(rows)}
 {captures}
 {images}
 <h2>Record</h2><pre>{record}</pre></body></html>

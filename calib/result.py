@@ -303,13 +303,23 @@ def _summary(value, *, digits: int | None = None) -> str:
     return repr(value)
 
 
-def html_table(rows, caption: str) -> str:
-    """``<table>`` of (name, value) rows, escaped: the notebooks' ``_repr_html_``."""
+def html_table(rows, caption: str = "", header=None) -> str:
+    """``<table>`` of rows, escaped: (name, value) rows, each name a row heading (the notebooks'
+    ``_repr_html_``, the report's provenance), or with ``header`` a table of plain cells under it (the
+    report's captures)."""
     import html
 
-    body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th><td style='text-align:left'>"
-                   f"{html.escape(str(v))}</td></tr>" for k, v in rows)
-    return f"<table><caption style='text-align:left'><b>{html.escape(caption)}</b></caption>{body}</table>"
+    left = " style='text-align:left'"
+
+    def row(cells) -> str:
+        cells = [html.escape(str(c)) for c in cells]
+        if header is None:
+            return f"<tr><th{left}>{cells[0]}</th>" + "".join(f"<td{left}>{c}</td>" for c in cells[1:]) + "</tr>"
+        return "<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>"
+
+    title = f"<caption{left}><b>{html.escape(caption)}</b></caption>" if caption else ""
+    head = "" if header is None else "<tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>"
+    return f"<table>{title}{head}{''.join(row(r) for r in rows)}</table>"
 
 
 def search_result(*, x, fun, status: Status, nfev: int, nit: int, method: str, note: str = "",

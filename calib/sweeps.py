@@ -206,13 +206,13 @@ def _turning_point(reference, lo: int, hi: int) -> float:
     self-convolution of the stretch shows at ``2 t0``.
     """
     width = hi - lo
-    lo, hi = max(0, lo - width), min(reference.size, hi + width)
-    x = np.asarray(reference[lo:hi], dtype=np.float64)
+    first, last = max(0, lo - width), min(reference.size, hi + width)     # the turn and as much either side
+    x = np.asarray(reference[first:last], dtype=np.float64)
     x = x - x.mean()
-    folded = scipy.signal.fftconvolve(x, x)            # folded[m] = sum_j x[j] x[m - j]
-    middle = np.arange(width, 3 * width)[: max(1, min(2 * width, folded.size - width))]
-    m = int(middle[np.argmax(folded[middle])])
-    return lo + m / 2.0
+    folded = scipy.signal.fftconvolve(x, x)            # folded[m] = sum_j x[j] x[m - j]: centre first + m / 2
+    candidates = slice(2 * (lo - first), 2 * (hi - first))                # centres inside the turn
+    m = 2 * (lo - first) + int(np.argmax(folded[candidates]))
+    return first + m / 2.0
 
 
 def _onset(reference, near: int, spacing: float) -> float:
@@ -294,10 +294,34 @@ class SweepsResult:
     status: Status
     message: str
     elapsed_s: float
+    clock: str = "synthetic"
+    fiber_range_m: float = math.nan
+    reference_fwhm_m: float = math.nan
+    fwhm_m: float = math.nan
+    covariance: np.ndarray | None = field(default=None, repr=False)
+    method: str = "sweep"
+    targets: tuple = ()
 
     @property
     def success(self) -> bool:
         return self.status.success
+
+    @property
+    def order(self) -> int:
+        return self.joint.order
+
+    @property
+    def coefficient2(self) -> float:
+        return self.joint.coefficient2
+
+    @property
+    def coefficient2_std(self) -> float:
+        return self.joint.coefficient2_std
+
+    def coefficient_covariance_matrix(self) -> np.ndarray:
+        """Covariance of the shared coefficient(s): what a stored calibration keeps
+        (:meth:`calib.Calibration.from_result` takes this result as it takes a single one)."""
+        return np.asarray(self.covariance)
 
     @property
     def coefficient(self) -> float:
@@ -418,8 +442,12 @@ def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_inde
     joint = _Joint(coefficient=shared.coefficient, coefficient_std=float(stds[0]), coefficient2=shared.coefficient2,
                    coefficient2_std=float(stds[1]) if shared.order == 2 else math.nan, order=shared.order,
                    nfev=search.nfev)
+    first = prepared[0]
     return SweepsResult(layout=layout, joint=joint, sweeps=records, distance_m=combined, distance_std_m=combined_std,
-                        chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start)
+                        chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start,
+                        clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
+                        reference_fwhm_m=first.fiber.fwhm_m, fwhm_m=records[0]["fwhm_m"],
+                        covariance=shared.covariance, method=f"sweep, joint over {d.size} sweeps")
 
 
 @dataclass(frozen=True)
@@ -433,17 +461,25 @@ class _Joint:
 
 
 def _coefficient_spread(search) -> str:
-    """Empty, or how the sweeps' own coefficients, carried to the first sweep's frame, scatter about the joint
-    one beyond their stds (chi-squared at :data:`CONSISTENCY_P`)."""
-    order = search.coefficients.order
-    frame = np.array([m.shared(r.coefficient, r.coefficient2, order)[0] for m, r in zip(search.maps, search.single)])
-    stds = np.array([r.coefficient_std for r in search.single])
-    chi2 = float(np.sum(((frame - search.coefficients.coefficient) / stds) ** 2))
-    dof = frame.size - 1
+    """Empty, or how the sweeps' own coefficients, carried to the first sweep's frame (with their covariance,
+    through the inverse of each map's Jacobian), scatter about the joint ones beyond chi-squared at
+    :data:`CONSISTENCY_P`."""
+    shared = search.coefficients
+    order = shared.order
+    joint = np.array([shared.coefficient, shared.coefficient2][:order])
+    chi2, frames = 0.0, []
+    for m, r in zip(search.maps, search.single):
+        frame = np.array(m.shared(r.coefficient, r.coefficient2, order)[:order])
+        inverse = np.linalg.inv(m.jacobian(*m.shared(r.coefficient, r.coefficient2, order), order))
+        covariance = inverse @ r.coefficient_covariance_matrix() @ inverse.T
+        delta = frame - joint
+        chi2 += float(delta @ np.linalg.solve(covariance, delta))
+        frames.append((frame[0], math.sqrt(covariance[0, 0])))
+    dof = order * (len(frames) - 1)
     if not dof or scipy.stats.chi2.sf(chi2, dof) >= CONSISTENCY_P:
         return ""
     return (f"the sweeps disagree on the coefficient (chi2 {chi2:.1f} over {dof} degrees of freedom): "
-            + ", ".join(f"{k:.6e} +- {e:.1e}" for k, e in zip(frame, stds)))
+            + ", ".join(f"{k:.6e} +- {e:.1e}" for k, e in frames))
 
 
 def _sweep_distance(prepared, search, i: int) -> tuple[float, np.ndarray, float, float]:

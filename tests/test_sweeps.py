@@ -221,14 +221,36 @@ def test_selecting_sweeps(numpy_record):
 
 
 def test_cli_on_a_triangle_record(tmp_path, numpy_record):
-    path = tmp_path / "triangle.npz"
+    """Calibrate a triangle record, save its calibration (the first sweep's frame), measure a capture of one
+    up-sweep of the same instrument with it."""
+    path, saved, single = tmp_path / "triangle.npz", tmp_path / "cal.json", tmp_path / "one.npz"
     calib.save_capture(numpy_record, path)
-    proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(path), "--json"], capture_output=True,
-                          text=True, timeout=600)
+    calib.save_capture(numpy_triangle(count=1, seed=5), single)
+    proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(path), "--json", "--save", str(saved)],
+                          capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     record = json.loads(proc.stdout)
     assert record["sweep_count"] == 2 and record["shape"] == "triangle" and record["status"] == "converged"
-    proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(path), "--sweeps", "1", "--save",
-                           str(tmp_path / "cal.json")], capture_output=True, text=True, timeout=600)
+    stored = calib.Calibration.load(saved)
+    assert stored.coefficient == record["coefficient"] and stored.order == 2
+    proc = subprocess.run([sys.executable, "-m", "calib", "measure", str(single), "--calibration", str(saved),
+                           "--json"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    measured = json.loads(proc.stdout.splitlines()[0])
+    assert abs(measured["distance_m"] - 6.5) < 3 * measured["distance_std_m"]
+    proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(path), "--sweeps", "1"],
+                          capture_output=True, text=True, timeout=600)
     assert proc.returncode == 2 and "drops out" in proc.stderr and "--sweeps auto" in proc.stderr
-    assert not (tmp_path / "cal.json").exists()
+
+
+@pytest.mark.parametrize("before, after", [(900, 200), (200, 900), (500, 500)])
+def test_the_turning_point_is_where_the_reference_is_even(before, after):
+    """A turn ``cos(phi0 - a (t - t0)**2)`` in noise, its weak stretch placed unevenly about ``t0``."""
+    from calib.sweeps import _turning_point
+
+    rng = np.random.default_rng(before)
+    t0 = 20_000.3
+    t = np.arange(40_000.0)
+    x = np.cos(1.234 - 1.7e-4 * (t - t0) ** 2) + 0.01 * rng.standard_normal(t.size)
+    found = _turning_point(x, int(t0) - before, int(t0) + after)
+    assert abs(found - t0) <= 0.5
