@@ -528,8 +528,6 @@ def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_TH
     ``bounds``: one pair, the first coefficient's (default :func:`calib.physics.default_bounds`); the second's
     are the default.
     """
-    import scipy.stats
-
     from estimators import dense_sweep
     from estimators.base import RIDGE
 
@@ -547,7 +545,7 @@ def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_TH
     noise = effective_noise_power(prepared.noise_target, -first.fun, prepared.resampled.size)
     evaluations = {1: prepared.objective(1).evaluate(k1), 2: prepared.objective(2).evaluate(*second.x)}
     statistic = 2 * (second.fun**2 - first.fun**2) / noise * target_share(prepared, evaluations[2])
-    p_value = float(scipy.stats.chi2.sf(max(statistic, 0.0), 1))
+    p_value = math.erfc(math.sqrt(max(statistic, 0.0) / 2))          # chi-squared(1)'s survival function
     scale = prepared.distance_scale(k1)
     scales = {1: scale, 2: prepared.distance_scale(second.x[0])}
     distances = {o: e.distance_m * scales[o] for o, e in evaluations.items()}

@@ -19,15 +19,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
-import scipy.signal
-import scipy.stats
 
 from .bands import BAND_TAPER, BandSignal, band_mask
 from .capture import Capture
 from .errors import InputError
 from .progress import progress
 from .resample import resample
-from .spectrum import fft_workers
+from .spectrum import fft_workers, window
 
 PHASE_OVERSAMPLE = 4
 """Coarse phase grid points per bin of beat bandwidth (>= 2 avoids aliasing the baseband)."""
@@ -190,6 +188,8 @@ history has samples of kurtosis 1.5 (the arcsine law), Gaussian noise 3."""
 
 def sample_kurtosis(x: np.ndarray) -> float:
     """Kurtosis (Pearson's, 3 for Gaussian noise) of the samples of ``x``."""
+    import scipy.stats
+
     return float(scipy.stats.kurtosis(np.asarray(x, dtype=np.float64), fisher=False))
 
 
@@ -205,10 +205,10 @@ def beat_band(reference: np.ndarray) -> tuple[float, float]:
     length = min(SEGMENT, n)
     count = max(1, min(SEGMENTS, n // length))
     starts = np.linspace(0, n - length, count).astype(int)
-    window = scipy.signal.get_window("hann", length)
+    weights = window("hann", length, periodic=True)
     segments = np.stack([reference[s:s + length] for s in starts]).astype(np.float64)
     segments -= segments.mean(axis=1, keepdims=True)
-    spectra = scipy.fft.rfft(segments * window, axis=-1, workers=fft_workers())
+    spectra = scipy.fft.rfft(segments * weights, axis=-1, workers=fft_workers())
     power = np.mean(spectra.real**2 + spectra.imag**2, axis=0)
     skip = 4  # DC, offsets and a slow envelope are never the beat
     body = power[skip:]

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
-import scipy.signal
 
 from .errors import check_choice
 
@@ -35,12 +34,40 @@ def fft_workers() -> int:
 
 # -- windows ---------------------------------------------------------------------------
 
-def window(name: str, size: int) -> np.ndarray | None:
-    """Window weights; ``None`` for the rectangular window (the paper's choice)."""
+COSINE_SUMS = {
+    "hann": (0.5, 0.5),
+    "hamming": (0.54, 0.46),
+    "blackman": (0.42, 0.50, 0.08),
+    "blackmanharris": (0.35875, 0.48829, 0.14128, 0.01168),
+    "flattop": (0.21557895, 0.41663158, 0.277263158, 0.083578947, 0.006947368),
+}
+"""Every window but the rectangular is a cosine sum ``sum_k a_k cos(k x)``, ``x`` from ``-pi`` to ``pi``
+over the record: ``scipy.signal.windows``' definitions (the test compares the weights with
+``scipy.signal.get_window``)."""
+
+
+def window(name: str, size: int, *, periodic: bool = False) -> np.ndarray | None:
+    """Window weights, symmetric (``periodic``: of ``size + 1`` points less the last, for spectral
+    estimation); ``None`` for the rectangular window (the paper's choice).
+
+    Computed here rather than by ``scipy.signal``, whose import (with
+    ``scipy.stats``) is 0.5-1 s of a fresh process's first calibration: the
+    cosine sum is a polynomial in ``c = cos x`` (``cos k x`` is the Chebyshev
+    polynomial ``T_k(c)``), evaluated by Horner's rule in place.
+    """
     check_window(name)
     if name == "rectangular":
         return None
-    return scipy.signal.get_window(name, size, fftbins=False)
+    if size <= 1:
+        return np.ones(size)
+    points = size + 1 if periodic else size
+    c = np.cos(np.linspace(-np.pi, np.pi, points))
+    power = np.polynomial.chebyshev.cheb2poly(COSINE_SUMS[name])       # increasing powers of c
+    out = np.full(points, power[-1])
+    for coefficient in power[-2::-1]:
+        out *= c
+        out += coefficient
+    return out[:size] if periodic else out
 
 
 def check_window(name: str) -> None:
@@ -50,7 +77,7 @@ def check_window(name: str) -> None:
 @functools.lru_cache(maxsize=None)
 def _sidelobe_table(name: str):
     size, zoom = 1024, 32
-    w = np.ones(size) if name == "rectangular" else scipy.signal.get_window(name, size, fftbins=False)
+    w = np.ones(size) if name == "rectangular" else window(name, size)
     mag = np.abs(np.fft.rfft(w, size * zoom))
     mag /= mag[0]
     half = mag.size

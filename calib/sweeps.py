@@ -41,8 +41,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-import scipy.signal
-import scipy.stats
 
 from .bands import BandSignal
 from .capture import Capture
@@ -205,6 +203,8 @@ def _turning_point(reference, lo: int, hi: int) -> float:
     Near the turn the beat is ``cos(Phi_max - a (t - t0)**2)``: ``x(t0 + j) x(t0 - j)`` adds up, which the
     self-convolution of the stretch shows at ``2 t0``.
     """
+    import scipy.signal
+
     width = hi - lo
     first, last = max(0, lo - width), min(reference.size, hi + width)     # the turn and as much either side
     x = np.asarray(reference[first:last], dtype=np.float64)
@@ -423,6 +423,8 @@ def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_inde
     combined_std = math.hypot(math.sqrt(combined_var), tau_rel * abs(combined))
     for record in records:
         record["distance_std_m"] = math.hypot(record["distance_std_m"], tau_rel * abs(record["distance_m"]))
+    import scipy.stats
+
     dof = d.size - 1
     p_value = float(scipy.stats.chi2.sf(chi2, dof)) if dof else 1.0
     status, message = joint_status(search, labels)
@@ -475,6 +477,8 @@ def _coefficient_spread(search) -> str:
         delta = frame - joint
         chi2 += float(delta @ np.linalg.solve(covariance, delta))
         frames.append((frame[0], math.sqrt(covariance[0, 0])))
+    import scipy.stats
+
     dof = order * (len(frames) - 1)
     if not dof or scipy.stats.chi2.sf(chi2, dof) >= CONSISTENCY_P:
         return ""

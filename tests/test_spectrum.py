@@ -118,3 +118,12 @@ def test_sidelobe_envelope_bounds_the_rectangular_window():
     exact = np.abs(np.sinc(d))
     assert np.all(bound >= exact * 0.999)
     assert np.all(bound <= 1.5 / (np.pi * (d - 1)))
+
+
+@pytest.mark.parametrize("name", [w for w in spectrum.WINDOWS if w != "rectangular"])
+def test_windows_are_scipys(name):
+    from calib.spectrum import window
+
+    for size in (1, 2, 7, 1000, 1001):
+        assert np.abs(window(name, size) - scipy.signal.get_window(name, size, fftbins=False)).max() < 1e-14
+        assert np.abs(window(name, size, periodic=True) - scipy.signal.get_window(name, size)).max() < 1e-14
