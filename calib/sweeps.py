@@ -180,8 +180,8 @@ def _boundary(reference, band: BandSignal, end: int, start: int, beat_rms: float
 
 
 def _cuts(reference, band: BandSignal, runs, kinds):
-    """Per boundary: (raw sample where the sweep before ends, raw sample where the next one starts, the
-    half cycles between the next one's start and where its frame index is known)."""
+    """Per boundary: the raw sample where the sweep before ends and the one (on the grid) where the next
+    starts; after a fly-back also the raw sample where the light came back (the next sweep's frame origin)."""
     cuts = []
     for i, kind in enumerate(kinds):
         end, start = runs[i][1], runs[i + 1][0]
@@ -339,6 +339,7 @@ class SweepsResult:
             "distance_m": self.distance_m, "distance_std_m": self.distance_std_m,
             "success": self.success, "status": self.status.name.lower(), "message": self.message,
             "sweep_count": len(self.layout), "shape": self.layout.shape, "sweeps_chi2": self.chi2,
+            "method": self.method, "clock": self.clock, "fiber_range_m": self.fiber_range_m,
             "nfev": joint.nfev, "elapsed_s": self.elapsed_s, "sweeps": self.sweeps,
             "dropped": self.layout.dropped or None})
 
@@ -387,6 +388,8 @@ def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_inde
     ``bounds``: for the first sweep's coefficient; ``prepare_options`` go to
     :func:`calib.prepare`.
     """
+    import scipy.stats
+
     from .calibration import prepare
     from .joint import FrameMap, joint_search, joint_status
 
@@ -423,8 +426,6 @@ def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_inde
     combined_std = math.hypot(math.sqrt(combined_var), tau_rel * abs(combined))
     for record in records:
         record["distance_std_m"] = math.hypot(record["distance_std_m"], tau_rel * abs(record["distance_m"]))
-    import scipy.stats
-
     dof = d.size - 1
     p_value = float(scipy.stats.chi2.sf(chi2, dof)) if dof else 1.0
     status, message = joint_status(search, labels)

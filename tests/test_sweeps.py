@@ -43,9 +43,10 @@ BETA3_SMF = 1.2e-40       # SMF-28 at 1550 nm: S = 0.09 ps/nm^2/km
 
 
 def numpy_triangle(count=2, *, fs=1e6, duration=2.0, turn=0.03, mu=7e11, beta3=BETA3_SMF, fiber_m=10.0,
-                   air_m=(6.5,), snr_db=20.0, seed=0, start=0.0):
+                   air_m=(6.5,), snr_db=20.0, seed=0, start=0.0, delay_beta2=BETA2):
     """Both channels of a triangle record from the formulas of the model: ``Phi = x D(dw)`` on each path, the
-    speed through each turn ``mu cos(pi u / turn)``; ``air_m`` per sweep (a target that moves)."""
+    speed through each turn ``mu cos(pi u / turn)``; ``air_m`` per sweep (a target that moves);
+    ``delay_beta2``: delay fibre 2's (another batch than the reference's)."""
     rng = np.random.default_rng(seed)
     period = duration + turn
     n = int(round((count * duration + (count - 1) * turn) * fs))
@@ -59,12 +60,13 @@ def numpy_triangle(count=2, *, fs=1e6, duration=2.0, turn=0.03, mu=7e11, beta3=B
     turning = np.where(odd, -1.0, 1.0) * mu * turn / np.pi * np.sin(np.pi * v / turn) + np.where(odd, 0.0, top)
     dw = 2 * np.pi * np.where(u > duration, turning, sweeping)
     prop = dw / VG + BETA2 * dw**2 / 2 + beta3 * dw**3 / 6
+    delay = dw / VG + delay_beta2 * dw**2 / 2 + beta3 * dw**3 / 6         # delay fibre 2 (measurement paths)
     x_ref, x_fib = TAU_REF * VG, 2 * VG * fiber_m / C_M_PER_S
     air = np.asarray(air_m, dtype=float)[np.minimum(index.astype(int), len(air_m) - 1)]
     sigma = 0.6 / math.sqrt(2 * 10 ** (snr_db / 10))
     reference = np.cos(x_ref * prop) + 0.01 * rng.standard_normal(n)
-    measurement = (0.3 * np.cos(2 * VG * 0.4 / C_M_PER_S * prop) + np.cos(x_fib * prop)
-                   + 0.6 * np.cos(x_fib * prop + 2 * air / C_M_PER_S * dw) + sigma * rng.standard_normal(n))
+    measurement = (0.3 * np.cos(2 * VG * 0.4 / C_M_PER_S * delay) + np.cos(x_fib * delay)
+                   + 0.6 * np.cos(x_fib * delay + 2 * air / C_M_PER_S * dw) + sigma * rng.standard_normal(n))
     return calib.Capture(reference=reference, measurement=measurement, fs=fs, reference_delay_s=TAU_REF)
 
 
@@ -185,6 +187,18 @@ def test_a_target_that_moves_between_sweeps_is_flagged():
     result = calibrate_sweeps(record)
     assert result.status is calib.Status.SWEEPS
     assert "disagree" in result.message and "6.50000" in result.message
+
+
+def test_a_delay_fibre_of_another_batch_is_right_or_flagged():
+    """Delay fibre 2 with beta2 1 % off the reference's: the end-face clock's coefficient is then not the
+    reference's, and a reversed sweep's start delay with it is off (2.6 um at 6.5 m measured): every sweep
+    right within 3 sigma + 50 nm, or a status that says the sweeps disagree."""
+    result = calibrate_sweeps(numpy_triangle(count=2, delay_beta2=1.01 * BETA2, seed=3))
+    if result.success:
+        for record in result.sweeps:
+            assert abs(record["distance_m"] - 6.5) < 3 * record["distance_std_m"] + 50e-9
+    else:
+        assert result.status is calib.Status.SWEEPS and "disagree" in result.message
 
 
 def test_partial_sweeps_at_the_ends(numpy_record):
