@@ -176,12 +176,14 @@ class Calibration:
             raise InputError(f"{path}: incomplete calibration record ({exc})") from None
 
     def apply(self, capture: Capture, *, fiber_range_m: float | None = None,
-              target_range_m: float | None = None) -> CalibrationResult:
+              target_range_m: float | None = None, prepared=None) -> CalibrationResult:
         """Measure ``capture`` with this calibration's coefficient(s): no search.
 
         The end face is looked for where the calibrating capture had it (its
         range, unless ``fiber_range_m`` says otherwise): the instrument's own
-        fibre does not move between captures.
+        fibre does not move between captures. ``prepared``: ``capture`` already
+        prepared with this calibration's clock and window (the capture it was
+        made on, in ``calib report``), used as it is.
         """
         if fiber_range_m is None:
             fiber_range_m = self.calibration_target.get("fiber_range_m")
@@ -190,9 +192,10 @@ class Calibration:
                              f"calibration's ({self.reference_delay_s:.9g} s): the coefficient belongs to another "
                              "reference interferometer")
         start = time.perf_counter()
-        prepared = prepare(capture, window=self.window, clock=self.clock, density=self.density,
-                           fiber_range_m=fiber_range_m, target_range_m=target_range_m,
-                           reference_delay_std_s=self.reference_delay_std_s)
+        if prepared is None or prepared.problem.clock != self.clock or prepared.window != self.window:
+            prepared = prepare(capture, window=self.window, clock=self.clock, density=self.density,
+                               fiber_range_m=fiber_range_m, target_range_m=target_range_m,
+                               reference_delay_std_s=self.reference_delay_std_s)
         targets = [measure_target(prepared, target, self) for target in prepared.targets]
         primary = targets[0]                  # the primary target comes first
         lo, hi = self.validity.get("air_distance_m", [-math.inf, math.inf])

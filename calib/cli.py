@@ -626,7 +626,8 @@ def _report(args) -> int:
     repeats = []
     if len(args.captures) > 1 and result.success:
         calibration = Calibration.from_result(result, first, window=args.window, density=args.density)
-        repeats = repeat_rows(calibration, args.captures, load=_loader(args), first=first, **_hints(args))
+        repeats = repeat_rows(calibration, args.captures, load=_loader(args), first=first, first_prepared=prepared,
+                              **_hints(args))
     settings = {k: v for k, v in dict(method=args.method, order=args.order, criterion=args.criterion,
                                       bounds=_bounds(args), **_preparation_kwargs(args),
                                       **_estimator_options(args)).items() if v not in (None, 0.0)}

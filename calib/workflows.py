@@ -76,25 +76,28 @@ def compare(prepared: Prepared, *, order: int | None = None, bounds=None,
 
 
 def apply_to_files(calibration: Calibration, paths: Sequence, *, load: Callable[[object], Capture],
-                   first: Capture | None = None, label: str = "measure", **hints) -> Iterator[tuple[object, CalibrationResult]]:
+                   first: Capture | None = None, first_prepared=None, label: str = "measure",
+                   **hints) -> Iterator[tuple[object, CalibrationResult]]:
     """Measure each capture file with ``calibration`` (no search), loading one at a time.
 
-    ``first``, when given, is the capture of ``paths[0]``, already loaded;
-    ``hints`` are :meth:`Calibration.apply`'s range hints.
+    ``first``, when given, is the capture of ``paths[0]``, already loaded
+    (``first_prepared``: and prepared); ``hints`` are
+    :meth:`Calibration.apply`'s range hints.
     """
     with progress(len(paths), label) as bar:
         for i, path in enumerate(paths):
             capture = first if i == 0 and first is not None else load(path)
-            yield path, calibration.apply(capture, **hints)
+            yield path, calibration.apply(capture, prepared=first_prepared if i == 0 else None, **hints)
             bar.update()
 
 
 def repeat_rows(calibration: Calibration, paths: Sequence, *, load: Callable[[object], Capture],
-                first: Capture | None = None, **hints) -> list[dict]:
+                first: Capture | None = None, first_prepared=None, **hints) -> list[dict]:
     """A repeatability run: each capture's distance before and after compensation with ``calibration``."""
     return [{"capture": str(path), "uncompensated_distance_m": result.uncompensated_distance_m,
              "distance_m": result.distance_m, "distance_std_m": result.distance_std_m}
-            for path, result in apply_to_files(calibration, paths, load=load, first=first, label="repeat", **hints)]
+            for path, result in apply_to_files(calibration, paths, load=load, first=first,
+                                               first_prepared=first_prepared, label="repeat", **hints)]
 
 
 def repeat_summary(rows: Iterable[dict], *, coefficient: float, calibrated_on: str) -> dict:

@@ -257,3 +257,12 @@ def test_the_cli_prints_the_summary(rail, capsys):
     assert main(["calibrate", str(rail[0]), "--points", "5", "-q"]) == 0
     printed = capsys.readouterr().out.splitlines()
     assert printed[1].startswith("method       sweep(5)") and printed[2].startswith("coefficient  k = ")
+
+
+def test_applying_to_the_prepared_capture_it_was_made_on_is_the_same(small_capture, small_prepared):
+    """``calib report`` measures the calibrating capture on its own preparation (no second one)."""
+    result = calib.calibration.calibrate_prepared(small_prepared)
+    calibration = calib.Calibration.from_result(result, small_capture)
+    again = calibration.apply(small_capture)
+    reused = calibration.apply(small_capture, prepared=small_prepared)
+    assert reused.distance_m == again.distance_m and reused.distance_std_m == again.distance_std_m
