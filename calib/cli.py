@@ -192,8 +192,21 @@ ESTIMATOR_OPTIONS = {  # command-line flag -> estimator option
 FINISHES = ("brent", "nlopt", "optimistix", "none")
 
 
+def _sweeps(value: str):
+    """``--sweeps``: ``auto`` or a whole number >= 1 (refused at parsing, before any capture is read)."""
+    if value == "auto":
+        return value
+    try:
+        count = int(value)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"'auto' or a number of sweeps >= 1, not {value!r}")
+    return count
+
+
 def _add_sweep_options(p):
-    p.add_argument("--sweeps", default="auto", metavar="auto|N",
+    p.add_argument("--sweeps", default="auto", type=_sweeps, metavar="auto|N",
                    help="sweeps in a record: 'auto' finds them from the reference (turns of a triangle, fly-backs of "
                         "a sawtooth) and calibrates them jointly; N: the first N; 1: the record is one sweep, "
                         "no looking")
@@ -574,8 +587,7 @@ def _batch(args) -> int:
 
 
 def _batch_joint(args, files, spec, calibration) -> int:
-    from .batches import RowWriter, dask_client
-    from .batches import joint_by_instrument
+    from .batches import RowWriter, dask_client, joint_by_instrument
 
     if calibration is not None or args.resume:
         raise InputError("--joint calibrates: leave out --calibration and --resume")

@@ -268,3 +268,13 @@ def test_the_turning_point_is_where_the_reference_is_even(before, after):
     x = np.cos(1.234 - 1.7e-4 * (t - t0) ** 2) + 0.01 * rng.standard_normal(t.size)
     found = _turning_point(x, int(t0) - before, int(t0) + after)
     assert abs(found - t0) <= 0.5
+
+
+def test_bad_sweep_options_are_refused_before_reading():
+    with pytest.raises(calib.InputError, match="sweep.shape"):
+        dataclasses.replace(small_table1().sweep, shape="zigzag")
+    with pytest.raises(calib.InputError, match="count = 1"):
+        dataclasses.replace(small_table1().sweep, count=3)
+    proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", "no-such-file.npz", "--sweeps", "foo"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2 and "number of sweeps" in proc.stderr and "no-such-file" not in proc.stderr
