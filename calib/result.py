@@ -30,10 +30,9 @@ class Status(enum.Enum):
              "the reference): the synthetic clock assumes one and is biased here; use --clock auto or end-face")
     ORDER = ("the data need a second coefficient (third-order dispersion) that this method does not search: "
              "use --method sweep, nlopt or optimistix, or --order 1 to force one")
-    SWEEPS = ("the record's sweeps disagree beyond their uncertainties (a moving target; sweeps that do not "
-              "start where the first did; with the end-face clock, a delay fibre unlike the reference, whose "
-              "coefficient is then not the reference's that a reversed sweep's start delay needs): the note lists "
-              "each sweep's distance; calibrate one with --sweep-index")
+    SWEEPS = ("the record's sweeps disagree beyond their uncertainties (a moving target, a reference drifting "
+              "between sweeps, or sweeps that do not start where the first did): the note lists each sweep's "
+              "distance; calibrate one with --sweep-index")
     FAILED = "the search failed"
 
     @property

@@ -112,6 +112,11 @@ class Separated:
         coef, _ = phase_fit(self.fiber, self.size, degree=degree)     # at baseband
         return float(self.fiber.carrier + coef[1] / (2 * np.pi * self.size))
 
+    def fiber_start_frequency_std(self, degree: int = START_DEGREE) -> float:
+        """Standard deviation of :meth:`fiber_start_frequency` from the fit's noise (cycles per sample)."""
+        _, cov = phase_fit(self.fiber, self.size, degree=degree)
+        return float(math.sqrt(max(cov[1, 1], 0.0)) / (2 * np.pi * self.size))
+
     def fiber_start_excess(self, degree: int = START_DEGREE) -> float:
         """How far the start frequency moves with one more degree, beyond the noise of that move (relative).
 

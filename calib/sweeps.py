@@ -26,9 +26,12 @@ turn is cut symmetrically about its turning point (where the raw reference
 is even in time), so the reversed sweep starts where the one before it ended;
 a sawtooth's sweeps start where the first did (``N = 0``, the laser's repeated
 start frequency). The joint coefficient maximises the sum of the sweeps'
-log-likelihoods (:func:`calib.joint.joint_from_prepared`); each sweep's
+log-likelihoods (:func:`calib.joint.joint_search`); each sweep's
 distance is its own at the mapped coefficient, divided by ``q``, with the
-joint coefficient's covariance carried through both. Sweeps whose distances
+joint coefficient's covariance carried through both. All sweeps use the
+first's clock; on the end-face clock the coefficient is the delay fibre's,
+and ``q`` is corrected to the reference's by the ratio of the sweep's
+end-face start frequency to the first's (:func:`_end_face_scales`). Sweeps whose distances
 disagree beyond their uncertainties (a moving target, a sawtooth that does not
 restart where it started) give a status that says so.
 """
@@ -395,16 +398,20 @@ def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_inde
 
     start = time.perf_counter()
     layout = select(layout or find_sweeps(capture), sweeps, sweep_index)
-    prepared = [prepare(sweep_capture(capture, s), reference_clock=s.clock, **prepare_options) for s in layout.spans]
+    first = prepare(sweep_capture(capture, layout.spans[0]), reference_clock=layout.spans[0].clock, **prepare_options)
+    same = dict(prepare_options, clock=first.problem.clock)          # one clock for all: one coefficient's meaning
+    prepared = [first] + [prepare(sweep_capture(capture, s), reference_clock=s.clock, **same)
+                          for s in layout.spans[1:]]
     maps = [FrameMap(s.direction, s.frame_start) for s in layout.spans]
     labels = [f"sweep {i}" for i in range(len(maps))]
     if order is None and any(s.direction < 0 for s in layout.spans):
         order = 2       # up and down sweeps differ by beta3's dispersion slope: k2 is free (module docstring)
     search = joint_search(prepared, order=order, bounds=bounds, maps=maps)
     shared = search.coefficients
+    scales = _end_face_scales(prepared)
     distances, gradients, conditional, records = [], [], [], []
     for i, (span, p, r) in enumerate(zip(layout.spans, prepared, search.single)):
-        distance, gradient, variance, fwhm = _sweep_distance(p, search, i)
+        distance, gradient, variance, fwhm = _sweep_distance(p, search, i, scales[i])
         distances.append(distance)
         gradients.append(gradient)
         conditional.append(variance)
@@ -445,7 +452,6 @@ def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_inde
     joint = _Joint(coefficient=shared.coefficient, coefficient_std=float(stds[0]), coefficient2=shared.coefficient2,
                    coefficient2_std=float(stds[1]) if shared.order == 2 else math.nan, order=shared.order,
                    nfev=search.nfev)
-    first = prepared[0]
     return SweepsResult(layout=layout, joint=joint, sweeps=records, distance_m=combined, distance_std_m=combined_std,
                         chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start,
                         clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
@@ -487,9 +493,33 @@ def _coefficient_spread(search) -> str:
             + ", ".join(f"{k:.6e} +- {e:.1e}" for k, e in frames))
 
 
-def _sweep_distance(prepared, search, i: int) -> tuple[float, np.ndarray, float, float]:
-    """Sweep ``i``'s distance in the first sweep's frame (its own divided by ``q``), its gradient against the
-    shared coefficients, its variance given them, and its FWHM.
+def _end_face_scales(prepared) -> list[tuple[float, float]]:
+    """Per sweep, the end-face clock's correction of ``q`` and its relative variance: ``(1, 0)`` on the
+    synthetic clock.
+
+    With the end-face clock the coefficient is the delay fibre's, not the
+    reference's (the two differ when the fibres do), and ``q`` from it is the
+    delay fibre's ratio of delays; the reference's, which a sweep's start
+    delay is, differs from it by the ratio of the end face's frequencies on the
+    reference axis at the sweep's start and at the first's (``d psi_f / dn``
+    is ``pi tau_f / tau_ref`` there): each sweep's own end-face start
+    frequency over the first's (docs/model.md, section 8).
+    """
+    if prepared[0].problem.clock != "end-face":
+        return [(1.0, 0.0)] * len(prepared)
+    first = prepared[0].separated
+    f0, s0 = first.fiber_start_frequency(), first.fiber_start_frequency_std()
+    out = [(1.0, 0.0)]
+    for p in prepared[1:]:
+        f, s = p.separated.fiber_start_frequency(), p.separated.fiber_start_frequency_std()
+        out.append((f / f0, (s / f) ** 2 + (s0 / f0) ** 2))
+    return out
+
+
+def _sweep_distance(prepared, search, i: int, scale=(1.0, 0.0)) -> tuple[float, np.ndarray, float, float]:
+    """Sweep ``i``'s distance in the first sweep's frame (its own divided by ``q``, and by the end-face
+    clock's correction ``scale = (ratio, its relative variance)``), its gradient against the shared
+    coefficients, its variance given them, and its FWHM.
 
     The gradient has two parts: the own distance's slope against the own
     coefficients (through the map's Jacobian) and ``1 / q``'s.
@@ -501,14 +531,16 @@ def _sweep_distance(prepared, search, i: int) -> tuple[float, np.ndarray, float,
     m = search.maps[i]
     own = search.own(i)
     e, conditional, slope = distance_at(prepared, prepared.targets[0], own)
-    scale = prepared.distance_scale(own.coefficient)          # a clock trimmed at the sweep's start
+    trim = prepared.distance_scale(own.coefficient)          # a clock trimmed at the sweep's start
     q = m.q(shared.coefficient, shared.coefficient2)
     jac = m.jacobian(shared.coefficient, shared.coefficient2, order)
     dq = m.q_gradient(shared.coefficient, order)
-    distance = e.distance_m * scale / q
-    gradient = (slope @ jac) * scale / q - distance * dq / q
+    ratio, ratio_variance = scale
+    factor = trim / (q * ratio)
+    distance = e.distance_m * factor
+    gradient = (slope @ jac) * factor - distance * dq / q
     clock = prepared.separated.fiber_start_excess() if prepared.problem.clock == "end-face" else 0.0
-    variance = conditional * (scale / q) ** 2 + (clock * distance) ** 2
+    variance = conditional * factor**2 + (clock * distance) ** 2 + ratio_variance * distance**2
     return distance, gradient, variance, e.fwhm_m
 
 

@@ -189,16 +189,15 @@ def test_a_target_that_moves_between_sweeps_is_flagged():
     assert "disagree" in result.message and "6.50000" in result.message
 
 
-def test_a_delay_fibre_of_another_batch_is_right_or_flagged():
-    """Delay fibre 2 with beta2 1 % off the reference's: the end-face clock's coefficient is then not the
-    reference's, and a reversed sweep's start delay with it is off (2.6 um at 6.5 m measured): every sweep
-    right within 3 sigma + 50 nm, or a status that says the sweeps disagree."""
+def test_a_delay_fibre_of_another_batch():
+    """Delay fibre 2 with beta2 1 % off the reference's: the end-face clock's coefficient is then the delay
+    fibre's, and a reversed sweep's start delay from it alone is off (+2.6 um at 6.5 m, 55 sigma, before the
+    end face's own frequencies corrected it): every sweep's distance within 3 sigma."""
     result = calibrate_sweeps(numpy_triangle(count=2, delay_beta2=1.01 * BETA2, seed=3))
-    if result.success:
-        for record in result.sweeps:
-            assert abs(record["distance_m"] - 6.5) < 3 * record["distance_std_m"] + 50e-9
-    else:
-        assert result.status is calib.Status.SWEEPS and "disagree" in result.message
+    assert result.status is calib.Status.CONVERGED and result.clock == "end-face", result.message
+    assert abs(result.coefficient / coefficient(1.01 * BETA2, VG, TAU_REF) - 1) < 0.01     # the delay fibre's k
+    for record in result.sweeps:
+        assert abs(record["distance_m"] - 6.5) < 3 * record["distance_std_m"]
 
 
 def test_partial_sweeps_at_the_ends(numpy_record):
