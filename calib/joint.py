@@ -11,8 +11,10 @@ captures. Each distance is then measured at the joint coefficient
 (:func:`calib.distance.measure_target`): its own noise given the coefficient,
 plus the joint coefficient's covariance through its slope.
 
-Captures of different instruments (reference delays that differ, sweeps in
-opposite directions) are refused: they share no coefficient.
+Captures of different instruments (reference delays that differ) are refused:
+they share no coefficient; so are coefficients of opposite signs once each
+capture's :class:`FrameMap` is applied (the identity for captures of one
+instrument; a reversed sweep of a record, :mod:`calib.sweeps`, has ``d = -1``).
 """
 
 from __future__ import annotations

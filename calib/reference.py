@@ -97,16 +97,62 @@ def reference_phase(reference: np.ndarray, fs: float, *, oversample: int = PHASE
         When the channel has no beat to follow (flat, or no band stands out).
     """
     lo, hi = beat_band(reference)
-    return clock_from_band(blocked_band_signal(reference, lo, hi, oversample=oversample), lo, hi, fs)
+    return clock_from_band(blocked_band_signal(reference, lo, hi, oversample=oversample), lo, hi, fs, reference)
 
 
-def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float) -> ClockPhase:
+def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference: np.ndarray) -> ClockPhase:
     """The clock of a one-sweep record from its beat's band signal (``lo..hi`` cycles per sample): trimmed to
-    where the beat is present, a dropout inside it refused."""
+    where the beat is present, a dropout inside it refused, the half cycles before it
+    (:func:`lead_in_half_cycles`) counted."""
     first, last = _beat_extent(np.abs(band.values), band.spacing, fs)
-    phase = band_phase(band)
-    return ClockPhase(phase=phase[first:last + 1], spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
-                      start_half_cycles=float(abs(phase[first] - phase[0]) / np.pi))
+    phase = band_phase(band, 0, last + 1)
+    first, before = sweep_start(reference, band, first, phase)
+    return ClockPhase(phase=phase[first:], spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
+                      start_half_cycles=before)
+
+
+EDGE_GRID = 8
+"""Grid points of a band signal left out next to where its beat vanishes (the band filter's transient)."""
+LIT_LEVEL = 0.5
+"""A raw reference weaker than this fraction of the beat's RMS is dark (no light): a fly-back, a laser off."""
+
+
+def sweep_start(reference: np.ndarray, band: BandSignal, first: int, phase: np.ndarray) -> tuple[int, float]:
+    """The grid point the clock starts at, and the reference half cycles between the sweep's start and it,
+    given ``first``, where the beat is first present.
+
+    A sweep that starts from rest has a beat too slow for the band before it:
+    its phase there is still the sweep's (the band signal's, unwrapped). A
+    record that starts dark (before the light, in a fly-back) has noise
+    there: the sweep starts where the light does (:func:`light_onset`), the
+    clock at the first grid point after it (the band filter rings a few
+    points ahead of the light), and the half cycles between are the beat's
+    rate times that time.
+    """
+    if first <= 0:
+        return 0, 0.0
+    spacing = band.spacing
+    beat_rms = float(np.median(np.abs(band.values))) / np.sqrt(2)
+    lead = np.asarray(reference[: max(16, int((first - EDGE_GRID) * spacing))], dtype=np.float64)
+    if float(np.std(lead)) > LIT_LEVEL * beat_rms:
+        return first, float(abs(phase[first] - phase[0]) / np.pi)
+    onset = light_onset(reference, int(first * spacing), spacing)
+    start = max(first, int(np.floor(onset / spacing)) + 1)
+    rate = abs(phase[start + 1] - phase[start]) / spacing / np.pi           # half cycles per raw sample there
+    return start, float(rate * (start * spacing - onset))
+
+
+def light_onset(reference: np.ndarray, near: int, spacing: float) -> float:
+    """Raw sample where the light comes on: the reference's envelope crosses half its lit level, looked for a
+    few grid steps around ``near``."""
+    reach = int(64 * spacing)
+    lo, hi = max(0, near - reach), min(reference.size, near + reach)
+    x = np.abs(np.asarray(reference[lo:hi], dtype=np.float64) - np.mean(reference[near:hi]))
+    window = max(4, int(spacing))
+    envelope = np.convolve(x, np.ones(window) / window, mode="same")
+    lit = float(np.median(envelope[-window * 8:])) if envelope.size > window * 8 else float(envelope.max())
+    above = np.flatnonzero(envelope > 0.5 * lit)
+    return float(lo + (above[0] if above.size else near - lo))
 
 
 def band_phase(band: BandSignal, start: int = 0, stop: int | None = None) -> np.ndarray:

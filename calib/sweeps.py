@@ -49,8 +49,8 @@ from .bands import BandSignal
 from .capture import Capture
 from .errors import InputError
 from .fileio import jsonable
-from .reference import (PHASE_OVERSAMPLE, ClockPhase, band_phase, beat_band, beat_runs, blocked_band_signal,
-                        clock_from_band)
+from .reference import (EDGE_GRID, LIT_LEVEL, PHASE_OVERSAMPLE, ClockPhase, band_phase, beat_band, beat_runs,
+                        blocked_band_signal, clock_from_band, light_onset, sweep_start)
 from .result import Status
 
 MIN_RUN_FRACTION = 0.01
@@ -59,12 +59,6 @@ MIN_RUN_FRACTION = 0.01
 FULL_SWEEP = 0.9
 """A sweep of fewer half cycles than this fraction of the longest one is partial (or broken by a dropout)."""
 
-TURN_LEVEL = 0.5
-"""Between two sweeps, a raw reference stronger than this fraction of the beat's RMS is a turn (the laser is
-on); weaker, a blanked fly-back."""
-
-EDGE_GRID = 8
-"""Grid points of the band signal left out next to where the beat vanishes (the band filter's transient)."""
 
 CONSISTENCY_P = 1e-3
 """Sweeps whose distances scatter more than chi-squared allows at this p-value disagree."""
@@ -141,13 +135,13 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
     starts, stops = starts[keep], stops[keep]
     band_hz = (lo * fs, hi * fs)
     if starts.size <= 1:      # one sweep: the whole record, trimmed (or refused) as a single capture's clock
-        clock = clock_from_band(band, lo, hi, fs)
+        clock = clock_from_band(band, lo, hi, fs, reference)
         return SweepLayout(spans=(Span(0, reference.size, 1, 0.0, "", clock),), fs=fs, shape="single")
     runs = [(int(a), int(b)) for a, b in zip(starts, stops)]
     beat_rms = float(np.median(amplitude[np.concatenate([np.arange(a, b) for a, b in runs])])) / math.sqrt(2)
     kinds = [_boundary(reference, band, runs[i][1], runs[i + 1][0], beat_rms) for i in range(len(runs) - 1)]
     cuts = _cuts(reference, band, runs, kinds)
-    spans = _spans(band, runs, kinds, cuts, band_hz, reference.size)
+    spans = _spans(reference, band, runs, kinds, cuts, band_hz)
     lengths = np.array([_half_cycles(s) for s in spans])
     dropped = ""
     longest = lengths.max()
@@ -179,7 +173,7 @@ def _boundary(reference, band: BandSignal, end: int, start: int, beat_rms: float
         lo, hi = int(end * band.spacing), int(start * band.spacing)
     stretch = np.asarray(reference[lo:hi], dtype=np.float64)
     level = float(np.std(stretch)) if stretch.size else 0.0
-    return "turn" if level > TURN_LEVEL * beat_rms else "fly-back"
+    return "turn" if level > LIT_LEVEL * beat_rms else "fly-back"
 
 
 def _cuts(reference, band: BandSignal, runs, kinds):
@@ -194,7 +188,7 @@ def _cuts(reference, band: BandSignal, runs, kinds):
             begin = int(math.ceil((centre + reach) / band.spacing)) * band.spacing     # on the grid
             cuts.append((2 * centre - begin, begin))         # the end mirrors the start about the turning point
         else:
-            onset = _onset(reference, int(start * band.spacing), band.spacing)
+            onset = light_onset(reference, int(start * band.spacing), band.spacing)
             begin = int(math.ceil(onset / band.spacing) + EDGE_GRID) * band.spacing
             cuts.append((int((end - EDGE_GRID) * band.spacing), begin, onset))
     return cuts
@@ -218,26 +212,14 @@ def _turning_point(reference, lo: int, hi: int) -> float:
     return first + m / 2.0
 
 
-def _onset(reference, near: int, spacing: float) -> float:
-    """Raw sample where the light comes back after a fly-back: the reference's envelope crosses half its lit
-    level, looked for a few grid steps around ``near``."""
-    reach = int(64 * spacing)
-    lo, hi = max(0, near - reach), min(reference.size, near + reach)
-    x = np.abs(np.asarray(reference[lo:hi], dtype=np.float64) - np.mean(reference[near:hi]))
-    window = max(4, int(spacing))
-    envelope = np.convolve(x, np.ones(window) / window, mode="same")
-    lit = float(np.median(envelope[-window * 8:])) if envelope.size > window * 8 else float(envelope.max())
-    above = np.flatnonzero(envelope > 0.5 * lit)
-    return float(lo + (above[0] if above.size else near - lo))
-
-
-def _spans(band: BandSignal, runs, kinds, cuts, band_hz, size: int) -> list[Span]:
+def _spans(reference, band: BandSignal, runs, kinds, cuts, band_hz) -> list[Span]:
     """Each sweep's raw stretch (on the band signal's grid), its direction and frame index, and its slice of
     the reference phase."""
     spacing = band.spacing
     spans: list[Span] = []
     phases: list[np.ndarray] = []          # each sweep's phase from its first grid point to its run's end
     firsts: list[int] = []
+    anchors: list[tuple[int, float]] = []  # per sweep: an index into its phase and the frame index there
     for i, (run_start, run_stop) in enumerate(runs):
         if i == 0:
             first, direction, frame = 0, 1, 0.0
@@ -245,8 +227,9 @@ def _spans(band: BandSignal, runs, kinds, cuts, band_hz, size: int) -> list[Span
             first = int(round(cuts[i - 1][1] / spacing))
             prev = spans[-1]
             at = cuts[i - 1][0] / spacing - firsts[-1]        # where the sweep before was cut: this start's mirror
-            advance = (np.interp(at, np.arange(phases[-1].size), phases[-1]) - phases[-1][0]) / math.pi
-            direction, frame = -prev.direction, prev.frame_start + prev.direction * advance
+            index, there = anchors[-1]
+            advance = (np.interp(at, np.arange(phases[-1].size), phases[-1]) - phases[-1][index]) / math.pi
+            direction, frame = -prev.direction, there + prev.direction * advance
         else:
             onset = cuts[i - 1][2]
             first = max(run_start, int(round(cuts[i - 1][1] / spacing)))
@@ -256,16 +239,18 @@ def _spans(band: BandSignal, runs, kinds, cuts, band_hz, size: int) -> list[Span
         last = run_stop - 1 if i == len(cuts) else min(run_stop - 1, int(math.floor(cuts[i][0] / spacing)))
         phase = band_phase(band, first, run_stop)
         if i == 0:      # trimmed where the beat fades in, as a single capture's clock is
-            skip = run_start
+            skip, before = sweep_start(reference, band, run_start, phase)
             clock = ClockPhase(phase=phase[skip:last + 1], spacing=spacing, band_hz=band_hz, offset=skip,
-                               start_half_cycles=float(abs(phase[skip] - phase[0]) / math.pi))
+                               start_half_cycles=before)
         else:
             clock = ClockPhase(phase=phase[:last + 1 - first], spacing=spacing, band_hz=band_hz)
-        spans.append(Span(start=int(round(first * spacing)), stop=min(size, int(round((last + 1) * spacing))),
+        spans.append(Span(start=int(round(first * spacing)), stop=min(reference.size, int(round((last + 1) * spacing))),
                           direction=direction, frame_start=float(frame), after="" if i == 0 else kinds[i - 1],
                           clock=clock))
         phases.append(phase)
         firsts.append(first)
+        # the first sweep's frame counts from its start: at its first present point, the half cycles before it
+        anchors.append((skip, clock.start_half_cycles) if i == 0 else (0, float(frame)))
     return spans
 
 
@@ -397,21 +382,25 @@ def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_inde
     from .joint import FrameMap, joint_search, joint_status
 
     start = time.perf_counter()
-    layout = select(layout or find_sweeps(capture), sweeps, sweep_index)
+    full = layout or find_sweeps(capture)
+    layout = select(full, sweeps, sweep_index)
     first = prepare(sweep_capture(capture, layout.spans[0]), reference_clock=layout.spans[0].clock, **prepare_options)
     same = dict(prepare_options, clock=first.problem.clock)          # one clock for all: one coefficient's meaning
     prepared = [first] + [prepare(sweep_capture(capture, s), reference_clock=s.clock, **same)
                           for s in layout.spans[1:]]
+    origin = None                   # the record's first sweep, prepared (the frame's), when it was left out
+    if first.problem.clock == "end-face" and layout.spans[0] is not full.spans[0]:
+        origin = prepare(sweep_capture(capture, full.spans[0]), reference_clock=full.spans[0].clock, **same)
     maps = [FrameMap(s.direction, s.frame_start) for s in layout.spans]
     labels = [f"sweep {i}" for i in range(len(maps))]
     if order is None and any(s.direction < 0 for s in layout.spans):
         order = 2       # up and down sweeps differ by beta3's dispersion slope: k2 is free (module docstring)
     search = joint_search(prepared, order=order, bounds=bounds, maps=maps)
     shared = search.coefficients
-    scales = _end_face_scales(prepared)
+    scales, common = _end_face_scales(prepared, origin)
     distances, gradients, conditional, records = [], [], [], []
     for i, (span, p, r) in enumerate(zip(layout.spans, prepared, search.single)):
-        distance, gradient, variance, fwhm = _sweep_distance(p, search, i, scales[i])
+        distance, gradient, variance, fwhm = _sweep_distance(p, search, i, scales[i][:2])
         distances.append(distance)
         gradients.append(gradient)
         conditional.append(variance)
@@ -421,7 +410,8 @@ def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_inde
                         "single_distance_std_m": r.distance_std_m, "single_status": r.status.name.lower()})
     d = np.array(distances)
     g = np.array(gradients)
-    cov = np.diag(conditional) + g @ shared.covariance @ g.T        # the sweeps share the coefficient
+    shares = d * np.array([sc[2] for sc in scales])                # the first sweep's end-face frequency
+    cov = np.diag(conditional) + g @ shared.covariance @ g.T + common * np.outer(shares, shares)
     for record, var in zip(records, np.diag(cov)):
         record["distance_std_m"] = math.sqrt(var)
     inv = np.linalg.inv(cov)
@@ -493,9 +483,9 @@ def _coefficient_spread(search) -> str:
             + ", ".join(f"{k:.6e} +- {e:.1e}" for k, e in frames))
 
 
-def _end_face_scales(prepared) -> list[tuple[float, float]]:
-    """Per sweep, the end-face clock's correction of ``q`` and its relative variance: ``(1, 0)`` on the
-    synthetic clock.
+def _end_face_scales(prepared, origin=None) -> tuple[list[tuple[float, float, bool]], float]:
+    """Per sweep, the end-face clock's correction of ``q``, its own relative variance and whether it shares
+    the first sweep's; and that shared relative variance. ``(1, 0, False)`` and 0 on the synthetic clock.
 
     With the end-face clock the coefficient is the delay fibre's, not the
     reference's (the two differ when the fibres do), and ``q`` from it is the
@@ -503,17 +493,21 @@ def _end_face_scales(prepared) -> list[tuple[float, float]]:
     delay is, differs from it by the ratio of the end face's frequencies on the
     reference axis at the sweep's start and at the first's (``d psi_f / dn``
     is ``pi tau_f / tau_ref`` there): each sweep's own end-face start
-    frequency over the first's (docs/model.md, section 8).
+    frequency over the record's first sweep's (``origin``, prepared, when
+    that one is not among ``prepared``; docs/model.md, section 8).
     """
     if prepared[0].problem.clock != "end-face":
-        return [(1.0, 0.0)] * len(prepared)
-    first = prepared[0].separated
-    f0, s0 = first.fiber_start_frequency(), first.fiber_start_frequency_std()
-    out = [(1.0, 0.0)]
-    for p in prepared[1:]:
+        return [(1.0, 0.0, False)] * len(prepared), 0.0
+    reference = (origin or prepared[0]).separated
+    f0, s0 = reference.fiber_start_frequency(), reference.fiber_start_frequency_std()
+    out = []
+    for p in prepared:
+        if p is (origin or prepared[0]):
+            out.append((1.0, 0.0, False))
+            continue
         f, s = p.separated.fiber_start_frequency(), p.separated.fiber_start_frequency_std()
-        out.append((f / f0, (s / f) ** 2 + (s0 / f0) ** 2))
-    return out
+        out.append((f / f0, (s / f) ** 2, True))
+    return out, (s0 / f0) ** 2
 
 
 def _sweep_distance(prepared, search, i: int, scale=(1.0, 0.0)) -> tuple[float, np.ndarray, float, float]:

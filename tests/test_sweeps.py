@@ -277,3 +277,32 @@ def test_bad_sweep_options_are_refused_before_reading():
     proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", "no-such-file.npz", "--sweeps", "foo"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 2 and "number of sweeps" in proc.stderr and "no-such-file" not in proc.stderr
+
+
+def test_one_sweep_of_a_record_with_another_batch_of_delay_fibre():
+    """--sweep-index of a later sweep on the end-face clock: its start delay is corrected against the record's
+    first sweep, which it is not (a 44-sigma error before)."""
+    record = numpy_triangle(count=2, delay_beta2=1.01 * BETA2, seed=3)
+    one = calibrate_sweeps(record, sweep_index=1)
+    assert one.status is calib.Status.CONVERGED and one.clock == "end-face", one.message
+    assert abs(one.distance_m - 6.5) < 3 * one.distance_std_m
+
+
+def _dark_lead_in(capture, seconds):
+    """``seconds`` of detector noise before the record: a DAQ that starts before the light does."""
+    rng = np.random.default_rng(11)
+    n = int(seconds * capture.fs)
+    dark = lambda x: np.concatenate([0.01 * rng.standard_normal(n), x])        # noqa: E731
+    return dataclasses.replace(capture, reference=dark(capture.reference), measurement=dark(capture.measurement))
+
+
+def test_a_record_that_starts_dark(small_capture):
+    """The half cycles before the first present beat are counted from where the light comes on, not over the
+    noise before it (which made up 56 000 of them: +16 um)."""
+    record = calibrate_sweeps(_dark_lead_in(numpy_triangle(count=2), 0.12))
+    assert record.status is calib.Status.CONVERGED, record.message
+    for sweep in record.sweeps:
+        assert abs(sweep["distance_m"] - 6.5) < 3 * sweep["distance_std_m"]
+    single = calib.calibrate(_dark_lead_in(small_capture, 0.06))
+    truth = small_capture.metadata["truth"]["target_air_ranges_m"][0]
+    assert single.success and abs(single.distance_m - truth) < 3 * single.distance_std_m
