@@ -132,14 +132,26 @@ def sweep_start(reference: np.ndarray, band: BandSignal, first: int, phase: np.n
     if first <= 0:
         return 0, 0.0
     spacing = band.spacing
-    beat_rms = float(np.median(np.abs(band.values))) / np.sqrt(2)
-    lead = np.asarray(reference[: max(16, int((first - EDGE_GRID) * spacing))], dtype=np.float64)
-    if float(np.std(lead)) > LIT_LEVEL * beat_rms:
+    if is_lit(reference[: max(16, int((first - EDGE_GRID) * spacing))], band):
         return first, float(abs(phase[first] - phase[0]) / np.pi)
     onset = light_onset(reference, int(first * spacing), spacing)
     start = max(first, int(np.floor(onset / spacing)) + 1)
-    rate = abs(phase[start + 1] - phase[start]) / spacing / np.pi           # half cycles per raw sample there
-    return start, float(rate * (start * spacing - onset))
+    return start, half_cycles_since(band, start, onset)
+
+
+def is_lit(stretch: np.ndarray, band: BandSignal) -> bool:
+    """Whether the laser is on over a stretch of the raw reference: its RMS above :data:`LIT_LEVEL` of the
+    beat's (the band signal's median amplitude over root 2), a beat too slow for the band included."""
+    stretch = np.asarray(stretch, dtype=np.float64)
+    beat_rms = float(np.median(np.abs(band.values))) / np.sqrt(2)
+    return bool(stretch.size) and float(np.std(stretch)) > LIT_LEVEL * beat_rms
+
+
+def half_cycles_since(band: BandSignal, start: int, onset: float) -> float:
+    """Reference half cycles from raw sample ``onset`` (where the light came on) to grid point ``start``: the
+    beat's rate there times that time."""
+    local = band_phase(band, start, start + 2)
+    return float(abs(local[1] - local[0]) / band.spacing / np.pi * (start * band.spacing - onset))
 
 
 def light_onset(reference: np.ndarray, near: int, spacing: float) -> float:

@@ -49,8 +49,8 @@ from .bands import BandSignal
 from .capture import Capture
 from .errors import InputError
 from .fileio import jsonable
-from .reference import (EDGE_GRID, LIT_LEVEL, PHASE_OVERSAMPLE, ClockPhase, band_phase, beat_band, beat_runs,
-                        blocked_band_signal, clock_from_band, light_onset, sweep_start)
+from .reference import (EDGE_GRID, PHASE_OVERSAMPLE, ClockPhase, band_phase, beat_band, beat_runs,
+                        blocked_band_signal, clock_from_band, half_cycles_since, is_lit, light_onset, sweep_start)
 from .result import Status
 
 MIN_RUN_FRACTION = 0.01
@@ -138,8 +138,7 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
         clock = clock_from_band(band, lo, hi, fs, reference)
         return SweepLayout(spans=(Span(0, reference.size, 1, 0.0, "", clock),), fs=fs, shape="single")
     runs = [(int(a), int(b)) for a, b in zip(starts, stops)]
-    beat_rms = float(np.median(amplitude[np.concatenate([np.arange(a, b) for a, b in runs])])) / math.sqrt(2)
-    kinds = [_boundary(reference, band, runs[i][1], runs[i + 1][0], beat_rms) for i in range(len(runs) - 1)]
+    kinds = [_boundary(reference, band, runs[i][1], runs[i + 1][0]) for i in range(len(runs) - 1)]
     cuts = _cuts(reference, band, runs, kinds)
     spans = _spans(reference, band, runs, kinds, cuts, band_hz)
     lengths = np.array([_half_cycles(s) for s in spans])
@@ -166,14 +165,12 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
     return SweepLayout(spans=tuple(spans), fs=fs, shape=shape, dropped=dropped)
 
 
-def _boundary(reference, band: BandSignal, end: int, start: int, beat_rms: float) -> str:
+def _boundary(reference, band: BandSignal, end: int, start: int) -> str:
     """A turn (the beat still there at a low frequency) or a fly-back (no light) between grid points."""
     lo, hi = int((end + EDGE_GRID) * band.spacing), int((start - EDGE_GRID) * band.spacing)
     if hi - lo < 16:
         lo, hi = int(end * band.spacing), int(start * band.spacing)
-    stretch = np.asarray(reference[lo:hi], dtype=np.float64)
-    level = float(np.std(stretch)) if stretch.size else 0.0
-    return "turn" if level > LIT_LEVEL * beat_rms else "fly-back"
+    return "turn" if is_lit(reference[lo:hi], band) else "fly-back"
 
 
 def _cuts(reference, band: BandSignal, runs, kinds):
@@ -231,11 +228,8 @@ def _spans(reference, band: BandSignal, runs, kinds, cuts, band_hz) -> list[Span
             advance = (np.interp(at, np.arange(phases[-1].size), phases[-1]) - phases[-1][index]) / math.pi
             direction, frame = -prev.direction, there + prev.direction * advance
         else:
-            onset = cuts[i - 1][2]
             first = max(run_start, int(round(cuts[i - 1][1] / spacing)))
-            local = band_phase(band, first, first + 2)
-            rate = (local[1] - local[0]) / spacing / math.pi       # half cycles per raw sample at the start
-            direction, frame = spans[-1].direction, rate * (first * spacing - onset)
+            direction, frame = spans[-1].direction, half_cycles_since(band, first, cuts[i - 1][2])
         last = run_stop - 1 if i == len(cuts) else min(run_stop - 1, int(math.floor(cuts[i][0] / spacing)))
         phase = band_phase(band, first, run_stop)
         if i == 0:      # trimmed where the beat fades in, as a single capture's clock is
