@@ -9,30 +9,35 @@ Data flow, one module per stage::
 >>> capture = calib.simulate(calib.preset("paper-table1"))       # doctest: +SKIP
 >>> result = calib.calibrate(capture)                             # doctest: +SKIP
 >>> result.coefficient, result.distance_m                         # doctest: +SKIP
+
+``import calib`` loads what a file-to-distance calibration needs; the rest of
+the package (batches, joint and multi-sweep calibration, calibration files,
+the service's client, the version read from the installed metadata) is imported the first time it is named
+(``calib.simulate``, ``from calib import batch``): a fresh process that
+calibrates one capture does not pay for it.
 """
 
-from importlib.metadata import PackageNotFoundError, version as _version
+import importlib
+import importlib.util
 
-from .batches import batch
-from .calfile import Calibration
 from .calibration import Prepared, calibrate, prepare
 from .capture import Capture
 from .errors import InputError, JobFailed, ServiceError
 from .formats import load_capture, save_capture
 from .jaxtools import float64
-from .joint import calibrate_joint
 from .objective import Evaluation, Objective
 from .physics import default_bounds
 from .resample import resample
 from .result import CalibrationResult, Status
 from .scene import Scene, load_scene, preset
-from .simulate import simulate
-from .sweeps import calibrate_record, calibrate_sweeps, find_sweeps
+from .simulate import simulate   # eager: the submodule of the same name would shadow a lazy function
 
-try:
-    __version__ = _version("fmcw-calib")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0+unknown"
+LAZY = {
+    "batch": "batches", "Calibration": "calfile", "Client": "client", "calibrate_joint": "joint",
+    "calibrate_record": "sweeps", "calibrate_sweeps": "sweeps", "find_sweeps": "sweeps",
+}
+"""Names of the package imported from their module when first named (``Client``: no httpx for ``import calib``).
+None may be the name of its own module: importing ``calib.X`` sets the package's attribute ``X`` to the module."""
 
 __all__ = [
     "Calibration", "CalibrationResult", "Capture", "Client", "Evaluation", "InputError", "JobFailed", "Objective",
@@ -42,10 +47,29 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    """``calib.Client`` (the service's client) is imported when first named: ``import calib`` needs no httpx."""
-    if name == "Client":
-        from .client import Client
+def _installed_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
 
-        return Client
-    raise AttributeError(f"module 'calib' has no attribute {name!r}")
+    try:
+        return version("fmcw-calib")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree
+        return "0+unknown"
+
+
+def __getattr__(name: str):
+    """A name of :data:`LAZY`, ``__version__``, or a submodule (``calib.scene``), imported when first named
+    and kept."""
+    if name in LAZY:
+        value = getattr(importlib.import_module(f".{LAZY[name]}", __name__), name)
+    elif name == "__version__":
+        value = _installed_version()
+    elif not name.startswith("__") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module 'calib' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
