@@ -599,7 +599,8 @@ def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: in
     capture : Capture
     method : str
         Search strategy (:data:`estimators.METHODS`); ``"sweep"`` (default) is a
-        dense grid polished by Brent, the most accurate available.
+        dense grid polished by NLopt (COBYLA; BOBYQA for two coefficients), the most
+        accurate available.
     bounds : sequence of (float, float), optional
         Search bounds per coefficient; default :func:`calib.physics.default_bounds`.
     order : {1, 2}, optional

@@ -272,8 +272,8 @@ def _add_calibration_options(p, *, json_option: bool = True):
                    choices=estimators.METHODS, help="search strategy")
     p.add_argument("--points", type=int, help="sweep: grid points (5: the paper's sweep; default dense)")
     p.add_argument("--finish", type=_choice("finish", FINISHES), choices=FINISHES,
-                   help=f"sweep: local strategy that polishes the best point (default {default_finish(1).name}; "
-                        f"{default_finish(2).name} for --order 2)")
+                   help=f"sweep: local strategy that polishes the best point (default nlopt's "
+                        f"{default_finish(1).algorithm}; its {DEFAULT_ALGORITHMS[2]} along the k-k2 ridge for --order 2)")
     p.add_argument("--algorithm", type=_choice("nlopt algorithm", ALGORITHMS), choices=ALGORITHMS,
                    help=f"nlopt: the algorithm (default {DEFAULT_ALGORITHMS[1]}; {DEFAULT_ALGORITHMS[2]} for --order 2)")
     p.add_argument("--maxeval", type=int,

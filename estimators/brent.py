@@ -5,8 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-import scipy.optimize
-
 from calib.errors import InputError
 from calib.result import Status, search_result
 
@@ -44,6 +42,8 @@ class Brent:
             raise InputError("brent searches one coefficient; use --order 1 or another method (nlopt, optimistix)")
         if not hi > lo:
             raise InputError(f"bounds ({lo}, {hi}) do not bracket anything: need lo < hi")
+        import scipy.optimize     # here: 0.1-0.2 s of imports that only this strategy needs
+
         start = objective.nfev
         resolution = objective.problem.coefficient_resolution()
         nit = 0

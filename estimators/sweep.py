@@ -6,8 +6,8 @@ bounds. The default is a dense grid stepped by two of the objective's
 resolutions (:meth:`calib.compensation.AirProblem.coefficient_resolution`:
 1 rad of residual phase each; the peak in ``k`` is ~20 of them wide),
 and a ``finish`` estimator polishes the best grid point within its
-neighbours, like ``scipy.optimize.brute(..., finish=...)``: by default Brent
-for one coefficient, NLopt's BOBYQA for two. With two coefficients the grid
+neighbours, like ``scipy.optimize.brute(..., finish=...)``: by default NLopt,
+COBYLA for one coefficient (:data:`FINISH_1D`), BOBYQA for two. With two coefficients the grid
 covers both, a step of one resolution in each (the coefficients are strongly
 correlated: a cubic residual is partly undone by a quadratic one), and the
 finish searches the box of the best point's neighbours.
@@ -27,7 +27,6 @@ from calib.physics import tied_coefficient2
 from calib.result import Status, search_result
 
 from .base import RIDGE, RIDGE_RESOLUTIONS, Estimator, best_so_far, near_edge
-from .brent import Brent
 from .nlopt import NLopt
 
 MAX_DENSE_POINTS = 4001
@@ -44,9 +43,20 @@ AUTO = "auto"
 """``finish`` default: :func:`default_finish` for the number of coefficients."""
 
 
+FINISH_1D = "LN_COBYLA"
+"""NLopt's algorithm for the polish of a one-coefficient grid. Measured against scipy's bounded Brent (the
+``brent`` strategy) on the full-size presets at -5 to 40 dB: COBYLA ends within 5e-7 of the objective's
+resolution of the top (NLopt's step tolerance, :data:`estimators.nlopt.XTOL`), Brent within 1e-5 (its
+``xatol``), for ~25 more evaluations (~12 ms on a 16 M-sample capture); NLopt is already the two-coefficient
+polish, and leaving ``scipy.optimize`` out of the default search keeps 0.1-0.2 s of imports out of a fresh
+process's first calibration. Nelder-Mead and Sbplex take 5-40 more evaluations than COBYLA to the same top;
+PRAXIS, which NLopt bounds by a penalty, ran into its evaluation budget."""
+
+
 def default_finish(order: int) -> Estimator:
-    """The polish of a grid: Brent for one coefficient; for two, NLopt (its default: BOBYQA) along the ridge."""
-    return Brent() if order == 1 else NLopt(ridge=True)
+    """The polish of a grid: NLopt, :data:`FINISH_1D` for one coefficient; for two its default (BOBYQA) along
+    the ridge."""
+    return NLopt(FINISH_1D) if order == 1 else NLopt(ridge=True)
 
 
 @dataclass(frozen=True)
@@ -90,7 +100,7 @@ class GridSweep:
         result = search_result(x=[grid[best]], fun=-scores[best], status=status, nfev=objective.nfev - start,
                                nit=grid.size, method=self.label, grid=grid, scores=scores)
         bracket = ((grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]),)
-        return self._finish(objective, result, bracket, bounds)
+        return self._finish(objective, result, bracket, bounds, half=(grid[1] - grid[0],))
 
     def _minimize_2d(self, objective, bounds):
         """Two coefficients: a grid in ``k`` of the one-coefficient model (``k2 = 2 k**2``), then a grid along the
@@ -171,7 +181,7 @@ class GridSweep:
 
     @property
     def label(self) -> str:
-        """The method's name in results: ``sweep(5)``, ``sweep(dense)+brent``, ..."""
+        """The method's name in results: ``sweep(5)``, ``sweep(dense)+nlopt``, ..."""
         base = f"sweep({self.points})" if self.points else "sweep(dense)"
         if self.finish is None:
             return base
