@@ -14,10 +14,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-import scipy.fft
 
 from .errors import InputError
-from .spectrum import fft_workers
+from .fourier import fast_length, ifft
 
 
 class BandSignal(NamedTuple):
@@ -105,7 +104,7 @@ def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4
     if not 0 < lo < hi < len(spectrum):
         raise InputError(f"band {lo}..{hi} does not fit a spectrum of {len(spectrum)} bins")
     width = hi - lo + 1
-    size = int(size or scipy.fft.next_fast_len(int(math.ceil(oversample * width))))
+    size = int(size or fast_length(int(math.ceil(oversample * width))))
     if size < width:
         raise InputError(f"band of {width} bins does not fit a grid of {size} points")
     carrier = (lo + hi) // 2
@@ -113,7 +112,7 @@ def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4
     placed = np.zeros(size, dtype=np.complex128)
     content = spectrum[lo:hi + 1] if subtract is None else spectrum[lo:hi + 1] - subtract(bins)
     placed[(bins - carrier) % size] = content * band_mask(bins, lo, hi, taper)
-    values = scipy.fft.ifft(placed, workers=fft_workers()) * (2.0 * size / n_fft)
+    values = ifft(placed) * (2.0 * size / n_fft)
     return BandSignal(values=values, carrier_bin=carrier, n_fft=int(n_fft), spacing=n_fft / size, bins=width)
 
 

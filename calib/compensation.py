@@ -34,9 +34,9 @@ import math
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-import scipy.fft
 
 from .errors import InputError, check_choice
+from .fourier import fast_length
 from .jaxtools import pytree
 from .resample import resample
 from .separation import Separated
@@ -177,7 +177,7 @@ def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle
                          "to clock on; try --clock synthetic")
     if count is None:
         half_band = separated.half_widths_bins[1] + (separated.half_widths_bins[0] if clock == "end-face" else 0.0)
-        count = scipy.fft.next_fast_len(int(math.ceil(OUTPUT_OVERSAMPLE * 2 * (half_band + 2))))
+        count = fast_length(int(math.ceil(OUTPUT_OVERSAMPLE * 2 * (half_band + 2))))
     count = int(count)
     return AirProblem(
         air=air, carrier=carrier, spacing=separated.spacing * step,

@@ -7,7 +7,6 @@ what it shows, with units on its axes.
 from __future__ import annotations
 
 import numpy as np
-import scipy.fft
 
 from .errors import InputError
 
@@ -34,12 +33,13 @@ def _axes(ax):
 
 def plot_spectrum(prepared, *, ax=None, points: int = 6000):
     """The distance spectrum after reference resampling, every detected peak marked."""
-    from .spectrum import amplitude_spectrum, fft_workers
+    from .fourier import rfft
+    from .spectrum import amplitude_spectrum
 
     ax = _axes(ax)
     y = prepared.resampled.samples
     size = y.size
-    amplitude = amplitude_spectrum(scipy.fft.rfft(y, workers=fft_workers()), size)
+    amplitude = amplitude_spectrum(rfft(y), size)
     block = max(1, amplitude.size // points)
     shown = amplitude[: block * (amplitude.size // block)].reshape(-1, block).max(axis=1)
     ranges = (np.arange(shown.size) * block + block / 2) / size * prepared.range_per_cycle_m

@@ -19,7 +19,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft
 
 from .bands import BAND_TAPER, BandSignal, band_mask
 from .capture import Capture
@@ -28,7 +27,8 @@ from .peaks import DYNAMIC_RANGE_DB
 from .physics import C_M_PER_S
 from .progress import progress
 from .resample import resample
-from .spectrum import fft_workers, window
+from .fourier import ifft, rfft
+from .spectrum import window
 
 PHASE_OVERSAMPLE = 4
 """Coarse phase grid points per bin of beat bandwidth (>= 2 avoids aliasing the baseband)."""
@@ -337,7 +337,7 @@ def averaged_power(x: np.ndarray, length: int, count: int, *, batch: int = 64) -
     for first in range(0, starts.size, batch):
         segments = np.stack([x[s:s + length] for s in starts[first:first + batch]]).astype(np.float64)
         segments -= segments.mean(axis=1, keepdims=True)
-        spectra = scipy.fft.rfft(segments * weights, axis=-1, workers=fft_workers())
+        spectra = rfft(segments * weights)
         power += np.sum(spectra.real**2 + spectra.imag**2, axis=0)
     return power / starts.size
 
@@ -468,10 +468,10 @@ def _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rota
     blocks = len(starts)
     for first in range(0, blocks, BLOCKS_PER_BATCH):
         batch = _frames(x, starts[first:first + BLOCKS_PER_BATCH], block)
-        spectra = scipy.fft.rfft(batch, axis=-1, workers=fft_workers())
+        spectra = rfft(batch)
         placed[: batch.shape[0]] = 0.0
         placed[: batch.shape[0], slots] = spectra[:, lo_bin:hi_bin + 1] * weights
-        values = scipy.fft.ifft(placed[: batch.shape[0]], axis=-1, workers=fft_workers())
+        values = ifft(placed[: batch.shape[0]])
         out[first:first + batch.shape[0]] = values[:, keep] * rotation[first:first + batch.shape[0], None]
         bar.update()
 

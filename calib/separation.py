@@ -20,9 +20,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft
 
 from .errors import InputError
+from .fourier import fast_length
 from .bands import BandSignal, band_signal, phase_fit, tone_spectrum
 
 MAX_HALF_WIDTH_BINS = 128
@@ -177,7 +177,7 @@ def separate(spectrum: np.ndarray, n_fft: int, size: int, fiber_bin: int, target
             f"apart: too close to separate (need > {2 * MIN_HALF_WIDTH_BINS / 0.45:.0f} bins, "
             f"{MIN_HALF_WIDTH_BINS} bins half width per band)")
     half = [int(math.floor(w * zoom)) for w in widths]
-    grid = scipy.fft.next_fast_len(int(math.ceil(GRID_OVERSAMPLE * 2 * (half[0] + half[1] + 2))))
+    grid = fast_length(int(math.ceil(GRID_OVERSAMPLE * 2 * (half[0] + half[1] + 2))))
     fiber = band_signal(spectrum, n_fft, fiber_bin - half[0], fiber_bin + half[0], size=grid)
     subtract = None
     if fiber_tone is not None:

@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft
 
 from .errors import check_choice
+from .fourier import fast_length, rfft
 
 WINDOWS = ("rectangular", "hann", "hamming", "blackman", "blackmanharris", "flattop")
 ZERO_PAD = 1.25
@@ -26,10 +25,6 @@ NOISE_WINDOW = "blackmanharris"
 """Window of the spectrum the noise is read from: sidelobes 92 dB down, so that strong peaks' leakage is not
 counted as noise (a rectangular window's sidelobes, falling as 1/d, lie above the noise of a 10 dB target
 hundreds of bins away)."""
-
-
-def fft_workers() -> int:
-    return max(1, min(2, os.cpu_count() or 1))
 
 
 # -- windows ---------------------------------------------------------------------------
@@ -136,15 +131,15 @@ class DistanceSpectrum:
 def distance_spectrum(y: np.ndarray, window_name: str = "rectangular", *, zero_pad: float = ZERO_PAD) -> DistanceSpectrum:
     """Spectrum of the record ``y`` zero-padded by ``zero_pad`` (to a fast length), and its normalised amplitude."""
     size = y.size
-    n_fft = scipy.fft.next_fast_len(int(math.ceil(zero_pad * size)), real=True)
-    spectrum = scipy.fft.rfft(y, n_fft, workers=fft_workers())
+    n_fft = fast_length(int(math.ceil(zero_pad * size)), real=True)
+    spectrum = rfft(y, n_fft)
     weights = window(window_name, size)
     if weights is None:
         amplitude = amplitude_spectrum(spectrum, float(size))
     else:
-        amplitude = amplitude_spectrum(scipy.fft.rfft(y * weights, n_fft, workers=fft_workers()), float(weights.sum()))
+        amplitude = amplitude_spectrum(rfft(y * weights, n_fft), float(weights.sum()))
     quiet = window(NOISE_WINDOW, size)
-    noise = amplitude_spectrum(scipy.fft.rfft(y * quiet, n_fft, workers=fft_workers()),
+    noise = amplitude_spectrum(rfft(y * quiet, n_fft),
                                math.sqrt(size * float(np.sum(quiet * quiet))))
     return DistanceSpectrum(samples=y, spectrum=spectrum, amplitude=amplitude, noise_amplitude=noise, n_fft=n_fft,
                             window=window_name, weights=weights)

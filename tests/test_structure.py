@@ -139,7 +139,7 @@ def test_result_repr_is_short_and_readable(small_prepared):
     assert "grid" not in lines                                          # unset fields left out
 
 
-def test_a_default_calibration_imports_no_jax_scipy_signal_or_dask():
+def test_a_default_calibration_imports_no_jax_scipy_or_dask():
     """The first calibration in a fresh process pays only for what it runs (issue: lazy imports)."""
     import subprocess
     import sys
@@ -147,7 +147,7 @@ def test_a_default_calibration_imports_no_jax_scipy_signal_or_dask():
     code = ("import sys, calib; from calib.scene import Noise\n"
             "scene = calib.preset('paper-table1').replace(fs_hz=1e6, noise=Noise(measurement_snr_db=20.0))\n"
             "assert calib.calibrate(calib.simulate(scene, rng=1)).success\n"
-            "print(sorted(m for m in ('jax', 'scipy.signal', 'scipy.stats', 'distributed', 'matplotlib', 'h5py') "
+            "print(sorted(m for m in ('jax', 'scipy', 'distributed', 'matplotlib', 'h5py', 'httpx', 'sqlalchemy') "
             "if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
