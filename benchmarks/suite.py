@@ -68,8 +68,8 @@ NOISE = {
     "target -10 dB / ref 10 dB": Noise(measurement_snr_db=-10.0, reference_snr_db=10.0),
 }
 STRATEGIES = [  # (label, method, options, clock)
-    ("sweep(5)+brent", "sweep", {"points": 5}, "synthetic"),
-    ("sweep(dense)+brent", "sweep", {}, "synthetic"),
+    ("sweep(5)+nlopt", "sweep", {"points": 5}, "synthetic"),
+    ("sweep(dense)+nlopt", "sweep", {}, "synthetic"),
     ("brent", "brent", {}, "synthetic"),
     ("nlopt LN_SBPLX", "nlopt", {"algorithm": "LN_SBPLX"}, "synthetic"),
     ("nlopt LN_COBYLA", "nlopt", {"algorithm": "LN_COBYLA"}, "synthetic"),
@@ -78,8 +78,8 @@ STRATEGIES = [  # (label, method, options, clock)
     ("optimistix BFGS", "optimistix", {}, "synthetic"),
     ("emcee", "emcee", {}, "synthetic"),
     ("brent, FWHM criterion", "brent", {"criterion": "fwhm"}, "synthetic"),
-    ("sweep(5)+brent, end-face clock", "sweep", {"points": 5}, "end-face"),
-    ("sweep(dense)+brent, end-face clock", "sweep", {}, "end-face"),
+    ("sweep(5)+nlopt, end-face clock", "sweep", {"points": 5}, "end-face"),
+    ("sweep(dense)+nlopt, end-face clock", "sweep", {}, "end-face"),
 ]
 PEERS = [("peer: SciPy, 5 points", 5), ("peer: SciPy, dense", None)]   # dense: the dense sweep's grid size
 JAX_METHODS = ("optimistix", "emcee")
@@ -307,8 +307,8 @@ def speedups(rows: list[dict]) -> list[str]:
     for scene in sorted({r["scene"] for r in rows}):
         for noise in NOISE:
             group = {r["strategy"]: r for r in rows if r["scene"] == scene and r["noise"] == noise}
-            ours, peer = group.get("sweep(dense)+brent, end-face clock"), group.get("peer: SciPy, dense")
-            ours5, peer5 = group.get("sweep(5)+brent, end-face clock"), group.get("peer: SciPy, 5 points")
+            ours, peer = group.get("sweep(dense)+nlopt, end-face clock"), group.get("peer: SciPy, dense")
+            ours5, peer5 = group.get("sweep(5)+nlopt, end-face clock"), group.get("peer: SciPy, 5 points")
             if ours and peer:
                 lines.append(f"{scene} | {noise}: the paper's method (end-face clock), dense sweep "
                              f"{peer['median_elapsed_s'] / ours['median_elapsed_s']:.1f}x faster than the SciPy peer's"
