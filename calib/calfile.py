@@ -29,7 +29,7 @@ from .distance import measure_target
 from .errors import InputError
 from .fileio import write_json
 from .physics import max_range_m
-from .result import CalibrationResult, Status
+from .result import CalibrationResult, Status, own_stds
 
 SCHEMA = "fmcw-calib.calibration"
 SCHEMA_VERSION = 1
@@ -44,6 +44,11 @@ class Calibration:
     ----------
     coefficient, coefficient_std : float
         ``k`` and its one-sigma uncertainty (1/sample).
+    coefficient_std_stat : float
+        The part of it from the calibrating capture's noise, given the number of coefficients (NaN in files
+        written before it was kept): what a measurement with it carries (with ``coefficient_covariance``;
+        :func:`calib.distance.measure_target`). ``coefficient_std`` adds what the data's choice of that
+        number leaves open (:meth:`calib.calibration.OrderTest.coefficient_spread`).
     coefficient2, coefficient2_std : float
         ``k2`` (``2 k**2`` and NaN for a first-order calibration).
     coefficient_covariance : list of list of float, optional
@@ -82,6 +87,7 @@ class Calibration:
     coefficient2: float = 0.0
     coefficient2_std: float = math.nan
     coefficient_covariance: list[list[float]] | None = None
+    coefficient_std_stat: float = math.nan
     reference_delay_std_s: float = 0.0
     order: int = 1
     clock: str = "synthetic"
@@ -113,7 +119,7 @@ class Calibration:
             src.update(file=path.name, path=str(path.resolve()), sha256=sha256(path))
         return cls(
             coefficient=result.coefficient, coefficient_std=result.coefficient_std,
-            coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
+            coefficient_std_stat=result.coefficient_std_stat, coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
             coefficient_covariance=result.coefficient_covariance_matrix().tolist() if result.order == 2 else None,
             reference_delay_s=capture.reference_delay_s, reference_delay_std_s=reference_delay_std_s,
             clock=result.clock, window=window, density=density,
@@ -144,7 +150,7 @@ class Calibration:
         """Covariance of the ``order`` coefficients (the stored matrix, or the stds alone)."""
         if self.coefficient_covariance is not None:
             return np.asarray(self.coefficient_covariance, dtype=float)
-        return np.diag([self.coefficient_std, self.coefficient2_std][: self.order]) ** 2
+        return np.diag(own_stds(self, self.order)) ** 2
 
     def to_dict(self) -> dict[str, Any]:
         return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, **asdict(self)}
@@ -175,7 +181,7 @@ class Calibration:
                              f"fmcw-calib reads version {SCHEMA_VERSION}")
         known = set(cls.__dataclass_fields__)
         try:
-            return cls(**{k: (math.nan if v is None and k.endswith("_std") else v)
+            return cls(**{k: (math.nan if v is None and k.endswith(("_std", "_std_stat")) else v)
                           for k, v in data.items() if k in known})
         except TypeError as exc:
             raise InputError(f"{origin}: incomplete calibration record ({exc})") from None

@@ -483,6 +483,8 @@ class OrderTest:
     fits: dict[int, CalibrationResult]
     distances_m: dict[int, float]
     distance_stds_m: dict[int, float]
+    coefficient_stds: dict[int, float] = field(default_factory=dict)
+    """Each model's Fisher std of ``k`` at its fit (conditional on the model)."""
 
     def weight(self, order: int) -> float:
         """Weight of the model with ``order`` coefficients in the average: ``1 / (1 + exp(-/+ (statistic - c) / 2))``,
@@ -520,6 +522,39 @@ class OrderTest:
         w = {o: self.weight(o) for o in d}
         mean = sum(w[o] * d[o] for o in d)
         return mean, w[1] * math.sqrt(std[1] ** 2 + (d[1] - mean) ** 2) + w[2] * std[2]
+
+    def coefficient_spread(self, order: int) -> np.ndarray:
+        """What the choice of order adds to the covariance of the chosen model's ``order`` coefficients (an
+        ``order x order`` matrix), beyond that model's own (Fisher, or posterior) covariance.
+
+        The two-coefficient ``k`` is unbiased with or without ``beta3``; the
+        one-coefficient ``k`` is unbiased only without: a cubic residual that
+        the test cannot see (its ``k2`` within a standard deviation or so of
+        ``2 k**2``) still moves the one-coefficient ``k`` by ``RIDGE * N * dk2``, up to the
+        two-coefficient model's spread along the ``k``-``k2`` ridge, which is many times the
+        one-coefficient std (6 times on a 100 m reference with a 1 m target at 10 dB). And the
+        noise that makes the test choose two coefficients moves them along the ridge.
+        So the chosen fit's coefficients, from the data, are as uncertain as
+        the two-coefficient model's, plus the other model's weight times the outer product of the
+        two fits' difference ``delta`` (the choice's own uncertainty): ``w_1 delta delta^T`` when two
+        were chosen; ``var_2(k) - var_1(k) + w_2 delta_k**2`` on ``k`` when one was (its ``k2`` is tied).
+        Measured on that instrument (40 seeds, captures built with plain numpy): pull RMS of ``k``
+        1.14, 3.67, 5.81 and 3.56 without ``beta3`` and with 0.6, 1.2 and 3 times 1e-40 s^3/m (standard
+        fibre's is about 1.2e-40) as the chosen model's std alone; 0.71, 0.93, 1.12 and 1.04 with the
+        spread. Without ``beta3`` (no real fibre) the std is then cautious where one coefficient was
+        chosen (pull RMS 0.14 there): a user who knows the fibre has none says so with ``order=1``.
+        """
+        other = 3 - order
+        fits = {o: self.fits[o] for o in (1, 2)}
+        k = {o: float(fits[o].x[0]) for o in fits}
+        k2 = {o: float(fits[o].x[1]) if fits[o].x.size > 1 else tied_coefficient2(k[o]) for o in fits}
+        w = self.weight(other)
+        if order == 2:
+            delta = np.array([k[1] - k[2], k2[1] - k2[2]])
+            return w * np.outer(delta, delta)
+        stds = self.coefficient_stds
+        excess = max(stds.get(2, 0.0) ** 2 - stds.get(1, 0.0) ** 2, 0.0) if stds else 0.0
+        return np.array([[excess + w * (k[2] - k[1]) ** 2]])
 
     def record(self) -> dict:
         """What a result reports of the test: the statistic, and both fits."""
@@ -577,13 +612,15 @@ def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_TH
     scale = prepared.distance_scale(k1)
     scales = {1: scale, 2: prepared.distance_scale(second.x[0])}
     distances = {o: e.distance_m * scales[o] for o, e in evaluations.items()}
-    stds = {o: fisher_uncertainty(prepared.noise_model(), e.distance_m, e.amplitude, order=o).std("distance_m")
-            * scales[o] for o, e in evaluations.items()}
+    uncertainties = {o: fisher_uncertainty(prepared.noise_model(), e.distance_m, e.amplitude, order=o)
+                     for o, e in evaluations.items()}
+    stds = {o: u.std("distance_m") * scales[o] for o, u in uncertainties.items()}
     resolution = prepared.range_per_cycle_m / prepared.resampled.size
     visible = abs(distances[2] - distances[1]) > ORDER_DISTANCE_FLOOR * resolution
     order = 2 if second.success and statistic > threshold and visible else 1     # NaN: 1
     return OrderTest(order=order, statistic=float(statistic), threshold=threshold, p_value=p_value,
-                     fits={1: first, 2: second}, distances_m=distances, distance_stds_m=stds)
+                     fits={1: first, 2: second}, distances_m=distances, distance_stds_m=stds,
+                     coefficient_stds={o: u.std("coefficient") for o, u in uncertainties.items()})
 
 
 def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int | None = None,
@@ -720,7 +757,9 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
                                 distance_std_m=uncertainty.std("distance_m"))
     scale = prepared.distance_scale(result.coefficient)
     result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
+    result = result.replace(coefficient_std_stat=result.coefficient_std, coefficient2_std_stat=result.coefficient2_std)
     if order_test is not None and order == order_test.order:      # the order was the data's choice
+        result = with_coefficient_spread(result, order_test.coefficient_spread(order))
         distance, distance_std = order_test.averaged(result.distance_m, result.distance_std_m)
         result = result.replace(distance_m=distance, distance_std_m=distance_std,
                                 intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
@@ -791,6 +830,28 @@ def clock_doubt(prepared: Prepared) -> str:
         return ""
     return (f"statistic {test.statistic:.3g} > {test.threshold:.4g}, the end face's start frequency moves the "
             f"distance by {test.shift_m * 1e6:.3g} um")
+
+
+def with_coefficient_spread(result: CalibrationResult, spread: np.ndarray) -> CalibrationResult:
+    """``result`` with the coefficients' stds and intervals widened by ``spread`` (the diagonal of
+    :meth:`OrderTest.coefficient_spread`); ``coefficient_std_stat`` (and ``coefficient2_std_stat``) and the
+    covariance keep the model's own.
+
+    The spread says what ``k`` and ``k2`` are known to as numbers. A distance
+    measured with them (:func:`calib.distance.measure_target`) carries the model's own covariance through
+    that model's slopes: a ``beta3`` the test missed moves the coefficients along the ``k``-``k2`` ridge,
+    which those slopes do not follow; the calibrating capture's own distance carries that uncertainty by
+    its average over both models (:meth:`OrderTest.averaged`)."""
+    order = spread.shape[0]
+    names = ("coefficient", "coefficient2")[:order]
+    stds = np.array([result.coefficient_std, result.coefficient2_std][:order])
+    new = np.sqrt(stds ** 2 + np.diag(spread))
+    intervals = result.intervals
+    for name, std, wider, center in zip(names, stds, new, (result.coefficient, result.coefficient2)):
+        intervals = _rescaled(intervals, name, center, std, center, wider)
+    fields = dict(zip(("coefficient_std", "coefficient2_std"), map(float, new)))
+    return result.replace(**fields, intervals=intervals,
+                          coefficient_std_sys=float(math.sqrt(max(new[0] ** 2 - stds[0] ** 2, 0.0))))
 
 
 def _rescaled(intervals: dict, name: str, center: float, std: float, new_center: float, new_std: float) -> dict:

@@ -62,12 +62,12 @@ def drift(registry: Registry, instrument: str) -> dict:
         if not record.get("success") or not _finite(record.get("coefficient"), record.get("coefficient_std")):
             continue
         point = {key: record.get(key) for key in ("id", "created_at", "capture", "coefficient", "coefficient_std",
-                                                  "coefficient2", "coefficient2_std", "order", "distance_m",
+                                                  "coefficient_std_stat", "coefficient2", "coefficient2_std", "order", "distance_m",
                                                   "distance_std_m", "status")}
         point["change_sigma"], point["alert"] = None, False
         if previous is not None:
             change = abs(record["coefficient"] - previous["coefficient"])
-            combined = math.hypot(record["coefficient_std"], previous["coefficient_std"])
+            combined = math.hypot(*(comparison_std(r, record, previous) for r in (record, previous)))
             point["change_sigma"] = change / combined if combined > 0 else math.inf
             point["alert"] = bool(point["change_sigma"] > ALERT_SIGMA)
         series.append(point)
@@ -76,8 +76,18 @@ def drift(registry: Registry, instrument: str) -> dict:
             "alerts": sum(p["alert"] for p in series)}
 
 
+def comparison_std(record: dict, one: dict, other: dict) -> float:
+    """The std of ``record``'s coefficient in a comparison of ``one`` with ``other``: its model's own
+    (``coefficient_std_stat``) when both chose the same order, for the same fibre's ``beta3`` moves both alike
+    (:meth:`calib.calibration.OrderTest.coefficient_spread`); the whole std otherwise, or for records made before
+    the stat part was kept."""
+    same = one.get("order") == other.get("order") and all(
+        _finite(r.get("coefficient_std_stat")) and r["coefficient_std_stat"] > 0 for r in (one, other))
+    return record["coefficient_std_stat"] if same else record["coefficient_std"]
+
+
 def _finite(*values) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
 
 
-__all__ = ["ALERT_SIGMA", "calibrations_of", "drift", "get_calibration", "get_measurement"]
+__all__ = ["ALERT_SIGMA", "calibrations_of", "comparison_std", "drift", "get_calibration", "get_measurement"]

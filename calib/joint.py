@@ -69,6 +69,9 @@ class JointResult:
     nfev: int
     elapsed_s: float
     single: list[dict[str, float]] = field(default_factory=list)
+    coefficient_std_stat: float = math.nan
+    """The joint model's own std of ``k`` (``coefficient_std`` adds what the captures' choice of order leaves
+    open: :func:`choice_spread`)."""
 
     @property
     def success(self) -> bool:
@@ -76,7 +79,7 @@ class JointResult:
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable({"coefficient": self.coefficient, "coefficient_std": self.coefficient_std,
-                         "coefficient2": self.coefficient2, "coefficient2_std": self.coefficient2_std,
+                         "coefficient_std_stat": self.coefficient_std_stat, "coefficient2": self.coefficient2, "coefficient2_std": self.coefficient2_std,
                          "order": self.order, "success": self.success, "status": self.status.name.lower(),
                          "message": self.message, "nfev": self.nfev, "elapsed_s": self.elapsed_s,
                          "captures": self.captures, "single": self.single})
@@ -169,6 +172,9 @@ class JointSearch:
     objectives: list
     message: str
     nfev: int
+    spread: np.ndarray | None = None
+    """What the captures' choice of order adds to the coefficients' variances (:func:`choice_spread`, over
+    ``M``); ``coefficients.covariance`` is the joint model's own, which distances measured with them carry."""
 
     def own(self, i: int) -> JointCoefficients:
         """Capture ``i``'s own coefficients at the joint optimum, with their covariance."""
@@ -190,6 +196,7 @@ def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, boun
     if len(signs) > 1:
         raise InputError("the captures' coefficients have opposite signs (sweeps in opposite directions): "
                          "calibrate up- and down-sweeps apart, or flip the down-sweeps' sign")
+    chosen = order is None
     if order is None:
         order = 2 if sum(r.order == 2 for r in single) * 2 > len(single) else 1
         single = [r if r.order == order else calibrate_prepared(p, bounds=_own_bounds(bounds, m), order=order)
@@ -208,13 +215,30 @@ def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, boun
         return float(sum(o.evaluate(*m.own(k, k2)).amplitude ** 2 / n for o, m, n in zip(objectives, maps, noise)))
 
     starts = np.array([m.shared(r.coefficient, r.coefficient2, order) for r, m in zip(single, maps)])
-    stds = np.array([[r.coefficient_std, r.coefficient2_std if order == 2 else 0.0] for r in single])
+    stds = np.array([[r.coefficient_std_stat, r.coefficient2_std_stat if order == 2 else 0.0] for r in single])
     best, message = _maximise(log_likelihood, starts, stds, order)
     k, k2 = shared(best)
     covariance = _joint_covariance(prepared, objectives, maps, k, k2, order)
+    spread = choice_spread(single, order) / len(single) if chosen else np.zeros((order, order))
     coefficients = JointCoefficients(order=order, coefficient=k, coefficient2=k2, covariance=covariance)
     return JointSearch(coefficients=coefficients, single=single, maps=maps, objectives=objectives, message=message,
-                       nfev=evaluations[0] + sum(r.nfev for r in single))
+                       nfev=evaluations[0] + sum(r.nfev for r in single), spread=spread)
+
+
+def choice_spread(single, order: int) -> np.ndarray:
+    """What the choice of order added to the variances of the coefficients of the captures whose own test
+    chose ``order`` (:meth:`calib.calibration.OrderTest.coefficient_spread`, its diagonal), their mean.
+
+    The joint fit over ``M`` captures adds it divided by ``M``: the joint test sees a cubic residual
+    ``sqrt(M)`` times better, so the ``beta3`` it may still miss, like the two-coefficient model's spread,
+    scales as ``1 / sqrt(M)``."""
+    rows = [[r.coefficient_std ** 2 - r.coefficient_std_stat ** 2,
+             r.coefficient2_std ** 2 - r.coefficient2_std_stat ** 2 if order == 2 else 0.0]
+            for r in single if r.order_test and r.order == order]
+    rows = [row for row in rows if np.isfinite(row).all()]
+    if not rows:
+        return np.zeros((order, order))
+    return np.diag(np.maximum(np.mean(rows, axis=0), 0.0)[:order])
 
 
 def _own_bounds(bounds, m: FrameMap):
@@ -240,13 +264,16 @@ def joint_from_prepared(prepared: Sequence[Prepared], *, labels: Sequence[str], 
                         "single_coefficient": r.coefficient, "single_coefficient_std": r.coefficient_std,
                         "single_status": r.status.name.lower()})
     status, note = joint_status(search, labels)
-    stds = np.sqrt(np.diag(coefficients.covariance))
+    own = np.sqrt(np.diag(coefficients.covariance))
+    stds = np.sqrt(own ** 2 + (np.diag(search.spread) if search.spread is not None else 0.0))
     return JointResult(coefficient=coefficients.coefficient, coefficient_std=float(stds[0]),
+                       coefficient_std_stat=float(own[0]),
                        coefficient2=coefficients.coefficient2,
                        coefficient2_std=float(stds[1]) if order == 2 else math.nan, order=order, captures=records,
                        status=status, message=note or f"one coefficient over {len(prepared)} captures",
                        nfev=search.nfev, elapsed_s=time.perf_counter() - start,
-                       single=[{"coefficient": r.coefficient, "coefficient_std": r.coefficient_std} for r in single])
+                       single=[{"coefficient": r.coefficient, "coefficient_std": r.coefficient_std,
+                                "coefficient_std_stat": r.coefficient_std_stat} for r in single])
 
 
 def joint_status(search: JointSearch, labels: Sequence[str]) -> tuple[Status, str]:

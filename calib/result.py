@@ -94,6 +94,15 @@ class CalibrationResult:
         estimators (:mod:`calib.uncertainty`). The distance's includes what
         the coefficient's uncertainty and the end face's do to it, and its
         systematic part: ``distance_std_m**2 = distance_std_stat_m**2 + distance_std_sys_m**2``.
+        When the data chose the order, the coefficients' include what that
+        choice leaves open (:meth:`calib.calibration.OrderTest.coefficient_spread`).
+    coefficient_std_stat, coefficient2_std_stat : float
+        The chosen model's own uncertainty of the coefficients (Fisher or posterior), conditional on that
+        model: what two calibrations of one instrument that chose the same order differ by
+        (:func:`calib.history.drift`), a fibre's ``beta3`` being common to both.
+    coefficient_std_sys : float
+        The part of ``coefficient_std`` the choice of order adds:
+        ``coefficient_std**2 = coefficient_std_stat**2 + coefficient_std_sys**2``.
     criterion : str
         What the coefficient was judged by: ``amplitude`` (the paper's peak
         variation) or ``fwhm`` (uncertainty from noise replicates).
@@ -156,6 +165,9 @@ class CalibrationResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     coefficient_std: float = math.nan
     coefficient2_std: float = math.nan
+    coefficient_std_stat: float = math.nan
+    coefficient2_std_stat: float = math.nan
+    coefficient_std_sys: float = 0.0
     distance_std_m: float = math.nan
     distance_std_stat_m: float = math.nan
     criterion: str = "amplitude"
@@ -187,10 +199,11 @@ class CalibrationResult:
         return replace(self, **changes)
 
     def coefficient_covariance_matrix(self) -> np.ndarray:
-        """Covariance of the ``order`` coefficients (from :attr:`covariance`, or the stds alone)."""
+        """The model's own covariance of the ``order`` coefficients (from :attr:`covariance`, or the stds
+        alone): what a distance measured with them carries (:func:`calib.distance.measure_target`)."""
         if self.covariance is not None:
             return np.asarray(self.covariance)[: self.order, : self.order]
-        return np.diag([self.coefficient_std, self.coefficient2_std][: self.order]) ** 2
+        return np.diag(own_stds(self, self.order)) ** 2
 
     def with_status(self, status: Status, note: str = "") -> "CalibrationResult":
         """The same result with another status; the old note went with the old status."""
@@ -329,3 +342,12 @@ def search_result(*, x, fun, status: Status, nfev: int, nit: int, method: str, n
     x = np.atleast_1d(np.asarray(x, dtype=float))
     return CalibrationResult(x=x, fun=float(fun), status=status, note=note, nfev=int(nfev), nit=int(nit),
                              method=method, **extra)
+
+
+def own_stds(record, order: int) -> list[float]:
+    """The model's own stds of ``order`` coefficients of a result or a calibration (``coefficient_std_stat``,
+    ``coefficient2_std_stat``), the whole stds where those are not known."""
+    pairs = ((record.coefficient_std, getattr(record, "coefficient_std_stat", math.nan)),
+             (record.coefficient2_std, getattr(record, "coefficient2_std_stat", math.nan)))
+    return [own if math.isfinite(own) else whole for whole, own in pairs[:order]]
+

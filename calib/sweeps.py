@@ -313,10 +313,15 @@ class SweepsResult:
     def coefficient_std(self) -> float:
         return self.joint.coefficient_std
 
+    @property
+    def coefficient_std_stat(self) -> float:
+        return self.joint.coefficient_std_stat
+
     def to_dict(self) -> dict[str, Any]:
         joint = self.joint
         return jsonable({
             "coefficient": joint.coefficient, "coefficient_std": joint.coefficient_std,
+            "coefficient_std_stat": joint.coefficient_std_stat,
             "coefficient2": joint.coefficient2, "coefficient2_std": joint.coefficient2_std, "order": joint.order,
             "distance_m": self.distance_m, "distance_std_m": self.distance_std_m,
             "success": self.success, "status": self.status.name.lower(), "message": self.message,
@@ -433,10 +438,11 @@ def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_inde
                               if status is Status.ORDER else "")
     elif status is Status.CONVERGED:
         message = f"one coefficient over {d.size} sweeps ({layout.shape})"
-    stds = np.sqrt(np.diag(shared.covariance))
+    own = np.sqrt(np.diag(shared.covariance))
+    stds = np.sqrt(own ** 2 + (np.diag(search.spread) if search.spread is not None else 0.0))   # the order's choice
     joint = _Joint(coefficient=shared.coefficient, coefficient_std=float(stds[0]), coefficient2=shared.coefficient2,
                    coefficient2_std=float(stds[1]) if shared.order == 2 else math.nan, order=shared.order,
-                   nfev=search.nfev)
+                   nfev=search.nfev, coefficient_std_stat=float(own[0]))
     return SweepsResult(layout=layout, joint=joint, sweeps=records, distance_m=combined, distance_std_m=combined_std,
                         chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start,
                         clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
@@ -452,6 +458,7 @@ class _Joint:
     coefficient2_std: float
     order: int
     nfev: int
+    coefficient_std_stat: float = math.nan
 
 
 def _coefficient_spread(search) -> str:

@@ -24,8 +24,11 @@ def test_the_coefficient_std_shrinks_as_one_over_root_m(five):
     scene, captures = five
     result = calib.calibrate_joint(captures, labels=[f"c{i}" for i in range(5)])
     assert result.success and result.order == 1
-    single = np.mean([s["coefficient_std"] for s in result.single])
-    assert result.coefficient_std == pytest.approx(single / math.sqrt(5), rel=0.2)
+    # the model's own std, and with what the choice of order leaves open (each capture's, and the joint one's)
+    for key, joint in (("coefficient_std_stat", result.coefficient_std_stat), ("coefficient_std", result.coefficient_std)):
+        single = np.mean([s[key] for s in result.single])
+        assert joint == pytest.approx(single / math.sqrt(5), rel=0.2, abs=0), key
+    assert result.coefficient_std > 2 * result.coefficient_std_stat    # one coefficient chosen: the spread shows
     assert abs(result.coefficient - scene.coefficient) < 3 * result.coefficient_std
     truth = scene.truth()["target_air_ranges_m"][0]
     for record in result.captures:
