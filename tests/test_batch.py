@@ -39,7 +39,7 @@ def test_keep_going_gives_a_row_each_and_calibrate_s_numbers(captures, tmp_path,
     for path in paths:
         alone = calib.calibrate(calib.load_capture(path))
         row = rows[str(path)]
-        assert row["success"] and row["coefficient"] == pytest.approx(alone.coefficient, rel=1e-9)
+        assert row["success"] and row["coefficient"] == pytest.approx(alone.coefficient, rel=1e-9, abs=0)
         assert row["distance_m"] == pytest.approx(alone.distance_m, rel=1e-12) and len(row["sha256"]) == 64
     # --resume runs only what has no row: drop one, run again
     kept = [r for r in _rows(out) if r["file"] != str(paths[1])]
@@ -101,7 +101,7 @@ def test_a_real_scheduler_and_a_worker_killed_mid_batch(captures, dask_cluster, 
                  "--order", "1", "-q"]) == 0
     by_file = {r["file"]: r for r in _rows(out)}
     for row in rows:
-        assert by_file[row["file"]]["coefficient"] == pytest.approx(row["coefficient"], rel=1e-12)
+        assert by_file[row["file"]]["coefficient"] == pytest.approx(row["coefficient"], rel=1e-12, abs=0)
 
 
 def test_batch_joint_groups_by_instrument(captures, tmp_path):
@@ -123,6 +123,6 @@ def test_batch_joint_groups_by_instrument(captures, tmp_path):
     by_files = {tuple(r["instrument"]["files"]): r for r in rows}
     first = by_files[tuple(files[:2])]
     direct = calib.calibrate_joint([calib.load_capture(p) for p in paths[:2]], labels=files[:2])
-    assert first["success"] and first["coefficient"] == pytest.approx(direct.coefficient, rel=1e-9)
+    assert first["success"] and first["coefficient"] == pytest.approx(direct.coefficient, rel=1e-9, abs=0)
     assert by_files[tuple(files[2:4])]["success"]
     assert "only capture of its instrument" in by_files[(files[4],)]["error"]

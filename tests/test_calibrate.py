@@ -23,7 +23,7 @@ def test_paper_table1_dense_sweep(table1_result, table1_scene):
     k_theory = math.pi * 23e-27 * 2.0437e8 / (2 * table1_scene.reference.tau_ref_s)
     assert k_theory == pytest.approx(2.2135e-11, rel=1e-4)
     assert r.success and r.status is calib.Status.CONVERGED
-    assert r.coefficient == pytest.approx(k_theory, rel=0.01)
+    assert r.coefficient == pytest.approx(k_theory, rel=0.01, abs=0)
     assert abs(r.distance_m - 6.5) < 1e-6
     assert r.fwhm_m == pytest.approx(r.reference_fwhm_m, rel=0.02)
     assert r.reference_fwhm_m == pytest.approx(table1_scene.truth()["rectangular_fwhm_m"], rel=0.01)
@@ -38,7 +38,7 @@ def test_paper_table1_dense_sweep(table1_result, table1_scene):
 def test_paper_table1_five_point_sweep_polished(table1_capture, table1_scene):
     r = calib.calibrate(table1_capture, points=5)
     assert r.grid.size == 5
-    assert r.coefficient == pytest.approx(table1_scene.coefficient, rel=0.01)
+    assert r.coefficient == pytest.approx(table1_scene.coefficient, rel=0.01, abs=0)
     assert abs(r.distance_m - 6.5) < 1e-6
     assert r.fwhm_m == pytest.approx(r.reference_fwhm_m, rel=0.02)
 
@@ -51,21 +51,21 @@ def test_paper_experiment():
     assert r.fwhm_m == pytest.approx(1.207 * C_M_PER_S / (2 * B), rel=0.02)
     assert r.fwhm_m == pytest.approx(73e-6, rel=0.02)
     assert abs(r.distance_m - 2.4) < 1e-6
-    assert r.coefficient == pytest.approx(3.04e-12, rel=0.01)
+    assert r.coefficient == pytest.approx(3.04e-12, rel=0.01, abs=0)
 
 
 def test_down_sweep_recovers_the_negative_coefficient():
     scene = small_table1()
     down = scene.replace(sweep=scene.sweep.__class__(**{**scene.sweep.__dict__, "direction": "down"}))
-    assert down.coefficient == pytest.approx(-scene.coefficient)
+    assert down.coefficient == pytest.approx(-scene.coefficient, rel=1e-6, abs=0)
     r = calib.calibrate(calib.simulate(down))
-    assert r.coefficient == pytest.approx(down.coefficient, rel=0.01)
+    assert r.coefficient == pytest.approx(down.coefficient, rel=0.01, abs=0)
     assert abs(r.distance_m - 6.5) < 1e-6
 
 
 def test_brent_alone(small_capture, small_scene):
     r = calib.calibrate(small_capture, method="brent", bounds=[(0.5e-11, 4e-11)])
-    assert r.coefficient == pytest.approx(small_scene.coefficient, rel=0.01)
+    assert r.coefficient == pytest.approx(small_scene.coefficient, rel=0.01, abs=0)
     assert abs(r.distance_m - 6.5) < 1e-6
 
 
@@ -84,7 +84,7 @@ def test_capture_written_with_plain_numpy(tmp_path):
     path = tmp_path / "daq.npz"
     np.savez(path, reference=reference, measurement=measurement, fs=fs, reference_delay_s=tau_ref)
     r = calib.calibrate(calib.load_capture(path))
-    assert r.coefficient == pytest.approx(math.pi * beta2 * vg / (2 * tau_ref), rel=0.01)
+    assert r.coefficient == pytest.approx(math.pi * beta2 * vg / (2 * tau_ref), rel=0.01, abs=0)
     assert abs(r.distance_m - 4.0) < 1e-6
     assert r.fiber_range_m == pytest.approx(7.0, abs=1e-5)
 
@@ -115,7 +115,7 @@ def test_bad_bounds(small_capture, bounds, message):
 def test_edge_and_flat_are_statuses_not_crashes(small_capture):
     edge = calib.calibrate(small_capture, bounds=[(3e-11, 6e-11)], points=7)
     assert edge.status is calib.Status.EDGE and not edge.success
-    assert edge.coefficient == pytest.approx(3e-11, rel=0.05)
+    assert edge.coefficient == pytest.approx(3e-11, rel=0.05, abs=0)
     # 20 ms of sweep at 20 dB leave no measurable chirp: every strategy says the objective is flat, and still
     # reports the distance it reads (the chirp cannot move it either)
     scene = small_table1(noise=calib.scene.Noise(measurement_snr_db=20.0))

@@ -68,5 +68,5 @@ def test_not_a_capture_and_truncated(tmp_path):
 
 def test_simulated_capture_carries_its_truth(small_capture):
     truth = small_capture.metadata["truth"]
-    assert truth["coefficient"] == pytest.approx(2.2135e-11, rel=1e-4)
+    assert truth["coefficient"] == pytest.approx(2.2135e-11, rel=1e-4, abs=0)
     json.dumps(small_capture.metadata, allow_nan=False)

@@ -37,7 +37,7 @@ def test_every_strategy_recovers_a_noise_free_scene(method, options, direction, 
     prepared, bounds, truth = ((small_prepared, [(0.3 * k0, 3 * k0)], k0) if direction == "up"
                                else (small_down_prepared, [(-3 * k0, -0.3 * k0)], -k0))
     r = calibrate_prepared(prepared, method, bounds=bounds, **options)
-    assert r.coefficient == pytest.approx(truth, rel=0.01)
+    assert r.coefficient == pytest.approx(truth, rel=0.01, abs=0)
     assert abs(r.distance_m - 6.5) < 1e-6
     assert r.success or (method == "emcee" and r.status is Status.CHAIN_SHORT)
     assert np.isfinite(r.coefficient_std) and np.isfinite(r.distance_std_m)
@@ -90,7 +90,7 @@ def test_emcee_samples_the_model_of_the_clock_it_reports():
     assert r.clock == "end-face" and r.status is Status.CONVERGED
     assert r.covariance_names == ("coefficient", "distance_m") and r.samples.shape[1] == 2
     assert r.distance_std_m == pytest.approx(point.distance_std_m, rel=0.15)
-    assert r.coefficient_std == pytest.approx(point.coefficient_std, rel=0.15)
+    assert r.coefficient_std == pytest.approx(point.coefficient_std, rel=0.15, abs=0)
     assert abs(r.distance_m - case.instrument.distance_m) < 3 * r.distance_std_m
     lo, hi = r.intervals["distance_m"]["68"]
     assert (hi - lo) / 2 == pytest.approx(r.distance_std_m, rel=0.15)
@@ -215,7 +215,7 @@ def test_statuses_not_surprises(small_prepared, small_scene, noisy_prepared):
     stuck = calibrate_prepared(small_prepared, "brent", bounds=[(3e-11, 6e-11)], widen=0)
     assert stuck.status is Status.EDGE
     widened = calibrate_prepared(small_prepared, "brent", bounds=[(3e-11, 6e-11)])
-    assert widened.status is Status.CONVERGED and widened.coefficient == pytest.approx(k0, rel=0.01)
+    assert widened.status is Status.CONVERGED and widened.coefficient == pytest.approx(k0, rel=0.01, abs=0)
     budget = calibrate_prepared(small_prepared, "nlopt", bounds=[(0.3 * k0, 3 * k0)], maxeval=5)
     assert budget.status is Status.MAX_EVALUATIONS
     brent_budget = calibrate_prepared(small_prepared, "brent", bounds=[(0.3 * k0, 3 * k0)], maxiter=3)
@@ -225,7 +225,7 @@ def test_statuses_not_surprises(small_prepared, small_scene, noisy_prepared):
     roundoff = calibrate_prepared(noisy_prepared, "nlopt", bounds=[(0.3 * k0, 3 * k0)], algorithm="LN_COBYLA",
                                   xtol=0.0)
     assert roundoff.status is Status.ROUNDOFF and roundoff.success
-    assert roundoff.coefficient == pytest.approx(calibrate_prepared(noisy_prepared, "brent").coefficient, rel=1e-4)
+    assert roundoff.coefficient == pytest.approx(calibrate_prepared(noisy_prepared, "brent").coefficient, rel=1e-4, abs=0)
     short = calibrate_prepared(noisy_prepared, "emcee", bounds=[(0.3 * k0, 3 * k0)], walkers=8, steps=30)
     assert short.status is Status.CHAIN_SHORT and not short.success
 
@@ -303,8 +303,8 @@ def test_two_coefficients_for_third_order_dispersion():
     r = calib.calibrate(capture)                       # the data ask for order 2
     assert r.order == 2 and r.success
     assert r.order_test["chosen"] == 2 and r.order_test["statistic"] > r.order_test["threshold"]
-    assert r.coefficient == pytest.approx(scene.coefficient, rel=0.01)
-    assert r.coefficient2 == pytest.approx(scene.coefficient2, rel=0.05)
+    assert r.coefficient == pytest.approx(scene.coefficient, rel=0.01, abs=0)
+    assert r.coefficient2 == pytest.approx(scene.coefficient2, rel=0.05, abs=0)
     assert abs(r.distance_m - 6.5) < 1e-6
     assert r.fwhm_m == pytest.approx(r.reference_fwhm_m, rel=0.02)
     assert np.isfinite(r.coefficient2_std)
@@ -312,7 +312,7 @@ def test_two_coefficients_for_third_order_dispersion():
     assert first.fwhm_m > 1.02 * r.fwhm_m or abs(first.distance_m - 6.5) > 1e-6
     bobyqa = calib.calibrate(capture, method="nlopt")   # LN_BOBYQA for two coefficients
     assert bobyqa.method == "nlopt:LN_BOBYQA"
-    assert bobyqa.coefficient2 == pytest.approx(scene.coefficient2, rel=0.05)
+    assert bobyqa.coefficient2 == pytest.approx(scene.coefficient2, rel=0.05, abs=0)
     with pytest.raises(InputError, match="one coefficient"):
         calib.calibrate(capture, method="brent", order=2)       # forced: a request it cannot meet
     assert calib.calibrate(capture, method="brent").status is Status.ORDER   # from the data: a status

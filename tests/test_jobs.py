@@ -88,7 +88,7 @@ def test_a_calibration_job_gives_the_command_lines_record(service, files, tmp_pa
         record = client.get(f"{API}/calibrations/{job['result']}").json()
     expected = cli_json("calibrate", files["a"])
     assert set(expected) - {"capture"} <= set(record)
-    assert record["coefficient"] == pytest.approx(expected["coefficient"], rel=1e-12)
+    assert record["coefficient"] == pytest.approx(expected["coefficient"], rel=1e-12, abs=0)
     assert record["distance_m"] == pytest.approx(expected["distance_m"], rel=1e-12)
     assert (record["status"], record["order"], record["clock"]) == (expected["status"], expected["order"],
                                                                     expected["clock"])
@@ -232,4 +232,7 @@ def test_jobs_on_a_dask_scheduler(tmp_path, files, dask_cluster):
             record = client.get(f"{API}/calibrations/{job['result']}").json()
     finally:
         server.stop()
-    assert record["coefficient"] == pytest.approx(cli_json("calibrate", files["dask"])["coefficient"], rel=1e-12)
+    # a Dask worker runs BLAS on one thread (Dask sets OPENBLAS_NUM_THREADS=1): the roundoff of the objective
+    # moves where the two-coefficient polish stops within its tolerance (here 8e-7 of k, 2e-5 of its std)
+    alone = cli_json("calibrate", files["dask"])
+    assert abs(record["coefficient"] - alone["coefficient"]) < 0.01 * alone["coefficient_std_stat"]

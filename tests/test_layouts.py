@@ -127,7 +127,7 @@ def test_each_layout_gives_the_coefficient_of_the_npz(name, signals, reference_c
                                   if layout.dtype == "float32" else signals[0])
     coefficient = calib.calibrate(capture, **METHOD).coefficient
     tolerance = 1e-6 if layout.dtype == "float32" else 1e-9          # float32 samples: rounded to 6e-8
-    assert coefficient == pytest.approx(reference_coefficient, rel=tolerance)
+    assert coefficient == pytest.approx(reference_coefficient, rel=tolerance, abs=0)
 
 
 def test_raw_int16_of_four_channels_big_endian(signals, reference_coefficient, tmp_path):
@@ -140,7 +140,7 @@ def test_raw_int16_of_four_channels_big_endian(signals, reference_coefficient, t
     capture = load_capture(tmp_path / "daq.bin", layout=layout, fs=fs, reference_delay_s=tau, measurement_scale=scale)
     assert capture.reference.dtype == np.int16 and np.array_equal(capture.measurement, m)
     coefficient = calib.calibrate(capture, **METHOD).coefficient
-    assert coefficient == pytest.approx(reference_coefficient, rel=1e-3)
+    assert coefficient == pytest.approx(reference_coefficient, rel=1e-3, abs=0)
 
 
 def test_unexpected_names_exit_2_listing_the_file(signals, tmp_path, capsys):

@@ -52,7 +52,7 @@ def test_results_do_not_depend_on_units_or_offsets(small_capture, reference_resu
                             measurement=small_capture.measurement * meas_scale + meas_offset * meas_scale,
                             fs=small_capture.fs, reference_delay_s=small_capture.reference_delay_s)
     r = calib.calibrate(changed, method="brent", bounds=[(0.5e-11, 5e-11)])
-    assert r.coefficient == pytest.approx(reference_result.coefficient, rel=1e-4)
+    assert r.coefficient == pytest.approx(reference_result.coefficient, rel=1e-4, abs=0)
     assert r.distance_m == pytest.approx(reference_result.distance_m, abs=2e-9)
     assert r.peak_amplitude == pytest.approx(reference_result.peak_amplitude * meas_scale, rel=1e-4)
     assert r.distance_std_m == pytest.approx(reference_result.distance_std_m, rel=0.05)

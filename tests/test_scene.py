@@ -13,8 +13,8 @@ from calib.scene import load_scene, scene_from_dict
 def test_table1_check_values(table1_scene):
     s = table1_scene
     assert s.reference.tau_ref_s == pytest.approx(3.33564e-7, rel=1e-5)
-    assert s.coefficient == pytest.approx(2.2135e-11, rel=1e-4)
-    assert s.coefficient == pytest.approx(math.pi * 23e-27 * 2.0437e8 / (2 * s.reference.tau_ref_s))
+    assert s.coefficient == pytest.approx(2.2135e-11, rel=1e-4, abs=0)
+    assert s.coefficient == pytest.approx(math.pi * 23e-27 * 2.0437e8 / (2 * s.reference.tau_ref_s), rel=1e-6, abs=0)
     assert s.sweep.bandwidth_hz == pytest.approx(1.376e12, rel=1e-3)
     assert s.resampled_length == pytest.approx(9.2e5, rel=0.01)
     assert s.reference.max_range_m == pytest.approx(50.0)
