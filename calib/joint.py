@@ -79,7 +79,8 @@ class JointResult:
 
     def to_dict(self) -> dict[str, Any]:
         return jsonable({"coefficient": self.coefficient, "coefficient_std": self.coefficient_std,
-                         "coefficient_std_stat": self.coefficient_std_stat, "coefficient2": self.coefficient2, "coefficient2_std": self.coefficient2_std,
+                         "coefficient_std_stat": self.coefficient_std_stat,
+                         "coefficient2": self.coefficient2, "coefficient2_std": self.coefficient2_std,
                          "order": self.order, "success": self.success, "status": self.status.name.lower(),
                          "message": self.message, "nfev": self.nfev, "elapsed_s": self.elapsed_s,
                          "captures": self.captures, "single": self.single})
