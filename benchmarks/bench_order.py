@@ -1,0 +1,59 @@
+"""Is k right within its stated std when the data choose the order? Pulls over seeds, with beta3 in the fibre.
+
+    python benchmarks/bench_order.py [--seeds 40] [--snr-db 10] [--beta3 0,0.6e-40,1.2e-40,3e-40]
+
+A short instrument (100 m reference, end face 2 m, target 1 m) built with plain numpy
+(tests/realistic.py), default settings: the order test is undecided there, the case where the
+chosen model's own std of ``k`` (``coefficient_std_stat``) is not honest and the stated one
+(``coefficient_std``, :meth:`calib.calibration.OrderTest.coefficient_spread`) must be. Prints,
+per ``beta3``: how often two coefficients were chosen, the pull RMS of ``k`` (all seeds, and
+among each choice), its one-sigma coverage, the pull RMS with the model's own std, and the
+distance's pull RMS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
+
+import calib  # noqa: E402
+from realistic import Instrument, build  # noqa: E402
+
+
+def rms(x) -> float:
+    x = np.asarray(x, dtype=float)
+    return float(np.sqrt(np.mean(x ** 2))) if x.size else math.nan
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=40)
+    parser.add_argument("--snr-db", type=float, default=10.0)
+    parser.add_argument("--beta3", default="0,0.6e-40,1.2e-40,3e-40", help="the fibre's beta3 values (s^3/m)")
+    args = parser.parse_args(argv)
+    base = Instrument(end_face=(2.0, 1.0), targets=((1.0, 0.6),), target_snr_db=args.snr_db)
+    print(f"100 m reference, end face 2 m, target 1 m at {args.snr_db:g} dB, {args.seeds} seeds, default settings")
+    for beta3 in (float(b) for b in args.beta3.split(",")):
+        inst = base.with_(beta3_s3_per_m=beta3)
+        rows = []
+        for seed in range(args.seeds):
+            r = calib.calibrate(build(inst, rng=100 + seed))
+            error = r.coefficient - inst.coefficient
+            rows.append((r.order, error / r.coefficient_std, error / r.coefficient_std_stat,
+                         (r.distance_m - inst.distance_m) / r.distance_std_m))
+        a = np.array(rows)
+        two = a[:, 0] == 2
+        print(f"beta3 {beta3:.1e}: order 2 in {two.mean():.2f}; k pull RMS {rms(a[:, 1]):.2f} (one coefficient "
+              f"{rms(a[~two, 1]):.2f}, two {rms(a[two, 1]):.2f}), coverage {np.mean(np.abs(a[:, 1]) < 1):.2f}; "
+              f"with the model's own std {rms(a[:, 2]):.2f}; distance {rms(a[:, 3]):.2f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
