@@ -1,6 +1,6 @@
 """Is k right within its stated std when the data choose the order? Pulls over seeds, with beta3 in the fibre.
 
-    python benchmarks/bench_order.py [--seeds 40] [--snr-db 10] [--beta3 0,0.6e-40,1.2e-40,3e-40]
+    python benchmarks/bench_order.py [--seeds 40] [--snr-db 10] [--beta3 0,0.6e-40,1.2e-40,3e-40] [--measure 1.8]
 
 A short instrument (100 m reference, end face 2 m, target 1 m) built with plain numpy
 (tests/realistic.py), default settings: the order test is undecided there, the case where the
@@ -8,7 +8,9 @@ chosen model's own std of ``k`` (``coefficient_std_stat``) is not honest and the
 (``coefficient_std``, :meth:`calib.calibration.OrderTest.coefficient_spread`) must be. Prints,
 per ``beta3``: how often two coefficients were chosen, the pull RMS of ``k`` (all seeds, and
 among each choice), its one-sigma coverage, the pull RMS with the model's own std, and the
-distance's pull RMS.
+distance's pull RMS. With ``--measure R``: each calibration also measures a capture of the same
+instrument with its target at ``R`` m (``Calibration.apply``, no search), and the pulls of those
+distances (among the one-coefficient calibrations apart).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=40)
     parser.add_argument("--snr-db", type=float, default=10.0)
     parser.add_argument("--beta3", default="0,0.6e-40,1.2e-40,3e-40", help="the fibre's beta3 values (s^3/m)")
+    parser.add_argument("--measure", type=float, help="also measure a target at this range (m) with each calibration")
     args = parser.parse_args(argv)
     base = Instrument(end_face=(2.0, 1.0), targets=((1.0, 0.6),), target_snr_db=args.snr_db)
     print(f"100 m reference, end face 2 m, target 1 m at {args.snr_db:g} dB, {args.seeds} seeds, default settings")
@@ -43,15 +46,23 @@ def main(argv=None) -> int:
         inst = base.with_(beta3_s3_per_m=beta3)
         rows = []
         for seed in range(args.seeds):
-            r = calib.calibrate(build(inst, rng=100 + seed))
+            capture = build(inst, rng=100 + seed)
+            r = calib.calibrate(capture)
             error = r.coefficient - inst.coefficient
+            measured = math.nan
+            if args.measure is not None:
+                other = build(inst.with_(targets=((args.measure, 0.6),)), rng=5000 + seed)
+                m = calib.Calibration.from_result(r, capture).apply(other)
+                measured = (m.distance_m - args.measure) / m.distance_std_m
             rows.append((r.order, error / r.coefficient_std, error / r.coefficient_std_stat,
-                         (r.distance_m - inst.distance_m) / r.distance_std_m))
+                         (r.distance_m - inst.distance_m) / r.distance_std_m, measured))
         a = np.array(rows)
         two = a[:, 0] == 2
         print(f"beta3 {beta3:.1e}: order 2 in {two.mean():.2f}; k pull RMS {rms(a[:, 1]):.2f} (one coefficient "
               f"{rms(a[~two, 1]):.2f}, two {rms(a[two, 1]):.2f}), coverage {np.mean(np.abs(a[:, 1]) < 1):.2f}; "
-              f"with the model's own std {rms(a[:, 2]):.2f}; distance {rms(a[:, 3]):.2f}", flush=True)
+              f"with the model's own std {rms(a[:, 2]):.2f}; distance {rms(a[:, 3]):.2f}"
+              + (f"; measured at {args.measure:g} m: pull RMS {rms(a[:, 4]):.2f} (one-coefficient calibrations "
+                 f"{rms(a[~two, 4]):.2f})" if args.measure is not None else ""), flush=True)
     return 0
 
 

@@ -53,6 +53,9 @@ class Calibration:
         ``k2`` (``2 k**2`` and NaN for a first-order calibration).
     coefficient_covariance : list of list of float, optional
         Covariance of ``(k, k2)``, order 2 (the two are strongly correlated).
+    open_covariance : list of list of float, optional
+        Order 1 chosen by the data: the covariance of ``(k, k2)`` in the two-coefficient model around it,
+        what a measurement with it carries (:meth:`calib.calibration.OrderTest.open_covariance`).
     order : int
     reference_delay_s : float
         ``tau_ref`` of the instrument it belongs to (a capture with another
@@ -88,6 +91,7 @@ class Calibration:
     coefficient2_std: float = math.nan
     coefficient_covariance: list[list[float]] | None = None
     coefficient_std_stat: float = math.nan
+    open_covariance: list[list[float]] | None = None
     reference_delay_std_s: float = 0.0
     order: int = 1
     clock: str = "synthetic"
@@ -119,7 +123,8 @@ class Calibration:
             src.update(file=path.name, path=str(path.resolve()), sha256=sha256(path))
         return cls(
             coefficient=result.coefficient, coefficient_std=result.coefficient_std,
-            coefficient_std_stat=result.coefficient_std_stat, coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
+            coefficient_std_stat=result.coefficient_std_stat,
+            open_covariance=_listed(getattr(result, "open_covariance", None)), coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
             coefficient_covariance=result.coefficient_covariance_matrix().tolist() if result.order == 2 else None,
             reference_delay_s=capture.reference_delay_s, reference_delay_std_s=reference_delay_std_s,
             clock=result.clock, window=window, density=density,
@@ -247,3 +252,8 @@ def package_versions() -> dict[str, str]:
         except PackageNotFoundError:
             continue
     return out
+
+
+def _listed(matrix) -> list[list[float]] | None:
+    return None if matrix is None else np.asarray(matrix, dtype=float).tolist()
+

@@ -485,6 +485,8 @@ class OrderTest:
     distance_stds_m: dict[int, float]
     coefficient_stds: dict[int, float] = field(default_factory=dict)
     """Each model's Fisher std of ``k`` at its fit (conditional on the model)."""
+    coefficient_covariance_2: np.ndarray | None = None
+    """The two-coefficient model's Fisher covariance of ``(k, k2)`` at its fit."""
 
     def weight(self, order: int) -> float:
         """Weight of the model with ``order`` coefficients in the average: ``1 / (1 + exp(-/+ (statistic - c) / 2))``,
@@ -556,6 +558,19 @@ class OrderTest:
         excess = max(stds.get(2, 0.0) ** 2 - stds.get(1, 0.0) ** 2, 0.0) if stds else 0.0
         return np.array([[excess + w * (k[2] - k[1]) ** 2]])
 
+    def open_covariance(self) -> np.ndarray | None:
+        """Where one coefficient was chosen: how uncertain ``(k, k2)`` are in the two-coefficient model, the
+        one-coefficient fit ``(k_1, 2 k_1**2)`` being one of its points: its covariance plus ``w_2 delta
+        delta^T`` (:meth:`coefficient_spread`). What a distance measured with that fit carries
+        (:func:`calib.distance.measure_target`, through the two-coefficient slopes): a ``beta3`` the test
+        missed leaves a cubic residual whose effect on the distance grows with the target's range, which the
+        one-coefficient slope does not see. ``None`` where two were chosen or the covariance is unknown."""
+        if self.order != 1 or self.coefficient_covariance_2 is None:
+            return None
+        k1, (k, k2) = float(self.fits[1].x[0]), (float(v) for v in self.fits[2].x[:2])
+        delta = np.array([k - k1, k2 - tied_coefficient2(k1)])
+        return np.asarray(self.coefficient_covariance_2, dtype=float) + self.weight(2) * np.outer(delta, delta)
+
     def record(self) -> dict:
         """What a result reports of the test: the statistic, and both fits."""
         return {"chosen": self.order, "statistic": self.statistic, "threshold": self.threshold,
@@ -620,7 +635,8 @@ def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_TH
     order = 2 if second.success and statistic > threshold and visible else 1     # NaN: 1
     return OrderTest(order=order, statistic=float(statistic), threshold=threshold, p_value=p_value,
                      fits={1: first, 2: second}, distances_m=distances, distance_stds_m=stds,
-                     coefficient_stds={o: u.std("coefficient") for o, u in uncertainties.items()})
+                     coefficient_stds={o: u.std("coefficient") for o, u in uncertainties.items()},
+                     coefficient_covariance_2=np.asarray(uncertainties[2].covariance)[:2, :2])
 
 
 def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int | None = None,
@@ -760,6 +776,7 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
     result = result.replace(coefficient_std_stat=result.coefficient_std, coefficient2_std_stat=result.coefficient2_std)
     if order_test is not None and order == order_test.order:      # the order was the data's choice
         result = with_coefficient_spread(result, order_test.coefficient_spread(order))
+        result = result.replace(open_covariance=order_test.open_covariance())
         distance, distance_std = order_test.averaged(result.distance_m, result.distance_std_m)
         result = result.replace(distance_m=distance, distance_std_m=distance_std,
                                 intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
@@ -838,10 +855,11 @@ def with_coefficient_spread(result: CalibrationResult, spread: np.ndarray) -> Ca
     covariance keep the model's own.
 
     The spread says what ``k`` and ``k2`` are known to as numbers. A distance
-    measured with them (:func:`calib.distance.measure_target`) carries the model's own covariance through
-    that model's slopes: a ``beta3`` the test missed moves the coefficients along the ``k``-``k2`` ridge,
-    which those slopes do not follow; the calibrating capture's own distance carries that uncertainty by
-    its average over both models (:meth:`OrderTest.averaged`)."""
+    measured with them (:func:`calib.distance.measure_target`) does not carry it through the chosen
+    model's slopes: a ``beta3`` the test missed moves the coefficients along the ``k``-``k2`` ridge, which
+    those slopes do not follow. Where one coefficient was chosen it carries the ``open_covariance``
+    (:meth:`OrderTest.open_covariance`) through the two-coefficient slopes; the calibrating capture's own
+    distance carries the choice by its average over both models (:meth:`OrderTest.averaged`)."""
     order = spread.shape[0]
     names = ("coefficient", "coefficient2")[:order]
     stds = np.array([result.coefficient_std, result.coefficient2_std][:order])

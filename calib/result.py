@@ -103,6 +103,10 @@ class CalibrationResult:
     coefficient_std_sys : float
         The part of ``coefficient_std`` the choice of order adds:
         ``coefficient_std**2 = coefficient_std_stat**2 + coefficient_std_sys**2``.
+    open_covariance : numpy.ndarray or None
+        Where the data chose one coefficient: the covariance of ``(k, k2)`` in the two-coefficient model
+        around this fit (:meth:`calib.calibration.OrderTest.open_covariance`), what a distance measured with
+        it carries.
     criterion : str
         What the coefficient was judged by: ``amplitude`` (the paper's peak
         variation) or ``fwhm`` (uncertainty from noise replicates).
@@ -168,6 +172,7 @@ class CalibrationResult:
     coefficient_std_stat: float = math.nan
     coefficient2_std_stat: float = math.nan
     coefficient_std_sys: float = 0.0
+    open_covariance: np.ndarray | None = None
     distance_std_m: float = math.nan
     distance_std_stat_m: float = math.nan
     criterion: str = "amplitude"

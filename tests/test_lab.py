@@ -49,14 +49,17 @@ def test_calibrate_once_then_measure_without_search(rail, tmp_path):
         result = calibration.apply(calib.load_capture(path))
         assert result.nfev == 1 and result.method == "calibration"
         assert abs(result.distance_m - (6.5 + 1e-3 * i)) < 4 * result.distance_std_m
-    # The stated std carries the stored coefficient's uncertainty in its model (coefficient_std_stat; the
-    # coefficient's own std adds the choice of order): the same as calibrating this capture itself in that
-    # model (the same SNR); with a perfectly known coefficient, clearly smaller.
+    # The stated std carries the stored coefficient's uncertainty in its model (coefficient_std_stat): the same
+    # as calibrating this capture itself in that model (the same SNR); with the data's choice of one
+    # coefficient (open_covariance: (k, k2) in the two-coefficient model) more; with a perfectly known
+    # coefficient, clearly smaller.
     capture = calib.load_capture(rail[1])
-    assert 0 < calibration.coefficient_std_stat < calibration.coefficient_std
-    measured = calibration.apply(capture).distance_std_m
+    assert calibration.order == 1 and 0 < calibration.coefficient_std_stat < calibration.coefficient_std
+    in_model = dataclasses.replace(calibration, open_covariance=None)
+    measured = in_model.apply(capture).distance_std_m
     assert measured == pytest.approx(calib.calibrate(capture, order=calibration.order).distance_std_m, rel=0.1)
-    exact = dataclasses.replace(calibration, coefficient_std=0.0, coefficient_std_stat=0.0).apply(capture).distance_std_m
+    assert calibration.apply(capture).distance_std_m > measured
+    exact = dataclasses.replace(in_model, coefficient_std=0.0, coefficient_std_stat=0.0).apply(capture).distance_std_m
     assert 0 < exact < 0.7 * measured
 
 

@@ -184,3 +184,33 @@ def test_calibrations_that_chose_the_same_order_are_compared_by_their_models_own
     assert comparison_std(one, one, same) == 1e-13 and comparison_std(same, one, same) == 2e-13
     assert comparison_std(one, one, other) == 6e-13 and comparison_std(other, one, other) == 7e-13
     assert comparison_std(one, one, old) == 6e-13 and comparison_std(old, one, old) == 4e-13
+
+
+def test_a_one_coefficient_calibration_measures_another_range_honestly_on_fibre_with_beta3():
+    """Calibrated where the order test chose one coefficient (standard fibre's beta3 unseen), measured at
+    another range: the cubic residual biases that distance, which the one-coefficient slope does not carry
+    (pull RMS 3.58 over 24 seeds, benchmarks/bench_order.py --measure 1.8); the open covariance through the
+    two-coefficient slopes does (1.17)."""
+    import dataclasses
+
+    from realistic import Instrument, build
+
+    inst = Instrument(end_face=(2.0, 1.0), targets=((1.0, 0.6),), target_snr_db=10.0, beta3_s3_per_m=1.2e-40)
+    far = inst.with_(targets=((1.8, 0.6),))
+    pulls, closed = [], []
+    for seed in range(100, 124):
+        capture = build(inst, rng=seed)
+        r = calib.calibrate(capture)
+        if r.order != 1:
+            continue
+        calibration = calib.Calibration.from_result(r, capture)
+        assert calibration.open_covariance is not None
+        other = build(far, rng=5000 + seed)
+        for out, cal in ((pulls, calibration), (closed, dataclasses.replace(calibration, open_covariance=None))):
+            m = cal.apply(other)
+            out.append((m.distance_m - 1.8) / m.distance_std_m)
+    rms, closed_rms = (math.sqrt(np.mean(np.square(x))) for x in (pulls, closed))
+    print(f"{len(pulls)} one-coefficient calibrations: pull RMS {rms:.2f} ({closed_rms:.2f} without)")
+    assert len(pulls) >= 6
+    assert closed_rms > 2.0                      # the one-coefficient slope is not honest here
+    assert 0.5 < rms < 1.6
