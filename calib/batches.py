@@ -29,10 +29,10 @@ from .formats import SUFFIXES
 if TYPE_CHECKING:
     from .calibration import Prepared
 
-CSV_COLUMNS = ("file", "sha256", "success", "status", "message", "coefficient", "coefficient_std", "coefficient_std_stat", "coefficient_std_sys", "coefficient2",
-               "coefficient2_std", "order", "clock", "distance_m", "distance_std_m", "distance_std_stat_m",
-               "distance_std_sys_m", "fwhm_m", "reference_fwhm_m", "uncompensated_distance_m", "uncompensated_fwhm_m",
-               "fiber_range_m", "method", "nfev", "elapsed_s", "error")
+CSV_COLUMNS = ("file", "sha256", "success", "status", "message", "coefficient", "coefficient_std",
+               "coefficient_std_stat", "coefficient_std_sys", "coefficient2", "coefficient2_std", "order", "clock",
+               "distance_m", "distance_std_m", "distance_std_stat_m", "distance_std_sys_m", "fwhm_m", "reference_fwhm_m",
+               "uncompensated_distance_m", "uncompensated_fwhm_m", "fiber_range_m", "method", "nfev", "elapsed_s", "error")
 """The columns of a CSV batch output (a JSONL row keeps every key of ``calibrate --json``)."""
 
 

@@ -124,7 +124,8 @@ class Calibration:
         return cls(
             coefficient=result.coefficient, coefficient_std=result.coefficient_std,
             coefficient_std_stat=result.coefficient_std_stat,
-            open_covariance=_listed(getattr(result, "open_covariance", None)), coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
+            open_covariance=_listed(getattr(result, "open_covariance", None)),
+            coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
             coefficient_covariance=result.coefficient_covariance_matrix().tolist() if result.order == 2 else None,
             reference_delay_s=capture.reference_delay_s, reference_delay_std_s=reference_delay_std_s,
             clock=result.clock, window=window, density=density,
