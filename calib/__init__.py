@@ -13,8 +13,8 @@ Data flow, one module per stage::
 ``import calib`` loads what a file-to-distance calibration needs; the rest of
 the package (batches, joint and multi-sweep calibration, calibration files,
 the service's client, the version read from the installed metadata) is imported the first time it is named
-(``calib.simulate``, ``from calib import batch``): a fresh process that
-calibrates one capture does not pay for it.
+(``calib.batch``, ``from calib import Calibration``): a fresh process that calibrates one capture does not
+pay for it.
 """
 
 import importlib

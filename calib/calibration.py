@@ -546,17 +546,17 @@ class OrderTest:
         spread. Without ``beta3`` (no real fibre) the std is then cautious where one coefficient was
         chosen (pull RMS 0.14 there): a user who knows the fibre has none says so with ``order=1``.
         """
-        other = 3 - order
-        fits = {o: self.fits[o] for o in (1, 2)}
-        k = {o: float(fits[o].x[0]) for o in fits}
-        k2 = {o: float(fits[o].x[1]) if fits[o].x.size > 1 else tied_coefficient2(k[o]) for o in fits}
-        w = self.weight(other)
+        delta = self.fits_difference()
         if order == 2:
-            delta = np.array([k[1] - k[2], k2[1] - k2[2]])
-            return w * np.outer(delta, delta)
+            return self.weight(1) * np.outer(delta, delta)
         stds = self.coefficient_stds
         excess = max(stds.get(2, 0.0) ** 2 - stds.get(1, 0.0) ** 2, 0.0) if stds else 0.0
-        return np.array([[excess + w * (k[2] - k[1]) ** 2]])
+        return np.array([[excess + self.weight(2) * delta[0] ** 2]])
+
+    def fits_difference(self) -> np.ndarray:
+        """``delta``: the two-coefficient fit's ``(k, k2)`` less the one-coefficient fit's ``(k_1, 2 k_1**2)``."""
+        k1, (k, k2) = float(self.fits[1].x[0]), (float(v) for v in self.fits[2].x[:2])
+        return np.array([k - k1, k2 - tied_coefficient2(k1)])
 
     def open_covariance(self) -> np.ndarray | None:
         """Where one coefficient was chosen: how uncertain ``(k, k2)`` are in the two-coefficient model, the
@@ -567,8 +567,7 @@ class OrderTest:
         one-coefficient slope does not see. ``None`` where two were chosen or the covariance is unknown."""
         if self.order != 1 or self.coefficient_covariance_2 is None:
             return None
-        k1, (k, k2) = float(self.fits[1].x[0]), (float(v) for v in self.fits[2].x[:2])
-        delta = np.array([k - k1, k2 - tied_coefficient2(k1)])
+        delta = self.fits_difference()
         return np.asarray(self.coefficient_covariance_2, dtype=float) + self.weight(2) * np.outer(delta, delta)
 
     def record(self) -> dict:

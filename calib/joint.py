@@ -177,6 +177,11 @@ class JointSearch:
     """What the captures' choice of order adds to the coefficients' variances (:func:`choice_spread`, over
     ``M``); ``coefficients.covariance`` is the joint model's own, which distances measured with them carry."""
 
+    def coefficient_stds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The stds of the shared coefficient(s): the joint model's own, and with :attr:`spread`."""
+        own = np.sqrt(np.diag(self.coefficients.covariance))
+        return own, np.sqrt(own ** 2 + (np.diag(self.spread) if self.spread is not None else 0.0))
+
     def own(self, i: int) -> JointCoefficients:
         """Capture ``i``'s own coefficients at the joint optimum, with their covariance."""
         c = self.coefficients
@@ -265,8 +270,7 @@ def joint_from_prepared(prepared: Sequence[Prepared], *, labels: Sequence[str], 
                         "single_coefficient": r.coefficient, "single_coefficient_std": r.coefficient_std,
                         "single_status": r.status.name.lower()})
     status, note = joint_status(search, labels)
-    own = np.sqrt(np.diag(coefficients.covariance))
-    stds = np.sqrt(own ** 2 + (np.diag(search.spread) if search.spread is not None else 0.0))
+    own, stds = search.coefficient_stds()
     return JointResult(coefficient=coefficients.coefficient, coefficient_std=float(stds[0]),
                        coefficient_std_stat=float(own[0]),
                        coefficient2=coefficients.coefficient2,

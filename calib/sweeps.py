@@ -438,8 +438,7 @@ def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_inde
                               if status is Status.ORDER else "")
     elif status is Status.CONVERGED:
         message = f"one coefficient over {d.size} sweeps ({layout.shape})"
-    own = np.sqrt(np.diag(shared.covariance))
-    stds = np.sqrt(own ** 2 + (np.diag(search.spread) if search.spread is not None else 0.0))   # the order's choice
+    own, stds = search.coefficient_stds()                  # with the spread the captures' choice of order adds
     joint = _Joint(coefficient=shared.coefficient, coefficient_std=float(stds[0]), coefficient2=shared.coefficient2,
                    coefficient2_std=float(stds[1]) if shared.order == 2 else math.nan, order=shared.order,
                    nfev=search.nfev, coefficient_std_stat=float(own[0]))
