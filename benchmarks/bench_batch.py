@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import calib
-from calib.batches import batch_spec, run_batch
+from calib.calibration.batches import batch_spec, run_batch
 
 
 def worker_peak_bytes() -> int:
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
 
     from distributed import Client, LocalCluster
 
-    from calib.scene import Noise
+    from calib.sim.scene import Noise
 
     scene = calib.preset(args.scene).replace(fs_hz=args.fs, noise=Noise(measurement_snr_db=args.snr_db))
     with tempfile.TemporaryDirectory() as tmp:
@@ -130,7 +130,7 @@ def preset_costs(name: str, snr_db: float) -> dict:
     ``import calib`` and its peak memory, read in that process)."""
     import subprocess
 
-    from calib.scene import Noise
+    from calib.sim.scene import Noise
 
     scene = calib.preset(name).replace(noise=Noise(measurement_snr_db=snr_db))
     with tempfile.TemporaryDirectory() as tmp:

@@ -5,7 +5,7 @@
 A short instrument (100 m reference, end face 2 m, target 1 m) built with plain numpy
 (tests/realistic.py), default settings: the order test is undecided there, the case where the
 chosen model's own std of ``k`` (``coefficient_std_stat``) is not honest and the stated one
-(``coefficient_std``, :meth:`calib.calibration.OrderTest.coefficient_spread`) must be. Prints,
+(``coefficient_std``, :meth:`calib.calibration.order.OrderTest.coefficient_spread`) must be. Prints,
 per ``beta3``: how often two coefficients were chosen, the pull RMS of ``k`` (all seeds, and
 among each choice), its one-sigma coverage, the pull RMS with the model's own std, and the
 distance's pull RMS. With ``--measure R``: each calibration also measures a capture of the same

@@ -39,7 +39,7 @@ def jax_evaluations_per_s(prepared, k0, batch=256, seconds=2.0) -> float:
     """Objective evaluations per second through JAX, vmapped over batches of coefficients (compiled first)."""
     import jax.numpy as jnp
 
-    from calib.objective import batched_amplitude
+    from calib.pipeline.objective import batched_amplitude
 
     with calib.float64():
         problem = prepared.problem.as_xp(jnp)
@@ -90,8 +90,8 @@ def main(argv=None) -> int:
         ks = np.linspace(0.5, 1.5, 200) * scene.coefficient
         eval_s, _ = timed(lambda: [objective.evaluate(k) for k in ks])
         jax_rate = jax_evaluations_per_s(prepared, scene.coefficient)
-        emcee_first_s, _ = timed(lambda: calib.calibration.calibrate_prepared(prepared, "emcee"))
-        emcee_s, posterior = timed(lambda: calib.calibration.calibrate_prepared(prepared, "emcee"))
+        emcee_first_s, _ = timed(lambda: calib.calibration.single.calibrate_prepared(prepared, "emcee"))
+        emcee_s, posterior = timed(lambda: calib.calibration.single.calibrate_prepared(prepared, "emcee"))
 
     fft_warm = statistics.median(fft_times[1:])
     cal_warm = statistics.median(cal_times[1:])
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     print(f"accuracy:                      k {figures['coefficient_error_rel']:+.2e} rel, "
           f"distance {figures['distance_error_m'] * 1e9:+.2f} nm, FWHM ratio {figures['fwhm_ratio']:.5f}")
     if args.json:
-        from calib.fileio import dumps
+        from calib.core.fileio import dumps
 
         args.json.write_text(dumps(figures, indent=2))
     return 0

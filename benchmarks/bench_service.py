@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 import calib
-from calib.scene import Noise
+from calib.sim.scene import Noise
 
 INSTRUMENT = "bench-rig"
 POLL_S = 0.1

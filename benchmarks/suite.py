@@ -44,17 +44,17 @@ import numpy as np
 
 import calib
 import estimators
-from calib.calibration import calibrate_prepared
-from calib.fileio import jsonable
-from calib.physics import C_M_PER_S, default_bounds
-from calib.scene import Noise
-from calib.uncertainty import fisher_covariance
+from calib.calibration.single import calibrate_prepared
+from calib.core.fileio import jsonable
+from calib.core.physics import C_M_PER_S, default_bounds
+from calib.sim.scene import Noise
+from calib.pipeline.uncertainty import fisher_covariance
 
 sys.path.insert(0, str(Path(__file__).parent))
 from peer_scipy import peer_calibrate  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
-from cases import IMPERFECTIONS  # noqa: E402   the plain-numpy instrument (tests/realistic.py), not calib.simulate
+from cases import IMPERFECTIONS  # noqa: E402   the plain-numpy instrument (tests/realistic.py), not calib.sim.simulate
 from realistic import build  # noqa: E402
 
 IMPERFECTION_SETTINGS = (("auto", "amplitude"), ("synthetic", "amplitude"), ("end-face", "amplitude"),

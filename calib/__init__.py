@@ -1,9 +1,9 @@
 """fmcw-calib: dispersion-compensation calibration for dual-interferometer FMCW lidar.
 
-Data flow, one module per stage::
+Data flow, one package per concern, each importing only those below it (docs/architecture.md)::
 
-    capture -> reference (stage-1 resampling) -> spectrum -> peaks -> separation
-            -> compensation (modulated clock) -> objective -> estimators -> calibration -> distance
+    core -> dsp, io, sim -> pipeline (reference -> spectrum -> peaks -> separation -> compensation
+         -> objective -> distance) -> estimators -> calibration -> report, service -> cli
 
 >>> import calib
 >>> capture = calib.simulate(calib.preset("paper-table1"))       # doctest: +SKIP
@@ -20,24 +20,25 @@ pay for it.
 import importlib
 import importlib.util
 
-from .calibration import Prepared, calibrate, prepare
-from .capture import Capture
-from .errors import InputError, JobFailed, ServiceError
-from .formats import load_capture, save_capture
-from .jaxtools import float64
-from .objective import Evaluation, Objective
-from .physics import default_bounds
-from .resample import resample
-from .result import CalibrationResult, Status
-from .scene import Scene, load_scene, preset
-from .simulate import simulate   # eager: the submodule of the same name would shadow a lazy function
+from .calibration.single import calibrate
+from .core.capture import Capture
+from .core.errors import InputError, JobFailed, ServiceError
+from .core.jaxtools import float64
+from .core.physics import default_bounds
+from .core.result import CalibrationResult, Status
+from .dsp.resample import resample
+from .io.formats import load_capture, save_capture
+from .pipeline.objective import Evaluation, Objective
+from .pipeline.preparation import Prepared, prepare
+from .sim.scene import Scene, load_scene, preset
+from .sim.simulate import simulate
 
 LAZY = {
-    "batch": "batches", "Calibration": "calfile", "Client": "client", "calibrate_joint": "joint",
-    "calibrate_record": "sweeps", "calibrate_sweeps": "sweeps", "find_sweeps": "sweeps",
+    "batch": "calibration.batches", "Calibration": "calibration.calfile", "Client": "service.client",
+    "calibrate_joint": "calibration.joint", "calibrate_record": "calibration.records",
+    "calibrate_sweeps": "calibration.records", "find_sweeps": "pipeline.sweeps",
 }
-"""Names of the package imported from their module when first named (``Client``: no httpx for ``import calib``).
-None may be the name of its own module: importing ``calib.X`` sets the package's attribute ``X`` to the module."""
+"""Names of the package imported from their module when first named (``Client``: no httpx for ``import calib``)."""
 
 __all__ = [
     "Calibration", "CalibrationResult", "Capture", "Client", "Evaluation", "InputError", "JobFailed", "Objective",
@@ -47,22 +48,15 @@ __all__ = [
 ]
 
 
-def _installed_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("fmcw-calib")
-    except PackageNotFoundError:  # pragma: no cover - running from a source tree
-        return "0+unknown"
-
-
 def __getattr__(name: str):
-    """A name of :data:`LAZY`, ``__version__``, or a submodule (``calib.scene``), imported when first named
+    """A name of :data:`LAZY`, ``__version__``, or a subpackage (``calib.pipeline``), imported when first named
     and kept."""
     if name in LAZY:
         value = getattr(importlib.import_module(f".{LAZY[name]}", __name__), name)
     elif name == "__version__":
-        value = _installed_version()
+        from .core.version import installed_version
+
+        value = installed_version()
     elif not name.startswith("__") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
         value = importlib.import_module(f".{name}", __name__)
     else:

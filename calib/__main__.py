@@ -1,5 +1,5 @@
 import sys
 
-from .cli import main
+from calib.cli.main import main
 
 sys.exit(main())

@@ -20,7 +20,7 @@ import dataclasses
 import numbers
 import typing
 
-from calib.errors import InputError, check_choice
+from calib.core.errors import InputError, check_choice
 
 from .base import Bounds, Estimator
 from .brent import Brent

@@ -20,8 +20,8 @@ from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from calib.objective import Objective
-from calib.result import CalibrationResult
+from calib.core.result import CalibrationResult
+from calib.pipeline.objective import Objective
 
 Bounds = Sequence[tuple[float, float]]
 """One ``(lo, hi)`` pair per coefficient."""

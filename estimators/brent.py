@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from calib.errors import InputError
-from calib.result import Status, search_result
+from calib.core.errors import InputError
+from calib.core.result import Status, search_result
 
 from .base import EDGE_FRACTION, best_seen, near_edge
 
@@ -42,7 +42,7 @@ class Brent:
             raise InputError("brent searches one coefficient; use --order 1 or another method (nlopt, optimistix)")
         if not hi > lo:
             raise InputError(f"bounds ({lo}, {hi}) do not bracket anything: need lo < hi")
-        import scipy.optimize     # here: 0.1-0.2 s of imports that only this strategy needs
+        import scipy.optimize  # here: 0.1-0.2 s of imports that only this strategy needs
 
         start = objective.nfev
         resolution = objective.problem.coefficient_resolution()

@@ -1,7 +1,7 @@
 """An emcee posterior over the coefficient(s) and the distance, of the model of the clock the result reports.
 
 The likelihood is the one the objective carries
-(:meth:`calib.objective.Objective.posterior_model`, :mod:`calib.likelihood`):
+(:meth:`calib.pipeline.objective.Objective.posterior_model`, :mod:`calib.pipeline.likelihood`):
 with the synthetic clock the joint model, the end face a tone whose
 frequency is a nuisance parameter, the target a chirped tone, both in white
 Gaussian noise, amplitudes and phases maximised out (the squared peak
@@ -28,13 +28,13 @@ from typing import ClassVar
 
 import numpy as np
 
-from calib.errors import InputError
-from calib.jaxtools import float64
-from calib.likelihood import batched_log_likelihood
-from calib.physics import tied_coefficient2
-from calib.progress import progress
-from calib.result import Status, search_result
-from calib.uncertainty import fisher_uncertainty, tone_frequency_std
+from calib.core.errors import InputError
+from calib.core.jaxtools import float64
+from calib.core.physics import tied_coefficient2
+from calib.core.progress import progress
+from calib.core.result import Status, search_result
+from calib.pipeline.likelihood import batched_log_likelihood
+from calib.pipeline.uncertainty import fisher_uncertainty, tone_frequency_std
 
 from .base import Estimator
 from .sweep import dense_sweep

@@ -14,8 +14,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from calib.errors import InputError, check_choice
-from calib.result import Status, search_result
+from calib.core.errors import InputError, check_choice
+from calib.core.result import Status, search_result
 
 from .base import best_seen, near_edge, search_basis
 

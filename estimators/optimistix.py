@@ -21,12 +21,12 @@ from typing import ClassVar
 
 import numpy as np
 
-from calib.compensation import stack_problems
-from calib.errors import InputError, check_choice
-from calib.jaxtools import float64, jit
-from calib.objective import jax_amplitude
-from calib.physics import tied_coefficient2
-from calib.result import Status, search_result
+from calib.core.errors import InputError, check_choice
+from calib.core.jaxtools import float64, jit
+from calib.core.physics import tied_coefficient2
+from calib.core.result import Status, search_result
+from calib.pipeline.compensation import stack_problems
+from calib.pipeline.objective import jax_amplitude
 
 from .base import best_so_far, near_edge
 

@@ -3,7 +3,7 @@
 The paper (section 3, Figures 4 and 8) compares five coefficients spaced
 evenly around the expected one; ``GridSweep(points=5, finish=None)`` does that over the
 bounds. The default is a dense grid stepped by two of the objective's
-resolutions (:meth:`calib.compensation.AirProblem.coefficient_resolution`:
+resolutions (:meth:`calib.pipeline.compensation.AirProblem.coefficient_resolution`:
 1 rad of residual phase each; the peak in ``k`` is ~20 of them wide),
 and a ``finish`` estimator polishes the best grid point within its
 neighbours, like ``scipy.optimize.brute(..., finish=...)``: by default NLopt,
@@ -21,10 +21,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from calib.errors import InputError
-from calib.progress import tracked
-from calib.physics import tied_coefficient2
-from calib.result import Status, search_result
+from calib.core.errors import InputError
+from calib.core.physics import tied_coefficient2
+from calib.core.progress import tracked
+from calib.core.result import Status, search_result
 
 from .base import RIDGE, RIDGE_RESOLUTIONS, Estimator, best_so_far, near_edge
 from .nlopt import NLopt

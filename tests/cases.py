@@ -16,7 +16,7 @@ import numpy as np
 
 import calib
 from calib import Status
-from calib.scene import Noise, Reference, Reflector, Sweep
+from calib.sim.scene import Noise, Reference, Reflector, Sweep
 
 TABLE1 = calib.preset("paper-table1")
 

@@ -77,7 +77,7 @@ def small_down_prepared():
 
 @pytest.fixture(scope="session")
 def noisy_scene():
-    from calib.scene import Noise
+    from calib.sim.scene import Noise
 
     return small_table1(noise=Noise(measurement_snr_db=0.0))
 

@@ -6,7 +6,7 @@ import numpy as np
 import scipy.interpolate
 import scipy.optimize
 
-from calib.separation import START_DEGREE
+from calib.pipeline.separation import START_DEGREE
 
 
 def dtft(x, freqs, weights=None):
@@ -86,7 +86,7 @@ def literal_compensation(y, n_fft, fiber_bin, target_bin, half_bins, k):
 
 def fisher_covariance(*, size, order, kappa, carrier, range_per_cycle_m, phase_var_fiber, phase_var_target,
                       clock, weights=None, start_degree=START_DEGREE):
-    """calib.uncertainty.fisher_covariance with every least-squares row formed over the whole record:
+    """calib.pipeline.uncertainty.fisher_covariance with every least-squares row formed over the whole record:
     ``P_X = (B_X^T W B_X)^-1 B_X^T W`` as an explicit (columns, N) matrix, and the covariance as sums over n."""
     x = np.arange(size, dtype=float) / size
     basis = np.vander(x, max(order + 1, start_degree) + 1, increasing=True)

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import httpx
 
-from calib.cli import main
-from calib.registry import default_url
+from calib.cli.main import main
+from calib.service.registry import default_url
 
 API = "/api/v1"
 

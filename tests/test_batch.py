@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import calib
-from calib.cli import main
-from calib.scene import Noise
+from calib.cli.main import main
+from calib.sim.scene import Noise
 
 from conftest import small_table1
 
@@ -91,7 +91,7 @@ def test_a_real_scheduler_and_a_worker_killed_mid_batch(captures, dask_cluster, 
                 os.kill(pids[0], signal.SIGKILL)
                 killed.append(pids[0])
 
-        from calib.batches import batch_spec, run_batch
+        from calib.calibration.batches import batch_spec, run_batch
         files = [str(p) for p in paths] * 2       # six captures (three files twice)
         rows = list(run_batch(files, batch_spec(calibrate_options={"method": "brent", "order": 1}), client=client,
                               keep_going=True, on_row=kill_one))
@@ -107,7 +107,7 @@ def test_a_real_scheduler_and_a_worker_killed_mid_batch(captures, dask_cluster, 
 def test_batch_joint_groups_by_instrument(captures, tmp_path):
     """Two instruments (reference delays 1 and 1.2 tau) and one lone capture of a third: a joint row for each
     of the first two, each as calibrate_joint gives it; the lone one an error row; exit 1."""
-    from calib.scene import Reference
+    from calib.sim.scene import Reference
 
     folder, paths, _ = captures
     scene = small_table1(noise=Noise(measurement_snr_db=20.0))

@@ -7,7 +7,7 @@ import pytest
 
 import calib
 from calib import InputError
-from calib.physics import C_M_PER_S
+from calib.core.physics import C_M_PER_S
 
 from conftest import small_table1
 
@@ -118,7 +118,7 @@ def test_edge_and_flat_are_statuses_not_crashes(small_capture):
     assert edge.coefficient == pytest.approx(3e-11, rel=0.05, abs=0)
     # 20 ms of sweep at 20 dB leave no measurable chirp: every strategy says the objective is flat, and still
     # reports the distance it reads (the chirp cannot move it either)
-    scene = small_table1(noise=calib.scene.Noise(measurement_snr_db=20.0))
+    scene = small_table1(noise=calib.sim.scene.Noise(measurement_snr_db=20.0))
     short = calib.simulate(scene.replace(sweep=scene.sweep.__class__(nu0_hz=193.54e12, mu_hz_per_s=(6.3e11,),
                                                                       duration_s=0.02)), rng=1)
     for method in ("sweep", "brent", "nlopt"):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import calib
-from calib.cli import main
+from calib.cli.main import main
 
 REQUIRED = {"coefficient", "distance_m", "fwhm_m", "reference_fwhm_m", "uncompensated_distance_m",
             "uncompensated_fwhm_m", "fiber_range_m", "nfev", "elapsed_s", "method", "success",
@@ -29,7 +29,7 @@ def capture_file(tmp_path_factory, small_capture):
 @pytest.fixture(scope="module")
 def scene_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("scene") / "small.toml"
-    text = calib.scene.resources.files("calib").joinpath("presets", "paper-table1.toml").read_text()
+    text = calib.sim.scene.resources.files("calib.sim").joinpath("presets", "paper-table1.toml").read_text()
     path.write_text(text.replace("fs_hz = 8.0e6", "fs_hz = 1.0e6"))
     return path
 

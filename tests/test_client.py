@@ -7,7 +7,7 @@ import json
 import pytest
 
 import calib
-from calib.errors import JobFailed, ServiceError
+from calib.core.errors import JobFailed, ServiceError
 from serving import Server, cli, free_port, new_token
 from test_jobs import capture_file, cli_json
 

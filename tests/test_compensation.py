@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import calib
-from calib.compensation import air_problem
-from calib.objective import Objective, evaluate_peak
-from calib.physics import tied_coefficient2
+from calib.pipeline.compensation import air_problem
+from calib.pipeline.objective import Objective, evaluate_peak
+from calib.core.physics import tied_coefficient2
 
 import reference_impl as ref
 

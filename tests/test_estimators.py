@@ -8,9 +8,9 @@ import pytest
 import calib
 import estimators
 from calib import InputError, Status
-from calib.calibration import calibrate_prepared
-from calib.physics import C_M_PER_S, default_bounds
-from calib.scene import Noise, Reference
+from calib.calibration.single import calibrate_prepared
+from calib.core.physics import C_M_PER_S, default_bounds
+from calib.sim.scene import Noise, Reference
 
 from conftest import small_table1
 
@@ -110,8 +110,8 @@ def test_laplace_of_the_joint_likelihood_is_the_fisher_covariance(noisy_prepared
     import jax
     import jax.numpy as jnp
 
-    from calib.likelihood import joint_model
-    from calib.uncertainty import fisher_uncertainty
+    from calib.pipeline.likelihood import joint_model
+    from calib.pipeline.uncertainty import fisher_uncertainty
 
     prepared = calib.prepare(calib.simulate(noisy_scene, rng=3), clock="synthetic")
     r = calibrate_prepared(prepared, "brent", bounds=[(0.3e-11, 6e-11)])
@@ -133,8 +133,8 @@ def test_laplace_of_the_joint_likelihood_is_the_fisher_covariance(noisy_prepared
 def test_fisher_covariance_equals_the_explicit_least_squares_rows(order, clock, window):
     """The covariance from small Gram matrices equals the one from every least-squares row formed over the
     record (tests/reference_impl.py), to rounding; above max_points the subsampled record gives it to 1e-3."""
-    from calib.spectrum import window as window_weights
-    from calib.uncertainty import fisher_covariance
+    from calib.dsp.spectrum import window as window_weights
+    from calib.pipeline.uncertainty import fisher_covariance
     from reference_impl import fisher_covariance as explicit
 
     for size, rel in ((5000, 1e-9), (1 << 17, 1e-3)):
@@ -183,8 +183,8 @@ def test_default_settings_are_honest(snr_db, first_seed):
     the truth inside the stated one-sigma interval of the distance in 55-80 % of them, and the mean stated
     std within 0.7-1.5 of the RMS error.
 
-    The two orders' distances are averaged (calib.calibration.OrderTest.averaged): with Akaike's weights
-    (calib.calibration.AVERAGE_PENALTY = 2) these seeds gave 0.82 at 0 dB; with Burnham and Anderson's
+    The two orders' distances are averaged (calib.calibration.order.OrderTest.averaged): with Akaike's weights
+    (calib.calibration.order.AVERAGE_PENALTY = 2) these seeds gave 0.82 at 0 dB; with Burnham and Anderson's
     eq. 4.9 as it stands (the second model's spread counted too) 0.80 and 0.81 (the end-face clock)."""
     scene = small_table1(noise=Noise(measurement_snr_db=snr_db))
     runs = {name: [] for name in ("default", "synthetic", "end-face")}
@@ -353,7 +353,7 @@ def test_the_fwhm_criterion():
 def test_raw_noise_sigma_reads_the_band_above_the_beats():
     """White noise of a known sigma under a strong slow chirp: the band above the chirp gives sigma back
     (closed form: one-sided density 2 sigma**2); a channel whose beats fill the band gives NaN."""
-    from calib.uncertainty import raw_noise_sigma
+    from calib.pipeline.uncertainty import raw_noise_sigma
 
     rng = np.random.default_rng(0)
     n = np.arange(1 << 20)

@@ -81,7 +81,7 @@ def test_the_same_validation_for_every_format(tmp_path, suffix):
     for name, value in (("fs", 1e6), ("reference_delay_s", 3e-7), ("metadata", {}), ("reference_scale", 1.0),
                         ("measurement_scale", 1.0)):
         object.__setattr__(bad, name, value)
-    from calib import formats
+    from calib.io import formats
 
     path = tmp_path / f"bad{suffix}"
     formats.write(path, path, bad)
@@ -98,7 +98,7 @@ def test_unknown_suffix(tmp_path):
 
 
 def test_cli_convert_between_formats(tmp_path, small_capture):
-    from calib.cli import main
+    from calib.cli.main import main
 
     src = save_capture(small_capture, tmp_path / "a.npz")
     assert main(["convert", str(src), str(tmp_path / "a.h5"), "-q"]) == 0

@@ -1,4 +1,4 @@
-"""calib.fourier against numpy's and scipy's transforms: the same values, the same fast lengths, and a forked
+"""calib.dsp.fourier against numpy's and scipy's transforms: the same values, the same fast lengths, and a forked
 child that can still transform a batch."""
 
 import subprocess
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.fft
 
-from calib import fourier
+from calib.dsp import fourier
 
 
 @pytest.mark.parametrize("real", [True, False])
@@ -43,7 +43,7 @@ def test_one_dimensional_and_small_inputs():
 FORKED = """
 import multiprocessing, sys
 import numpy as np
-from calib import fourier
+from calib.dsp import fourier
 
 def child(queue):
     x = np.arange(4 * 65536, dtype=float).reshape(4, 65536) % 7

@@ -9,7 +9,8 @@ import pytest
 
 import calib
 from calib import InputError
-from calib.calibration import PREPARE_OPTIONS, calibrate_prepared
+from calib.pipeline.preparation import PREPARE_OPTIONS
+from calib.calibration.single import calibrate_prepared
 
 from cases import HARD_CASES, WRONG_FILES, WRONG_OPTIONS, check
 
@@ -77,7 +78,7 @@ def test_results_are_written_atomically(tmp_path, monkeypatch):
     """An interrupted write leaves the old file (or none), never half of one."""
     import json
 
-    from calib.fileio import write_json
+    from calib.core.fileio import write_json
 
     path = write_json(tmp_path / "result.json", {"distance_m": 6.5})
     real_write = type(path).write_text

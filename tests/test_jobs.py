@@ -11,7 +11,7 @@ import httpx
 import pytest
 
 import calib
-from calib.scene import Noise
+from calib.sim.scene import Noise
 from cases import with_reference, with_sweep
 from conftest import small_table1
 from serving import API, Server, cli, new_token

@@ -8,8 +8,8 @@ import pytest
 
 import calib
 from calib import InputError
-from calib.cli import main
-from calib.scene import Noise, Reference
+from calib.cli.main import main
+from calib.sim.scene import Noise, Reference
 
 from conftest import small_table1
 

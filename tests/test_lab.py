@@ -10,8 +10,8 @@ import pytest
 
 import calib
 from calib import Calibration, InputError
-from calib.cli import main
-from calib.scene import Noise, Reflector
+from calib.cli.main import main
+from calib.sim.scene import Noise, Reflector
 
 from conftest import small_table1
 
@@ -36,7 +36,7 @@ def test_calibrate_once_then_measure_without_search(rail, tmp_path):
     record = tmp_path / "cal.json"
     assert main(["calibrate", str(rail[0]), "--save", str(record), "-q"]) == 0
     data = json.loads(record.read_text())
-    assert data["schema"] == "fmcw-calib.calibration" and data["schema_version"] == 1
+    assert data["schema"] == "fmcw-calib.calibration.single" and data["schema_version"] == 1
     for key in ("coefficient", "coefficient_std", "reference_delay_s", "method", "settings", "versions",
                 "created_utc", "validity"):
         assert key in data
@@ -91,7 +91,7 @@ def test_refusals(tmp_path, small_capture):
     (tmp_path / "junk.json").write_text("{}")
     with pytest.raises(InputError, match="not a calibration file"):
         Calibration.load(tmp_path / "junk.json")
-    (tmp_path / "future.json").write_text(json.dumps({"schema": "fmcw-calib.calibration", "schema_version": 99}))
+    (tmp_path / "future.json").write_text(json.dumps({"schema": "fmcw-calib.calibration.single", "schema_version": 99}))
     with pytest.raises(InputError, match="schema version"):
         Calibration.load(tmp_path / "future.json")
     other = Calibration(coefficient=2e-11, coefficient_std=1e-14, reference_delay_s=4e-7)
@@ -128,7 +128,7 @@ def test_report_is_one_self_contained_page(tmp_path, small_capture, small_scene)
 
 
 def test_spectrum_labels_do_not_overlap():
-    from calib.plots import label_levels
+    from calib.report.plots import label_levels
 
     assert label_levels([0.1, 0.5, 0.9]) == [0, 0, 0]
     assert label_levels([0.10, 0.12, 0.14, 0.40, 0.41]) == [0, 1, 2, 0, 1]
@@ -138,9 +138,9 @@ def test_every_figure_has_labels_units_and_a_title(small_prepared):
     pytest.importorskip("matplotlib")
     import matplotlib.pyplot as plt
 
-    from calib import plots
+    from calib.report import plots
 
-    result = calib.calibration.calibrate_prepared(small_prepared, "emcee", steps=150, walkers=16)
+    result = calib.calibration.single.calibrate_prepared(small_prepared, "emcee", steps=150, walkers=16)
     axes = [plots.plot_spectrum(small_prepared), plots.plot_peaks(small_prepared, result),
             plots.plot_objective(small_prepared, result),
             plots.plot_repeat([{"uncompensated_distance_m": 6.4998, "distance_m": 6.5}] * 3)]
@@ -156,7 +156,7 @@ def test_every_figure_has_labels_units_and_a_title(small_prepared):
 def test_progress_only_on_a_terminal(monkeypatch):
     """tqdm on a (fake) terminal, with its count and ETA; nothing with quiet, on a plain stream, or for a step
     shorter than DELAY_S."""
-    from calib import progress
+    from calib.core import progress
 
     class Tty(io.StringIO):
         def isatty(self):
@@ -235,7 +235,7 @@ def test_quiet_verbose_and_clean_json(rail):
 def test_notebook_reprs_are_short_and_html_tables(small_capture, small_prepared):
     """Capture, the prepared capture and the result: short text reprs (arrays and records summarised) and a
     small HTML table each; result.summary() is the text ``calib calibrate`` prints."""
-    from calib.calibration import calibrate_prepared
+    from calib.calibration.single import calibrate_prepared
 
     result = calibrate_prepared(small_prepared, "brent", order=1)
     big = small_capture.__class__(reference=small_capture.reference, measurement=small_capture.measurement,
@@ -257,7 +257,7 @@ def test_notebook_reprs_are_short_and_html_tables(small_capture, small_prepared)
 
 
 def test_the_cli_prints_the_summary(rail, capsys):
-    from calib.cli import main
+    from calib.cli.main import main
 
     assert main(["calibrate", str(rail[0]), "--points", "5", "-q"]) == 0
     printed = capsys.readouterr().out.splitlines()
@@ -266,7 +266,7 @@ def test_the_cli_prints_the_summary(rail, capsys):
 
 def test_applying_to_the_prepared_capture_it_was_made_on_is_the_same(small_capture, small_prepared):
     """``calib report`` measures the calibrating capture on its own preparation (no second one)."""
-    result = calib.calibration.calibrate_prepared(small_prepared)
+    result = calib.calibration.single.calibrate_prepared(small_prepared)
     calibration = calib.Calibration.from_result(result, small_capture)
     again = calibration.apply(small_capture)
     reused = calibration.apply(small_capture, prepared=small_prepared)

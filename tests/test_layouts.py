@@ -8,8 +8,8 @@ import pytest
 
 import calib
 from calib import InputError, load_capture
-from calib.cli import main
-from calib.layout import Layout
+from calib.cli.main import main
+from calib.io.layout import Layout
 
 METHOD = dict(method="brent", order=1, clock="synthetic")
 

@@ -7,8 +7,9 @@ import pytest
 
 import calib
 from calib import Status
-from calib.calibration import calibrate_prepared, choose_order
-from calib.scene import Noise, Reference
+from calib.calibration.single import calibrate_prepared
+from calib.calibration.order import choose_order
+from calib.sim.scene import Noise, Reference
 
 from conftest import down_sweep, small_table1
 
@@ -103,11 +104,11 @@ def test_the_statistic_is_chi_squared_on_either_clock():
     """Without beta3 the likelihood ratio is chi-squared with one degree of freedom (mean 1) on both clocks.
 
     The end-face clock carries the end face's noise into the air phase; counting the target's noise alone
-    (before calib.calibration.target_share) gave a mean of 2.07 over these seeds and two coefficients in 29 %
+    (before calib.calibration.order.target_share) gave a mean of 2.07 over these seeds and two coefficients in 29 %
     of them, and a distance 3.4 sigma off under drift with a Hann window (tests/test_realistic.py)."""
     import numpy as np
 
-    from calib.calibration import target_share
+    from calib.calibration.order import target_share
     from cases import IMPERFECTIONS
     from realistic import build
 
@@ -132,8 +133,8 @@ def _fit(k, k2=None):
 def test_the_choice_of_order_widens_the_coefficients_by_the_closed_form_spread():
     """``coefficient_spread`` in closed form: two chosen, ``w_1 delta delta^T``; one chosen, the two-coefficient
     model's excess variance of ``k`` plus ``w_2 delta_k**2``."""
-    from calib.calibration import OrderTest
-    from calib.physics import tied_coefficient2
+    from calib.calibration.order import OrderTest
+    from calib.core.physics import tied_coefficient2
 
     k1, k, k2 = 2.0e-11, 2.1e-11, 9.0e-22
     for statistic in (0.5, 2.0, 9.0):
@@ -175,7 +176,7 @@ def test_calibrations_that_chose_the_same_order_are_compared_by_their_models_own
     """The drift of an instrument: a fibre's beta3 moves the coefficients of two calibrations of one order
     alike, so their difference is judged by the models' own stds; across orders, or without the stat part (records
     from before it was kept), by the whole."""
-    from calib.history import comparison_std
+    from calib.service.history import comparison_std
 
     one = {"order": 1, "coefficient_std": 6e-13, "coefficient_std_stat": 1e-13}
     same = {"order": 1, "coefficient_std": 5e-13, "coefficient_std_stat": 2e-13}

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import calib
-from calib.compensation import AirProblem
-from calib.objective import evaluate_peak
+from calib.pipeline.compensation import AirProblem
+from calib.pipeline.objective import evaluate_peak
 
 
 def chirp_problem(r: float, k0: float, size: int = 1 << 16, spacing: int = 16, density: float = 0.2) -> AirProblem:

@@ -102,7 +102,7 @@ def test_no_resampler_images_near_nyquist(window):
 def test_a_stored_synthetic_clock_on_an_end_face_that_drifted_is_flagged():
     """Calibrated on a tone of an end face (synthetic clock), then measured on a capture whose reference
     drifts by 1e-6 per second: the stored clock no longer fits, and the measurement says so."""
-    from calib.calfile import Calibration
+    from calib.calibration.calfile import Calibration
 
     capture = build(CLEAN_20_DB, rng=1)
     result = calib.calibrate(capture)

@@ -5,10 +5,10 @@ import pytest
 
 import calib
 from calib import InputError
-from calib.peaks import fit_peak
-from calib.reference import reference_phase, resample_measurement
-from calib.physics import C_M_PER_S
-from calib.scene import Noise, Reflector
+from calib.pipeline.peaks import fit_peak
+from calib.pipeline.reference import reference_phase, resample_measurement
+from calib.core.physics import C_M_PER_S
+from calib.sim.scene import Noise, Reflector
 
 from conftest import small_table1
 
@@ -78,7 +78,7 @@ def test_reference_without_a_beat_is_refused(reference, message):
 def test_unwrap_adds_whole_turns_as_numpy_does():
     """The reference phase's unwrap: the turns numpy.unwrap adds, counted in integers (no drift over millions
     of grid points, where numpy's float corrections drift by microradians)."""
-    from calib.reference import unwrap
+    from calib.pipeline.reference import unwrap
 
     rng = np.random.default_rng(3)
     true = np.cumsum(rng.uniform(0.0, 2.0, 1_000_000)) + np.cumsum(rng.normal(0.0, 0.1, 1_000_000))

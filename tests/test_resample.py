@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from calib import InputError, resample
-from calib.resample import box_means, crossings, interpolate
+from calib.dsp.resample import box_means, crossings, interpolate
 
 import reference_impl as ref
 

@@ -6,8 +6,8 @@ import pytest
 
 import calib
 from calib import InputError
-from calib.physics import C_M_PER_S
-from calib.scene import load_scene, scene_from_dict
+from calib.core.physics import C_M_PER_S
+from calib.sim.scene import load_scene, scene_from_dict
 
 
 def test_table1_check_values(table1_scene):

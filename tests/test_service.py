@@ -263,7 +263,7 @@ def test_migrations_make_the_schema_once_and_match_the_models(tmp_path, place):
     from alembic.autogenerate import compare_metadata
     from alembic.migration import MigrationContext
 
-    from calib.registry import Base, Registry
+    from calib.service.registry import Base, Registry
 
     url = place.database
     if url is None:   # an empty SQLite file of its own, not the data directory's default
@@ -285,7 +285,7 @@ def test_migrations_render_for_postgresql():
     from alembic import command
     from alembic.config import Config
 
-    from calib.registry import MIGRATIONS
+    from calib.service.registry import MIGRATIONS
 
     out = io.StringIO()
     config = Config(output_buffer=out)

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 import calib
-from calib.physics import C_M_PER_S
-from calib.scene import Imperfections, Noise, Reflector
+from calib.core.physics import C_M_PER_S
+from calib.sim.scene import Imperfections, Noise, Reflector
 
 from conftest import small_table1
 
 
 def _model_phases(scene, t):
-    """physics.md section 1, written out independently of calib.simulate."""
+    """physics.md section 1, written out independently of calib.sim.simulate."""
     s = scene.sweep
     mu0, _, mu2 = s.mu_hz_per_s
     dw = 2 * np.pi * s.sign * (mu0 * t + mu2 * t**3 / 3)

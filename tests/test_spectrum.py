@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from calib import bands, dtft as S, spectrum
-from calib.peaks import detect_peaks
-from calib.physics import RECTANGULAR_FWHM_BINS
+from calib.dsp import bands, dtft as S, spectrum
+from calib.pipeline.peaks import detect_peaks
+from calib.core.physics import RECTANGULAR_FWHM_BINS
 
 import reference_impl as ref
 
@@ -122,7 +122,7 @@ def test_sidelobe_envelope_bounds_the_rectangular_window():
 
 @pytest.mark.parametrize("name", [w for w in spectrum.WINDOWS if w != "rectangular"])
 def test_windows_are_scipys(name):
-    from calib.spectrum import window
+    from calib.dsp.spectrum import window
 
     for size in (1, 2, 7, 1000, 1001):
         assert np.abs(window(name, size) - scipy.signal.get_window(name, size, fftbins=False)).max() < 1e-14

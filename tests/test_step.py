@@ -1,5 +1,5 @@
 """Stage 1's step: a record resampled at every ``step``-th half cycle of the reference when the measurement's
-beats lie far below the resampled Nyquist frequency (calib.reference.measurement_step).
+beats lie far below the resampled Nyquist frequency (calib.pipeline.reference.measurement_step).
 
 The coefficients are the paper's (per half cycle) whatever the step: a stepped record gives the result of
 the every-half-cycle record within a fraction of its uncertainty, on captures built with plain numpy
@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 import calib
-import calib.reference
-from calib.calibration import aliased, calibrate_prepared
-from calib.reference import STEP_FILL, measurement_step, reference_phase
+import calib.pipeline.reference
+from calib.pipeline.preparation import aliased
+from calib.calibration.single import calibrate_prepared
+from calib.pipeline.reference import STEP_FILL, measurement_step, reference_phase
 
 from conftest import small_table1
 from realistic import C, Instrument, build
@@ -123,8 +124,8 @@ def test_a_peak_beyond_the_steps_room_sends_the_record_back_to_every_half_cycle(
     by a step of 16 on a record whose beats reach 0.165 cycles per half cycle."""
     capture = calib.simulate(small_table1(), rng=1)
     every = calib.prepare(capture, step=1)
-    monkeypatch.setattr(calib.reference, "measurement_step", lambda *args: 16)
-    assert calib.reference.resample_measurement(capture).step == 16
+    monkeypatch.setattr(calib.pipeline.reference, "measurement_step", lambda *args: 16)
+    assert calib.pipeline.reference.resample_measurement(capture).step == 16
     guarded = calib.prepare(capture)
     assert guarded.resampled.step == 1
     a, b = calibrate_prepared(guarded), calibrate_prepared(every)

@@ -1,5 +1,5 @@
-"""Module boundaries and contracts: no import cycles, no private names across modules, one estimator
-contract, one result type whose flags follow from its status."""
+"""Module boundaries and contracts: the layer order of the packages, no import cycles, no private names across
+modules, one estimator contract, one result type whose flags follow from its status."""
 
 import ast
 import dataclasses
@@ -10,7 +10,7 @@ import pytest
 
 import estimators
 from calib import Status
-from calib.calibration import calibrate_prepared
+from calib.calibration.single import calibrate_prepared
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PACKAGES = ("calib", "estimators")
@@ -56,6 +56,83 @@ def _graph():
             if target.rpartition(".")[2].startswith("_") and not target.rpartition(".")[2].startswith("__"):
                 private.append(f"{name} imports the private module {target}")
     return edges, private
+
+
+LAYERS = {
+    "calib.core": 0,
+    "calib.dsp": 1, "calib.io": 1, "calib.sim": 1,
+    "calib.pipeline": 2,
+    "estimators": 3,
+    "calib.calibration": 4,
+    "calib.report": 5, "calib.service": 5,
+    "calib.cli": 6,
+    "calib.__main__": 7,
+    "calib": 7,
+}
+"""The layer of each package: a module imports modules of its own package and of packages in lower layers only.
+Packages of one layer are siblings and do not import each other; ``calib.__main__`` belongs to the command line,
+which nothing else imports; ``calib`` itself (its ``__init__``, the public API) sits on top, imported by none
+of the packages."""
+ONLY_FROM = {"calib.cli": {"calib.cli", "calib.__main__"}, "calib": set()}
+"""Packages that only these may import (beyond the layer rule): the command line, and the public API."""
+
+
+def package_of(module: str) -> str:
+    """The entry of :data:`LAYERS` ``module`` belongs to: the longest that is it or a package above it."""
+    for name in sorted(LAYERS, key=len, reverse=True):
+        if module == name or module.startswith(name + "."):
+            return name
+    raise AssertionError(f"{module} is in no package of the layer table: add its package to LAYERS")
+
+
+def layer_violations() -> list[str]:
+    edges, _ = _graph()
+    found = []
+    for module, targets in sorted(edges.items()):
+        here = package_of(module)
+        for target in sorted(targets):
+            there = package_of(target)
+            if there == here:
+                continue
+            if here not in ONLY_FROM.get(there, {here}):
+                found.append(f"{module} imports {target}: nothing in {here} may import {there}")
+            elif LAYERS[there] >= LAYERS[here]:
+                kind = "a sibling" if LAYERS[there] == LAYERS[here] else "a higher layer"
+                found.append(f"{module} ({here}, layer {LAYERS[here]}) imports {target} ({there}, layer "
+                             f"{LAYERS[there]}): {kind}")
+    return found
+
+
+def test_packages_import_only_their_own_and_lower_layers():
+    assert layer_violations() == []
+
+
+def test_every_module_is_in_a_package_of_the_table():
+    for module in _modules():
+        package_of(module)
+    assert set(LAYERS) - {"calib", "calib.__main__"} <= set(_modules())
+
+
+def test_the_layer_checker_sees_every_kind_of_violation(tmp_path, monkeypatch):
+    """The layer test can fail: an import upwards, one between siblings, one of the command line and one of the
+    public API from inside are each reported; imports downwards and within a package are not."""
+    for package in ("calib", "calib/core", "calib/dsp", "calib/io", "calib/pipeline", "calib/cli", "estimators"):
+        (tmp_path / package).mkdir(parents=True)
+        (tmp_path / package / "__init__.py").write_text("")
+    (tmp_path / "calib" / "core" / "a.py").write_text("def f():\n    from calib.pipeline.b import g\n")
+    (tmp_path / "calib" / "pipeline" / "b.py").write_text("from calib.core.a import f\nfrom .c import h\n"
+                                                          "def g():\n    import calib.cli.d\n")
+    (tmp_path / "calib" / "pipeline" / "c.py").write_text("from calib import prepare\n")
+    (tmp_path / "calib" / "dsp" / "e.py").write_text("from ..io import k\n")
+    (tmp_path / "calib" / "io" / "k.py").write_text("import numpy\n")
+    (tmp_path / "calib" / "cli" / "d.py").write_text("import estimators\n")
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    assert layer_violations() == [
+        "calib.core.a (calib.core, layer 0) imports calib.pipeline.b (calib.pipeline, layer 2): a higher layer",
+        "calib.dsp.e (calib.dsp, layer 1) imports calib.io.k (calib.io, layer 1): a sibling",
+        "calib.pipeline.b imports calib.cli.d: nothing in calib.pipeline may import calib.cli",
+        "calib.pipeline.c imports calib: nothing in calib.pipeline may import calib",
+    ]
 
 
 def test_no_import_cycles():
@@ -144,7 +221,7 @@ def test_a_default_calibration_imports_no_jax_scipy_or_dask():
     import subprocess
     import sys
 
-    code = ("import sys, calib; from calib.scene import Noise\n"
+    code = ("import sys, calib; from calib.sim.scene import Noise\n"
             "scene = calib.preset('paper-table1').replace(fs_hz=1e6, noise=Noise(measurement_snr_db=20.0))\n"
             "assert calib.calibrate(calib.simulate(scene, rng=1)).success\n"
             "print(sorted(m for m in ('jax', 'scipy', 'distributed', 'matplotlib', 'h5py', 'httpx', 'sqlalchemy') "

@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 
 import calib
-from calib.joint import FrameMap
-from calib.physics import C_M_PER_S, coefficient, coefficient2
-from calib.simulate import _propagation
-from calib.sweeps import calibrate_sweeps, find_sweeps, sweep_capture
+from calib.calibration.joint import FrameMap
+from calib.core.physics import C_M_PER_S, coefficient, coefficient2
+from calib.sim.simulate import _propagation
+from calib.calibration.records import calibrate_sweeps
+from calib.pipeline.sweeps import find_sweeps, sweep_capture
 from tests.conftest import small_table1
 
 
@@ -225,7 +226,7 @@ def test_a_dropout_inside_one_sweep_is_not_taken_for_two(small_capture):
 def test_selecting_sweeps(numpy_record):
     layout = find_sweeps(numpy_record)
     with pytest.raises(calib.InputError, match="--sweep-index 5"):
-        calib.sweeps.select(layout, sweep_index=5)
+        calib.pipeline.sweeps.select(layout, sweep_index=5)
     one = calibrate_sweeps(numpy_record, sweep_index=1, layout=layout)
     assert len(one.sweeps) == 1 and one.sweeps[0]["direction"] == "reversed"
     assert abs(one.distance_m - 6.5) < 3 * one.distance_std_m
@@ -259,7 +260,7 @@ def test_cli_on_a_triangle_record(tmp_path, numpy_record):
 @pytest.mark.parametrize("before, after", [(900, 200), (200, 900), (500, 500)])
 def test_the_turning_point_is_where_the_reference_is_even(before, after):
     """A turn ``cos(phi0 - a (t - t0)**2)`` in noise, its weak stretch placed unevenly about ``t0``."""
-    from calib.sweeps import _turning_point
+    from calib.pipeline.sweeps import _turning_point
 
     rng = np.random.default_rng(before)
     t0 = 20_000.3

@@ -1,0 +1,260 @@
+"""Calibrate once, then apply: a calibration is an object and a versioned JSON file.
+
+``Calibration.from_result`` keeps what a later measurement needs (the
+coefficient(s) with their uncertainty, ``tau_ref``, the clock and window)
+and what an engineer needs to trust it (method and settings, the input
+file's name and sha256, package versions, UTC time, the distance range the
+calibrating capture covered). :meth:`Calibration.apply` measures a new
+capture with the stored coefficient: no search.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import math
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calib.core.capture import Capture
+from calib.core.errors import InputError
+from calib.core.fileio import write_json
+from calib.core.physics import max_range_m
+from calib.core.result import CalibrationResult, Status, own_stds
+from calib.pipeline.distance import measure_target
+from calib.pipeline.preparation import clock_doubt, prepare
+
+SCHEMA = "fmcw-calib.calibration.single"
+SCHEMA_VERSION = 1
+TAU_REF_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A calibrated modulation coefficient and where it came from.
+
+    Attributes
+    ----------
+    coefficient, coefficient_std : float
+        ``k`` and its one-sigma uncertainty (1/sample).
+    coefficient_std_stat : float
+        The part of it from the calibrating capture's noise, given the number of coefficients (NaN in files
+        written before it was kept): what a measurement with it carries (with ``coefficient_covariance``;
+        :func:`calib.pipeline.distance.measure_target`). ``coefficient_std`` adds what the data's choice of that
+        number leaves open (:meth:`calib.calibration.order.OrderTest.coefficient_spread`).
+    coefficient2, coefficient2_std : float
+        ``k2`` (``2 k**2`` and NaN for a first-order calibration).
+    coefficient_covariance : list of list of float, optional
+        Covariance of ``(k, k2)``, order 2 (the two are strongly correlated).
+    open_covariance : list of list of float, optional
+        Order 1 chosen by the data: the covariance of ``(k, k2)`` in the two-coefficient model around it,
+        what a measurement with it carries (:meth:`calib.calibration.order.OrderTest.open_covariance`).
+    order : int
+    reference_delay_s : float
+        ``tau_ref`` of the instrument it belongs to (a capture with another
+        reference is refused).
+    reference_delay_std_s : float
+        Its standard uncertainty, as given when calibrating (a systematic part of every distance).
+    clock, window : str
+    density : float or None
+        Synthetic clock density, if one was asked for.
+    method : str
+    settings : dict
+        Estimator options.
+    source : dict
+        Calibrating capture: file name, sha256, samples, fs.
+    calibration_target : dict
+        What the calibration measured on it (distance, FWHM, ...).
+    validity : dict
+        Air distances the calibrating capture covered, end-face range,
+        unambiguous range.
+    versions : dict
+    created_utc : str
+    input_layout : dict
+        How the calibrating capture was read (:meth:`calib.io.layout.Layout.record`: the mapping options that
+        differ from the defaults); ``calib measure`` reads new files of the same layout with it.
+    input_options : dict
+        Scalars the capture file lacked and the options supplied (``fs``, ``reference_delay_s``, scales).
+    """
+
+    coefficient: float
+    coefficient_std: float
+    reference_delay_s: float
+    coefficient2: float = 0.0
+    coefficient2_std: float = math.nan
+    coefficient_covariance: list[list[float]] | None = None
+    coefficient_std_stat: float = math.nan
+    open_covariance: list[list[float]] | None = None
+    reference_delay_std_s: float = 0.0
+    order: int = 1
+    clock: str = "synthetic"
+    window: str = "rectangular"
+    density: float | None = None
+    method: str = ""
+    settings: dict[str, Any] = field(default_factory=dict)
+    source: dict[str, Any] = field(default_factory=dict)
+    calibration_target: dict[str, Any] = field(default_factory=dict)
+    validity: dict[str, Any] = field(default_factory=dict)
+    versions: dict[str, str] = field(default_factory=dict)
+    created_utc: str = ""
+    input_layout: dict[str, Any] = field(default_factory=dict)
+    input_options: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def from_result(cls, result: CalibrationResult, capture: Capture, *, source: str | Path | None = None,
+                    settings: dict | None = None, window: str = "rectangular", density: float | None = None,
+                    reference_delay_std_s: float = 0.0, input_layout: dict | None = None,
+                    input_options: dict | None = None):
+        """The calibration ``result`` found on ``capture`` (read from ``source``, if a file)."""
+        if not result.success:
+            raise InputError(f"the calibration did not succeed ({result.status.name.lower()}: {result.message}); "
+                             "nothing to save")
+        distances = [t["distance_m"] for t in result.targets] or [result.distance_m]
+        src: dict[str, Any] = {"samples": capture.n_samples, "fs": capture.fs}
+        if source is not None:
+            path = Path(source)
+            src.update(file=path.name, path=str(path.resolve()), sha256=sha256(path))
+        return cls(
+            coefficient=result.coefficient, coefficient_std=result.coefficient_std,
+            coefficient_std_stat=result.coefficient_std_stat,
+            open_covariance=_listed(getattr(result, "open_covariance", None)),
+            coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
+            coefficient_covariance=result.coefficient_covariance_matrix().tolist() if result.order == 2 else None,
+            reference_delay_s=capture.reference_delay_s, reference_delay_std_s=reference_delay_std_s,
+            clock=result.clock, window=window, density=density,
+            method=result.method, settings=dict(settings or {}), source=src,
+            calibration_target={"distance_m": result.distance_m, "distance_std_m": result.distance_std_m,
+                                "fwhm_m": result.fwhm_m, "reference_fwhm_m": result.reference_fwhm_m,
+                                "fiber_range_m": result.fiber_range_m, "status": result.status.name.lower()},
+            validity={"air_distance_m": [min(distances), max(distances)], "fiber_range_m": result.fiber_range_m,
+                      "max_range_m": max_range_m(capture.reference_delay_s)},
+            versions=package_versions(),
+            created_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            input_layout=dict(input_layout or {}), input_options=dict(input_options or {}),
+        )
+
+    def reading(self, given: dict | None = None, options: dict | None = None):
+        """How to read a capture of this calibration's layout: its stored mapping with the mapping options
+        ``given`` on top (defaults included), its stored scalars under the ``options`` given; and where each
+        stored scalar came from (for the message when a file disagrees)."""
+        from calib.io.layout import Layout
+
+        options = dict(options or {})
+        layout = Layout.from_record(self.input_layout).merged(dict(given or {}))
+        stored = {k: v for k, v in self.input_options.items() if k not in options}
+        origins = {k: f"the calibration file's input_options ({k} = {v!r})" for k, v in stored.items()}
+        return layout, {**stored, **options}, origins
+
+    def coefficient_covariance_matrix(self) -> np.ndarray:
+        """Covariance of the ``order`` coefficients (the stored matrix, or the stds alone)."""
+        if self.coefficient_covariance is not None:
+            return np.asarray(self.coefficient_covariance, dtype=float)
+        return np.diag(own_stds(self, self.order)) ** 2
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, **asdict(self)}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the record (JSON, atomically)."""
+        return write_json(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Calibration":
+        path = Path(path)
+        if not path.exists():
+            raise InputError(f"{path}: no such calibration file")
+        try:
+            data = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise InputError(f"{path}: not a calibration file (not JSON)") from None
+        return cls.from_record(data, origin=str(path))
+
+    @classmethod
+    def from_record(cls, data, *, origin: str = "the calibration record") -> "Calibration":
+        """The calibration a :meth:`to_dict` record (parsed JSON) holds; ``origin`` names it in messages."""
+        if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+            raise InputError(f"{origin}: not a calibration file (schema {data.get('schema')!r} is not {SCHEMA!r})"
+                             if isinstance(data, dict) else f"{origin}: not a calibration file")
+        if data.get("schema_version") != SCHEMA_VERSION:
+            raise InputError(f"{origin}: calibration schema version {data.get('schema_version')!r}; this "
+                             f"fmcw-calib reads version {SCHEMA_VERSION}")
+        known = set(cls.__dataclass_fields__)
+        try:
+            return cls(**{k: (math.nan if v is None and k.endswith(("_std", "_std_stat")) else v)
+                          for k, v in data.items() if k in known})
+        except TypeError as exc:
+            raise InputError(f"{origin}: incomplete calibration record ({exc})") from None
+
+    def apply(self, capture: Capture, *, fiber_range_m: float | None = None,
+              target_range_m: float | None = None, prepared=None) -> CalibrationResult:
+        """Measure ``capture`` with this calibration's coefficient(s): no search.
+
+        The end face is looked for where the calibrating capture had it (its
+        range, unless ``fiber_range_m`` says otherwise): the instrument's own
+        fibre does not move between captures. ``prepared``: ``capture`` already
+        prepared with this calibration's clock and window (the capture it was
+        made on, in ``calib report``), used as it is.
+        """
+        if fiber_range_m is None:
+            fiber_range_m = self.calibration_target.get("fiber_range_m")
+        if abs(capture.reference_delay_s / self.reference_delay_s - 1) > TAU_REF_TOLERANCE:
+            raise InputError(f"the capture's reference delay ({capture.reference_delay_s:.9g} s) is not the "
+                             f"calibration's ({self.reference_delay_s:.9g} s): the coefficient belongs to another "
+                             "reference interferometer")
+        start = time.perf_counter()
+        if prepared is None or prepared.problem.clock != self.clock or prepared.window != self.window:
+            prepared = prepare(capture, window=self.window, clock=self.clock, density=self.density,
+                               fiber_range_m=fiber_range_m, target_range_m=target_range_m,
+                               reference_delay_std_s=self.reference_delay_std_s)
+        targets = [measure_target(prepared, target, self) for target in prepared.targets]
+        primary = targets[0]                  # the primary target comes first
+        lo, hi = self.validity.get("air_distance_m", [-math.inf, math.inf])
+        inside = all(lo - 0.1 * max(hi, 1e-3) <= t["distance_m"] <= hi + 0.1 * max(hi, 1e-3) for t in targets)
+        note = "measured with a stored calibration" if inside else (
+            f"measured with a stored calibration, outside the distance range it was made on ({lo:.4g}-{hi:.4g} m)")
+        doubt = clock_doubt(prepared)        # a stored synthetic clock on an end face that has become chirped
+        status = Status.AMBIGUOUS if prepared.ambiguity else Status.CLOCK if doubt else Status.CONVERGED
+        note = prepared.ambiguity or doubt or note
+        return CalibrationResult(
+            x=np.array([self.coefficient] + ([self.coefficient2] if self.order == 2 else [])),
+            fun=-primary["amplitude"],
+            status=status, note=note, nfev=len(targets), nit=0,
+            method="calibration", coefficient=self.coefficient, coefficient2=self.coefficient2,
+            coefficient_std=self.coefficient_std, coefficient2_std=self.coefficient2_std,
+            peak_amplitude=primary["amplitude"], distance_m=primary["distance_m"],
+            distance_std_m=primary["distance_std_m"], fwhm_m=primary["fwhm_m"],
+            reference_fwhm_m=prepared.fiber.fwhm_m, fiber_range_m=prepared.fiber.range_m,
+            uncompensated_distance_m=prepared.uncompensated_distance_m, uncompensated_fwhm_m=prepared.target.fwhm_m,
+            elapsed_s=time.perf_counter() - start, timings_s=dict(prepared.timings_s), clock=self.clock,
+            clock_test=prepared.clock_test.record() if prepared.clock_test is not None else {},
+            order=self.order, noise_sigma=prepared.noise_sigma, targets=sorted(targets, key=lambda t: t["range_m"]))
+
+
+def sha256(path: str | Path, chunk: int = 1 << 22) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in ("fmcw-calib", "numpy", "scipy", "jax", "optimistix", "nlopt", "emcee"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            continue
+    return out
+
+
+def _listed(matrix) -> list[list[float]] | None:
+    return None if matrix is None else np.asarray(matrix, dtype=float).tolist()
+

@@ -1,0 +1,228 @@
+"""The number of coefficients, chosen by the data: a likelihood-ratio test of two against one.
+
+:func:`choose_order` fits both models by the dense sweep and reports an :class:`OrderTest`: the statistic,
+its p-value, both fits, the weights that average the two models' distances and what the choice leaves open
+on the coefficients.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calib.core.physics import default_bounds, tied_coefficient2
+from calib.core.result import CalibrationResult
+from calib.pipeline.preparation import CLOCK_DISTANCE_FLOOR, Prepared
+from calib.pipeline.uncertainty import effective_noise_power, fisher_uncertainty
+
+from .settings import check_bounds
+
+ORDER_THRESHOLD = 2.0
+"""Two coefficients when they raise the joint log-likelihood by more than 1 (the likelihood-ratio statistic
+``2 dlogL`` above 2, Akaike's criterion for one more parameter). A cubic residual left in the data biases the
+one-coefficient distance; the criterion errs towards the larger, unbiased model, whose uncertainty says what
+it costs."""
+
+
+AVERAGE_PENALTY = 0.0
+"""The penalty on the likelihood ratio in the averaging weights (:meth:`OrderTest.weight`): none, where
+Akaike's weights take 2. The two-coefficient fit is unbiased with or without ``beta3``, the one-coefficient
+fit only without; a penalty pulls the average towards the fit that may be biased. Measured on the small
+Table-1 scene (default settings): with Akaike's 2 the one-sigma coverage was 0.82 without ``beta3`` (100
+seeds at 0 dB) and 0.57 and 0.55 with standard fibre's at 0 and -10 dB (60 seeds); with none 0.80, 0.60 and
+0.58, at a stated std 1.16 times larger without ``beta3`` (:meth:`OrderTest.averaged` for the rest). The order
+reported stays Akaike's (:data:`ORDER_THRESHOLD`)."""
+
+
+ORDER_DISTANCE_FLOOR = CLOCK_DISTANCE_FLOOR
+"""...and when they move the distance by more than this fraction of the range resolution ``c tau_ref / N``
+(22 nm in the paper's scene). Noise-free captures leave processing residuals (band edges, interpolation) that
+a second coefficient absorbs by a likelihood ratio of up to ~40 while moving the distance by 2-11 nm (the hard
+cases of tests/cases.py); a second coefficient that moves nothing a user can see is not taken."""
+
+
+@dataclass(frozen=True)
+class OrderTest:
+    """The nested-model test that chooses the number of coefficients from the data.
+
+    Both models are fitted by the dense sweep (:func:`estimators.dense_sweep`;
+    two coefficients along the ``k``-``k2`` ridge through the one-coefficient
+    optimum). With amplitudes and phases maximised out the joint
+    log-likelihood is ``|a_f|**2 / P_f + |a_t|**2 / P_t`` (:mod:`calib.pipeline.likelihood`);
+    the end-face term is the same in both, so the likelihood-ratio statistic
+    is ``2 (A_2**2 - A_1**2) / P_t`` with ``A`` the compensated target peaks,
+    ``chi**2`` with one degree of freedom when one coefficient suffices.
+
+    Attributes
+    ----------
+    order : int
+        The order chosen: 2 when ``statistic > threshold`` and the two distances differ by more than
+        :data:`ORDER_DISTANCE_FLOOR` of the resolution.
+    statistic, threshold, p_value : float
+    fits : dict
+        Each order's search result (``1`` and ``2``).
+    """
+
+    order: int
+    statistic: float
+    threshold: float
+    p_value: float
+    fits: dict[int, CalibrationResult]
+    distances_m: dict[int, float]
+    distance_stds_m: dict[int, float]
+    coefficient_stds: dict[int, float] = field(default_factory=dict)
+    """Each model's Fisher std of ``k`` at its fit (conditional on the model)."""
+    coefficient_covariance_2: np.ndarray | None = None
+    """The two-coefficient model's Fisher covariance of ``(k, k2)`` at its fit."""
+
+    def weight(self, order: int) -> float:
+        """Weight of the model with ``order`` coefficients in the average: ``1 / (1 + exp(-/+ (statistic - c) / 2))``,
+        ``c`` = :data:`AVERAGE_PENALTY`."""
+        log_odds = (self.statistic - AVERAGE_PENALTY) / 2.0     # log(w2 / w1) = dlogL - penalty / 2
+        w2 = 1.0 / (1.0 + math.exp(-log_odds)) if math.isfinite(log_odds) else float(log_odds > 0)
+        return w2 if order == 2 else 1.0 - w2
+
+    def averaged(self, distance_m: float, distance_std_m: float) -> tuple[float, float]:
+        """The distance and its std averaged over both models (after Burnham and Anderson 2002, eq. 4.9).
+
+        ``distance_m`` and ``distance_std_m`` are the chosen model's (its own
+        search and uncertainty); the other model's come from the test. With
+        the weights ``w`` of :meth:`weight`: ``d = w_1 d_1 + w_2 d_2`` and
+        ``std = w_1 sqrt(std_1**2 + (d_1 - d)**2) + w_2 std_2``: the
+        two-coefficient distance is unbiased with or without ``beta3``, so only
+        the one-coefficient distance's departure from the mean is model
+        uncertainty (eq. 4.9 adds ``(d_2 - d)**2`` to the second term too:
+        coverage 0.80-0.81 without ``beta3`` at 0 dB, above the 80 % a stated
+        std must not exceed). A choice of order is uncertain near the
+        threshold: noise alone raises the likelihood ratio above it one time in
+        six, and a real cubic residual that biases the one-coefficient distance
+        by several sigma stays below it now and then. Averaging carries that
+        uncertainty, and nothing where the data are decisive. Measured on the
+        small Table-1 scene, default settings (the synthetic clock chosen every
+        time), 100 seeds at 0 and +20 dB without ``beta3``, 60 at each SNR with
+        standard fibre's: one-sigma coverage 0.78 and 0.75 without, 0.67, 0.58
+        and 0.58 at +20, 0 and -10 dB with (stated std over RMS error
+        0.90-1.11); the end-face clock 0.77, 0.76, 0.67, 0.63, 0.67. Choosing
+        one model gave 0.47 without ``beta3`` and 0.25 with it at -10 dB.
+        """
+        d = dict(self.distances_m)
+        std = dict(self.distance_stds_m)
+        d[self.order], std[self.order] = distance_m, distance_std_m
+        w = {o: self.weight(o) for o in d}
+        mean = sum(w[o] * d[o] for o in d)
+        return mean, w[1] * math.sqrt(std[1] ** 2 + (d[1] - mean) ** 2) + w[2] * std[2]
+
+    def coefficient_spread(self, order: int) -> np.ndarray:
+        """What the choice of order adds to the covariance of the chosen model's ``order`` coefficients (an
+        ``order x order`` matrix), beyond that model's own (Fisher, or posterior) covariance.
+
+        The two-coefficient ``k`` is unbiased with or without ``beta3``; the
+        one-coefficient ``k`` is unbiased only without: a cubic residual that
+        the test cannot see (its ``k2`` within a standard deviation or so of
+        ``2 k**2``) still moves the one-coefficient ``k`` by ``RIDGE * N * dk2``, up to the
+        two-coefficient model's spread along the ``k``-``k2`` ridge, which is many times the
+        one-coefficient std (6 times on a 100 m reference with a 1 m target at 10 dB). And the
+        noise that makes the test choose two coefficients moves them along the ridge.
+        So the chosen fit's coefficients, from the data, are as uncertain as
+        the two-coefficient model's, plus the other model's weight times the outer product of the
+        two fits' difference ``delta`` (the choice's own uncertainty): ``w_1 delta delta^T`` when two
+        were chosen; ``var_2(k) - var_1(k) + w_2 delta_k**2`` on ``k`` when one was (its ``k2`` is tied).
+        Measured on that instrument (40 seeds, captures built with plain numpy): pull RMS of ``k``
+        1.14, 3.67, 5.81 and 3.56 without ``beta3`` and with 0.6, 1.2 and 3 times 1e-40 s^3/m (standard
+        fibre's is about 1.2e-40) as the chosen model's std alone; 0.71, 0.93, 1.12 and 1.04 with the
+        spread. Without ``beta3`` (no real fibre) the std is then cautious where one coefficient was
+        chosen (pull RMS 0.14 there): a user who knows the fibre has none says so with ``order=1``.
+        """
+        delta = self.fits_difference()
+        if order == 2:
+            return self.weight(1) * np.outer(delta, delta)
+        stds = self.coefficient_stds
+        excess = max(stds.get(2, 0.0) ** 2 - stds.get(1, 0.0) ** 2, 0.0) if stds else 0.0
+        return np.array([[excess + self.weight(2) * delta[0] ** 2]])
+
+    def fits_difference(self) -> np.ndarray:
+        """``delta``: the two-coefficient fit's ``(k, k2)`` less the one-coefficient fit's ``(k_1, 2 k_1**2)``."""
+        k1, (k, k2) = float(self.fits[1].x[0]), (float(v) for v in self.fits[2].x[:2])
+        return np.array([k - k1, k2 - tied_coefficient2(k1)])
+
+    def open_covariance(self) -> np.ndarray | None:
+        """Where one coefficient was chosen: how uncertain ``(k, k2)`` are in the two-coefficient model, the
+        one-coefficient fit ``(k_1, 2 k_1**2)`` being one of its points: its covariance plus ``w_2 delta
+        delta^T`` (:meth:`coefficient_spread`). What a distance measured with that fit carries
+        (:func:`calib.pipeline.distance.measure_target`, through the two-coefficient slopes): a ``beta3`` the test
+        missed leaves a cubic residual whose effect on the distance grows with the target's range, which the
+        one-coefficient slope does not see. ``None`` where two were chosen or the covariance is unknown."""
+        if self.order != 1 or self.coefficient_covariance_2 is None:
+            return None
+        delta = self.fits_difference()
+        return np.asarray(self.coefficient_covariance_2, dtype=float) + self.weight(2) * np.outer(delta, delta)
+
+    def record(self) -> dict:
+        """What a result reports of the test: the statistic, and both fits."""
+        return {"chosen": self.order, "statistic": self.statistic, "threshold": self.threshold,
+                "p_value": self.p_value,
+                "fits": {str(order): {"coefficient": float(r.x[0]), "coefficient2": float(r.x[1]) if r.x.size > 1 else tied_coefficient2(float(r.x[0])),
+                                      "peak_amplitude": -r.fun, "distance_m": self.distances_m[order],
+                                      "distance_std_m": self.distance_stds_m[order],
+                                      "weight": self.weight(order), "status": r.status.name.lower()}
+                         for order, r in self.fits.items()}}
+
+
+def target_share(prepared: Prepared, evaluation) -> float:
+    """The target's share of the second coefficient's variance, ``Var_t(k2) / Var(k2)`` (Fisher, order 2).
+
+    ``2 (A_2**2 - A_1**2) / P_t`` counts the target's white noise alone. The
+    end-face clock carries the end face's phase noise into the air phase as
+    well (``(1 + kappa)`` times it: :func:`calib.pipeline.uncertainty.fisher_covariance`),
+    so under one coefficient the statistic is that share's inverse times
+    ``chi**2(1)``: measured on the realistic 20 dB capture (24 seeds), a mean of
+    2.07 and order 2 chosen in 29 % of them, against 0.72 and 8 % on the
+    synthetic clock. Scaled by the share it is ``chi**2(1)`` again; 1 on the
+    synthetic clock, whose coefficients the end face's noise does not reach.
+    """
+    fisher = functools.partial(fisher_uncertainty, prepared.noise_model(), evaluation.distance_m,
+                               evaluation.amplitude, order=2)
+    total = fisher().covariance[1, 1]
+    fiber = fisher(part="fiber").covariance[1, 1]
+    return float(min(max(1.0 - fiber / total, 0.0), 1.0)) if total > 0 else 1.0
+
+
+def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_THRESHOLD) -> OrderTest:
+    """Choose one or two coefficients for ``prepared`` by the likelihood-ratio test of :class:`OrderTest`.
+
+    ``bounds``: one pair, the first coefficient's (default :func:`calib.core.physics.default_bounds`); the second's
+    are the default.
+    """
+    from estimators import dense_sweep
+    from estimators.base import RIDGE
+
+    both = default_bounds(prepared.resampled.tau_ref_s, 2)
+    if bounds is not None:
+        both = check_bounds(bounds, 1) + both[1:]
+    first = dense_sweep(1).minimize(prepared.objective(1), both[:1])
+    # the second fit along the ridge through the first: k within RIDGE * N * |k2| of it
+    (lo, hi), (lo2, hi2) = both
+    reach = RIDGE * prepared.resampled.half_cycles * max(abs(lo2), abs(hi2)) \
+        + 4 * prepared.problem.coefficient_resolution(1)
+    k1 = float(first.x[0])
+    second = dense_sweep(2).minimize(prepared.objective(2), ((max(lo, k1 - reach), min(hi, k1 + reach)), (lo2, hi2)))
+    noise = effective_noise_power(prepared.noise_target, -first.fun, prepared.resampled.half_cycles)
+    evaluations = {1: prepared.objective(1).evaluate(k1), 2: prepared.objective(2).evaluate(*second.x)}
+    statistic = 2 * (second.fun**2 - first.fun**2) / noise * target_share(prepared, evaluations[2])
+    p_value = math.erfc(math.sqrt(max(statistic, 0.0) / 2))          # chi-squared(1)'s survival function
+    scale = prepared.distance_scale(k1)
+    scales = {1: scale, 2: prepared.distance_scale(second.x[0])}
+    distances = {o: e.distance_m * scales[o] for o, e in evaluations.items()}
+    uncertainties = {o: fisher_uncertainty(prepared.noise_model(), e.distance_m, e.amplitude, order=o)
+                     for o, e in evaluations.items()}
+    stds = {o: u.std("distance_m") * scales[o] for o, u in uncertainties.items()}
+    resolution = prepared.range_per_cycle_m / prepared.resampled.size
+    visible = abs(distances[2] - distances[1]) > ORDER_DISTANCE_FLOOR * resolution
+    order = 2 if second.success and statistic > threshold and visible else 1     # NaN: 1
+    return OrderTest(order=order, statistic=float(statistic), threshold=threshold, p_value=p_value,
+                     fits={1: first, 2: second}, distances_m=distances, distance_stds_m=stds,
+                     coefficient_stds={o: u.std("coefficient") for o, u in uncertainties.items()},
+                     coefficient_covariance_2=np.asarray(uncertainties[2].covariance)[:2, :2])

@@ -1,0 +1,339 @@
+"""Records of several sweeps: a calibration of each, and one coefficient over all.
+
+The sweeps are found by :func:`calib.pipeline.sweeps.find_sweeps`. Every sweep is resampled on its own
+stretch of the one reference phase and calibrated as a capture of its own. They share the fibre, so their
+coefficients are one: in the frame of the first sweep (``n`` reference half
+cycles from its start, where ``reference_delay_s`` is given) the air phase is
+``pi r n (1 - k n + k2 n**2)``, and a sweep that starts at ``n = N`` of that
+frame, in the same direction or reversed (``d = +1, -1``), carries in its own
+frame (``m`` half cycles from its start)::
+
+    q   = 1 - 2 k N + 3 k2 N**2          (its start's delay is tau_ref / q)
+    k'  = d (k - 3 k2 N) / q,   k2' = k2 / q,   r' = r q
+
+(the cubic phase expanded about ``N``: exact within the model). A triangle's
+turn is cut symmetrically about its turning point (where the raw reference
+is even in time), so the reversed sweep starts where the one before it ended;
+a sawtooth's sweeps start where the first did (``N = 0``, the laser's repeated
+start frequency). The joint coefficient maximises the sum of the sweeps'
+log-likelihoods (:func:`calib.calibration.joint.joint_search`); each sweep's
+distance is its own at the mapped coefficient, divided by ``q``, with the
+joint coefficient's covariance carried through both. All sweeps use the
+first's clock; on the end-face clock the coefficient is the delay fibre's,
+and ``q`` is corrected to the reference's by the ratio of the sweep's
+end-face start frequency to the first's (:func:`_end_face_scales`). Sweeps whose distances
+disagree beyond their uncertainties (a moving target, a sawtooth that does not
+restart where it started) give a status that says so.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from calib.core.capture import Capture
+from calib.core.errors import InputError
+from calib.core.fileio import jsonable
+from calib.core.result import Status
+from calib.pipeline.sweeps import SweepLayout, find_sweeps, select, sweep_capture
+
+CONSISTENCY_P = 1e-3
+"""Sweeps whose distances scatter more than chi-squared allows at this p-value disagree."""
+
+
+@dataclass(frozen=True)
+class SweepsResult:
+    """The calibration of a record of sweeps: one coefficient (the first sweep's frame), a record per sweep,
+    and the sweeps' combined distance."""
+
+    layout: SweepLayout
+    joint: Any
+    sweeps: list[dict[str, Any]]
+    distance_m: float
+    distance_std_m: float
+    chi2: float
+    status: Status
+    message: str
+    elapsed_s: float
+    clock: str = "synthetic"
+    fiber_range_m: float = math.nan
+    reference_fwhm_m: float = math.nan
+    fwhm_m: float = math.nan
+    covariance: np.ndarray | None = field(default=None, repr=False)
+    method: str = "sweep"
+    targets: tuple = ()
+
+    @property
+    def success(self) -> bool:
+        return self.status.success
+
+    @property
+    def order(self) -> int:
+        return self.joint.order
+
+    @property
+    def coefficient2(self) -> float:
+        return self.joint.coefficient2
+
+    @property
+    def coefficient2_std(self) -> float:
+        return self.joint.coefficient2_std
+
+    def coefficient_covariance_matrix(self) -> np.ndarray:
+        """Covariance of the shared coefficient(s): what a stored calibration keeps
+        (:meth:`calib.Calibration.from_result` takes this result as it takes a single one)."""
+        return np.asarray(self.covariance)
+
+    @property
+    def coefficient(self) -> float:
+        return self.joint.coefficient
+
+    @property
+    def coefficient_std(self) -> float:
+        return self.joint.coefficient_std
+
+    @property
+    def coefficient_std_stat(self) -> float:
+        return self.joint.coefficient_std_stat
+
+    def to_dict(self) -> dict[str, Any]:
+        joint = self.joint
+        return jsonable({
+            "coefficient": joint.coefficient, "coefficient_std": joint.coefficient_std,
+            "coefficient_std_stat": joint.coefficient_std_stat,
+            "coefficient2": joint.coefficient2, "coefficient2_std": joint.coefficient2_std, "order": joint.order,
+            "distance_m": self.distance_m, "distance_std_m": self.distance_std_m,
+            "success": self.success, "status": self.status.name.lower(), "message": self.message,
+            "sweep_count": len(self.layout), "shape": self.layout.shape, "sweeps_chi2": self.chi2,
+            "method": self.method, "clock": self.clock, "fiber_range_m": self.fiber_range_m,
+            "nfev": joint.nfev, "elapsed_s": self.elapsed_s, "sweeps": self.sweeps,
+            "dropped": self.layout.dropped or None})
+
+    def summary(self, header: str = "", truth: dict | None = None) -> str:
+        um = 1e6
+        lines = [header] if header else []
+        lines += [f"{self.layout.describe()}",
+                  f"status: {self.status.name.lower()} ({self.message})",
+                  f"coefficient k = {self.coefficient:.6e} +- {self.coefficient_std:.2e} (first sweep's frame)",
+                  f"distance = {self.distance_m:.9f} m +- {self.distance_std_m * um:.3f} um "
+                  f"(over {len(self.sweeps)} sweeps, chi2 {self.chi2:.2f})"]
+        for i, s in enumerate(self.sweeps):
+            lines.append(f"  sweep {i} ({s['direction']}, {s['start_s']:.6g}-{s['stop_s']:.6g} s): k' "
+                         f"{s['coefficient']:.6e}, distance {s['distance_m']:.9f} m +- "
+                         f"{s['distance_std_m'] * um:.3f} um ({s['single_status']})")
+        if truth:
+            air = truth.get("target_air_ranges_m") or [math.nan]
+            lines.append(f"truth: k = {truth['coefficient']:.6e} (off by "
+                         f"{(self.coefficient - truth['coefficient']) / self.coefficient_std:+.2f} sigma), distance "
+                         f"{air[0]:.9f} m (off by {(self.distance_m - air[0]) / self.distance_std_m:+.2f} sigma)")
+        return "\n".join(lines)
+
+
+def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_index: int | None = None,
+                     order: int | None = None, bounds=None, layout: SweepLayout | None = None,
+                     **prepare_options) -> SweepsResult:
+    """One coefficient over the sweeps of ``capture`` (:func:`find_sweeps`), a distance each and combined.
+
+    ``sweeps``: ``"auto"`` (all full sweeps) or how many of the first to use;
+    ``bounds``: for the first sweep's coefficient; ``prepare_options`` go to
+    :func:`calib.prepare`.
+    """
+    import scipy.stats
+
+    from calib.pipeline.preparation import prepare
+
+    from .joint import FrameMap, joint_search, joint_status
+
+    start = time.perf_counter()
+    full = layout or find_sweeps(capture)
+    layout = select(full, sweeps, sweep_index)
+    first = prepare(sweep_capture(capture, layout.spans[0]), reference_clock=layout.spans[0].clock, **prepare_options)
+    # one clock for all (one coefficient's meaning), and one step: the end-face start frequencies are compared
+    same = dict(prepare_options, clock=first.problem.clock, step=first.resampled.step)
+    prepared = [first] + [prepare(sweep_capture(capture, s), reference_clock=s.clock, **same)
+                          for s in layout.spans[1:]]
+    origin = None                   # the record's first sweep, prepared (the frame's), when it was left out
+    if first.problem.clock == "end-face" and layout.spans[0] is not full.spans[0]:
+        origin = prepare(sweep_capture(capture, full.spans[0]), reference_clock=full.spans[0].clock, **same)
+    maps = [FrameMap(s.direction, s.frame_start) for s in layout.spans]
+    labels = [f"sweep {i}" for i in range(len(maps))]
+    if order is None and any(s.direction < 0 for s in layout.spans):
+        order = 2       # up and down sweeps differ by beta3's dispersion slope: k2 is free (module docstring)
+    search = joint_search(prepared, order=order, bounds=bounds, maps=maps)
+    shared = search.coefficients
+    scales, common = _end_face_scales(prepared, origin)
+    distances, gradients, conditional, records = [], [], [], []
+    for i, (span, p, r) in enumerate(zip(layout.spans, prepared, search.single)):
+        distance, gradient, variance, fwhm = _sweep_distance(p, search, i, scales[i][:2])
+        distances.append(distance)
+        gradients.append(gradient)
+        conditional.append(variance)
+        records.append({**span.record(capture.fs), "coefficient": search.own(i).coefficient,
+                        "distance_m": distance, "fwhm_m": fwhm, "single_coefficient": r.coefficient,
+                        "single_coefficient_std": r.coefficient_std, "single_distance_m": r.distance_m,
+                        "single_distance_std_m": r.distance_std_m, "single_status": r.status.name.lower()})
+    d = np.array(distances)
+    g = np.array(gradients)
+    shares = d * np.array([sc[2] for sc in scales])                # the first sweep's end-face frequency
+    cov = np.diag(conditional) + g @ shared.covariance @ g.T + common * np.outer(shares, shares)
+    for record, var in zip(records, np.diag(cov)):
+        record["distance_std_m"] = math.sqrt(var)
+    inv = np.linalg.inv(cov)
+    ones = np.ones(d.size)
+    combined_var = 1.0 / float(ones @ inv @ ones)
+    combined = combined_var * float(ones @ inv @ d)
+    chi2 = float((d - combined) @ inv @ (d - combined))
+    tau_rel = prepared[0].reference_delay_std_relative      # one reference delay: all sweeps' distances scale
+    combined_std = math.hypot(math.sqrt(combined_var), tau_rel * abs(combined))
+    for record in records:
+        record["distance_std_m"] = math.hypot(record["distance_std_m"], tau_rel * abs(record["distance_m"]))
+    dof = d.size - 1
+    p_value = float(scipy.stats.chi2.sf(chi2, dof)) if dof else 1.0
+    status, message = joint_status(search, labels)
+    if status is Status.CONVERGED and p_value < CONSISTENCY_P:
+        status = Status.SWEEPS
+        message = (f"the sweeps' distances disagree (chi2 {chi2:.1f} over {dof} degrees of freedom, p "
+                   f"{p_value:.2g}): " + ", ".join(f"{x:.9f} +- {s['distance_std_m'] * 1e6:.3f} um"
+                                                  for x, s in zip(d, records)))
+    disagree = _coefficient_spread(search) if status is Status.CONVERGED else ""
+    if disagree:
+        status = Status.ORDER if shared.order == 1 and any(s.direction < 0 for s in layout.spans) else Status.SWEEPS
+        message = disagree + ("; up- and down-sweeps differ by third-order dispersion: use --order 2"
+                              if status is Status.ORDER else "")
+    elif status is Status.CONVERGED:
+        message = f"one coefficient over {d.size} sweeps ({layout.shape})"
+    own, stds = search.coefficient_stds()                  # with the spread the captures' choice of order adds
+    joint = _Joint(coefficient=shared.coefficient, coefficient_std=float(stds[0]), coefficient2=shared.coefficient2,
+                   coefficient2_std=float(stds[1]) if shared.order == 2 else math.nan, order=shared.order,
+                   nfev=search.nfev, coefficient_std_stat=float(own[0]))
+    return SweepsResult(layout=layout, joint=joint, sweeps=records, distance_m=combined, distance_std_m=combined_std,
+                        chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start,
+                        clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
+                        reference_fwhm_m=first.fiber.fwhm_m, fwhm_m=records[0]["fwhm_m"],
+                        covariance=shared.covariance, method=f"sweep, joint over {d.size} sweeps")
+
+
+@dataclass(frozen=True)
+class _Joint:
+    coefficient: float
+    coefficient_std: float
+    coefficient2: float
+    coefficient2_std: float
+    order: int
+    nfev: int
+    coefficient_std_stat: float = math.nan
+
+
+def _coefficient_spread(search) -> str:
+    """Empty, or how the sweeps' own coefficients, carried to the first sweep's frame (with their covariance,
+    through the inverse of each map's Jacobian), scatter about the joint ones beyond chi-squared at
+    :data:`CONSISTENCY_P`."""
+    shared = search.coefficients
+    order = shared.order
+    joint = np.array([shared.coefficient, shared.coefficient2][:order])
+    chi2, frames = 0.0, []
+    for m, r in zip(search.maps, search.single):
+        frame = np.array(m.shared(r.coefficient, r.coefficient2, order)[:order])
+        inverse = np.linalg.inv(m.jacobian(*m.shared(r.coefficient, r.coefficient2, order), order))
+        covariance = inverse @ r.coefficient_covariance_matrix() @ inverse.T
+        delta = frame - joint
+        chi2 += float(delta @ np.linalg.solve(covariance, delta))
+        frames.append((frame[0], math.sqrt(covariance[0, 0])))
+    import scipy.stats
+
+    dof = order * (len(frames) - 1)
+    if not dof or scipy.stats.chi2.sf(chi2, dof) >= CONSISTENCY_P:
+        return ""
+    return (f"the sweeps disagree on the coefficient (chi2 {chi2:.1f} over {dof} degrees of freedom): "
+            + ", ".join(f"{k:.6e} +- {e:.1e}" for k, e in frames))
+
+
+def _end_face_scales(prepared, origin=None) -> tuple[list[tuple[float, float, bool]], float]:
+    """Per sweep, the end-face clock's correction of ``q``, its own relative variance and whether it shares
+    the first sweep's; and that shared relative variance. ``(1, 0, False)`` and 0 on the synthetic clock.
+
+    With the end-face clock the coefficient is the delay fibre's, not the
+    reference's (the two differ when the fibres do), and ``q`` from it is the
+    delay fibre's ratio of delays; the reference's, which a sweep's start
+    delay is, differs from it by the ratio of the end face's frequencies on the
+    reference axis at the sweep's start and at the first's (``d psi_f / dn``
+    is ``pi tau_f / tau_ref`` there): each sweep's own end-face start
+    frequency over the record's first sweep's (``origin``, prepared, when
+    that one is not among ``prepared``; docs/model.md, section 8).
+    """
+    if prepared[0].problem.clock != "end-face":
+        return [(1.0, 0.0, False)] * len(prepared), 0.0
+    reference = (origin or prepared[0]).separated
+    f0, s0 = reference.fiber_start_frequency(), reference.fiber_start_frequency_std()
+    out = []
+    for p in prepared:
+        if p is (origin or prepared[0]):
+            out.append((1.0, 0.0, False))
+            continue
+        f, s = p.separated.fiber_start_frequency(), p.separated.fiber_start_frequency_std()
+        out.append((f / f0, (s / f) ** 2, True))
+    return out, (s0 / f0) ** 2
+
+
+def _sweep_distance(prepared, search, i: int, scale=(1.0, 0.0)) -> tuple[float, np.ndarray, float, float]:
+    """Sweep ``i``'s distance in the first sweep's frame (its own divided by ``q``, and by the end-face
+    clock's correction ``scale = (ratio, its relative variance)``), its gradient against the shared
+    coefficients, its variance given them, and its FWHM.
+
+    The gradient has two parts: the own distance's slope against the own
+    coefficients (through the map's Jacobian) and ``1 / q``'s.
+    """
+    from calib.pipeline.distance import distance_at
+
+    shared = search.coefficients
+    order = shared.order
+    m = search.maps[i]
+    own = search.own(i)
+    e, conditional, slope = distance_at(prepared, prepared.targets[0], own)
+    trim = prepared.distance_scale(own.coefficient)          # a clock trimmed at the sweep's start
+    q = m.q(shared.coefficient, shared.coefficient2)
+    jac = m.jacobian(shared.coefficient, shared.coefficient2, order)
+    dq = m.q_gradient(shared.coefficient, order)
+    ratio, ratio_variance = scale
+    factor = trim / (q * ratio)
+    distance = e.distance_m * factor
+    gradient = (slope @ jac) * factor - distance * dq / q
+    clock = prepared.separated.fiber_start_excess() if prepared.problem.clock == "end-face" else 0.0
+    variance = conditional * factor**2 + (clock * distance) ** 2 + ratio_variance * distance**2
+    return distance, gradient, variance, e.fwhm_m
+
+
+def calibrate_record(capture: Capture, *, sweeps: str | int = "auto", sweep_index: int | None = None,
+                     method: str = "sweep", criterion: str = "amplitude", **options):
+    """:func:`calib.calibrate` of a record of one sweep; :func:`calibrate_sweeps` of several (or of one sweep
+    of several, ``sweep_index``), whose result has the same keys and a record per sweep.
+
+    ``sweeps``: ``"auto"`` (default) finds them; ``1`` takes the record for one
+    sweep without looking (a single capture's calibration, as before).
+    """
+    from calib.pipeline.preparation import PREPARE_OPTIONS
+
+    from .single import calibrate
+
+    if sweeps != "auto":
+        try:
+            sweeps = int(sweeps)
+        except (TypeError, ValueError):
+            raise InputError(f"--sweeps takes 'auto' or a number of sweeps, not {sweeps!r}") from None
+    if sweeps == 1 and sweep_index is None:
+        return calibrate(capture, method, criterion=criterion, **options)
+    layout = find_sweeps(capture)
+    if layout.shape == "single" and sweep_index in (None, 0):
+        return calibrate(capture, method, criterion=criterion, reference_clock=layout.spans[0].clock, **options)
+    search = {k: v for k, v in options.items() if k not in PREPARE_OPTIONS + ("order", "bounds")}
+    if method != "sweep" or criterion != "amplitude" or search:
+        settings = ", ".join([f"--method {method}"] * (method != "sweep") + [f"--criterion {criterion}"] *
+                             (criterion != "amplitude") + sorted(search))
+        raise InputError(f"{layout.describe()}: the sweeps of a record are calibrated jointly with the default "
+                         f"search, without {settings}; calibrate one sweep's capture with them (cut out with "
+                         "calib.pipeline.sweeps.sweep_capture) or leave them out")
+    return calibrate_sweeps(capture, sweeps=sweeps, sweep_index=sweep_index, layout=layout, **options)

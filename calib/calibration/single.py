@@ -1,0 +1,281 @@
+"""The calibration of one capture: the search on a prepared capture, and its report.
+
+:func:`calibrate` prepares a capture (:func:`calib.pipeline.preparation.prepare`) and calls
+:func:`calibrate_prepared`: the order from the data (:mod:`calib.calibration.order`), the estimator's search
+on the shared objective, then the report: the coefficient, the compensated distance and FWHM beside the
+uncompensated ones, with their uncertainty and the statuses that say where a result is not to be trusted.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from calib.core.capture import Capture
+from calib.core.errors import InputError, check_choice
+from calib.core.physics import default_bounds
+from calib.core.result import CalibrationResult, Status
+from calib.pipeline.distance import measure_target, target_record
+from calib.pipeline.objective import CRITERIA
+from calib.pipeline.preparation import Prepared, clock_doubt, prepare
+from calib.pipeline.reference import ClockPhase
+from calib.pipeline.uncertainty import fisher_uncertainty
+
+from .order import OrderTest, choose_order
+from .settings import check_bounds
+
+BOOTSTRAP_REPLICATES = 24
+"""Noise replicates of an uncertainty without a closed form (``criterion="fwhm"``): the std to ~15 %."""
+
+
+BOOTSTRAP_REACH_RESOLUTIONS = 8.0
+"""Half width (coefficient resolutions) of a replicate's one-coefficient search around the data's optimum."""
+
+
+AMPLITUDE_ONLY = {"optimistix": "follows the amplitude's gradient (the FWHM's has none through JAX here)",
+                  "emcee": "samples the likelihood, whose criterion is the amplitude"}
+"""Methods whose criterion is the amplitude by construction."""
+
+
+def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int | None = None,
+              window: str = "rectangular", clock: str = "auto", density: float | None = None,
+              fiber_range_m: float | None = None, target_range_m: float | None = None,
+              half_width_bins: float | None = None, reference_delay_std_s: float = 0.0,
+              criterion: str = "amplitude", reference_clock: ClockPhase | None = None,
+              step: int | None = None, **options) -> CalibrationResult:
+    """Find the modulation coefficient of a capture and the compensated target distance.
+
+    Parameters
+    ----------
+    capture : Capture
+    method : str
+        Search strategy (:data:`estimators.METHODS`); ``"sweep"`` (default) is a
+        dense grid polished by NLopt (COBYLA; BOBYQA for two coefficients), the most
+        accurate available.
+    bounds : sequence of (float, float), optional
+        Search bounds per coefficient; default :func:`calib.core.physics.default_bounds`.
+    order : {1, 2}, optional
+        Number of coefficients: 2 for third-order dispersion. Default: from the
+        data (:func:`choose_order`).
+    window, clock, density, fiber_range_m, target_range_m, half_width_bins, reference_delay_std_s, reference_clock, step
+        See :func:`prepare`.
+    criterion : {"amplitude", "fwhm"}
+        What a coefficient is judged by: the compensated peak's amplitude
+        (default, the paper's peak-variation criterion) or its FWHM
+        (:func:`calibrate_prepared`).
+    **options
+        Settings of the estimator (e.g. ``points=5, finish="none"`` for the paper's sweep).
+
+    Returns
+    -------
+    CalibrationResult
+    """
+    import estimators
+
+    estimators.get(method, **options)  # unknown method or option: fail before the work
+    start = time.perf_counter()
+    prepared = prepare(capture, window=window, clock=clock, density=density, fiber_range_m=fiber_range_m,
+                       target_range_m=target_range_m, half_width_bins=half_width_bins,
+                       reference_delay_std_s=reference_delay_std_s, reference_clock=reference_clock, step=step)
+    result = calibrate_prepared(prepared, method, bounds=bounds, order=order, criterion=criterion, **options)
+    return result.replace(elapsed_s=time.perf_counter() - start)
+
+
+def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None, order: int | None = None,
+                       order_test: OrderTest | None = None, criterion: str = "amplitude",
+                       replicates: int = BOOTSTRAP_REPLICATES, **options) -> CalibrationResult:
+    """The search and the report on a prepared capture (many methods can share one preparation).
+
+    ``order=None`` takes the order from the data (:func:`choose_order`; or
+    ``order_test``, the test already made on this preparation); ``bounds``
+    are then one pair, for ``k``. ``criterion="fwhm"`` judges a coefficient
+    by the compensated peak's FWHM (minimised) instead of its amplitude; the
+    FWHM estimate has no closed-form uncertainty, so its covariance is that
+    of the same search over ``replicates`` noise replicates
+    (:meth:`Prepared.replicate`, :func:`bootstrap_covariance`); and it is
+    biased (on the noise-free small Table-1 scene by -13 nm, 16 times its
+    replicate std): its distance's departure from the amplitude criterion's
+    on the same data is a systematic term of the distance.
+    """
+    import estimators
+
+    check_choice(criterion, CRITERIA, "criterion")
+    if criterion != "amplitude" and method in AMPLITUDE_ONLY:
+        raise InputError(f"--criterion {criterion} needs a derivative-free point estimator (sweep, brent, nlopt): "
+                         f"{method} {AMPLITUDE_ONLY[method]}")
+
+    if order is None and bounds is not None and len(tuple(bounds)) != 1:
+        raise InputError(f"{len(tuple(bounds))} pair(s) of bounds for an order the data choose: give one pair "
+                         "(for k), or the order too (--order 2 with two pairs, one per coefficient)")
+    if order not in (None, 1, 2):
+        raise InputError(f"order must be 1 or 2, got {order}")
+    estimator = estimators.get(method, **options)
+    search_start = time.perf_counter()
+    if order is None:
+        order_test = order_test or choose_order(prepared, bounds)
+        order = min(order_test.order, estimator.max_order)     # and a status, below, when that is short
+    else:
+        order_test = None
+    tau_ref = prepared.resampled.tau_ref_s
+    if bounds is None:
+        bounds = default_bounds(tau_ref, order)
+    elif order_test is not None:      # one pair given, for k; k2's (if the data need it) from physics
+        bounds = check_bounds(bounds, 1) + default_bounds(tau_ref, order)[1:]
+    bounds = check_bounds(bounds, order)
+    objective = prepared.objective(order, criterion)
+    reuse = order_test is not None and method == "sweep" and not options and criterion == "amplitude"
+    found = order_test.fits[order] if reuse else estimator.minimize(objective, bounds)  # the default search: made
+    tested = sum(r.nfev for o, r in order_test.fits.items() if not (reuse and o == order)) if order_test else 0
+    x = found.x
+    final = objective.evaluate(x[0], x[1] if x.size > 1 else None)
+    timings = dict(prepared.timings_s, search=time.perf_counter() - search_start)
+    result = found.replace(
+        nfev=found.nfev + tested + 1,  # the estimator's evaluations, the order test's others, the final report
+        fun=-final.amplitude,
+        coefficient=final.coefficient,
+        coefficient2=final.coefficient2,
+        bounds=bounds,
+        peak_amplitude=final.amplitude,
+        distance_m=found.distance_m if math.isfinite(found.distance_m) else final.distance_m,
+        fwhm_m=final.fwhm_m,
+        reference_fwhm_m=prepared.fiber.fwhm_m,
+        fiber_range_m=prepared.fiber.range_m,
+        uncompensated_distance_m=prepared.uncompensated_distance_m,
+        uncompensated_fwhm_m=prepared.target.fwhm_m,
+        timings_s=timings,
+        clock=prepared.problem.clock,
+        criterion=criterion,
+        clock_test=prepared.clock_test.record() if prepared.clock_test is not None else {},
+        order=order,
+        order_test=order_test.record() if order_test is not None else {},
+    )
+    if math.isfinite(found.coefficient):  # the estimator reports its own (posterior) estimate
+        result = result.replace(coefficient=found.coefficient, coefficient2=found.coefficient2)
+    uncertainty = fisher_uncertainty(prepared.noise_model(), result.distance_m, final.amplitude, order=order)
+    result = result.replace(noise_sigma=uncertainty.noise_sigma, snr_fiber=uncertainty.snr_fiber,
+                            snr_target=uncertainty.snr_target)
+    criterion_shift = 0.0
+    if criterion != "amplitude":
+        fields, spent = bootstrap_covariance(prepared, estimator, bounds, result.x, criterion, replicates)
+        # the criterion's own bias: how far the amplitude criterion's distance is on the same data
+        reference = prepared.objective(order)
+        found_a = estimator.minimize(reference, bounds)
+        d_a = reference.evaluate(found_a.x[0], found_a.x[1] if order == 2 else None).distance_m
+        criterion_shift = abs(result.distance_m - d_a)
+        result = result.replace(**fields, nfev=result.nfev + spent + reference.nfev,
+                                note=_joined(result.note, f"uncertainty from {replicates} noise replicates"))
+    if result.covariance is None:  # point estimators: the Fisher information at the optimum
+        result = result.replace(covariance=uncertainty.covariance, covariance_names=uncertainty.names,
+                                coefficient_std=uncertainty.std("coefficient"),
+                                coefficient2_std=uncertainty.std("coefficient2") if order == 2 else math.nan,
+                                distance_std_m=uncertainty.std("distance_m"))
+    scale = prepared.distance_scale(result.coefficient)
+    result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
+    result = result.replace(coefficient_std_stat=result.coefficient_std, coefficient2_std_stat=result.coefficient2_std)
+    if order_test is not None and order == order_test.order:      # the order was the data's choice
+        result = with_coefficient_spread(result, order_test.coefficient_spread(order))
+        result = result.replace(open_covariance=order_test.open_covariance())
+        distance, distance_std = order_test.averaged(result.distance_m, result.distance_std_m)
+        result = result.replace(distance_m=distance, distance_std_m=distance_std,
+                                intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
+                                                    result.distance_std_m, distance, distance_std))
+    systematic = math.hypot(prepared.systematic_relative() * abs(result.distance_m), criterion_shift * scale)
+    total = math.hypot(result.distance_std_m, systematic)
+    result = result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
+                            distance_std_m=total,
+                            intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
+                                                result.distance_std_m, result.distance_m, total))
+    primary = target_record(prepared, prepared.target, distance_m=result.distance_m,
+                            distance_std_m=result.distance_std_m, fwhm_m=result.fwhm_m, amplitude=result.peak_amplitude)
+    others = [measure_target(prepared, target, result) for target in prepared.targets[1:]]
+    result = result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
+    if prepared.ambiguity and result.success:
+        result = result.with_status(Status.AMBIGUOUS, prepared.ambiguity)
+    doubt = clock_doubt(prepared)
+    if result.success and doubt:
+        result = result.with_status(Status.CLOCK, doubt)
+    if order_test is not None and order < order_test.order and result.success:
+        result = result.with_status(Status.ORDER, f"likelihood ratio {order_test.statistic:.1f} "
+                                                  f"> {order_test.threshold:g}")
+    return flat_check(result)
+
+
+def bootstrap_covariance(prepared: Prepared, estimator, bounds, x, criterion: str,
+                         replicates: int = BOOTSTRAP_REPLICATES, seed: int = 0) -> dict:
+    """Covariance of ``(k, [k2], distance)`` of a search over noise replicates (a parametric bootstrap).
+
+    Each replicate is the capture with white noise of its own level added to
+    its raw measurement channel (:meth:`Prepared.replicate`), searched the same way (one coefficient:
+    within :data:`BOOTSTRAP_REACH_RESOLUTIONS` of the data's optimum ``x``);
+    their spread is the estimate's sampling spread. Returns the fields of a
+    result (covariance, its names and the stds) and the evaluations spent.
+    """
+    order = len(x)
+    if replicates < 4:
+        raise InputError(f"need at least 4 noise replicates for an uncertainty, got {replicates}")
+    rng = np.random.default_rng(seed)
+    sigma = prepared.raw_noise_sigma()
+    if order == 1:      # the replicates' optimum lies in the data's basin: search near it
+        (lo, hi), = bounds
+        reach = BOOTSTRAP_REACH_RESOLUTIONS * prepared.problem.coefficient_resolution(1)
+        bounds = [(max(lo, x[0] - reach), min(hi, x[0] + reach))]
+    rows, spent = [], 0
+    for _ in range(replicates):
+        twin = prepared.replicate(rng, sigma)
+        objective = twin.objective(order, criterion)
+        found = estimator.minimize(objective, bounds)
+        e = objective.evaluate(found.x[0], found.x[1] if order == 2 else None)
+        rows.append([*found.x[:order], e.distance_m])
+        spent += objective.nfev
+    covariance = np.atleast_2d(np.cov(np.array(rows), rowvar=False))
+    names = ("coefficient",) + (("coefficient2",) if order == 2 else ()) + ("distance_m",)
+    std = np.sqrt(np.diag(covariance))
+    return dict(covariance=covariance, covariance_names=names, coefficient_std=float(std[0]),
+                coefficient2_std=float(std[1]) if order == 2 else math.nan, distance_std_m=float(std[-1])), spent
+
+
+def _joined(*notes: str) -> str:
+    return "; ".join(n for n in notes if n)
+
+
+def with_coefficient_spread(result: CalibrationResult, spread: np.ndarray) -> CalibrationResult:
+    """``result`` with the coefficients' stds and intervals widened by ``spread`` (the diagonal of
+    :meth:`OrderTest.coefficient_spread`); ``coefficient_std_stat`` (and ``coefficient2_std_stat``) and the
+    covariance keep the model's own.
+
+    The spread says what ``k`` and ``k2`` are known to as numbers. A distance
+    measured with them (:func:`calib.pipeline.distance.measure_target`) does not carry it through the chosen
+    model's slopes: a ``beta3`` the test missed moves the coefficients along the ``k``-``k2`` ridge, which
+    those slopes do not follow. Where one coefficient was chosen it carries the ``open_covariance``
+    (:meth:`OrderTest.open_covariance`) through the two-coefficient slopes; the calibrating capture's own
+    distance carries the choice by its average over both models (:meth:`OrderTest.averaged`)."""
+    order = spread.shape[0]
+    names = ("coefficient", "coefficient2")[:order]
+    stds = np.array([result.coefficient_std, result.coefficient2_std][:order])
+    new = np.sqrt(stds ** 2 + np.diag(spread))
+    intervals = result.intervals
+    for name, std, wider, center in zip(names, stds, new, (result.coefficient, result.coefficient2)):
+        intervals = _rescaled(intervals, name, center, std, center, wider)
+    fields = dict(zip(("coefficient_std", "coefficient2_std"), map(float, new)))
+    return result.replace(**fields, intervals=intervals,
+                          coefficient_std_sys=float(math.sqrt(max(new[0] ** 2 - stds[0] ** 2, 0.0))))
+
+
+def _rescaled(intervals: dict, name: str, center: float, std: float, new_center: float, new_std: float) -> dict:
+    """Credible intervals of ``name`` moved from ``center`` to ``new_center`` and widened by ``new_std / std``."""
+    if name not in intervals or not std > 0:
+        return intervals
+    factor = new_std / std
+    moved = {level: [new_center + (v - center) * factor for v in bounds] for level, bounds in intervals[name].items()}
+    return dict(intervals, **{name: moved})
+
+
+def flat_check(result: CalibrationResult) -> CalibrationResult:
+    """A coefficient the data cannot place inside the bounds is a flat objective, whatever the search said."""
+    (lo, hi), *_ = result.bounds
+    if math.isfinite(result.coefficient_std) and result.coefficient_std > 0.5 * (hi - lo) \
+            and result.status is not Status.FLAT:
+        return result.with_status(Status.FLAT)
+    return result

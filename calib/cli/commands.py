@@ -1,0 +1,479 @@
+"""The commands of ``calib``: each reads its options, calls the library and prints what :mod:`calib.cli.text`
+makes of the result (or, with ``--json``, the record).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from calib.core.errors import InputError, check_choice
+from calib.io.layout import reading_options
+
+from .parser import ESTIMATOR_OPTIONS
+
+EXIT_OK, EXIT_UNSUCCESSFUL, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 70
+
+
+def _load(path, args, calibration=None):
+    from calib.core.progress import log
+    from calib.io.formats import load_capture
+
+    layout, options, origins = reading_options(args, calibration)
+    start = time.perf_counter()
+    capture = load_capture(path, layout=layout, origins=origins, **options)
+    log(f"{path}: {capture.n_samples:,} samples a channel loaded in {time.perf_counter() - start:.2f} s")
+    return capture, time.perf_counter() - start
+
+
+def _preparation_kwargs(args) -> dict:
+    return dict(clock=args.clock, density=args.density, window=args.window, fiber_range_m=args.fiber_range_m,
+                target_range_m=args.target_range_m, half_width_bins=args.half_width_bins,
+                reference_delay_std_s=args.reference_delay_std_s)
+
+
+def _hints(args) -> dict:
+    return dict(fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
+
+
+def _loader(args, calibration=None):
+    """``load(path)`` with the command's format options, for the workflows that load one capture at a time."""
+    return lambda path: _load(path, args, calibration)[0]
+
+
+def _bounds(args):
+    if args.bounds is None:
+        return None
+    values = list(args.bounds)
+    if len(values) not in (2, 4):
+        raise InputError(f"--bounds takes 2 numbers (LO HI) or 4 with --order 2, got {len(values)}")
+    return [tuple(values[i:i + 2]) for i in range(0, len(values), 2)]
+
+
+def _estimator_options(args) -> dict:
+    return {option: getattr(args, flag) for flag, option in ESTIMATOR_OPTIONS.items()
+            if getattr(args, flag, None) is not None}
+
+
+def _calibration_kwargs(args) -> dict:
+    return dict(method=args.method, bounds=_bounds(args), order=args.order, criterion=args.criterion,
+                **_preparation_kwargs(args), **_estimator_options(args))
+
+
+def _record_kwargs(args) -> dict:
+    """:func:`calib.calibration.records.calibrate_record`'s: the calibration's and the sweeps'."""
+    return dict(_calibration_kwargs(args), sweeps=getattr(args, "sweeps", "auto"),
+                sweep_index=getattr(args, "sweep_index", None))
+
+
+def _print_json(record: dict) -> None:
+    from calib.core.fileio import dumps
+
+    sys.stdout.write(dumps(record) + "\n")
+    sys.stdout.flush()
+
+
+def _write_output(args, record: dict) -> None:
+    if getattr(args, "output", None):
+        from calib.core.fileio import write_json
+
+        write_json(args.output, record)
+
+
+def _said(message: str) -> None:
+    """A note on stderr ("wrote X"); ``-q`` silences it."""
+    from calib.core.progress import enabled_notes
+
+    if enabled_notes():
+        print(message, file=sys.stderr)
+
+
+def _simulate(args) -> int:
+    from calib.io.formats import save_capture
+    from calib.sim.scene import load_scene
+    from calib.sim.simulate import simulate
+
+    scene = load_scene(args.scene).with_overrides(measurement_snr_db=args.measurement_snr_db,
+                                                  reference_snr_db=args.reference_snr_db,
+                                                  target_air_range_m=args.target_air_range_m)
+    start = time.perf_counter()
+    capture = simulate(scene, rng=args.seed)
+    path = save_capture(capture, args.output, mat_version=args.mat_version)
+    summary = {"output": str(path), "scene": scene.name, "samples": capture.n_samples, "fs": capture.fs,
+               "reference_delay_s": capture.reference_delay_s, "elapsed_s": time.perf_counter() - start,
+               "truth": scene.truth()}
+    if args.json:
+        _print_json(summary)
+    else:
+        _said(f"wrote {path}: {capture.n_samples:,} samples a channel at {capture.fs / 1e6:g} MHz "
+              f"({summary['elapsed_s']:.2f} s)")
+    return EXIT_OK
+
+
+def _calibrate_joint(args) -> int:
+    from calib.calibration.joint import calibrate_joint
+
+    paths = ([args.capture] if args.capture else []) + list(args.joint)
+    if args.save:
+        raise InputError("--save stores one capture's calibration; a joint calibration's record is its --json")
+    captures = [_load(path, args)[0] for path in paths]
+    result = calibrate_joint(captures, labels=[str(p) for p in paths], order=args.order, bounds=_bounds(args),
+                             **_preparation_kwargs(args))
+    record = result.to_dict()
+    _write_output(args, record)
+    if args.json:
+        _print_json(record)
+    else:
+        lines = [f"joint calibration over {len(paths)} captures: {result.message}",
+                 f"coefficient  k = {result.coefficient:.6e} ± {result.coefficient_std:.2e} (order {result.order})"]
+        if result.order == 2:
+            lines.append(f"             k2 = {result.coefficient2:.6e} ± {result.coefficient2_std:.2e}")
+        lines.append(f"{'capture':40}{'distance (m)':>16}{'std (um)':>12}{'FWHM (um)':>12}")
+        lines += [f"{c['file'][-40:]:40}{c['distance_m']:16.7f}{c['distance_std_m'] * 1e6:12.3f}"
+                  f"{c['fwhm_m'] * 1e6:12.2f}" for c in result.captures]
+        print("\n".join(lines))
+    return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
+
+
+def _calibrate(args) -> int:
+    import estimators
+
+    if args.joint:
+        return _calibrate_joint(args)
+    if not args.capture:
+        raise InputError("calibrate needs a capture file (or --joint FILE...)")
+
+    from calib.calibration.records import SweepsResult, calibrate_record
+    from calib.core.progress import log
+
+    from .text import timings_text
+
+    estimators.get(args.method, **_estimator_options(args))  # fail fast, before loading
+    start = time.perf_counter()
+    capture, loaded = _load(args.capture, args)
+    result = calibrate_record(capture, **_record_kwargs(args))
+    header = (f"{args.capture}: {capture.n_samples:,} samples at {capture.fs / 1e6:g} MHz, "
+              f"tau_ref {capture.reference_delay_s * 1e9:.6g} ns")
+    if isinstance(result, SweepsResult):
+        record = dict(result.to_dict(), capture=str(args.capture))
+    else:
+        result = result.replace(elapsed_s=time.perf_counter() - start, timings_s=dict(result.timings_s, load=loaded))
+        log(timings_text(result))
+        record = dict(result.to_dict(), capture=str(args.capture))
+    if args.save:
+        from calib.calibration.calfile import Calibration
+
+        layout, options, _ = reading_options(args)
+        Calibration.from_result(result, capture, source=args.capture, settings=_estimator_options(args),
+                                window=args.window, density=args.density,
+                                reference_delay_std_s=args.reference_delay_std_s,
+                                input_layout=layout.record(), input_options=options).save(args.save)
+        record["calibration_file"] = str(args.save)
+    _write_output(args, record)
+    if args.json:
+        _print_json(record)
+    else:
+        print(result.summary(header))
+    return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
+
+
+def _compare(args) -> int:
+    from calib.calibration.workflows import compare
+    from calib.pipeline.preparation import prepare
+
+    from .text import COMPARE_HEADER, compare_row
+
+    capture, _ = _load(args.capture, args)
+    start = time.perf_counter()
+    prepared = prepare(capture, **_preparation_kwargs(args))
+    prepare_s = time.perf_counter() - start
+    if not args.json:
+        _said(f"{args.capture}: prepared in {prepare_s:.2f} s (stages shared by every strategy below)")
+        print(COMPARE_HEADER)
+    worst = EXIT_OK
+    for label, result in compare(prepared, order=args.order, bounds=_bounds(args), steps=args.steps,
+                                 fwhm=args.fwhm):
+        if not result.success:
+            worst = EXIT_UNSUCCESSFUL
+        if args.json:
+            _print_json(dict(result.to_dict(), label=label, capture=str(args.capture), prepare_s=prepare_s))
+        else:
+            print(compare_row(label, result))
+    return worst
+
+
+def _measure(args) -> int:
+    from calib.calibration.calfile import Calibration
+    from calib.calibration.workflows import apply_to_files
+
+    from .text import measure_table
+
+    calibration = Calibration.load(args.calibration)
+    records = []
+    for path, result in apply_to_files(calibration, args.captures, load=_loader(args, calibration),
+                                       **_hints(args)):
+        record = dict(result.to_dict(), capture=str(path), calibration=str(args.calibration))
+        records.append(record)
+        if args.json:
+            _print_json(record)
+    if not args.json:
+        print(measure_table(records))
+    return EXIT_OK
+
+
+def _repeat(args) -> int:
+    from calib.calibration.calfile import Calibration
+    from calib.calibration.single import calibrate
+    from calib.calibration.workflows import repeat_rows, repeat_summary
+
+    from .text import repeat_table
+
+    first = None
+    if args.calibration:
+        calibration = Calibration.load(args.calibration)
+    else:
+        first = _load(args.captures[0], args)[0]
+        calibration = Calibration.from_result(calibrate(first, **_hints(args)), first)
+    rows = repeat_rows(calibration, args.captures, load=_loader(args, calibration if args.calibration else None),
+                       first=first, **_hints(args))
+    summary = repeat_summary(rows, coefficient=calibration.coefficient,
+                             calibrated_on=args.calibration or str(args.captures[0]))
+    if args.json:
+        for r in rows:
+            _print_json(r)
+        _print_json({"summary": summary})
+    else:
+        print(repeat_table(rows, summary))
+    return EXIT_OK
+
+
+def _batch(args) -> int:
+    from calib.calibration.batches import RowWriter, batch_spec, done_digests, expand, run_batch
+    from calib.calibration.calfile import Calibration, sha256
+
+    files = expand(args.paths)
+    calibration = Calibration.load(args.calibration) if args.calibration else None
+    layout, options, _ = reading_options(args, calibration)
+    spec = batch_spec(calibration=calibration, layout=layout, reading=options, hints=_hints(args),
+                      calibrate_options=None if calibration else _record_kwargs(args))
+    if calibration is None:
+        import estimators
+
+        estimators.get(args.method, **_estimator_options(args))  # fail fast, before any worker starts
+    if args.joint:
+        return _batch_joint(args, files, spec, calibration)
+    digests = None
+    if args.resume:
+        done = done_digests(args.output)
+        digests = {f: sha256(f) for f in files}         # hashed once: the workers are given them
+        skipped = [f for f in files if digests[f] in done]
+        files = [f for f in files if f not in skipped]
+        _said(f"--resume: {len(skipped)} of {len(skipped) + len(files)} captures already have a row in {args.output}")
+    writer = RowWriter(args.output, append=args.resume)
+    failed, first_error = 0, None
+    try:
+        for row in run_batch(files, spec, workers=args.workers, scheduler=args.scheduler, keep_going=args.keep_going,
+                             digests=digests):
+            writer.write(row)
+            if "error" in row or not row.get("success"):
+                failed += 1
+                if "error" in row and first_error is None:
+                    first_error = row
+    finally:
+        writer.close()
+    _said(f"wrote {args.output}: {len(files)} captures, {failed} not successful")
+    if first_error is not None and not args.keep_going:
+        message = first_error["error"]
+        where = "" if message.startswith(first_error["file"]) else f"{first_error['file']}: "
+        print(f"calib: error: {where}{message}", file=sys.stderr)
+        return EXIT_USAGE if first_error.get("error_kind") == "input" else EXIT_INTERNAL
+    return EXIT_UNSUCCESSFUL if failed else EXIT_OK
+
+
+def _batch_joint(args, files, spec, calibration) -> int:
+    from calib.calibration.batches import RowWriter, dask_client, joint_by_instrument
+
+    if calibration is not None or args.resume:
+        raise InputError("--joint calibrates: leave out --calibration and --resume")
+    with dask_client(workers=args.workers, scheduler=args.scheduler) as client:
+        records = joint_by_instrument(files, spec, client=client)
+    writer = RowWriter(args.output, append=False)
+    try:
+        for record in records:
+            writer.write(record)
+    finally:
+        writer.close()
+    _said(f"wrote {args.output}: {len(records)} instrument(s) over {len(files)} captures")
+    return EXIT_OK if all(r.get("success") for r in records) else EXIT_UNSUCCESSFUL
+
+
+def _inspect(args) -> int:
+    from calib.io.formats import inspect_capture
+
+    layout, options, _ = reading_options(args)
+    text, readable = inspect_capture(args.capture, layout, **options)
+    print(text)
+    return EXIT_OK if readable else EXIT_USAGE
+
+
+def _convert(args) -> int:
+    from calib.io.formats import save_capture
+
+    capture, _ = _load(args.input, args)
+    path = save_capture(capture, args.output, mat_version=args.mat_version)
+    _said(f"wrote {path}: {capture.n_samples:,} samples a channel, fs {capture.fs:g} Hz, "
+          f"reference delay {capture.reference_delay_s:.9g} s")
+    return EXIT_OK
+
+
+def _report(args) -> int:
+    from calib.calibration.calfile import Calibration, sha256
+    from calib.calibration.single import calibrate_prepared
+    from calib.calibration.workflows import repeat_rows
+    from calib.core.version import installed_version
+    from calib.pipeline.preparation import prepare
+    from calib.report.page import write_report
+
+    first = _load(args.captures[0], args)[0]
+    start = time.perf_counter()
+    prepared = prepare(first, **_preparation_kwargs(args))
+    result = calibrate_prepared(prepared, args.method, bounds=_bounds(args), order=args.order,
+                                criterion=args.criterion, **_estimator_options(args))
+    result = result.replace(elapsed_s=time.perf_counter() - start)
+    repeats = []
+    if len(args.captures) > 1 and result.success:
+        calibration = Calibration.from_result(result, first, window=args.window, density=args.density)
+        repeats = repeat_rows(calibration, args.captures, load=_loader(args), first=first, first_prepared=prepared,
+                              **_hints(args))
+    settings = {k: v for k, v in dict(method=args.method, order=args.order, criterion=args.criterion,
+                                      bounds=_bounds(args), **_preparation_kwargs(args),
+                                      **_estimator_options(args)).items() if v not in (None, 0.0)}
+    layout, options, _ = reading_options(args)
+    settings.update(layout.record(), **options)
+    inputs = [(str(path), sha256(path)) for path in args.captures]
+    index = write_report(args.output, prepared, result, repeats=repeats, inputs=inputs, settings=settings,
+                         title=str(args.captures[0]), version=installed_version())
+    _said(f"wrote {index}")
+    return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
+
+
+def _service_module(name: str):
+    """``calib.service.<name>``, or an error naming the extra it needs."""
+    import importlib
+
+    try:
+        return importlib.import_module(f"calib.service.{name}")
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.split(".")[0] in ("fastapi", "uvicorn", "sqlalchemy", "alembic", "starlette"):
+            raise InputError(f"the service needs {exc.name}: pip install 'fmcw-calib[service]'") from None
+        raise
+
+
+def _serve(args) -> int:
+    service = _service_module("app")
+    import uvicorn
+
+    app = service.create_app(args.data_dir, database_url=args.database, max_upload_mb=args.max_upload_mb,
+                             workers=args.workers, scheduler=args.scheduler, drain_s=args.drain_s)
+    _said(f"calib serve: registry {args.database or args.data_dir}, listening on http://{args.host}:{args.port}")
+    uvicorn.run(app, host=args.host, port=args.port, log_level="warning" if args.quiet else "info")
+    return EXIT_OK
+
+
+def _token(args) -> int:
+    tokens = _service_module("tokens")
+    from .text import token_table
+
+    if args.token_command == "create":
+        check_choice(args.role, tokens.ROLES, "token role")      # before the registry is made
+    with _service_module("registry").Registry(args.data_dir, args.database) as registry:
+        if args.token_command == "create":
+            token, record = tokens.create(registry, args.name, args.role)
+            _said(f"token {record['id']} ({record['role']}) for {record['name']!r}: it is shown once, below")
+            print(token)
+        elif args.token_command == "revoke":
+            record = tokens.revoke(registry, args.id)
+            _said(f"revoked token {record['id']} ({record['role']}, {record['name']!r})")
+        elif args.json:
+            for record in tokens.listed(registry):
+                _print_json(record)
+        else:
+            print(token_table(tokens.listed(registry)))
+    return EXIT_OK
+
+
+def _submit(args) -> int:
+    from calib.core.errors import JobFailed, ServiceError
+    from calib.service import client
+
+    from .text import service_calibration_text
+
+    options = {dest: getattr(args, dest) for dest in client.CAPTURE_FLAGS}
+    if options["format"] is None:           # what the server cannot tell from the bytes, told by the suffix
+        from pathlib import Path
+
+        from calib.io.formats import FORMAT_OF_SUFFIX
+
+        suffix = Path(args.capture).suffix.lower()
+        if FORMAT_OF_SUFFIX.get(suffix) in ("csv", "raw"):
+            options["format"] = FORMAT_OF_SUFFIX[suffix]
+        if suffix == ".i16" and options["dtype"] is None:
+            options["dtype"] = "int16"
+    try:
+        with client.Client(args.server, args.token) as service:
+            capture = service.upload(args.capture, args.instrument, **options)
+            job_id = service.calibrate(capture["id"], args.method, **args.options)
+            _said(f"{args.capture}: capture {capture['id']} of {args.instrument}, calibration job {job_id}")
+            if not args.wait:
+                if args.json:
+                    _print_json(service.job(job_id))
+                else:
+                    print(job_id)
+                return EXIT_OK
+            try:
+                job = service.wait(job_id, timeout=args.timeout)
+            except (JobFailed, TimeoutError) as exc:
+                if args.json:
+                    _print_json(service.job(job_id))
+                print(f"calib: error: {exc}", file=sys.stderr)
+                return EXIT_UNSUCCESSFUL
+            record = service.calibration(job["result"])
+    except ServiceError as exc:
+        if exc.status is None or exc.status < 500:
+            raise                                   # refused, or no server: exit 2 with its message
+        print(f"calib: error: the service failed: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
+    if args.json:
+        _print_json(record)
+    else:
+        print(service_calibration_text(record))
+    return EXIT_OK if record.get("success") else EXIT_UNSUCCESSFUL
+
+
+def _demo(args) -> int:
+    from calib.calibration.records import calibrate_record
+    from calib.sim.scene import load_scene
+    from calib.sim.simulate import simulate
+
+    scene = load_scene(args.scene)
+    if not args.json:
+        _said(f"simulating {scene.name}: {scene.n_samples:,} samples a channel at {scene.fs_hz / 1e6:g} MHz ...")
+    start = time.perf_counter()
+    capture = simulate(scene, rng=args.seed)
+    simulated = time.perf_counter() - start
+    result = calibrate_record(capture, **_calibration_kwargs(args))
+    truth = scene.truth()
+    record = dict(result.to_dict(), scene=scene.name, simulate_s=simulated, truth=truth)
+    _write_output(args, record)
+    if args.json:
+        _print_json(record)
+    else:
+        print(result.summary(f"{scene.name}: {capture.n_samples:,} samples at "
+                                             f"{capture.fs / 1e6:g} MHz (simulated in {simulated:.2f} s)", truth=truth))
+    return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
+
+
+COMMANDS = {"simulate": _simulate, "calibrate": _calibrate, "measure": _measure, "repeat": _repeat,
+            "compare": _compare, "batch": _batch, "inspect": _inspect, "convert": _convert, "report": _report,
+            "demo": _demo, "serve": _serve, "token": _token, "submit": _submit}
+"""Each command's function, by name: it takes the parsed options and returns the exit status."""

@@ -1,0 +1,306 @@
+"""Command line: ``calib simulate|calibrate|measure|repeat|compare|convert|report|demo|serve|token|submit``.
+
+The parser: every command's options, each with its help and default (the first line above is ``calib --help``'s
+description).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from calib.core.errors import InputError, check_choice
+from calib.io.layout import add_capture_options
+from calib.service.client import TOKEN_VARIABLE
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        raise InputError(f"{message} (see '{self.prog} --help')")
+
+
+class _Help(argparse.HelpFormatter):
+    """Help with each option's default, where it has one."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if default is not None and default is not False and default is not argparse.SUPPRESS \
+                and "%(default)" not in text and action.option_strings:
+            text += " (default: %(default)s)"
+        return text
+
+
+def _choice(what: str, choices):
+    """An argparse ``type`` that refuses a value outside ``choices`` with the library's own message."""
+    def check(value: str) -> str:
+        try:
+            check_choice(value, choices, what)
+        except InputError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return value
+    return check
+
+
+def build_parser() -> argparse.ArgumentParser:
+    import estimators
+    from calib.core.version import installed_version
+
+    parser = _Parser(prog="calib", description=__doc__.splitlines()[0], formatter_class=_Help)
+    parser.add_argument("--version", action="version", version=f"fmcw-calib {installed_version()}")
+    common = argparse.ArgumentParser(add_help=False)
+    noise = common.add_mutually_exclusive_group()
+    noise.add_argument("-q", "--quiet", action="store_true", help="no progress bars or logs on stderr (errors only)")
+    noise.add_argument("-v", "--verbose", action="store_true", help="log each stage's timing on stderr")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def command(name, **kwargs):
+        return sub.add_parser(name, parents=[common], formatter_class=_Help, **kwargs)
+
+    sim = command("simulate", help="simulate a scene (preset name or TOML file) into a capture")
+    sim.add_argument("scene", help="preset (paper-table1, paper-experiment) or a .toml scene file")
+    sim.add_argument("-o", "--output", required=True, help="capture file to write (.npz, .h5, .mat, .csv, .i16)")
+    sim.add_argument("--seed", type=int, default=None, help="seed of the noise (default: fresh entropy)")
+    sim.add_argument("--measurement-snr-db", type=float, help="override: per-sample SNR of the target beat (dB)")
+    sim.add_argument("--reference-snr-db", type=float, help="override: per-sample SNR of the reference beat (dB)")
+    sim.add_argument("--target-air-range", type=float, dest="target_air_range_m",
+                     help="override: air range of the (first) target beyond the end face (m)")
+    sim.add_argument("--mat-version", default="5", choices=("5", "7.3"), help="MATLAB file version for .mat")
+    sim.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+
+    cal = command("calibrate", help="find the dispersion coefficient of a capture and the target distance")
+    cal.add_argument("capture", nargs="?", help="capture file (.npz, .h5, .mat, .csv, .i16)")
+    cal.add_argument("--joint", nargs="+", metavar="FILE", help="calibrate one coefficient over these captures "
+                     "(and the positional one) of one instrument, a distance each")
+    add_capture_options(cal)
+    _add_calibration_options(cal)
+    cal.add_argument("--save", metavar="CAL.json", help="write the calibration record (to apply with 'calib measure')")
+    _add_sweep_options(cal)
+
+    mea = command("measure", help="distances of captures with a stored calibration (no search)")
+    mea.add_argument("captures", nargs="+", help="capture files")
+    mea.add_argument("--calibration", required=True, metavar="CAL.json", help="record written by 'calibrate --save'")
+    add_capture_options(mea)
+    _add_hint_options(mea)
+    mea.add_argument("--json", action="store_true", help="one JSON object per capture per line on stdout")
+
+    rep = command("repeat", help="repeatability: distances before and after compensation, their mean and std")
+    rep.add_argument("captures", nargs="+", help="capture files of one target, measured repeatedly")
+    rep.add_argument("--calibration", metavar="CAL.json", help="stored calibration (default: calibrate on the first)")
+    add_capture_options(rep)
+    _add_hint_options(rep)
+    rep.add_argument("--json", action="store_true", help="one JSON object per capture per line, then the summary")
+
+    cmp_ = command("compare", help="run every search strategy on one capture: speed, result, uncertainty")
+    cmp_.add_argument("capture", help="capture file")
+    add_capture_options(cmp_)
+    _add_preparation_options(cmp_)
+    cmp_.add_argument("--steps", type=int, help="emcee: steps per walker")
+    cmp_.add_argument("--no-fwhm", action="store_false", dest="fwhm",
+                      help="leave out the FWHM-criterion rows (each costs 24 noise replicates of its search)")
+    cmp_.add_argument("--json", action="store_true", help="one JSON object per strategy per line on stdout")
+
+    bat = command("batch", help="calibrate (or measure, with --calibration) many captures on Dask, a row each")
+    bat.add_argument("paths", nargs="+", help="capture files, directories (their capture files) and globs")
+    bat.add_argument("--output", required=True, metavar="ROWS.jsonl|.csv",
+                     help="one row per capture, written as each finishes")
+    bat.add_argument("--calibration", metavar="CAL.json", help="measure with this calibration (no search)")
+    where = bat.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="local cluster: process workers, one thread each "
+                       "(default: the core count)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler instead")
+    bat.add_argument("--keep-going", action="store_true",
+                     help="a row for every capture (exit 1 if any failed); default: stop at the first failure")
+    bat.add_argument("--resume", action="store_true", help="skip captures whose sha256 has a row in the output")
+    bat.add_argument("--joint", action="store_true", help="one coefficient per instrument (captures grouped by "
+                     "reference delay, prepared on the workers, each group searched jointly): a row per instrument")
+    add_capture_options(bat)
+    _add_calibration_options(bat, json_option=False)
+    _add_sweep_options(bat)
+
+    ins = command("inspect", help="what a capture file holds, and what the tool would read from it")
+    ins.add_argument("capture", help="capture file of any format")
+    add_capture_options(ins)
+
+    con = command("convert", help="convert a capture between formats (by suffix)")
+    con.add_argument("input", help="capture file to read")
+    con.add_argument("output", help="capture file to write (.npz, .h5, .mat, .csv, .i16)")
+    add_capture_options(con)
+    con.add_argument("--mat-version", default="5", choices=("5", "7.3"), help="MATLAB file version for .mat")
+
+    rpt = command("report", help="one self-contained HTML page of a calibration (figures embedded)")
+    rpt.add_argument("captures", nargs="+", help="capture files (several: a table of each and repeat statistics)")
+    rpt.add_argument("-o", "--output", required=True, metavar="PAGE.html",
+                     help="the page to write (a directory: DIR/index.html)")
+    add_capture_options(rpt)
+    _add_calibration_options(rpt, json_option=False)
+
+    srv = command("serve", help="the calibration service: an HTTP API on a registry of captures (FastAPI, uvicorn)")
+    srv.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    srv.add_argument("--port", type=int, default=8000, help="port to listen on")
+    _add_registry_options(srv)
+    srv.add_argument("--max-upload-mb", type=float, default=1024, help="largest capture upload accepted (MiB)")
+    jobs_on = srv.add_mutually_exclusive_group()
+    jobs_on.add_argument("--workers", type=int, help="jobs on this many spawned worker processes (default: the "
+                         "core count)")
+    jobs_on.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="jobs on an existing Dask scheduler's "
+                         "workers instead (they must see --data-dir)")
+    srv.add_argument("--drain-s", type=float, default=60.0, help="on SIGTERM, how long running jobs are waited "
+                     "for (what is left runs again at the next start)")
+
+    tok = command("token", help="the service's API tokens: create (shown once), list, revoke")
+    tokens = tok.add_subparsers(dest="token_command", required=True, parser_class=_Parser)
+    new = tokens.add_parser("create", formatter_class=_Help, help="a new token, printed as the last line of stdout")
+    _add_registry_options(new)
+    new.add_argument("--name", required=True, help="who or what holds it (a person, a lab script)")
+    new.add_argument("--role", required=True, metavar="read|calibrate|admin",
+                     help="read: GET; calibrate: also upload and start jobs; admin: also manage tokens")
+    listing = tokens.add_parser("list", formatter_class=_Help, help="every token (never a secret)")
+    _add_registry_options(listing)
+    listing.add_argument("--json", action="store_true", help="one JSON object per token per line on stdout")
+    revoke = tokens.add_parser("revoke", formatter_class=_Help, help="revoke a token (it stays listed)")
+    _add_registry_options(revoke)
+    revoke.add_argument("id", help="the token's id (the part before the '.')")
+
+    sbm = command("submit", help="upload a capture to a calibration service (calib serve) and calibrate it there",
+                  description="Upload a capture to a calibration service and start its calibration (a job). The "
+                              f"token may come from the environment variable {TOKEN_VARIABLE} instead of --token, "
+                              "so that it appears in no process list. Exit status with --wait: 0 the calibration "
+                              "succeeded, 1 it ran but did not (its status says why) or the job failed, 2 a "
+                              "request refused (the server's message) or no server answering.")
+    sbm.add_argument("capture", help="capture file (.npz, .h5, .mat, .csv, .i16)")
+    sbm.add_argument("--server", required=True, metavar="URL", help="the service: http://HOST:PORT")
+    sbm.add_argument("--token", help="a token with the role calibrate ('calib token create'); default: the "
+                     f"environment variable {TOKEN_VARIABLE}, which keeps it out of process lists")
+    sbm.add_argument("--instrument", required=True, metavar="ID", help="the instrument the capture is of")
+    add_capture_options(sbm)
+    sbm.add_argument("--method", default="sweep", type=_choice("method", estimators.METHODS),
+                     choices=estimators.METHODS, help="search strategy")
+    sbm.add_argument("--options", type=_json_object, default={}, metavar="JSON",
+                     help="the calibration's other options, a JSON object of calib calibrate's keyword names: "
+                          "'{\"points\": 5}', '{\"bounds\": [[1e-11, 4e-11]], \"order\": 1}'")
+    sbm.add_argument("--wait", action="store_true", help="wait for the calibration and print its record "
+                     "(default: print the job's id and return)")
+    sbm.add_argument("--timeout", type=float, default=600.0, metavar="S", help="--wait: how long to wait (s)")
+    sbm.add_argument("--json", action="store_true", help="print one JSON object on stdout: the calibration record "
+                     "with --wait, else the job's record")
+
+    demo = command("demo", help="simulate the paper's Table-1 scene at full size and calibrate it")
+    demo.add_argument("--scene", default="paper-table1", help="preset or .toml scene")
+    demo.add_argument("--seed", type=int, default=0, help="noise seed, for scenes with noise")
+    _add_calibration_options(demo)
+    return parser
+
+
+def _json_object(value: str) -> dict:
+    """``--options``: a JSON object."""
+    import json
+
+    try:
+        options = json.loads(value)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON ({exc.msg} at character {exc.pos})") from None
+    if not isinstance(options, dict):
+        raise argparse.ArgumentTypeError(f"a JSON object ({{\"points\": 5}}), not {type(options).__name__}")
+    return options
+
+
+def _add_registry_options(p):
+    p.add_argument("--data-dir", required=True, metavar="DIR", help="the service's directory: its SQLite registry "
+                   "(DIR/registry.sqlite) and its captures (DIR/captures)")
+    p.add_argument("--database", metavar="URL", help="an SQLAlchemy URL for the registry instead "
+                   "(postgresql://user@host/db)")
+
+
+def _add_hint_options(p):
+    p.add_argument("--fiber-range", type=float, dest="fiber_range_m", help="hint: end-face range (m)")
+    p.add_argument("--target-range", type=float, dest="target_range_m",
+                   help="hint: target range on the reference-resampled axis, fibre included (m)")
+
+
+ESTIMATOR_OPTIONS = {  # command-line flag -> estimator option
+    "points": "points", "finish": "finish", "algorithm": "algorithm", "maxeval": "maxeval", "solver": "solver",
+    "walkers": "walkers", "steps": "steps", "mcmc_seed": "seed",
+}
+
+
+FINISHES = ("brent", "nlopt", "optimistix", "none")
+
+
+def _sweeps(value: str):
+    """``--sweeps``: ``auto`` or a whole number >= 1 (refused at parsing, before any capture is read)."""
+    if value == "auto":
+        return value
+    try:
+        count = int(value)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"'auto' or a number of sweeps >= 1, not {value!r}")
+    return count
+
+
+def _add_sweep_options(p):
+    p.add_argument("--sweeps", default="auto", type=_sweeps, metavar="auto|N",
+                   help="sweeps in a record: 'auto' finds them from the reference (turns of a triangle, fly-backs of "
+                        "a sawtooth) and calibrates them jointly; N: the first N; 1: the record is one sweep, "
+                        "no looking")
+    p.add_argument("--sweep-index", type=int, metavar="I", help="calibrate sweep I (from 0) of the record alone")
+
+
+def _add_calibration_options(p, *, json_option: bool = True):
+    import dataclasses
+
+    import estimators
+    from estimators.nlopt import ALGORITHMS, DEFAULT_ALGORITHMS, MAXEVAL_GLOBAL, MAXEVAL_LOCAL
+    from estimators.optimistix import SOLVERS
+    from estimators.sweep import default_finish
+
+    emcee = {f.name: f.default for f in dataclasses.fields(estimators.Emcee)}
+    solver = {f.name: f.default for f in dataclasses.fields(estimators.Optimistix)}["solver"]
+
+    p.add_argument("--method", default="sweep", type=_choice("method", estimators.METHODS),
+                   choices=estimators.METHODS, help="search strategy")
+    p.add_argument("--points", type=int, help="sweep: grid points (5: the paper's sweep; default dense)")
+    p.add_argument("--finish", type=_choice("finish", FINISHES), choices=FINISHES,
+                   help=f"sweep: local strategy that polishes the best point (default nlopt's "
+                        f"{default_finish(1).algorithm}; its {DEFAULT_ALGORITHMS[2]} along the k-k2 ridge for --order 2)")
+    p.add_argument("--algorithm", type=_choice("nlopt algorithm", ALGORITHMS), choices=ALGORITHMS,
+                   help=f"nlopt: the algorithm (default {DEFAULT_ALGORITHMS[1]}; {DEFAULT_ALGORITHMS[2]} for --order 2)")
+    p.add_argument("--maxeval", type=int,
+                   help=f"nlopt: evaluation budget (default {MAXEVAL_LOCAL}; {MAXEVAL_GLOBAL} for GN_DIRECT_L)")
+    p.add_argument("--solver", type=_choice("optimistix solver", SOLVERS), choices=SOLVERS,
+                   help=f"optimistix: the solver (default {solver})")
+    p.add_argument("--walkers", type=int, help=f"emcee: walkers (default {emcee['walkers']})")
+    p.add_argument("--steps", type=int, help=f"emcee: steps per walker (default {emcee['steps']})")
+    p.add_argument("--mcmc-seed", type=int, dest="mcmc_seed", help=f"emcee: seed of the sampler (default {emcee['seed']})")
+    _add_preparation_options(p)
+    if json_option:
+        p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+        p.add_argument("-o", "--output", help="also write the JSON record to this file (atomically)")
+
+
+def _add_preparation_options(p):
+    from calib.dsp.spectrum import WINDOWS
+    from calib.pipeline.compensation import CLOCKS
+    from calib.pipeline.objective import CRITERIA
+
+    p.add_argument("--bounds", type=float, nargs="+", metavar="X",
+                   help="search bounds: LO HI for k, or LO HI LO2 HI2 with --order 2 (default from physics)")
+    p.add_argument("--order", type=int, choices=(1, 2),
+                   help="coefficients to search (2: third-order dispersion; default: the data choose, by a "
+                        "likelihood-ratio test)")
+    p.add_argument("--criterion", default="amplitude", choices=CRITERIA,
+                   help="what a coefficient is judged by: the compensated peak's amplitude (the paper's peak "
+                        "variation; closed-form uncertainty) or its FWHM (uncertainty from 24 noise replicates: "
+                        "~25x the search time; sweep, brent and nlopt)")
+    p.add_argument("--clock", default="auto", choices=("auto",) + CLOCKS,
+                   help="modulated clock: auto (synthetic when the end face is a tone, else end-face), synthetic "
+                        "(the fitted end-face tone, the paper's Discussion) or end-face (the paper's main method)")
+    p.add_argument("--density", type=float, help="synthetic clock density (half cycles per sample)")
+    p.add_argument("--window", default="rectangular", type=_choice("window", WINDOWS), choices=WINDOWS,
+                   help="spectral window (rectangular, as the paper)")
+    _add_hint_options(p)
+    p.add_argument("--half-width", type=float, dest="half_width_bins", help="band-pass half width (bins)")
+    p.add_argument("--reference-delay-std", type=float, default=0.0, dest="reference_delay_std_s",
+                   help="standard uncertainty of tau_ref (s): a systematic part of every distance, which is "
+                        "proportional to tau_ref")

@@ -1,0 +1,191 @@
+"""The one resampling core: sample a signal where a monotone clock phase crosses equal steps.
+
+Both clocks of the method are this operation (docs/model.md, sections 2 and 4):
+
+* stage 1, the reference clock: sample the measurement where the reference
+  phase crosses ``Phi_0 + pi*n`` (every peak and valley);
+* stage 2, the modulated clock: sample the air signal where
+  ``psi_k(n) = phase_fib(n) * (1 - k*n)`` crosses equal steps.
+
+The code is written once against an array namespace ``xp`` (``numpy`` or
+``jax.numpy``). Through ``jax.numpy`` it is differentiable in anything the
+phase depends on (the coefficient ``k``): crossing indices are piecewise
+constant, the fractional crossing positions and interpolation weights carry
+the gradient. Use it with float64 arrays (JAX: inside ``calib.float64()``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from calib.core.errors import InputError
+
+KINDS = ("linear", "cubic", "box")
+
+
+class Resampled(NamedTuple):
+    """Samples of a signal at phase steps.
+
+    Attributes
+    ----------
+    values : array
+        The signal at the crossings (``kind="box"``: its mean over each step).
+    positions : array
+        Crossing positions in samples of the signal (fractional index); for
+        ``kind="box"`` the centre of each step.
+    """
+
+    values: object
+    positions: object
+
+
+def resample(signal, phase, step, *, phase_spacing=1.0, count=None, kind="cubic", xp=np):
+    """Sample ``signal`` where the monotone ``phase`` crosses ``phase[0] + m * step``.
+
+    Parameters
+    ----------
+    signal : array, shape (n,)
+        Real or complex samples on a uniform grid (index ``0 .. n-1``).
+    phase : array, shape (p,)
+        Clock phase (rad), strictly monotone (rising or falling), sampled on
+        its own uniform grid at positions ``j * phase_spacing`` of the signal
+        grid, ``j = 0 .. p-1``. Between its samples it is interpolated
+        linearly.
+    step : float
+        Phase step between output samples (rad), positive. ``pi`` samples at
+        every peak and valley of a clock ``cos(phase)``.
+    phase_spacing : float
+        Distance between phase samples, in signal samples.
+    count : int, optional
+        Number of output samples, ``m = 0 .. count-1``. Defaults to every
+        crossing inside the phase record (numpy only: JAX needs it static).
+    kind : {"cubic", "linear", "box"}
+        How to read the signal between its samples: Catmull-Rom cubic, linear,
+        or ``"box"``: the mean of the (linearly interpolated) signal over each
+        step ``[m - 1/2, m + 1/2]``, an integrate-and-dump sampler that is its
+        own anti-alias filter (white noise keeps the variance of an ideal
+        low-pass decimator) and scales every tone at ``f`` cycles per output
+        sample by the same ``sinc(f)``.
+    xp : module
+        Array namespace, ``numpy`` (default) or ``jax.numpy``.
+
+    Returns
+    -------
+    Resampled
+        ``values`` (``count``) and ``positions`` (``count``, in signal samples).
+    """
+    if kind not in KINDS:
+        raise InputError(f"unknown interpolation kind {kind!r}; choose one of {KINDS}")
+    phase = xp.asarray(phase)
+    direction = xp.sign(phase[-1] - phase[0])
+    rising = phase * direction
+    if xp is np:
+        _check_clock(rising, step)
+    if count is None:
+        if xp is not np:
+            raise TypeError("resample needs a static count under JAX")
+        count = int(np.floor((rising[-1] - rising[0]) / step)) + 1
+    if kind == "box":
+        edges = crossings(rising, rising[0] - 0.5 * step, step, count + 1, xp=xp) * phase_spacing
+        # Centre of each step: the phase is linear across one step to second order.
+        return Resampled(box_means(signal, edges, xp=xp), 0.5 * (edges[1:] + edges[:-1]))
+    positions = crossings(rising, rising[0], step, count, xp=xp) * phase_spacing
+    return Resampled(interpolate(signal, positions, kind=kind, xp=xp), positions)
+
+
+def crossings(rising, start, step, count, *, xp=np):
+    """Fractional indices where the increasing sampled ``rising`` reaches ``start + m * step``.
+
+    Linear inverse interpolation between phase samples, ``m = 0 .. count-1``;
+    levels outside the record are clamped to its ends. Two kernels for the
+    same numbers: numpy's ``interp`` (a C search that follows sorted
+    queries), and under JAX a scatter-max and cumulative max over the
+    uniform levels, ``O(p + count)`` without a search (JAX's searchsorted is
+    slow on CPU).
+    """
+    size = rising.shape[0]
+    if xp is np:
+        levels = start + step * np.arange(count, dtype=rising.dtype)
+        return np.interp(levels, rising, np.arange(size, dtype=rising.dtype))
+    import jax
+
+    # the first level each phase sample reaches; the last sample below level m is the
+    # largest j whose first level is <= m
+    first = xp.clip(xp.ceil((rising - start) / step), 0, count).astype(int)
+    slots = xp.full(count + 1, -1).at[first].max(xp.arange(size))
+    index = xp.clip(jax.lax.cummax(slots)[:count], 0, size - 2)
+    levels = start + step * xp.arange(count, dtype=rising.dtype)
+    lo = xp.take(rising, index)
+    hi = xp.take(rising, index + 1)
+    # clamp the position, not the fraction: where rounding puts a level on the neighbouring
+    # segment, a fraction just outside [0, 1] keeps both the value and its gradient right
+    return xp.clip(index + (levels - lo) / (hi - lo), 0.0, size - 1.0)
+
+
+def _bracket(signal, positions, xp):
+    """Index ``i = floor(p)`` (clamped), fraction ``t = p - i``, and the samples ``x[i]``, ``x[i+1]``."""
+    floor = xp.clip(xp.floor(positions), 0, signal.shape[0] - 2)
+    i = floor.astype(int)
+    # "* 1.0" lifts integer DAQ counts to float before any arithmetic can overflow.
+    return i, positions - floor, xp.take(signal, i) * 1.0, xp.take(signal, i + 1) * 1.0
+
+
+def interpolate(signal, positions, *, kind="cubic", xp=np):
+    """Read ``signal`` at fractional ``positions`` (linear or Catmull-Rom cubic)."""
+    size = signal.shape[0]
+    i, t, x1, x2 = _bracket(signal, positions, xp)
+    if kind == "linear":
+        return x1 + (x2 - x1) * t
+    x0 = xp.take(signal, xp.clip(i - 1, 0, size - 1)) * 1.0
+    x3 = xp.take(signal, xp.clip(i + 2, 0, size - 1)) * 1.0
+    # Catmull-Rom (Keys, a = -1/2): exact for quadratics, C1, four taps.
+    return x1 + 0.5 * t * (x2 - x0 + t * (2 * x0 - 5 * x1 + 4 * x2 - x3 + t * (3 * (x1 - x2) + x3 - x0)))
+
+
+def box_means(signal, edges, *, xp=np):
+    """Mean of the linearly interpolated ``signal`` between consecutive ``edges`` (samples).
+
+    numpy sums the whole samples of each box with ``add.reduceat`` (one pass,
+    no record-long temporary); other namespaces difference a running
+    integral. Both add the same partial trapezoids at the box ends.
+    """
+    width = xp.maximum(edges[1:] - edges[:-1], 1e-12)
+    if xp is not np:
+        running = running_integral(signal, edges, xp=xp)
+        return (running[1:] - running[:-1]) / width
+    base, local = _partial_trapezoids(signal, edges, np)
+    whole = np.add.reduceat(signal, base + 1, dtype=np.float64 if np.isrealobj(signal) else np.complex128)[:-1]
+    whole[base[1:] == base[:-1]] = 0.0   # a box inside one sample interval holds no whole sample
+    return (whole + local[1:] - local[:-1]) / width
+
+
+def running_integral(signal, positions, *, xp=np):
+    """``integral_0^p signal`` of the linearly interpolated signal at positions ``p`` (samples)."""
+    cumulative = xp.cumsum(signal, dtype=xp.float64 if xp.isrealobj(signal) else xp.complex128)
+    base, local = _partial_trapezoids(signal, positions, xp)
+    # the trapezoid sum up to sample i is cumsum[i] - (x[0] + x[i]) / 2; `local` holds the -x[i]/2
+    return xp.take(cumulative, base) - 0.5 * signal[0] + local
+
+
+def _partial_trapezoids(signal, positions, xp):
+    """Sample index ``i = floor(p)`` and ``-x[i]/2 + integral_i^p`` of the linear piece at each position."""
+    base, t, x_i, x_next = _bracket(signal, positions, xp)
+    half_t2 = 0.5 * t * t
+    return base, x_i * (t - 0.5 - half_t2) + x_next * half_t2
+
+
+def _check_clock(rising, step):
+    if not step > 0:
+        raise InputError(f"phase step must be positive, got {step}")
+    if rising.size < 2:
+        raise InputError("the clock phase needs at least two samples")
+    if not np.isfinite(rising).all():
+        raise InputError("the clock phase holds NaN or inf")
+    diffs = np.diff(rising)
+    if not (diffs > 0).all():
+        bad = int(np.flatnonzero(diffs <= 0)[0])
+        raise InputError(
+            f"the clock phase is not monotone (it turns back after sample {bad} of {rising.size}): "
+            "the clock has no usable beat there (dropout, or noise stronger than the beat)")

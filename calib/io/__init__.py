@@ -1,0 +1,1 @@
+"""Capture files: readers and writers of every format, and where a file keeps its channels."""

@@ -1,0 +1,578 @@
+"""Capture files: :func:`load_capture` and :func:`save_capture`, whose readers and writers all end in the same
+:class:`~calib.core.capture.Capture` checks.
+
+==========  ==================================================================================
+suffix      layout (the defaults; :class:`calib.io.layout.Layout` maps any other)
+==========  ==================================================================================
+``.npz``    keys ``reference``, ``measurement``, ``fs``, ``reference_delay_s``
+``.h5``     HDF5 (h5py, the ``[hdf5]`` extra): datasets ``reference``, ``measurement`` (at any depth);
+            ``fs``, ``reference_delay_s`` (and the scales) as attributes on the file, on a group
+            above the datasets or on the datasets, or as one-element datasets
+``.mat``    MATLAB, the same variable names (struct fields as ``data.aux``): v5 (scipy.io) or
+            v7.3 (HDF5, column-major: transposed)
+``.csv``    two columns, reference then measurement (``--columns`` picks two of more, by header
+            name or 0-based index; any delimiter); ``# fs = ...``, ``# reference_delay_s = ...``
+            (and ``# metadata = {json}``) header lines, or the ``--fs``/``--reference-delay`` options
+``.i16``    raw little-endian int16 counts, the two channels interleaved; ``fs``,
+            ``reference_delay_s`` and the scales (units per count) in a sidecar ``.i16.json``
+            or from the options. Any other raw binary: ``--format raw --dtype ... --channels N
+            --offset BYTES --byteorder little|big``
+==========  ==================================================================================
+
+Optional everywhere: ``reference_scale`` and ``measurement_scale`` (units per
+count) and ``metadata`` (JSON). What a file lacks, the caller's options
+supply; a file and an option that disagree are refused. A key that is missing
+or ambiguous is refused with the list of what the file holds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calib.core.capture import OPTIONAL_SCALARS, Capture
+from calib.core.capture import REQUIRED_KEYS as FIELDS
+from calib.core.errors import InputError
+from calib.core.fileio import atomic_path, write_json
+from calib.core.progress import progress
+
+from .layout import Contents, Entry, Layout, describe, number, resolve
+
+SCALARS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS
+SUFFIXES = (".npz", ".h5", ".hdf5", ".mat", ".csv", ".txt", ".i16")
+FORMAT_OF_SUFFIX = {".npz": "npz", ".h5": "hdf5", ".hdf5": "hdf5", ".mat": "mat", ".csv": "csv", ".txt": "csv",
+                    ".i16": "raw"}
+
+
+def load_capture(path: str | os.PathLike, *, layout: Layout | None = None, fs: float | None = None,
+                 reference_delay_s: float | None = None, reference_scale: float | None = None,
+                 measurement_scale: float | None = None, origins: dict | None = None) -> Capture:
+    """Read and validate a capture file of any supported format.
+
+    ``layout`` says where the channels and scalars are (default: the names
+    of the table above). The options supply what a file lacks (a CSV without
+    a header, raw counts without a sidecar); a file and an option that
+    disagree are refused. Raises :class:`InputError` saying what is wrong.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such capture file")
+    with progress(1, f"loading {path.name}") as bar:
+        fields, _ = read(path, layout, fs=fs, reference_delay_s=reference_delay_s, reference_scale=reference_scale,
+                         measurement_scale=measurement_scale, origins=origins)
+        bar.update()
+    try:
+        return Capture(**fields)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
+def inspect_capture(path: str | os.PathLike, layout: Layout | None = None, **options) -> tuple[str, bool]:
+    """What ``path`` holds (datasets, shapes, dtypes, attributes) and what the tool reads from it with
+    ``layout`` and ``options``, or why it cannot (``calib inspect``); and whether it can."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such capture file")
+    layout = layout or Layout()
+    kind = format_of(path, layout)
+    lines = [f"{path}: {path.stat().st_size:,} bytes, read as {kind}"]
+    try:
+        if kind in CONTAINERS:
+            with CONTAINERS[kind](path) as (contents, _):
+                lines.append(contents.listing())
+        fields, sources = read(path, layout, **options)
+        capture = Capture(**fields)
+    except InputError as exc:
+        lines.append(f"cannot read a capture: {exc}")
+        return "\n".join(lines), False
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, TypeError) as exc:
+        lines.append(f"cannot read a capture: not a readable {kind} file ({exc})")
+        return "\n".join(lines), False
+    lines.append(f"reads {capture.n_samples:,} samples a channel ({capture.reference.dtype}, "
+                 f"{capture.measurement.dtype}): {describe(sources)}")
+    lines.append(f"fs = {capture.fs!r} Hz, reference_delay_s = {capture.reference_delay_s!r} s")
+    if not layout.is_default():
+        lines.append(f"mapping: {json.dumps(layout.record())}")
+    return "\n".join(lines), True
+
+
+def save_capture(capture: Capture, path: str | os.PathLike, **options) -> Path:
+    """Write ``capture`` to ``path`` in the format its suffix names, atomically.
+
+    ``options``: ``mat_version="7.3"`` for an HDF5-based MATLAB file.
+    """
+    path = Path(path)
+    check_writable(path)
+    with atomic_path(path) as tmp:
+        after = write(tmp, path, capture, **options)
+    if after is not None:          # a sidecar, written once the data it describes is in place
+        after()
+    return path
+
+
+def format_of(path: Path, layout: Layout) -> str:
+    """The format ``layout`` names, or the one of ``path``'s suffix."""
+    if layout.format is not None:
+        return layout.format
+    kind = FORMAT_OF_SUFFIX.get(path.suffix.lower())
+    if kind is None:
+        raise InputError(f"{path}: unsupported capture format {path.suffix!r}; use one of {', '.join(SUFFIXES)}, "
+                         "or --format raw --dtype TYPE --channels N for raw binary of any suffix")
+    return kind
+
+
+def read(path: Path, layout: Layout | None = None, *, origins: dict | None = None,
+         **options) -> tuple[dict[str, Any], dict[str, str]]:
+    """The fields of a capture file and where each came from; ``options`` supply (not override) missing scalars
+    (``origins``: where an option came from, for the message when it disagrees with the file)."""
+    layout = layout or Layout()
+    kind = format_of(path, layout)
+    holds = ""
+    try:
+        if kind in CONTAINERS:
+            with CONTAINERS[kind](path) as (contents, metadata):
+                fields, sources = resolve(contents, layout)
+                holds = f"; {contents.listing()}"
+                if metadata is not None:
+                    fields["metadata"] = _metadata(metadata, path)
+        elif kind == "csv":
+            fields, sources = _read_csv(path, layout)
+        else:
+            fields, sources = _read_raw(path, layout)
+    except InputError as exc:
+        message = str(exc)
+        raise InputError(message if message.startswith(str(path)) else f"{path}: {message}") from None
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{path}: not a readable {kind} capture (truncated or not a capture: {exc})") from None
+    return _merge(path, fields, options, sources, holds, origins)
+
+
+def check_writable(path: Path) -> None:
+    if path.suffix.lower() not in SUFFIXES:
+        raise InputError(f"{path}: cannot write format {path.suffix!r}; use one of {', '.join(SUFFIXES)}")
+
+
+def write(target: Path, final: Path, capture, **options):
+    """Write ``capture`` to ``target`` in the format of ``final``'s suffix (``target`` is a temporary
+    that the caller renames to ``final``: the write is atomic). Returns what to write once ``final`` is in
+    place (the raw format's sidecar), or ``None``."""
+    check_writable(final)
+    writers = {".npz": _write_npz, ".h5": _write_hdf5, ".hdf5": _write_hdf5, ".mat": _write_mat, ".csv": _write_csv,
+               ".txt": _write_csv, ".i16": _write_raw}
+    return writers[final.suffix.lower()](target, capture, final=final, **options)
+
+
+def _merge(path, fields, options, sources, holds="", origins=None):
+    origins = origins or {}
+    for key, value in options.items():
+        if value is None:
+            continue
+        if key in fields and fields[key] is not None:
+            given = number(fields[key], f"{key} ({sources.get(key, 'the file')})")
+            if not np.isclose(given, float(value), rtol=1e-9, atol=0):
+                origin = origins.get(key, "the option")
+                raise InputError(f"{path}: the file gives {key} = {given!r} ({sources.get(key, 'the file')}) but "
+                                 f"{origin} says {value!r}; drop {origin} or fix the file")
+        else:
+            fields[key] = value
+            sources[key] = "option"
+    missing = [k for k in FIELDS if fields.get(k) is None]
+    if missing:
+        hint = (" (give --fs / --reference-delay, or --fs-key / --reference-delay-key for a name the file uses)"
+                if any(k in ("fs", "reference_delay_s") for k in missing) else "")
+        raise InputError(f"{path}: missing {', '.join(missing)}; a capture holds {', '.join(FIELDS)}{hint}{holds}")
+    return fields, sources
+
+
+# -- npz -----------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def _npz_contents(path):
+    with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as npz:
+        entries, metadata = {}, None
+        for key in npz.files:
+            mapped = _stored_npy(path, npz.zip, f"{key}.npy")
+            if mapped is not None:
+                entries[key] = Entry(key, mapped.shape, str(mapped.dtype), lambda v=mapped: v)
+                continue
+            value = npz[key]
+            if key == "metadata":
+                metadata = str(value)
+                continue
+            entries[key] = Entry(key, tuple(value.shape), str(value.dtype), lambda v=value: v)
+        yield Contents(f"an npz archive of {len(entries)} arrays", entries), metadata
+
+
+MAP_FROM_BYTES = 1 << 20
+"""Arrays stored uncompressed in an npz from this size on are memory-mapped, not read."""
+
+
+def _stored_npy(path, archive: zipfile.ZipFile, name: str):
+    """A read-only memory map of the numeric array ``name`` of an npz when it is stored uncompressed
+    (``numpy.savez``) and large; ``None`` otherwise (the caller reads it).
+
+    No copy of the channel is made: a capture costs the page cache, not a second
+    256 MB in the process, and a fresh process faults in only what it reads.
+    The files are written atomically (replaced, never rewritten in place), so a
+    mapping outlives a new version of its file.
+    """
+    try:
+        info = archive.getinfo(name)
+    except KeyError:
+        return None
+    if info.compress_type != zipfile.ZIP_STORED or info.file_size < MAP_FROM_BYTES or info.flag_bits & 0x1:
+        return None
+    with open(path, "rb") as fh:
+        fh.seek(info.header_offset)
+        local = fh.read(30)
+        if len(local) < 30 or local[:4] != b"PK\x03\x04":
+            return None
+        start = info.header_offset + 30 + int.from_bytes(local[26:28], "little") + int.from_bytes(local[28:30], "little")
+        fh.seek(start)
+        header = {(1, 0): np.lib.format.read_array_header_1_0,
+                  (2, 0): np.lib.format.read_array_header_2_0}.get(np.lib.format.read_magic(fh))
+        if header is None:
+            return None
+        shape, fortran, dtype = header(fh)
+        offset = fh.tell()
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if dtype.kind not in "iuf" or dtype.hasobject or offset + nbytes > start + info.file_size:
+        return None
+    # a plain read-only array on the map (the map lives as long as the array)
+    return np.asarray(np.memmap(path, dtype=dtype, mode="r", shape=shape, order="F" if fortran else "C", offset=offset))
+
+
+def _write_npz(path, capture, **_):
+    arrays = {"reference": capture.reference, "measurement": capture.measurement, "fs": np.float64(capture.fs),
+              "reference_delay_s": np.float64(capture.reference_delay_s),
+              "metadata": np.array(json.dumps(capture.metadata, allow_nan=False))}
+    arrays.update(_scales(capture))
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+# -- HDF5 ----------------------------------------------------------------------------
+
+def _h5py():
+    try:
+        import h5py
+    except ImportError:
+        raise InputError("HDF5 and MATLAB v7.3 captures need h5py: pip install 'fmcw-calib[hdf5]'") from None
+    return h5py
+
+
+@contextlib.contextmanager
+def _hdf5_contents(path, *, matlab: bool = False):
+    """Datasets and attributes of an HDF5 file; ``matlab``: a v7.3 MAT-file (column-major: shapes reversed
+    and values transposed; its bookkeeping left out)."""
+    h5py = _h5py()
+    with h5py.File(path, "r") as f:
+        entries: dict[str, Entry] = {}
+        attributes: dict[str, dict[str, Any]] = {}
+        metadata = None
+
+        def own(attrs) -> dict[str, Any]:
+            return {k: v for k, v in attrs.items() if not (matlab and k.startswith("MATLAB_"))}
+
+        def visit(name, obj):
+            nonlocal metadata
+            if matlab and name.startswith("#"):
+                return
+            path_ = "/" + name
+            if isinstance(obj, h5py.Dataset):
+                if matlab and name == "metadata":
+                    metadata = "".join(chr(c) for c in np.asarray(obj[()]).T.reshape(-1))
+                    return
+                shape = tuple(reversed(obj.shape)) if matlab else tuple(obj.shape)
+                read = (lambda o=obj: np.asarray(o[()]).T) if matlab else (lambda o=obj: o[()])
+                entries[path_] = Entry(path_, shape, str(obj.dtype), read)
+            attrs = own(obj.attrs)
+            if attrs:
+                attributes[path_] = attrs
+        root = own(f.attrs)
+        if "metadata" in root:
+            raw = root.pop("metadata")
+            metadata = raw.decode() if isinstance(raw, bytes) else str(raw)
+        if root:
+            attributes["/"] = root
+        f.visititems(visit)
+        kind = "a MATLAB v7.3 file" if matlab else "an HDF5 file"
+        yield Contents(f"{kind} of {len(entries)} datasets", entries, attributes), metadata
+
+
+def _write_hdf5(path, capture, **_):
+    h5py = _h5py()
+    with h5py.File(path, "w") as f:
+        f.create_dataset("reference", data=capture.reference)
+        f.create_dataset("measurement", data=capture.measurement)
+        f.attrs["fs"] = capture.fs
+        f.attrs["reference_delay_s"] = capture.reference_delay_s
+        for key, value in _scales(capture).items():
+            f.attrs[key] = value
+        f.attrs["metadata"] = json.dumps(capture.metadata, allow_nan=False)
+
+
+# -- MATLAB --------------------------------------------------------------------------
+
+MAT73_HEADER = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created by: fmcw-calib. HDF5 schema 1.00 ."
+
+
+def _mat_version(path) -> str:
+    with open(path, "rb") as fh:
+        head = fh.read(128)
+    return "7.3" if b"MATLAB 7.3" in head[:116] or head[:8] == b"\x89HDF\r\n\x1a\n" else "5"
+
+
+@contextlib.contextmanager
+def _mat_contents(path):
+    """MATLAB variables, struct fields as ``data.aux``; v7.3 files are HDF5."""
+    if _mat_version(path) == "7.3":
+        with _hdf5_contents(path, matlab=True) as found:
+            yield found
+        return
+    import scipy.io
+
+    data = scipy.io.loadmat(path, simplify_cells=True)
+    entries: dict[str, Entry] = {}
+    metadata = None
+
+    def walk(prefix, value):
+        if isinstance(value, dict):
+            for key, sub in value.items():
+                walk(f"{prefix}.{key}" if prefix else key, sub)
+            return
+        arr = np.asarray(value)
+        if arr.dtype.kind in "iufbc":
+            entries[prefix] = Entry(prefix, tuple(arr.shape), str(arr.dtype), lambda a=arr: a)
+
+    for key, value in data.items():
+        if key.startswith("__"):
+            continue
+        if key == "metadata" and isinstance(value, str):
+            metadata = value
+            continue
+        walk(key, value)
+    yield Contents(f"a MATLAB v5 file of {len(entries)} variables and fields", entries), metadata
+
+
+def _write_mat(path, capture, *, mat_version: str = "5", final=None, **_):
+    if str(mat_version) == "7.3":
+        return _write_mat73(path, capture)
+    if str(mat_version) != "5":
+        raise InputError(f"MATLAB version {mat_version!r}: write 5 or 7.3")
+    import scipy.io
+
+    data = {"reference": capture.reference.reshape(-1, 1), "measurement": capture.measurement.reshape(-1, 1),
+            "fs": capture.fs, "reference_delay_s": capture.reference_delay_s,
+            "metadata": json.dumps(capture.metadata, allow_nan=False)}
+    data.update(_scales(capture))
+    scipy.io.savemat(path, data, do_compression=False)
+
+
+def _write_mat73(path, capture):
+    """An HDF5 file as MATLAB 7.3 writes it: 512-byte user block, column vectors stored transposed."""
+    h5py = _h5py()
+    with h5py.File(path, "w", userblock_size=512) as f:
+        for key, value in (("reference", capture.reference), ("measurement", capture.measurement)):
+            f.create_dataset(key, data=np.asarray(value).reshape(1, -1))          # an N x 1 MATLAB column
+        for key, value in [("fs", capture.fs), ("reference_delay_s", capture.reference_delay_s),
+                           *_scales(capture).items()]:
+            f.create_dataset(key, data=np.array([[float(value)]]))
+        text = json.dumps(capture.metadata, allow_nan=False)
+        f.create_dataset("metadata", data=np.frombuffer(text.encode(), dtype=np.uint8).astype(np.uint16)
+                         .reshape(-1, 1))
+        for name in f:
+            f[name].attrs["MATLAB_class"] = np.bytes_("char" if name == "metadata" else "double")
+    with open(path, "r+b") as fh:
+        fh.write(MAT73_HEADER.ljust(116) + b"\x00" * 8 + b"\x00\x02" + b"IM")
+
+
+# -- CSV -----------------------------------------------------------------------------
+
+HEADER = re.compile(r"#\s*([A-Za-z_][A-Za-z0-9_]*)\s*[=:]\s*(.*?)\s*$")
+
+
+DELIMITERS = (",", ";", "\t", "|", None)          # None: runs of whitespace
+
+
+def _fields(line: str, delimiter):
+    return [f.strip().strip('"').strip("'") for f in (line.split(delimiter) if delimiter else line.split())]
+
+
+def _numeric(parts) -> bool:
+    try:
+        [float(p) for p in parts]
+    except ValueError:
+        return False
+    return len(parts) >= 2
+
+
+def _read_csv(path, layout: Layout):
+    """Two columns of a delimited text file: ``layout.columns`` (names or 0-based indices), or the only two."""
+    attributes: dict[str, Any] = {}
+    metadata = None
+    header: list[str] = []
+    skip = 0
+    delimiter = None
+    with open(path, errors="replace") as fh:
+        for line in fh:
+            text = line.strip()
+            if text.startswith("#"):
+                skip += 1
+                if text.startswith("# metadata = "):
+                    metadata = text[len("# metadata = "):]
+                    continue
+                match = HEADER.match(text)
+                if match:
+                    attributes[match.group(1)] = match.group(2)
+                continue
+            if not text:
+                skip += 1
+                continue
+            found = next((d for d in DELIMITERS if _numeric(_fields(text, d))), "none")
+            if found != "none":
+                delimiter = found
+                break
+            header = [text]
+            skip += 1
+        else:
+            raise InputError("no rows of numbers (a capture is two or more numeric columns)")
+        width = len(_fields(text, delimiter))
+    names = _fields(header[0], delimiter) if header else []
+    names = names if len(names) == width else [str(i) for i in range(width)]
+    listing = ", ".join(f"{i} {n!r}" if n != str(i) else str(i) for i, n in enumerate(names))
+    if layout.columns is None:
+        if width != 2:
+            raise InputError(f"{width} columns ({listing}); say which hold the reference and the measurement "
+                             "with --columns REFERENCE,MEASUREMENT (header names or 0-based indices)")
+        picks = (0, 1)
+    else:
+        picks = tuple(_column(c, names, listing) for c in layout.columns)
+    try:
+        table = np.loadtxt(path, comments="#", delimiter=delimiter, skiprows=skip, usecols=picks, ndmin=2)
+    except ValueError as exc:
+        raise InputError(f"columns {picks[0]} and {picks[1]} are not numeric all the way down ({exc})") from None
+    fields: dict[str, Any] = {"reference": table[:, 0].copy(), "measurement": table[:, 1].copy()}
+    sources = {"reference": f"column {picks[0]} {names[picks[0]]!r}",
+               "measurement": f"column {picks[1]} {names[picks[1]]!r}"}
+    for name in SCALARS:
+        key = layout.key(name)
+        if key in attributes:
+            sources[name] = f"header line '# {key} = {attributes[key]}'"
+            fields[name] = number(attributes[key], sources[name])
+        elif key != name:
+            raise InputError(f"no header line '# {key} = ...' for {name}; the header gives "
+                             f"{', '.join(attributes) or 'none'}")
+    if metadata is not None:
+        fields["metadata"] = _metadata(metadata, path)
+    return fields, sources
+
+
+def _column(spec: str, names: list[str], listing: str) -> int:
+    if spec in names:
+        return names.index(spec)
+    if spec.isdigit() and int(spec) < len(names):
+        return int(spec)
+    raise InputError(f"no column {spec!r}; the file has {len(names)} columns ({listing}): give --columns by "
+                     "header name or 0-based index")
+
+
+def _write_csv(path, capture, **_):
+    lines = [f"# fs = {capture.fs!r}", f"# reference_delay_s = {capture.reference_delay_s!r}"]
+    lines += [f"# {k} = {v!r}" for k, v in _scales(capture).items()]
+    lines.append(f"# metadata = {json.dumps(capture.metadata, allow_nan=False)}")
+    lines.append("reference,measurement")
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+        np.savetxt(fh, np.column_stack([capture.reference, capture.measurement]), delimiter=",", fmt="%.17g")
+
+
+# -- raw binary ---------------------------------------------------------------------
+
+def _sidecar(path: Path) -> Path:
+    return path.with_name(path.name + ".json")
+
+
+def _read_raw(path, layout: Layout):
+    """Interleaved channels of one sample type after ``layout.offset`` bytes; ``.i16``: int16, two channels."""
+    dtype = layout.dtype or ("int16" if path.suffix.lower() == ".i16" else None)
+    if dtype is None:
+        raise InputError("raw binary needs its sample type: --dtype int16|int32|float32|float64 (and --channels "
+                         "N, --offset BYTES, --byteorder little|big as they are)")
+    channels = int(layout.channels or 2)
+    for name in ("reference_channel", "measurement_channel"):
+        if getattr(layout, name) >= channels:
+            raise InputError(f"--{name.replace('_', '-')} {getattr(layout, name)} is not one of the {channels} "
+                             "channels (0-based; --channels N)")
+    stored = np.dtype(dtype).newbyteorder("<" if layout.byteorder == "little" else ">")
+    size = path.stat().st_size - int(layout.offset)
+    frame = stored.itemsize * channels
+    if size < 0 or size % frame:
+        raise InputError(f"{path.stat().st_size:,} bytes less an offset of {layout.offset} are not whole frames of "
+                         f"{channels} {dtype} samples ({frame} bytes each): check --dtype, --channels and --offset")
+    data = np.fromfile(path, dtype=stored, offset=int(layout.offset)).reshape(-1, channels)
+    native = stored.newbyteorder("=")
+    fields: dict[str, Any] = {"reference": data[:, layout.reference_channel].astype(native),
+                              "measurement": data[:, layout.measurement_channel].astype(native)}
+    what = f"of {channels} {layout.byteorder}-endian {dtype} after {layout.offset} bytes"
+    sources = {"reference": f"channel {layout.reference_channel} {what}",
+               "measurement": f"channel {layout.measurement_channel} {what}"}
+    side = _sidecar(path)
+    if side.exists():
+        try:
+            info = json.loads(side.read_text())
+        except json.JSONDecodeError:
+            raise InputError(f"{side}: not valid JSON") from None
+        for name in SCALARS:
+            if layout.key(name) in info:
+                fields[name], sources[name] = info[layout.key(name)], f"{side.name}"
+        if isinstance(info.get("metadata"), dict):
+            fields["metadata"] = info["metadata"]
+    return fields, sources
+
+
+def _write_raw(path, capture, *, final=None, **_):
+    channels = []
+    scales = {}
+    for name in ("reference", "measurement"):
+        x = getattr(capture, name)
+        if x.dtype == np.int16:
+            counts, scale = x, getattr(capture, f"{name}_scale")
+        else:
+            peak = float(np.max(np.abs(x))) or 1.0
+            scale = peak / 32767 * getattr(capture, f"{name}_scale")
+            counts = np.round(x / (peak / 32767)).astype("<i2")
+        channels.append(counts.astype("<i2"))
+        scales[f"{name}_scale"] = float(scale)
+    interleaved = np.empty(2 * channels[0].size, dtype="<i2")
+    interleaved[0::2], interleaved[1::2] = channels
+    interleaved.tofile(path)
+    side = {"fs": capture.fs, "reference_delay_s": capture.reference_delay_s, **scales, "layout": "int16 LE, "
+            "interleaved reference/measurement", "metadata": capture.metadata}
+    return lambda: write_json(_sidecar(final or path), side)
+
+
+CONTAINERS = {"npz": _npz_contents, "hdf5": _hdf5_contents, "mat": _mat_contents}
+
+
+# -- helpers -------------------------------------------------------------------------
+
+def _scales(capture) -> dict[str, float]:
+    return {k: float(getattr(capture, k)) for k in OPTIONAL_SCALARS if getattr(capture, k) != 1.0}
+
+
+def _metadata(raw: str, path) -> dict:
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        raise InputError(f"{path}: its metadata is not valid JSON") from None
+    if not isinstance(value, dict):
+        raise InputError(f"{path}: its metadata must be a JSON object")
+    return value

@@ -1,0 +1,492 @@
+"""Stage 1, reference resampling: sample the measurement at every peak and valley of the reference.
+
+The reference phase is the Hilbert phase of the reference beat, band-limited
+to the beat (docs/model.md, section 4, step 1): the beat's band is read off an
+averaged periodogram of short segments, then cut out by overlap-save in
+blocks (:func:`blocked_band_signal`), each block returning
+only its band at baseband on a coarse grid: the analytic signal without one
+long FFT of the channel. Band-limiting keeps the
+phase monotone under detector noise; the coarse grid keeps it cheap. The
+measurement is then read where that phase crosses ``Phi_0 + pi*n`` by the
+resampling core with its integrate-and-dump sampler, which is also the
+anti-alias filter of the new sampling rate; at every ``step``-th crossing
+(:func:`measurement_step`) when the measurement's beats leave room for it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.core.capture import Capture
+from calib.core.errors import InputError
+from calib.core.physics import C_M_PER_S
+from calib.core.progress import progress
+from calib.dsp.bands import BAND_TAPER, BandSignal, band_mask
+from calib.dsp.fourier import ifft, rfft
+from calib.dsp.resample import resample
+from calib.dsp.spectrum import window
+
+from .peaks import DYNAMIC_RANGE_DB
+
+PHASE_OVERSAMPLE = 4
+"""Coarse phase grid points per bin of beat bandwidth (>= 2 avoids aliasing the baseband)."""
+
+
+@dataclass(frozen=True)
+class ClockPhase:
+    """Unwrapped reference phase on a coarse uniform grid.
+
+    Attributes
+    ----------
+    phase : numpy.ndarray
+        Phase (rad) at raw sample positions ``j * spacing``.
+    spacing : float
+        Grid step in raw samples.
+    band_hz : tuple of float
+        Beat band kept (Hz).
+    offset : int
+        Grid index of ``phase[0]``: a record whose beat fades in (a sweep
+        starting from rest) or out is trimmed to where the beat is present.
+    start_half_cycles : float
+        Half cycles of the reference before ``phase[0]`` (0 unless trimmed).
+    """
+
+    phase: np.ndarray
+    spacing: float
+    band_hz: tuple[float, float]
+    offset: int = 0
+    start_half_cycles: float = 0.0
+
+
+@dataclass(frozen=True)
+class ReferenceResampled:
+    """The measurement on the reference clock (``n = 0 .. N-1``).
+
+    Attributes
+    ----------
+    samples : numpy.ndarray
+        Measurement at reference phase ``Phi_0 + pi*step*n`` (float64).
+    positions : numpy.ndarray
+        Raw sample positions of those crossings.
+    clock : ClockPhase
+    tau_ref_s : float
+        Reference delay at the sweep start (s): one cycle per half cycle of
+        the reference is ``c * tau_ref`` of range.
+    step : int
+        Reference half cycles per resampled sample (:func:`measurement_step`):
+        the record is what a reference of delay ``tau_ref / step`` would have
+        clocked. Its spectrum, peaks and bands are in that record's samples;
+        the modulated clock's ``n`` and every coefficient are in half cycles.
+    """
+
+    samples: np.ndarray
+    positions: np.ndarray
+    clock: ClockPhase
+    tau_ref_s: float
+    step: int = 1
+
+    @property
+    def start_index(self) -> float:
+        """Reference half cycles before the first resampled sample (``n`` there; 0 unless trimmed)."""
+        return self.clock.start_half_cycles
+
+    @property
+    def size(self) -> int:
+        """Resampled samples (each ``step`` half cycles)."""
+        return int(self.samples.size)
+
+    @property
+    def half_cycles(self) -> int:
+        """``N``: the record's length in reference half cycles, the unit of ``n`` in the modulated clock."""
+        return int(self.samples.size) * self.step
+
+    @property
+    def range_per_cycle_m(self) -> float:
+        """Range of one cycle per resampled sample: ``c * tau_ref / step``."""
+        return C_M_PER_S * self.tau_ref_s / self.step
+
+
+def reference_phase(reference: np.ndarray, fs: float, *, oversample: int = PHASE_OVERSAMPLE) -> ClockPhase:
+    """Band-limited, unwrapped Hilbert phase of the reference beat.
+
+    Raises
+    ------
+    InputError
+        When the channel has no beat to follow (flat, or no band stands out).
+    """
+    lo, hi = beat_band(reference)
+    return clock_from_band(blocked_band_signal(reference, lo, hi, oversample=oversample), lo, hi, fs, reference)
+
+
+def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference: np.ndarray) -> ClockPhase:
+    """The clock of a one-sweep record from its beat's band signal (``lo..hi`` cycles per sample): trimmed to
+    where the beat is present, a dropout inside it refused, the half cycles before it
+    (:func:`lead_in_half_cycles`) counted."""
+    first, last = _beat_extent(np.abs(band.values), band.spacing, fs)
+    phase = band_phase(band, 0, last + 1)
+    first, before = sweep_start(reference, band, first, phase)
+    return ClockPhase(phase=phase[first:], spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
+                      start_half_cycles=before)
+
+
+EDGE_GRID = 8
+"""Grid points of a band signal left out next to where its beat vanishes (the band filter's transient)."""
+LIT_LEVEL = 0.5
+"""A raw reference weaker than this fraction of the beat's RMS is dark (no light): a fly-back, a laser off."""
+
+
+def sweep_start(reference: np.ndarray, band: BandSignal, first: int, phase: np.ndarray) -> tuple[int, float]:
+    """The grid point the clock starts at, and the reference half cycles between the sweep's start and it,
+    given ``first``, where the beat is first present.
+
+    A sweep that starts from rest has a beat too slow for the band before it:
+    its phase there is still the sweep's (the band signal's, unwrapped). A
+    record that starts dark (before the light, in a fly-back) has noise
+    there: the sweep starts where the light does (:func:`light_onset`), the
+    clock at the first grid point after it (the band filter rings a few
+    points ahead of the light), and the half cycles between are the beat's
+    rate times that time.
+    """
+    if first <= 0:
+        return 0, 0.0
+    spacing = band.spacing
+    if is_lit(reference[: max(16, int((first - EDGE_GRID) * spacing))], band):
+        return first, float(abs(phase[first] - phase[0]) / np.pi)
+    onset = light_onset(reference, int(first * spacing), spacing)
+    start = max(first, int(np.floor(onset / spacing)) + 1)
+    return start, half_cycles_since(band, start, onset)
+
+
+def is_lit(stretch: np.ndarray, band: BandSignal) -> bool:
+    """Whether the laser is on over a stretch of the raw reference: its RMS above :data:`LIT_LEVEL` of the
+    beat's (the band signal's median amplitude over root 2), a beat too slow for the band included."""
+    stretch = np.asarray(stretch, dtype=np.float64)
+    beat_rms = float(np.median(np.abs(band.values))) / np.sqrt(2)
+    return bool(stretch.size) and float(np.std(stretch)) > LIT_LEVEL * beat_rms
+
+
+def half_cycles_since(band: BandSignal, start: int, onset: float) -> float:
+    """Reference half cycles from raw sample ``onset`` (where the light came on) to grid point ``start``: the
+    beat's rate there times that time."""
+    local = band_phase(band, start, start + 2)
+    return float(abs(local[1] - local[0]) / band.spacing / np.pi * (start * band.spacing - onset))
+
+
+def light_onset(reference: np.ndarray, near: int, spacing: float) -> float:
+    """Raw sample where the light comes on: the reference's envelope crosses half its lit level, looked for a
+    few grid steps around ``near``."""
+    reach = int(64 * spacing)
+    lo, hi = max(0, near - reach), min(reference.size, near + reach)
+    x = np.abs(np.asarray(reference[lo:hi], dtype=np.float64) - np.mean(reference[near:hi]))
+    window = max(4, int(spacing))
+    envelope = np.convolve(x, np.ones(window) / window, mode="same")
+    lit = float(np.median(envelope[-window * 8:])) if envelope.size > window * 8 else float(envelope.max())
+    above = np.flatnonzero(envelope > 0.5 * lit)
+    return float(lo + (above[0] if above.size else near - lo))
+
+
+def band_phase(band: BandSignal, start: int = 0, stop: int | None = None) -> np.ndarray:
+    """Unwrapped phase (rad) of the band signal's grid points ``start:stop``, carrier included."""
+    part = slice(start, stop)
+    phase = unwrap(np.angle(band.values[part]))
+    first, last, _ = part.indices(band.values.size)
+    phase += (2 * np.pi * band.carrier * band.spacing) * np.arange(first, last, dtype=np.float64)   # in place
+    return phase
+
+
+def unwrap(phase: np.ndarray) -> np.ndarray:
+    """``numpy.unwrap`` of a phase in ``(-pi, pi]``: the same whole turns added (but at a step of exactly
+    pi), counted in integers, so that nothing drifts (numpy's float corrections drift by ~3e-6 rad over 2 M
+    points, these by the rounding of the phase itself) in a seventh of the time."""
+    if phase.size < 2:
+        return phase.copy()
+    turns = np.diff(phase)                     # in place from here: a record-long temporary less each
+    turns /= 2 * np.pi
+    np.rint(turns, out=turns)
+    np.cumsum(turns, out=turns)
+    turns *= 2 * np.pi
+    out = phase.copy()
+    out[1:] -= turns
+    return out
+
+
+DROPOUT_FRACTION = 0.25
+"""A beat weaker than this fraction of its median amplitude carries no usable phase."""
+
+
+def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float) -> tuple[int, int]:
+    """First and last grid points of the beat (its longest unbroken stretch); a dropout inside it is refused.
+
+    A sweep starting from rest, or fading out, leaves short weak stretches at
+    the ends: they are trimmed. Beat on both sides of a weak stretch longer
+    than 1 % of the record is a dropout: the phase across it is lost.
+    """
+    starts, stops = beat_runs(amplitude)
+    if starts.size == 0:
+        raise InputError("the reference beat is missing: no usable clock")
+    lengths = stops - starts
+    main = int(np.argmax(lengths))
+    others = np.delete(lengths, main)
+    if others.size and others.max() > 0.01 * amplitude.size:
+        gap = np.argsort(lengths)[-2]
+        lo, hi = sorted((int(stops[min(main, gap)]), int(starts[max(main, gap)])))
+        raise InputError(f"the reference beat drops out between {lo * spacing / fs:.6g} s and {hi * spacing / fs:.6g} s: "
+                         "its phase breaks there; crop the capture around the dropout or repair the reference channel "
+                         "(if the record holds several sweeps: calib calibrate finds them with --sweeps auto)")
+    return int(starts[main]), int(stops[main]) - 1
+
+
+def beat_runs(amplitude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Grid runs ``[start, stop)`` where the beat is present (above :data:`DROPOUT_FRACTION` of its median)."""
+    present = np.concatenate([[False], amplitude > DROPOUT_FRACTION * np.median(amplitude), [False]])
+    edges = np.flatnonzero(np.diff(present.astype(np.int8)))
+    return edges[0::2], edges[1::2]
+
+
+def resample_measurement(capture: Capture, *, clock: ClockPhase | None = None,
+                         step: int | None = None) -> ReferenceResampled:
+    """Stage 1: the measurement sampled at every peak and valley of the reference, or every ``step``-th
+    (default: :func:`measurement_step`, from the two channels) with the box sampler over the step."""
+    clock = clock or reference_phase(capture.reference, capture.fs)
+    skip = int(round(clock.offset * clock.spacing))          # raw samples before the (trimmed) clock
+    measurement = capture.measurement[skip:]
+    if step is None:
+        step = measurement_step(measurement, clock, capture.fs)
+    if not (isinstance(step, (int, np.integer)) and step >= 1):
+        raise InputError(f"the resampling step must be a whole number of half cycles >= 1, got {step!r}")
+    out = resample(measurement, clock.phase, np.pi * step, phase_spacing=clock.spacing, kind="box")
+    if out.values.size < 64:
+        raise InputError(f"the reference phase advances by only {out.values.size * step} half cycles: "
+                         "no usable sweep in this capture")
+    samples = np.asarray(out.values, dtype=np.float64)
+    if capture.measurement_scale != 1.0:
+        samples *= capture.measurement_scale
+    return ReferenceResampled(samples=samples, positions=out.positions + skip, clock=clock,
+                              tau_ref_s=capture.reference_delay_s, step=int(step))
+
+
+SEGMENTS = 256
+SEGMENT = 4096
+BAND_HOLE = 8
+"""Bins below the level that the band may step over: the segments sample a long record's sweep, and a fast
+beat moves by more than a bin from one segment to the next (a record of several sweeps)."""
+
+
+BEAT_KURTOSIS = 2.2
+"""Kurtosis of a channel's samples below which a broadband channel is a beat, not noise: a sinusoid of any phase
+history has samples of kurtosis 1.5 (the arcsine law), Gaussian noise 3."""
+
+
+def sample_kurtosis(x: np.ndarray) -> float:
+    """Kurtosis (Pearson's, 3 for Gaussian noise) of the samples of ``x``."""
+    import scipy.stats
+
+    return float(scipy.stats.kurtosis(np.asarray(x, dtype=np.float64), fisher=False))
+
+
+def beat_band(reference: np.ndarray) -> tuple[float, float]:
+    """Frequencies ``(lo, hi)`` (cycles per sample) of the reference beat.
+
+    From the averaged periodogram of ``SEGMENTS`` Hann-windowed segments
+    spread over the record (a swept beat shows each segment's instantaneous
+    frequency, so together they cover the sweep): the band is where the
+    power stands out of the floor, widened by an eighth each side.
+    """
+    length = min(SEGMENT, reference.size)
+    power = averaged_power(reference, length, SEGMENTS)
+    skip = 4  # DC, offsets and a slow envelope are never the beat
+    body = power[skip:]
+    if not np.isfinite(body).all() or body.max() <= 0:
+        raise InputError("the reference channel is flat: no beat to take the clock from")
+    peak = int(np.argmax(body)) + skip
+    floor = float(np.percentile(body, 10))  # a beat may cover most of the spectrum: not the median
+    level = float(power[peak])
+    if level < 100 * floor:
+        contrast = f"{10 * np.log10(level / max(floor, 1e-300)):.1f} dB"
+        segments = [reference[s:s + length] for s in segment_starts(reference.size, length, SEGMENTS)]
+        if sample_kurtosis(np.concatenate(segments)) < BEAT_KURTOSIS:
+            raise InputError(
+                f"the reference channel's beat is spread over the whole band (its peak only {contrast} over the "
+                "floor), yet its samples are those of a sinusoid, not of noise: a beat whose frequency jitters faster than the sampling can "
+                "follow, i.e. laser frequency noise too fast for this reference delay and sampling rate; no usable "
+                "clock (sample faster, use a shorter reference delay or a narrower-linewidth laser)")
+        raise InputError(
+            "the reference channel shows no beat above its noise floor "
+            f"(peak {contrast} over the floor): no usable clock")
+    above = power > np.sqrt(level * floor)
+    lo = peak
+    while lo > skip and above[max(skip, lo - BAND_HOLE):lo].any():
+        lo -= 1
+    hi = peak
+    while hi + 1 < power.size and above[hi + 1:hi + 1 + BAND_HOLE].any():
+        hi += 1
+    margin = max(4, (hi - lo) // 8)
+    lo, hi = max(1, lo - margin), min(power.size - 2, hi + margin)
+    return lo / length, hi / length
+
+
+def averaged_power(x: np.ndarray, length: int, count: int, *, batch: int = 64) -> np.ndarray:
+    """Mean periodogram of ``count`` Hann-windowed segments of ``length`` samples spread evenly over ``x`` (each
+    less its mean), transformed ``batch`` at a time. A swept beat shows each segment's instantaneous frequency:
+    together they cover the sweep."""
+    weights = window("hann", length, periodic=True)
+    power = np.zeros(length // 2 + 1)
+    starts = segment_starts(x.size, length, count)
+    for first in range(0, starts.size, batch):
+        segments = np.stack([x[s:s + length] for s in starts[first:first + batch]]).astype(np.float64)
+        segments -= segments.mean(axis=1, keepdims=True)
+        spectra = rfft(segments * weights)
+        power += np.sum(spectra.real**2 + spectra.imag**2, axis=0)
+    return power / starts.size
+
+
+def segment_starts(n: int, length: int, count: int) -> np.ndarray:
+    """First samples of ``count`` segments of ``length`` spread evenly over ``n`` (fewer when they would overlap)."""
+    return np.linspace(0, n - length, max(1, min(count, n // length))).astype(int)
+
+
+# -- how many half cycles a resampled sample spans ----------------------------------------
+
+STEP_FILL = 0.125
+"""Highest frequency (cycles per resampled sample) a step leaves the measurement's beats at: the box
+sampler keeps a tone there to 97.4 % (its sinc) and the band four times below the new Nyquist frequency."""
+MAX_STEP = 64
+MIN_STEP_SAMPLES = 1 << 16
+"""A step leaves at least this many resampled samples."""
+OCCUPIED_LEVEL = 2.0
+"""A bin of the measurement's averaged periodogram holds a beat above this many times its floor (its 10th
+percentile): with at least 128 segments averaged, noise alone stays below 1.4 times its mean (8 sigma)."""
+STEP_SEGMENT = 1 << 14
+STEP_SEGMENTS = 128
+"""The second look's segments (2 M samples): a beat shows once ``A**2 / sigma**2 > 6 / STEP_SEGMENT`` in
+the raw channel (-38 dB per sample), whatever their number beyond what keeps noise below the level."""
+
+
+def measurement_step(measurement: np.ndarray, clock: ClockPhase, fs: float) -> int:
+    """Reference half cycles per resampled sample: 1 (every peak and valley, the paper's clock) unless every
+    beat of the measurement lies far below the resampled Nyquist frequency.
+
+    A reflector at ``f`` cycles per half cycle beats at ``2 f f_ref(t)`` in
+    the raw channel, ``f_ref`` the reference's beat frequency. The highest
+    raw frequency where the measurement's averaged periodogram stands out of
+    its floor (:data:`STEP_SEGMENTS` segments of :data:`STEP_SEGMENT`
+    samples, after a first look at 256 of 4096 that settles most records at 1), over
+    twice the slowest reference beat, bounds ``f``; the step is the largest
+    power of two (at most :data:`MAX_STEP`) that keeps ``step * f`` at most
+    :data:`STEP_FILL`. The box sampler over the step is the decimation's
+    anti-alias filter (white noise keeps its density in the band). A
+    reflector too weak to show in the periodogram aliases back attenuated by
+    the box's response: by 17 dB or more into the band the beats occupy,
+    by 4 dB or more above it, where :func:`calib.pipeline.preparation.prepare` looks
+    for such a peak and then resamples at every half cycle. Only the
+    physical inputs decide.
+    """
+    rate = np.abs(np.diff(clock.phase)) / (np.pi * clock.spacing)      # half cycles per raw sample
+    slowest = float(rate.min()) if rate.size else 0.0
+    half_cycles = abs(float(clock.phase[-1] - clock.phase[0])) / np.pi
+    if not slowest > 0:
+        return 1
+    cheap = _occupied_top(measurement, SEGMENT, SEGMENTS)      # a first look, 256 short segments
+    if _step_for(cheap / slowest, half_cycles) == 1:
+        return 1
+    length = min(STEP_SEGMENT, measurement.size)
+    top = max(cheap, _occupied_top(measurement, length, STEP_SEGMENTS))
+    return _step_for(top / slowest, half_cycles)
+
+
+def _occupied_top(x: np.ndarray, length: int, count: int) -> float:
+    """Upper edge (cycles per raw sample) of the highest bin of the averaged periodogram above
+    :data:`OCCUPIED_LEVEL` times its floor and within the peaks' dynamic range of the strongest
+    (:data:`calib.pipeline.peaks.DYNAMIC_RANGE_DB`: what aliases back from below it is no peak the spectrum keeps; a
+    noise-free record's floor is rounding, far below its beats' window leakage); Nyquist when the floor is
+    not finite and positive."""
+    power = averaged_power(x, length, count)
+    floor = float(np.percentile(power, 10))
+    if not (np.isfinite(power).all() and floor > 0):
+        return 0.5
+    level = max(OCCUPIED_LEVEL * floor, float(power.max()) * 10 ** (-DYNAMIC_RANGE_DB / 10))
+    above = np.flatnonzero(power > level)
+    return 0.5 if above.size == 0 else min(0.5, (int(above[-1]) + 1) / length)
+
+
+def _step_for(top: float, half_cycles: float) -> int:
+    """The step for beats up to ``top`` cycles per half cycle over a record of ``half_cycles``."""
+    if not top > 0:
+        return 1
+    step = 2 ** int(math.floor(math.log2(max(1.0, STEP_FILL / top))))
+    while step > 1 and half_cycles / step < MIN_STEP_SAMPLES:
+        step //= 2
+    return int(min(step, MAX_STEP))
+
+
+# -- the beat band of a long record, blockwise ------------------------------------------
+
+BLOCK = 1 << 16
+BLOCK_MARGIN = 1 << 12
+BLOCKS_PER_BATCH = 16
+
+
+def blocked_band_signal(x, lo: float, hi: float, *, oversample: float = 4.0, taper: float = BAND_TAPER,
+                        block: int = BLOCK, margin: int = BLOCK_MARGIN) -> BandSignal:
+    """The band ``lo..hi`` (cycles per sample) of a long real signal, decimated, without one long FFT.
+
+    Overlap-save with the same zero-phase mask as :func:`band_signal`, applied
+    to blocks of ``block`` samples that overlap by ``2 * margin`` (the mask's
+    kernel is far shorter) and are transformed a batch at a time. Each block
+    keeps only its band's bins and returns to the time domain on a grid
+    ``D = block / grid`` times coarser; block phases are referred to one
+    global carrier. The ends are zero-extended (linear, not circular, filtering).
+    """
+    size = x.shape[0]
+    lo_bin, hi_bin = int(math.floor(lo * block)), int(math.ceil(hi * block))
+    if not 0 < lo_bin < hi_bin < block // 2:
+        raise InputError(f"band {lo:.4g}..{hi:.4g} cycles/sample does not fit blocks of {block} samples")
+    width = hi_bin - lo_bin + 1
+    decimation = max(1, 2 ** int(math.floor(math.log2(block / (oversample * width)))))
+    decimation = min(decimation, margin)
+    grid = block // decimation
+    hop = block - 2 * margin
+    blocks = -(-size // hop)
+    carrier = (lo_bin + hi_bin) // 2
+    bins = np.arange(lo_bin, hi_bin + 1)
+    weights = band_mask(bins, lo_bin, hi_bin, taper) * (2.0 * grid / block)
+    slots = (bins - carrier) % grid
+    keep = slice(margin // decimation, (margin + hop) // decimation)
+    starts = np.arange(blocks) * hop - margin                 # original index of each block's first sample
+    rotation = np.exp(-2j * np.pi * carrier * (starts % block) / block)
+    out = np.empty((blocks, hop // decimation), dtype=np.complex128)
+    placed = np.zeros((BLOCKS_PER_BATCH, grid), dtype=np.complex128)
+    with progress(-(-blocks // BLOCKS_PER_BATCH), "reference phase") as bar:
+        _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rotation, placed, out, bar)
+    values = out.reshape(-1)[: -(-size // decimation)]
+    return BandSignal(values=values, carrier_bin=carrier, n_fft=block, spacing=float(decimation), bins=width)
+
+
+def _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rotation, placed, out, bar):
+    blocks = len(starts)
+    for first in range(0, blocks, BLOCKS_PER_BATCH):
+        batch = _frames(x, starts[first:first + BLOCKS_PER_BATCH], block)
+        spectra = rfft(batch)
+        placed[: batch.shape[0]] = 0.0
+        placed[: batch.shape[0], slots] = spectra[:, lo_bin:hi_bin + 1] * weights
+        values = ifft(placed[: batch.shape[0]])
+        out[first:first + batch.shape[0]] = values[:, keep] * rotation[first:first + batch.shape[0], None]
+        bar.update()
+
+
+def _frames(x, starts, block):
+    """Blocks ``x[s : s + block]`` for each start, zero beyond the record; a view when all lie inside."""
+    if starts[0] >= 0 and starts[-1] + block <= x.shape[0]:
+        hop = int(starts[1] - starts[0]) if len(starts) > 1 else block
+        view = x[int(starts[0]):]
+        return np.lib.stride_tricks.as_strided(view, shape=(len(starts), block),
+                                               strides=(hop * view.strides[0], view.strides[0]), writeable=False)
+    out = np.zeros((len(starts), block), dtype=np.float64)
+    for row, start in enumerate(starts):
+        lo, hi = max(0, int(start)), min(x.shape[0], int(start) + block)
+        if hi > lo:
+            out[row, lo - int(start):hi - int(start)] = x[lo:hi]
+    return out

@@ -1,0 +1,259 @@
+"""The sweeps of a record, found from its reference.
+
+A DAQ record may hold several sweeps (docs/model.md, section 8): a triangle
+(up, down, up, ... over one band, joined by turns where the sweep speed passes
+through zero) or a sawtooth (every sweep in one direction, from one start
+frequency, with the laser blanked during the fly-back between them). The
+reference tells them apart from a single sweep: its band-limited beat
+(:func:`calib.pipeline.reference.blocked_band_signal`) vanishes at a turn, where its
+frequency falls through zero, and in a fly-back, where there is no light. The
+raw reference then tells the two apart: at a turn the beat is there at a low
+frequency; in a fly-back only noise is. Each sweep (:class:`Span`) carries its stretch of the reference
+phase, its direction and where it starts in the first sweep's frame: what
+:mod:`calib.calibration.records` calibrates them with.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from calib.core.capture import Capture
+from calib.core.errors import InputError
+from calib.dsp.bands import BandSignal
+
+from .reference import (
+    EDGE_GRID,
+    PHASE_OVERSAMPLE,
+    ClockPhase,
+    band_phase,
+    beat_band,
+    beat_runs,
+    blocked_band_signal,
+    clock_from_band,
+    half_cycles_since,
+    is_lit,
+    light_onset,
+    sweep_start,
+)
+
+MIN_RUN_FRACTION = 0.01
+"""A stretch of beat shorter than this fraction of the record is no sweep (a glitch in a turn or a fly-back)."""
+
+
+FULL_SWEEP = 0.9
+"""A sweep of fewer half cycles than this fraction of the longest one is partial (or broken by a dropout)."""
+
+
+@dataclass(frozen=True)
+class Span:
+    """One sweep of a record.
+
+    Attributes
+    ----------
+    start, stop : int
+        Raw samples ``[start, stop)`` of its capture.
+    direction : int
+        +1: the first sweep's direction; -1: reversed (a triangle's return).
+    frame_start : float
+        ``N``: reference half cycles from the first sweep's start (in the
+        first sweep's frame) to this sweep's first sample.
+    after : str
+        What separates it from the sweep before: ``""`` (the first), ``"turn"`` or ``"fly-back"``.
+    clock : ClockPhase
+        Its stretch of the reference phase (grid offset 0 at ``start``).
+    """
+
+    start: int
+    stop: int
+    direction: int
+    frame_start: float
+    after: str
+    clock: ClockPhase = field(repr=False)
+
+    def record(self, fs: float) -> dict[str, Any]:
+        return {"start_s": self.start / fs, "stop_s": self.stop / fs,
+                "direction": "same" if self.direction > 0 else "reversed", "after": self.after or None,
+                "frame_start_half_cycles": self.frame_start}
+
+
+@dataclass(frozen=True)
+class SweepLayout:
+    """The sweeps :func:`find_sweeps` found, and what it left out."""
+
+    spans: tuple[Span, ...]
+    fs: float
+    shape: str
+    dropped: str = ""
+
+    def __len__(self) -> int:
+        return len(self.spans)
+
+    def describe(self) -> str:
+        times = ", ".join(f"{s.start / self.fs:.6g}-{s.stop / self.fs:.6g} s" for s in self.spans)
+        return f"{len(self.spans)} sweep(s) ({self.shape}): {times}" + (f"; {self.dropped}" if self.dropped else "")
+
+
+def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> SweepLayout:
+    """The sweeps of ``capture`` from its reference: where the band-limited beat is present, and what lies
+    between (a turn or a fly-back).
+
+    Raises
+    ------
+    InputError
+        No beat; a partial first sweep (the frame of the others has no
+        origin); stretches of unequal length (a dropout, not sweeps).
+    """
+    reference = capture.reference
+    fs = capture.fs
+    lo, hi = beat_band(reference)
+    band = blocked_band_signal(reference, lo, hi, oversample=oversample)
+    amplitude = np.abs(band.values)
+    starts, stops = beat_runs(amplitude)
+    if starts.size == 0:
+        raise InputError("the reference beat is missing: no usable clock")
+    keep = (stops - starts) >= MIN_RUN_FRACTION * amplitude.size
+    starts, stops = starts[keep], stops[keep]
+    band_hz = (lo * fs, hi * fs)
+    if starts.size <= 1:      # one sweep: the whole record, trimmed (or refused) as a single capture's clock
+        clock = clock_from_band(band, lo, hi, fs, reference)
+        return SweepLayout(spans=(Span(0, reference.size, 1, 0.0, "", clock),), fs=fs, shape="single")
+    runs = [(int(a), int(b)) for a, b in zip(starts, stops)]
+    kinds = [_boundary(reference, band, runs[i][1], runs[i + 1][0]) for i in range(len(runs) - 1)]
+    cuts = _cuts(reference, band, runs, kinds)
+    spans = _spans(reference, band, runs, kinds, cuts, band_hz)
+    lengths = np.array([_half_cycles(s) for s in spans])
+    dropped = ""
+    longest = lengths.max()
+    if lengths[0] < FULL_SWEEP * longest:
+        raise InputError(f"the reference beat breaks at {spans[0].stop / fs:.6g} s into stretches of unequal length "
+                         f"(the first holds {lengths[0]:,.0f} reference half cycles, the longest {longest:,.0f}): "
+                         "either the record starts inside a sweep (the others then have no common start frequency "
+                         "to refer to: trigger the DAQ at a sweep start, or crop the record there) or the beat drops "
+                         "out inside one (crop the capture around the dropout or repair the reference channel)")
+    if lengths[-1] < FULL_SWEEP * longest:
+        dropped = f"the last sweep is partial ({lengths[-1]:,.0f} of {longest:,.0f} half cycles) and left out"
+        spans, lengths, kinds = spans[:-1], lengths[:-1], kinds[:-1]
+    short = [i for i, n in enumerate(lengths) if n < FULL_SWEEP * longest]
+    if short:
+        i = short[0]
+        raise InputError(f"the reference beat drops out inside a sweep: the stretch at {spans[i].start / fs:.6g}-"
+                         f"{spans[i].stop / fs:.6g} s holds {lengths[i]:,.0f} half cycles, the longest "
+                         f"{longest:,.0f}: not sweeps of one laser; crop the capture around the dropout or repair "
+                         "the reference channel")
+    shape = ("triangle" if set(kinds) == {"turn"} else "sawtooth" if set(kinds) == {"fly-back"} else "mixed") \
+        if kinds else "single"
+    return SweepLayout(spans=tuple(spans), fs=fs, shape=shape, dropped=dropped)
+
+
+def _boundary(reference, band: BandSignal, end: int, start: int) -> str:
+    """A turn (the beat still there at a low frequency) or a fly-back (no light) between grid points."""
+    lo, hi = int((end + EDGE_GRID) * band.spacing), int((start - EDGE_GRID) * band.spacing)
+    if hi - lo < 16:
+        lo, hi = int(end * band.spacing), int(start * band.spacing)
+    return "turn" if is_lit(reference[lo:hi], band) else "fly-back"
+
+
+def _cuts(reference, band: BandSignal, runs, kinds):
+    """Per boundary: the raw sample where the sweep before ends and the one (on the grid) where the next
+    starts; after a fly-back also the raw sample where the light came back (the next sweep's frame origin)."""
+    cuts = []
+    for i, kind in enumerate(kinds):
+        end, start = runs[i][1], runs[i + 1][0]
+        if kind == "turn":
+            centre = _turning_point(reference, int(end * band.spacing), int(start * band.spacing))
+            reach = max(centre - (end - EDGE_GRID) * band.spacing, (start + EDGE_GRID) * band.spacing - centre)
+            begin = int(math.ceil((centre + reach) / band.spacing)) * band.spacing     # on the grid
+            cuts.append((2 * centre - begin, begin))         # the end mirrors the start about the turning point
+        else:
+            onset = light_onset(reference, int(start * band.spacing), band.spacing)
+            begin = int(math.ceil(onset / band.spacing) + EDGE_GRID) * band.spacing
+            cuts.append((int((end - EDGE_GRID) * band.spacing), begin, onset))
+    return cuts
+
+
+def _turning_point(reference, lo: int, hi: int) -> float:
+    """Raw sample (to half a sample) about which the reference is even: where the sweep turns.
+
+    Near the turn the beat is ``cos(Phi_max - a (t - t0)**2)``: ``x(t0 + j) x(t0 - j)`` adds up, which the
+    self-convolution of the stretch shows at ``2 t0``.
+    """
+    import scipy.signal
+
+    width = hi - lo
+    first, last = max(0, lo - width), min(reference.size, hi + width)     # the turn and as much either side
+    x = np.asarray(reference[first:last], dtype=np.float64)
+    x = x - x.mean()
+    folded = scipy.signal.fftconvolve(x, x)            # folded[m] = sum_j x[j] x[m - j]: centre first + m / 2
+    candidates = slice(2 * (lo - first), 2 * (hi - first))                # centres inside the turn
+    m = 2 * (lo - first) + int(np.argmax(folded[candidates]))
+    return first + m / 2.0
+
+
+def _spans(reference, band: BandSignal, runs, kinds, cuts, band_hz) -> list[Span]:
+    """Each sweep's raw stretch (on the band signal's grid), its direction and frame index, and its slice of
+    the reference phase."""
+    spacing = band.spacing
+    spans: list[Span] = []
+    phases: list[np.ndarray] = []          # each sweep's phase from its first grid point to its run's end
+    firsts: list[int] = []
+    anchors: list[tuple[int, float]] = []  # per sweep: an index into its phase and the frame index there
+    for i, (run_start, run_stop) in enumerate(runs):
+        if i == 0:
+            first, direction, frame = 0, 1, 0.0
+        elif kinds[i - 1] == "turn":
+            first = int(round(cuts[i - 1][1] / spacing))
+            prev = spans[-1]
+            at = cuts[i - 1][0] / spacing - firsts[-1]        # where the sweep before was cut: this start's mirror
+            index, there = anchors[-1]
+            advance = (np.interp(at, np.arange(phases[-1].size), phases[-1]) - phases[-1][index]) / math.pi
+            direction, frame = -prev.direction, there + prev.direction * advance
+        else:
+            first = max(run_start, int(round(cuts[i - 1][1] / spacing)))
+            direction, frame = spans[-1].direction, half_cycles_since(band, first, cuts[i - 1][2])
+        last = run_stop - 1 if i == len(cuts) else min(run_stop - 1, int(math.floor(cuts[i][0] / spacing)))
+        phase = band_phase(band, first, run_stop)
+        if i == 0:      # trimmed where the beat fades in, as a single capture's clock is
+            skip, before = sweep_start(reference, band, run_start, phase)
+            clock = ClockPhase(phase=phase[skip:last + 1], spacing=spacing, band_hz=band_hz, offset=skip,
+                               start_half_cycles=before)
+        else:
+            clock = ClockPhase(phase=phase[:last + 1 - first], spacing=spacing, band_hz=band_hz)
+        spans.append(Span(start=int(round(first * spacing)), stop=min(reference.size, int(round((last + 1) * spacing))),
+                          direction=direction, frame_start=float(frame), after="" if i == 0 else kinds[i - 1],
+                          clock=clock))
+        phases.append(phase)
+        firsts.append(first)
+        # the first sweep's frame counts from its start: at its first present point, the half cycles before it
+        anchors.append((skip, clock.start_half_cycles) if i == 0 else (0, float(frame)))
+    return spans
+
+
+def _half_cycles(span: Span) -> float:
+    return float(abs(span.clock.phase[-1] - span.clock.phase[0]) / math.pi + span.clock.start_half_cycles)
+
+
+def sweep_capture(capture: Capture, span: Span) -> Capture:
+    """The part of ``capture`` one sweep spans, as a capture of its own (views of the channels)."""
+    return replace(capture, reference=capture.reference[span.start:span.stop],
+                   measurement=capture.measurement[span.start:span.stop],
+                   metadata={**capture.metadata, "sweep": {"start": span.start, "stop": span.stop}})
+
+
+def select(layout: SweepLayout, sweeps: str | int = "auto", sweep_index: int | None = None) -> SweepLayout:
+    """The sweeps asked for: all (``"auto"``), the first ``N``, or the one at ``sweep_index``."""
+    spans = layout.spans
+    if sweep_index is not None:
+        if not 0 <= sweep_index < len(spans):
+            raise InputError(f"--sweep-index {sweep_index}: the record holds {layout.describe()}; "
+                             f"give 0..{len(spans) - 1}")
+        return replace(layout, spans=(spans[sweep_index],))
+    if sweeps != "auto":
+        count = int(sweeps)
+        if count < 1 or count > len(spans):
+            raise InputError(f"--sweeps {count}: the record holds {layout.describe()}")
+        return replace(layout, spans=spans[:count])
+    return layout

@@ -1,0 +1,264 @@
+"""A client of the calibration service (``calib serve``), for notebooks and lab scripts: :class:`Client`.
+
+>>> with calib.Client("http://127.0.0.1:8000", token) as service:          # doctest: +SKIP
+...     capture = service.upload("capture.npz", "bench-7")
+...     job = service.wait(service.calibrate(capture["id"]))
+...     record = service.calibration(job["result"])
+
+Each method is one route of ``/api/v1`` and returns its JSON: the same records the routes answer, which are
+those ``calib calibrate --json`` and ``calib measure --json`` print (plus ``id``, ``instrument``,
+``capture``, ``created_at``). A refusal is a :class:`calib.core.errors.ServiceError` (an :class:`InputError`)
+carrying the HTTP status and the server's ``detail``; a job that fails is a :class:`calib.core.errors.JobFailed`
+from :meth:`Client.wait`. Needs httpx (``pip install 'fmcw-calib[service]'``).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from urllib.parse import quote
+
+from calib.core.errors import InputError, JobFailed, ServiceError
+from calib.io.layout import add_capture_options
+
+API = "/api/v1"
+TOKEN_VARIABLE = "CALIB_TOKEN"
+"""The environment variable a token is read from when none is given (it then appears in no process list)."""
+FINISHED = ("succeeded", "failed")
+CHUNK_BYTES = 1 << 20
+
+
+class _FlagNames:
+    """What :func:`calib.io.layout.add_capture_options` declares, recorded instead of parsed: each option's
+    destination and its flag without the dashes, the name the upload route takes it by."""
+
+    def __init__(self):
+        self.by_dest: dict[str, str] = {}
+
+    def add_argument_group(self, *_args, **_kwargs) -> "_FlagNames":
+        return self
+
+    def add_argument(self, flag: str, *_flags, dest: str | None = None, **_kwargs) -> None:
+        name = flag.lstrip("-")
+        self.by_dest[dest or name.replace("-", "_")] = name
+
+
+def _capture_flags() -> dict[str, str]:
+    recorder = _FlagNames()
+    add_capture_options(recorder)
+    return recorder.by_dest
+
+
+CAPTURE_FLAGS = _capture_flags()
+"""Mapping option -> query parameter of ``POST /captures``: ``reference_delay_s`` -> ``reference-delay``."""
+
+
+def capture_params(**options) -> dict[str, str]:
+    """An upload's query parameters from the command line's mapping options, by their destination
+    (``reference_delay_s``, ``columns``, as :func:`calib.io.layout.add_capture_options` parses them) or their
+    flag's name (``reference_delay``); ``None`` is left out, a list of columns is joined with commas."""
+    flags = set(CAPTURE_FLAGS.values())
+    params = {}
+    for key, value in options.items():
+        name = CAPTURE_FLAGS.get(key) or key.replace("_", "-")
+        if name not in flags:
+            raise InputError(f"unknown mapping option {key!r}; the upload takes "
+                             f"{', '.join(sorted(CAPTURE_FLAGS))}")
+        if value is None:
+            continue
+        if isinstance(value, (list, tuple)):
+            value = ",".join(map(str, value))
+        params[name] = str(value)
+    return params
+
+
+def _httpx():
+    """httpx, imported when a client is made (the command line's parser names this module's constants)."""
+    try:
+        import httpx
+    except ModuleNotFoundError as exc:      # pragma: no cover - the extra not installed
+        raise InputError(f"the service's client needs {exc.name}: pip install 'fmcw-calib[service]'") from None
+    return httpx
+
+
+def _detail(answer) -> str:
+    """The server's message: ``detail`` of its JSON (FastAPI's validation errors joined), else its text."""
+    try:
+        detail = answer.json().get("detail")
+    except (ValueError, AttributeError):
+        detail = None
+    if isinstance(detail, list):            # a request FastAPI's own validation refused
+        detail = "; ".join(f"{'.'.join(map(str, d.get('loc', ())))}: {d.get('msg')}" if isinstance(d, dict)
+                           else str(d) for d in detail)
+    if not detail:
+        detail = answer.text.strip()[:200] or answer.reason_phrase
+    return str(detail)
+
+
+class Client:
+    """The calibration service at ``url``, with a bearer token.
+
+    Parameters
+    ----------
+    url : str
+        The server, ``http://HOST:PORT`` (the routes' ``/api/v1`` is added).
+    token : str, optional
+        A token of ``calib token create`` (``<id>.<secret>``); default: the environment variable
+        ``CALIB_TOKEN``.
+    timeout : float
+        Seconds each request may wait for the connection and for each read or write (s).
+
+    A context manager: leaving it closes the connection (or call :meth:`close`).
+    """
+
+    def __init__(self, url: str, token: str | None = None, *, timeout: float = 60.0):
+        token = token or os.environ.get(TOKEN_VARIABLE)
+        if not token:
+            raise InputError(f"no token: give one (calib token create makes it) or set {TOKEN_VARIABLE}")
+        if not url.startswith(("http://", "https://")):
+            raise InputError(f"the server's URL must start with http:// or https://, got {url[:80]!r}")
+        self.url = url.rstrip("/")
+        self._http = _httpx().Client(base_url=self.url + API, timeout=timeout,
+                                     headers={"Authorization": f"Bearer {token}"})
+
+    def __repr__(self) -> str:
+        return f"Client({self.url!r})"
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def _request(self, method: str, route: str, **kwargs):
+        httpx = _httpx()
+        try:
+            answer = self._http.request(method, route, **kwargs)
+        except httpx.TimeoutException as exc:
+            raise ServiceError(f"the service at {self.url} did not answer {method} {API}{route} in time "
+                               f"({type(exc).__name__})") from None
+        except httpx.TransportError as exc:
+            raise ServiceError(f"no calibration service answers at {self.url} ({type(exc).__name__}: {exc})") \
+                from None
+        if answer.status_code >= 400:
+            detail = _detail(answer)
+            raise ServiceError(f"{method} {API}{route}: {answer.status_code} {detail}", status=answer.status_code,
+                               detail=detail)
+        return answer.json()
+
+    # -- captures -------------------------------------------------------------------------------------
+
+    def upload(self, source: str | os.PathLike | bytes, instrument: str, **options) -> dict:
+        """Store a capture file (a path, or its bytes) for ``instrument``: its record (``id`` is its sha256;
+        the same bytes again are the same capture).
+
+        ``options``: the command line's mapping options (``format``, ``fs``, ``reference_delay_s``,
+        ``columns``, ``dtype``, ...), for files that need them (CSV, raw binary).
+        """
+        params = dict(capture_params(**options), instrument=instrument)
+        headers = {"Content-Type": "application/octet-stream"}
+        if isinstance(source, (bytes, bytearray, memoryview)):
+            return self._request("POST", "/captures", params=params, content=bytes(source), headers=headers)
+        path = Path(source)
+        with open(path, "rb") as fh:
+            headers["Content-Length"] = str(path.stat().st_size)    # a body over the limit is refused at once
+            chunks = iter(lambda: fh.read(CHUNK_BYTES), b"")
+            return self._request("POST", "/captures", params=params, content=chunks, headers=headers)
+
+    def captures(self, instrument: str | None = None) -> list[dict]:
+        """The stored captures (of ``instrument``), newest first."""
+        return self._request("GET", "/captures", params={} if instrument is None else {"instrument": instrument})
+
+    def capture(self, capture_id: str) -> dict:
+        return self._request("GET", f"/captures/{_segment(capture_id)}")
+
+    # -- jobs -----------------------------------------------------------------------------------------
+
+    def calibrate(self, capture_id: str, method: str = "sweep", **options) -> str:
+        """Start calibrating a stored capture: the job's id. ``options``: those of ``calib calibrate``
+        (``points``, ``bounds``, ``order``, ``criterion``, ``window``, ...), checked before the job exists."""
+        return self._request("POST", "/calibrations", json={"capture": capture_id, "method": method,
+                                                            "options": options})["job"]
+
+    def calibrate_joint(self, capture_ids, **options) -> str:
+        """Start one calibration over several captures of one instrument: the job's id."""
+        return self._request("POST", "/calibrations", json={"captures": list(capture_ids), "joint": True,
+                                                            "options": options})["job"]
+
+    def measure(self, capture_id: str, calibration_id: str) -> str:
+        """Start measuring a stored capture with a stored calibration of its instrument: the job's id."""
+        return self._request("POST", "/measurements", json={"capture": capture_id,
+                                                            "calibration": calibration_id})["job"]
+
+    def job(self, job_id: str) -> dict:
+        """A job's record: ``state`` (queued, running, succeeded, failed), ``progress``, ``result``, ``error``."""
+        return self._request("GET", f"/jobs/{_segment(job_id)}")
+
+    def jobs(self, state: str | None = None, limit: int = 50) -> list[dict]:
+        """The most recent jobs (in ``state``), newest first."""
+        params = {"limit": limit} if state is None else {"limit": limit, "state": state}
+        return self._request("GET", "/jobs", params=params)
+
+    def wait(self, job_id: str, *, timeout: float = 600.0, poll: float = 0.25) -> dict:
+        """Poll a job until it has finished: its record, ``succeeded`` (its ``result`` is the record's id).
+
+        Parameters
+        ----------
+        timeout : float
+            How long to wait (s): past it, :class:`TimeoutError` (the job goes on on the server).
+        poll : float
+            Seconds between polls (s).
+
+        Raises
+        ------
+        calib.core.errors.JobFailed
+            The job failed: its ``error`` says why.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            record = self.job(job_id)
+            if record["state"] == "failed":
+                raise JobFailed(record)
+            if record["state"] == "succeeded":
+                return record
+            if time.monotonic() + poll > deadline:
+                raise TimeoutError(f"job {job_id} is still {record['state']} after {timeout:g} s (it goes on: "
+                                   f"GET {API}/jobs/{job_id})")
+            time.sleep(poll)
+
+    # -- records --------------------------------------------------------------------------------------
+
+    def calibration(self, calibration_id: str) -> dict:
+        """A calibration's record: every key of ``calib calibrate --json``, and ``id``, ``instrument``,
+        ``capture``, ``created_at``."""
+        return self._request("GET", f"/calibrations/{_segment(calibration_id)}")
+
+    def measurement(self, measurement_id: str) -> dict:
+        """A measurement's record: every key of ``calib measure --json``, and its ids."""
+        return self._request("GET", f"/measurements/{_segment(measurement_id)}")
+
+    def instruments(self) -> list[dict]:
+        return self._request("GET", "/instruments")
+
+    def calibrations(self, instrument: str) -> list[dict]:
+        """The instrument's calibrations, newest first."""
+        return self._request("GET", f"/instruments/{_segment(instrument)}/calibrations")
+
+    def drift(self, instrument: str) -> dict:
+        """The coefficient of the instrument's successful calibrations over time, with ``alert`` where one
+        differs from the one before by more than 3 combined standard deviations."""
+        return self._request("GET", f"/instruments/{_segment(instrument)}/drift")
+
+
+def _segment(value: str) -> str:
+    """``value`` as one path segment: a ``/`` in it cannot reach another route, nor can ``..``."""
+    if str(value) in ("", ".", ".."):
+        raise InputError(f"{str(value)!r} is not an id")
+    return quote(str(value), safe="")
+
+
+__all__ = ["Client", "CAPTURE_FLAGS", "TOKEN_VARIABLE", "capture_params"]

@@ -1,0 +1,358 @@
+"""The service's jobs: calibrations, joint calibrations and measurements, whose state lives in the registry.
+
+A job is a row of ``jobs`` (:class:`calib.service.registry.Job`) from the moment it is accepted: ``queued``, then
+``running`` once a worker has it, then ``succeeded`` (with the id of the record it made, written in the same
+transaction) or ``failed`` (with the reason). The work is the batch layer's own
+(:func:`calib.calibration.batches.run_one`, :func:`calib.calibration.batches.run_joint`: the same reading, calibration and
+measurement as ``calib batch`` and the command line), on a process pool of spawned workers or on a Dask
+cluster (``--scheduler``).
+
+One server process runs a registry's jobs (at its start it queues again whatever was left running, which
+a second server on the same database would take for its own); a job that is run twice all the same ends
+once: the first run to finish writes its result, a later one finds it ended and writes nothing.
+
+Nothing is lost when the server stops: queued jobs stay queued in the registry; a graceful stop (SIGTERM)
+lets running jobs finish for up to ``drain_s`` seconds; whatever was running when the server died (a crash,
+SIGKILL, a drain that ran out) is queued again when it starts, up to :data:`MAX_ATTEMPTS` runs in all, then
+``failed`` with the reason. A job's result row and its ``succeeded`` are one transaction, so a job that is
+run again never leaves two results.
+
+``progress`` is coarse: 0 while queued, :data:`STARTED` once a worker has the job, 1 when it is done.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import inspect
+import json
+import logging
+import multiprocessing
+import os
+import threading
+import time
+from typing import Any
+
+from sqlalchemy import select, update
+
+from calib.core.errors import InputError, NotFound
+from calib.core.fileio import dumps
+
+from .registry import Calibration, Capture, Job, Measurement, Registry, found, iso, new_id, now
+
+KINDS = ("calibration", "joint", "measurement")
+MAX_ATTEMPTS = 3
+"""Runs a job gets in all: one that was running when the server died this many times is failed."""
+STARTED = 0.05
+POLL_S = 0.25
+RECORD_DROPPED = ("file", "sha256", "calibration_record")
+"""Keys of a worker's row that are not the record (the server's path, the capture's id again, the stored
+calibration kept apart for measurements)."""
+CALIBRATE_KEYS = ("order", "bounds", "criterion", "sweeps", "sweep_index")
+"""Options of a calibration besides the preparation's (:data:`calib.pipeline.preparation.PREPARE_OPTIONS`) and the
+method's own."""
+
+log = logging.getLogger("calib.service.jobs")
+
+
+def check_calibration_options(method: str, options: dict, *, joint: bool = False) -> dict:
+    """The options of a calibration job, refused (:class:`InputError`) before the job is accepted when a name
+    or value is not one ``calib calibrate`` takes: the preparation's, the search's (order, bounds, criterion,
+    sweeps) and the method's own (:func:`estimators.get`). A joint calibration has no method of its own."""
+    import estimators
+    from calib.calibration.joint import calibrate_joint
+    from calib.pipeline.preparation import PREPARE_OPTIONS
+
+    if not isinstance(options, dict):
+        raise InputError(f"options must be a JSON object, got {type(options).__name__}")
+    if joint:
+        allowed = {name for name in inspect.signature(calibrate_joint).parameters if name not in ("captures",
+                                                                                                 "labels", "client",
+                                                                                                 "prepare_options")}
+        allowed |= set(PREPARE_OPTIONS)
+        unknown = sorted(set(options) - allowed)
+        if unknown:
+            raise InputError(f"a joint calibration takes no option {', '.join(unknown)} (it takes "
+                             f"{', '.join(sorted(allowed))})")
+        return dict(options)
+    own = {k: v for k, v in options.items() if k not in PREPARE_OPTIONS + CALIBRATE_KEYS}
+    estimators.get(method, **own)          # an unknown method or option of it: refused here
+    return dict(options, method=method)
+
+
+class JobRunner:
+    """Runs the registry's jobs; one per server process.
+
+    Parameters
+    ----------
+    registry : Registry
+    store : calib.service.store.CaptureStore
+        Where the captures' files are.
+    workers : int, optional
+        Spawned worker processes (default: the core count).
+    scheduler : str, optional
+        A Dask scheduler's address instead: the jobs run on its workers (which must see the data directory).
+    max_attempts : int
+    drain_s : float
+        On a graceful stop, how long running jobs are waited for.
+    """
+
+    def __init__(self, registry: Registry, store, *, workers: int | None = None, scheduler: str | None = None,
+                 max_attempts: int = MAX_ATTEMPTS, drain_s: float = 60.0):
+        if workers is not None and workers < 1:
+            raise InputError(f"--workers must be at least 1, got {workers}")
+        self.registry, self.store = registry, store
+        self.workers = int(workers or os.cpu_count() or 1)
+        self.scheduler = scheduler
+        self.max_attempts = int(max_attempts)
+        self.drain_s = float(drain_s)
+        self._running: dict[str, Any] = {}         # job id -> future
+        self._wake = threading.Event()
+        self._stopping = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._executor = None
+        self._dask = None
+
+    # -- the life of the runner ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Queue again what a previous server left running, start the executor and the dispatcher."""
+        self.recover()
+        if self.scheduler is not None:
+            from distributed import Client
+
+            try:
+                self._dask = Client(self.scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise InputError(f"no Dask scheduler answers at {self.scheduler} ({exc})") from None
+            self._executor = self._dask.get_executor(pure=False)
+            self.capacity = max(1, sum(self._dask.nthreads().values()))
+        else:
+            self._executor = self._pool()
+            self.capacity = self.workers
+        self._thread = threading.Thread(target=self._loop, name="calib-jobs", daemon=True)
+        self._thread.start()
+
+    def _pool(self):
+        return concurrent.futures.ProcessPoolExecutor(max_workers=self.workers,
+                                                      mp_context=multiprocessing.get_context("spawn"))
+
+    def stop(self) -> None:
+        """Stop taking jobs; wait up to ``drain_s`` for the running ones (their results are kept); what is
+        still running after that stays ``running`` in the registry and is queued again at the next start."""
+        self._stopping.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(self.drain_s + 5)
+        if self._dask is not None:
+            self._dask.close()
+        elif self._executor is not None:
+            # workers still running a job past the drain would hold the exit: end them (their jobs stay
+            # 'running' and are queued again at the next start); Python 3.11's pool has no public way
+            for process in list(getattr(self._executor, "_processes", {}).values()):
+                process.terminate()
+            self._executor.shutdown(wait=False, cancel_futures=True)
+
+    def recover(self) -> None:
+        """Jobs left ``running`` by a server that stopped: queued again, or failed after ``max_attempts``."""
+        with self.registry.session() as session, session.begin():
+            stamp = now()
+            session.execute(update(Job).where(Job.state == "running", Job.attempts >= self.max_attempts)
+                            .values(state="failed", updated_at=stamp, progress=1.0,
+                                    error=f"interrupted {self.max_attempts} times (the server stopped while it "
+                                          "ran): not run again"))
+            moved = session.execute(update(Job).where(Job.state == "running")
+                                    .values(state="queued", progress=0.0, updated_at=stamp)).rowcount
+        if moved:
+            log.warning("%d interrupted job(s) queued again", moved)
+
+    # -- accepting and reporting --------------------------------------------------------------------------
+
+    def submit(self, kind: str, payload: dict, instrument: str) -> dict:
+        """Accept a job (its row, ``queued``): what :meth:`record` gives for it."""
+        if kind not in KINDS:
+            raise InputError(f"unknown job kind {kind!r}")
+        stamp = now()
+        job = Job(id=new_id(), kind=kind, state="queued", progress=0.0, attempts=0,
+                  payload=dumps(dict(payload, instrument=instrument)), created_at=stamp, updated_at=stamp)
+        with self.registry.session() as session, session.begin():
+            session.add(job)
+        self._wake.set()
+        return job_record(job)
+
+    def record(self, job_id: str) -> dict:
+        with self.registry.session() as session:
+            return job_record(found(session, Job, job_id, "job"))
+
+    def recent(self, limit: int = 50, state: str | None = None) -> list[dict]:
+        query = select(Job).order_by(Job.created_at.desc(), Job.id).limit(int(limit))
+        if state is not None:
+            query = query.where(Job.state == state)
+        with self.registry.session() as session:
+            return [job_record(job) for job in session.scalars(query)]
+
+    # -- the dispatcher -----------------------------------------------------------------------------------
+
+    def _loop(self) -> None:
+        deadline = None
+        while True:
+            try:
+                self._collect()
+                if self._stopping.is_set():
+                    deadline = deadline or time.monotonic() + self.drain_s
+                    if not self._running or time.monotonic() > deadline:
+                        return
+                else:
+                    self._claim()
+            except Exception:                       # the registry unreachable a moment: try again
+                log.exception("job dispatcher")
+            self._wake.wait(POLL_S)
+            self._wake.clear()
+
+    def _claim(self) -> None:
+        while len(self._running) < self.capacity:
+            claimed = self._claim_one()
+            if claimed is None:
+                return
+            job, work = claimed
+            try:
+                future = self._executor.submit(*work)
+            except concurrent.futures.BrokenExecutor:      # a worker died: a new pool, the job queued again
+                self._executor = self._pool()
+                self._requeue(job.id, "its worker process died")
+                continue
+            future.add_done_callback(lambda _f: self._wake.set())
+            self._running[job.id] = future
+
+    def _claim_one(self):
+        with self.registry.session() as session, session.begin():
+            job = session.scalars(select(Job).where(Job.state == "queued")
+                                  .order_by(Job.created_at, Job.id).limit(1)).first()
+            if job is None:
+                return None
+            taken = session.execute(update(Job).where(Job.id == job.id, Job.state == "queued")
+                                    .values(state="running", attempts=Job.attempts + 1, progress=STARTED,
+                                            updated_at=now())).rowcount
+        if taken != 1:                               # another server took it
+            return self._claim_one()
+        try:
+            work = self._work(job)
+        except InputError as exc:                    # its capture or calibration is gone: failed, said why
+            self._finish(job.id, error=str(exc))
+            return self._claim_one()
+        except Exception as exc:                     # a payload this server cannot read: failed, not stuck
+            self._finish(job.id, error=f"internal error: {type(exc).__name__}: {exc}")
+            return self._claim_one()
+        return job, work
+
+    def _work(self, job: Job) -> tuple:
+        """What the worker runs for ``job``: the batch layer's function and its arguments."""
+        from calib.calibration.batches import run_joint, run_one
+
+        payload = json.loads(job.payload)
+        if job.kind == "joint":
+            paths, specs = zip(*(self._capture_spec(c, payload) for c in payload["captures"]))
+            return run_joint, list(map(str, paths)), list(specs), list(payload["captures"])
+        path, spec = self._capture_spec(payload["capture"], payload)
+        if job.kind == "measurement":
+            stored = self._calibration_file(payload["calibration"])
+            spec["calibration"] = stored
+            spec.pop("calibrate")
+        return run_one, str(path), spec
+
+    def _capture_spec(self, capture_id: str, payload: dict) -> tuple:
+        from calib.pipeline.preparation import PREPARE_OPTIONS
+
+        with self.registry.session() as session:
+            row = session.get(Capture, capture_id)
+        if row is None:
+            raise InputError(f"capture {capture_id} is no longer stored")
+        reading = json.loads(row.reading)
+        options = dict(payload.get("options", {}))
+        search = PREPARE_OPTIONS + CALIBRATE_KEYS + ("method",)
+        spec = {"layout": reading["layout"], "options": reading["options"], "calibrate": options,
+                "keep": {"settings": {k: v for k, v in options.items() if k not in search},
+                         "window": options.get("window", "rectangular"), "density": options.get("density"),
+                         "reference_delay_std_s": options.get("reference_delay_std_s", 0.0),
+                         "input_layout": reading["layout"], "input_options": reading["options"]}}
+        if payload.get("joint") or "calibration" in payload:
+            spec.pop("keep")
+        return self.store.root / row.path, spec
+
+    def _calibration_file(self, calibration_id: str) -> dict:
+        """The stored calibration (what ``calib calibrate --save`` writes) of a calibration record."""
+        from dataclasses import asdict
+
+        from calib.calibration.calfile import Calibration as CalibrationFile
+
+        try:
+            with self.registry.session() as session:
+                row = found(session, Calibration, calibration_id, "calibration")
+        except NotFound:
+            raise InputError(f"calibration {calibration_id} is no longer stored") from None
+        record = json.loads(row.record)
+        if record.get("calibration_record") is None:
+            raise InputError(f"calibration {calibration_id} did not succeed ({record.get('status')}): it measures "
+                             "nothing")
+        return asdict(CalibrationFile.from_record(record["calibration_record"], origin=f"calibration {row.id}"))
+
+    def _collect(self) -> None:
+        for job_id, future in list(self._running.items()):
+            if not future.done():
+                continue
+            del self._running[job_id]
+            try:
+                row = future.result()
+            except concurrent.futures.BrokenExecutor:
+                self._executor = self._pool()
+                self._requeue(job_id, "its worker process died")
+                continue
+            except Exception as exc:                  # a Dask worker lost, a cancelled future
+                self._requeue(job_id, f"{type(exc).__name__}: {exc}")
+                continue
+            if "error" in row:
+                self._finish(job_id, error=row["error"])
+            else:
+                self._finish(job_id, row=row)
+
+    def _requeue(self, job_id: str, reason: str) -> None:
+        with self.registry.session() as session, session.begin():
+            job = session.get(Job, job_id)
+            if job.state in ("succeeded", "failed"):         # another run of it ended it meanwhile
+                return
+            if job.attempts >= self.max_attempts:
+                job.state, job.error, job.progress = "failed", f"{reason}, {job.attempts} times: not run again", 1.0
+            else:
+                job.state, job.progress = "queued", 0.0
+            job.updated_at = now()
+        self._wake.set()
+
+    def _finish(self, job_id: str, *, row: dict | None = None, error: str | None = None) -> None:
+        """The job's end, in one transaction with the record it made; nothing if a run of it ended it first
+        (the conditional update: of two, the second waits for the first and then finds it ended)."""
+        with self.registry.session() as session, session.begin():
+            stamp = now()
+            made = new_id() if row is not None else None
+            ended = session.execute(update(Job).where(Job.id == job_id, Job.state.in_(("running", "queued")))
+                                    .values(state="succeeded" if row is not None else "failed", result=made,
+                                            error=error, progress=1.0, updated_at=stamp)).rowcount
+            if ended != 1 or row is None:
+                return
+            job = session.get(Job, job_id)
+            payload = json.loads(job.payload)
+            record = {k: v for k, v in row.items() if k not in RECORD_DROPPED}
+            if job.kind == "measurement":
+                session.add(Measurement(id=made, instrument=payload["instrument"], capture=payload["capture"],
+                                        calibration=payload["calibration"], record=dumps(record), created_at=stamp))
+            else:
+                kept = {**record, "calibration_record": row.get("calibration_record")}
+                session.add(Calibration(id=made, instrument=payload["instrument"], capture=payload.get("capture"),
+                                        record=dumps(kept), created_at=stamp))
+
+
+def job_record(job: Job) -> dict:
+    return {"id": job.id, "kind": job.kind, "state": job.state, "progress": job.progress, "result": job.result,
+            "error": job.error, "attempts": job.attempts, "instrument": json.loads(job.payload).get("instrument"),
+            "created_at": iso(job.created_at), "updated_at": iso(job.updated_at)}
+
+
+__all__ = ["JobRunner", "KINDS", "MAX_ATTEMPTS", "check_calibration_options", "job_record"]

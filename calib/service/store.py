@@ -1,0 +1,219 @@
+"""Content-addressed capture storage: ``DIR/captures/<first 2 hex>/<sha256>.<ext>``, a registry row each.
+
+An upload is received into a temporary file in the data directory, hashed and counted as it is written
+(past the size limit it is refused at once); then read by the same reader the command line uses
+(:func:`calib.io.formats.load_capture`, with the command line's mapping options); only a capture that reads
+is moved into place (fsync, rename) and given its row. Whatever fails on the way, the temporary file is
+deleted and neither a file nor a row is left. The same bytes again are the same capture: the same id, one
+file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import tempfile
+import threading
+from dataclasses import replace
+from pathlib import Path
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+
+from calib.core.errors import Conflict, InputError, NotFound, TooLarge
+from calib.core.fileio import dumps, place
+from calib.io.formats import load_capture
+from calib.io.layout import reading_options
+
+from .registry import Capture, Instrument, Registry, check_capture_id, check_instrument, now
+
+CAPTURES = "captures"
+UPLOAD_PREFIX = ".upload-"
+EXTENSIONS = {"npz": ".npz", "hdf5": ".h5", "mat": ".mat", "csv": ".csv", "raw": ".raw"}
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+SHOWN_AS = "upload"
+"""How a refused upload is named in its message (the reader's message, with the temporary path replaced)."""
+
+
+def sniff_format(path: str | os.PathLike) -> str | None:
+    """The container format a file's first bytes announce (``npz``, ``hdf5``, ``mat``), or ``None`` (CSV and
+    raw binary announce nothing: they need ``format`` said)."""
+    with open(path, "rb") as fh:
+        head = fh.read(len(HDF5_SIGNATURE))
+    if head.startswith((b"PK\x03\x04", b"PK\x05\x06")):
+        return "npz"
+    if head.startswith(b"MATLAB"):       # v5 and v7.3 (HDF5 behind a 512-byte MATLAB header) alike
+        return "mat"
+    if head == HDF5_SIGNATURE:
+        return "hdf5"
+    return None
+
+
+class Upload:
+    """A capture's bytes being received: a temporary file in the data directory, hashed and counted as written.
+
+    A context manager: on leaving, the temporary file is gone (moved into the store by
+    :meth:`CaptureStore.add`, or deleted).
+    """
+
+    def __init__(self, directory: Path, max_bytes: int):
+        fd, name = tempfile.mkstemp(prefix=UPLOAD_PREFIX, suffix=".part", dir=directory)
+        self.path = Path(name)
+        self.file = os.fdopen(fd, "wb")
+        self.max_bytes = int(max_bytes)
+        self.size_bytes = 0
+        self.digest = hashlib.sha256()
+
+    def write(self, chunk: bytes) -> None:
+        self.size_bytes += len(chunk)
+        if self.size_bytes > self.max_bytes:
+            raise TooLarge(f"the upload is over the limit of {self.max_bytes:,} bytes "
+                           "(the server's --max-upload-mb)")
+        self.digest.update(chunk)
+        self.file.write(chunk)
+
+    def finish(self) -> str:
+        """Close the file; its sha256 (hex)."""
+        self.file.close()
+        return self.digest.hexdigest()
+
+    def __enter__(self) -> "Upload":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.file.close()
+        self.path.unlink(missing_ok=True)
+
+
+class CaptureStore:
+    """The captures of a registry's data directory.
+
+    ``options`` below are the command line's reading options (an :class:`argparse.Namespace` of
+    :func:`calib.io.layout.add_capture_options`'s destinations: ``format``, ``fs``, ``columns``, ...).
+    """
+
+    def __init__(self, registry: Registry):
+        self.registry = registry
+        self.root = registry.data_dir
+        self._placing = threading.Lock()   # one rename-and-row at a time in this process
+
+    def receive(self, *, max_bytes: int) -> Upload:
+        return Upload(self.root, max_bytes)
+
+    def put(self, chunks, *, instrument: str, max_bytes: int, options: argparse.Namespace | None = None):
+        """Store the bytes of ``chunks`` (an iterable of ``bytes``): :meth:`add` of one upload."""
+        with self.receive(max_bytes=max_bytes) as upload:
+            for chunk in chunks:
+                upload.write(chunk)
+            return self.add(upload, instrument=instrument, options=options)
+
+    def add(self, upload: Upload, *, instrument: str, options: argparse.Namespace | None = None) -> tuple[dict, bool]:
+        """Validate ``upload`` and store it: its record, and whether it is new (``False``: the same bytes were
+        stored already, for this instrument and with the same reading). Raises :class:`InputError` (nothing
+        stored) for a capture that does not read, :class:`Conflict` for bytes stored already otherwise."""
+        check_instrument(instrument)
+        sha256 = upload.finish()
+        if upload.size_bytes == 0:
+            raise InputError("the upload is empty: send the capture file's bytes as the body "
+                             "(Content-Type: application/octet-stream)")
+        layout, scalars, _ = reading_options(options or argparse.Namespace())
+        kind = layout.format or sniff_format(upload.path)
+        if kind is None:
+            raise InputError(f"{SHOWN_AS}: its format does not show in its first bytes (not npz, HDF5 or MATLAB): "
+                             "say format=csv or format=raw (with its mapping options)")
+        layout = replace(layout, format=kind)
+        reading = dumps({"layout": layout.record(), "options": scalars})
+        stored = self._stored(sha256)
+        if stored is not None and self._same(stored, instrument, reading):
+            return stored.record(), False
+        try:
+            capture = load_capture(upload.path, layout=layout, **scalars)
+        except InputError as exc:
+            raise InputError(str(exc).replace(str(upload.path), SHOWN_AS)) from None
+        if stored is not None:
+            self._same(stored, instrument, reading, conflict=True)
+        relative = Path(CAPTURES, sha256[:2], sha256 + EXTENSIONS[kind])
+        fields = dict(id=sha256, sha256=sha256, instrument=instrument, format=kind, samples=capture.n_samples,
+                      fs=capture.fs, reference_delay_s=capture.reference_delay_s, size_bytes=upload.size_bytes,
+                      path=relative.as_posix(), reading=reading)
+        final = self.root / relative
+        with self._placing:
+            was_there = final.exists()
+            final.parent.mkdir(parents=True, exist_ok=True)
+            place(upload.path, final, durable=True)
+            stored = False
+            try:
+                try:
+                    result = self._insert(fields), True
+                except IntegrityError:   # another process stored these bytes, or made the instrument, meanwhile
+                    stored = self._stored(sha256)
+                    if stored is None:
+                        result = self._insert(fields), True
+                    else:
+                        self._same(stored, instrument, reading, conflict=True)
+                        result = stored.record(), False
+                stored = True
+                return result
+            finally:
+                if not stored and not was_there:
+                    final.unlink(missing_ok=True)
+
+    def _insert(self, fields: dict) -> dict:
+        with self.registry.session() as session, session.begin():
+            row = Capture(**fields, created_at=now())
+            if session.get(Instrument, row.instrument) is None:
+                session.add(Instrument(id=row.instrument, created_at=row.created_at))
+                session.flush()
+            session.add(row)
+        return row.record()
+
+    def _stored(self, sha256: str) -> Capture | None:
+        with self.registry.session() as session:
+            return session.get(Capture, sha256)
+
+    @staticmethod
+    def _same(row: Capture, instrument: str, reading: str, *, conflict: bool = False) -> bool:
+        """Whether ``row`` is these bytes for ``instrument`` read with ``reading``; ``conflict``: refuse if not."""
+        same = row.instrument == instrument and json.loads(row.reading) == json.loads(reading)
+        if conflict and not same:
+            raise Conflict(f"these bytes are stored already as capture {row.id} of instrument {row.instrument!r}, "
+                           f"read with {row.reading}: a capture belongs to one instrument and one reading")
+        return same
+
+    def row(self, capture_id: str) -> Capture:
+        """The registry row of a stored capture (:class:`NotFound` if none; a malformed id refused)."""
+        check_capture_id(capture_id)
+        with self.registry.session() as session:
+            row = session.get(Capture, capture_id)
+        if row is None:
+            raise NotFound(f"no capture {capture_id}")
+        return row
+
+    def get(self, capture_id: str) -> dict:
+        return self.row(capture_id).record()
+
+    def file_of(self, capture_id: str) -> Path:
+        """The stored file of a capture (what a worker reads, with the record's ``reading``)."""
+        return self.root / self.row(capture_id).path
+
+    def listed(self, instrument: str | None = None) -> list[dict]:
+        """The captures, of ``instrument`` if given, newest first."""
+        query = select(Capture).order_by(Capture.created_at.desc(), Capture.id)
+        if instrument is not None:
+            query = query.where(Capture.instrument == check_instrument(instrument))
+        with self.registry.session() as session:
+            return [row.record() for row in session.scalars(query)]
+
+    def instruments(self) -> list[dict]:
+        """Every instrument, with its number of captures, in the order of their ids (code points: sorted here, as
+        an ORDER BY would follow the database's collation, which on PostgreSQL is often not SQLite's)."""
+        query = (select(Instrument, func.count(Capture.id)).outerjoin(Capture, Capture.instrument == Instrument.id)
+                 .group_by(Instrument.id, Instrument.created_at))
+        with self.registry.session() as session:
+            rows = sorted(session.execute(query), key=lambda row: row[0].id)
+            return [dict(row.record(), captures=count) for row, count in rows]
+
+
+__all__ = ["CaptureStore", "Upload", "sniff_format"]
