@@ -8,7 +8,7 @@ import sys
 import time
 
 from calib.core.errors import InputError, check_choice
-from calib.io.layout import reading_options
+from calib.io.reading import ReadingOptions
 
 from .parser import ESTIMATOR_OPTIONS
 
@@ -19,7 +19,7 @@ def _load(path, args, calibration=None):
     from calib.core.progress import log
     from calib.io.formats import load_capture
 
-    layout, options, origins = reading_options(args, calibration)
+    layout, options, origins = ReadingOptions.from_namespace(args).resolve(calibration)
     start = time.perf_counter()
     capture = load_capture(path, layout=layout, origins=origins, **options)
     log(f"{path}: {capture.n_samples:,} samples a channel loaded in {time.perf_counter() - start:.2f} s")
@@ -163,7 +163,7 @@ def _calibrate(args) -> int:
     if args.save:
         from calib.calibration.calfile import Calibration
 
-        layout, options, _ = reading_options(args)
+        layout, options, _ = ReadingOptions.from_namespace(args).resolve()
         Calibration.from_result(result, capture, source=args.capture, settings=_estimator_options(args),
                                 window=args.window, density=args.density,
                                 reference_delay_std_s=args.reference_delay_std_s,
@@ -253,7 +253,7 @@ def _batch(args) -> int:
 
     files = expand(args.paths)
     calibration = Calibration.load(args.calibration) if args.calibration else None
-    layout, options, _ = reading_options(args, calibration)
+    layout, options, _ = ReadingOptions.from_namespace(args).resolve(calibration)
     spec = batch_spec(calibration=calibration, layout=layout, reading=options, hints=_hints(args),
                       calibrate_options=None if calibration else _record_kwargs(args))
     if calibration is None:
@@ -310,7 +310,7 @@ def _batch_joint(args, files, spec, calibration) -> int:
 def _inspect(args) -> int:
     from calib.io.formats import inspect_capture
 
-    layout, options, _ = reading_options(args)
+    layout, options, _ = ReadingOptions.from_namespace(args).resolve()
     text, readable = inspect_capture(args.capture, layout, **options)
     print(text)
     return EXIT_OK if readable else EXIT_USAGE
@@ -348,7 +348,7 @@ def _report(args) -> int:
     settings = {k: v for k, v in dict(method=args.method, order=args.order, criterion=args.criterion,
                                       bounds=_bounds(args), **_preparation_kwargs(args),
                                       **_estimator_options(args)).items() if v not in (None, 0.0)}
-    layout, options, _ = reading_options(args)
+    layout, options, _ = ReadingOptions.from_namespace(args).resolve()
     settings.update(layout.record(), **options)
     inputs = [(str(path), sha256(path)) for path in args.captures]
     index = write_report(args.output, prepared, result, repeats=repeats, inputs=inputs, settings=settings,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 
 from calib.core.errors import InputError, check_choice
-from calib.io.layout import add_capture_options
+from calib.io.reading import OPTIONS, OptionError, parse_value
 from calib.service.client import TOKEN_VARIABLE
 
 
@@ -189,6 +189,26 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0, help="noise seed, for scenes with noise")
     _add_calibration_options(demo)
     return parser
+
+
+def add_capture_options(p):
+    """The mapping and reading options (:data:`calib.io.reading.OPTIONS`, the table the service's upload
+    parameters are parsed by too) on a parser, each value parsed by :func:`calib.io.reading.parse_value`."""
+    g = p.add_argument_group("reading the capture (what a calibration saved with --save remembers)")
+    for option in OPTIONS:
+        g.add_argument(f"--{option.flag}", dest=option.name, type=_parsed(option), choices=option.choices,
+                       metavar=option.metavar, help=option.help)
+
+
+def _parsed(option):
+    """An argparse ``type`` for ``option``: :func:`calib.io.reading.parse_value`, its message argparse's own."""
+    def parse(text: str):
+        try:
+            return parse_value(option, text)
+        except OptionError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    parse.__name__ = option.kind.__name__
+    return parse
 
 
 def _json_object(value: str) -> dict:

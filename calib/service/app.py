@@ -12,9 +12,7 @@ below the route's 403 (``read`` may GET; ``calibrate`` may also upload; ``admin`
 token, then reads this API), need none.
 """
 
-import argparse
 import contextlib
-import re
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request, Response
@@ -26,7 +24,7 @@ from starlette.concurrency import run_in_threadpool
 
 from calib.core.errors import Conflict, InputError, NotFound, TooLarge
 from calib.core.fileio import dumps
-from calib.io.layout import add_capture_options
+from calib.io.reading import OPTIONS, ReadingOptions
 
 from . import dashboard, history, tokens
 from .jobs import JobRunner, check_calibration_options
@@ -36,7 +34,6 @@ from .store import CaptureStore
 API = "/api/v1"
 OCTET_STREAM = "application/octet-stream"
 STATUS_OF_ERROR = ((NotFound, 404), (Conflict, 409), (TooLarge, 413), (InputError, 422))
-QUERY_NAME = re.compile(r"[a-z][a-z_-]{0,39}")
 
 
 class RecordJSON(JSONResponse):
@@ -120,36 +117,18 @@ class JobRecord(BaseModel):
     updated_at: str
 
 
-def capture_query_parser() -> argparse.ArgumentParser:
-    """The command line's mapping and reading options, parsed from an upload's query parameters."""
-    parser = argparse.ArgumentParser(prog="POST /captures", add_help=False, allow_abbrev=False,
-                                     exit_on_error=False)
-    add_capture_options(parser)
-    return parser
-
-
-def capture_options(params) -> argparse.Namespace:
-    """An upload's query parameters (but ``instrument``) as the command line's options: each named as its
-    flag without the leading dashes (``fs``, ``reference-delay``, ``columns``; ``_`` for ``-`` too)."""
-    argv, seen = [], set()
-    for key, value in params.multi_items():
-        if key == "instrument":
-            continue
-        flag = key.replace("_", "-")
-        if not QUERY_NAME.fullmatch(key) or flag in seen:
-            raise InputError(f"query parameter {key[:40]!r} is not allowed, or given twice")
-        seen.add(flag)
-        argv.append(f"--{flag}={value}")
-    try:
-        options, unknown = capture_query_parser().parse_known_args(argv)
-    except argparse.ArgumentError as exc:
-        name = (exc.argument_name or "").partition("/")[0].lstrip("-")
-        raise InputError(f"query parameter {name}: {exc.message}") from None
-    if unknown:
-        names = ", ".join(arg.partition("=")[0].lstrip("-") for arg in unknown)
-        raise InputError(f"unknown query parameter(s) {names}: the mapping options are those of the command line "
-                         "(see GET /openapi.json)")
-    return options
+def capture_parameters() -> list[dict]:
+    """The upload's query parameters but ``instrument`` in OpenAPI's words, from the table they are parsed by
+    (:data:`calib.io.reading.OPTIONS`): each named as the command line's flag without its dashes."""
+    kinds = {float: "number", int: "integer", str: "string"}
+    out = []
+    for option in OPTIONS:
+        schema: dict = {"type": kinds[option.kind]}
+        if option.choices:
+            schema["enum"] = list(option.choices)
+        out.append({"name": option.flag, "in": "query", "required": False, "schema": schema,
+                    "description": option.help})
+    return out
 
 
 def create_app(data_dir, database_url: str | None = None, max_upload_mb: float = 1024, *,
@@ -228,7 +207,6 @@ def create_app(data_dir, database_url: str | None = None, max_upload_mb: float =
         return HTMLResponse(dashboard_html, headers=dashboard_headers)
 
     api = APIRouter(prefix=API, dependencies=[require("read")], default_response_class=RecordJSON)
-    query_help = capture_query_parser().format_help()
 
     @api.post("/captures", status_code=201, response_model=CaptureRecord, dependencies=[require("calibrate")],
               responses={200: {"description": "the same bytes were stored already (the same capture)"},
@@ -237,14 +215,14 @@ def create_app(data_dir, database_url: str | None = None, max_upload_mb: float =
                          415: {"description": "a body that is not application/octet-stream"},
                          422: {"description": "a capture that does not read, with the reader's message"}},
               openapi_extra={"requestBody": {"required": True, "content": {
-                  OCTET_STREAM: {"schema": {"type": "string", "format": "binary"}}}}},
+                  OCTET_STREAM: {"schema": {"type": "string", "format": "binary"}}}},
+                  "parameters": capture_parameters()},
               description="Store a capture file, sent as the body. Query parameters besides `instrument`: the "
                           "command line's mapping options, named as its flags without the dashes "
-                          "(`format` is found from npz, HDF5 and MATLAB bytes; CSV and raw need it said):\n\n"
-                          f"```\n{query_help}```")
+                          "(`format` is found from npz, HDF5 and MATLAB bytes; CSV and raw need it said).")
     async def upload_capture(request: Request, response: Response, instrument: Annotated[str, Query()]):
         check_instrument(instrument)
-        options = capture_options(request.query_params)
+        options = ReadingOptions.from_query(request.query_params.multi_items())
         kind = request.headers.get("content-type", OCTET_STREAM).partition(";")[0].strip().lower()
         if kind != OCTET_STREAM:
             raise HTTPException(415, f"send the capture file's bytes as the body, Content-Type {OCTET_STREAM} "
@@ -366,4 +344,4 @@ def create_app(data_dir, database_url: str | None = None, max_upload_mb: float =
     return app
 
 
-__all__ = ["create_app", "capture_options"]
+__all__ = ["capture_parameters", "create_app"]

@@ -20,7 +20,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from calib.core.errors import InputError, JobFailed, ServiceError
-from calib.io.layout import add_capture_options
+from calib.io.reading import OPTIONS, query_params
 
 API = "/api/v1"
 TOKEN_VARIABLE = "CALIB_TOKEN"
@@ -29,48 +29,16 @@ FINISHED = ("succeeded", "failed")
 CHUNK_BYTES = 1 << 20
 
 
-class _FlagNames:
-    """What :func:`calib.io.layout.add_capture_options` declares, recorded instead of parsed: each option's
-    destination and its flag without the dashes, the name the upload route takes it by."""
-
-    def __init__(self):
-        self.by_dest: dict[str, str] = {}
-
-    def add_argument_group(self, *_args, **_kwargs) -> "_FlagNames":
-        return self
-
-    def add_argument(self, flag: str, *_flags, dest: str | None = None, **_kwargs) -> None:
-        name = flag.lstrip("-")
-        self.by_dest[dest or name.replace("-", "_")] = name
-
-
-def _capture_flags() -> dict[str, str]:
-    recorder = _FlagNames()
-    add_capture_options(recorder)
-    return recorder.by_dest
-
-
-CAPTURE_FLAGS = _capture_flags()
-"""Mapping option -> query parameter of ``POST /captures``: ``reference_delay_s`` -> ``reference-delay``."""
+CAPTURE_FLAGS = {option.name: option.flag for option in OPTIONS}
+"""Mapping option -> query parameter of ``POST /captures``: ``reference_delay_s`` -> ``reference-delay``
+(:data:`calib.io.reading.OPTIONS`)."""
 
 
 def capture_params(**options) -> dict[str, str]:
     """An upload's query parameters from the command line's mapping options, by their destination
-    (``reference_delay_s``, ``columns``, as :func:`calib.io.layout.add_capture_options` parses them) or their
-    flag's name (``reference_delay``); ``None`` is left out, a list of columns is joined with commas."""
-    flags = set(CAPTURE_FLAGS.values())
-    params = {}
-    for key, value in options.items():
-        name = CAPTURE_FLAGS.get(key) or key.replace("_", "-")
-        if name not in flags:
-            raise InputError(f"unknown mapping option {key!r}; the upload takes "
-                             f"{', '.join(sorted(CAPTURE_FLAGS))}")
-        if value is None:
-            continue
-        if isinstance(value, (list, tuple)):
-            value = ",".join(map(str, value))
-        params[name] = str(value)
-    return params
+    (``reference_delay_s``, ``columns``) or their flag's name (``reference_delay``); ``None`` is left out, a
+    list of columns is joined with commas (:func:`calib.io.reading.query_params`)."""
+    return query_params(options)
 
 
 def _httpx():

@@ -10,7 +10,6 @@ file.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import os
@@ -25,7 +24,7 @@ from sqlalchemy.exc import IntegrityError
 from calib.core.errors import Conflict, InputError, NotFound, TooLarge
 from calib.core.fileio import dumps, place
 from calib.io.formats import load_capture
-from calib.io.layout import reading_options
+from calib.io.reading import ReadingOptions
 
 from .registry import Capture, Instrument, Registry, check_capture_id, check_instrument, now
 
@@ -90,8 +89,8 @@ class Upload:
 class CaptureStore:
     """The captures of a registry's data directory.
 
-    ``options`` below are the command line's reading options (an :class:`argparse.Namespace` of
-    :func:`calib.io.layout.add_capture_options`'s destinations: ``format``, ``fs``, ``columns``, ...).
+    ``options`` below are the command line's reading options (:class:`calib.io.reading.ReadingOptions`:
+    ``format``, ``fs``, ``columns``, ...).
     """
 
     def __init__(self, registry: Registry):
@@ -102,14 +101,14 @@ class CaptureStore:
     def receive(self, *, max_bytes: int) -> Upload:
         return Upload(self.root, max_bytes)
 
-    def put(self, chunks, *, instrument: str, max_bytes: int, options: argparse.Namespace | None = None):
+    def put(self, chunks, *, instrument: str, max_bytes: int, options: ReadingOptions | None = None):
         """Store the bytes of ``chunks`` (an iterable of ``bytes``): :meth:`add` of one upload."""
         with self.receive(max_bytes=max_bytes) as upload:
             for chunk in chunks:
                 upload.write(chunk)
             return self.add(upload, instrument=instrument, options=options)
 
-    def add(self, upload: Upload, *, instrument: str, options: argparse.Namespace | None = None) -> tuple[dict, bool]:
+    def add(self, upload: Upload, *, instrument: str, options: ReadingOptions | None = None) -> tuple[dict, bool]:
         """Validate ``upload`` and store it: its record, and whether it is new (``False``: the same bytes were
         stored already, for this instrument and with the same reading). Raises :class:`InputError` (nothing
         stored) for a capture that does not read, :class:`Conflict` for bytes stored already otherwise."""
@@ -118,7 +117,7 @@ class CaptureStore:
         if upload.size_bytes == 0:
             raise InputError("the upload is empty: send the capture file's bytes as the body "
                              "(Content-Type: application/octet-stream)")
-        layout, scalars, _ = reading_options(options or argparse.Namespace())
+        layout, scalars, _ = (options or ReadingOptions()).resolve()
         kind = layout.format or sniff_format(upload.path)
         if kind is None:
             raise InputError(f"{SHOWN_AS}: its format does not show in its first bytes (not npz, HDF5 or MATLAB): "
