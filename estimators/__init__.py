@@ -65,6 +65,21 @@ def get(name: str, **options) -> Estimator:
         raise InputError(f"method {name!r}: {exc}") from None
 
 
+def options_of(estimator: Estimator) -> dict[str, object]:
+    """The settings of ``estimator`` that differ from its class's defaults, as :func:`get` takes them: an
+    estimator-valued one (a sweep's ``finish``) by its method's name, ``"none"`` for ``None``."""
+    default = type(estimator)()
+    options: dict[str, object] = {}
+    for f in dataclasses.fields(estimator):
+        value = getattr(estimator, f.name)
+        if value == getattr(default, f.name):
+            continue
+        if f.metadata.get("estimator") and not isinstance(value, str):
+            value = NONE if value is None else type(value).name
+        options[f.name] = value
+    return options
+
+
 SCALARS = {bool: (bool,), int: (numbers.Integral,), float: (numbers.Real,), str: (str,)}
 
 
@@ -84,4 +99,4 @@ def _typed(cls, method: str, key: str, value):
 
 
 __all__ = ["Bounds", "Brent", "Emcee", "Estimator", "GridSweep", "METHODS", "NLopt", "Optimistix", "dense_sweep",
-           "get"]
+           "get", "options_of"]

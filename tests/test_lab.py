@@ -36,7 +36,7 @@ def test_calibrate_once_then_measure_without_search(rail, tmp_path):
     record = tmp_path / "cal.json"
     assert main(["calibrate", str(rail[0]), "--save", str(record), "-q"]) == 0
     data = json.loads(record.read_text())
-    assert data["schema"] == "fmcw-calib.calibration.single" and data["schema_version"] == 1
+    assert data["schema"] == "fmcw-calib.calibration" and data["schema_version"] == 1
     for key in ("coefficient", "coefficient_std", "reference_delay_s", "method", "settings", "versions",
                 "created_utc", "validity"):
         assert key in data
@@ -91,7 +91,7 @@ def test_refusals(tmp_path, small_capture):
     (tmp_path / "junk.json").write_text("{}")
     with pytest.raises(InputError, match="not a calibration file"):
         Calibration.load(tmp_path / "junk.json")
-    (tmp_path / "future.json").write_text(json.dumps({"schema": "fmcw-calib.calibration.single", "schema_version": 99}))
+    (tmp_path / "future.json").write_text(json.dumps({"schema": "fmcw-calib.calibration", "schema_version": 99}))
     with pytest.raises(InputError, match="schema version"):
         Calibration.load(tmp_path / "future.json")
     other = Calibration(coefficient=2e-11, coefficient_std=1e-14, reference_delay_s=4e-7)

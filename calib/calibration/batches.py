@@ -18,16 +18,22 @@ import csv
 import glob
 import json
 import os
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from calib.core.errors import InputError
-from calib.core.fileio import dumps, jsonable
+from calib.core.fileio import dumps
 from calib.io.formats import SUFFIXES
+from calib.io.layout import Layout
+
+from .settings import Settings
+from .work import WorkSpec, prepare_file, run_one
 
 if TYPE_CHECKING:
     from calib.pipeline.preparation import Prepared
+
+    from .calfile import Calibration
 
 CSV_COLUMNS = ("file", "sha256", "success", "status", "message", "coefficient", "coefficient_std",
                "coefficient_std_stat", "coefficient_std_sys", "coefficient2", "coefficient2_std", "order", "clock",
@@ -52,61 +58,6 @@ def expand(paths: Iterable[str | os.PathLike]) -> list[str]:
             raise InputError(f"{text}: matches no capture file ({', '.join(SUFFIXES)})")
         out += found
     return list(dict.fromkeys(out))
-
-
-def load_spec_capture(path: str, spec: dict):
-    """The capture at ``path`` read as ``spec`` (:func:`batch_spec`) says: on a worker."""
-    from calib.io.formats import load_capture
-    from calib.io.layout import Layout
-
-    return load_capture(path, layout=Layout.from_record(spec.get("layout")), **spec.get("options", {}))
-
-
-def run_one(path: str, spec: dict, digest: str | None = None) -> dict:
-    """One capture's row (on a worker): calibrate, or measure with ``spec["calibration"]``; a failure is an
-    ``error`` row with its one-line message, never an exception. ``digest``: the file's sha256, when the
-    client has it already (``--resume`` hashed every file)."""
-    from .calfile import Calibration, sha256
-    from .records import calibrate_record
-
-    row: dict[str, Any] = {"file": path}
-    with failure_in(row):
-        row["sha256"] = digest or sha256(path)
-        capture = load_spec_capture(path, spec)
-        if spec.get("calibration") is not None:
-            calibration = Calibration(**spec["calibration"])
-            result = calibration.apply(capture, **spec.get("hints", {}))
-        else:
-            result = calibrate_record(capture, **spec.get("calibrate", {}))
-            if spec.get("keep") is not None and result.success:    # what 'calibrate --save' writes
-                row["calibration_record"] = Calibration.from_result(result, capture, source=path,
-                                                                    **spec["keep"]).to_dict()
-        row.update(result.to_dict())
-    return jsonable(row)
-
-
-def run_joint(paths: Sequence[str], specs: Sequence[dict], labels: Sequence[str]) -> dict:
-    """One joint calibration (:func:`calib.calibration.joint.calibrate_joint`) of the captures ``paths``, each read as its
-    spec says, on one worker: its record (``labels`` name the captures in it), or an ``error`` row."""
-    from .joint import calibrate_joint
-
-    row: dict[str, Any] = {}
-    with failure_in(row):
-        captures = [load_spec_capture(path, spec) for path, spec in zip(paths, specs)]
-        row.update(calibrate_joint(captures, labels=list(labels), **specs[0].get("calibrate", {})).to_dict())
-    return jsonable(row)
-
-
-@contextlib.contextmanager
-def failure_in(row: dict):
-    """A failure inside becomes ``row``'s ``error`` (its one-line message) and ``error_kind``, never an
-    exception: ``input`` for bad input, ``internal`` for a bug or a resource failure (the batch goes on)."""
-    try:
-        yield
-    except InputError as exc:
-        row.update(error=str(exc).splitlines()[0], error_kind="input")
-    except Exception as exc:
-        row.update(error=f"internal error: {type(exc).__name__}: {exc}", error_kind="internal")
 
 
 def done_digests(output: str | os.PathLike) -> set[str]:
@@ -186,7 +137,7 @@ def dask_client(client=None, *, workers: int | None = None, scheduler: str | Non
         yield own
 
 
-def run_batch(paths: Sequence[str], spec: dict, *, client=None, workers: int | None = None,
+def run_batch(paths: Sequence[str], spec: WorkSpec, *, client=None, workers: int | None = None,
               scheduler: str | None = None, keep_going: bool = False,
               on_row: Callable[[dict], None] | None = None, digests: dict[str, str] | None = None) -> Iterator[dict]:
     """Rows of ``paths`` as they finish (:func:`run_one` on the cluster). Without ``keep_going`` the first
@@ -248,34 +199,23 @@ def batch(paths, *, calibration=None, client=None, workers: int | None = None, s
     return pandas.DataFrame(ordered)
 
 
-def batch_spec(*, calibration=None, layout=None, reading: dict | None = None, hints: dict | None = None,
-               calibrate_options: dict | None = None) -> dict:
-    """What every worker needs to read and calibrate (or measure) a capture, as plain data (``layout`` and
-    ``reading`` as they are: the caller merges them with what ``calibration`` stored)."""
-    from dataclasses import asdict
-
-    from calib.io.layout import Layout
-
-    layout = layout or Layout()
-    return {"layout": layout.record(), "options": dict(reading or {}),
-            "calibration": None if calibration is None else asdict(calibration),
-            "hints": dict(hints or {}), "calibrate": dict(calibrate_options or {})}
+def batch_spec(*, calibration: Calibration | None = None, layout: Layout | None = None,
+               reading: Mapping[str, float] | None = None, hints: Mapping[str, Any] | None = None,
+               calibrate_options: Mapping[str, Any] | None = None) -> WorkSpec:
+    """What every worker needs to read and calibrate (or measure) a capture (``layout`` and ``reading`` as they
+    are: the caller merges them with what ``calibration`` stored); ``calibrate_options``:
+    :func:`calib.calibrate`'s keyword names, ``method`` among them, built into settings and checked here."""
+    hints = dict(hints or {})
+    settings = None if calibration is not None else Settings.build(**dict(calibrate_options or {}))
+    return WorkSpec(layout=layout or Layout(), scalars=dict(reading or {}), settings=settings,
+                    calibration=calibration, fiber_range_m=hints.get("fiber_range_m"),
+                    target_range_m=hints.get("target_range_m"))
 
 
 # -- joint calibration per instrument, prepared on the workers ---------------------------------
 
 
-def prepare_file(path: str, spec: dict) -> tuple[str, float, Prepared]:
-    """On a worker: the capture file ``path`` read and prepared per ``spec`` (:func:`calib.calibration.batches.batch_spec`);
-    its reference delay, to group the captures by instrument."""
-    from calib.pipeline.preparation import PREPARE_OPTIONS, prepare
-
-    capture = load_spec_capture(path, spec)
-    options = {k: v for k, v in spec.get("calibrate", {}).items() if k in PREPARE_OPTIONS}
-    return path, capture.reference_delay_s, prepare(capture, **options)
-
-
-def joint_by_instrument(paths: Sequence[str], spec: dict, *, client) -> list[dict]:
+def joint_by_instrument(paths: Sequence[str], spec: WorkSpec, *, client: Any) -> list[dict]:
     """The captures of ``paths`` prepared on the Dask ``client``'s workers, grouped by reference delay (one
     instrument each), each group of two or more calibrated jointly here; one record per instrument."""
     from .calfile import TAU_REF_TOLERANCE
@@ -290,7 +230,7 @@ def joint_by_instrument(paths: Sequence[str], spec: dict, *, client) -> list[dic
                 break
         else:
             groups.append([item])
-    options = spec.get("calibrate", {})
+    search = spec.calibration_settings().search
     records = []
     for group in groups:
         instrument = {"reference_delay_s": group[0][1], "files": [path for path, _, _ in group]}
@@ -300,6 +240,6 @@ def joint_by_instrument(paths: Sequence[str], spec: dict, *, client) -> list[dic
                                      f"{group[0][1]:.9g} s): a joint calibration needs two or more"})
             continue
         result = joint_from_prepared([p for _, _, p in group], labels=[path for path, _, _ in group],
-                                     order=options.get("order"), bounds=options.get("bounds"))
+                                     order=search.order, bounds=search.bounds)
         records.append({"instrument": instrument, **result.to_dict()})
     return records

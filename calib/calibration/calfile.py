@@ -16,10 +16,11 @@ import json
 import math
 import platform
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,10 +29,14 @@ from calib.core.errors import InputError
 from calib.core.fileio import write_json
 from calib.core.physics import max_range_m
 from calib.core.result import CalibrationResult, Status, own_stds
+from calib.io.layout import Layout
 from calib.pipeline.distance import measure_target
 from calib.pipeline.preparation import clock_doubt, prepare
 
-SCHEMA = "fmcw-calib.calibration.single"
+if TYPE_CHECKING:
+    from .settings import Settings
+
+SCHEMA = "fmcw-calib.calibration"
 SCHEMA_VERSION = 1
 TAU_REF_TOLERANCE = 1e-6
 
@@ -140,12 +145,23 @@ class Calibration:
             input_layout=dict(input_layout or {}), input_options=dict(input_options or {}),
         )
 
+    @classmethod
+    def made(cls, result: CalibrationResult, capture: Capture, settings: Settings, *,
+             source: str | Path | None = None, layout: Layout | None = None,
+             scalars: Mapping[str, float] | None = None) -> Calibration:
+        """What ``calib calibrate --save`` writes (and a service calibration keeps): :meth:`from_result` of
+        ``result``, with the ``settings`` it was found with and how its capture was read (``layout``, and the
+        ``scalars`` the file lacked)."""
+        prepare = settings.prepare
+        return cls.from_result(result, capture, source=source, settings=settings.search.options(),
+                               window=prepare.window, density=prepare.density,
+                               reference_delay_std_s=prepare.reference_delay_std_s,
+                               input_layout=(layout or Layout()).record(), input_options=dict(scalars or {}))
+
     def reading(self, given: dict | None = None, options: dict | None = None):
         """How to read a capture of this calibration's layout: its stored mapping with the mapping options
         ``given`` on top (defaults included), its stored scalars under the ``options`` given; and where each
         stored scalar came from (for the message when a file disagrees)."""
-        from calib.io.layout import Layout
-
         options = dict(options or {})
         layout = Layout.from_record(self.input_layout).merged(dict(given or {}))
         stored = {k: v for k, v in self.input_options.items() if k not in options}

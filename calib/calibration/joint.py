@@ -37,7 +37,8 @@ from calib.pipeline.preparation import Prepared, prepare
 from calib.pipeline.uncertainty import effective_noise_power, fisher_uncertainty
 
 from .calfile import TAU_REF_TOLERANCE
-from .single import calibrate_prepared
+from .settings import Settings
+from .single import calibrate_prepared, given_settings
 
 REACH_SIGMAS = 6.0
 """The joint search looks within this many of the widest single-capture std around the captures' optima."""
@@ -98,14 +99,16 @@ def check_one_instrument(captures: Sequence[Capture], labels: Sequence[str]) -> 
                              "instrument's captures jointly on their own")
 
 
-def calibrate_joint(captures: Sequence[Capture], *, labels: Sequence[str] | None = None, order: int | None = None,
-                    bounds=None, client=None, **prepare_options) -> JointResult:
+def calibrate_joint(captures: Sequence[Capture], *, labels: Sequence[str] | None = None, client: Any = None,
+                    settings: Settings | None = None, **options: Any) -> JointResult:
     """One coefficient over ``captures`` (of one instrument), a distance each.
 
-    ``order``: 1 or 2; default: 2 when most captures' own order tests choose
-    two. ``client``: a ``dask.distributed.Client`` to prepare the captures on
-    (the joint search runs here). ``prepare_options`` go to :func:`calib.prepare`.
+    ``options`` (or ``settings``, :meth:`calib.calibration.settings.Settings.joint`): ``order``, 1 or 2
+    (default: 2 when most captures' own order tests choose two), ``bounds``, and the preparation's
+    (:class:`calib.pipeline.preparation.PrepareSettings`). ``client``: a ``dask.distributed.Client`` to prepare
+    the captures on (the joint search runs here).
     """
+    settings = given_settings(settings, "sweep", options, lambda: Settings.joint(**options))
     start = time.perf_counter()
     captures = list(captures)
     if len(captures) < 2:
@@ -113,10 +116,11 @@ def calibrate_joint(captures: Sequence[Capture], *, labels: Sequence[str] | None
     labels = list(labels) if labels is not None else [f"capture {i}" for i in range(len(captures))]
     check_one_instrument(captures, labels)
     if client is not None:
-        prepared = client.gather(client.map(prepare, captures, pure=False, **prepare_options))
+        prepared = client.gather(client.map(prepare, captures, [settings.prepare] * len(captures), pure=False))
     else:
-        prepared = [prepare(c, **prepare_options) for c in captures]
-    return joint_from_prepared(prepared, labels=labels, order=order, bounds=bounds, start=start)
+        prepared = [prepare(c, settings.prepare) for c in captures]
+    return joint_from_prepared(prepared, labels=labels, order=settings.search.order, bounds=settings.search.bounds,
+                               start=start)
 
 
 @dataclass(frozen=True)

@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,6 +40,12 @@ from calib.core.errors import InputError
 from calib.core.fileio import jsonable
 from calib.core.result import Status
 from calib.pipeline.sweeps import SweepLayout, find_sweeps, select, sweep_capture
+
+from .settings import SearchSettings, Settings
+
+if TYPE_CHECKING:
+    from calib.core.result import CalibrationResult
+    from estimators import Estimator
 
 CONSISTENCY_P = 1e-3
 """Sweeps whose distances scatter more than chi-squared allows at this p-value disagree."""
@@ -133,32 +139,37 @@ class SweepsResult:
         return "\n".join(lines)
 
 
-def calibrate_sweeps(capture: Capture, *, sweeps: str | int = "auto", sweep_index: int | None = None,
-                     order: int | None = None, bounds=None, layout: SweepLayout | None = None,
-                     **prepare_options) -> SweepsResult:
+def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, settings: Settings | None = None,
+                     **options: Any) -> SweepsResult:
     """One coefficient over the sweeps of ``capture`` (:func:`find_sweeps`), a distance each and combined.
 
-    ``sweeps``: ``"auto"`` (all full sweeps) or how many of the first to use;
-    ``bounds``: for the first sweep's coefficient; ``prepare_options`` go to
-    :func:`calib.prepare`.
+    ``options`` (or ``settings``, :class:`calib.calibration.settings.Settings`): ``sweeps``, ``"auto"`` (all
+    full sweeps) or how many of the first to use, or ``sweep_index``; ``order``; ``bounds``, for the first
+    sweep's coefficient; and the preparation's (:class:`calib.pipeline.preparation.PrepareSettings`). The
+    search is the default one (the joint likelihood's, from each sweep's own dense sweep). ``layout``: the
+    sweeps, found already.
     """
     import scipy.stats
 
     from calib.pipeline.preparation import prepare
 
     from .joint import FrameMap, joint_search, joint_status
+    from .single import given_settings
 
+    settings = given_settings(settings, "sweep", options, lambda: Settings.build(**options))
     start = time.perf_counter()
     full = layout or find_sweeps(capture)
-    layout = select(full, sweeps, sweep_index)
-    first = prepare(sweep_capture(capture, layout.spans[0]), reference_clock=layout.spans[0].clock, **prepare_options)
+    check_default_search(full, settings.search)
+    layout = select(full, settings.sweeps, settings.sweep_index)
+    order, bounds = settings.search.order, settings.search.bounds
+    first = prepare(sweep_capture(capture, layout.spans[0]), settings.prepare, reference_clock=layout.spans[0].clock)
     # one clock for all (one coefficient's meaning), and one step: the end-face start frequencies are compared
-    same = dict(prepare_options, clock=first.problem.clock, step=first.resampled.step)
-    prepared = [first] + [prepare(sweep_capture(capture, s), reference_clock=s.clock, **same)
+    same = replace(settings.prepare, clock=first.problem.clock, step=first.resampled.step)
+    prepared = [first] + [prepare(sweep_capture(capture, s), same, reference_clock=s.clock)
                           for s in layout.spans[1:]]
     origin = None                   # the record's first sweep, prepared (the frame's), when it was left out
     if first.problem.clock == "end-face" and layout.spans[0] is not full.spans[0]:
-        origin = prepare(sweep_capture(capture, full.spans[0]), reference_clock=full.spans[0].clock, **same)
+        origin = prepare(sweep_capture(capture, full.spans[0]), same, reference_clock=full.spans[0].clock)
     maps = [FrameMap(s.direction, s.frame_start) for s in layout.spans]
     labels = [f"sweep {i}" for i in range(len(maps))]
     if order is None and any(s.direction < 0 for s in layout.spans):
@@ -307,33 +318,32 @@ def _sweep_distance(prepared, search, i: int, scale=(1.0, 0.0)) -> tuple[float, 
     return distance, gradient, variance, e.fwhm_m
 
 
-def calibrate_record(capture: Capture, *, sweeps: str | int = "auto", sweep_index: int | None = None,
-                     method: str = "sweep", criterion: str = "amplitude", **options):
+def calibrate_record(capture: Capture, method: str | Estimator = "sweep", *, settings: Settings | None = None,
+                     **options: Any) -> CalibrationResult | SweepsResult:
     """:func:`calib.calibrate` of a record of one sweep; :func:`calibrate_sweeps` of several (or of one sweep
     of several, ``sweep_index``), whose result has the same keys and a record per sweep.
 
-    ``sweeps``: ``"auto"`` (default) finds them; ``1`` takes the record for one
-    sweep without looking (a single capture's calibration, as before).
+    ``method``, ``options`` (or ``settings``) as :func:`calib.calibrate`'s, and ``sweeps``: ``"auto"``
+    (default) finds them; ``1`` takes the record for one sweep without looking (a single capture's
+    calibration, as before).
     """
-    from calib.pipeline.preparation import PREPARE_OPTIONS
+    from .single import calibrate, given_settings
 
-    from .single import calibrate
-
-    if sweeps != "auto":
-        try:
-            sweeps = int(sweeps)
-        except (TypeError, ValueError):
-            raise InputError(f"--sweeps takes 'auto' or a number of sweeps, not {sweeps!r}") from None
-    if sweeps == 1 and sweep_index is None:
-        return calibrate(capture, method, criterion=criterion, **options)
+    settings = given_settings(settings, method, options, lambda: Settings.build(method, **options))
+    if settings.sweeps == 1 and settings.sweep_index is None:
+        return calibrate(capture, settings=settings)
     layout = find_sweeps(capture)
-    if layout.shape == "single" and sweep_index in (None, 0):
-        return calibrate(capture, method, criterion=criterion, reference_clock=layout.spans[0].clock, **options)
-    search = {k: v for k, v in options.items() if k not in PREPARE_OPTIONS + ("order", "bounds")}
-    if method != "sweep" or criterion != "amplitude" or search:
-        settings = ", ".join([f"--method {method}"] * (method != "sweep") + [f"--criterion {criterion}"] *
-                             (criterion != "amplitude") + sorted(search))
+    if layout.shape == "single" and settings.sweep_index in (None, 0):
+        return calibrate(capture, settings=settings, reference_clock=layout.spans[0].clock)
+    return calibrate_sweeps(capture, layout=layout, settings=settings)
+
+
+def check_default_search(layout: SweepLayout, search: SearchSettings) -> None:
+    """Refuse a search other than the default for the sweeps of a record (they are calibrated jointly)."""
+    method, criterion = search.method, search.criterion
+    if method != "sweep" or criterion != "amplitude" or search.given:
+        chosen = ", ".join([f"--method {method}"] * (method != "sweep") + [f"--criterion {criterion}"] *
+                           (criterion != "amplitude") + sorted(name for name, _ in search.given))
         raise InputError(f"{layout.describe()}: the sweeps of a record are calibrated jointly with the default "
-                         f"search, without {settings}; calibrate one sweep's capture with them (cut out with "
+                         f"search, without {chosen}; calibrate one sweep's capture with them (cut out with "
                          "calib.pipeline.sweeps.sweep_capture) or leave them out")
-    return calibrate_sweeps(capture, sweeps=sweeps, sweep_index=sweep_index, layout=layout, **options)

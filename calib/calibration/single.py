@@ -10,21 +10,26 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from calib.core.capture import Capture
-from calib.core.errors import InputError, check_choice
+from calib.core.errors import InputError
 from calib.core.physics import default_bounds
 from calib.core.result import CalibrationResult, Status
 from calib.pipeline.distance import measure_target, target_record
-from calib.pipeline.objective import CRITERIA
+from calib.pipeline.objective import Objective
 from calib.pipeline.preparation import Prepared, clock_doubt, prepare
 from calib.pipeline.reference import ClockPhase
 from calib.pipeline.uncertainty import fisher_uncertainty
 
 from .order import OrderTest, choose_order
-from .settings import check_bounds
+from .settings import Bounds, SearchSettings, Settings, check_bounds
+
+if TYPE_CHECKING:
+    from estimators import Estimator
 
 BOOTSTRAP_REPLICATES = 24
 """Noise replicates of an uncertainty without a closed form (``criterion="fwhm"``): the std to ~15 %."""
@@ -34,103 +39,124 @@ BOOTSTRAP_REACH_RESOLUTIONS = 8.0
 """Half width (coefficient resolutions) of a replicate's one-coefficient search around the data's optimum."""
 
 
-AMPLITUDE_ONLY = {"optimistix": "follows the amplitude's gradient (the FWHM's has none through JAX here)",
-                  "emcee": "samples the likelihood, whose criterion is the amplitude"}
-"""Methods whose criterion is the amplitude by construction."""
-
-
-def calibrate(capture: Capture, method: str = "sweep", *, bounds=None, order: int | None = None,
-              window: str = "rectangular", clock: str = "auto", density: float | None = None,
-              fiber_range_m: float | None = None, target_range_m: float | None = None,
-              half_width_bins: float | None = None, reference_delay_std_s: float = 0.0,
-              criterion: str = "amplitude", reference_clock: ClockPhase | None = None,
-              step: int | None = None, **options) -> CalibrationResult:
+def calibrate(capture: Capture, method: str | Estimator = "sweep", *, settings: Settings | None = None,
+              reference_clock: ClockPhase | None = None, **options: Any) -> CalibrationResult:
     """Find the modulation coefficient of a capture and the compensated target distance.
 
     Parameters
     ----------
     capture : Capture
-    method : str
-        Search strategy (:data:`estimators.METHODS`); ``"sweep"`` (default) is a
-        dense grid polished by NLopt (COBYLA; BOBYQA for two coefficients), the most
-        accurate available.
-    bounds : sequence of (float, float), optional
-        Search bounds per coefficient; default :func:`calib.core.physics.default_bounds`.
-    order : {1, 2}, optional
-        Number of coefficients: 2 for third-order dispersion. Default: from the
-        data (:func:`choose_order`).
-    window, clock, density, fiber_range_m, target_range_m, half_width_bins, reference_delay_std_s, reference_clock, step
-        See :func:`prepare`.
-    criterion : {"amplitude", "fwhm"}
-        What a coefficient is judged by: the compensated peak's amplitude
-        (default, the paper's peak-variation criterion) or its FWHM
-        (:func:`calibrate_prepared`).
+    method : str or Estimator
+        Search strategy: a name of :data:`estimators.METHODS` (``"sweep"``, the default, is a dense grid
+        polished by NLopt: COBYLA, BOBYQA for two coefficients, the most accurate available), or an estimator
+        object holding its own settings (``estimators.NLopt("LN_COBYLA")``).
+    settings : Settings, optional
+        Everything below, built and checked already (:meth:`Settings.build`); then give neither ``method`` nor
+        ``options``.
+    reference_clock : ClockPhase, optional
+        The reference phase, when already taken (:func:`calib.pipeline.sweeps.find_sweeps`).
     **options
-        Settings of the estimator (e.g. ``points=5, finish="none"`` for the paper's sweep).
+        By name: the search's ``bounds`` (per coefficient; default :func:`calib.core.physics.default_bounds`),
+        ``order`` (1 or 2; default from the data, :func:`calib.calibration.order.choose_order`) and
+        ``criterion`` (``"amplitude"``, the paper's peak criterion, or ``"fwhm"``); the preparation's
+        (:class:`calib.pipeline.preparation.PrepareSettings`: ``window``, ``clock``, ``density``,
+        ``fiber_range_m``, ``target_range_m``, ``half_width_bins``, ``reference_delay_std_s``, ``step``); and the
+        strategy's own (e.g. ``points=5, finish="none"`` for the paper's sweep).
 
     Returns
     -------
     CalibrationResult
     """
-    import estimators
-
-    estimators.get(method, **options)  # unknown method or option: fail before the work
+    settings = given_settings(settings, method, options, lambda: Settings.build(method, record=False, **options))
     start = time.perf_counter()
-    prepared = prepare(capture, window=window, clock=clock, density=density, fiber_range_m=fiber_range_m,
-                       target_range_m=target_range_m, half_width_bins=half_width_bins,
-                       reference_delay_std_s=reference_delay_std_s, reference_clock=reference_clock, step=step)
-    result = calibrate_prepared(prepared, method, bounds=bounds, order=order, criterion=criterion, **options)
+    prepared = prepare(capture, settings.prepare, reference_clock=reference_clock)
+    result = calibrate_prepared(prepared, settings=settings.search)
     return result.replace(elapsed_s=time.perf_counter() - start)
 
 
-def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None, order: int | None = None,
-                       order_test: OrderTest | None = None, criterion: str = "amplitude",
-                       replicates: int = BOOTSTRAP_REPLICATES, **options) -> CalibrationResult:
+def calibrate_prepared(prepared: Prepared, method: str | Estimator = "sweep", *,
+                       settings: SearchSettings | None = None, order_test: OrderTest | None = None,
+                       replicates: int = BOOTSTRAP_REPLICATES, **options: Any) -> CalibrationResult:
     """The search and the report on a prepared capture (many methods can share one preparation).
 
-    ``order=None`` takes the order from the data (:func:`choose_order`; or
-    ``order_test``, the test already made on this preparation); ``bounds``
-    are then one pair, for ``k``. ``criterion="fwhm"`` judges a coefficient
-    by the compensated peak's FWHM (minimised) instead of its amplitude; the
-    FWHM estimate has no closed-form uncertainty, so its covariance is that
-    of the same search over ``replicates`` noise replicates
-    (:meth:`Prepared.replicate`, :func:`bootstrap_covariance`); and it is
-    biased (on the noise-free small Table-1 scene by -13 nm, 16 times its
-    replicate std): its distance's departure from the amplitude criterion's
-    on the same data is a systematic term of the distance.
+    ``method`` and ``options`` (or ``settings``, :class:`SearchSettings`) as :func:`calibrate`'s, but the
+    preparation's. ``order=None`` takes the order from the data (:func:`choose_order`; or ``order_test``,
+    the test already made on this preparation); ``bounds`` are then one pair, for ``k``.
+    ``criterion="fwhm"`` judges a coefficient by the compensated peak's FWHM (minimised) instead of its
+    amplitude; the FWHM estimate has no closed-form uncertainty, so its covariance is that of the same search
+    over ``replicates`` noise replicates (:meth:`Prepared.replicate`, :func:`bootstrap_covariance`); and it is
+    biased: its distance's departure from the amplitude criterion's on the same data is a systematic term of
+    the distance.
+
+    The steps: the order (:func:`decide_order`), the bounds (:func:`search_bounds`), the search
+    (:func:`run_search`), the report at the optimum (:func:`reported`), its uncertainty
+    (:func:`with_uncertainty`), the distance referred to the sweep start, what the choice of order leaves
+    open (:func:`with_order_choice`), the systematic part (:func:`with_systematic`), every target's distance
+    and the statuses the preparation calls for (:func:`with_statuses`).
     """
-    import estimators
+    search = given_settings(settings, method, options, lambda: SearchSettings.build(method, **options))
+    start = time.perf_counter()
+    order, order_test = decide_order(prepared, search, order_test)
+    bounds = search_bounds(prepared, search.bounds, order, order_test)
+    result = reported(prepared, search, *run_search(prepared, search, order, bounds, order_test), start=start)
+    result, criterion_shift = with_uncertainty(prepared, search, result, replicates)
+    scale = prepared.distance_scale(result.coefficient)
+    result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
+    result = with_order_choice(result, order_test)
+    result = with_systematic(prepared, result, criterion_shift * scale)
+    result = with_targets(prepared, result)
+    return with_statuses(prepared, result, order_test)
 
-    check_choice(criterion, CRITERIA, "criterion")
-    if criterion != "amplitude" and method in AMPLITUDE_ONLY:
-        raise InputError(f"--criterion {criterion} needs a derivative-free point estimator (sweep, brent, nlopt): "
-                         f"{method} {AMPLITUDE_ONLY[method]}")
 
-    if order is None and bounds is not None and len(tuple(bounds)) != 1:
-        raise InputError(f"{len(tuple(bounds))} pair(s) of bounds for an order the data choose: give one pair "
-                         "(for k), or the order too (--order 2 with two pairs, one per coefficient)")
-    if order not in (None, 1, 2):
-        raise InputError(f"order must be 1 or 2, got {order}")
-    estimator = estimators.get(method, **options)
-    search_start = time.perf_counter()
-    if order is None:
-        order_test = order_test or choose_order(prepared, bounds)
-        order = min(order_test.order, estimator.max_order)     # and a status, below, when that is short
-    else:
-        order_test = None
+def given_settings(settings: Any, method: Any, options: dict[str, Any], build: Callable[[], Any]) -> Any:
+    """``settings`` when given (and then neither a method nor options), else what ``build`` makes of those."""
+    if settings is None:
+        return build()
+    if options or not (isinstance(method, str) and method == "sweep"):
+        raise InputError("give the settings, or a method and its options: not both")
+    return settings
+
+
+def decide_order(prepared: Prepared, search: SearchSettings,
+                 order_test: OrderTest | None) -> tuple[int, OrderTest | None]:
+    """The number of coefficients to search: the one asked for, or the data's (the test given or made here),
+    no more than the strategy searches (a status says so, :func:`with_statuses`)."""
+    if search.order is not None:
+        return search.order, None
+    order_test = order_test or choose_order(prepared, search.bounds)
+    return min(order_test.order, search.estimator.max_order), order_test
+
+
+def search_bounds(prepared: Prepared, bounds: Bounds | None, order: int, order_test: OrderTest | None) -> Bounds:
+    """The bounds of ``order`` coefficients: from physics, or as given; with the order from the data the pair
+    given is ``k``'s, and ``k2``'s (when the data need it) from physics."""
     tau_ref = prepared.resampled.tau_ref_s
     if bounds is None:
         bounds = default_bounds(tau_ref, order)
-    elif order_test is not None:      # one pair given, for k; k2's (if the data need it) from physics
+    elif order_test is not None:
         bounds = check_bounds(bounds, 1) + default_bounds(tau_ref, order)[1:]
-    bounds = check_bounds(bounds, order)
-    objective = prepared.objective(order, criterion)
-    reuse = order_test is not None and method == "sweep" and not options and criterion == "amplitude"
-    found = order_test.fits[order] if reuse else estimator.minimize(objective, bounds)  # the default search: made
+    return check_bounds(bounds, order)
+
+
+def run_search(prepared: Prepared, search: SearchSettings, order: int, bounds: Bounds,
+               order_test: OrderTest | None) -> tuple[CalibrationResult, Objective, int, Bounds, OrderTest | None]:
+    """The strategy's search of ``bounds`` on the prepared objective; the default search is the order test's
+    own fit, made already. Returns what :func:`reported` takes: the search's result, the objective, the order
+    test's other evaluations, the bounds and the test."""
+    objective = prepared.objective(order, search.criterion)
+    reuse = order_test is not None and search.is_default_sweep
+    found = order_test.fits[order] if reuse else search.estimator.minimize(objective, bounds)
     tested = sum(r.nfev for o, r in order_test.fits.items() if not (reuse and o == order)) if order_test else 0
+    return found, objective, tested, bounds, order_test
+
+
+def reported(prepared: Prepared, search: SearchSettings, found: CalibrationResult, objective: Objective,
+             tested: int, bounds: Bounds, order_test: OrderTest | None, *, start: float) -> CalibrationResult:
+    """The result at the search's optimum: the objective evaluated there once more (the compensated peak, its
+    distance and FWHM) beside the uncompensated figures, the clock and the order test."""
     x = found.x
     final = objective.evaluate(x[0], x[1] if x.size > 1 else None)
-    timings = dict(prepared.timings_s, search=time.perf_counter() - search_start)
+    timings = dict(prepared.timings_s, search=time.perf_counter() - start)
     result = found.replace(
         nfev=found.nfev + tested + 1,  # the estimator's evaluations, the order test's others, the final report
         fun=-final.amplitude,
@@ -146,19 +172,29 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
         uncompensated_fwhm_m=prepared.target.fwhm_m,
         timings_s=timings,
         clock=prepared.problem.clock,
-        criterion=criterion,
+        criterion=search.criterion,
         clock_test=prepared.clock_test.record() if prepared.clock_test is not None else {},
-        order=order,
+        order=len(bounds),
         order_test=order_test.record() if order_test is not None else {},
     )
     if math.isfinite(found.coefficient):  # the estimator reports its own (posterior) estimate
         result = result.replace(coefficient=found.coefficient, coefficient2=found.coefficient2)
-    uncertainty = fisher_uncertainty(prepared.noise_model(), result.distance_m, final.amplitude, order=order)
+    return result
+
+
+def with_uncertainty(prepared: Prepared, search: SearchSettings, result: CalibrationResult,
+                     replicates: int) -> tuple[CalibrationResult, float]:
+    """``result`` with its noise figures and, but where the strategy gave its own (a posterior), the Fisher
+    covariance at the optimum; with the FWHM criterion the covariance of noise replicates instead, and that
+    criterion's distance shift from the amplitude criterion's (returned beside the result)."""
+    order = result.order
+    uncertainty = fisher_uncertainty(prepared.noise_model(), result.distance_m, result.peak_amplitude, order=order)
     result = result.replace(noise_sigma=uncertainty.noise_sigma, snr_fiber=uncertainty.snr_fiber,
                             snr_target=uncertainty.snr_target)
     criterion_shift = 0.0
-    if criterion != "amplitude":
-        fields, spent = bootstrap_covariance(prepared, estimator, bounds, result.x, criterion, replicates)
+    if search.criterion != "amplitude":
+        estimator, bounds = search.estimator, result.bounds
+        fields, spent = bootstrap_covariance(prepared, estimator, bounds, result.x, search.criterion, replicates)
         # the criterion's own bias: how far the amplitude criterion's distance is on the same data
         reference = prepared.objective(order)
         found_a = estimator.minimize(reference, bounds)
@@ -171,32 +207,56 @@ def calibrate_prepared(prepared: Prepared, method: str = "sweep", *, bounds=None
                                 coefficient_std=uncertainty.std("coefficient"),
                                 coefficient2_std=uncertainty.std("coefficient2") if order == 2 else math.nan,
                                 distance_std_m=uncertainty.std("distance_m"))
-    scale = prepared.distance_scale(result.coefficient)
-    result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
+    return result, criterion_shift
+
+
+def with_order_choice(result: CalibrationResult, order_test: OrderTest | None) -> CalibrationResult:
+    """``result`` with the model's own stds kept (``*_std_stat``) and, where the data chose the order, what
+    that choice leaves open: the coefficients' spread, the open covariance and the distance averaged over
+    both models (:class:`calib.calibration.order.OrderTest`)."""
     result = result.replace(coefficient_std_stat=result.coefficient_std, coefficient2_std_stat=result.coefficient2_std)
-    if order_test is not None and order == order_test.order:      # the order was the data's choice
-        result = with_coefficient_spread(result, order_test.coefficient_spread(order))
-        result = result.replace(open_covariance=order_test.open_covariance())
-        distance, distance_std = order_test.averaged(result.distance_m, result.distance_std_m)
-        result = result.replace(distance_m=distance, distance_std_m=distance_std,
-                                intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
-                                                    result.distance_std_m, distance, distance_std))
-    systematic = math.hypot(prepared.systematic_relative() * abs(result.distance_m), criterion_shift * scale)
+    order = result.order
+    if order_test is None or order != order_test.order:
+        return result
+    result = with_coefficient_spread(result, order_test.coefficient_spread(order))
+    result = result.replace(open_covariance=order_test.open_covariance())
+    distance, distance_std = order_test.averaged(result.distance_m, result.distance_std_m)
+    return result.replace(distance_m=distance, distance_std_m=distance_std,
+                          intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
+                                              result.distance_std_m, distance, distance_std))
+
+
+def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shift_m: float) -> CalibrationResult:
+    """``result``'s distance std as the total of its statistical part and the systematic one
+    (:meth:`Prepared.systematic_relative`: ``tau_ref``'s and the end-face clock's scale; and the criterion's
+    shift), each kept apart."""
+    systematic = math.hypot(prepared.systematic_relative() * abs(result.distance_m), criterion_shift_m)
     total = math.hypot(result.distance_std_m, systematic)
-    result = result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
-                            distance_std_m=total,
-                            intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
-                                                result.distance_std_m, result.distance_m, total))
+    return result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
+                          distance_std_m=total,
+                          intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
+                                              result.distance_std_m, result.distance_m, total))
+
+
+def with_targets(prepared: Prepared, result: CalibrationResult) -> CalibrationResult:
+    """``result`` with every target's record: the primary's from the result, the others measured at its
+    coefficient (:func:`calib.pipeline.distance.measure_target`), by range."""
     primary = target_record(prepared, prepared.target, distance_m=result.distance_m,
                             distance_std_m=result.distance_std_m, fwhm_m=result.fwhm_m, amplitude=result.peak_amplitude)
     others = [measure_target(prepared, target, result) for target in prepared.targets[1:]]
-    result = result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
+    return result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
+
+
+def with_statuses(prepared: Prepared, result: CalibrationResult, order_test: OrderTest | None) -> CalibrationResult:
+    """A successful ``result`` made ``ambiguous`` (the end face is not sure), ``clock`` (a synthetic clock on
+    an end face that is no tone) or ``order`` (the data need a coefficient the strategy does not search), and
+    ``flat`` where the data cannot place the coefficient (:func:`flat_check`)."""
     if prepared.ambiguity and result.success:
         result = result.with_status(Status.AMBIGUOUS, prepared.ambiguity)
     doubt = clock_doubt(prepared)
     if result.success and doubt:
         result = result.with_status(Status.CLOCK, doubt)
-    if order_test is not None and order < order_test.order and result.success:
+    if order_test is not None and result.order < order_test.order and result.success:
         result = result.with_status(Status.ORDER, f"likelihood ratio {order_test.statistic:.1f} "
                                                   f"> {order_test.threshold:g}")
     return flat_check(result)

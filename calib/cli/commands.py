@@ -7,6 +7,7 @@ from __future__ import annotations
 import sys
 import time
 
+from calib.calibration.settings import Settings, split_bounds
 from calib.core.errors import InputError, check_choice
 from calib.io.reading import ReadingOptions
 
@@ -41,29 +42,16 @@ def _loader(args, calibration=None):
     return lambda path: _load(path, args, calibration)[0]
 
 
-def _bounds(args):
-    if args.bounds is None:
-        return None
-    values = list(args.bounds)
-    if len(values) not in (2, 4):
-        raise InputError(f"--bounds takes 2 numbers (LO HI) or 4 with --order 2, got {len(values)}")
-    return [tuple(values[i:i + 2]) for i in range(0, len(values), 2)]
-
-
 def _estimator_options(args) -> dict:
     return {option: getattr(args, flag) for flag, option in ESTIMATOR_OPTIONS.items()
             if getattr(args, flag, None) is not None}
 
 
-def _calibration_kwargs(args) -> dict:
-    return dict(method=args.method, bounds=_bounds(args), order=args.order, criterion=args.criterion,
-                **_preparation_kwargs(args), **_estimator_options(args))
-
-
-def _record_kwargs(args) -> dict:
-    """:func:`calib.calibration.records.calibrate_record`'s: the calibration's and the sweeps'."""
-    return dict(_calibration_kwargs(args), sweeps=getattr(args, "sweeps", "auto"),
-                sweep_index=getattr(args, "sweep_index", None))
+def _settings(args) -> Settings:
+    """The calibration's settings from the command's options, built and checked once, before any file is read."""
+    return Settings.build(args.method, bounds=split_bounds(args.bounds), order=args.order, criterion=args.criterion,
+                          sweeps=getattr(args, "sweeps", "auto"), sweep_index=getattr(args, "sweep_index", None),
+                          **_preparation_kwargs(args), **_estimator_options(args))
 
 
 def _print_json(record: dict) -> None:
@@ -117,7 +105,7 @@ def _calibrate_joint(args) -> int:
     if args.save:
         raise InputError("--save stores one capture's calibration; a joint calibration's record is its --json")
     captures = [_load(path, args)[0] for path in paths]
-    result = calibrate_joint(captures, labels=[str(p) for p in paths], order=args.order, bounds=_bounds(args),
+    result = calibrate_joint(captures, labels=[str(p) for p in paths], order=args.order, bounds=split_bounds(args.bounds),
                              **_preparation_kwargs(args))
     record = result.to_dict()
     _write_output(args, record)
@@ -136,8 +124,6 @@ def _calibrate_joint(args) -> int:
 
 
 def _calibrate(args) -> int:
-    import estimators
-
     if args.joint:
         return _calibrate_joint(args)
     if not args.capture:
@@ -148,10 +134,10 @@ def _calibrate(args) -> int:
 
     from .text import timings_text
 
-    estimators.get(args.method, **_estimator_options(args))  # fail fast, before loading
+    settings = _settings(args)  # fail fast, before loading
     start = time.perf_counter()
     capture, loaded = _load(args.capture, args)
-    result = calibrate_record(capture, **_record_kwargs(args))
+    result = calibrate_record(capture, settings=settings)
     header = (f"{args.capture}: {capture.n_samples:,} samples at {capture.fs / 1e6:g} MHz, "
               f"tau_ref {capture.reference_delay_s * 1e9:.6g} ns")
     if isinstance(result, SweepsResult):
@@ -163,11 +149,8 @@ def _calibrate(args) -> int:
     if args.save:
         from calib.calibration.calfile import Calibration
 
-        layout, options, _ = ReadingOptions.from_namespace(args).resolve()
-        Calibration.from_result(result, capture, source=args.capture, settings=_estimator_options(args),
-                                window=args.window, density=args.density,
-                                reference_delay_std_s=args.reference_delay_std_s,
-                                input_layout=layout.record(), input_options=options).save(args.save)
+        layout, scalars, _ = ReadingOptions.from_namespace(args).resolve()
+        Calibration.made(result, capture, settings, source=args.capture, layout=layout, scalars=scalars).save(args.save)
         record["calibration_file"] = str(args.save)
     _write_output(args, record)
     if args.json:
@@ -191,7 +174,7 @@ def _compare(args) -> int:
         _said(f"{args.capture}: prepared in {prepare_s:.2f} s (stages shared by every strategy below)")
         print(COMPARE_HEADER)
     worst = EXIT_OK
-    for label, result in compare(prepared, order=args.order, bounds=_bounds(args), steps=args.steps,
+    for label, result in compare(prepared, order=args.order, bounds=split_bounds(args.bounds), steps=args.steps,
                                  fwhm=args.fwhm):
         if not result.success:
             worst = EXIT_UNSUCCESSFUL
@@ -248,18 +231,15 @@ def _repeat(args) -> int:
 
 
 def _batch(args) -> int:
-    from calib.calibration.batches import RowWriter, batch_spec, done_digests, expand, run_batch
+    from calib.calibration.batches import RowWriter, done_digests, expand, run_batch
     from calib.calibration.calfile import Calibration, sha256
+    from calib.calibration.work import WorkSpec
 
     files = expand(args.paths)
     calibration = Calibration.load(args.calibration) if args.calibration else None
-    layout, options, _ = ReadingOptions.from_namespace(args).resolve(calibration)
-    spec = batch_spec(calibration=calibration, layout=layout, reading=options, hints=_hints(args),
-                      calibrate_options=None if calibration else _record_kwargs(args))
-    if calibration is None:
-        import estimators
-
-        estimators.get(args.method, **_estimator_options(args))  # fail fast, before any worker starts
+    layout, scalars, _ = ReadingOptions.from_namespace(args).resolve(calibration)
+    spec = WorkSpec(layout=layout, scalars=scalars, calibration=calibration,
+                    settings=None if calibration else _settings(args), **_hints(args))  # fail fast, before any worker
     if args.joint:
         return _batch_joint(args, files, spec, calibration)
     digests = None
@@ -334,24 +314,24 @@ def _report(args) -> int:
     from calib.pipeline.preparation import prepare
     from calib.report.page import write_report
 
+    settings = _settings(args)
     first = _load(args.captures[0], args)[0]
     start = time.perf_counter()
-    prepared = prepare(first, **_preparation_kwargs(args))
-    result = calibrate_prepared(prepared, args.method, bounds=_bounds(args), order=args.order,
-                                criterion=args.criterion, **_estimator_options(args))
+    prepared = prepare(first, settings.prepare)
+    result = calibrate_prepared(prepared, settings=settings.search)
     result = result.replace(elapsed_s=time.perf_counter() - start)
     repeats = []
     if len(args.captures) > 1 and result.success:
         calibration = Calibration.from_result(result, first, window=args.window, density=args.density)
         repeats = repeat_rows(calibration, args.captures, load=_loader(args), first=first, first_prepared=prepared,
                               **_hints(args))
-    settings = {k: v for k, v in dict(method=args.method, order=args.order, criterion=args.criterion,
-                                      bounds=_bounds(args), **_preparation_kwargs(args),
-                                      **_estimator_options(args)).items() if v not in (None, 0.0)}
+    shown = {k: v for k, v in dict(method=args.method, order=args.order, criterion=args.criterion,
+                                   bounds=split_bounds(args.bounds), **_preparation_kwargs(args),
+                                   **_estimator_options(args)).items() if v not in (None, 0.0)}
     layout, options, _ = ReadingOptions.from_namespace(args).resolve()
-    settings.update(layout.record(), **options)
+    shown.update(layout.record(), **options)
     inputs = [(str(path), sha256(path)) for path in args.captures]
-    index = write_report(args.output, prepared, result, repeats=repeats, inputs=inputs, settings=settings,
+    index = write_report(args.output, prepared, result, repeats=repeats, inputs=inputs, settings=shown,
                          title=str(args.captures[0]), version=installed_version())
     _said(f"wrote {index}")
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
@@ -456,12 +436,13 @@ def _demo(args) -> int:
     from calib.sim.simulate import simulate
 
     scene = load_scene(args.scene)
+    settings = _settings(args)
     if not args.json:
         _said(f"simulating {scene.name}: {scene.n_samples:,} samples a channel at {scene.fs_hz / 1e6:g} MHz ...")
     start = time.perf_counter()
     capture = simulate(scene, rng=args.seed)
     simulated = time.perf_counter() - start
-    result = calibrate_record(capture, **_calibration_kwargs(args))
+    result = calibrate_record(capture, settings=settings)
     truth = scene.truth()
     record = dict(result.to_dict(), scene=scene.name, simulate_s=simulated, truth=truth)
     _write_output(args, record)

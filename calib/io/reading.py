@@ -11,17 +11,23 @@ from __future__ import annotations
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from calib.core.errors import InputError
 
 from .layout import BYTEORDERS, DTYPES, FORMATS, Layout
 
-if TYPE_CHECKING:
-    from calib.calibration.calfile import Calibration
-
 QUERY_NAME = re.compile(r"[a-z][a-z_-]{0,39}")
 """What an upload's query parameter may be called (anything else is refused before it is looked up)."""
+
+
+class StoredReading(Protocol):
+    """What kept how its capture was read (a calibration file, :class:`calib.calibration.calfile.Calibration`)."""
+
+    def reading(self, given: dict[str, Any] | None = None,
+                options: dict[str, float] | None = None) -> tuple[Layout, dict[str, float], dict[str, str]]:
+        """The stored mapping with ``given`` on top, the stored scalars under ``options``, and their origins."""
+        ...
 
 
 class OptionError(ValueError):
@@ -139,7 +145,7 @@ class ReadingOptions:
         return {option.name: getattr(self, option.name) for option in OPTIONS
                 if option.scalar and getattr(self, option.name) is not None}
 
-    def resolve(self, calibration: Calibration | None = None) -> tuple[Layout, dict[str, float], dict[str, str]]:
+    def resolve(self, calibration: StoredReading | None = None) -> tuple[Layout, dict[str, float], dict[str, str]]:
         """The input mapping and the scalars, on top of what ``calibration`` stored (its
         :meth:`~calib.calibration.calfile.Calibration.reading`); and where each stored scalar came from."""
         if calibration is None:
@@ -183,4 +189,4 @@ def query_params(options: Mapping[str, Any]) -> dict[str, str]:
     return params
 
 
-__all__ = ["OPTIONS", "Option", "OptionError", "ReadingOptions", "parse_value", "query_params"]
+__all__ = ["OPTIONS", "Option", "OptionError", "ReadingOptions", "StoredReading", "parse_value", "query_params"]

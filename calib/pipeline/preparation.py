@@ -11,7 +11,8 @@ from __future__ import annotations
 import functools
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
 
 import numpy as np
 
@@ -28,11 +29,6 @@ from .peaks import Peak, PeakFit, identify_peaks
 from .reference import STEP_FILL, ClockPhase, ReferenceResampled, resample_measurement
 from .separation import START_DEGREE, Separated, separate
 from .uncertainty import MAX_SNR_PER_SAMPLE, NoiseModel, noise_power, noise_variance, raw_noise_sigma
-
-PREPARE_OPTIONS = ("window", "clock", "density", "fiber_range_m", "target_range_m", "half_width_bins",
-                   "reference_delay_std_s", "step")
-"""Options of :func:`prepare` (the rest of :func:`calibrate`'s go to the estimator)."""
-
 
 CLOCK_THRESHOLD = 16.27
 """The end face is not a tone when its phase's terms beyond the line (degrees 2 to :data:`START_DEGREE`) are
@@ -272,10 +268,11 @@ class Prepared:
         raw = self.capture.measurement
         noisy = replace(self.capture, measurement=raw + sigma * rng.standard_normal(raw.size))
         resampled = resample_measurement(noisy, clock=self.resampled.clock, step=self.resampled.step)
-        return prepare_resampled(resampled, window=self.window, clock=self.problem.clock, density=self.density,
-                                 fiber_range_m=self.fiber.range_m, target_range_m=self.target.range_m,
-                                 half_width_bins=self.half_width_bins,
-                                 reference_delay_std_s=self.reference_delay_std_relative * self.resampled.tau_ref_s)
+        settings = PrepareSettings(window=self.window, clock=self.problem.clock, density=self.density,
+                                   fiber_range_m=self.fiber.range_m, target_range_m=self.target.range_m,
+                                   half_width_bins=self.half_width_bins,
+                                   reference_delay_std_s=self.reference_delay_std_relative * self.resampled.tau_ref_s)
+        return prepare_resampled(resampled, settings)
 
     def raw_noise_sigma(self) -> float:
         """White noise of the raw measurement channel (its units), from the band above its fastest beat
@@ -315,28 +312,21 @@ class Prepared:
         return 1.0 / (1.0 - 2.0 * coefficient * start) if start else 1.0
 
 
-def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "auto", density: float | None = None,
-            fiber_range_m: float | None = None, target_range_m: float | None = None,
-            half_width_bins: float | None = None, reference_delay_std_s: float = 0.0,
-            reference_clock: ClockPhase | None = None, step: int | None = None) -> Prepared:
-    """Run the one-off stages on a capture.
+@dataclass(frozen=True)
+class PrepareSettings:
+    """The options of the one-off stages (:func:`prepare`), checked when made.
 
-    Parameters
+    Attributes
     ----------
-    capture : Capture
     window : str
         Spectral window of every distance spectrum (``rectangular``, as the paper).
     clock : {"auto", "synthetic", "end-face"}
         Modulated clock (:mod:`calib.pipeline.compensation`). ``auto`` (default): the
         synthetic clock when the end face is a tone, else the end-face clock
-        (:func:`choose_clock`). ``synthetic``:
-        the fitted end-face tone, the paper's Discussion; in white measurement
-        noise it reaches the joint-model bound (the benchmark suite: RMS over
-        bound 0.90-1.06, against 1.30-1.88 for the end-face clock at a -10 dB
-        target).
-        ``end-face``: the paper's main method, the measured end-face phase;
-        better when the reference is noisy and the measurement clean (it
-        cancels the clock jitter the two share).
+        (:func:`choose_clock`). ``synthetic``: the fitted end-face tone, the paper's Discussion, which in
+        white measurement noise reaches the joint-model bound. ``end-face``: the paper's main method, the
+        measured end-face phase; better when the reference is noisy and the measurement clean (it cancels
+        the clock jitter the two share).
     density : float, optional
         Synthetic clock density (half cycles per sample).
     fiber_range_m, target_range_m : float, optional
@@ -346,31 +336,71 @@ def prepare(capture: Capture, *, window: str = "rectangular", clock: str = "auto
         Band-pass half width (bins); default from the peak spacing.
     reference_delay_std_s : float
         Standard uncertainty of ``reference_delay_s`` (s): a systematic part of every distance.
-    reference_clock : ClockPhase, optional
-        The reference phase, when already taken (:func:`calib.pipeline.sweeps.find_sweeps` takes every sweep's at once).
     step : int, optional
         Reference half cycles per resampled sample; default from the two channels
         (:func:`calib.pipeline.reference.measurement_step`: 1 unless the measurement's beats lie far below the
         resampled Nyquist frequency). The result does not depend on it beyond its noise.
     """
-    check_window(window)
-    if not (math.isfinite(reference_delay_std_s) and reference_delay_std_s >= 0):
-        raise InputError(f"reference_delay_std_s must be >= 0 (s), got {reference_delay_std_s}")
-    check_choice(clock, ("auto",) + CLOCKS, "clock")
-    options = dict(window=window, clock=clock, density=density, fiber_range_m=fiber_range_m,
-                   target_range_m=target_range_m, half_width_bins=half_width_bins,
-                   reference_delay_std_s=reference_delay_std_s)
+
+    window: str = "rectangular"
+    clock: str = "auto"
+    density: float | None = None
+    fiber_range_m: float | None = None
+    target_range_m: float | None = None
+    half_width_bins: float | None = None
+    reference_delay_std_s: float = 0.0
+    step: int | None = None
+
+    def __post_init__(self) -> None:
+        check_window(self.window)
+        if not (math.isfinite(self.reference_delay_std_s) and self.reference_delay_std_s >= 0):
+            raise InputError(f"reference_delay_std_s must be >= 0 (s), got {self.reference_delay_std_s}")
+        check_choice(self.clock, ("auto",) + CLOCKS, "clock")
+
+
+PREPARE_OPTIONS = tuple(f.name for f in fields(PrepareSettings))
+"""Options of :func:`prepare` (the rest of :func:`calib.calibrate`'s go to the search): the fields of
+:class:`PrepareSettings`."""
+
+
+def prepare(capture: Capture, settings: PrepareSettings | None = None, *, reference_clock: ClockPhase | None = None,
+            **options: Any) -> Prepared:
+    """Run the one-off stages on a capture.
+
+    Parameters
+    ----------
+    capture : Capture
+    settings : PrepareSettings, optional
+        The options, made and checked already; or give them by name (``**options``: the fields of
+        :class:`PrepareSettings`, ``window=``, ``clock=``, ...).
+    reference_clock : ClockPhase, optional
+        The reference phase, when already taken (:func:`calib.pipeline.sweeps.find_sweeps` takes every sweep's
+        at once).
+    """
+    settings = prepare_settings(settings, options)
     start = time.perf_counter()
-    resampled = resample_measurement(capture, clock=reference_clock, step=step)
+    resampled = resample_measurement(capture, clock=reference_clock, step=settings.step)
     elapsed = time.perf_counter() - start
-    prepared = prepare_resampled(resampled, **options)
-    if step is None and resampled.step > 1 and aliased(prepared):
+    prepared = prepare_resampled(resampled, settings)
+    if settings.step is None and resampled.step > 1 and aliased(prepared):
         # a beat the raw periodogram missed came back from beyond the step's Nyquist frequency: every half cycle
         start = time.perf_counter()
         resampled = resample_measurement(capture, clock=resampled.clock, step=1)
         elapsed += time.perf_counter() - start
-        prepared = prepare_resampled(resampled, **options)
+        prepared = prepare_resampled(resampled, settings)
     return replace(prepared, timings_s={"reference_resampling": elapsed, **prepared.timings_s}, capture=capture)
+
+
+def prepare_settings(settings: PrepareSettings | None, options: dict[str, Any]) -> PrepareSettings:
+    """``settings``, or the :class:`PrepareSettings` of ``options`` by name (one or the other)."""
+    if settings is not None:
+        if options:
+            raise InputError(f"give the preparation's settings or its options {sorted(options)}, not both")
+        return settings
+    unknown = sorted(set(options) - set(PREPARE_OPTIONS))
+    if unknown:
+        raise InputError(f"the preparation takes no option(s) {unknown}; it takes {list(PREPARE_OPTIONS)}")
+    return PrepareSettings(**options)
 
 
 ALIAS_GUARD = 1.5
@@ -383,19 +413,17 @@ def aliased(prepared: Prepared) -> bool:
     return any(p.frequency > ALIAS_GUARD * STEP_FILL for p in prepared.peaks)
 
 
-def prepare_resampled(resampled: ReferenceResampled, *, window: str = "rectangular", clock: str = "auto",
-                      density: float | None = None, fiber_range_m: float | None = None,
-                      target_range_m: float | None = None, half_width_bins: float | None = None,
-                      reference_delay_std_s: float = 0.0) -> Prepared:
-    """The stages of :func:`prepare` after reference resampling (its options), on a resampled record."""
+def prepare_resampled(resampled: ReferenceResampled, settings: PrepareSettings) -> Prepared:
+    """The stages of :func:`prepare` after reference resampling, on a resampled record."""
+    window, clock, half_width_bins = settings.window, settings.clock, settings.half_width_bins
     timings: dict[str, float] = {}
     start = time.perf_counter()
     y = resampled.samples
     y -= y.mean()   # a DC offset's sidelobes would reach every band: take it out (a real offset, not a peak)
     range_per_cycle = resampled.range_per_cycle_m
     spec = distance_spectrum(y, window)
-    choice = identify_peaks(spec, range_per_cycle_m=range_per_cycle, fiber_range_m=fiber_range_m,
-                            target_range_m=target_range_m)
+    choice = identify_peaks(spec, range_per_cycle_m=range_per_cycle, fiber_range_m=settings.fiber_range_m,
+                            target_range_m=settings.target_range_m)
     timings["spectrum"] = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -421,14 +449,14 @@ def prepare_resampled(resampled: ReferenceResampled, *, window: str = "rectangul
     if clock == "auto":
         clock = clock_test.clock
     problem = air_problem(primary.separated, fiber_frequency=fiber.frequency, range_per_cycle_m=range_per_cycle,
-                          clock=clock, density=density, window=window, step=resampled.step)
+                          clock=clock, density=settings.density, window=window, step=resampled.step)
     noise_fiber = noise_near(center_bin=choice.fiber.peak.bin, half_width_bins=max(primary.separated.half_widths_bins))
     timings["separation"] = time.perf_counter() - start
     return Prepared(resampled=resampled, n_fft=spec.n_fft, peaks=choice.peaks, fiber=fiber,
                     targets=(primary, *others), problem=problem, range_per_cycle_m=range_per_cycle, window=window,
-                    noise_fiber=noise_fiber, timings_s=timings, density=density, clock_test=clock_test,
+                    noise_fiber=noise_fiber, timings_s=timings, density=settings.density, clock_test=clock_test,
                     ambiguity=choice.ambiguity, half_width_bins=half_width_bins,
-                    reference_delay_std_relative=reference_delay_std_s / resampled.tau_ref_s)
+                    reference_delay_std_relative=settings.reference_delay_std_s / resampled.tau_ref_s)
 
 
 def clock_doubt(prepared: Prepared) -> str:

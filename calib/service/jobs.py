@@ -23,14 +23,15 @@ run again never leaves two results.
 from __future__ import annotations
 
 import concurrent.futures
-import inspect
 import json
 import logging
 import multiprocessing
 import os
 import threading
 import time
-from typing import Any
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sqlalchemy import select, update
 
@@ -47,36 +48,26 @@ POLL_S = 0.25
 RECORD_DROPPED = ("file", "sha256", "calibration_record")
 """Keys of a worker's row that are not the record (the server's path, the capture's id again, the stored
 calibration kept apart for measurements)."""
-CALIBRATE_KEYS = ("order", "bounds", "criterion", "sweeps", "sweep_index")
-"""Options of a calibration besides the preparation's (:data:`calib.pipeline.preparation.PREPARE_OPTIONS`) and the
-method's own."""
+log = logging.getLogger(__name__)
 
-log = logging.getLogger("calib.service.jobs")
+if TYPE_CHECKING:
+    from calib.calibration.calfile import Calibration as CalibrationFile
+    from calib.calibration.settings import Settings
+    from calib.calibration.work import WorkSpec
 
 
-def check_calibration_options(method: str, options: dict, *, joint: bool = False) -> dict:
+def check_calibration_options(method: str, options: Any, *, joint: bool = False) -> dict[str, Any]:
     """The options of a calibration job, refused (:class:`InputError`) before the job is accepted when a name
-    or value is not one ``calib calibrate`` takes: the preparation's, the search's (order, bounds, criterion,
-    sweeps) and the method's own (:func:`estimators.get`). A joint calibration has no method of its own."""
-    import estimators
-    from calib.calibration.joint import calibrate_joint
-    from calib.pipeline.preparation import PREPARE_OPTIONS
+    or value is not one ``calib calibrate`` takes (:meth:`calib.calibration.settings.Settings.from_record`:
+    the preparation's, the search's, the sweeps' and the method's own). A joint calibration has no method of
+    its own. Returns what the job keeps: the options, with the method."""
+    from calib.calibration.settings import Settings
 
     if not isinstance(options, dict):
         raise InputError(f"options must be a JSON object, got {type(options).__name__}")
-    if joint:
-        allowed = {name for name in inspect.signature(calibrate_joint).parameters if name not in ("captures",
-                                                                                                 "labels", "client",
-                                                                                                 "prepare_options")}
-        allowed |= set(PREPARE_OPTIONS)
-        unknown = sorted(set(options) - allowed)
-        if unknown:
-            raise InputError(f"a joint calibration takes no option {', '.join(unknown)} (it takes "
-                             f"{', '.join(sorted(allowed))})")
-        return dict(options)
-    own = {k: v for k, v in options.items() if k not in PREPARE_OPTIONS + CALIBRATE_KEYS}
-    estimators.get(method, **own)          # an unknown method or option of it: refused here
-    return dict(options, method=method)
+    kept = dict(options) if joint else dict(options, method=method)
+    Settings.from_record(kept, joint=joint)
+    return kept
 
 
 class JobRunner:
@@ -245,43 +236,37 @@ class JobRunner:
         return job, work
 
     def _work(self, job: Job) -> tuple:
-        """What the worker runs for ``job``: the batch layer's function and its arguments."""
-        from calib.calibration.batches import run_joint, run_one
+        """What the worker runs for ``job``: the work layer's function and its arguments
+        (:mod:`calib.calibration.work`, as ``calib batch`` runs it)."""
+        from calib.calibration.settings import Settings
+        from calib.calibration.work import run_joint, run_one
 
         payload = json.loads(job.payload)
         if job.kind == "joint":
-            paths, specs = zip(*(self._capture_spec(c, payload) for c in payload["captures"]))
+            settings = Settings.from_record(payload.get("options", {}), joint=True)
+            paths, specs = zip(*(self._capture_spec(c, settings) for c in payload["captures"]))
             return run_joint, list(map(str, paths)), list(specs), list(payload["captures"])
-        path, spec = self._capture_spec(payload["capture"], payload)
         if job.kind == "measurement":
-            stored = self._calibration_file(payload["calibration"])
-            spec["calibration"] = stored
-            spec.pop("calibrate")
-        return run_one, str(path), spec
+            path, spec = self._capture_spec(payload["capture"], None)
+            return run_one, str(path), replace(spec, calibration=self._calibration_file(payload["calibration"]))
+        path, spec = self._capture_spec(payload["capture"], Settings.from_record(payload.get("options", {})))
+        return run_one, str(path), replace(spec, keep_calibration=True)
 
-    def _capture_spec(self, capture_id: str, payload: dict) -> tuple:
-        from calib.pipeline.preparation import PREPARE_OPTIONS
+    def _capture_spec(self, capture_id: str, settings: Settings | None) -> tuple[Path, WorkSpec]:
+        """The stored capture's file and how to read it, with ``settings``."""
+        from calib.calibration.work import WorkSpec
+        from calib.io.layout import Layout
 
         with self.registry.session() as session:
             row = session.get(Capture, capture_id)
         if row is None:
             raise InputError(f"capture {capture_id} is no longer stored")
         reading = json.loads(row.reading)
-        options = dict(payload.get("options", {}))
-        search = PREPARE_OPTIONS + CALIBRATE_KEYS + ("method",)
-        spec = {"layout": reading["layout"], "options": reading["options"], "calibrate": options,
-                "keep": {"settings": {k: v for k, v in options.items() if k not in search},
-                         "window": options.get("window", "rectangular"), "density": options.get("density"),
-                         "reference_delay_std_s": options.get("reference_delay_std_s", 0.0),
-                         "input_layout": reading["layout"], "input_options": reading["options"]}}
-        if payload.get("joint") or "calibration" in payload:
-            spec.pop("keep")
+        spec = WorkSpec(layout=Layout.from_record(reading["layout"]), scalars=reading["options"], settings=settings)
         return self.store.root / row.path, spec
 
-    def _calibration_file(self, calibration_id: str) -> dict:
+    def _calibration_file(self, calibration_id: str) -> CalibrationFile:
         """The stored calibration (what ``calib calibrate --save`` writes) of a calibration record."""
-        from dataclasses import asdict
-
         from calib.calibration.calfile import Calibration as CalibrationFile
 
         try:
@@ -293,7 +278,7 @@ class JobRunner:
         if record.get("calibration_record") is None:
             raise InputError(f"calibration {calibration_id} did not succeed ({record.get('status')}): it measures "
                              "nothing")
-        return asdict(CalibrationFile.from_record(record["calibration_record"], origin=f"calibration {row.id}"))
+        return CalibrationFile.from_record(record["calibration_record"], origin=f"calibration {row.id}")
 
     def _collect(self) -> None:
         for job_id, future in list(self._running.items()):
