@@ -1,0 +1,12 @@
+"""``GET /``: the dashboard's page (:mod:`calib.service.dashboard`); no token needed, and not in the schema."""
+
+from fastapi import APIRouter, Request
+from fastapi.responses import HTMLResponse
+
+router = APIRouter(tags=["dashboard"])
+
+
+@router.get("/", response_class=HTMLResponse, include_in_schema=False)
+def dashboard_page(request: Request) -> HTMLResponse:
+    html, headers = request.app.state.dashboard
+    return HTMLResponse(html, headers=headers)

@@ -1,0 +1,32 @@
+"""``/jobs``: the state of the calibrations and measurements started (``read``)."""
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+
+from calib.core.errors import InputError
+
+from ..deps import RunnerDep, require_role
+from ..registry import JOB_STATES
+from ..schemas import AUTH_ERRORS, JobRecord, errors
+
+router = APIRouter(tags=["jobs"], dependencies=[require_role("read")], responses=AUTH_ERRORS)
+
+
+@router.get("/jobs/{job_id}", response_model=JobRecord, responses=errors({404: "no such job"}))
+def get_job(job_id: str, runner: RunnerDep) -> dict:
+    return runner.record(job_id)
+
+
+@router.get("/jobs", response_model=list[JobRecord],
+            responses=errors({422: "an unknown state, or a limit out of 1 to 1000"}))
+def list_jobs(runner: RunnerDep,
+              state: Annotated[str | None, Query(json_schema_extra={"enum": list(JOB_STATES)})] = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> list[dict]:
+    """The most recent jobs (of `state`, if given), newest first."""
+    if state is not None and state not in JOB_STATES:
+        raise InputError(f"state must be one of {', '.join(JOB_STATES)}, got {state[:40]!r}")
+    return runner.recent(limit, state)
+
+
+__all__ = ["router"]

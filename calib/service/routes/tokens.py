@@ -1,0 +1,32 @@
+"""``/tokens``: list, make and revoke the API's tokens (``admin``)."""
+
+from fastapi import APIRouter
+
+from .. import tokens
+from ..deps import RegistryDep, require_role
+from ..schemas import AUTH_ERRORS, NewToken, TokenRecord, TokenRequest, errors
+
+router = APIRouter(tags=["tokens"], dependencies=[require_role("admin")], responses=AUTH_ERRORS)
+
+
+@router.get("/tokens", response_model=list[TokenRecord])
+def list_tokens(registry: RegistryDep) -> list[dict]:
+    return tokens.listed(registry)
+
+
+@router.post("/tokens", status_code=201, response_model=NewToken,
+             responses=errors({422: "an unknown role, or a name that is not 1 to 128 printable characters"},
+                             ))
+def create_token(request: TokenRequest, registry: RegistryDep) -> dict:
+    """A new token: the answer holds it, once (only its salted hash is kept)."""
+    token, record = tokens.create(registry, request.name, request.role)
+    return dict(record, token=token)
+
+
+@router.delete("/tokens/{token_id}", response_model=TokenRecord,
+               responses=errors({404: "no such token", 409: "a token revoked already"}))
+def revoke_token(token_id: str, registry: RegistryDep) -> dict:
+    return tokens.revoke(registry, token_id)
+
+
+__all__ = ["router"]
