@@ -1,7 +1,7 @@
 """Headless Chromium for the tests, driven over the DevTools protocol on a pipe: ``--remote-debugging-pipe``
 reads commands from the browser's fd 3 and writes answers and events to its fd 4, each a JSON object ended
 by a NUL byte. No package and no port are needed, only Debian's ``chromium``: absent, the tests that need it
-fail with how to install it, unless ``CALIB_SKIP_BROWSER=1`` skips them.
+skip with how to install it (fail where ``CALIB_REQUIRE_SYSTEM=1``, tests/system.py).
 """
 
 import base64
@@ -15,11 +15,10 @@ import subprocess
 import tempfile
 import time
 
-import pytest
+from system import skipped_by, unavailable
 
 NAMES = ("chromium", "chromium-browser", "google-chrome")
-INSTALL = ("install Debian's Chromium: sudo apt-get install chromium (.ci/run does), or set CALIB_SKIP_BROWSER=1 "
-           "to skip the browser tests")
+INSTALL = "install Debian's Chromium: sudo apt-get install chromium (.ci/run does)"
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--no-default-browser-check", "--disable-background-networking", "--disable-component-update",
          "--disable-sync", "--disable-extensions", "--disable-default-apps", "--disable-dev-shm-usage",
@@ -27,12 +26,12 @@ FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
 
 
 def executable() -> str:
-    """Chromium's path; the calling test fails without one (skips with ``CALIB_SKIP_BROWSER=1``)."""
-    if os.environ.get("CALIB_SKIP_BROWSER") == "1":
-        pytest.skip("CALIB_SKIP_BROWSER=1")
+    """Chromium's path; without one the calling test skips, saying how to install it, or fails where
+    ``CALIB_REQUIRE_SYSTEM=1`` (tests/system.py); ``CALIB_SKIP_BROWSER=1`` skips it where Chromium is there."""
+    skipped_by("CALIB_SKIP_BROWSER")
     found = next((path for path in map(shutil.which, NAMES) if path), None)
     if found is None:
-        pytest.fail(f"no Chromium on PATH (looked for {', '.join(NAMES)}): {INSTALL}", pytrace=False)
+        unavailable(f"no Chromium on PATH (looked for {', '.join(NAMES)}): {INSTALL}")
     return found
 
 

@@ -57,7 +57,7 @@ def small_endface_prepared(small_prepared):
 @pytest.fixture(scope="session")
 def postgresql():
     """A PostgreSQL server for the session, on 127.0.0.1 (tests/pg.py): ``new_database()`` gives the URL of an
-    empty database. Fails without Debian's server binaries, unless CALIB_SKIP_POSTGRES=1 (then skips)."""
+    empty database. Skips without Debian's server binaries (fails where CALIB_REQUIRE_SYSTEM=1: tests/system.py)."""
     yield from pg.serve()
 
 

@@ -8,8 +8,8 @@ initdb refuses to run as root: as root, the cluster belongs to the ``postgres`` 
 ``nobody`` without one), and initdb and pg_ctl run as that user.
 
 The ``postgresql`` fixture of ``tests/conftest.py`` runs one for the test session (:func:`serve`). Without
-the binaries it fails, saying how to install them; ``CALIB_SKIP_POSTGRES=1`` in the environment skips what
-needs it instead.
+the binaries what needs it skips, saying how to install them, or fails where ``CALIB_REQUIRE_SYSTEM=1``
+(tests/system.py); ``CALIB_SKIP_POSTGRES=1`` in the environment skips it where they are there.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-import pytest
+from system import skipped_by, unavailable
 
 SKIP_VARIABLE = "CALIB_SKIP_POSTGRES"
 DEBIAN_BINARIES = "/usr/lib/postgresql/*/bin"
@@ -127,13 +127,11 @@ class Cluster:
 
 def serve():
     """The ``postgresql`` fixture's body: a started :class:`Cluster`, stopped after the ``yield``."""
-    if os.environ.get(SKIP_VARIABLE) == "1":
-        pytest.skip(f"{SKIP_VARIABLE}=1: the tests on PostgreSQL are skipped")
+    skipped_by(SKIP_VARIABLE)
     bin_dir = find_binaries()
     if bin_dir is None:
-        pytest.fail(f"the PostgreSQL tests need the server's initdb and pg_ctl, found neither on PATH nor in "
-                    f"{DEBIAN_BINARIES}: install them (Debian: apt-get install postgresql; .ci/run does) or set "
-                    f"{SKIP_VARIABLE}=1 to skip the tests on PostgreSQL", pytrace=False)
+        unavailable(f"the PostgreSQL tests need the server's initdb and pg_ctl, found neither on PATH nor in "
+                    f"{DEBIAN_BINARIES}: install them (Debian: apt-get install postgresql; .ci/run does)")
     cluster = Cluster(bin_dir)
     try:
         yield cluster.start()
