@@ -42,7 +42,7 @@ class Brent:
             raise InputError("brent searches one coefficient; use --order 1 or another method (nlopt, optimistix)")
         if not hi > lo:
             raise InputError(f"bounds ({lo}, {hi}) do not bracket anything: need lo < hi")
-        import scipy.optimize  # here: 0.1-0.2 s of imports that only this strategy needs
+        import scipy.optimize  # here: imports that only this strategy needs
 
         start = objective.nfev
         resolution = objective.problem.coefficient_resolution()

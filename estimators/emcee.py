@@ -15,9 +15,8 @@ the log-probability is vectorised (``vectorize=True``) over a jitted
 follow from the autocorrelation time. A chain shorter than 50
 autocorrelation times is reported as such. The moves are emcee's
 differential-evolution mix (80 % DEMove, 20 % DESnookerMove), which on this
-nearly Gaussian, strongly correlated posterior decorrelates in ~12 steps
-against ~32 for the default stretch move (measured on the 1 MHz Table-1
-scene at 0 dB).
+nearly Gaussian, strongly correlated posterior decorrelates in fewer steps
+than the default stretch move (docs/benchmarks.md).
 """
 
 from __future__ import annotations

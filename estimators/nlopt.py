@@ -42,11 +42,9 @@ def status_of(code: int) -> Status:
 
 XTOL = 1e-6
 """Default step tolerance in resolutions (one radian of residual phase each; along the ridge, one radian of
-its ``P3 / 20``). The statistical std is ~``1 / sqrt(N * SNR)`` of them: 1e-4 at 20 dB per sample on the small
-Table-1 scene, 3e-5 at 30 dB, less on larger records. With 1e-4 the two-coefficient polish under a Hann
-window stopped up to 1.6e-8 of the peak short of its top (the realistic 20 dB capture, 24 seeds): distances
-2.5 std apart on both sides of the truth, none within one std; 1e-5 and 1e-6 find the top to 1e-14 at ~15
-more evaluations."""
+its ``P3 / 20``), far below the statistical std, ~``1 / sqrt(N * SNR)`` of them: a coarser tolerance let the
+two-coefficient polish stop short of the top by more than the noise allows, for a few evaluations saved
+(docs/benchmarks.md)."""
 
 
 @dataclass(frozen=True)

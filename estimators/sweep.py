@@ -44,13 +44,10 @@ AUTO = "auto"
 
 
 FINISH_1D = "LN_COBYLA"
-"""NLopt's algorithm for the polish of a one-coefficient grid. Measured against scipy's bounded Brent (the
-``brent`` strategy) on the full-size presets at -5 to 40 dB: COBYLA ends within 5e-7 of the objective's
-resolution of the top (NLopt's step tolerance, :data:`estimators.nlopt.XTOL`), Brent within 1e-5 (its
-``xatol``), for ~25 more evaluations (~12 ms on a 16 M-sample capture); NLopt is already the two-coefficient
-polish, and leaving ``scipy.optimize`` out of the default search keeps 0.1-0.2 s of imports out of a fresh
-process's first calibration. Nelder-Mead and Sbplex take 5-40 more evaluations than COBYLA to the same top;
-PRAXIS, which NLopt bounds by a penalty, ran into its evaluation budget."""
+"""NLopt's algorithm for the polish of a one-coefficient grid: it ends closer to the top than scipy's
+bounded Brent (the ``brent`` strategy) at a small cost in evaluations, NLopt is already the two-coefficient
+polish, and leaving ``scipy.optimize`` out of the default search keeps its imports out of a fresh process's
+first calibration; the comparison with Brent and NLopt's other algorithms is in docs/benchmarks.md."""
 
 
 def default_finish(order: int) -> Estimator:

@@ -2,9 +2,9 @@
 
 numpy (2.x) and scipy carry the same pocketfft; scipy's adds ``workers=``
 (a batch of transforms on several threads) and ``next_fast_len``, but its
-import (with ``scipy.special`` and its array-API layer) is 0.13-0.2 s of a
-fresh process's first calibration, as long as a quarter of one transform of
-a 16 M-sample channel. numpy's transforms release the GIL, so a batch split
+import (with ``scipy.special`` and its array-API layer) is a sizeable part of
+a fresh process's first calibration (docs/benchmarks.md). numpy's transforms
+release the GIL, so a batch split
 into :func:`fft_workers` parts on a thread pool runs as fast as scipy's
 workers; :func:`fast_length` picks the same sizes as ``next_fast_len``
 (tests/test_fourier.py compares both with scipy's).

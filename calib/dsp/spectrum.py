@@ -47,9 +47,10 @@ def window(name: str, size: int, *, periodic: bool = False) -> np.ndarray | None
     estimation); ``None`` for the rectangular window (the paper's choice).
 
     Computed here rather than by ``scipy.signal``, whose import (with
-    ``scipy.stats``) is 0.5-1 s of a fresh process's first calibration: the
-    cosine sum is a polynomial in ``c = cos x`` (``cos k x`` is the Chebyshev
-    polynomial ``T_k(c)``), evaluated by Horner's rule in place.
+    ``scipy.stats``) would be a large part of a fresh process's first
+    calibration (docs/benchmarks.md): the cosine sum is a polynomial in
+    ``c = cos x`` (``cos k x`` is the Chebyshev polynomial ``T_k(c)``),
+    evaluated by Horner's rule in place.
     """
     check_window(name)
     if name == "rectangular":

@@ -1,23 +1,21 @@
 """Capture files: :func:`load_capture` and :func:`save_capture`, whose readers and writers all end in the same
 :class:`~calib.core.capture.Capture` checks.
 
-==========  ==================================================================================
-suffix      layout (the defaults; :class:`calib.io.layout.Layout` maps any other)
-==========  ==================================================================================
-``.npz``    keys ``reference``, ``measurement``, ``fs``, ``reference_delay_s``
-``.h5``     HDF5 (h5py, the ``[hdf5]`` extra): datasets ``reference``, ``measurement`` (at any depth);
-            ``fs``, ``reference_delay_s`` (and the scales) as attributes on the file, on a group
-            above the datasets or on the datasets, or as one-element datasets
-``.mat``    MATLAB, the same variable names (struct fields as ``data.aux``): v5 (scipy.io) or
-            v7.3 (HDF5, column-major: transposed)
-``.csv``    two columns, reference then measurement (``--columns`` picks two of more, by header
-            name or 0-based index; any delimiter); ``# fs = ...``, ``# reference_delay_s = ...``
-            (and ``# metadata = {json}``) header lines, or the ``--fs``/``--reference-delay`` options
-``.i16``    raw little-endian int16 counts, the two channels interleaved; ``fs``,
-            ``reference_delay_s`` and the scales (units per count) in a sidecar ``.i16.json``
-            or from the options. Any other raw binary: ``--format raw --dtype ... --channels N
-            --offset BYTES --byteorder little|big``
-==========  ==================================================================================
+The layouts by suffix (the defaults; :class:`calib.io.layout.Layout` maps any other):
+
+* ``.npz``: keys ``reference``, ``measurement``, ``fs``, ``reference_delay_s``.
+* ``.h5``: HDF5 (h5py, the ``[hdf5]`` extra): datasets ``reference``, ``measurement`` (at any depth);
+  ``fs``, ``reference_delay_s`` (and the scales) as attributes on the file, on a group above the
+  datasets or on the datasets, or as one-element datasets.
+* ``.mat``: MATLAB, the same variable names (struct fields as ``data.aux``): v5 (scipy.io) or v7.3
+  (HDF5, column-major: transposed).
+* ``.csv``: two columns, reference then measurement (``--columns`` picks two of more, by header name
+  or 0-based index; any delimiter); ``# fs = ...``, ``# reference_delay_s = ...`` (and
+  ``# metadata = {json}``) header lines, or the ``--fs``/``--reference-delay`` options.
+* ``.i16``: raw little-endian int16 counts, the two channels interleaved; ``fs``,
+  ``reference_delay_s`` and the scales (units per count) in a sidecar ``.i16.json`` or from the
+  options. Any other raw binary: ``--format raw --dtype ... --channels N --offset BYTES
+  --byteorder little|big``.
 
 Optional everywhere: ``reference_scale`` and ``measurement_scale`` (units per
 count) and ``metadata`` (JSON). What a file lacks, the caller's options

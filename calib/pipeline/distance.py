@@ -28,11 +28,8 @@ def measure_target(prepared, target, calibrated) -> dict[str, float]:
     (:meth:`calib.pipeline.preparation.Prepared.systematic_relative`). A one-coefficient
     calibration whose order the data chose carries its ``open_covariance`` (of ``(k, k2)`` in the
     two-coefficient model) through the two-coefficient slopes: a ``beta3`` its test missed biases a target
-    at another range than the calibrating one's. Measured (benchmarks/bench_order.py ``--measure``) on a
-    100 m reference with standard fibre's ``beta3``, calibrated at 1 m and measured at 1.8 m, 10 dB:
-    distance pull RMS of the one-coefficient calibrations (13 of 24 seeds) 3.58 through the one-coefficient
-    slope, 1.17 with the open covariance through the two-coefficient ones (without ``beta3``: 0.88 and 0.32,
-    cautious).
+    at another range than the calibrating one's (``benchmarks/bench_order.py --measure``; its figures are
+    in docs/benchmarks.md).
 
     Returns
     -------

@@ -41,7 +41,7 @@ FWHM_REPORT_ROUNDS = 3
 FWHM_CRITERION_ROUNDS = 5
 """Refinements of the half-maximum points when the FWHM is the criterion: over a few standard deviations of
 ``k`` it changes by ~1e-7 of itself, where the linear interpolation of 3 rounds leaves kinks and false local
-minima (measured on the small Table-1 scene: smooth and parabolic from 5 rounds on, 25 % more per evaluation)."""
+minima (docs/benchmarks.md, figures behind the defaults)."""
 SPECTRUM_REACH_BINS = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
 """Half width (bins of the compensated record) of the local spectrum read at each evaluation: the band the peak
 is searched in, and room for its half-maximum points."""

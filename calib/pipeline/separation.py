@@ -29,25 +29,21 @@ MAX_HALF_WIDTH_BINS = 128
 """Default cap on each band's half width (bins of the unpadded spectrum).
 
 Edge transients of the band-pass shorten the record by ~``N / W`` samples at
-each end. On the full paper-table1 scene (measured): W = 64, 128, 256 give a
-compensated/end-face FWHM ratio of 1.0019, 1.0010, 1.0005 and distance errors
-of -3.7, -3.4, -3.3 nm; the output record, and each evaluation, grows with W.
+each end: a wider band leaves the peak closer to the end face's width, but the
+output record, and each evaluation, grows with W (docs/benchmarks.md).
 """
 MIN_HALF_WIDTH_BINS = 8
 START_DEGREE = 4
 """Degree of the polynomial of the end-face phase whose slope at ``n = 0`` is the end-face clock's scale
 (:meth:`Separated.fiber_start_frequency`). A delay fibre unlike the reference leaves ``n**2`` (and ``n**3``
-with beta3); a drifting reference leaves ``a n t(n)``, which a nonlinear sweep makes more than cubic. Measured
-on the Table-1 sweep at 20 dB (four seeds, ``tests/realistic.py``), the distance off by: degree 2, 50 sigma at
-a drift of 1e-6/s; 3, 5-8 sigma; 4, 0.3-3 sigma; 5, under 2 sigma, but each degree costs precision (the
-stated std 20, 25, 38, 61 nm); a delay fibre of another type is right from degree 2."""
+with beta3); a drifting reference leaves ``a n t(n)``, which a nonlinear sweep makes more than cubic. A lower
+degree biases the scale under drift, each higher one costs precision: 4 is the compromise measured in
+docs/benchmarks.md."""
 START_EXCESS_THRESHOLD = 3.84
 """The move of the start frequency with one more degree is model error when its square exceeds this many times
 its variance (chi-squared with one degree of freedom, p < 0.05). Counting any positive excess
-(``shift**2 - noise > 0``) put a noise-sized systematic term on about 40 % of clean captures: on the small
-Table-1 scene with the end-face clock, a stated std 1.31 times the RMS error, coverage 0.80-0.82. On the
-realistic captures of tests/cases.py (three seeds each, drift up to 1e-6/s included) the squared move over its
-variance was 0.0-3.9, noise alone: drift of that size leaves the degree-4 scale within its noise."""
+(``shift**2 - noise > 0``) would put a noise-sized systematic term on many clean captures and overstate their
+std (docs/benchmarks.md)."""
 GRID_OVERSAMPLE = 4.0
 
 

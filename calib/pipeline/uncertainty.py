@@ -43,12 +43,10 @@ MAX_SNR_PER_SAMPLE = 1e5
 """The method's own accuracy, as a per-sample SNR no tone is credited beyond (50 dB).
 
 Noise-free captures leave only the processing's errors (band-pass edges,
-interpolation, the truncated series of the reference inversion): on the
-full-size presets 0.1 to 3 nm of distance and 2e-5 of ``k``, where a
-noise-free spectrum's floor would state a tenth of a nanometre. The Fisher
-information of a 50 dB tone covers them (measured on the small Table-1
-scene: two coefficients stay calibrated from 20 dB to noise-free); real
-captures, 30 dB per sample and below, are not touched."""
+interpolation, the truncated series of the reference inversion), which a
+noise-free spectrum's floor would understate. The Fisher information of a
+50 dB tone covers them (docs/uncertainty.md); real captures, 30 dB per
+sample and below, are not touched."""
 
 
 @dataclass(frozen=True)
