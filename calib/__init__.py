@@ -19,6 +19,7 @@ pay for it.
 
 import importlib
 import importlib.util
+from typing import Any
 
 from .calibration.single import calibrate
 from .core.capture import Capture
@@ -48,7 +49,7 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     """A name of :data:`LAZY`, ``__version__``, or a subpackage (``calib.pipeline``), imported when first named
     and kept."""
     if name in LAZY:
@@ -65,5 +66,6 @@ def __getattr__(name: str):
     return value
 
 
-def __dir__():
+def __dir__() -> list[str]:
+    """The package's names: what it holds already and every name of :data:`__all__` (the lazy ones too)."""
     return sorted(set(globals()) | set(__all__))

@@ -29,6 +29,9 @@ from .nlopt import NLopt
 from .optimistix import Optimistix
 from .sweep import GridSweep, dense_sweep
 
+if typing.TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
 CLASSES: dict[str, type] = {cls.name: cls for cls in (GridSweep, Brent, NLopt, Optimistix, Emcee)}
 METHODS = tuple(CLASSES)
 """Names of the strategies (``--method``)."""
@@ -37,7 +40,7 @@ NONE = "none"
 (the dense sweep) for emcee's ``start``."""
 
 
-def get(name: str, **options) -> Estimator:
+def get(name: str, **options: typing.Any) -> Estimator:
     """The estimator called ``name`` with ``options``; unknown names and options fail clearly.
 
     An option that takes an estimator (a sweep's ``finish``, emcee's
@@ -50,7 +53,7 @@ def get(name: str, **options) -> Estimator:
     unknown = sorted(k for k, v in options.items() if k not in fields and v is not None)
     if unknown:
         raise InputError(f"method {name!r} has no option(s) {unknown}; it takes {sorted(fields)}")
-    settings = {}
+    settings: dict[str, typing.Any] = {}
     for key, value in options.items():
         if value is None:
             continue
@@ -70,7 +73,7 @@ def options_of(estimator: Estimator) -> dict[str, object]:
     estimator-valued one (a sweep's ``finish``) by its method's name, ``"none"`` for ``None``."""
     default = type(estimator)()
     options: dict[str, object] = {}
-    for f in dataclasses.fields(estimator):
+    for f in dataclasses.fields(typing.cast("DataclassInstance", estimator)):   # every estimator is a dataclass
         value = getattr(estimator, f.name)
         if value == getattr(default, f.name):
             continue
@@ -83,7 +86,7 @@ def options_of(estimator: Estimator) -> dict[str, object]:
 SCALARS = {bool: (bool,), int: (numbers.Integral,), float: (numbers.Real,), str: (str,)}
 
 
-def _typed(cls, method: str, key: str, value):
+def _typed(cls: type, method: str, key: str, value: typing.Any) -> typing.Any:
     """``value`` checked against the option's annotation when that is a plain type (or one or ``None``): an
     int where an int is, a number where a float is (as a float), a string, a flag; refused otherwise (a
     JSON request's ``"points": "many"``). Other annotations (estimators, tuples) the class checks itself."""

@@ -31,14 +31,17 @@ from .settings import Settings
 from .work import WorkSpec, prepare_file, run_one
 
 if TYPE_CHECKING:
+    import pandas
+
     from calib.pipeline.preparation import Prepared
 
     from .calfile import Calibration
 
 CSV_COLUMNS = ("file", "sha256", "success", "status", "message", "coefficient", "coefficient_std",
                "coefficient_std_stat", "coefficient_std_sys", "coefficient2", "coefficient2_std", "order", "clock",
-               "distance_m", "distance_std_m", "distance_std_stat_m", "distance_std_sys_m", "fwhm_m", "reference_fwhm_m",
-               "uncompensated_distance_m", "uncompensated_fwhm_m", "fiber_range_m", "method", "nfev", "elapsed_s", "error")
+               "distance_m", "distance_std_m", "distance_std_stat_m", "distance_std_sys_m", "fwhm_m",
+               "reference_fwhm_m", "uncompensated_distance_m", "uncompensated_fwhm_m", "fiber_range_m", "method",
+               "nfev", "elapsed_s", "error")
 """The columns of a CSV batch output (a JSONL row keeps every key of ``calibrate --json``)."""
 
 
@@ -85,7 +88,7 @@ def done_digests(output: str | os.PathLike) -> set[str]:
 class RowWriter:
     """Appends rows to a ``.jsonl`` or ``.csv`` file as they come, each flushed (and fsynced) at once."""
 
-    def __init__(self, output: str | os.PathLike, *, append: bool):
+    def __init__(self, output: str | os.PathLike, *, append: bool) -> None:
         self.path = Path(output)
         self.csv = self.path.suffix.lower() == ".csv"
         if self.path.suffix.lower() not in (".jsonl", ".csv"):
@@ -98,6 +101,7 @@ class RowWriter:
                 self.writer.writeheader()
 
     def write(self, row: dict) -> None:
+        """Append ``row`` (a CSV line of :data:`CSV_COLUMNS`, or a JSON line) and flush it to disk."""
         if self.csv:
             self.writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in CSV_COLUMNS})
         else:
@@ -106,11 +110,12 @@ class RowWriter:
         os.fsync(self.fh.fileno())
 
     def close(self) -> None:
+        """Close the file."""
         self.fh.close()
 
 
 @contextlib.contextmanager
-def dask_client(client=None, *, workers: int | None = None, scheduler: str | None = None):
+def dask_client(client: Any = None, *, workers: int | None = None, scheduler: str | None = None) -> Iterator[Any]:
     """The caller's ``client`` (left open), one of ``scheduler``'s (closed after), or a fresh local cluster's of
     ``workers`` spawned processes, one thread each (both closed after)."""
     try:
@@ -137,7 +142,7 @@ def dask_client(client=None, *, workers: int | None = None, scheduler: str | Non
         yield own
 
 
-def run_batch(paths: Sequence[str], spec: WorkSpec, *, client=None, workers: int | None = None,
+def run_batch(paths: Sequence[str], spec: WorkSpec, *, client: Any = None, workers: int | None = None,
               scheduler: str | None = None, keep_going: bool = False,
               on_row: Callable[[dict], None] | None = None, digests: dict[str, str] | None = None) -> Iterator[dict]:
     """Rows of ``paths`` as they finish (:func:`run_one` on the cluster). Without ``keep_going`` the first
@@ -167,9 +172,11 @@ def run_batch(paths: Sequence[str], spec: WorkSpec, *, client=None, workers: int
                 future.cancel()
 
 
-def batch(paths, *, calibration=None, client=None, workers: int | None = None, scheduler: str | None = None,
-          keep_going: bool = True, layout=None, reading: dict | None = None, hints: dict | None = None,
-          **calibrate_options):
+def batch(paths: str | os.PathLike | Iterable[str | os.PathLike], *,
+          calibration: Calibration | str | os.PathLike | None = None, client: Any = None, workers: int | None = None,
+          scheduler: str | None = None, keep_going: bool = True, layout: Layout | None = None,
+          reading: dict | None = None, hints: dict | None = None,
+          **calibrate_options: Any) -> list[dict] | pandas.DataFrame:
     """Calibrate (or, with ``calibration``, measure) every capture of ``paths`` on Dask; the rows.
 
     ``paths``: files, directories and globs; ``calibration``: a

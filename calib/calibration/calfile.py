@@ -14,13 +14,14 @@ import datetime
 import hashlib
 import json
 import math
+import os
 import platform
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
 
@@ -34,11 +35,90 @@ from calib.pipeline.distance import measure_target
 from calib.pipeline.preparation import clock_doubt, prepare
 
 if TYPE_CHECKING:
+    from calib.pipeline.preparation import Prepared
+
     from .settings import Settings
 
 SCHEMA = "fmcw-calib.calibration"
 SCHEMA_VERSION = 1
 TAU_REF_TOLERANCE = 1e-6
+
+
+class Calibrated(Protocol):
+    """What :meth:`Calibration.from_result` reads of a result: a capture's
+    (:class:`calib.core.result.CalibrationResult`) or a record's of sweeps
+    (:class:`calib.calibration.records.SweepsResult`)."""
+
+    @property
+    def success(self) -> bool:
+        """Whether the calibration succeeded (only a successful one is kept)."""
+
+    @property
+    def status(self) -> Status:
+        """Why the search stopped."""
+
+    @property
+    def message(self) -> str:
+        """The status's message."""
+
+    @property
+    def method(self) -> str:
+        """The strategy that found it."""
+
+    @property
+    def clock(self) -> str:
+        """The clock it was found on."""
+
+    @property
+    def order(self) -> int:
+        """The number of coefficients."""
+
+    @property
+    def coefficient(self) -> float:
+        """``k``."""
+
+    @property
+    def coefficient_std(self) -> float:
+        """Its std."""
+
+    @property
+    def coefficient_std_stat(self) -> float:
+        """Its std from the noise alone, given the order."""
+
+    @property
+    def coefficient2(self) -> float:
+        """``k2``."""
+
+    @property
+    def coefficient2_std(self) -> float:
+        """Its std."""
+
+    @property
+    def distance_m(self) -> float:
+        """The calibrating capture's distance."""
+
+    @property
+    def distance_std_m(self) -> float:
+        """Its std."""
+
+    @property
+    def fwhm_m(self) -> float:
+        """The compensated target peak's FWHM."""
+
+    @property
+    def reference_fwhm_m(self) -> float:
+        """The end face's FWHM."""
+
+    @property
+    def fiber_range_m(self) -> float:
+        """The end face's range."""
+
+    @property
+    def targets(self) -> Sequence[Mapping[str, Any]]:
+        """Every target's record (may be empty)."""
+
+    def coefficient_covariance_matrix(self) -> np.ndarray:
+        """The covariance of the ``order`` coefficients."""
 
 
 @dataclass(frozen=True)
@@ -113,10 +193,11 @@ class Calibration:
     input_options: dict[str, float] = field(default_factory=dict)
 
     @classmethod
-    def from_result(cls, result: CalibrationResult, capture: Capture, *, source: str | Path | None = None,
-                    settings: dict | None = None, window: str = "rectangular", density: float | None = None,
-                    reference_delay_std_s: float = 0.0, input_layout: dict | None = None,
-                    input_options: dict | None = None):
+    def from_result(cls, result: Calibrated, capture: Capture, *, source: str | Path | None = None,
+                    settings: dict[str, Any] | None = None, window: str = "rectangular",
+                    density: float | None = None, reference_delay_std_s: float = 0.0,
+                    input_layout: dict[str, Any] | None = None,
+                    input_options: dict[str, float] | None = None) -> Calibration:
         """The calibration ``result`` found on ``capture`` (read from ``source``, if a file)."""
         if not result.success:
             raise InputError(f"the calibration did not succeed ({result.status.name.lower()}: {result.message}); "
@@ -141,12 +222,12 @@ class Calibration:
             validity={"air_distance_m": [min(distances), max(distances)], "fiber_range_m": result.fiber_range_m,
                       "max_range_m": max_range_m(capture.reference_delay_s)},
             versions=package_versions(),
-            created_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             input_layout=dict(input_layout or {}), input_options=dict(input_options or {}),
         )
 
     @classmethod
-    def made(cls, result: CalibrationResult, capture: Capture, settings: Settings, *,
+    def made(cls, result: Calibrated, capture: Capture, settings: Settings, *,
              source: str | Path | None = None, layout: Layout | None = None,
              scalars: Mapping[str, float] | None = None) -> Calibration:
         """What ``calib calibrate --save`` writes (and a service calibration keeps): :meth:`from_result` of
@@ -158,7 +239,8 @@ class Calibration:
                                reference_delay_std_s=prepare.reference_delay_std_s,
                                input_layout=(layout or Layout()).record(), input_options=dict(scalars or {}))
 
-    def reading(self, given: dict | None = None, options: dict | None = None):
+    def reading(self, given: dict[str, Any] | None = None,
+                options: dict[str, float] | None = None) -> tuple[Layout, dict[str, float], dict[str, str]]:
         """How to read a capture of this calibration's layout: its stored mapping with the mapping options
         ``given`` on top (defaults included), its stored scalars under the ``options`` given; and where each
         stored scalar came from (for the message when a file disagrees)."""
@@ -175,6 +257,7 @@ class Calibration:
         return np.diag(own_stds(self, self.order)) ** 2
 
     def to_dict(self) -> dict[str, Any]:
+        """The record a calibration file holds: the schema, its version and every field."""
         return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, **asdict(self)}
 
     def save(self, path: str | Path) -> Path:
@@ -182,7 +265,8 @@ class Calibration:
         return write_json(path, self.to_dict())
 
     @classmethod
-    def load(cls, path: str | Path) -> "Calibration":
+    def load(cls, path: str | os.PathLike[str]) -> Calibration:
+        """The calibration in the file ``path`` (:meth:`save`'s); :class:`InputError` if it holds none."""
         path = Path(path)
         if not path.exists():
             raise InputError(f"{path}: no such calibration file")
@@ -193,7 +277,7 @@ class Calibration:
         return cls.from_record(data, origin=str(path))
 
     @classmethod
-    def from_record(cls, data, *, origin: str = "the calibration record") -> "Calibration":
+    def from_record(cls, data: Any, *, origin: str = "the calibration record") -> Calibration:
         """The calibration a :meth:`to_dict` record (parsed JSON) holds; ``origin`` names it in messages."""
         if not isinstance(data, dict) or data.get("schema") != SCHEMA:
             raise InputError(f"{origin}: not a calibration file (schema {data.get('schema')!r} is not {SCHEMA!r})"
@@ -203,13 +287,13 @@ class Calibration:
                              f"fmcw-calib reads version {SCHEMA_VERSION}")
         known = set(cls.__dataclass_fields__)
         try:
-            return cls(**{k: (math.nan if v is None and k.endswith(("_std", "_std_stat")) else v)
-                          for k, v in data.items() if k in known})
+            return cls(**cast("dict[str, Any]", {k: (math.nan if v is None and k.endswith(("_std", "_std_stat")) else v)
+                                                 for k, v in data.items() if k in known}))
         except TypeError as exc:
             raise InputError(f"{origin}: incomplete calibration record ({exc})") from None
 
     def apply(self, capture: Capture, *, fiber_range_m: float | None = None,
-              target_range_m: float | None = None, prepared=None) -> CalibrationResult:
+              target_range_m: float | None = None, prepared: Prepared | None = None) -> CalibrationResult:
         """Measure ``capture`` with this calibration's coefficient(s): no search.
 
         The end face is looked for where the calibrating capture had it (its
@@ -254,6 +338,7 @@ class Calibration:
 
 
 def sha256(path: str | Path, chunk: int = 1 << 22) -> str:
+    """The hex sha256 of the file ``path``, read ``chunk`` bytes at a time."""
     digest = hashlib.sha256()
     with open(path, "rb") as fh:
         while block := fh.read(chunk):
@@ -262,6 +347,7 @@ def sha256(path: str | Path, chunk: int = 1 << 22) -> str:
 
 
 def package_versions() -> dict[str, str]:
+    """The versions of Python and of the installed packages a calibration depends on (those found)."""
     out = {"python": platform.python_version()}
     for name in ("fmcw-calib", "numpy", "scipy", "jax", "optimistix", "nlopt", "emcee"):
         try:
@@ -271,6 +357,6 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def _listed(matrix) -> list[list[float]] | None:
+def _listed(matrix: np.ndarray | None) -> list[list[float]] | None:
     return None if matrix is None else np.asarray(matrix, dtype=float).tolist()
 

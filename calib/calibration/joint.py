@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,6 +40,13 @@ from .calfile import TAU_REF_TOLERANCE
 from .settings import Settings
 from .single import calibrate_prepared, given_settings
 
+if TYPE_CHECKING:
+    from calib.core.result import CalibrationResult
+    from calib.pipeline.objective import Objective
+
+PairBounds = Sequence[Sequence[float]]
+"""One ``(lo, hi)`` pair per coefficient, as given (tuples, or a JSON request's lists)."""
+
 REACH_SIGMAS = 6.0
 """The joint search looks within this many of the widest single-capture std around the captures' optima."""
 
@@ -54,6 +61,7 @@ class JointCoefficients:
     covariance: np.ndarray
 
     def coefficient_covariance_matrix(self) -> np.ndarray:
+        """The covariance of the searched coefficient(s) (``order`` x ``order``), as a result gives it."""
         return self.covariance
 
 
@@ -78,9 +86,11 @@ class JointResult:
 
     @property
     def success(self) -> bool:
+        """Whether the joint search and every capture alone converged."""
         return self.status is Status.CONVERGED
 
     def to_dict(self) -> dict[str, Any]:
+        """The result as plain JSON values."""
         return jsonable({"coefficient": self.coefficient, "coefficient_std": self.coefficient_std,
                          "coefficient_std_stat": self.coefficient_std_stat,
                          "coefficient2": self.coefficient2, "coefficient2_std": self.coefficient2_std,
@@ -134,6 +144,7 @@ class FrameMap:
     frame_start: float = 0.0
 
     def q(self, k: float, k2: float) -> float:
+        """The scale ``q = 1 - 2 k N + 3 k2 N**2`` at the shared ``(k, k2)``."""
         n = self.frame_start
         return 1.0 - 2.0 * k * n + 3.0 * k2 * n * n
 
@@ -143,6 +154,7 @@ class FrameMap:
         return np.array([-2.0 * n + 12.0 * k * n * n]) if order == 1 else np.array([-2.0 * n, 3.0 * n * n])
 
     def own(self, k: float, k2: float) -> tuple[float, float]:
+        """This capture's own ``(k', k2')`` from the shared ``(k, k2)``."""
         q = self.q(k, k2)
         return self.direction * (k - 3.0 * k2 * self.frame_start) / q, k2 / q
 
@@ -174,9 +186,9 @@ class JointSearch:
     """What :func:`joint_search` found: the shared coefficients and each capture's own fit and map."""
 
     coefficients: JointCoefficients
-    single: list
+    single: list[CalibrationResult]
     maps: list[FrameMap]
-    objectives: list
+    objectives: list[Objective]
     message: str
     nfev: int
     spread: np.ndarray | None = None
@@ -197,7 +209,7 @@ class JointSearch:
         return JointCoefficients(order=c.order, coefficient=k, coefficient2=k2, covariance=jac @ c.covariance @ jac.T)
 
 
-def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, bounds=None,
+def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, bounds: PairBounds | None = None,
                  maps: Sequence[FrameMap] | None = None) -> JointSearch:
     """The shared coefficient(s) of ``prepared``: each calibrated alone first (the start and the spread),
     then the sum of their log-likelihoods maximised; ``maps`` give each capture's own coefficients."""
@@ -218,10 +230,10 @@ def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, boun
     objectives = [p.objective(order) for p in prepared]
     evaluations = [0]
 
-    def shared(x) -> tuple[float, float]:
+    def shared(x: Sequence[float] | np.ndarray) -> tuple[float, float]:
         return float(x[0]), float(x[1]) if order == 2 else tied_coefficient2(float(x[0]))
 
-    def log_likelihood(x) -> float:
+    def log_likelihood(x: Sequence[float] | np.ndarray) -> float:
         evaluations[0] += 1
         k, k2 = shared(x)
         return float(sum(o.evaluate(*m.own(k, k2)).amplitude ** 2 / n for o, m, n in zip(objectives, maps, noise)))
@@ -237,7 +249,7 @@ def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, boun
                        nfev=evaluations[0] + sum(r.nfev for r in single), spread=spread)
 
 
-def choice_spread(single, order: int) -> np.ndarray:
+def choice_spread(single: Sequence[CalibrationResult], order: int) -> np.ndarray:
     """What the choice of order added to the variances of the coefficients of the captures whose own test
     chose ``order`` (:meth:`calib.calibration.order.OrderTest.coefficient_spread`, its diagonal), their mean.
 
@@ -253,7 +265,7 @@ def choice_spread(single, order: int) -> np.ndarray:
     return np.diag(np.maximum(np.mean(rows, axis=0), 0.0)[:order])
 
 
-def _own_bounds(bounds, m: FrameMap):
+def _own_bounds(bounds: PairBounds | None, m: FrameMap) -> PairBounds | None:
     """Bounds for a capture alone: a reversed capture's coefficient has the other sign."""
     if bounds is None or m.direction > 0:
         return bounds
@@ -262,7 +274,7 @@ def _own_bounds(bounds, m: FrameMap):
 
 
 def joint_from_prepared(prepared: Sequence[Prepared], *, labels: Sequence[str], order: int | None = None,
-                        bounds=None, start: float | None = None) -> JointResult:
+                        bounds: PairBounds | None = None, start: float | None = None) -> JointResult:
     """:func:`calibrate_joint` of captures already prepared (of one instrument: the caller checked)."""
     start = time.perf_counter() if start is None else start
     prepared, labels = list(prepared), list(labels)
@@ -292,10 +304,12 @@ def joint_status(search: JointSearch, labels: Sequence[str]) -> tuple[Status, st
     failed = [f"{label} ({r.status.name.lower()}: {r.message})" for label, r in zip(labels, search.single)
               if not r.success]
     status = Status.CONVERGED if not failed and search.message == "" else Status.FAILED
-    return status, search.message or ("" if not failed else "captures that did not calibrate alone: " + "; ".join(failed))
+    return status, search.message or ("" if not failed
+                                      else "captures that did not calibrate alone: " + "; ".join(failed))
 
 
-def _maximise(log_likelihood, x: np.ndarray, stds: np.ndarray, order: int) -> tuple[np.ndarray, str]:
+def _maximise(log_likelihood: Callable[[Sequence[float] | np.ndarray], float], x: np.ndarray,
+              stds: np.ndarray, order: int) -> tuple[np.ndarray, str]:
     """The joint optimum near the captures' own (``x``, shared frame; ``stds`` their stds): bounded Brent in
     ``k`` (order 1), Nelder-Mead in the coefficients scaled by their widest single std (order 2)."""
     import scipy.optimize
@@ -316,7 +330,8 @@ def _maximise(log_likelihood, x: np.ndarray, stds: np.ndarray, order: int) -> tu
     return start + found.x * scale, ("" if found.success else f"the joint search did not converge ({found.message})")
 
 
-def _joint_covariance(prepared: list[Prepared], objectives, maps, k: float, k2: float, order: int) -> np.ndarray:
+def _joint_covariance(prepared: list[Prepared], objectives: Sequence[Objective], maps: Sequence[FrameMap], k: float,
+                      k2: float, order: int) -> np.ndarray:
     """Inverse of the summed Fisher informations on the shared coefficients (each capture's distance profiled
     out, its information carried through its map's Jacobian)."""
     information = np.zeros((order, order))

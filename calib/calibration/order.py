@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -19,6 +21,9 @@ from calib.pipeline.preparation import CLOCK_DISTANCE_FLOOR, Prepared
 from calib.pipeline.uncertainty import effective_noise_power, fisher_uncertainty
 
 from .settings import check_bounds
+
+if TYPE_CHECKING:
+    from calib.pipeline.objective import Evaluation
 
 ORDER_THRESHOLD = 2.0
 """Two coefficients when they raise the joint log-likelihood by more than 1 (the likelihood-ratio statistic
@@ -30,17 +35,14 @@ it costs."""
 AVERAGE_PENALTY = 0.0
 """The penalty on the likelihood ratio in the averaging weights (:meth:`OrderTest.weight`): none, where
 Akaike's weights take 2. The two-coefficient fit is unbiased with or without ``beta3``, the one-coefficient
-fit only without; a penalty pulls the average towards the fit that may be biased. Measured on the small
-Table-1 scene (default settings): with Akaike's 2 the one-sigma coverage was 0.82 without ``beta3`` (100
-seeds at 0 dB) and 0.57 and 0.55 with standard fibre's at 0 and -10 dB (60 seeds); with none 0.80, 0.60 and
-0.58, at a stated std 1.16 times larger without ``beta3`` (:meth:`OrderTest.averaged` for the rest). The order
-reported stays Akaike's (:data:`ORDER_THRESHOLD`)."""
+fit only without; a penalty pulls the average towards the fit that may be biased.
+The order reported stays Akaike's (:data:`ORDER_THRESHOLD`)."""
 
 
 ORDER_DISTANCE_FLOOR = CLOCK_DISTANCE_FLOOR
 """...and when they move the distance by more than this fraction of the range resolution ``c tau_ref / N``
 (22 nm in the paper's scene). Noise-free captures leave processing residuals (band edges, interpolation) that
-a second coefficient absorbs by a likelihood ratio of up to ~40 while moving the distance by 2-11 nm (the hard
+a second coefficient absorbs by a large likelihood ratio while moving the distance by a few nm (the hard
 cases of tests/cases.py); a second coefficient that moves nothing a user can see is not taken."""
 
 
@@ -94,19 +96,22 @@ class OrderTest:
         ``std = w_1 sqrt(std_1**2 + (d_1 - d)**2) + w_2 std_2``: the
         two-coefficient distance is unbiased with or without ``beta3``, so only
         the one-coefficient distance's departure from the mean is model
-        uncertainty (eq. 4.9 adds ``(d_2 - d)**2`` to the second term too:
-        coverage 0.80-0.81 without ``beta3`` at 0 dB, above the 80 % a stated
-        std must not exceed). A choice of order is uncertain near the
+        uncertainty (eq. 4.9 adds ``(d_2 - d)**2`` to the second term too,
+        which overstates the std without ``beta3``). A choice of order is uncertain near the
         threshold: noise alone raises the likelihood ratio above it one time in
         six, and a real cubic residual that biases the one-coefficient distance
         by several sigma stays below it now and then. Averaging carries that
-        uncertainty, and nothing where the data are decisive. Measured on the
-        small Table-1 scene, default settings (the synthetic clock chosen every
-        time), 100 seeds at 0 and +20 dB without ``beta3``, 60 at each SNR with
-        standard fibre's: one-sigma coverage 0.78 and 0.75 without, 0.67, 0.58
-        and 0.58 at +20, 0 and -10 dB with (stated std over RMS error
-        0.90-1.11); the end-face clock 0.77, 0.76, 0.67, 0.63, 0.67. Choosing
-        one model gave 0.47 without ``beta3`` and 0.25 with it at -10 dB.
+        uncertainty, and nothing where the data are decisive.
+
+        Parameters
+        ----------
+        distance_m, distance_std_m : float
+            The chosen model's distance and std (m).
+
+        Returns
+        -------
+        tuple of (float, float)
+            The averaged distance and its std (m).
         """
         d = dict(self.distances_m)
         std = dict(self.distance_stds_m)
@@ -124,17 +129,15 @@ class OrderTest:
         the test cannot see (its ``k2`` within a standard deviation or so of
         ``2 k**2``) still moves the one-coefficient ``k`` by ``RIDGE * N * dk2``, up to the
         two-coefficient model's spread along the ``k``-``k2`` ridge, which is many times the
-        one-coefficient std (6 times on a 100 m reference with a 1 m target at 10 dB). And the
-        noise that makes the test choose two coefficients moves them along the ridge.
+        one-coefficient std. And the noise that makes the test choose two coefficients moves them along the
+        ridge.
         So the chosen fit's coefficients, from the data, are as uncertain as
         the two-coefficient model's, plus the other model's weight times the outer product of the
         two fits' difference ``delta`` (the choice's own uncertainty): ``w_1 delta delta^T`` when two
         were chosen; ``var_2(k) - var_1(k) + w_2 delta_k**2`` on ``k`` when one was (its ``k2`` is tied).
-        Measured on that instrument (40 seeds, captures built with plain numpy): pull RMS of ``k``
-        1.14, 3.67, 5.81 and 3.56 without ``beta3`` and with 0.6, 1.2 and 3 times 1e-40 s^3/m (standard
-        fibre's is about 1.2e-40) as the chosen model's std alone; 0.71, 0.93, 1.12 and 1.04 with the
-        spread. Without ``beta3`` (no real fibre) the std is then cautious where one coefficient was
-        chosen (pull RMS 0.14 there): a user who knows the fibre has none says so with ``order=1``.
+        The chosen model's std alone understates the error with ``beta3``; with the spread it does not.
+        Without ``beta3`` (no real fibre) the std is then cautious where one coefficient was chosen: a user
+        who knows the fibre has none says so with ``order=1``.
         """
         delta = self.fits_difference()
         if order == 2:
@@ -160,27 +163,27 @@ class OrderTest:
         delta = self.fits_difference()
         return np.asarray(self.coefficient_covariance_2, dtype=float) + self.weight(2) * np.outer(delta, delta)
 
-    def record(self) -> dict:
+    def record(self) -> dict[str, Any]:
         """What a result reports of the test: the statistic, and both fits."""
         return {"chosen": self.order, "statistic": self.statistic, "threshold": self.threshold,
                 "p_value": self.p_value,
-                "fits": {str(order): {"coefficient": float(r.x[0]), "coefficient2": float(r.x[1]) if r.x.size > 1 else tied_coefficient2(float(r.x[0])),
+                "fits": {str(order): {"coefficient": float(r.x[0]),
+                                      "coefficient2": float(r.x[1]) if r.x.size > 1
+                                      else tied_coefficient2(float(r.x[0])),
                                       "peak_amplitude": -r.fun, "distance_m": self.distances_m[order],
                                       "distance_std_m": self.distance_stds_m[order],
                                       "weight": self.weight(order), "status": r.status.name.lower()}
                          for order, r in self.fits.items()}}
 
 
-def target_share(prepared: Prepared, evaluation) -> float:
+def target_share(prepared: Prepared, evaluation: Evaluation) -> float:
     """The target's share of the second coefficient's variance, ``Var_t(k2) / Var(k2)`` (Fisher, order 2).
 
     ``2 (A_2**2 - A_1**2) / P_t`` counts the target's white noise alone. The
     end-face clock carries the end face's phase noise into the air phase as
     well (``(1 + kappa)`` times it: :func:`calib.pipeline.uncertainty.fisher_covariance`),
     so under one coefficient the statistic is that share's inverse times
-    ``chi**2(1)``: measured on the realistic 20 dB capture (24 seeds), a mean of
-    2.07 and order 2 chosen in 29 % of them, against 0.72 and 8 % on the
-    synthetic clock. Scaled by the share it is ``chi**2(1)`` again; 1 on the
+    ``chi**2(1)``. Scaled by the share it is ``chi**2(1)`` again; 1 on the
     synthetic clock, whose coefficients the end face's noise does not reach.
     """
     fisher = functools.partial(fisher_uncertainty, prepared.noise_model(), evaluation.distance_m,
@@ -190,7 +193,8 @@ def target_share(prepared: Prepared, evaluation) -> float:
     return float(min(max(1.0 - fiber / total, 0.0), 1.0)) if total > 0 else 1.0
 
 
-def choose_order(prepared: Prepared, bounds=None, *, threshold: float = ORDER_THRESHOLD) -> OrderTest:
+def choose_order(prepared: Prepared, bounds: Sequence[tuple[float, float]] | None = None, *,
+                 threshold: float = ORDER_THRESHOLD) -> OrderTest:
     """Choose one or two coefficients for ``prepared`` by the likelihood-ratio test of :class:`OrderTest`.
 
     ``bounds``: one pair, the first coefficient's (default :func:`calib.core.physics.default_bounds`); the second's

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
@@ -45,7 +46,10 @@ from .settings import SearchSettings, Settings
 
 if TYPE_CHECKING:
     from calib.core.result import CalibrationResult
+    from calib.pipeline.preparation import Prepared
     from estimators import Estimator
+
+    from .joint import JointSearch
 
 CONSISTENCY_P = 1e-3
 """Sweeps whose distances scatter more than chi-squared allows at this p-value disagree."""
@@ -75,18 +79,22 @@ class SweepsResult:
 
     @property
     def success(self) -> bool:
+        """Whether the status is a successful one (the joint search converged and the sweeps agree)."""
         return self.status.success
 
     @property
     def order(self) -> int:
+        """The number of shared coefficients."""
         return self.joint.order
 
     @property
     def coefficient2(self) -> float:
+        """The shared ``k2`` (first sweep's frame)."""
         return self.joint.coefficient2
 
     @property
     def coefficient2_std(self) -> float:
+        """Its std (NaN for one coefficient)."""
         return self.joint.coefficient2_std
 
     def coefficient_covariance_matrix(self) -> np.ndarray:
@@ -96,17 +104,21 @@ class SweepsResult:
 
     @property
     def coefficient(self) -> float:
+        """The shared ``k`` (first sweep's frame)."""
         return self.joint.coefficient
 
     @property
     def coefficient_std(self) -> float:
+        """Its std, with what the sweeps' choice of order leaves open."""
         return self.joint.coefficient_std
 
     @property
     def coefficient_std_stat(self) -> float:
+        """The joint model's own std of ``k``."""
         return self.joint.coefficient_std_stat
 
     def to_dict(self) -> dict[str, Any]:
+        """The result as plain JSON values, with a record per sweep."""
         joint = self.joint
         return jsonable({
             "coefficient": joint.coefficient, "coefficient_std": joint.coefficient_std,
@@ -119,7 +131,9 @@ class SweepsResult:
             "nfev": joint.nfev, "elapsed_s": self.elapsed_s, "sweeps": self.sweeps,
             "dropped": self.layout.dropped or None})
 
-    def summary(self, header: str = "", truth: dict | None = None) -> str:
+    def summary(self, header: str = "", truth: dict[str, Any] | None = None) -> str:
+        """A few lines for a person: the layout, status, coefficient, combined distance and each sweep's; with
+        ``truth`` (a simulation's), how far off the coefficient and distance are in sigmas."""
         um = 1e6
         lines = [header] if header else []
         lines += [f"{self.layout.describe()}",
@@ -239,7 +253,7 @@ class _Joint:
     coefficient_std_stat: float = math.nan
 
 
-def _coefficient_spread(search) -> str:
+def _coefficient_spread(search: JointSearch) -> str:
     """Empty, or how the sweeps' own coefficients, carried to the first sweep's frame (with their covariance,
     through the inverse of each map's Jacobian), scatter about the joint ones beyond chi-squared at
     :data:`CONSISTENCY_P`."""
@@ -263,7 +277,8 @@ def _coefficient_spread(search) -> str:
             + ", ".join(f"{k:.6e} +- {e:.1e}" for k, e in frames))
 
 
-def _end_face_scales(prepared, origin=None) -> tuple[list[tuple[float, float, bool]], float]:
+def _end_face_scales(prepared: Sequence[Prepared],
+                     origin: Prepared | None = None) -> tuple[list[tuple[float, float, bool]], float]:
     """Per sweep, the end-face clock's correction of ``q``, its own relative variance and whether it shares
     the first sweep's; and that shared relative variance. ``(1, 0, False)`` and 0 on the synthetic clock.
 
@@ -290,7 +305,8 @@ def _end_face_scales(prepared, origin=None) -> tuple[list[tuple[float, float, bo
     return out, (s0 / f0) ** 2
 
 
-def _sweep_distance(prepared, search, i: int, scale=(1.0, 0.0)) -> tuple[float, np.ndarray, float, float]:
+def _sweep_distance(prepared: Prepared, search: JointSearch, i: int,
+                    scale: tuple[float, float] = (1.0, 0.0)) -> tuple[float, np.ndarray, float, float]:
     """Sweep ``i``'s distance in the first sweep's frame (its own divided by ``q``, and by the end-face
     clock's correction ``scale = (ratio, its relative variance)``), its gradient against the shared
     coefficients, its variance given them, and its FWHM.

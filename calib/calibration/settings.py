@@ -13,7 +13,7 @@ import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from calib.core.errors import InputError, check_choice
 from calib.pipeline.objective import CRITERIA
@@ -202,7 +202,7 @@ def split_bounds(values: Sequence[float] | None) -> list[tuple[float, float]] | 
     values = list(values)
     if len(values) not in (2, 4):
         raise InputError(f"--bounds takes 2 numbers (LO HI) or 4 with --order 2, got {len(values)}")
-    return [tuple(values[i:i + 2]) for i in range(0, len(values), 2)]
+    return [cast("tuple[float, float]", tuple(values[i:i + 2])) for i in range(0, len(values), 2)]
 
 
 __all__ = ["AMPLITUDE_ONLY", "Bounds", "SearchSettings", "Settings", "check_bounds", "check_search", "split_bounds"]

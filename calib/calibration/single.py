@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -145,7 +145,7 @@ def run_search(prepared: Prepared, search: SearchSettings, order: int, bounds: B
     test's other evaluations, the bounds and the test."""
     objective = prepared.objective(order, search.criterion)
     reuse = order_test is not None and search.is_default_sweep
-    found = order_test.fits[order] if reuse else search.estimator.minimize(objective, bounds)
+    found = order_test.fits[order] if reuse and order_test is not None else search.estimator.minimize(objective, bounds)
     tested = sum(r.nfev for o, r in order_test.fits.items() if not (reuse and o == order)) if order_test else 0
     return found, objective, tested, bounds, order_test
 
@@ -262,8 +262,9 @@ def with_statuses(prepared: Prepared, result: CalibrationResult, order_test: Ord
     return flat_check(result)
 
 
-def bootstrap_covariance(prepared: Prepared, estimator, bounds, x, criterion: str,
-                         replicates: int = BOOTSTRAP_REPLICATES, seed: int = 0) -> dict:
+def bootstrap_covariance(prepared: Prepared, estimator: Estimator, bounds: Sequence[tuple[float, float]],
+                         x: np.ndarray, criterion: str, replicates: int = BOOTSTRAP_REPLICATES,
+                         seed: int = 0) -> tuple[dict[str, Any], int]:
     """Covariance of ``(k, [k2], distance)`` of a search over noise replicates (a parametric bootstrap).
 
     Each replicate is the capture with white noise of its own level added to

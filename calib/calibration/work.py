@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from calib.core.errors import InputError
 from calib.core.fileio import jsonable
@@ -23,9 +23,11 @@ from .settings import Settings
 
 if TYPE_CHECKING:
     from calib.core.capture import Capture
+    from calib.core.result import CalibrationResult
     from calib.pipeline.preparation import Prepared
 
     from .calfile import Calibration
+    from .records import SweepsResult
 
 
 @dataclass(frozen=True)
@@ -61,7 +63,7 @@ class WorkSpec:
         """The capture at ``path``, read as this spec says (on a worker)."""
         from calib.io.formats import load_capture
 
-        return load_capture(path, layout=self.layout, **self.scalars)
+        return load_capture(path, layout=self.layout, **cast("Mapping[str, Any]", self.scalars))
 
     def calibration_settings(self) -> Settings:
         """The settings the capture is calibrated with."""
@@ -80,7 +82,7 @@ def run_one(path: str, spec: WorkSpec, digest: str | None = None) -> dict[str, A
         row["sha256"] = digest or sha256(path)
         capture = spec.load(path)
         if spec.calibration is not None:
-            result = spec.calibration.apply(capture, fiber_range_m=spec.fiber_range_m,
+            result: CalibrationResult | SweepsResult = spec.calibration.apply(capture, fiber_range_m=spec.fiber_range_m,
                                             target_range_m=spec.target_range_m)
         else:
             settings = spec.calibration_settings()

@@ -1,15 +1,16 @@
 """Lab workflows on the library: every strategy on one capture, and many captures with one calibration.
 
 The command line (``compare``, ``measure``, ``repeat``, ``report``) calls
-these, and a service would call the same; they print nothing. Captures are loaded one at a time by a ``load(path)`` the caller
-passes (with its format options), so only one is in memory at once.
+these, and a service would call the same; they print nothing. Captures are loaded one at a time by a
+``load(path)`` the caller passes (with its format options), so only one is in memory at once.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -22,7 +23,12 @@ from .calfile import Calibration
 from .order import choose_order
 from .single import calibrate_prepared
 
-STRATEGIES = (  # (label, method, options): the strategies `compare` runs, one coefficient
+CapturePath = str | os.PathLike[str]
+"""A capture file's path, as ``load(path)`` takes it."""
+Strategy = tuple[str, str, dict[str, Any]]
+"""``(label, method, options)``: a strategy ``compare`` runs."""
+
+STRATEGIES: tuple[Strategy, ...] = (  # (label, method, options): the strategies `compare` runs, one coefficient
     ("sweep (paper, 5 points)", "sweep", {"points": 5, "finish": "none"}),
     ("sweep (5 points) + brent", "sweep", {"points": 5}),
     ("sweep (dense) + brent", "sweep", {}),
@@ -34,11 +40,11 @@ STRATEGIES = (  # (label, method, options): the strategies `compare` runs, one c
     ("optimistix BFGS", "optimistix", {"solver": "bfgs"}),
     ("emcee", "emcee", {}),
 )
-STRATEGIES_FWHM = (  # the second criterion: the peak's FWHM, one coefficient
+STRATEGIES_FWHM: tuple[Strategy, ...] = (  # the second criterion: the peak's FWHM, one coefficient
     ("sweep (dense) + brent, FWHM", "sweep", {}),
     ("brent, FWHM", "brent", {}),
 )
-STRATEGIES_ORDER2 = (  # two coefficients
+STRATEGIES_ORDER2: tuple[Strategy, ...] = (  # two coefficients
     ("sweep (dense) + nlopt BOBYQA", "sweep", {}),
     ("nlopt LN_BOBYQA", "nlopt", {"algorithm": "LN_BOBYQA"}),
     ("nlopt LN_SBPLX", "nlopt", {"algorithm": "LN_SBPLX"}),
@@ -54,7 +60,7 @@ class Compared(NamedTuple):
     result: CalibrationResult
 
 
-def compare(prepared: Prepared, *, order: int | None = None, bounds=None,
+def compare(prepared: Prepared, *, order: int | None = None, bounds: Sequence[tuple[float, float]] | None = None,
             steps: int | None = None, fwhm: bool = True) -> Iterator[Compared]:
     """Run every strategy (:data:`STRATEGIES`, or :data:`STRATEGIES_ORDER2`) on one prepared capture, in turn.
 
@@ -78,9 +84,9 @@ def compare(prepared: Prepared, *, order: int | None = None, bounds=None,
         yield Compared(label, result.replace(elapsed_s=time.perf_counter() - start))
 
 
-def apply_to_files(calibration: Calibration, paths: Sequence, *, load: Callable[[object], Capture],
-                   first: Capture | None = None, first_prepared=None, label: str = "measure",
-                   **hints) -> Iterator[tuple[object, CalibrationResult]]:
+def apply_to_files(calibration: Calibration, paths: Sequence[CapturePath], *, load: Callable[[CapturePath], Capture],
+                   first: Capture | None = None, first_prepared: Prepared | None = None, label: str = "measure",
+                   **hints: float | None) -> Iterator[tuple[CapturePath, CalibrationResult]]:
     """Measure each capture file with ``calibration`` (no search), loading one at a time.
 
     ``first``, when given, is the capture of ``paths[0]``, already loaded
@@ -94,8 +100,9 @@ def apply_to_files(calibration: Calibration, paths: Sequence, *, load: Callable[
             bar.update()
 
 
-def repeat_rows(calibration: Calibration, paths: Sequence, *, load: Callable[[object], Capture],
-                first: Capture | None = None, first_prepared=None, **hints) -> list[dict]:
+def repeat_rows(calibration: Calibration, paths: Sequence[CapturePath], *, load: Callable[[CapturePath], Capture],
+                first: Capture | None = None, first_prepared: Prepared | None = None,
+                **hints: float | None) -> list[dict]:
     """A repeatability run: each capture's distance before and after compensation with ``calibration``."""
     return [{"capture": str(path), "uncompensated_distance_m": result.uncompensated_distance_m,
              "distance_m": result.distance_m, "distance_std_m": result.distance_std_m}

@@ -4,8 +4,13 @@ makes of the result (or, with ``--json``, the record).
 
 from __future__ import annotations
 
+import argparse
+import os
 import sys
 import time
+from collections.abc import Callable
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 from calib.calibration.settings import Settings, split_bounds
 from calib.core.errors import InputError, check_choice
@@ -13,10 +18,16 @@ from calib.io.reading import ReadingOptions
 
 from .parser import ESTIMATOR_OPTIONS
 
+if TYPE_CHECKING:
+    from calib.calibration.calfile import Calibration
+    from calib.calibration.work import WorkSpec
+    from calib.core.capture import Capture
+
 EXIT_OK, EXIT_UNSUCCESSFUL, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 70
 
 
-def _load(path, args, calibration=None):
+def _load(path: str | os.PathLike[str], args: argparse.Namespace,
+          calibration: Calibration | None = None) -> tuple[Capture, float]:
     from calib.core.progress import log
     from calib.io.formats import load_capture
 
@@ -27,27 +38,28 @@ def _load(path, args, calibration=None):
     return capture, time.perf_counter() - start
 
 
-def _preparation_kwargs(args) -> dict:
+def _preparation_kwargs(args: argparse.Namespace) -> dict:
     return dict(clock=args.clock, density=args.density, window=args.window, fiber_range_m=args.fiber_range_m,
                 target_range_m=args.target_range_m, half_width_bins=args.half_width_bins,
                 reference_delay_std_s=args.reference_delay_std_s)
 
 
-def _hints(args) -> dict:
+def _hints(args: argparse.Namespace) -> dict:
     return dict(fiber_range_m=args.fiber_range_m, target_range_m=args.target_range_m)
 
 
-def _loader(args, calibration=None):
+def _loader(args: argparse.Namespace,
+            calibration: Calibration | None = None) -> Callable[[str | os.PathLike[str]], Capture]:
     """``load(path)`` with the command's format options, for the workflows that load one capture at a time."""
     return lambda path: _load(path, args, calibration)[0]
 
 
-def _estimator_options(args) -> dict:
+def _estimator_options(args: argparse.Namespace) -> dict:
     return {option: getattr(args, flag) for flag, option in ESTIMATOR_OPTIONS.items()
             if getattr(args, flag, None) is not None}
 
 
-def _settings(args) -> Settings:
+def _settings(args: argparse.Namespace) -> Settings:
     """The calibration's settings from the command's options, built and checked once, before any file is read."""
     return Settings.build(args.method, bounds=split_bounds(args.bounds), order=args.order, criterion=args.criterion,
                           sweeps=getattr(args, "sweeps", "auto"), sweep_index=getattr(args, "sweep_index", None),
@@ -61,7 +73,7 @@ def _print_json(record: dict) -> None:
     sys.stdout.flush()
 
 
-def _write_output(args, record: dict) -> None:
+def _write_output(args: argparse.Namespace, record: dict) -> None:
     if getattr(args, "output", None):
         from calib.core.fileio import write_json
 
@@ -76,7 +88,7 @@ def _said(message: str) -> None:
         print(message, file=sys.stderr)
 
 
-def _simulate(args) -> int:
+def _simulate(args: argparse.Namespace) -> int:
     from calib.io.formats import save_capture
     from calib.sim.scene import load_scene
     from calib.sim.simulate import simulate
@@ -98,15 +110,15 @@ def _simulate(args) -> int:
     return EXIT_OK
 
 
-def _calibrate_joint(args) -> int:
+def _calibrate_joint(args: argparse.Namespace) -> int:
     from calib.calibration.joint import calibrate_joint
 
     paths = ([args.capture] if args.capture else []) + list(args.joint)
     if args.save:
         raise InputError("--save stores one capture's calibration; a joint calibration's record is its --json")
     captures = [_load(path, args)[0] for path in paths]
-    result = calibrate_joint(captures, labels=[str(p) for p in paths], order=args.order, bounds=split_bounds(args.bounds),
-                             **_preparation_kwargs(args))
+    result = calibrate_joint(captures, labels=[str(p) for p in paths], order=args.order,
+                             bounds=split_bounds(args.bounds), **_preparation_kwargs(args))
     record = result.to_dict()
     _write_output(args, record)
     if args.json:
@@ -123,7 +135,7 @@ def _calibrate_joint(args) -> int:
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
 
 
-def _calibrate(args) -> int:
+def _calibrate(args: argparse.Namespace) -> int:
     if args.joint:
         return _calibrate_joint(args)
     if not args.capture:
@@ -160,7 +172,7 @@ def _calibrate(args) -> int:
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
 
 
-def _compare(args) -> int:
+def _compare(args: argparse.Namespace) -> int:
     from calib.calibration.workflows import compare
     from calib.pipeline.preparation import prepare
 
@@ -185,7 +197,7 @@ def _compare(args) -> int:
     return worst
 
 
-def _measure(args) -> int:
+def _measure(args: argparse.Namespace) -> int:
     from calib.calibration.calfile import Calibration
     from calib.calibration.workflows import apply_to_files
 
@@ -204,7 +216,7 @@ def _measure(args) -> int:
     return EXIT_OK
 
 
-def _repeat(args) -> int:
+def _repeat(args: argparse.Namespace) -> int:
     from calib.calibration.calfile import Calibration
     from calib.calibration.single import calibrate
     from calib.calibration.workflows import repeat_rows, repeat_summary
@@ -230,7 +242,7 @@ def _repeat(args) -> int:
     return EXIT_OK
 
 
-def _batch(args) -> int:
+def _batch(args: argparse.Namespace) -> int:
     from calib.calibration.batches import RowWriter, done_digests, expand, run_batch
     from calib.calibration.calfile import Calibration, sha256
     from calib.calibration.work import WorkSpec
@@ -270,7 +282,7 @@ def _batch(args) -> int:
     return EXIT_UNSUCCESSFUL if failed else EXIT_OK
 
 
-def _batch_joint(args, files, spec, calibration) -> int:
+def _batch_joint(args: argparse.Namespace, files: list[str], spec: WorkSpec, calibration: Calibration | None) -> int:
     from calib.calibration.batches import RowWriter, dask_client, joint_by_instrument
 
     if calibration is not None or args.resume:
@@ -287,7 +299,7 @@ def _batch_joint(args, files, spec, calibration) -> int:
     return EXIT_OK if all(r.get("success") for r in records) else EXIT_UNSUCCESSFUL
 
 
-def _inspect(args) -> int:
+def _inspect(args: argparse.Namespace) -> int:
     from calib.io.formats import inspect_capture
 
     layout, options, _ = ReadingOptions.from_namespace(args).resolve()
@@ -296,7 +308,7 @@ def _inspect(args) -> int:
     return EXIT_OK if readable else EXIT_USAGE
 
 
-def _convert(args) -> int:
+def _convert(args: argparse.Namespace) -> int:
     from calib.io.formats import save_capture
 
     capture, _ = _load(args.input, args)
@@ -306,7 +318,7 @@ def _convert(args) -> int:
     return EXIT_OK
 
 
-def _report(args) -> int:
+def _report(args: argparse.Namespace) -> int:
     from calib.calibration.calfile import Calibration, sha256
     from calib.calibration.single import calibrate_prepared
     from calib.calibration.workflows import repeat_rows
@@ -337,7 +349,7 @@ def _report(args) -> int:
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
 
 
-def _service_module(name: str):
+def _service_module(name: str) -> ModuleType:
     """``calib.service.<name>``, or an error naming the extra it needs."""
     import importlib
 
@@ -349,7 +361,7 @@ def _service_module(name: str):
         raise
 
 
-def _serve(args) -> int:
+def _serve(args: argparse.Namespace) -> int:
     service = _service_module("app")
     import uvicorn
 
@@ -360,7 +372,7 @@ def _serve(args) -> int:
     return EXIT_OK
 
 
-def _token(args) -> int:
+def _token(args: argparse.Namespace) -> int:
     tokens = _service_module("tokens")
     from .text import token_table
 
@@ -382,7 +394,7 @@ def _token(args) -> int:
     return EXIT_OK
 
 
-def _submit(args) -> int:
+def _submit(args: argparse.Namespace) -> int:
     from calib.core.errors import JobFailed, ServiceError
     from calib.service import client
 
@@ -430,7 +442,7 @@ def _submit(args) -> int:
     return EXIT_OK if record.get("success") else EXIT_UNSUCCESSFUL
 
 
-def _demo(args) -> int:
+def _demo(args: argparse.Namespace) -> int:
     from calib.calibration.records import calibrate_record
     from calib.sim.scene import load_scene
     from calib.sim.simulate import simulate

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Sequence
 
 from calib.core.errors import InputError
 
@@ -17,7 +18,8 @@ from .commands import COMMANDS, EXIT_INTERNAL, EXIT_USAGE
 from .parser import build_parser
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``calib`` with ``argv`` (default: the process's arguments); the exit status."""
     from calib.core.progress import configure
 
     try:

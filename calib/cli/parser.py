@@ -7,21 +7,27 @@ description).
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, NoReturn, cast
 
 from calib.core.errors import InputError, check_choice
 from calib.io.reading import OPTIONS, OptionError, parse_value
 from calib.service.client import TOKEN_VARIABLE
 
+if TYPE_CHECKING:
+    from calib.io.reading import Option
+    from estimators.nlopt import NLopt
+
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2
+    def error(self, message: str) -> NoReturn:  # one line, exit 2
         raise InputError(f"{message} (see '{self.prog} --help')")
 
 
 class _Help(argparse.HelpFormatter):
     """Help with each option's default, where it has one."""
 
-    def _get_help_string(self, action):
+    def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         default = action.default
         if default is not None and default is not False and default is not argparse.SUPPRESS \
@@ -30,7 +36,7 @@ class _Help(argparse.HelpFormatter):
         return text
 
 
-def _choice(what: str, choices):
+def _choice(what: str, choices: Sequence[str]) -> Callable[[str], str]:
     """An argparse ``type`` that refuses a value outside ``choices`` with the library's own message."""
     def check(value: str) -> str:
         try:
@@ -42,6 +48,7 @@ def _choice(what: str, choices):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``calib``: a subcommand each, every option with its help and default."""
     import estimators
     from calib.core.version import installed_version
 
@@ -53,8 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     noise.add_argument("-v", "--verbose", action="store_true", help="log each stage's timing on stderr")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    def command(name, **kwargs):
-        return sub.add_parser(name, parents=[common], formatter_class=_Help, **kwargs)
+    def command(name: str, **kwargs: Any) -> _Parser:
+        # typeshed wants the parents of the subparsers' own class; argparse takes any ArgumentParser
+        return sub.add_parser(name, parents=[common], formatter_class=_Help, **kwargs)  # type: ignore[list-item]
 
     sim = command("simulate", help="simulate a scene (preset name or TOML file) into a capture")
     sim.add_argument("scene", help="preset (paper-table1, paper-experiment) or a .toml scene file")
@@ -191,7 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def add_capture_options(p):
+def add_capture_options(p: argparse.ArgumentParser) -> None:
     """The mapping and reading options (:data:`calib.io.reading.OPTIONS`, the table the service's upload
     parameters are parsed by too) on a parser, each value parsed by :func:`calib.io.reading.parse_value`."""
     g = p.add_argument_group("reading the capture (what a calibration saved with --save remembers)")
@@ -200,9 +208,9 @@ def add_capture_options(p):
                        metavar=option.metavar, help=option.help)
 
 
-def _parsed(option):
+def _parsed(option: Option) -> Callable[[str], Any]:
     """An argparse ``type`` for ``option``: :func:`calib.io.reading.parse_value`, its message argparse's own."""
-    def parse(text: str):
+    def parse(text: str) -> Any:
         try:
             return parse_value(option, text)
         except OptionError as exc:
@@ -224,14 +232,14 @@ def _json_object(value: str) -> dict:
     return options
 
 
-def _add_registry_options(p):
+def _add_registry_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-dir", required=True, metavar="DIR", help="the service's directory: its SQLite registry "
                    "(DIR/registry.sqlite) and its captures (DIR/captures)")
     p.add_argument("--database", metavar="URL", help="an SQLAlchemy URL for the registry instead "
                    "(postgresql://user@host/db)")
 
 
-def _add_hint_options(p):
+def _add_hint_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fiber-range", type=float, dest="fiber_range_m", help="hint: end-face range (m)")
     p.add_argument("--target-range", type=float, dest="target_range_m",
                    help="hint: target range on the reference-resampled axis, fibre included (m)")
@@ -246,7 +254,7 @@ ESTIMATOR_OPTIONS = {  # command-line flag -> estimator option
 FINISHES = ("brent", "nlopt", "optimistix", "none")
 
 
-def _sweeps(value: str):
+def _sweeps(value: str) -> str | int:
     """``--sweeps``: ``auto`` or a whole number >= 1 (refused at parsing, before any capture is read)."""
     if value == "auto":
         return value
@@ -259,7 +267,7 @@ def _sweeps(value: str):
     return count
 
 
-def _add_sweep_options(p):
+def _add_sweep_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sweeps", default="auto", type=_sweeps, metavar="auto|N",
                    help="sweeps in a record: 'auto' finds them from the reference (turns of a triangle, fly-backs of "
                         "a sawtooth) and calibrates them jointly; N: the first N; 1: the record is one sweep, "
@@ -267,7 +275,7 @@ def _add_sweep_options(p):
     p.add_argument("--sweep-index", type=int, metavar="I", help="calibrate sweep I (from 0) of the record alone")
 
 
-def _add_calibration_options(p, *, json_option: bool = True):
+def _add_calibration_options(p: argparse.ArgumentParser, *, json_option: bool = True) -> None:
     import dataclasses
 
     import estimators
@@ -283,23 +291,26 @@ def _add_calibration_options(p, *, json_option: bool = True):
     p.add_argument("--points", type=int, help="sweep: grid points (5: the paper's sweep; default dense)")
     p.add_argument("--finish", type=_choice("finish", FINISHES), choices=FINISHES,
                    help=f"sweep: local strategy that polishes the best point (default nlopt's "
-                        f"{default_finish(1).algorithm}; its {DEFAULT_ALGORITHMS[2]} along the k-k2 ridge for --order 2)")
+                        f"{cast('NLopt', default_finish(1)).algorithm}; its {DEFAULT_ALGORITHMS[2]} along the k-k2 "
+                        "ridge for --order 2)")
     p.add_argument("--algorithm", type=_choice("nlopt algorithm", ALGORITHMS), choices=ALGORITHMS,
-                   help=f"nlopt: the algorithm (default {DEFAULT_ALGORITHMS[1]}; {DEFAULT_ALGORITHMS[2]} for --order 2)")
+                   help=f"nlopt: the algorithm (default {DEFAULT_ALGORITHMS[1]}; {DEFAULT_ALGORITHMS[2]} for "
+                        "--order 2)")
     p.add_argument("--maxeval", type=int,
                    help=f"nlopt: evaluation budget (default {MAXEVAL_LOCAL}; {MAXEVAL_GLOBAL} for GN_DIRECT_L)")
     p.add_argument("--solver", type=_choice("optimistix solver", SOLVERS), choices=SOLVERS,
                    help=f"optimistix: the solver (default {solver})")
     p.add_argument("--walkers", type=int, help=f"emcee: walkers (default {emcee['walkers']})")
     p.add_argument("--steps", type=int, help=f"emcee: steps per walker (default {emcee['steps']})")
-    p.add_argument("--mcmc-seed", type=int, dest="mcmc_seed", help=f"emcee: seed of the sampler (default {emcee['seed']})")
+    p.add_argument("--mcmc-seed", type=int, dest="mcmc_seed",
+                   help=f"emcee: seed of the sampler (default {emcee['seed']})")
     _add_preparation_options(p)
     if json_option:
         p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
         p.add_argument("-o", "--output", help="also write the JSON record to this file (atomically)")
 
 
-def _add_preparation_options(p):
+def _add_preparation_options(p: argparse.ArgumentParser) -> None:
     from calib.dsp.spectrum import WINDOWS
     from calib.pipeline.compensation import CLOCKS
     from calib.pipeline.objective import CRITERIA

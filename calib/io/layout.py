@@ -20,8 +20,9 @@ refused.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -73,7 +74,7 @@ class Layout:
     reference_channel: int = 0
     measurement_channel: int = 1
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.format is not None:
             check_choice(self.format, FORMATS, "capture format")
         if self.dtype is not None:
@@ -121,7 +122,7 @@ class Layout:
         return out
 
     @classmethod
-    def from_record(cls, record: dict | None) -> "Layout":
+    def from_record(cls, record: dict | None) -> Layout:
         """The layout a calibration file stored (:meth:`record`), its types checked."""
         if record is None:
             return cls()
@@ -129,7 +130,7 @@ class Layout:
             raise InputError(f"the stored input layout must be an object of options, got {type(record).__name__}")
         return cls(**_typed(record))
 
-    def merged(self, given: dict) -> "Layout":
+    def merged(self, given: dict) -> Layout:
         """This (stored) layout with the options ``given`` on the command line on top, defaults included.
 
         Channel keys and ``channels_in`` replace each other as a group: a file
@@ -144,6 +145,7 @@ class Layout:
         return replace(base, **given)
 
     def is_default(self) -> bool:
+        """Whether every option is the default (nothing to store)."""
         return not self.record()
 
 
@@ -158,9 +160,11 @@ class Entry:
 
     @property
     def size(self) -> int:
+        """The number of values the dataset holds."""
         return int(np.prod(self.shape, dtype=np.int64))
 
     def line(self) -> str:
+        """``path shape dtype``, as a listing shows the dataset."""
         return f"{self.path} {self.shape} {self.dtype}"
 
 
@@ -272,7 +276,7 @@ def _typed(record: dict) -> dict:
     unknown = sorted(set(record) - known)
     if unknown:
         raise InputError(f"unknown input-mapping option(s) {', '.join(unknown)}")
-    out = {}
+    out: dict[str, Any] = {}
     for key, value in record.items():
         if key in INT_FIELDS:
             if isinstance(value, bool) or not isinstance(value, (int, float, str)) or not str(value).strip().isdigit():
@@ -289,7 +293,7 @@ def _typed(record: dict) -> dict:
     return out
 
 
-def number(value, where: str) -> float:
+def number(value: Any, where: str) -> float:
     """``value`` (a file's attribute, dataset or header text) as one float, or :class:`InputError` naming ``where``."""
     arr = np.asarray(value)
     if arr.dtype.kind in "SUO":
@@ -303,7 +307,7 @@ def number(value, where: str) -> float:
     return float(arr.reshape(()))
 
 
-def _short(value) -> str:
+def _short(value: Any) -> str:
     if isinstance(value, bytes):
         value = value.decode(errors="replace")
     text = repr(value.tolist() if isinstance(value, (np.ndarray, np.generic)) else value)
@@ -313,6 +317,7 @@ def _short(value) -> str:
 def channels_of(contents: Contents, layout: Layout) -> tuple[dict[str, np.ndarray], dict[str, str], tuple]:
     """The reference and measurement of ``contents`` per ``layout``, where each came from, and the paths of the
     datasets they are in."""
+    entry: Entry | None
     if layout.channels_in is not None:
         entry = contents.find(layout.channels_in, option="--channels-in")
         if len(entry.shape) != 2:

@@ -12,7 +12,7 @@ import functools
 import math
 import time
 from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -25,7 +25,7 @@ from calib.dsp.spectrum import check_window, distance_spectrum
 from .compensation import CLOCKS, AirProblem, air_problem
 from .likelihood import PosteriorModel, joint_model, target_model
 from .objective import Objective
-from .peaks import Peak, PeakFit, identify_peaks
+from .peaks import Peak, PeakFit, Reflection, identify_peaks
 from .reference import STEP_FILL, ClockPhase, ReferenceResampled, resample_measurement
 from .separation import START_DEGREE, Separated, separate
 from .uncertainty import MAX_SNR_PER_SAMPLE, NoiseModel, noise_power, noise_variance, raw_noise_sigma
@@ -68,6 +68,7 @@ class ClockTest:
     shift_m: float
 
     def record(self) -> dict:
+        """What a result reports of the test: the clock chosen, the statistic, its threshold and the shift."""
         return {"chosen": self.clock, "statistic": self.statistic, "threshold": self.threshold,
                 "shift_m": self.shift_m}
 
@@ -213,9 +214,11 @@ class Prepared:
 
     @property
     def uncompensated_distance_m(self) -> float:
+        """The primary target's distance beyond the end face on the reference-resampled axis (no compensation)."""
         return self.target.range_m - self.fiber.range_m
 
     def objective(self, order: int = 1, criterion: str = "amplitude") -> Objective:
+        """The search's objective on the primary target: ``order`` coefficients, judged by ``criterion``."""
         return Objective(self.problem, order=order, posterior=self.posterior_model, criterion=criterion)
 
     def posterior_model(self, order: int = 1) -> PosteriorModel:
@@ -259,8 +262,7 @@ class Prepared:
         The noise goes in before reference resampling, which leaves it
         neither white nor stationary (more raw samples per resampled one where
         the sweep is slow): white noise added after it understates the FWHM
-        criterion's spread by 1.4x (measured on the small Table-1 scene at
-        20 dB). ``sigma`` (raw units): default :meth:`raw_noise_sigma`.
+        criterion's spread. ``sigma`` (raw units): default :meth:`raw_noise_sigma`.
         """
         if self.capture is None:
             raise InputError("replicates need the capture: prepare it with calib.prepare(capture)")
@@ -284,7 +286,7 @@ class Prepared:
         InputError
             When the beats fill the raw band (nothing but noise nowhere to read it from).
         """
-        capture = self.capture
+        capture = cast("Capture", self.capture)      # set by prepare() (replicate() says so where it is not)
         fs = capture.fs
         fastest = 2 * max(p.frequency for p in self.peaks) / self.resampled.step * self.resampled.clock.band_hz[1] / fs
         sigma = raw_noise_sigma(capture.measurement, above=1.25 * fastest)
@@ -435,7 +437,7 @@ def prepare_resampled(resampled: ReferenceResampled, settings: PrepareSettings) 
     noise_near = functools.partial(noise_power, spec.noise_amplitude, size=spec.size, n_fft=spec.n_fft,
                                    exclude_bins=neighbours)
 
-    def target(reflection) -> Target:
+    def target(reflection: Reflection) -> Target:
         separated = separate_bands(reflection.peak.bin)
         return Target(reflection.fit, separated,
                       noise_near(center_bin=reflection.peak.bin, half_width_bins=max(separated.half_widths_bins)))
