@@ -48,8 +48,7 @@ def _choice(what: str, choices: Sequence[str]) -> Callable[[str], str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The parser of ``calib``: a subcommand each, every option with its help and default."""
-    import estimators
+    """The parser of ``calib``: a subcommand each (:data:`SUBCOMMANDS`), every option with its help and default."""
     from calib.core.version import installed_version
 
     parser = _Parser(prog="calib", description=__doc__.splitlines()[0], formatter_class=_Help)
@@ -59,104 +58,128 @@ def build_parser() -> argparse.ArgumentParser:
     noise.add_argument("-q", "--quiet", action="store_true", help="no progress bars or logs on stderr (errors only)")
     noise.add_argument("-v", "--verbose", action="store_true", help="log each stage's timing on stderr")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
-    def command(name: str, **kwargs: Any) -> _Parser:
+    for name, add_options, text, description in SUBCOMMANDS:
         # typeshed wants the parents of the subparsers' own class; argparse takes any ArgumentParser
-        return sub.add_parser(name, parents=[common], formatter_class=_Help, **kwargs)  # type: ignore[list-item]
+        command = sub.add_parser(name, parents=[common], formatter_class=_Help,  # type: ignore[list-item]
+                                 help=text, description=description)
+        add_options(command)
+    return parser
 
-    sim = command("simulate", help="simulate a scene (preset name or TOML file) into a capture")
-    sim.add_argument("scene", help="preset (paper-table1, paper-experiment) or a .toml scene file")
-    sim.add_argument("-o", "--output", required=True, help="capture file to write (.npz, .h5, .mat, .csv, .i16)")
-    sim.add_argument("--seed", type=int, default=None, help="seed of the noise (default: fresh entropy)")
-    sim.add_argument("--measurement-snr-db", type=float, help="override: per-sample SNR of the target beat (dB)")
-    sim.add_argument("--reference-snr-db", type=float, help="override: per-sample SNR of the reference beat (dB)")
-    sim.add_argument("--target-air-range", type=float, dest="target_air_range_m",
+
+def _simulate_options(p: argparse.ArgumentParser) -> None:
+    """``calib simulate``'s arguments."""
+    p.add_argument("scene", help="preset (paper-table1, paper-experiment) or a .toml scene file")
+    p.add_argument("-o", "--output", required=True, help="capture file to write (.npz, .h5, .mat, .csv, .i16)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the noise (default: fresh entropy)")
+    p.add_argument("--measurement-snr-db", type=float, help="override: per-sample SNR of the target beat (dB)")
+    p.add_argument("--reference-snr-db", type=float, help="override: per-sample SNR of the reference beat (dB)")
+    p.add_argument("--target-air-range", type=float, dest="target_air_range_m",
                      help="override: air range of the (first) target beyond the end face (m)")
-    sim.add_argument("--mat-version", default="5", choices=("5", "7.3"), help="MATLAB file version for .mat")
-    sim.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.add_argument("--mat-version", default="5", choices=("5", "7.3"), help="MATLAB file version for .mat")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
 
-    cal = command("calibrate", help="find the dispersion coefficient of a capture and the target distance")
-    cal.add_argument("capture", nargs="?", help="capture file (.npz, .h5, .mat, .csv, .i16)")
-    cal.add_argument("--joint", nargs="+", metavar="FILE", help="calibrate one coefficient over these captures "
+
+def _calibrate_options(p: argparse.ArgumentParser) -> None:
+    """``calib calibrate``'s arguments."""
+    p.add_argument("capture", nargs="?", help="capture file (.npz, .h5, .mat, .csv, .i16)")
+    p.add_argument("--joint", nargs="+", metavar="FILE", help="calibrate one coefficient over these captures "
                      "(and the positional one) of one instrument, a distance each")
-    add_capture_options(cal)
-    _add_calibration_options(cal)
-    cal.add_argument("--save", metavar="CAL.json", help="write the calibration record (to apply with 'calib measure')")
-    _add_sweep_options(cal)
+    add_capture_options(p)
+    _add_calibration_options(p)
+    p.add_argument("--save", metavar="CAL.json", help="write the calibration record (to apply with 'calib measure')")
+    _add_sweep_options(p)
 
-    mea = command("measure", help="distances of captures with a stored calibration (no search)")
-    mea.add_argument("captures", nargs="+", help="capture files")
-    mea.add_argument("--calibration", required=True, metavar="CAL.json", help="record written by 'calibrate --save'")
-    add_capture_options(mea)
-    _add_hint_options(mea)
-    mea.add_argument("--json", action="store_true", help="one JSON object per capture per line on stdout")
 
-    rep = command("repeat", help="repeatability: distances before and after compensation, their mean and std")
-    rep.add_argument("captures", nargs="+", help="capture files of one target, measured repeatedly")
-    rep.add_argument("--calibration", metavar="CAL.json", help="stored calibration (default: calibrate on the first)")
-    add_capture_options(rep)
-    _add_hint_options(rep)
-    rep.add_argument("--json", action="store_true", help="one JSON object per capture per line, then the summary")
+def _measure_options(p: argparse.ArgumentParser) -> None:
+    """``calib measure``'s arguments."""
+    p.add_argument("captures", nargs="+", help="capture files")
+    p.add_argument("--calibration", required=True, metavar="CAL.json", help="record written by 'calibrate --save'")
+    add_capture_options(p)
+    _add_hint_options(p)
+    p.add_argument("--json", action="store_true", help="one JSON object per capture per line on stdout")
 
-    cmp_ = command("compare", help="run every search strategy on one capture: speed, result, uncertainty")
-    cmp_.add_argument("capture", help="capture file")
-    add_capture_options(cmp_)
-    _add_preparation_options(cmp_)
-    cmp_.add_argument("--steps", type=int, help="emcee: steps per walker")
-    cmp_.add_argument("--no-fwhm", action="store_false", dest="fwhm",
+
+def _repeat_options(p: argparse.ArgumentParser) -> None:
+    """``calib repeat``'s arguments."""
+    p.add_argument("captures", nargs="+", help="capture files of one target, measured repeatedly")
+    p.add_argument("--calibration", metavar="CAL.json", help="stored calibration (default: calibrate on the first)")
+    add_capture_options(p)
+    _add_hint_options(p)
+    p.add_argument("--json", action="store_true", help="one JSON object per capture per line, then the summary")
+
+
+def _compare_options(p: argparse.ArgumentParser) -> None:
+    """``calib compare``'s arguments."""
+    p.add_argument("capture", help="capture file")
+    add_capture_options(p)
+    _add_preparation_options(p)
+    p.add_argument("--steps", type=int, help="emcee: steps per walker")
+    p.add_argument("--no-fwhm", action="store_false", dest="fwhm",
                       help="leave out the FWHM-criterion rows (each costs 24 noise replicates of its search)")
-    cmp_.add_argument("--json", action="store_true", help="one JSON object per strategy per line on stdout")
+    p.add_argument("--json", action="store_true", help="one JSON object per strategy per line on stdout")
 
-    bat = command("batch", help="calibrate (or measure, with --calibration) many captures on Dask, a row each")
-    bat.add_argument("paths", nargs="+", help="capture files, directories (their capture files) and globs")
-    bat.add_argument("--output", required=True, metavar="ROWS.jsonl|.csv",
+
+def _batch_options(p: argparse.ArgumentParser) -> None:
+    """``calib batch``'s arguments."""
+    p.add_argument("paths", nargs="+", help="capture files, directories (their capture files) and globs")
+    p.add_argument("--output", required=True, metavar="ROWS.jsonl|.csv",
                      help="one row per capture, written as each finishes")
-    bat.add_argument("--calibration", metavar="CAL.json", help="measure with this calibration (no search)")
-    where = bat.add_mutually_exclusive_group()
+    p.add_argument("--calibration", metavar="CAL.json", help="measure with this calibration (no search)")
+    where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, help="local cluster: process workers, one thread each "
                        "(default: the core count)")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler instead")
-    bat.add_argument("--keep-going", action="store_true",
+    p.add_argument("--keep-going", action="store_true",
                      help="a row for every capture (exit 1 if any failed); default: stop at the first failure")
-    bat.add_argument("--resume", action="store_true", help="skip captures whose sha256 has a row in the output")
-    bat.add_argument("--joint", action="store_true", help="one coefficient per instrument (captures grouped by "
+    p.add_argument("--resume", action="store_true", help="skip captures whose sha256 has a row in the output")
+    p.add_argument("--joint", action="store_true", help="one coefficient per instrument (captures grouped by "
                      "reference delay, prepared on the workers, each group searched jointly): a row per instrument")
-    add_capture_options(bat)
-    _add_calibration_options(bat, json_option=False)
-    _add_sweep_options(bat)
+    add_capture_options(p)
+    _add_calibration_options(p, json_option=False)
+    _add_sweep_options(p)
 
-    ins = command("inspect", help="what a capture file holds, and what the tool would read from it")
-    ins.add_argument("capture", help="capture file of any format")
-    add_capture_options(ins)
 
-    con = command("convert", help="convert a capture between formats (by suffix)")
-    con.add_argument("input", help="capture file to read")
-    con.add_argument("output", help="capture file to write (.npz, .h5, .mat, .csv, .i16)")
-    add_capture_options(con)
-    con.add_argument("--mat-version", default="5", choices=("5", "7.3"), help="MATLAB file version for .mat")
+def _inspect_options(p: argparse.ArgumentParser) -> None:
+    """``calib inspect``'s arguments."""
+    p.add_argument("capture", help="capture file of any format")
+    add_capture_options(p)
 
-    rpt = command("report", help="one self-contained HTML page of a calibration (figures embedded)")
-    rpt.add_argument("captures", nargs="+", help="capture files (several: a table of each and repeat statistics)")
-    rpt.add_argument("-o", "--output", required=True, metavar="PAGE.html",
+
+def _convert_options(p: argparse.ArgumentParser) -> None:
+    """``calib convert``'s arguments."""
+    p.add_argument("input", help="capture file to read")
+    p.add_argument("output", help="capture file to write (.npz, .h5, .mat, .csv, .i16)")
+    add_capture_options(p)
+    p.add_argument("--mat-version", default="5", choices=("5", "7.3"), help="MATLAB file version for .mat")
+
+
+def _report_options(p: argparse.ArgumentParser) -> None:
+    """``calib report``'s arguments."""
+    p.add_argument("captures", nargs="+", help="capture files (several: a table of each and repeat statistics)")
+    p.add_argument("-o", "--output", required=True, metavar="PAGE.html",
                      help="the page to write (a directory: DIR/index.html)")
-    add_capture_options(rpt)
-    _add_calibration_options(rpt, json_option=False)
+    add_capture_options(p)
+    _add_calibration_options(p, json_option=False)
 
-    srv = command("serve", help="the calibration service: an HTTP API on a registry of captures (FastAPI, uvicorn)")
-    srv.add_argument("--host", default="127.0.0.1", help="address to listen on")
-    srv.add_argument("--port", type=int, default=8000, help="port to listen on")
-    _add_registry_options(srv)
-    srv.add_argument("--max-upload-mb", type=float, default=1024, help="largest capture upload accepted (MiB)")
-    jobs_on = srv.add_mutually_exclusive_group()
+
+def _serve_options(p: argparse.ArgumentParser) -> None:
+    """``calib serve``'s arguments."""
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    p.add_argument("--port", type=int, default=8000, help="port to listen on")
+    _add_registry_options(p)
+    p.add_argument("--max-upload-mb", type=float, default=1024, help="largest capture upload accepted (MiB)")
+    jobs_on = p.add_mutually_exclusive_group()
     jobs_on.add_argument("--workers", type=int, help="jobs on this many spawned worker processes (default: the "
                          "core count)")
     jobs_on.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="jobs on an existing Dask scheduler's "
                          "workers instead (they must see --data-dir)")
-    srv.add_argument("--drain-s", type=float, default=60.0, help="on SIGTERM, how long running jobs are waited "
+    p.add_argument("--drain-s", type=float, default=60.0, help="on SIGTERM, how long running jobs are waited "
                      "for (what is left runs again at the next start)")
 
-    tok = command("token", help="the service's API tokens: create (shown once), list, revoke")
-    tokens = tok.add_subparsers(dest="token_command", required=True, parser_class=_Parser)
+
+def _token_options(p: argparse.ArgumentParser) -> None:
+    """``calib token``'s arguments."""
+    tokens = p.add_subparsers(dest="token_command", required=True, parser_class=_Parser)
     new = tokens.add_parser("create", formatter_class=_Help, help="a new token, printed as the last line of stdout")
     _add_registry_options(new)
     new.add_argument("--name", required=True, help="who or what holds it (a person, a lab script)")
@@ -169,34 +192,34 @@ def build_parser() -> argparse.ArgumentParser:
     _add_registry_options(revoke)
     revoke.add_argument("id", help="the token's id (the part before the '.')")
 
-    sbm = command("submit", help="upload a capture to a calibration service (calib serve) and calibrate it there",
-                  description="Upload a capture to a calibration service and start its calibration (a job). The "
-                              f"token may come from the environment variable {TOKEN_VARIABLE} instead of --token, "
-                              "so that it appears in no process list. Exit status with --wait: 0 the calibration "
-                              "succeeded, 1 it ran but did not (its status says why) or the job failed, 2 a "
-                              "request refused (the server's message) or no server answering.")
-    sbm.add_argument("capture", help="capture file (.npz, .h5, .mat, .csv, .i16)")
-    sbm.add_argument("--server", required=True, metavar="URL", help="the service: http://HOST:PORT")
-    sbm.add_argument("--token", help="a token with the role calibrate ('calib token create'); default: the "
+
+def _submit_options(p: argparse.ArgumentParser) -> None:
+    """``calib submit``'s arguments."""
+    import estimators
+
+    p.add_argument("capture", help="capture file (.npz, .h5, .mat, .csv, .i16)")
+    p.add_argument("--server", required=True, metavar="URL", help="the service: http://HOST:PORT")
+    p.add_argument("--token", help="a token with the role calibrate ('calib token create'); default: the "
                      f"environment variable {TOKEN_VARIABLE}, which keeps it out of process lists")
-    sbm.add_argument("--instrument", required=True, metavar="ID", help="the instrument the capture is of")
-    add_capture_options(sbm)
-    sbm.add_argument("--method", default="sweep", type=_choice("method", estimators.METHODS),
+    p.add_argument("--instrument", required=True, metavar="ID", help="the instrument the capture is of")
+    add_capture_options(p)
+    p.add_argument("--method", default="sweep", type=_choice("method", estimators.METHODS),
                      choices=estimators.METHODS, help="search strategy")
-    sbm.add_argument("--options", type=_json_object, default={}, metavar="JSON",
+    p.add_argument("--options", type=_json_object, default={}, metavar="JSON",
                      help="the calibration's other options, a JSON object of calib calibrate's keyword names: "
                           "'{\"points\": 5}', '{\"bounds\": [[1e-11, 4e-11]], \"order\": 1}'")
-    sbm.add_argument("--wait", action="store_true", help="wait for the calibration and print its record "
+    p.add_argument("--wait", action="store_true", help="wait for the calibration and print its record "
                      "(default: print the job's id and return)")
-    sbm.add_argument("--timeout", type=float, default=600.0, metavar="S", help="--wait: how long to wait (s)")
-    sbm.add_argument("--json", action="store_true", help="print one JSON object on stdout: the calibration record "
+    p.add_argument("--timeout", type=float, default=600.0, metavar="S", help="--wait: how long to wait (s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout: the calibration record "
                      "with --wait, else the job's record")
 
-    demo = command("demo", help="simulate the paper's Table-1 scene at full size and calibrate it")
-    demo.add_argument("--scene", default="paper-table1", help="preset or .toml scene")
-    demo.add_argument("--seed", type=int, default=0, help="noise seed, for scenes with noise")
-    _add_calibration_options(demo)
-    return parser
+
+def _demo_options(p: argparse.ArgumentParser) -> None:
+    """``calib demo``'s arguments."""
+    p.add_argument("--scene", default="paper-table1", help="preset or .toml scene")
+    p.add_argument("--seed", type=int, default=0, help="noise seed, for scenes with noise")
+    _add_calibration_options(p)
 
 
 def add_capture_options(p: argparse.ArgumentParser) -> None:
@@ -335,3 +358,31 @@ def _add_preparation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reference-delay-std", type=float, default=0.0, dest="reference_delay_std_s",
                    help="standard uncertainty of tau_ref (s): a systematic part of every distance, which is "
                         "proportional to tau_ref")
+
+
+SUBMIT = ("Upload a capture to a calibration service and start its calibration (a job). The token may come from the "
+          f"environment variable {TOKEN_VARIABLE} instead of --token, so that it appears in no process list. Exit "
+          "status with --wait: 0 the calibration succeeded, 1 it ran but did not (its status says why) or the job "
+          "failed, 2 a request refused (the server's message) or no server answering.")
+SUBCOMMANDS: tuple[tuple[str, Callable[[argparse.ArgumentParser], None], str, str | None], ...] = (
+    ("simulate", _simulate_options, "simulate a scene (preset name or TOML file) into a capture", None),
+    ("calibrate", _calibrate_options,
+     "find the dispersion coefficient of a capture and the target distance", None),
+    ("measure", _measure_options, "distances of captures with a stored calibration (no search)", None),
+    ("repeat", _repeat_options,
+     "repeatability: distances before and after compensation, their mean and std", None),
+    ("compare", _compare_options, "run every search strategy on one capture: speed, result, uncertainty", None),
+    ("batch", _batch_options,
+     "calibrate (or measure, with --calibration) many captures on Dask, a row each", None),
+    ("inspect", _inspect_options, "what a capture file holds, and what the tool would read from it", None),
+    ("convert", _convert_options, "convert a capture between formats (by suffix)", None),
+    ("report", _report_options, "one self-contained HTML page of a calibration (figures embedded)", None),
+    ("serve", _serve_options,
+     "the calibration service: an HTTP API on a registry of captures (FastAPI, uvicorn)", None),
+    ("token", _token_options, "the service's API tokens: create (shown once), list, revoke", None),
+    ("submit", _submit_options,
+     "upload a capture to a calibration service (calib serve) and calibrate it there", SUBMIT),
+    ("demo", _demo_options, "simulate the paper's Table-1 scene at full size and calibrate it", None),
+)
+"""Each subcommand: its name, what adds its arguments, its help and its description (``None``: the help), in
+``calib --help``'s order."""
