@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
@@ -46,7 +46,7 @@ from .settings import SearchSettings, Settings
 
 if TYPE_CHECKING:
     from calib.core.result import CalibrationResult
-    from calib.pipeline.preparation import Prepared
+    from calib.pipeline.preparation import Prepared, PrepareSettings
     from estimators import Estimator
 
     from .joint import JointSearch
@@ -163,11 +163,7 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     search is the default one (the joint likelihood's, from each sweep's own dense sweep). ``layout``: the
     sweeps, found already.
     """
-    import scipy.stats
-
-    from calib.pipeline.preparation import prepare
-
-    from .joint import FrameMap, joint_search, joint_status
+    from .joint import FrameMap, joint_search
     from .single import given_settings
 
     settings = given_settings(settings, "sweep", options, lambda: Settings.build(**options))
@@ -175,20 +171,55 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     full = layout or find_sweeps(capture)
     check_default_search(full, settings.search)
     layout = select(full, settings.sweeps, settings.sweep_index)
-    order, bounds = settings.search.order, settings.search.bounds
-    first = prepare(sweep_capture(capture, layout.spans[0]), settings.prepare, reference_clock=layout.spans[0].clock)
-    # one clock for all (one coefficient's meaning), and one step: the end-face start frequencies are compared
-    same = replace(settings.prepare, clock=first.problem.clock, step=first.resampled.step)
-    prepared = [first] + [prepare(sweep_capture(capture, s), same, reference_clock=s.clock)
-                          for s in layout.spans[1:]]
-    origin = None                   # the record's first sweep, prepared (the frame's), when it was left out
-    if first.problem.clock == "end-face" and layout.spans[0] is not full.spans[0]:
-        origin = prepare(sweep_capture(capture, full.spans[0]), same, reference_clock=full.spans[0].clock)
-    maps = [FrameMap(s.direction, s.frame_start) for s in layout.spans]
-    labels = [f"sweep {i}" for i in range(len(maps))]
+    prepared, origin = prepare_sweeps(capture, full, layout, settings.prepare)
+    order = settings.search.order
     if order is None and any(s.direction < 0 for s in layout.spans):
         order = 2       # up and down sweeps differ by beta3's dispersion slope: k2 is free (module docstring)
-    search = joint_search(prepared, order=order, bounds=bounds, maps=maps)
+    maps = [FrameMap(s.direction, s.frame_start) for s in layout.spans]
+    search = joint_search(prepared, order=order, bounds=settings.search.bounds, maps=maps)
+    d, cov, records = sweep_distances(capture, layout, prepared, search, origin)
+    combined, combined_var, chi2 = combined_distance(d, cov)
+    tau_rel = prepared[0].reference_delay_std_relative      # one reference delay: all sweeps' distances scale
+    combined_std = math.hypot(math.sqrt(combined_var), tau_rel * abs(combined))
+    for record in records:
+        record["distance_std_m"] = math.hypot(record["distance_std_m"], tau_rel * abs(record["distance_m"]))
+    status, message = sweeps_status(search, layout, d, records, chi2)
+    shared = search.coefficients
+    own, stds = search.coefficient_stds()                  # with the spread the captures' choice of order adds
+    joint = _Joint(coefficient=shared.coefficient, coefficient_std=float(stds[0]), coefficient2=shared.coefficient2,
+                   coefficient2_std=float(stds[1]) if shared.order == 2 else math.nan, order=shared.order,
+                   nfev=search.nfev, coefficient_std_stat=float(own[0]))
+    first = prepared[0]
+    return SweepsResult(layout=layout, joint=joint, sweeps=records, distance_m=combined, distance_std_m=combined_std,
+                        chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start,
+                        clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
+                        reference_fwhm_m=first.fiber.fwhm_m, fwhm_m=records[0]["fwhm_m"],
+                        covariance=shared.covariance, method=f"sweep, joint over {d.size} sweeps")
+
+
+def prepare_sweeps(capture: Capture, full: SweepLayout, layout: SweepLayout,
+                   settings: PrepareSettings) -> tuple[list[Prepared], Prepared | None]:
+    """Each sweep of ``layout`` prepared on its stretch of the reference phase, all with the first's clock and
+    step (one coefficient's meaning; the end-face start frequencies are compared); and the record's first sweep
+    (the frame's), prepared, where the end-face clock needs it and ``layout`` left it out."""
+    from calib.pipeline.preparation import prepare
+
+    first = prepare(sweep_capture(capture, layout.spans[0]), settings, reference_clock=layout.spans[0].clock)
+    same = replace(settings, clock=first.problem.clock, step=first.resampled.step)
+    prepared = [first] + [prepare(sweep_capture(capture, s), same, reference_clock=s.clock)
+                          for s in layout.spans[1:]]
+    origin = None
+    if first.problem.clock == "end-face" and layout.spans[0] is not full.spans[0]:
+        origin = prepare(sweep_capture(capture, full.spans[0]), same, reference_clock=full.spans[0].clock)
+    return prepared, origin
+
+
+def sweep_distances(capture: Capture, layout: SweepLayout, prepared: Sequence[Prepared], search: JointSearch,
+                    origin: Prepared | None) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
+    """Each sweep's distance in the first sweep's frame at the joint coefficient(s), their covariance (each
+    one's own noise, the shared coefficients' through their slopes, the first sweep's end-face frequency they
+    share), and a record per sweep (its times, direction, own coefficient and distance, and its calibration
+    alone)."""
     shared = search.coefficients
     scales, common = _end_face_scales(prepared, origin)
     distances, gradients, conditional, records = [], [], [], []
@@ -207,15 +238,30 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     cov = np.diag(conditional) + g @ shared.covariance @ g.T + common * np.outer(shares, shares)
     for record, var in zip(records, np.diag(cov)):
         record["distance_std_m"] = math.sqrt(var)
+    return d, cov, records
+
+
+def combined_distance(d: np.ndarray, cov: np.ndarray) -> tuple[float, float, float]:
+    """The generalised least-squares mean of the distances ``d`` with covariance ``cov``, its variance, and the
+    distances' chi-squared about it."""
     inv = np.linalg.inv(cov)
     ones = np.ones(d.size)
     combined_var = 1.0 / float(ones @ inv @ ones)
     combined = combined_var * float(ones @ inv @ d)
     chi2 = float((d - combined) @ inv @ (d - combined))
-    tau_rel = prepared[0].reference_delay_std_relative      # one reference delay: all sweeps' distances scale
-    combined_std = math.hypot(math.sqrt(combined_var), tau_rel * abs(combined))
-    for record in records:
-        record["distance_std_m"] = math.hypot(record["distance_std_m"], tau_rel * abs(record["distance_m"]))
+    return combined, combined_var, chi2
+
+
+def sweeps_status(search: JointSearch, layout: SweepLayout, d: np.ndarray, records: Sequence[Mapping[str, Any]],
+                  chi2: float) -> tuple[Status, str]:
+    """Converged unless the joint search or a sweep alone did not, or the sweeps disagree beyond chi-squared at
+    :data:`CONSISTENCY_P` on the distance (``sweeps``) or the coefficient (``sweeps``, or ``order`` where
+    up- and down-sweeps need the second coefficient); the message says which."""
+    import scipy.stats
+
+    from .joint import joint_status
+
+    labels = [f"sweep {i}" for i in range(len(layout.spans))]
     dof = d.size - 1
     p_value = float(scipy.stats.chi2.sf(chi2, dof)) if dof else 1.0
     status, message = joint_status(search, labels)
@@ -226,20 +272,13 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
                                                   for x, s in zip(d, records)))
     disagree = _coefficient_spread(search) if status is Status.CONVERGED else ""
     if disagree:
-        status = Status.ORDER if shared.order == 1 and any(s.direction < 0 for s in layout.spans) else Status.SWEEPS
+        reversed_sweeps = any(s.direction < 0 for s in layout.spans)
+        status = Status.ORDER if search.coefficients.order == 1 and reversed_sweeps else Status.SWEEPS
         message = disagree + ("; up- and down-sweeps differ by third-order dispersion: use --order 2"
                               if status is Status.ORDER else "")
     elif status is Status.CONVERGED:
         message = f"one coefficient over {d.size} sweeps ({layout.shape})"
-    own, stds = search.coefficient_stds()                  # with the spread the captures' choice of order adds
-    joint = _Joint(coefficient=shared.coefficient, coefficient_std=float(stds[0]), coefficient2=shared.coefficient2,
-                   coefficient2_std=float(stds[1]) if shared.order == 2 else math.nan, order=shared.order,
-                   nfev=search.nfev, coefficient_std_stat=float(own[0]))
-    return SweepsResult(layout=layout, joint=joint, sweeps=records, distance_m=combined, distance_std_m=combined_std,
-                        chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start,
-                        clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
-                        reference_fwhm_m=first.fiber.fwhm_m, fwhm_m=records[0]["fwhm_m"],
-                        covariance=shared.covariance, method=f"sweep, joint over {d.size} sweeps")
+    return status, message
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ token, then reads this API), need none.
 import contextlib
 import os
 from collections.abc import AsyncIterator
-from typing import Any
+from typing import Any, cast
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -43,6 +43,7 @@ class RecordJSON(JSONResponse):
     """JSON as the command line writes it (:func:`calib.core.fileio.dumps`: no NaN, numpy scalars cast)."""
 
     def render(self, content: Any) -> bytes:
+        """``content`` as the body: :func:`calib.core.fileio.dumps`, UTF-8."""
         return dumps(content).encode()
 
 
@@ -51,17 +52,25 @@ def operation_id(route: APIRoute) -> str:
     return route.name
 
 
-async def refused(_request: Request, exc: InputError) -> RecordJSON:
-    """The library's refusal as its status (:data:`STATUS_OF_ERROR`) and ``{"detail": message}``."""
+async def refused(_request: Request, exc: Exception) -> RecordJSON:
+    """The library's refusal as its status (:data:`STATUS_OF_ERROR`) and ``{"detail": message}``.
+
+    Registered for :class:`calib.core.errors.InputError` (so ``exc`` is one, or of a subclass); typed
+    ``Exception``, as Starlette's ``add_exception_handler`` takes a handler of any exception.
+    """
     status = next(code for kind, code in STATUS_OF_ERROR if isinstance(exc, kind))
     return RecordJSON({"detail": str(exc)}, status_code=status)
 
 
-async def invalid(_request: Request, exc: RequestValidationError) -> RecordJSON:
+async def invalid(_request: Request, exc: Exception) -> RecordJSON:
     """FastAPI's refusal of a request that does not fit the route (a parameter missing or of the wrong type) in
-    the one error shape: 422 and ``{"detail": message}``, each problem as ``where: what`` on one line."""
+    the one error shape: 422 and ``{"detail": message}``, each problem as ``where: what`` on one line.
+
+    Registered for :class:`fastapi.exceptions.RequestValidationError`, which ``exc`` therefore is.
+    """
+    validation = cast(RequestValidationError, exc)     # registered for it alone (the handler's type is Starlette's)
     problems = ["{}: {}".format(" ".join(map(str, error.get("loc", ()))), error.get("msg", "invalid"))
-                for error in exc.errors()]
+                for error in validation.errors()]
     return RecordJSON({"detail": "; ".join(problems) or "invalid request"}, status_code=422)
 
 

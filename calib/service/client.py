@@ -16,11 +16,17 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterable
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 from urllib.parse import quote
 
 from calib.core.errors import InputError, JobFailed, ServiceError
 from calib.io.reading import OPTIONS, query_params
+
+if TYPE_CHECKING:
+    import httpx
 
 API = "/api/v1"
 TOKEN_VARIABLE = "CALIB_TOKEN"
@@ -34,14 +40,14 @@ CAPTURE_FLAGS = {option.name: option.flag for option in OPTIONS}
 (:data:`calib.io.reading.OPTIONS`)."""
 
 
-def capture_params(**options) -> dict[str, str]:
+def capture_params(**options: Any) -> dict[str, str]:
     """An upload's query parameters from the command line's mapping options, by their destination
     (``reference_delay_s``, ``columns``) or their flag's name (``reference_delay``); ``None`` is left out, a
     list of columns is joined with commas (:func:`calib.io.reading.query_params`)."""
     return query_params(options)
 
 
-def _httpx():
+def _httpx() -> ModuleType:
     """httpx, imported when a client is made (the command line's parser names this module's constants)."""
     try:
         import httpx
@@ -50,7 +56,7 @@ def _httpx():
     return httpx
 
 
-def _detail(answer) -> str:
+def _detail(answer: httpx.Response) -> str:
     """The server's message: ``detail`` of its JSON (FastAPI's validation errors joined), else its text."""
     try:
         detail = answer.json().get("detail")
@@ -80,29 +86,31 @@ class Client:
     A context manager: leaving it closes the connection (or call :meth:`close`).
     """
 
-    def __init__(self, url: str, token: str | None = None, *, timeout: float = 60.0):
+    def __init__(self, url: str, token: str | None = None, *, timeout: float = 60.0) -> None:
         token = token or os.environ.get(TOKEN_VARIABLE)
         if not token:
             raise InputError(f"no token: give one (calib token create makes it) or set {TOKEN_VARIABLE}")
         if not url.startswith(("http://", "https://")):
             raise InputError(f"the server's URL must start with http:// or https://, got {url[:80]!r}")
         self.url = url.rstrip("/")
-        self._http = _httpx().Client(base_url=self.url + API, timeout=timeout,
-                                     headers={"Authorization": f"Bearer {token}"})
+        self._http: httpx.Client = _httpx().Client(base_url=self.url + API, timeout=timeout,
+                                                   headers={"Authorization": f"Bearer {token}"})
 
     def __repr__(self) -> str:
         return f"Client({self.url!r})"
 
-    def __enter__(self) -> "Client":
+    def __enter__(self) -> Client:
         return self
 
-    def __exit__(self, *_exc) -> None:
+    def __exit__(self, *_exc: object) -> None:
         self.close()
 
     def close(self) -> None:
+        """Close the connection (what leaving the context manager does)."""
         self._http.close()
 
-    def _request(self, method: str, route: str, **kwargs):
+    def _request(self, method: str, route: str, **kwargs: Any) -> Any:
+        """The JSON answer of ``method route`` (under ``/api/v1``); a refusal or no answer as :class:`ServiceError`."""
         httpx = _httpx()
         try:
             answer = self._http.request(method, route, **kwargs)
@@ -120,12 +128,19 @@ class Client:
 
     # -- captures -------------------------------------------------------------------------------------
 
-    def upload(self, source: str | os.PathLike | bytes, instrument: str, **options) -> dict:
+    def upload(self, source: str | os.PathLike | bytes, instrument: str, **options: Any) -> dict:
         """Store a capture file (a path, or its bytes) for ``instrument``: its record (``id`` is its sha256;
         the same bytes again are the same capture).
 
-        ``options``: the command line's mapping options (``format``, ``fs``, ``reference_delay_s``,
-        ``columns``, ``dtype``, ...), for files that need them (CSV, raw binary).
+        Parameters
+        ----------
+        source : str, os.PathLike or bytes
+            The capture file: its path, or its bytes.
+        instrument : str
+            The id of the instrument it was taken with.
+        **options
+            The command line's mapping options (``format``, ``fs``, ``reference_delay_s``, ``columns``,
+            ``dtype``, ...), for files that need them (CSV, raw binary).
         """
         params = dict(capture_params(**options), instrument=instrument)
         headers = {"Content-Type": "application/octet-stream"}
@@ -142,17 +157,28 @@ class Client:
         return self._request("GET", "/captures", params={} if instrument is None else {"instrument": instrument})
 
     def capture(self, capture_id: str) -> dict:
+        """A stored capture's record."""
         return self._request("GET", f"/captures/{_segment(capture_id)}")
 
     # -- jobs -----------------------------------------------------------------------------------------
 
-    def calibrate(self, capture_id: str, method: str = "sweep", **options) -> str:
-        """Start calibrating a stored capture: the job's id. ``options``: those of ``calib calibrate``
-        (``points``, ``bounds``, ``order``, ``criterion``, ``window``, ...), checked before the job exists."""
+    def calibrate(self, capture_id: str, method: str = "sweep", **options: Any) -> str:
+        """Start calibrating a stored capture: the job's id.
+
+        Parameters
+        ----------
+        capture_id : str
+            The stored capture's id.
+        method : str
+            The search strategy, one of ``estimators.METHODS`` (``calib calibrate --method``).
+        **options
+            Those of ``calib calibrate`` (``points``, ``bounds``, ``order``, ``criterion``, ``window``, ...),
+            checked before the job exists.
+        """
         return self._request("POST", "/calibrations", json={"capture": capture_id, "method": method,
                                                             "options": options})["job"]
 
-    def calibrate_joint(self, capture_ids, **options) -> str:
+    def calibrate_joint(self, capture_ids: Iterable[str], **options: Any) -> str:
         """Start one calibration over several captures of one instrument: the job's id."""
         return self._request("POST", "/calibrations", json={"captures": list(capture_ids), "joint": True,
                                                             "options": options})["job"]
@@ -210,6 +236,7 @@ class Client:
         return self._request("GET", f"/measurements/{_segment(measurement_id)}")
 
     def instruments(self) -> list[dict]:
+        """Every instrument a capture was uploaded for, with its number of captures."""
         return self._request("GET", "/instruments")
 
     def calibrations(self, instrument: str) -> list[dict]:

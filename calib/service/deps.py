@@ -21,14 +21,17 @@ bearer = HTTPBearer(auto_error=False, description="a token made by 'calib token 
 # The application's objects: async, since they only read app.state (a plain def would be run in a thread).
 
 async def registry_of(request: Request) -> Registry:
+    """The application's registry (``app.state.registry``)."""
     return request.app.state.registry
 
 
 async def store_of(request: Request) -> CaptureStore:
+    """The application's capture store (``app.state.store``)."""
     return request.app.state.store
 
 
 async def runner_of(request: Request) -> JobRunner:
+    """The application's job runner (``app.state.runner``)."""
     return request.app.state.runner
 
 
@@ -38,6 +41,7 @@ async def upload_limit_of(request: Request) -> int:
 
 
 async def version_of(request: Request) -> str:
+    """The installed version the service reports (``app.state.version``)."""
     return request.app.state.version
 
 

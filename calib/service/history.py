@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+from typing import Any
 
 from sqlalchemy import select
 
@@ -35,11 +36,13 @@ def measurement_record(row: Measurement) -> dict:
 
 
 def get_calibration(registry: Registry, calibration_id: str) -> dict:
+    """A calibration's record; :class:`NotFound` if there is no such calibration."""
     with registry.session() as session:
         return calibration_record(found(session, Calibration, calibration_id, "calibration"))
 
 
 def get_measurement(registry: Registry, measurement_id: str) -> dict:
+    """A measurement's record; :class:`NotFound` if there is no such measurement."""
     with registry.session() as session:
         return measurement_record(found(session, Measurement, measurement_id, "measurement"))
 
@@ -62,9 +65,9 @@ def drift(registry: Registry, instrument: str) -> dict:
     for record in calibrations_of(registry, instrument, newest_first=False):
         if not record.get("success") or not _finite(record.get("coefficient"), record.get("coefficient_std")):
             continue
-        point = {key: record.get(key) for key in ("id", "created_at", "capture", "coefficient", "coefficient_std",
-                                                  "coefficient_std_stat", "coefficient2", "coefficient2_std", "order", "distance_m",
-                                                  "distance_std_m", "status")}
+        point: dict[str, Any] = {key: record.get(key) for key in (
+            "id", "created_at", "capture", "coefficient", "coefficient_std", "coefficient_std_stat", "coefficient2",
+            "coefficient2_std", "order", "distance_m", "distance_std_m", "status")}
         point["change_sigma"], point["alert"] = None, False
         if previous is not None:
             change = abs(record["coefficient"] - previous["coefficient"])
@@ -87,7 +90,7 @@ def comparison_std(record: dict, one: dict, other: dict) -> float:
     return record["coefficient_std_stat"] if same else record["coefficient_std"]
 
 
-def _finite(*values) -> bool:
+def _finite(*values: object) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
 
 

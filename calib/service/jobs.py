@@ -3,9 +3,9 @@
 A job is a row of ``jobs`` (:class:`calib.service.registry.Job`) from the moment it is accepted: ``queued``, then
 ``running`` once a worker has it, then ``succeeded`` (with the id of the record it made, written in the same
 transaction) or ``failed`` (with the reason). The work is the batch layer's own
-(:func:`calib.calibration.batches.run_one`, :func:`calib.calibration.batches.run_joint`: the same reading, calibration and
-measurement as ``calib batch`` and the command line), on a process pool of spawned workers or on a Dask
-cluster (``--scheduler``).
+(:func:`calib.calibration.batches.run_one`, :func:`calib.calibration.batches.run_joint`: the same reading,
+calibration and measurement as ``calib batch`` and the command line), on a process pool of spawned workers or
+on a Dask cluster (``--scheduler``).
 
 One server process runs a registry's jobs (at its start it queues again whatever was left running, which
 a second server on the same database would take for its own); a job that is run twice all the same ends
@@ -31,9 +31,9 @@ import threading
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
-from sqlalchemy import select, update
+from sqlalchemy import CursorResult, select, update
 
 from calib.core.errors import InputError, NotFound
 from calib.core.fileio import dumps
@@ -51,9 +51,13 @@ calibration kept apart for measurements)."""
 log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
+    from distributed import Client as DaskClient
+
     from calib.calibration.calfile import Calibration as CalibrationFile
     from calib.calibration.settings import Settings
     from calib.calibration.work import WorkSpec
+
+    from .store import CaptureStore
 
 
 def check_calibration_options(method: str, options: Any, *, joint: bool = False) -> dict[str, Any]:
@@ -87,8 +91,8 @@ class JobRunner:
         On a graceful stop, how long running jobs are waited for.
     """
 
-    def __init__(self, registry: Registry, store, *, workers: int | None = None, scheduler: str | None = None,
-                 max_attempts: int = MAX_ATTEMPTS, drain_s: float = 60.0):
+    def __init__(self, registry: Registry, store: CaptureStore, *, workers: int | None = None,
+                 scheduler: str | None = None, max_attempts: int = MAX_ATTEMPTS, drain_s: float = 60.0) -> None:
         if workers is not None and workers < 1:
             raise InputError(f"--workers must be at least 1, got {workers}")
         self.registry, self.store = registry, store
@@ -100,8 +104,8 @@ class JobRunner:
         self._wake = threading.Event()
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
-        self._executor = None
-        self._dask = None
+        self._executor: concurrent.futures.Executor | None = None
+        self._dask: DaskClient | None = None
 
     # -- the life of the runner ---------------------------------------------------------------------------
 
@@ -123,7 +127,7 @@ class JobRunner:
         self._thread = threading.Thread(target=self._loop, name="calib-jobs", daemon=True)
         self._thread.start()
 
-    def _pool(self):
+    def _pool(self) -> concurrent.futures.ProcessPoolExecutor:
         return concurrent.futures.ProcessPoolExecutor(max_workers=self.workers,
                                                       mp_context=multiprocessing.get_context("spawn"))
 
@@ -151,8 +155,9 @@ class JobRunner:
                             .values(state="failed", updated_at=stamp, progress=1.0,
                                     error=f"interrupted {self.max_attempts} times (the server stopped while it "
                                           "ran): not run again"))
-            moved = session.execute(update(Job).where(Job.state == "running")
-                                    .values(state="queued", progress=0.0, updated_at=stamp)).rowcount
+            moved = cast(CursorResult[Any], session.execute(
+                update(Job).where(Job.state == "running").values(state="queued", progress=0.0, updated_at=stamp))
+            ).rowcount
         if moved:
             log.warning("%d interrupted job(s) queued again", moved)
 
@@ -171,10 +176,12 @@ class JobRunner:
         return job_record(job)
 
     def record(self, job_id: str) -> dict:
+        """A job's record (:func:`job_record`); :class:`NotFound` if there is no such job."""
         with self.registry.session() as session:
             return job_record(found(session, Job, job_id, "job"))
 
     def recent(self, limit: int = 50, state: str | None = None) -> list[dict]:
+        """The records of the ``limit`` most recent jobs (in ``state``, if given), newest first."""
         query = select(Job).order_by(Job.created_at.desc(), Job.id).limit(int(limit))
         if state is not None:
             query = query.where(Job.state == state)
@@ -206,7 +213,7 @@ class JobRunner:
                 return
             job, work = claimed
             try:
-                future = self._executor.submit(*work)
+                future = cast(concurrent.futures.Executor, self._executor).submit(*work)    # made by start()
             except concurrent.futures.BrokenExecutor:      # a worker died: a new pool, the job queued again
                 self._executor = self._pool()
                 self._requeue(job.id, "its worker process died")
@@ -214,15 +221,16 @@ class JobRunner:
             future.add_done_callback(lambda _f: self._wake.set())
             self._running[job.id] = future
 
-    def _claim_one(self):
+    def _claim_one(self) -> tuple[Job, tuple[Any, ...]] | None:
         with self.registry.session() as session, session.begin():
             job = session.scalars(select(Job).where(Job.state == "queued")
                                   .order_by(Job.created_at, Job.id).limit(1)).first()
             if job is None:
                 return None
-            taken = session.execute(update(Job).where(Job.id == job.id, Job.state == "queued")
-                                    .values(state="running", attempts=Job.attempts + 1, progress=STARTED,
-                                            updated_at=now())).rowcount
+            taken = cast(CursorResult[Any], session.execute(
+                update(Job).where(Job.id == job.id, Job.state == "queued")
+                .values(state="running", attempts=Job.attempts + 1, progress=STARTED, updated_at=now()))
+            ).rowcount
         if taken != 1:                               # another server took it
             return self._claim_one()
         try:
@@ -301,7 +309,7 @@ class JobRunner:
 
     def _requeue(self, job_id: str, reason: str) -> None:
         with self.registry.session() as session, session.begin():
-            job = session.get(Job, job_id)
+            job = cast(Job, session.get(Job, job_id))       # a job it ran: the service deletes no job's row
             if job.state in ("succeeded", "failed"):         # another run of it ended it meanwhile
                 return
             if job.attempts >= self.max_attempts:
@@ -317,12 +325,14 @@ class JobRunner:
         with self.registry.session() as session, session.begin():
             stamp = now()
             made = new_id() if row is not None else None
-            ended = session.execute(update(Job).where(Job.id == job_id, Job.state.in_(("running", "queued")))
-                                    .values(state="succeeded" if row is not None else "failed", result=made,
-                                            error=error, progress=1.0, updated_at=stamp)).rowcount
+            ended = cast(CursorResult[Any], session.execute(
+                update(Job).where(Job.id == job_id, Job.state.in_(("running", "queued")))
+                .values(state="succeeded" if row is not None else "failed", result=made, error=error, progress=1.0,
+                        updated_at=stamp))
+            ).rowcount
             if ended != 1 or row is None:
                 return
-            job = session.get(Job, job_id)
+            job = cast(Job, session.get(Job, job_id))       # the row the update above just ended
             payload = json.loads(job.payload)
             record = {k: v for k, v in row.items() if k not in RECORD_DROPPED}
             if job.kind == "measurement":
@@ -335,6 +345,7 @@ class JobRunner:
 
 
 def job_record(job: Job) -> dict:
+    """What the API answers of a job: its columns but the payload, its instrument taken from it, ISO times."""
     return {"id": job.id, "kind": job.kind, "state": job.state, "progress": job.progress, "result": job.result,
             "error": job.error, "attempts": job.attempts, "instrument": json.loads(job.payload).get("instrument"),
             "created_at": iso(job.created_at), "updated_at": iso(job.updated_at)}

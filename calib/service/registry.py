@@ -13,8 +13,10 @@ as text, written by :func:`calib.core.fileio.dumps`. Timestamps are UTC.
 from __future__ import annotations
 
 import datetime as dt
+import os
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from sqlalchemy import (
     BigInteger,
@@ -36,6 +38,12 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, Session, declared_attr, mapp
 from sqlalchemy.types import TypeDecorator
 
 from calib.core.errors import InputError
+
+if TYPE_CHECKING:
+    import sqlite3
+
+    from sqlalchemy.engine import Dialect
+    from sqlalchemy.pool import ConnectionPoolEntry
 
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 DATABASE_FILE = "registry.sqlite"
@@ -70,7 +78,10 @@ def new_id() -> str:
     return secrets.token_hex(8)
 
 
-def found(session: Session, model, value: str, what: str):
+_Row = TypeVar("_Row")
+
+
+def found(session: Session, model: type[_Row], value: str, what: str) -> _Row:
     """The ``model`` row of id ``value``; :class:`calib.core.errors.NotFound` if there is none, or if ``value`` is
     no id at all (looked up only once it is one: a NUL or a megabyte of text never reaches the database)."""
     from calib.core.errors import NotFound
@@ -89,29 +100,29 @@ def check_capture_id(value: str) -> str:
 
 
 def now() -> dt.datetime:
-    return dt.datetime.now(dt.timezone.utc)
+    return dt.datetime.now(dt.UTC)
 
 
 def iso(moment: dt.datetime | None) -> str | None:
     """A timestamp as ISO 8601 UTC text (``2026-01-02T03:04:05.678901Z``), ``None`` kept."""
-    return None if moment is None else moment.astimezone(dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+    return None if moment is None else moment.astimezone(dt.UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
-class UTCDateTime(TypeDecorator):
+class UTCDateTime(TypeDecorator[dt.datetime]):
     """A timestamp stored as naive UTC (what every database keeps alike) and read back aware, in UTC."""
 
     impl = DateTime
     cache_ok = True
 
-    def process_bind_param(self, value, dialect):
+    def process_bind_param(self, value: dt.datetime | None, dialect: Dialect) -> dt.datetime | None:
         if value is not None:
             if value.tzinfo is None:
                 raise ValueError("registry timestamps must be timezone-aware")
-            value = value.astimezone(dt.timezone.utc).replace(tzinfo=None)
+            value = value.astimezone(dt.UTC).replace(tzinfo=None)
         return value
 
-    def process_result_value(self, value, dialect):
-        return None if value is None else value.replace(tzinfo=dt.timezone.utc)
+    def process_result_value(self, value: Any | None, dialect: Dialect) -> dt.datetime | None:
+        return None if value is None else value.replace(tzinfo=dt.UTC)
 
 
 class Base(DeclarativeBase):
@@ -133,17 +144,21 @@ class Token(Base):
     revoked_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
 
     def record(self) -> dict:
+        """What the API answers of the token: its id, name, role and times (neither its salt nor its hash)."""
         return {"id": self.id, "name": self.name, "role": self.role, "created_at": iso(self.created_at),
                 "revoked_at": iso(self.revoked_at)}
 
 
 class Instrument(Base):
+    """An instrument captures were uploaded for; its row is made with its first capture."""
+
     __tablename__ = "instruments"
 
     id: Mapped[str] = mapped_column(String(64), primary_key=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
 
     def record(self) -> dict:
+        """Its id and when it was registered."""
         return {"id": self.id, "created_at": iso(self.created_at)}
 
 
@@ -167,6 +182,7 @@ class Capture(Base):
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
 
     def record(self) -> dict:
+        """What the API answers of the capture: its columns but the file's path, ``reading`` as JSON."""
         import json
 
         return {"id": self.id, "sha256": self.sha256, "instrument": self.instrument, "samples": self.samples,
@@ -202,8 +218,11 @@ class _InstrumentRecord:
     record: Mapped[str] = mapped_column(Text)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
 
+    if TYPE_CHECKING:
+        __tablename__: str          # each mapped subclass's own
+
     @declared_attr.directive
-    def __table_args__(cls):
+    def __table_args__(cls) -> tuple[Index]:
         return (Index(f"ix_{cls.__tablename__}_instrument_created_at", "instrument", "created_at"),)
 
 
@@ -241,7 +260,7 @@ def upgrade(engine: Engine) -> None:
         command.upgrade(config, "head")
 
 
-def _sqlite_foreign_keys(connection, _record):
+def _sqlite_foreign_keys(connection: sqlite3.Connection, _record: ConnectionPoolEntry) -> None:
     connection.execute("PRAGMA foreign_keys = ON")
 
 
@@ -256,7 +275,7 @@ class Registry:
         An SQLAlchemy URL (``postgresql://user@host/db``); default ``sqlite:///DIR/registry.sqlite``.
     """
 
-    def __init__(self, data_dir: str | Path, database_url: str | None = None):
+    def __init__(self, data_dir: str | os.PathLike[str], database_url: str | None = None) -> None:
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
         url = database_url or default_url(self.data_dir)
@@ -283,12 +302,13 @@ class Registry:
         return self.sessions()
 
     def close(self) -> None:
+        """Close the database's connections (the engine's pool)."""
         self.engine.dispose()
 
-    def __enter__(self) -> "Registry":
+    def __enter__(self) -> Registry:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 

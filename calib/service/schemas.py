@@ -19,6 +19,8 @@ class ErrorDetail(BaseModel):
 
 
 class CaptureRecord(BaseModel):
+    """A stored capture: its id (the sha256 of its bytes), instrument, size, what was read from it and how."""
+
     id: str
     sha256: str
     instrument: str
@@ -32,12 +34,16 @@ class CaptureRecord(BaseModel):
 
 
 class InstrumentRecord(BaseModel):
+    """An instrument a capture was uploaded for, with its number of captures."""
+
     id: str
     created_at: str
     captures: int
 
 
 class TokenRecord(BaseModel):
+    """An API token as listed: never its secret."""
+
     id: str
     name: str
     role: str
@@ -46,16 +52,22 @@ class TokenRecord(BaseModel):
 
 
 class NewToken(TokenRecord):
+    """A token just made: the record, and the token itself, shown in this answer only."""
+
     token: str
     """The token itself, ``<id>.<secret>``: shown in this answer only."""
 
 
 class TokenRequest(BaseModel):
+    """A token to make: who holds it and its role (read, calibrate or admin)."""
+
     name: str
     role: str
 
 
 class Health(BaseModel):
+    """The server and its registry answer, and the tool's version."""
+
     status: str
     version: str
 
@@ -71,15 +83,21 @@ class CalibrationRequest(BaseModel):
 
 
 class MeasurementRequest(BaseModel):
+    """A stored capture to measure with a stored calibration of its instrument."""
+
     capture: str
     calibration: str
 
 
 class JobAccepted(BaseModel):
+    """The job a request started: its id, to poll at GET /jobs/{id}."""
+
     job: str
 
 
 class JobRecord(BaseModel):
+    """A job: its kind, state (queued, running, succeeded, failed), progress, result id or error, runs."""
+
     id: str
     kind: str
     state: str

@@ -15,8 +15,10 @@ import json
 import os
 import tempfile
 import threading
+from collections.abc import Iterable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, cast
 
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
@@ -57,7 +59,7 @@ class Upload:
     :meth:`CaptureStore.add`, or deleted).
     """
 
-    def __init__(self, directory: Path, max_bytes: int):
+    def __init__(self, directory: Path, max_bytes: int) -> None:
         fd, name = tempfile.mkstemp(prefix=UPLOAD_PREFIX, suffix=".part", dir=directory)
         self.path = Path(name)
         self.file = os.fdopen(fd, "wb")
@@ -66,6 +68,7 @@ class Upload:
         self.digest = hashlib.sha256()
 
     def write(self, chunk: bytes) -> None:
+        """Hash and write ``chunk``; :class:`TooLarge` once the upload is over ``max_bytes``."""
         self.size_bytes += len(chunk)
         if self.size_bytes > self.max_bytes:
             raise TooLarge(f"the upload is over the limit of {self.max_bytes:,} bytes "
@@ -78,10 +81,10 @@ class Upload:
         self.file.close()
         return self.digest.hexdigest()
 
-    def __enter__(self) -> "Upload":
+    def __enter__(self) -> Upload:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.file.close()
         self.path.unlink(missing_ok=True)
 
@@ -93,15 +96,17 @@ class CaptureStore:
     ``format``, ``fs``, ``columns``, ...).
     """
 
-    def __init__(self, registry: Registry):
+    def __init__(self, registry: Registry) -> None:
         self.registry = registry
         self.root = registry.data_dir
         self._placing = threading.Lock()   # one rename-and-row at a time in this process
 
     def receive(self, *, max_bytes: int) -> Upload:
+        """A new :class:`Upload` into the data directory, of at most ``max_bytes``."""
         return Upload(self.root, max_bytes)
 
-    def put(self, chunks, *, instrument: str, max_bytes: int, options: ReadingOptions | None = None):
+    def put(self, chunks: Iterable[bytes], *, instrument: str, max_bytes: int,
+            options: ReadingOptions | None = None) -> tuple[dict, bool]:
         """Store the bytes of ``chunks`` (an iterable of ``bytes``): :meth:`add` of one upload."""
         with self.receive(max_bytes=max_bytes) as upload:
             for chunk in chunks:
@@ -128,7 +133,7 @@ class CaptureStore:
         if stored is not None and self._same(stored, instrument, reading):
             return stored.record(), False
         try:
-            capture = load_capture(upload.path, layout=layout, **scalars)
+            capture = load_capture(upload.path, layout=layout, **cast(dict[str, Any], scalars))  # fs, delay, scales
         except InputError as exc:
             raise InputError(str(exc).replace(str(upload.path), SHOWN_AS)) from None
         if stored is not None:
@@ -142,21 +147,22 @@ class CaptureStore:
             was_there = final.exists()
             final.parent.mkdir(parents=True, exist_ok=True)
             place(upload.path, final, durable=True)
-            stored = False
+            kept = False                # whether the placed file is a stored capture's (ours or another's)
             try:
                 try:
                     result = self._insert(fields), True
                 except IntegrityError:   # another process stored these bytes, or made the instrument, meanwhile
-                    stored = self._stored(sha256)
-                    if stored is None:
+                    other = self._stored(sha256)
+                    kept = other is not None
+                    if other is None:
                         result = self._insert(fields), True
                     else:
-                        self._same(stored, instrument, reading, conflict=True)
-                        result = stored.record(), False
-                stored = True
+                        self._same(other, instrument, reading, conflict=True)
+                        result = other.record(), False
+                kept = True
                 return result
             finally:
-                if not stored and not was_there:
+                if not kept and not was_there:
                     final.unlink(missing_ok=True)
 
     def _insert(self, fields: dict) -> dict:
@@ -191,6 +197,7 @@ class CaptureStore:
         return row
 
     def get(self, capture_id: str) -> dict:
+        """A stored capture's record (:meth:`row`'s)."""
         return self.row(capture_id).record()
 
     def file_of(self, capture_id: str) -> Path:

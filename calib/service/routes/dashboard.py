@@ -8,5 +8,6 @@ router = APIRouter(tags=["dashboard"])
 
 @router.get("/", response_class=HTMLResponse, include_in_schema=False)
 def dashboard_page(request: Request) -> HTMLResponse:
+    """The page and its headers, as :func:`calib.service.dashboard.page` made them when the app was created."""
     html, headers = request.app.state.dashboard
     return HTMLResponse(html, headers=headers)

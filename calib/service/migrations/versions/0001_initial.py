@@ -6,6 +6,8 @@ Revises:
 Create Date: 2026-01-01
 """
 
+import datetime
+
 import sqlalchemy as sa
 from alembic import op
 
@@ -15,7 +17,7 @@ branch_labels = None
 depends_on = None
 
 
-def _timestamps(*names, nullable=False):
+def _timestamps(*names: str, nullable: bool = False) -> list[sa.Column[datetime.datetime]]:
     return [sa.Column(name, sa.DateTime(), nullable=nullable) for name in names]
 
 
