@@ -21,6 +21,7 @@ import importlib
 import importlib.util
 from typing import Any
 
+from .calibration.settings import Settings
 from .calibration.single import calibrate
 from .core.capture import Capture
 from .core.errors import InputError, JobFailed, ServiceError
@@ -43,7 +44,7 @@ LAZY = {
 
 __all__ = [
     "Calibration", "CalibrationResult", "Capture", "Client", "Evaluation", "InputError", "JobFailed", "Objective",
-    "Prepared", "Scene", "ServiceError", "Status", "__version__", "batch", "calibrate", "calibrate_joint",
+    "Prepared", "Scene", "ServiceError", "Settings", "Status", "__version__", "batch", "calibrate", "calibrate_joint",
     "calibrate_record", "calibrate_sweeps", "default_bounds", "find_sweeps", "float64", "load_capture", "load_scene",
     "prepare", "preset", "resample", "save_capture", "simulate",
 ]
