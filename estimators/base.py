@@ -16,12 +16,16 @@ The rules: a search never loses the best point it has seen
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import ClassVar, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
+import numpy.typing as npt
 
 from calib.core.result import CalibrationResult
 from calib.pipeline.objective import Objective
+
+if TYPE_CHECKING:
+    from calib.pipeline.compensation import AirProblem
 
 Bounds = Sequence[tuple[float, float]]
 """One ``(lo, hi)`` pair per coefficient."""
@@ -41,15 +45,18 @@ class Estimator(Protocol):
     """A search strategy on the shared objective."""
 
     name: ClassVar[str]
-    max_order: int
-    """How many coefficients it can search (a class constant, or a property of its settings)."""
+
+    @property
+    def max_order(self) -> int:
+        """How many coefficients it can search (a class constant, or a property of its settings)."""
+        ...
 
     def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
         """Search ``bounds`` for the coefficient(s) that maximise the compensated peak (minimise ``objective``)."""
         ...
 
 
-def search_basis(problem, dim: int) -> np.ndarray:
+def search_basis(problem: AirProblem, dim: int) -> np.ndarray:
     """The steps a local search moves by (columns): one resolution of ``k``; with two coefficients, one radian
     along the ``k``-``k2`` ridge, which makes the objective nearly isotropic in these coordinates."""
     resolution = problem.coefficient_resolution(1)
@@ -59,7 +66,7 @@ def search_basis(problem, dim: int) -> np.ndarray:
     return np.array([[resolution, RIDGE * (problem.last + 1) * along], [0.0, along]])
 
 
-def best_so_far(result: CalibrationResult, x, fun: float) -> CalibrationResult:
+def best_so_far(result: CalibrationResult, x: npt.ArrayLike, fun: float) -> CalibrationResult:
     """``result``, or the same result moved to the point ``x`` (objective ``fun``) where that one is lower.
 
     Every strategy passes the best point it saw apart from its answer (the
@@ -81,7 +88,7 @@ def best_seen(result: CalibrationResult, objective: Objective, since: int) -> Ca
                        -seen.score(objective.criterion))
 
 
-def near_edge(x, bounds: Bounds, fraction: float = EDGE_FRACTION) -> bool:
+def near_edge(x: npt.ArrayLike, bounds: Bounds, fraction: float = EDGE_FRACTION) -> bool:
     """True when any coefficient of ``x`` lies within ``fraction`` of its bounds' width from a bound."""
     lo = np.array([b[0] for b in bounds], dtype=float)
     hi = np.array([b[1] for b in bounds], dtype=float)

@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 from calib.core.errors import InputError
 from calib.core.result import Status, search_result
 
 from .base import EDGE_FRACTION, best_seen, near_edge
+
+if TYPE_CHECKING:
+    from calib.core.result import CalibrationResult
+    from calib.pipeline.objective import Objective
+
+    from .base import Bounds
 
 
 @dataclass(frozen=True)
@@ -36,7 +42,8 @@ class Brent:
     name: ClassVar[str] = "brent"
     max_order: ClassVar[int] = 1
 
-    def minimize(self, objective, bounds):
+    def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
+        """Search the one coefficient's bounds (:meth:`estimators.base.Estimator.minimize`)."""
         (lo, hi), *rest = bounds
         if rest:
             raise InputError("brent searches one coefficient; use --order 1 or another method (nlopt, optimistix)")
@@ -47,10 +54,11 @@ class Brent:
         start = objective.nfev
         resolution = objective.problem.coefficient_resolution()
         nit = 0
-        for attempt in range(self.widen + 1):
+        for _attempt in range(self.widen + 1):
             width = hi - lo
             found = scipy.optimize.minimize_scalar(
-                lambda u: objective(lo + u * width), bounds=(0.0, 1.0), method="bounded",
+                # B023: minimize_scalar calls the lambda only within this iteration, with this lo and width
+                lambda u: objective(lo + u * width), bounds=(0.0, 1.0), method="bounded",  # noqa: B023
                 options={"xatol": self.xatol * resolution / width, "maxiter": int(self.maxiter)})
             nit += int(getattr(found, "nit", found.nfev))
             x = lo + found.x * width

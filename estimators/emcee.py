@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
@@ -37,6 +37,12 @@ from calib.pipeline.uncertainty import fisher_uncertainty, tone_frequency_std
 
 from .base import Estimator
 from .sweep import dense_sweep
+
+if TYPE_CHECKING:
+    from calib.core.result import CalibrationResult
+    from calib.pipeline.objective import Objective
+
+    from .base import Bounds
 
 MIN_AUTOCORR_TIMES = 50
 
@@ -64,7 +70,9 @@ class Emcee:
     name: ClassVar[str] = "emcee"
     max_order: ClassVar[int] = 2
 
-    def minimize(self, objective, bounds):
+    def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
+        """Sample the posterior inside ``bounds``: the median as ``x``, the posterior's covariance and intervals
+        (:meth:`estimators.base.Estimator.minimize`)."""
         import emcee
         import jax.numpy as jnp
 
@@ -99,7 +107,7 @@ class Emcee:
         with float64():
             jmodel = model.as_xp(jnp)
 
-            def log_prob(thetas):
+            def log_prob(thetas: np.ndarray) -> np.ndarray:
                 inside = np.all((thetas > lows) & (thetas < highs), axis=1)   # flat priors inside the box
                 with float64():
                     values = np.asarray(batched_log_likelihood(jmodel, jnp.asarray(thetas)))
@@ -146,7 +154,8 @@ class Emcee:
         return search_result(
             x=median[:order], fun=-guess.amplitude, status=status, nfev=nfev, nit=self.steps, method=self.name,
             note=f"{n_effective:.0f} effective samples, autocorrelation {tau_max:.1f} steps",
-            coefficient=float(median[0]), coefficient2=float(median[1]) if order == 2 else tied_coefficient2(float(median[0])),
+            coefficient=float(median[0]),
+            coefficient2=float(median[1]) if order == 2 else tied_coefficient2(float(median[0])),
             distance_m=float(median[-1]), coefficient_std=float(std[0]),
             coefficient2_std=float(std[1]) if order == 2 else math.nan, distance_std_m=float(std[-1]),
             covariance=covariance, covariance_names=names[int(nuisance):], intervals=intervals, chain=summary,

@@ -10,14 +10,21 @@ dimensions and are refused for one coefficient; bad arguments surface as
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
+import numpy.typing as npt
 
 from calib.core.errors import InputError, check_choice
 from calib.core.result import Status, search_result
 
 from .base import best_seen, near_edge, search_basis
+
+if TYPE_CHECKING:
+    from calib.core.result import CalibrationResult
+    from calib.pipeline.objective import Objective
+
+    from .base import Bounds
 
 ALGORITHMS = ("LN_SBPLX", "LN_COBYLA", "LN_NELDERMEAD", "GN_DIRECT_L", "LN_BOBYQA", "LN_NEWUOA_BOUND", "LN_PRAXIS")
 MULTI_DIMENSIONAL = ("LN_BOBYQA", "LN_NEWUOA", "LN_NEWUOA_BOUND")
@@ -63,8 +70,7 @@ class NLopt:
         :data:`XTOL`). DIRECT's boxes shrink globally and rarely meet it: it stops
         when the best peak improves by less than ``ftol`` (relative).
     ftol : float
-        Relative tolerance on the peak amplitude for the global algorithms
-        (1e-12 moves the coefficient by ~3e-6 of itself in the paper's scene).
+        Relative tolerance on the peak amplitude for the global algorithms (default 1e-12).
     maxeval : int, optional
         Evaluation budget; default :data:`MAXEVAL_LOCAL` (local), :data:`MAXEVAL_GLOBAL` (DIRECT).
     ridge : bool
@@ -81,11 +87,12 @@ class NLopt:
     name: ClassVar[str] = "nlopt"
     max_order: ClassVar[int] = 2
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.algorithm is not None:
             check_choice(self.algorithm, ALGORITHMS, "nlopt algorithm")
 
-    def minimize(self, objective, bounds):
+    def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
+        """Run the algorithm inside ``bounds`` from their centre (:meth:`estimators.base.Estimator.minimize`)."""
         import nlopt
 
         dim = len(bounds)
@@ -102,10 +109,10 @@ class NLopt:
         u_lo, u_hi = corners.min(axis=1), corners.max(axis=1)    # the box's image, and a little more
         start = objective.nfev
 
-        def coefficients(u):
+        def coefficients(u: npt.ArrayLike) -> np.ndarray:
             return np.clip(center + basis @ np.asarray(u, dtype=float), lo, hi)
 
-        def fun(u, grad):
+        def fun(u: np.ndarray, grad: np.ndarray) -> float:
             return float(objective(coefficients(u)))
 
         opt = nlopt.opt(getattr(nlopt, algorithm), dim)

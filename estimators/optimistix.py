@@ -16,8 +16,9 @@ at 0 (upstream issue 236): the golden solver works in the shifted variable
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -29,6 +30,14 @@ from calib.pipeline.compensation import stack_problems
 from calib.pipeline.objective import jax_amplitude
 
 from .base import best_so_far, near_edge
+
+if TYPE_CHECKING:
+    from calib.core.jaxtools import Array
+    from calib.core.result import CalibrationResult
+    from calib.pipeline.compensation import AirProblem
+    from calib.pipeline.objective import Objective
+
+    from .base import Bounds
 
 SOLVERS = ("bfgs", "golden")
 
@@ -56,17 +65,19 @@ class Optimistix:
     grid: int = 41
     name: ClassVar[str] = "optimistix"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_choice(self.solver, SOLVERS, "optimistix solver")
 
     @property
     def max_order(self) -> int:
+        """Two coefficients with BFGS, one with golden section."""
         return 1 if self.solver == "golden" else 2
 
-    def minimize(self, objective, bounds):
+    def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
+        """Solve one capture (:meth:`minimize_many` of one; :meth:`estimators.base.Estimator.minimize`)."""
         return self.minimize_many([objective], bounds)[0]
 
-    def minimize_many(self, objectives, bounds):
+    def minimize_many(self, objectives: Sequence[Objective], bounds: Bounds) -> list[CalibrationResult]:
         """Solve several captures (objectives) with one jitted, vmapped solve."""
         import jax.numpy as jnp
         import optimistix as optx
@@ -87,11 +98,13 @@ class Optimistix:
                             jnp.asarray(lo))
             u, fun, codes, steps, start, start_value = map(np.asarray, outputs)
         results = []
-        ok = int(optx.RESULTS.successful._value)
-        max_steps = int(optx.RESULTS.nonlinear_max_steps_reached._value)
+        # equinox types an Enumeration's members as str; they are EnumerationItems, whose _value is the code
+        ok = int(optx.RESULTS.successful._value)  # type: ignore[attr-defined]
+        max_steps = int(optx.RESULTS.nonlinear_max_steps_reached._value)  # type: ignore[attr-defined]
         gradients = self.solver == "bfgs"
         for i in range(len(objectives)):
-            def to_x(v, scale=scale[i]):       # scaled, shifted variable -> coefficients, clipped to the bounds
+            # scaled, shifted variable -> coefficients, clipped to the bounds
+            def to_x(v: np.ndarray, scale: np.ndarray = scale[i]) -> np.ndarray:
                 return lo + np.clip(v, 0.0, (hi - lo) / scale) * scale
 
             status = Status.CONVERGED if codes[i] == ok else (
@@ -110,14 +123,14 @@ class Optimistix:
 
 
 @functools.cache
-def _solver(solver: str, rtol: float, atol: float, max_steps: int, grid: int, dim: int):
+def _solver(solver: str, rtol: float, atol: float, max_steps: int, grid: int, dim: int) -> Callable[..., Any]:
     """The jitted, vmapped solve for these settings (compiled once per batch shape)."""
     import jax
     import jax.numpy as jnp
     import optimistix as optx
 
-    def solve_one(problem, scale, u_hi, lo):
-        def neg_log_amplitude(u, args):
+    def solve_one(problem: AirProblem, scale: Array, u_hi: Array, lo: Array) -> tuple[Array, ...]:
+        def neg_log_amplitude(u: Array, args: Any) -> Array:
             k = lo + jnp.clip(u, 0.0, u_hi) * scale  # flat outside: the solver stops at a bound
             return -jnp.log(jax_amplitude(problem, k[0], k[1] if dim == 2 else tied_coefficient2(k[0])))
 
@@ -127,13 +140,16 @@ def _solver(solver: str, rtol: float, atol: float, max_steps: int, grid: int, di
         values = jax.vmap(lambda g: neg_log_amplitude(jnp.asarray([g] + rest), None))(points)
         best = jnp.argmin(values)
         start = jnp.asarray([points[best]] + rest)
+        sol: optx.Solution    # of either solver
         if solver == "golden":
             step = u_hi[0] / (grid - 1)
             lower = jnp.maximum(points[best] - step, 0.0)
             upper = jnp.minimum(points[best] + step, u_hi[0])
             # optimistix 0.1.0's GoldenSearch diverges unless the bracket starts at 0: search v = u - lower
+            # equinox's dataclass transform takes GoldenSearch's ClassVar norm for a field: no norm is needed
             sol = optx.minimise(lambda v, a: neg_log_amplitude(jnp.atleast_1d(v + lower), a),
-                                optx.GoldenSearch(rtol=rtol, atol=atol), jnp.asarray(0.0),
+                                optx.GoldenSearch(rtol=rtol, atol=atol),  # type: ignore[call-arg]
+                                jnp.asarray(0.0),
                                 options={"lower": 0.0, "upper": upper - lower}, max_steps=max_steps, throw=False)
             u = jnp.atleast_1d(sol.value + lower)
         else:

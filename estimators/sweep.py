@@ -16,8 +16,9 @@ finish searches the box of the best point's neighbours.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar, cast
 
 import numpy as np
 
@@ -28,6 +29,12 @@ from calib.core.result import Status, search_result
 
 from .base import RIDGE, RIDGE_RESOLUTIONS, Estimator, best_so_far, near_edge
 from .nlopt import NLopt
+
+if TYPE_CHECKING:
+    from calib.core.result import CalibrationResult
+    from calib.pipeline.objective import Objective
+
+    from .base import Bounds
 
 MAX_DENSE_POINTS = 4001
 DENSE_STEP_RESOLUTIONS = 2.0
@@ -75,7 +82,9 @@ class GridSweep:
     name: ClassVar[str] = "sweep"
     max_order: ClassVar[int] = 2
 
-    def minimize(self, objective, bounds):
+    def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
+        """Evaluate the grid over ``bounds``, then polish its best point with ``finish``
+        (:meth:`estimators.base.Estimator.minimize`)."""
         if self.finish == AUTO:
             return GridSweep(self.points, default_finish(len(bounds))).minimize(objective, bounds)
         if len(bounds) == 2:
@@ -99,7 +108,7 @@ class GridSweep:
         bracket = ((grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]),)
         return self._finish(objective, result, bracket, bounds, half=(grid[1] - grid[0],))
 
-    def _minimize_2d(self, objective, bounds):
+    def _minimize_2d(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
         """Two coefficients: a grid in ``k`` of the one-coefficient model (``k2 = 2 k**2``), then a grid along the
         ``k``-``k2`` ridge through its best point, then the finish in a box around the ridge's best point.
 
@@ -133,7 +142,8 @@ class GridSweep:
         spread = np.nanmax(scores) - np.nanmin(scores)
         if not spread > FLAT_RELATIVE * np.nanmax(np.abs(scores)):
             status = Status.FLAT
-        elif i in (0, grid1.size - 1) or j in (0, grid2.size - 1) or not (on[max(j - 1, 0)] and on[min(j + 1, grid2.size - 1)]):
+        elif (i in (0, grid1.size - 1) or j in (0, grid2.size - 1)
+              or not (on[max(j - 1, 0)] and on[min(j + 1, grid2.size - 1)])):
             status = Status.EDGE
         else:
             status = Status.GRID
@@ -143,18 +153,21 @@ class GridSweep:
         half = (DENSE_STEP_RESOLUTIONS * problem.coefficient_resolution(1) + RIDGE * size * step2, step2)
         return self._finish(objective, result, _box(x, half, bounds), bounds, half=half)
 
-    def _finish(self, objective, result, bracket, bounds, *, half=None):
+    def _finish(self, objective: Objective, result: CalibrationResult, bracket: Bounds, bounds: Bounds, *,
+                half: Sequence[float] | None = None) -> CalibrationResult:
         """Polish the grid's best point within ``bracket``. With ``half`` (half widths per coefficient), a
         polish that ends on its box's edge inside the bounds moves the box there and polishes again: the
         edge of a box is not the edge of the bounds."""
         if self.finish is None or result.status is Status.FLAT:
             return result
-        polished = self.finish.minimize(objective, bracket)
+        finish = cast(Estimator, self.finish)     # "auto" was resolved by minimize
+        polished = finish.minimize(objective, bracket)
         nfev, nit = polished.nfev, polished.nit
         for _ in range(POLISH_MOVES if half is not None else 0):
             if polished.status is not Status.EDGE or near_edge(polished.x, bounds):
                 break
-            polished = self.finish.minimize(objective, _box(polished.x, half, bounds))
+            box = _box(polished.x, cast(Sequence[float], half), bounds)    # the loop runs only with half
+            polished = finish.minimize(objective, box)
             nfev, nit = nfev + polished.nfev, nit + polished.nit
         polished = polished.replace(nfev=nfev, nit=nit)
         if half is not None and polished.status is Status.EDGE and not near_edge(polished.x, bounds):
@@ -168,7 +181,8 @@ class GridSweep:
         return polished.replace(nfev=result.nfev + polished.nfev, nit=result.nit + polished.nit, method=self.label,
                                 grid=result.grid, scores=result.scores)
 
-    def grid_size(self, objective, lo: float, hi: float) -> int:
+    def grid_size(self, objective: Objective, lo: float, hi: float) -> int:
+        """Points of a grid over ``lo..hi``: ``points``, or the dense grid's (:data:`DENSE_STEP_RESOLUTIONS`)."""
         if self.points is not None:
             if int(self.points) < 3:
                 raise InputError(f"a sweep needs at least 3 points, got {self.points}")
@@ -182,7 +196,7 @@ class GridSweep:
         base = f"sweep({self.points})" if self.points else "sweep(dense)"
         if self.finish is None:
             return base
-        return f"{base}+{self.finish if self.finish == AUTO else self.finish.name}"
+        return f"{base}+{self.finish if self.finish == AUTO else cast(Estimator, self.finish).name}"
 
 
 def dense_sweep(order: int = 1) -> GridSweep:
@@ -190,12 +204,12 @@ def dense_sweep(order: int = 1) -> GridSweep:
     return GridSweep(finish=default_finish(order))
 
 
-def _box(x, half, bounds) -> tuple[tuple[float, float], ...]:
+def _box(x: Sequence[float] | np.ndarray, half: Sequence[float], bounds: Bounds) -> tuple[tuple[float, float], ...]:
     """The box ``x +/- half`` (per coefficient), clipped to ``bounds``."""
     return tuple((max(lo, c - h), min(hi, c + h)) for c, h, (lo, hi) in zip(x, half, bounds))
 
 
-def _finite(scores) -> np.ndarray:
+def _finite(scores: Iterable[float]) -> np.ndarray:
     """Scores as an array, ``-inf`` (a peak without an FWHM in the band) as NaN: unknown, not the worst."""
     out = np.array(list(scores), dtype=float)
     out[~np.isfinite(out)] = np.nan

@@ -1,1 +1,2 @@
-"""Core types and rules every layer shares: physics, errors, results, captures, safe file writing, progress, JAX configuration."""
+"""Core types and rules every layer shares: physics, errors, results, captures, safe file writing, progress,
+JAX configuration."""

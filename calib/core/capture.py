@@ -56,7 +56,7 @@ class Capture:
     reference_scale: float = 1.0
     measurement_scale: float = 1.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         ref = _channel(self.reference, "reference")
         meas = _channel(self.measurement, "measurement")
         if ref.size != meas.size:
@@ -93,14 +93,16 @@ class Capture:
 
     @property
     def n_samples(self) -> int:
+        """Samples per channel."""
         return int(self.reference.size)
 
     @property
     def nbytes(self) -> int:
+        """Bytes of both channels' samples."""
         return int(self.reference.nbytes + self.measurement.nbytes)
 
 
-def _channel(x, name: str) -> np.ndarray:
+def _channel(x: Any, name: str) -> np.ndarray:
     arr = np.asarray(x)
     if arr.dtype.kind not in "iuf":
         raise InputError(f"key {name!r} has dtype {arr.dtype}; need real numeric samples (int or float)")
@@ -114,7 +116,7 @@ def _channel(x, name: str) -> np.ndarray:
     return arr
 
 
-def _positive_scalar(x, name: str, what: str) -> float:
+def _positive_scalar(x: Any, name: str, what: str) -> float:
     arr = np.asarray(x)
     if arr.size != 1 or arr.dtype.kind not in "iuf":
         raise InputError(f"key {name!r} must be one number ({what}); got {arr.dtype} of shape {arr.shape}")

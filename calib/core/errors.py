@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
 
 class InputError(ValueError):
@@ -12,7 +13,7 @@ class InputError(ValueError):
     """
 
 
-def check_choice(value, choices: Iterable, what: str) -> None:
+def check_choice(value: Any, choices: Iterable[Any], what: str) -> None:
     """Refuse ``value`` unless it is one of ``choices``: ``unknown <what> 'x'; choose one of a, b, c``."""
     choices = tuple(choices)
     if value not in choices:
@@ -35,7 +36,7 @@ class ServiceError(InputError):
     """The calibration service refused a request (``status``: its HTTP status, ``detail``: its message), or no
     server answered (``status`` ``None``): raised by :class:`calib.Client`; exit status 2 on the command line."""
 
-    def __init__(self, message: str, *, status: int | None = None, detail: str | None = None):
+    def __init__(self, message: str, *, status: int | None = None, detail: str | None = None) -> None:
         super().__init__(message)
         self.status, self.detail = status, detail
 
@@ -43,6 +44,6 @@ class ServiceError(InputError):
 class JobFailed(ServiceError):
     """A service job that ended ``failed``: ``job`` is its record, ``detail`` its error."""
 
-    def __init__(self, job: dict):
+    def __init__(self, job: dict[str, Any]) -> None:
         super().__init__(f"job {job['id']} ({job['kind']}) failed: {job['error']}", detail=job["error"])
         self.job = job

@@ -14,11 +14,13 @@ import math
 import os
 import tempfile
 from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal
 
 import numpy as np
 
 
-def jsonable(value):
+def jsonable(value: Any) -> Any:
     """Plain Python types for ``json.dumps(..., allow_nan=False)``; non-finite floats become ``None``."""
     if isinstance(value, dict):
         return {str(k): jsonable(v) for k, v in value.items()}
@@ -38,12 +40,12 @@ def jsonable(value):
     return value
 
 
-def dumps(record, *, indent: int | None = None) -> str:
+def dumps(record: Any, *, indent: int | None = None) -> str:
     """``record`` as JSON text: numpy scalars cast, no NaN."""
     return json.dumps(jsonable(record), indent=indent, allow_nan=False)
 
 
-def write_json(path: str | os.PathLike, record) -> Path:
+def write_json(path: str | os.PathLike, record: Any) -> Path:
     """Write ``record`` as JSON (numpy scalars cast, no NaN) atomically: the old file or the new, never half."""
     return write_text(path, dumps(record, indent=1) + "\n")
 
@@ -59,7 +61,7 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
 class atomic_path:
     """Context manager yielding a temporary path that replaces ``path`` on success."""
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike) -> None:
         self.path = Path(path)
 
     def __enter__(self) -> Path:
@@ -69,7 +71,8 @@ class atomic_path:
         self.tmp = Path(tmp)
         return self.tmp
 
-    def __exit__(self, exc_type, exc, tb):
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> Literal[False]:
         if exc_type is None:
             place(self.tmp, self.path)
         else:
@@ -90,7 +93,7 @@ def place(tmp: str | os.PathLike, path: str | os.PathLike, *, durable: bool = Fa
         _fsync(Path(path).parent)
 
 
-def _fsync(path) -> None:
+def _fsync(path: str | os.PathLike) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)

@@ -7,18 +7,26 @@
   settings), registered on first use of :func:`jit`, so importing the class
   does not import JAX.
 * :func:`jit`: ``jax.jit`` after those registrations.
+* :data:`Array`: the annotation of values that are numpy or JAX arrays.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+from collections.abc import Callable, Iterator
+from typing import Any, TypeAlias
+
+Array: TypeAlias = Any
+"""A numpy array or a JAX array (a traced value under ``jit`` or ``grad``), or a number where one would do: what
+the code written against an array namespace ``xp`` (``numpy`` or ``jax.numpy``) takes and returns. ``Any``, since
+numpy's and JAX's arrays share no static type."""
 
 _pending: list[type] = []
 
 
 @contextlib.contextmanager
-def float64():
+def float64() -> Iterator[None]:
     """Run JAX code in float64 (``jax.enable_x64``); the global setting is restored on exit."""
     import jax
 
@@ -43,7 +51,7 @@ def _register_pending() -> None:
                                          meta_fields=[n for n in names if n in static])
 
 
-def jit(fn, **options):
+def jit(fn: Callable[..., Any], **options: Any) -> Any:
     """``jax.jit(fn)`` with the problem dataclasses registered as pytrees first (they may be its arguments)."""
     import jax
 

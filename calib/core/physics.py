@@ -8,6 +8,7 @@ the phase ``pi r n (1 - k n + k2 n**2)``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 C_M_PER_S = 299_792_458.0
 """Speed of light in vacuum (m/s); air is treated as vacuum."""
@@ -46,13 +47,13 @@ def coefficient2(beta2_s2_per_m: float, beta3_s3_per_m: float, vg_m_per_s: float
     return 2 * k * k - math.pi**2 * vg_m_per_s * beta3_s3_per_m / (6 * tau_ref_s**2)
 
 
-def tied_coefficient2(k):
+def tied_coefficient2(k: Any) -> Any:
     """The second coefficient ``beta2`` alone gives, ``2 k**2`` (:func:`coefficient2` without ``beta3``).
 
     A one-coefficient model is ``1 - k n + 2 k**2 n**2``: exact for a fibre
     without third-order dispersion, so that a second free coefficient is
     needed only for ``beta3``. (With ``1 - k n`` alone, the best ``k`` would sit
-    ``1.5 N 2 k**2`` off the fibre's: 6e-5 of it in the paper's scene.)
+    ``1.5 N 2 k**2`` off the fibre's.)
     Works on numbers and on traced JAX values.
     """
     return 2 * k * k
@@ -72,7 +73,7 @@ def default_bounds(tau_ref_s: float, order: int = 1) -> tuple[tuple[float, float
     its terms add.
     """
     k_max = coefficient(MAX_BETA2_S2_PER_M, NOMINAL_VG_M_PER_S, tau_ref_s)
-    bounds = ((-k_max, k_max),)
+    bounds: tuple[tuple[float, float], ...] = ((-k_max, k_max),)
     if order == 2:
         k2_max = coefficient2(MAX_BETA2_S2_PER_M, -MAX_BETA3_S3_PER_M, NOMINAL_VG_M_PER_S, tau_ref_s)
         bounds += ((-k2_max, k2_max),)

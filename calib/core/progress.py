@@ -13,7 +13,10 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+from collections.abc import Iterable, Iterator, Sized
+from typing import Any, TypeVar, cast
 
+_T = TypeVar("_T")
 _state = {"quiet": False, "verbose": False}
 def _delay(default: float = 1.0) -> float:
     try:
@@ -29,6 +32,7 @@ DELAY_S = _delay()
 
 
 def configure(*, quiet: bool = False, verbose: bool = False) -> None:
+    """Set what goes to stderr: no bars or notes with ``quiet``, the :func:`log` lines with ``verbose``."""
     _state["quiet"], _state["verbose"] = bool(quiet), bool(verbose) and not quiet
 
 
@@ -69,7 +73,7 @@ def _screen() -> dict:
 
 
 @contextlib.contextmanager
-def progress(total: int, label: str):
+def progress(total: int, label: str) -> Iterator[Any]:
     """``with progress(n, "label") as bar: ... bar.update()``: a bar with its ETA when :func:`enabled`."""
     from tqdm.auto import tqdm
 
@@ -81,10 +85,10 @@ def progress(total: int, label: str):
         bar.close()
 
 
-def tracked(items, label: str, total: int | None = None):
+def tracked(items: Iterable[_T], label: str, total: int | None = None) -> Iterator[_T]:
     """``items``, one bar step each (:func:`progress`)."""
     items = list(items) if total is None and not hasattr(items, "__len__") else items
-    with progress(len(items) if total is None else total, label) as bar:
+    with progress(len(cast(Sized, items)) if total is None else total, label) as bar:
         for item in items:
             yield item
             bar.update()

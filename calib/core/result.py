@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from collections.abc import Iterable, Sequence
+from dataclasses import Field, dataclass, field, fields, replace
+from typing import Any, Protocol, SupportsFloat, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from .fileio import jsonable
 
@@ -36,6 +38,7 @@ class Status(enum.Enum):
 
     @property
     def success(self) -> bool:
+        """Whether the search found a usable coefficient: converged, the best grid point, or nlopt's round-off limit."""
         return self in (Status.CONVERGED, Status.GRID, Status.ROUNDOFF)
 
 
@@ -192,6 +195,7 @@ class CalibrationResult:
 
     @property
     def success(self) -> bool:
+        """Whether the status is a success (:attr:`Status.success`)."""
         return self.status.success
 
     @property
@@ -199,7 +203,8 @@ class CalibrationResult:
         """The status's message, and the strategy's note in parentheses."""
         return f"{self.status.value} ({self.note})" if self.note else self.status.value
 
-    def replace(self, **changes) -> "CalibrationResult":
+    def replace(self, **changes: Any) -> CalibrationResult:
+        """A copy with the given fields changed (:func:`dataclasses.replace`)."""
         return replace(self, **changes)
 
     def coefficient_covariance_matrix(self) -> np.ndarray:
@@ -209,7 +214,7 @@ class CalibrationResult:
             return np.asarray(self.covariance)[: self.order, : self.order]
         return np.diag(own_stds(self, self.order)) ** 2
 
-    def with_status(self, status: Status, note: str = "") -> "CalibrationResult":
+    def with_status(self, status: Status, note: str = "") -> CalibrationResult:
         """The same result with another status; the old note went with the old status."""
         return replace(self, status=status, note=note)
 
@@ -223,7 +228,7 @@ class CalibrationResult:
         out.update(success=self.success, status=self.status.name.lower(), message=self.message)
         return jsonable(out)
 
-    def summary(self, title: str = "", *, truth: dict | None = None) -> str:
+    def summary(self, title: str = "", *, truth: dict[str, Any] | None = None) -> str:
         """The text ``calib calibrate`` prints: the coefficient, the end face, the target before and after
         compensation (beside a scene's truth, if given), the time."""
         result = self
@@ -252,7 +257,7 @@ class CalibrationResult:
         fwhm = f"{'target FWHM (um)':22}{result.uncompensated_fwhm_m * UM:14.2f}{result.fwhm_m * UM:14.2f}"
         ranges = (truth.get("target_air_ranges_m") or [math.nan]) if truth is not None else None
         if truth is not None:
-            distance += f"{ranges[0]:14.7f}"
+            distance += f"{cast(list[float], ranges)[0]:14.7f}"
             fwhm += f"{truth['rectangular_fwhm_m'] * UM:14.2f}"
         lines += [distance, fwhm, f"{'distance std (um)':22}{'':14}{result.distance_std_m * UM:14.3f}"]
         if len(result.targets) > 1:
@@ -260,8 +265,9 @@ class CalibrationResult:
                 f"{t['distance_m']:.7f} ± {t['distance_std_m'] * UM:.3f} um (at {t['range_m']:.4f} m)"
                 for t in result.targets))
         if truth is not None:
-            lines.append(f"{'distance error (um)':22}{(result.uncompensated_distance_m - ranges[0]) * UM:14.3f}"
-                         f"{(result.distance_m - ranges[0]) * UM:14.3f}")
+            nearest = cast(list[float], ranges)[0]
+            lines.append(f"{'distance error (um)':22}{(result.uncompensated_distance_m - nearest) * UM:14.3f}"
+                         f"{(result.distance_m - nearest) * UM:14.3f}")
         timings = ", ".join(f"{k} {v:.3f}" for k, v in result.timings_s.items())
         lines.append(f"elapsed      {result.elapsed_s:.3f} s ({timings})")
         return "\n".join(lines)
@@ -291,7 +297,7 @@ class CalibrationResult:
         return "\n".join(f"{name:>{width}}: {text}" for name, text in rows)
 
 
-def _unset(f, value) -> bool:
+def _unset(f: Field[Any], value: Any) -> bool:
     """True when a field still holds its default (NaN included) or an empty container."""
     if value is None or (isinstance(value, (dict, list, tuple, str)) and not value):
         return True
@@ -300,7 +306,7 @@ def _unset(f, value) -> bool:
     return isinstance(value, (int, float, str)) and type(value) is type(f.default) and value == f.default
 
 
-def _summary(value, *, digits: int | None = None) -> str:
+def _summary(value: Any, *, digits: int | None = None) -> str:
     """One short line for a value of the listing: floats in full (a distance to the nanometre), ``digits``
     significant digits inside records, arrays beyond four values and records beyond four keys summarised."""
     if isinstance(value, np.ndarray):
@@ -321,7 +327,7 @@ def _summary(value, *, digits: int | None = None) -> str:
     return repr(value)
 
 
-def html_table(rows, caption: str = "", header=None) -> str:
+def html_table(rows: Iterable[Sequence[Any]], caption: str = "", header: Sequence[str] | None = None) -> str:
     """``<table>`` of rows, escaped: (name, value) rows, each name a row heading (the notebooks'
     ``_repr_html_``, the report's provenance), or with ``header`` a table of plain cells under it (the
     report's captures)."""
@@ -329,7 +335,7 @@ def html_table(rows, caption: str = "", header=None) -> str:
 
     left = " style='text-align:left'"
 
-    def row(cells) -> str:
+    def row(cells: Sequence[Any]) -> str:
         cells = [html.escape(str(c)) for c in cells]
         if header is None:
             return f"<tr><th{left}>{cells[0]}</th>" + "".join(f"<td{left}>{c}</td>" for c in cells[1:]) + "</tr>"
@@ -340,15 +346,25 @@ def html_table(rows, caption: str = "", header=None) -> str:
     return f"<table>{title}{head}{''.join(row(r) for r in rows)}</table>"
 
 
-def search_result(*, x, fun, status: Status, nfev: int, nit: int, method: str, note: str = "",
-                  **extra) -> CalibrationResult:
+def search_result(*, x: npt.ArrayLike, fun: SupportsFloat, status: Status, nfev: int, nit: int, method: str,
+                  note: str = "", **extra: Any) -> CalibrationResult:
     """An estimator's result: the search block filled, the domain fields left for :func:`calib.calibrate`."""
     x = np.atleast_1d(np.asarray(x, dtype=float))
     return CalibrationResult(x=x, fun=float(fun), status=status, note=note, nfev=int(nfev), nit=int(nit),
                              method=method, **extra)
 
 
-def own_stds(record, order: int) -> list[float]:
+class _HasStds(Protocol):
+    """What :func:`own_stds` reads: a :class:`CalibrationResult` or a :class:`calib.Calibration`."""
+
+    @property
+    def coefficient_std(self) -> float: ...
+
+    @property
+    def coefficient2_std(self) -> float: ...
+
+
+def own_stds(record: _HasStds, order: int) -> list[float]:
     """The model's own stds of ``order`` coefficients of a result or a calibration (``coefficient_std_stat``,
     ``coefficient2_std_stat``), the whole stds where those are not known."""
     pairs = ((record.coefficient_std, getattr(record, "coefficient_std_stat", math.nan)),

@@ -1,1 +1,2 @@
-"""Signal primitives: Fourier transforms, the exact narrow-band DTFT, the one resampling core, band signals, the distance spectrum."""
+"""Signal primitives: Fourier transforms, the exact narrow-band DTFT, the one resampling core, band signals,
+the distance spectrum."""

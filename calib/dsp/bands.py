@@ -11,9 +11,11 @@ beat (:mod:`calib.pipeline.reference`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from calib.core.errors import InputError
 
@@ -53,6 +55,7 @@ class BandSignal(NamedTuple):
 
     @property
     def positions(self) -> np.ndarray:
+        """Grid positions in samples of the signal, ``j * spacing``."""
         return np.arange(self.values.size) * self.spacing
 
 
@@ -83,16 +86,18 @@ BAND_TAPER = 0.125
 """Fraction of a band's width over which each edge of its mask rolls off."""
 
 
-def band_mask(bins, lo: int, hi: int, taper: float = BAND_TAPER):
-    """Zero-phase band-pass weights on ``bins``: 1 inside ``lo..hi``, raised-cosine edges over ``taper`` of the width."""
+def band_mask(bins: np.ndarray, lo: int, hi: int, taper: float = BAND_TAPER) -> np.ndarray:
+    """Zero-phase band-pass weights on ``bins``: 1 inside ``lo..hi``, raised-cosine edges over ``taper`` of the
+    width."""
     width = hi - lo + 1
     edge = max(1.0, taper * width)
     distance = np.minimum(bins - lo, hi - bins) + 0.5
     return np.where(distance >= edge, 1.0, 0.5 - 0.5 * np.cos(np.pi * np.clip(distance, 0, None) / edge))
 
 
-def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4.0, size: int | None = None,
-                taper: float = BAND_TAPER, subtract=None) -> BandSignal:
+def band_signal(spectrum: np.ndarray, n_fft: int, lo: int, hi: int, *, oversample: float = 4.0,
+                size: int | None = None, taper: float = BAND_TAPER,
+                subtract: Callable[[np.ndarray], np.ndarray] | None = None) -> BandSignal:
     """Zero-phase band-pass of bins ``lo..hi`` of ``spectrum = rfft(x, n_fft)``, decimated.
 
     The band keeps its bins untouched in the middle and rolls off with a
@@ -117,13 +122,13 @@ def band_signal(spectrum, n_fft: int, lo: int, hi: int, *, oversample: float = 4
     return BandSignal(values=values, carrier_bin=carrier, n_fft=int(n_fft), spacing=n_fft / size, bins=width)
 
 
-def tone_spectrum(frequency: float, phasor: complex, size: int, n_fft: int, bins) -> np.ndarray:
+def tone_spectrum(frequency: float, phasor: complex, size: int, n_fft: int, bins: npt.ArrayLike) -> np.ndarray:
     """``rfft`` bins of the real tone ``Re(phasor * exp(2j pi f n))``, ``n = 0 .. size-1``, zero-padded to ``n_fft``.
 
     Both the tone and its image: ``(c/2) D(b/n_fft - f) + (conj(c)/2) D(b/n_fft + f)``
     with the Dirichlet sum ``D(x) = sum_n exp(-2j pi x n)``.
     """
-    def dirichlet(x):
+    def dirichlet(x: npt.ArrayLike) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         denominator = np.sin(np.pi * x)
         safe = np.where(np.abs(denominator) > 1e-300, denominator, 1.0)

@@ -13,9 +13,13 @@ through ``jax.numpy`` and be differentiated.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from types import ModuleType
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from calib.core.jaxtools import Array
 
 TAYLOR_ORDER = 12
 """Taylor order of the block-moment DTFT: terms below 0.5**13/13! ~ 2e-14 are dropped."""
@@ -29,14 +33,15 @@ class LocalSpectrum(NamedTuple):
     complex input: ``A exp(i...)``).
     """
 
-    moments: object       # (blocks, TAYLOR_ORDER + 1) complex
-    block_centers: object  # (blocks,) sample index of each block centre
+    moments: Array        # (blocks, TAYLOR_ORDER + 1) complex
+    block_centers: Array  # (blocks,) sample index of each block centre
     center: float
     half_width: float
     scale: float
 
 
-def local_spectrum(x, center: float, half_width: float, *, weights=None, xp=np) -> LocalSpectrum:
+def local_spectrum(x: Array, center: float, half_width: float, *, weights: Array | None = None,
+                   xp: ModuleType = np) -> LocalSpectrum:
     """Moments of ``x`` (times ``weights``) for the DTFT within ``center +/- half_width``.
 
     Cost: one pass over ``x`` (a small matrix product), after which each
@@ -67,7 +72,7 @@ def local_spectrum(x, center: float, half_width: float, *, weights=None, xp=np) 
     return LocalSpectrum(moments, centers, float(center), float(half_width), scale)
 
 
-def evaluate(spec: LocalSpectrum, freqs, *, xp=np):
+def evaluate(spec: LocalSpectrum, freqs: Array, *, xp: ModuleType = np) -> Array:
     """DTFT (normalised, see :class:`LocalSpectrum`) at ``freqs`` (cycles/sample, inside the band)."""
     freqs = xp.asarray(freqs)
     u = ((freqs - spec.center) / spec.half_width)[..., None]
@@ -81,8 +86,8 @@ def evaluate(spec: LocalSpectrum, freqs, *, xp=np):
     return spec.scale * xp.sum(per_block * phases, axis=-1)
 
 
-def refine_peak(spec: LocalSpectrum, guess, spacing: float, *, points: int = 1, rounds: int = 5,
-                shrink: float = 8.0, xp=np):
+def refine_peak(spec: LocalSpectrum, guess: Array, spacing: float, *, points: int = 1, rounds: int = 5,
+                shrink: float = 8.0, xp: ModuleType = np) -> tuple[Array, Array]:
     """True peak of ``|X(f)|`` near ``guess``.
 
     Optionally a grid of ``points`` at ``spacing`` around ``guess`` first; then
@@ -114,11 +119,11 @@ def refine_peak(spec: LocalSpectrum, guess, spacing: float, *, points: int = 1, 
 class Coarse(NamedTuple):
     """The zero-padded spectrum near a peak: a start for :func:`refine_peak` and a walk for :func:`half_max_points`."""
 
-    freqs: object        # the bins kept, ascending
-    magnitudes: object   # their normalised |X|
+    freqs: Array        # the bins kept, ascending
+    magnitudes: Array   # their normalised |X|
 
 
-def coarse_peak(x, weights, search: float, *, zoom: int = 4, xp=np) -> Coarse:
+def coarse_peak(x: Array, weights: Array | None, search: float, *, zoom: int = 4, xp: ModuleType = np) -> Coarse:
     """The ``zoom``-times zero-padded spectrum within ``+/- search`` (cycles per sample).
 
     Its largest bin lands within ``1 / (2 * zoom)`` bin of the largest maximum
@@ -137,8 +142,9 @@ def coarse_peak(x, weights, search: float, *, zoom: int = 4, xp=np) -> Coarse:
     return Coarse(freqs, magnitudes)
 
 
-def half_max_points(spec: LocalSpectrum, peak, amplitude, spacing: float, *, points: int = 0, walk=None,
-                    split: int = 8, rounds: int = 3, xp=np):
+def half_max_points(spec: LocalSpectrum, peak: Array, amplitude: Array, spacing: float, *, points: int = 0,
+                    walk: tuple[Array, Array] | None = None, split: int = 8, rounds: int = 3,
+                    xp: ModuleType = np) -> tuple[Array, Array]:
     """Frequencies left and right of ``peak`` where ``|X|`` first falls to ``amplitude / 2``.
 
     Walks outwards over ``walk = (freqs, magnitudes)`` (ascending; e.g. a
@@ -172,7 +178,10 @@ def half_max_points(spec: LocalSpectrum, peak, amplitude, spacing: float, *, poi
     inner_value = xp.where(beyond_peak, xp.take(magnitudes, neighbour), amplitude)
     step = outer - inner
     fractions = (xp.arange(split) + 1.0) / split                 # (split,)
-    take = lambda a, i: xp.take_along_axis(a, i[:, None], axis=1)[:, 0]
+
+    def take(a: Array, i: Array) -> Array:
+        return xp.take_along_axis(a, i[:, None], axis=1)[:, 0]
+
     for _ in range(rounds):
         step = step / split
         trial = inner[:, None] + step[:, None] * split * fractions[None, :]
@@ -187,6 +196,6 @@ def half_max_points(spec: LocalSpectrum, peak, amplitude, spacing: float, *, poi
     return edge[0], edge[1]
 
 
-def _power(spec, freqs, xp):
+def _power(spec: LocalSpectrum, freqs: Array, xp: ModuleType) -> Array:
     values = evaluate(spec, freqs, xp=xp)
     return values.real**2 + values.imag**2

@@ -14,8 +14,14 @@ from __future__ import annotations
 
 import os
 import threading
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from concurrent.futures import ThreadPoolExecutor
 
 MIN_SPLIT_POINTS = 1 << 16
 """A batch smaller than this many points is transformed on the calling thread (a thread's hand-off costs
@@ -31,11 +37,11 @@ def fft_workers() -> int:
     return max(1, min(2, cores))
 
 
-_pool = None
+_pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
 
 
-def _executor():
+def _executor() -> ThreadPoolExecutor:
     global _pool
     with _pool_lock:
         if _pool is None:
@@ -45,7 +51,7 @@ def _executor():
         return _pool
 
 
-def _forget_pool():
+def _forget_pool() -> None:
     """In a forked child the pool's threads do not exist: start a new pool when one is needed."""
     global _pool, _pool_lock
     _pool, _pool_lock = None, threading.Lock()
@@ -55,7 +61,7 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_forget_pool)
 
 
-def _rows(transform, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+def _rows(transform: Callable[[np.ndarray, np.ndarray], Any], x: np.ndarray, out: np.ndarray) -> np.ndarray:
     """``transform(x[rows], out=out[rows])`` over the rows of a 2-D batch, split over the thread pool."""
     workers = fft_workers()
     if x.ndim != 2 or x.shape[0] < 2 or workers < 2 or x.size < MIN_SPLIT_POINTS:
@@ -70,7 +76,7 @@ def _rows(transform, x: np.ndarray, out: np.ndarray) -> np.ndarray:
     return out
 
 
-def rfft(x, n: int | None = None) -> np.ndarray:
+def rfft(x: npt.ArrayLike, n: int | None = None) -> np.ndarray:
     """``numpy.fft.rfft(x, n)`` along the last axis (zero-padded or cropped to ``n``); the rows of a 2-D
     batch on :func:`fft_workers` threads."""
     x = np.asarray(x)
@@ -79,7 +85,7 @@ def rfft(x, n: int | None = None) -> np.ndarray:
     return _rows(lambda part, into: np.fft.rfft(part, size, axis=-1, out=into), x, out)
 
 
-def ifft(x) -> np.ndarray:
+def ifft(x: npt.ArrayLike) -> np.ndarray:
     """``numpy.fft.ifft(x)`` along the last axis; the rows of a 2-D batch on :func:`fft_workers` threads."""
     x = np.asarray(x)
     out = np.empty(x.shape, dtype=np.complex128)

@@ -16,11 +16,15 @@ the gradient. Use it with float64 arrays (JAX: inside ``calib.float64()``).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from types import ModuleType
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from calib.core.errors import InputError
+
+if TYPE_CHECKING:
+    from calib.core.jaxtools import Array
 
 KINDS = ("linear", "cubic", "box")
 
@@ -37,11 +41,12 @@ class Resampled(NamedTuple):
         ``kind="box"`` the centre of each step.
     """
 
-    values: object
-    positions: object
+    values: Array
+    positions: Array
 
 
-def resample(signal, phase, step, *, phase_spacing=1.0, count=None, kind="cubic", xp=np):
+def resample(signal: Array, phase: Array, step: Array, *, phase_spacing: float = 1.0, count: int | None = None,
+             kind: str = "cubic", xp: ModuleType = np) -> Resampled:
     """Sample ``signal`` where the monotone ``phase`` crosses ``phase[0] + m * step``.
 
     Parameters
@@ -95,7 +100,7 @@ def resample(signal, phase, step, *, phase_spacing=1.0, count=None, kind="cubic"
     return Resampled(interpolate(signal, positions, kind=kind, xp=xp), positions)
 
 
-def crossings(rising, start, step, count, *, xp=np):
+def crossings(rising: Array, start: Array, step: Array, count: int, *, xp: ModuleType = np) -> Array:
     """Fractional indices where the increasing sampled ``rising`` reaches ``start + m * step``.
 
     Linear inverse interpolation between phase samples, ``m = 0 .. count-1``;
@@ -124,7 +129,7 @@ def crossings(rising, start, step, count, *, xp=np):
     return xp.clip(index + (levels - lo) / (hi - lo), 0.0, size - 1.0)
 
 
-def _bracket(signal, positions, xp):
+def _bracket(signal: Array, positions: Array, xp: ModuleType) -> tuple[Array, Array, Array, Array]:
     """Index ``i = floor(p)`` (clamped), fraction ``t = p - i``, and the samples ``x[i]``, ``x[i+1]``."""
     floor = xp.clip(xp.floor(positions), 0, signal.shape[0] - 2)
     i = floor.astype(int)
@@ -132,7 +137,7 @@ def _bracket(signal, positions, xp):
     return i, positions - floor, xp.take(signal, i) * 1.0, xp.take(signal, i + 1) * 1.0
 
 
-def interpolate(signal, positions, *, kind="cubic", xp=np):
+def interpolate(signal: Array, positions: Array, *, kind: str = "cubic", xp: ModuleType = np) -> Array:
     """Read ``signal`` at fractional ``positions`` (linear or Catmull-Rom cubic)."""
     size = signal.shape[0]
     i, t, x1, x2 = _bracket(signal, positions, xp)
@@ -144,7 +149,7 @@ def interpolate(signal, positions, *, kind="cubic", xp=np):
     return x1 + 0.5 * t * (x2 - x0 + t * (2 * x0 - 5 * x1 + 4 * x2 - x3 + t * (3 * (x1 - x2) + x3 - x0)))
 
 
-def box_means(signal, edges, *, xp=np):
+def box_means(signal: Array, edges: Array, *, xp: ModuleType = np) -> Array:
     """Mean of the linearly interpolated ``signal`` between consecutive ``edges`` (samples).
 
     numpy sums the whole samples of each box with ``add.reduceat`` (one pass,
@@ -161,7 +166,7 @@ def box_means(signal, edges, *, xp=np):
     return (whole + local[1:] - local[:-1]) / width
 
 
-def running_integral(signal, positions, *, xp=np):
+def running_integral(signal: Array, positions: Array, *, xp: ModuleType = np) -> Array:
     """``integral_0^p signal`` of the linearly interpolated signal at positions ``p`` (samples)."""
     cumulative = xp.cumsum(signal, dtype=xp.float64 if xp.isrealobj(signal) else xp.complex128)
     base, local = _partial_trapezoids(signal, positions, xp)
@@ -169,14 +174,14 @@ def running_integral(signal, positions, *, xp=np):
     return xp.take(cumulative, base) - 0.5 * signal[0] + local
 
 
-def _partial_trapezoids(signal, positions, xp):
+def _partial_trapezoids(signal: Array, positions: Array, xp: ModuleType) -> tuple[Array, Array]:
     """Sample index ``i = floor(p)`` and ``-x[i]/2 + integral_i^p`` of the linear piece at each position."""
     base, t, x_i, x_next = _bracket(signal, positions, xp)
     half_t2 = 0.5 * t * t
     return base, x_i * (t - 0.5 - half_t2) + x_next * half_t2
 
 
-def _check_clock(rising, step):
+def _check_clock(rising: np.ndarray, step: float) -> None:
     if not step > 0:
         raise InputError(f"phase step must be positive, got {step}")
     if rising.size < 2:

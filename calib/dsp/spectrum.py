@@ -12,8 +12,10 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 
 from calib.core.errors import check_choice
 
@@ -68,13 +70,14 @@ def window(name: str, size: int, *, periodic: bool = False) -> np.ndarray | None
 
 
 def check_window(name: str) -> None:
+    """Refuse a window name not in :data:`WINDOWS`."""
     check_choice(name, WINDOWS, "window")
 
 
-@functools.lru_cache(maxsize=None)
-def _sidelobe_table(name: str):
+@functools.cache
+def _sidelobe_table(name: str) -> tuple[np.ndarray, int, int]:
     size, zoom = 1024, 32
-    w = np.ones(size) if name == "rectangular" else window(name, size)
+    w = np.ones(size) if name == "rectangular" else cast(np.ndarray, window(name, size))  # not rectangular: weights
     mag = np.abs(np.fft.rfft(w, size * zoom))
     mag /= mag[0]
     half = mag.size
@@ -82,7 +85,7 @@ def _sidelobe_table(name: str):
     return envelope, zoom, half
 
 
-def sidelobe_envelope(name: str, distance_bins):
+def sidelobe_envelope(name: str, distance_bins: npt.ArrayLike) -> np.ndarray:
     """Upper bound on the window's relative spectrum at ``distance_bins`` from its peak or farther."""
     envelope, zoom, half = _sidelobe_table(name)
     d = np.abs(np.asarray(distance_bins, dtype=float))
@@ -91,7 +94,7 @@ def sidelobe_envelope(name: str, distance_bins):
     return np.where(d <= last, envelope[idx], envelope[int(last * zoom)] * last / np.maximum(d, last))
 
 
-def amplitude_spectrum(spectrum, weights_sum: float) -> np.ndarray:
+def amplitude_spectrum(spectrum: np.ndarray, weights_sum: float) -> np.ndarray:
     """Normalised one-sided amplitude: a real tone ``A cos`` reads ``~A`` at its bin."""
     return np.abs(spectrum) * (2.0 / weights_sum)
 
@@ -110,7 +113,8 @@ class DistanceSpectrum:
         Normalised amplitude in ``window`` (a tone ``A cos`` reads ``~A``): what peaks are found on.
     noise_amplitude : numpy.ndarray
         Amplitude in :data:`NOISE_WINDOW`, normalised so that white noise reads the mean square it has in the
-        rectangular window, ``4 sigma**2 / N``: what the noise is read from (:func:`calib.pipeline.uncertainty.noise_power`).
+        rectangular window, ``4 sigma**2 / N``: what the noise is read from
+        (:func:`calib.pipeline.uncertainty.noise_power`).
     n_fft : int
     window : str
     weights : numpy.ndarray or None
@@ -127,10 +131,12 @@ class DistanceSpectrum:
 
     @property
     def size(self) -> int:
+        """Samples of the record, ``N``."""
         return int(self.samples.size)
 
 
-def distance_spectrum(y: np.ndarray, window_name: str = "rectangular", *, zero_pad: float = ZERO_PAD) -> DistanceSpectrum:
+def distance_spectrum(y: np.ndarray, window_name: str = "rectangular", *,
+                      zero_pad: float = ZERO_PAD) -> DistanceSpectrum:
     """Spectrum of the record ``y`` zero-padded by ``zero_pad`` (to a fast length), and its normalised amplitude."""
     size = y.size
     n_fft = fast_length(int(math.ceil(zero_pad * size)), real=True)
@@ -140,7 +146,7 @@ def distance_spectrum(y: np.ndarray, window_name: str = "rectangular", *, zero_p
         amplitude = amplitude_spectrum(spectrum, float(size))
     else:
         amplitude = amplitude_spectrum(rfft(y * weights, n_fft), float(weights.sum()))
-    quiet = window(NOISE_WINDOW, size)
+    quiet = cast(np.ndarray, window(NOISE_WINDOW, size))   # not rectangular: weights
     noise = amplitude_spectrum(rfft(y * quiet, n_fft),
                                math.sqrt(size * float(np.sum(quiet * quiet))))
     return DistanceSpectrum(samples=y, spectrum=spectrum, amplitude=amplitude, noise_amplitude=noise, n_fft=n_fft,

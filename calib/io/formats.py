@@ -30,8 +30,10 @@ import json
 import os
 import re
 import zipfile
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from types import ModuleType
+from typing import Any, cast
 
 import numpy as np
 
@@ -42,6 +44,8 @@ from calib.core.fileio import atomic_path, write_json
 from calib.core.progress import progress
 
 from .layout import Contents, Entry, Layout, describe, number, resolve
+
+_Reader = Callable[[], np.ndarray]   # what reads a dataset's values (calib.io.layout.Entry.read)
 
 SCALARS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS
 SUFFIXES = (".npz", ".h5", ".hdf5", ".mat", ".csv", ".txt", ".i16")
@@ -72,7 +76,7 @@ def load_capture(path: str | os.PathLike, *, layout: Layout | None = None, fs: f
         raise InputError(f"{path}: {exc}") from None
 
 
-def inspect_capture(path: str | os.PathLike, layout: Layout | None = None, **options) -> tuple[str, bool]:
+def inspect_capture(path: str | os.PathLike, layout: Layout | None = None, **options: Any) -> tuple[str, bool]:
     """What ``path`` holds (datasets, shapes, dtypes, attributes) and what the tool reads from it with
     ``layout`` and ``options``, or why it cannot (``calib inspect``); and whether it can."""
     path = Path(path)
@@ -101,7 +105,7 @@ def inspect_capture(path: str | os.PathLike, layout: Layout | None = None, **opt
     return "\n".join(lines), True
 
 
-def save_capture(capture: Capture, path: str | os.PathLike, **options) -> Path:
+def save_capture(capture: Capture, path: str | os.PathLike, **options: Any) -> Path:
     """Write ``capture`` to ``path`` in the format its suffix names, atomically.
 
     ``options``: ``mat_version="7.3"`` for an HDF5-based MATLAB file.
@@ -127,7 +131,7 @@ def format_of(path: Path, layout: Layout) -> str:
 
 
 def read(path: Path, layout: Layout | None = None, *, origins: dict | None = None,
-         **options) -> tuple[dict[str, Any], dict[str, str]]:
+         **options: Any) -> tuple[dict[str, Any], dict[str, str]]:
     """The fields of a capture file and where each came from; ``options`` supply (not override) missing scalars
     (``origins``: where an option came from, for the message when it disagrees with the file)."""
     layout = layout or Layout()
@@ -153,21 +157,24 @@ def read(path: Path, layout: Layout | None = None, *, origins: dict | None = Non
 
 
 def check_writable(path: Path) -> None:
+    """Refuse a path whose suffix names no format this module writes."""
     if path.suffix.lower() not in SUFFIXES:
         raise InputError(f"{path}: cannot write format {path.suffix!r}; use one of {', '.join(SUFFIXES)}")
 
 
-def write(target: Path, final: Path, capture, **options):
+def write(target: Path, final: Path, capture: Capture, **options: Any) -> Callable[[], Path] | None:
     """Write ``capture`` to ``target`` in the format of ``final``'s suffix (``target`` is a temporary
     that the caller renames to ``final``: the write is atomic). Returns what to write once ``final`` is in
     place (the raw format's sidecar), or ``None``."""
     check_writable(final)
-    writers = {".npz": _write_npz, ".h5": _write_hdf5, ".hdf5": _write_hdf5, ".mat": _write_mat, ".csv": _write_csv,
-               ".txt": _write_csv, ".i16": _write_raw}
+    writers: dict[str, Callable[..., Callable[[], Path] | None]] = {
+        ".npz": _write_npz, ".h5": _write_hdf5, ".hdf5": _write_hdf5, ".mat": _write_mat, ".csv": _write_csv,
+        ".txt": _write_csv, ".i16": _write_raw}
     return writers[final.suffix.lower()](target, capture, final=final, **options)
 
 
-def _merge(path, fields, options, sources, holds="", origins=None):
+def _merge(path: Path, fields: dict[str, Any], options: dict[str, Any], sources: dict[str, str], holds: str = "",
+           origins: dict[str, str] | None = None) -> tuple[dict[str, Any], dict[str, str]]:
     origins = origins or {}
     for key, value in options.items():
         if value is None:
@@ -192,19 +199,19 @@ def _merge(path, fields, options, sources, holds="", origins=None):
 # -- npz -----------------------------------------------------------------------------
 
 @contextlib.contextmanager
-def _npz_contents(path):
+def _npz_contents(path: Path) -> Iterator[tuple[Contents, str | None]]:
     with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as npz:
         entries, metadata = {}, None
         for key in npz.files:
             mapped = _stored_npy(path, npz.zip, f"{key}.npy")
             if mapped is not None:
-                entries[key] = Entry(key, mapped.shape, str(mapped.dtype), lambda v=mapped: v)
+                entries[key] = Entry(key, mapped.shape, str(mapped.dtype), cast(_Reader, lambda v=mapped: v))
                 continue
             value = npz[key]
             if key == "metadata":
                 metadata = str(value)
                 continue
-            entries[key] = Entry(key, tuple(value.shape), str(value.dtype), lambda v=value: v)
+            entries[key] = Entry(key, tuple(value.shape), str(value.dtype), cast(_Reader, lambda v=value: v))
         yield Contents(f"an npz archive of {len(entries)} arrays", entries), metadata
 
 
@@ -212,7 +219,7 @@ MAP_FROM_BYTES = 1 << 20
 """Arrays stored uncompressed in an npz from this size on are memory-mapped, not read."""
 
 
-def _stored_npy(path, archive: zipfile.ZipFile, name: str):
+def _stored_npy(path: Path, archive: zipfile.ZipFile, name: str) -> np.ndarray | None:
     """A read-only memory map of the numeric array ``name`` of an npz when it is stored uncompressed
     (``numpy.savez``) and large; ``None`` otherwise (the caller reads it).
 
@@ -232,7 +239,8 @@ def _stored_npy(path, archive: zipfile.ZipFile, name: str):
         local = fh.read(30)
         if len(local) < 30 or local[:4] != b"PK\x03\x04":
             return None
-        start = info.header_offset + 30 + int.from_bytes(local[26:28], "little") + int.from_bytes(local[28:30], "little")
+        start = (info.header_offset + 30 + int.from_bytes(local[26:28], "little")
+                 + int.from_bytes(local[28:30], "little"))
         fh.seek(start)
         header = {(1, 0): np.lib.format.read_array_header_1_0,
                   (2, 0): np.lib.format.read_array_header_2_0}.get(np.lib.format.read_magic(fh))
@@ -247,10 +255,10 @@ def _stored_npy(path, archive: zipfile.ZipFile, name: str):
     return np.asarray(np.memmap(path, dtype=dtype, mode="r", shape=shape, order="F" if fortran else "C", offset=offset))
 
 
-def _write_npz(path, capture, **_):
-    arrays = {"reference": capture.reference, "measurement": capture.measurement, "fs": np.float64(capture.fs),
-              "reference_delay_s": np.float64(capture.reference_delay_s),
-              "metadata": np.array(json.dumps(capture.metadata, allow_nan=False))}
+def _write_npz(path: Path, capture: Capture, **_: Any) -> None:
+    arrays: dict[str, Any] = {"reference": capture.reference, "measurement": capture.measurement,
+                              "fs": np.float64(capture.fs), "reference_delay_s": np.float64(capture.reference_delay_s),
+                              "metadata": np.array(json.dumps(capture.metadata, allow_nan=False))}
     arrays.update(_scales(capture))
     with open(path, "wb") as fh:
         np.savez(fh, **arrays)
@@ -258,7 +266,7 @@ def _write_npz(path, capture, **_):
 
 # -- HDF5 ----------------------------------------------------------------------------
 
-def _h5py():
+def _h5py() -> ModuleType:
     try:
         import h5py
     except ImportError:
@@ -267,7 +275,7 @@ def _h5py():
 
 
 @contextlib.contextmanager
-def _hdf5_contents(path, *, matlab: bool = False):
+def _hdf5_contents(path: Path, *, matlab: bool = False) -> Iterator[tuple[Contents, str | None]]:
     """Datasets and attributes of an HDF5 file; ``matlab``: a v7.3 MAT-file (column-major: shapes reversed
     and values transposed; its bookkeeping left out)."""
     h5py = _h5py()
@@ -276,10 +284,10 @@ def _hdf5_contents(path, *, matlab: bool = False):
         attributes: dict[str, dict[str, Any]] = {}
         metadata = None
 
-        def own(attrs) -> dict[str, Any]:
+        def own(attrs: Mapping[str, Any]) -> dict[str, Any]:
             return {k: v for k, v in attrs.items() if not (matlab and k.startswith("MATLAB_"))}
 
-        def visit(name, obj):
+        def visit(name: str, obj: Any) -> None:
             nonlocal metadata
             if matlab and name.startswith("#"):
                 return
@@ -305,7 +313,7 @@ def _hdf5_contents(path, *, matlab: bool = False):
         yield Contents(f"{kind} of {len(entries)} datasets", entries, attributes), metadata
 
 
-def _write_hdf5(path, capture, **_):
+def _write_hdf5(path: Path, capture: Capture, **_: Any) -> None:
     h5py = _h5py()
     with h5py.File(path, "w") as f:
         f.create_dataset("reference", data=capture.reference)
@@ -322,14 +330,14 @@ def _write_hdf5(path, capture, **_):
 MAT73_HEADER = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created by: fmcw-calib. HDF5 schema 1.00 ."
 
 
-def _mat_version(path) -> str:
+def _mat_version(path: Path) -> str:
     with open(path, "rb") as fh:
         head = fh.read(128)
     return "7.3" if b"MATLAB 7.3" in head[:116] or head[:8] == b"\x89HDF\r\n\x1a\n" else "5"
 
 
 @contextlib.contextmanager
-def _mat_contents(path):
+def _mat_contents(path: Path) -> Iterator[tuple[Contents, str | None]]:
     """MATLAB variables, struct fields as ``data.aux``; v7.3 files are HDF5."""
     if _mat_version(path) == "7.3":
         with _hdf5_contents(path, matlab=True) as found:
@@ -341,14 +349,14 @@ def _mat_contents(path):
     entries: dict[str, Entry] = {}
     metadata = None
 
-    def walk(prefix, value):
+    def walk(prefix: str, value: Any) -> None:
         if isinstance(value, dict):
             for key, sub in value.items():
                 walk(f"{prefix}.{key}" if prefix else key, sub)
             return
         arr = np.asarray(value)
         if arr.dtype.kind in "iufbc":
-            entries[prefix] = Entry(prefix, tuple(arr.shape), str(arr.dtype), lambda a=arr: a)
+            entries[prefix] = Entry(prefix, tuple(arr.shape), str(arr.dtype), cast(_Reader, lambda a=arr: a))
 
     for key, value in data.items():
         if key.startswith("__"):
@@ -360,7 +368,7 @@ def _mat_contents(path):
     yield Contents(f"a MATLAB v5 file of {len(entries)} variables and fields", entries), metadata
 
 
-def _write_mat(path, capture, *, mat_version: str = "5", final=None, **_):
+def _write_mat(path: Path, capture: Capture, *, mat_version: str = "5", final: Path | None = None, **_: Any) -> None:
     if str(mat_version) == "7.3":
         return _write_mat73(path, capture)
     if str(mat_version) != "5":
@@ -374,9 +382,10 @@ def _write_mat(path, capture, *, mat_version: str = "5", final=None, **_):
     scipy.io.savemat(path, data, do_compression=False)
 
 
-def _write_mat73(path, capture):
+def _write_mat73(path: Path, capture: Capture) -> None:
     """An HDF5 file as MATLAB 7.3 writes it: 512-byte user block, column vectors stored transposed."""
     h5py = _h5py()
+    value: np.ndarray | float
     with h5py.File(path, "w", userblock_size=512) as f:
         for key, value in (("reference", capture.reference), ("measurement", capture.measurement)):
             f.create_dataset(key, data=np.asarray(value).reshape(1, -1))          # an N x 1 MATLAB column
@@ -400,11 +409,11 @@ HEADER = re.compile(r"#\s*([A-Za-z_][A-Za-z0-9_]*)\s*[=:]\s*(.*?)\s*$")
 DELIMITERS = (",", ";", "\t", "|", None)          # None: runs of whitespace
 
 
-def _fields(line: str, delimiter):
+def _fields(line: str, delimiter: str | None) -> list[str]:
     return [f.strip().strip('"').strip("'") for f in (line.split(delimiter) if delimiter else line.split())]
 
 
-def _numeric(parts) -> bool:
+def _numeric(parts: Sequence[str]) -> bool:
     try:
         [float(p) for p in parts]
     except ValueError:
@@ -412,7 +421,7 @@ def _numeric(parts) -> bool:
     return len(parts) >= 2
 
 
-def _read_csv(path, layout: Layout):
+def _read_csv(path: Path, layout: Layout) -> tuple[dict[str, Any], dict[str, str]]:
     """Two columns of a delimited text file: ``layout.columns`` (names or 0-based indices), or the only two."""
     attributes: dict[str, Any] = {}
     metadata = None
@@ -450,7 +459,7 @@ def _read_csv(path, layout: Layout):
         if width != 2:
             raise InputError(f"{width} columns ({listing}); say which hold the reference and the measurement "
                              "with --columns REFERENCE,MEASUREMENT (header names or 0-based indices)")
-        picks = (0, 1)
+        picks: tuple[int, ...] = (0, 1)
     else:
         picks = tuple(_column(c, names, listing) for c in layout.columns)
     try:
@@ -482,7 +491,7 @@ def _column(spec: str, names: list[str], listing: str) -> int:
                      "header name or 0-based index")
 
 
-def _write_csv(path, capture, **_):
+def _write_csv(path: Path, capture: Capture, **_: Any) -> None:
     lines = [f"# fs = {capture.fs!r}", f"# reference_delay_s = {capture.reference_delay_s!r}"]
     lines += [f"# {k} = {v!r}" for k, v in _scales(capture).items()]
     lines.append(f"# metadata = {json.dumps(capture.metadata, allow_nan=False)}")
@@ -498,7 +507,7 @@ def _sidecar(path: Path) -> Path:
     return path.with_name(path.name + ".json")
 
 
-def _read_raw(path, layout: Layout):
+def _read_raw(path: Path, layout: Layout) -> tuple[dict[str, Any], dict[str, str]]:
     """Interleaved channels of one sample type after ``layout.offset`` bytes; ``.i16``: int16, two channels."""
     dtype = layout.dtype or ("int16" if path.suffix.lower() == ".i16" else None)
     if dtype is None:
@@ -536,7 +545,7 @@ def _read_raw(path, layout: Layout):
     return fields, sources
 
 
-def _write_raw(path, capture, *, final=None, **_):
+def _write_raw(path: Path, capture: Capture, *, final: Path | None = None, **_: Any) -> Callable[[], Path]:
     channels = []
     scales = {}
     for name in ("reference", "measurement"):
@@ -562,11 +571,11 @@ CONTAINERS = {"npz": _npz_contents, "hdf5": _hdf5_contents, "mat": _mat_contents
 
 # -- helpers -------------------------------------------------------------------------
 
-def _scales(capture) -> dict[str, float]:
+def _scales(capture: Capture) -> dict[str, float]:
     return {k: float(getattr(capture, k)) for k in OPTIONAL_SCALARS if getattr(capture, k) != 1.0}
 
 
-def _metadata(raw: str, path) -> dict:
+def _metadata(raw: str, path: Path) -> dict:
     try:
         value = json.loads(raw)
     except json.JSONDecodeError:

@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -43,6 +45,9 @@ from calib.dsp.spectrum import check_window
 from calib.dsp.spectrum import window as window_weights
 
 from .separation import Separated
+
+if TYPE_CHECKING:
+    from calib.core.jaxtools import Array
 
 CLOCKS = ("end-face", "synthetic")
 OUTPUT_OVERSAMPLE = 2.5
@@ -84,22 +89,22 @@ class AirProblem:
         Spectral window over the compensated record.
     """
 
-    air: object
+    air: Array
     carrier: float
     spacing: float
-    clock_base: object
+    clock_base: Array
     clock_end: float
     last: float
     kappa0: float
     range_per_radian_m: float
-    weights: object
+    weights: Array
     count: int
     clock: str
     window: str = "rectangular"
 
     STATIC = ("count", "clock", "window")
 
-    def as_xp(self, xp) -> "AirProblem":
+    def as_xp(self, xp: ModuleType) -> AirProblem:
         """The same problem with its arrays in namespace ``xp``."""
         arrays = {f.name: xp.asarray(getattr(self, f.name)) for f in fields(self)
                   if isinstance(getattr(self, f.name), np.ndarray)}
@@ -109,10 +114,12 @@ class AirProblem:
         """The numbers that vary between captures (arrays and scalars), for ``vmap``."""
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in self.STATIC}
 
-    def with_parts(self, parts: dict) -> "AirProblem":
+    def with_parts(self, parts: dict) -> AirProblem:
+        """The same problem with ``parts`` (names of :meth:`parts`) replaced: a batch's stacked numbers, or one
+        capture's under ``vmap``."""
         return replace(self, **parts)
 
-    def with_count(self, count: int) -> "AirProblem":
+    def with_count(self, count: int) -> AirProblem:
         """The same problem read on ``count`` output samples (captures batched together need one count)."""
         return replace(self, count=int(count), weights=output_weights(int(count), self.window))
 
@@ -227,7 +234,7 @@ def stack_problems(problems: list[AirProblem]) -> AirProblem:
     return problems[0].with_parts(stacked)
 
 
-def modulated_clock(problem: AirProblem, k, k2=0.0, *, xp=np):
+def modulated_clock(problem: AirProblem, k: Array, k2: Array = 0.0, *, xp: ModuleType = np) -> tuple[Array, Array]:
     """``psi_k`` on the grid and its value at ``n = N - 1``."""
     n = xp.arange(problem.clock_base.shape[0]) * problem.spacing
     factor = 1.0 - k * n + k2 * n * n
@@ -235,7 +242,7 @@ def modulated_clock(problem: AirProblem, k, k2=0.0, *, xp=np):
     return problem.clock_base * factor, end
 
 
-def compensate(problem: AirProblem, k, k2=0.0, *, xp=np):
+def compensate(problem: AirProblem, k: Array, k2: Array = 0.0, *, xp: ModuleType = np) -> tuple[Array, Array]:
     """Resample the air signal on the modulated clock: ``Q`` equal steps over ``[0, psi_k(N-1)]``.
 
     Returns

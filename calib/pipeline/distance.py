@@ -8,6 +8,7 @@ target of a capture measured with a stored calibration
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -16,8 +17,26 @@ from calib.core.physics import tied_coefficient2
 from .objective import Objective
 from .uncertainty import fisher_uncertainty
 
+if TYPE_CHECKING:
+    from .objective import Evaluation
+    from .peaks import PeakFit
+    from .preparation import Prepared, Target
 
-def measure_target(prepared, target, calibrated) -> dict[str, float]:
+
+class _Calibrated(Protocol):
+    """What a distance reads of a calibration: a :class:`calib.CalibrationResult` or a :class:`calib.Calibration`
+    (also ``open_covariance``, where it has one)."""
+
+    @property
+    def order(self) -> int: ...
+    @property
+    def coefficient(self) -> float: ...
+    @property
+    def coefficient2(self) -> float: ...
+    def coefficient_covariance_matrix(self) -> np.ndarray: ...
+
+
+def measure_target(prepared: Prepared, target: Target, calibrated: _Calibrated) -> dict[str, float]:
     """Distance of ``target`` (a :class:`calib.pipeline.preparation.Target` of ``prepared``) with the coefficient(s)
     ``calibrated`` found (a :class:`calib.CalibrationResult` or a :class:`calib.Calibration`).
 
@@ -51,7 +70,8 @@ def measure_target(prepared, target, calibrated) -> dict[str, float]:
                          fwhm_m=e.fwhm_m, amplitude=e.amplitude)
 
 
-def distance_at(prepared, target, calibrated, order: int | None = None):
+def distance_at(prepared: Prepared, target: Target, calibrated: _Calibrated,
+                order: int | None = None) -> tuple[Evaluation, float, np.ndarray]:
     """The objective's evaluation of ``target`` at the coefficient(s) ``calibrated`` holds, the variance of its
     distance given them, and the slope of its distance against them (from its Fisher covariance, of the
     calibration's order, or ``order``: ``(k, [k2], R)``; a one-coefficient calibration's ``k2`` is ``2 k**2``)."""
@@ -65,7 +85,7 @@ def distance_at(prepared, target, calibrated, order: int | None = None):
     return e, float(conditional), slope
 
 
-def target_record(prepared, fit, *, distance_m: float, distance_std_m: float, fwhm_m: float,
+def target_record(prepared: Prepared, fit: PeakFit, *, distance_m: float, distance_std_m: float, fwhm_m: float,
                   amplitude: float) -> dict[str, float]:
     """One entry of a result's ``targets``: the target's peak ``fit`` and what was measured of it."""
     return {"range_m": fit.range_m, "distance_m": distance_m, "distance_std_m": distance_std_m, "fwhm_m": fwhm_m,

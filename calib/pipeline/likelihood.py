@@ -28,7 +28,10 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from types import ModuleType
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -39,6 +42,13 @@ from calib.dsp.dtft import LocalSpectrum, evaluate, local_spectrum
 from .compensation import AirProblem, air_problem
 from .objective import compensated_spectrum
 from .uncertainty import NoiseModel
+
+if TYPE_CHECKING:
+    from calib.core.jaxtools import Array
+
+    from .peaks import PeakFit
+    from .reference import ReferenceResampled
+    from .separation import Separated
 
 FIBER_REACH_BINS = 16.0
 """Half width (bins) of the local DTFT the end-face term is read on."""
@@ -78,7 +88,7 @@ class JointModel:
 
     STATIC = ("order",)
 
-    def problem_at(self, fiber_frequency, xp=np) -> AirProblem:
+    def problem_at(self, fiber_frequency: Array, xp: ModuleType = np) -> AirProblem:
         """The synthetic-clock problem for an end-face frequency ``f_f`` (density ``2 f_f``)."""
         density = 2 * fiber_frequency
         carrier = self.target_carrier - fiber_frequency
@@ -87,7 +97,7 @@ class JointModel:
                        clock_end=math.pi * density * self.template.last, kappa0=2 * carrier / density,
                        range_per_radian_m=density * self.range_per_cycle_m / 2)
 
-    def log_likelihood(self, theta, xp=np):
+    def log_likelihood(self, theta: Array, xp: ModuleType = np) -> Array:
         """``log L`` at ``theta = (f_f, k, [k2], R_air)`` (``f_f`` in cycles per half cycle)."""
         f_f, k = theta[0], theta[1]
         k2 = theta[2] if self.order == 2 else tied_coefficient2(k)
@@ -99,7 +109,8 @@ class JointModel:
         target = evaluate(spec, nu, xp=xp)
         return (_power(fiber) / self.noise_fiber) + (_power(target) / self.noise_target)
 
-    def as_xp(self, xp) -> "JointModel":
+    def as_xp(self, xp: ModuleType) -> JointModel:
+        """The same model with its arrays in namespace ``xp``."""
         spec = self.fiber_spectrum
         return replace(self, fiber_spectrum=spec._replace(moments=xp.asarray(spec.moments),
                                                           block_centers=xp.asarray(spec.block_centers)),
@@ -131,7 +142,7 @@ class TargetModel:
 
     STATIC = ("order",)
 
-    def log_likelihood(self, theta, xp=np):
+    def log_likelihood(self, theta: Array, xp: ModuleType = np) -> Array:
         """``log L`` at ``theta = (k, [k2], R_air)``."""
         k = theta[0]
         k2 = theta[1] if self.order == 2 else tied_coefficient2(k)
@@ -140,21 +151,22 @@ class TargetModel:
         nu = (theta[-1] / problem.range_per_radian_m - problem.kappa0) * step / (2 * math.pi)
         return _power(evaluate(spec, nu, xp=xp)) / self.noise_target
 
-    def as_xp(self, xp) -> "TargetModel":
+    def as_xp(self, xp: ModuleType) -> TargetModel:
+        """The same model with its arrays in namespace ``xp``."""
         return replace(self, problem=self.problem.as_xp(xp))
 
 
-def _power(z):
+def _power(z: Array) -> Array:
     return z.real**2 + z.imag**2
 
 
-def batched_log_likelihood(model: JointModel | TargetModel, thetas):
+def batched_log_likelihood(model: JointModel | TargetModel, thetas: Array) -> Array:
     """``log L`` at each row of ``thetas`` through JAX (jitted once per shape; inside ``calib.float64()``)."""
     return _batched_log_likelihood()(model, thetas)
 
 
 @functools.cache
-def _batched_log_likelihood():
+def _batched_log_likelihood() -> Callable[[JointModel | TargetModel, Array], Array]:
     import jax
     import jax.numpy as jnp
 
@@ -188,17 +200,37 @@ class PosteriorModel:
 
     @property
     def clock(self) -> str:
+        """The model's clock, ``"synthetic"`` (joint model) or ``"end-face"`` (target term)."""
         return self.noise.clock
 
 
-def target_model(prepared, *, order: int = 1) -> TargetModel:
+class _Prepared(Protocol):
+    """What the models read of a :class:`calib.pipeline.preparation.Prepared` (which imports this module)."""
+
+    @property
+    def problem(self) -> AirProblem: ...
+    @property
+    def noise_target(self) -> float: ...
+    @property
+    def noise_fiber(self) -> float: ...
+    @property
+    def separated(self) -> Separated: ...
+    @property
+    def resampled(self) -> ReferenceResampled: ...
+    @property
+    def fiber(self) -> PeakFit: ...
+    @property
+    def range_per_cycle_m(self) -> float: ...
+
+
+def target_model(prepared: _Prepared, *, order: int = 1) -> TargetModel:
     """The target term of a :class:`calib.Prepared` capture on its end-face clock."""
     if prepared.problem.clock != "end-face":
         raise ValueError("the target model is the end-face clock's; the synthetic clock has the joint model")
     return TargetModel(problem=prepared.problem, noise_target=prepared.noise_target, order=order)
 
 
-def joint_model(prepared, *, order: int = 1) -> JointModel:
+def joint_model(prepared: _Prepared, *, order: int = 1) -> JointModel:
     """The joint model of a :class:`calib.Prepared` capture."""
     sep = prepared.separated
     step = prepared.resampled.step

@@ -20,9 +20,11 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from calib.core.errors import InputError
 from calib.core.jaxtools import float64, jit
@@ -30,6 +32,10 @@ from calib.core.physics import tied_coefficient2
 from calib.dsp.dtft import coarse_peak, evaluate, half_max_points, local_spectrum, refine_peak
 
 from .compensation import SEARCH_HALF_WIDTH_BINS, AirProblem, compensate
+
+if TYPE_CHECKING:
+    from calib.core.jaxtools import Array
+    from calib.dsp.dtft import LocalSpectrum
 
 COARSE_ZOOM = 2
 FWHM_REACH_BINS = 12.0
@@ -40,8 +46,9 @@ FWHM_REPORT_ROUNDS = 3
 """Refinements of the half-maximum points for the FWHM an evaluation reports (right to ~1e-7 of itself)."""
 FWHM_CRITERION_ROUNDS = 5
 """Refinements of the half-maximum points when the FWHM is the criterion: over a few standard deviations of
-``k`` it changes by ~1e-7 of itself, where the linear interpolation of 3 rounds leaves kinks and false local
-minima (docs/benchmarks.md, figures behind the defaults)."""
+``k`` it changes by about the accuracy of 3 rounds (:data:`FWHM_REPORT_ROUNDS`), whose linear interpolation
+leaves kinks and false local minima there (docs/benchmarks.md, figures behind the defaults;
+docs/figures-core.md)."""
 SPECTRUM_REACH_BINS = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
 """Half width (bins of the compensated record) of the local spectrum read at each evaluation: the band the peak
 is searched in, and room for its half-maximum points."""
@@ -61,7 +68,7 @@ class Evaluation:
         Peak amplitude of the compensated target (the target's beat amplitude units).
     fwhm_m : float
         FWHM of the compensated target peak (m); NaN if wider than the search band. Worked out when first
-        read (half of an evaluation's time, and a search by the amplitude reads it at one point only).
+        read (a search by the amplitude reads it at one point only).
     distance_m : float
         Air range of the compensated target peak (m).
     """
@@ -74,6 +81,7 @@ class Evaluation:
 
     @property
     def fwhm_m(self) -> float:
+        """FWHM of the compensated target peak (m), worked out on first read."""
         if callable(self.fwhm):
             object.__setattr__(self, "fwhm", float(self.fwhm()))
         return self.fwhm
@@ -85,7 +93,8 @@ class Evaluation:
         return -self.fwhm_m if math.isfinite(self.fwhm_m) else -math.inf
 
 
-def compensated_spectrum(problem: AirProblem, k, k2=0.0, *, xp=np):
+def compensated_spectrum(problem: AirProblem, k: Array, k2: Array = 0.0, *,
+                         xp: ModuleType = np) -> tuple[Array, LocalSpectrum, Array]:
     """The compensated record at ``(k, k2)`` and its local spectrum around the target.
 
     Returns
@@ -103,13 +112,13 @@ def compensated_spectrum(problem: AirProblem, k, k2=0.0, *, xp=np):
     return output, spec, step
 
 
-def air_range(problem: AirProblem, nu, step):
+def air_range(problem: AirProblem, nu: Array, step: Array) -> Array:
     """Air range (m) of frequency ``nu`` (cycles per output sample) of the compensated record."""
     return (problem.kappa0 + 2 * math.pi * nu / step) * problem.range_per_radian_m
 
 
-def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool | str = True,
-                  fwhm_rounds: int = FWHM_REPORT_ROUNDS):
+def evaluate_peak(problem: AirProblem, k: Array, k2: Array = 0.0, *, xp: ModuleType = np,
+                  with_fwhm: bool | str = True, fwhm_rounds: int = FWHM_REPORT_ROUNDS) -> tuple[Array, Any, Array]:
     """Amplitude, FWHM (m) and air range (m) of the compensated peak at ``(k, k2)``.
 
     ``with_fwhm``: ``False`` leaves the FWHM out (``None``); ``"later"`` gives
@@ -137,7 +146,7 @@ def evaluate_peak(problem: AirProblem, k, k2=0.0, *, xp=np, with_fwhm: bool | st
     if not with_fwhm:
         return amplitude, None, distance
 
-    def fwhm():
+    def fwhm() -> Array:
         left, right = half_max_points(spec, peak, amplitude, 0.0, walk=(coarse.freqs, coarse.magnitudes),
                                       rounds=fwhm_rounds, xp=xp)
         return (right - left) * to_range
@@ -177,15 +186,16 @@ class Objective:
     history: list[Evaluation] = field(default_factory=list)
     elapsed_s: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.criterion not in CRITERIA:
             raise InputError(f"unknown criterion {self.criterion!r}; choose one of {', '.join(CRITERIA)}")
 
     @property
     def nfev(self) -> int:
+        """Evaluations so far."""
         return len(self.history)
 
-    def evaluate(self, k, k2=None) -> Evaluation:
+    def evaluate(self, k: float, k2: float | None = None) -> Evaluation:
         """The objective at ``(k, k2)``; ``k2`` omitted: the one-coefficient model's, ``2 k**2``."""
         start = time.perf_counter()
         k = float(k)
@@ -199,11 +209,12 @@ class Objective:
         self.history.append(result)
         return result
 
-    def __call__(self, x) -> float:
+    def __call__(self, x: npt.ArrayLike) -> float:
+        """Minus the criterion's score at the coefficients ``x = [k]`` or ``[k, k2]`` (scipy's convention)."""
         x = np.atleast_1d(np.asarray(x, dtype=float))
         return -self.score(float(x[0]), float(x[1]) if x.size > 1 else None)
 
-    def score(self, k, k2=None) -> float:
+    def score(self, k: float, k2: float | None = None) -> float:
         """The criterion's score at ``(k, k2)``, higher better (:meth:`Evaluation.score`)."""
         return self.evaluate(k, k2).score(self.criterion)
 
@@ -212,13 +223,14 @@ class Objective:
         finite = (e for e in self.history[since:] if math.isfinite(e.score(self.criterion)))
         return max(finite, key=lambda e: e.score(self.criterion), default=None)
 
-    def posterior_model(self, order: int | None = None):
-        """The joint posterior model of the capture with ``order`` coefficients (default the objective's)."""
+    def posterior_model(self, order: int | None = None) -> Any:
+        """The joint posterior model of the capture with ``order`` coefficients (default the objective's): a
+        :class:`calib.pipeline.likelihood.PosteriorModel`, which imports this module."""
         if self.posterior is None:
             raise InputError("this objective has no posterior model: build it with calib.prepare(...).objective()")
         return self.posterior(self.order if order is None else order)
 
-    def jax_amplitude(self):
+    def jax_amplitude(self) -> Callable[..., Array]:
         """A jitted JAX function ``(k, k2) -> amplitude``, differentiable, in float64.
 
         The arrays are moved to JAX and the function is traced under
@@ -233,7 +245,7 @@ class Objective:
         return lambda k, k2=None: single(problem, k, tied_coefficient2(k) if k2 is None else k2)
 
 
-def jax_amplitude(problem: AirProblem, k, k2=0.0):
+def jax_amplitude(problem: AirProblem, k: Array, k2: Array = 0.0) -> Array:
     """Peak amplitude through ``jax.numpy`` (not jitted: for use inside jitted or vmapped code).
 
     ``problem`` may hold traced arrays: a capture, or one of a batch under ``jax.vmap``.
@@ -243,7 +255,7 @@ def jax_amplitude(problem: AirProblem, k, k2=0.0):
     return evaluate_peak(problem, k, k2, xp=jnp, with_fwhm=False)[0]
 
 
-def batched_amplitude(problem: AirProblem, ks, k2s=None):
+def batched_amplitude(problem: AirProblem, ks: Array, k2s: Array | None = None) -> Array:
     """Peak amplitude at many coefficients in one jitted ``vmap`` (compiled once per shape)."""
     import jax.numpy as jnp
 
@@ -252,12 +264,12 @@ def batched_amplitude(problem: AirProblem, ks, k2s=None):
 
 
 @functools.cache
-def _jitted_amplitude():
+def _jitted_amplitude() -> Callable[..., Array]:
     return jit(jax_amplitude)
 
 
 @functools.cache
-def _jitted_batch():
+def _jitted_batch() -> Callable[..., Array]:
     import jax
 
     return jit(lambda problem, ks, k2s: jax.vmap(lambda k, k2: jax_amplitude(problem, k, k2))(ks, k2s))

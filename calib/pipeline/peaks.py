@@ -13,10 +13,12 @@ coefficient is calibrated on (:func:`choose_peaks`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from calib.core.errors import InputError
 from calib.dsp.bands import band_signal, phase_fit
@@ -188,7 +190,8 @@ def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: s
     return [Peak(b, b / n_fft, float(amplitude[b])) for b in sorted(accepted)]
 
 
-def fit_peak(y: np.ndarray, frequency: float, *, weights=None, range_per_cycle_m: float) -> PeakFit:
+def fit_peak(y: np.ndarray, frequency: float, *, weights: np.ndarray | None = None,
+             range_per_cycle_m: float) -> PeakFit:
     """True peak and FWHM of the spectrum of ``y`` near ``frequency``."""
     size = y.size
     spec = local_spectrum(y, frequency, PEAK_REACH_BINS / size, weights=weights)
@@ -200,7 +203,8 @@ def fit_peak(y: np.ndarray, frequency: float, *, weights=None, range_per_cycle_m
                    phasor)
 
 
-def peak_chirp(spectrum: np.ndarray, n_fft: int, size: int, peak_bin: int, *, neighbours_bins=()) -> tuple[float, float]:
+def peak_chirp(spectrum: np.ndarray, n_fft: int, size: int, peak_bin: int, *,
+               neighbours_bins: Sequence[int] = ()) -> tuple[float, float]:
     """Quadratic phase (rad, over the record) of one peak, and its standard deviation.
 
     After reference resampling a fibre path is a pure tone; a path through air
@@ -218,14 +222,15 @@ def peak_chirp(spectrum: np.ndarray, n_fft: int, size: int, peak_bin: int, *, ne
     return float(coef[2]), float(math.sqrt(max(cov[2, 2], 0.0)))
 
 
-def weighted_median(values, weights) -> float:
+def weighted_median(values: npt.ArrayLike, weights: npt.ArrayLike) -> float:
     """The value below which half the total weight lies."""
     order = np.argsort(values)
     cumulative = np.cumsum(np.asarray(weights)[order])
     return float(np.asarray(values)[order][np.searchsorted(cumulative, 0.5 * cumulative[-1])])
 
 
-def choose_peaks(peaks: list[Peak], chirp, range_per_cycle: float, fiber_hint, target_hint):
+def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]], range_per_cycle: float,
+                 fiber_hint: float | None, target_hint: float | None) -> tuple[int, list[int], int, str]:
     """Indices of the end face, of every target behind it, and of the primary target; and what is ambiguous.
 
     The primary target is the farthest peak within :data:`TARGET_FLOOR_DB`
@@ -260,7 +265,7 @@ def choose_peaks(peaks: list[Peak], chirp, range_per_cycle: float, fiber_hint, t
                          "need the fibre end face and a target behind it")
     ranges = np.array([p.frequency * range_per_cycle for p in peaks])
 
-    def nearest(hint, name):
+    def nearest(hint: float, name: str) -> int:
         i = int(np.argmin(np.abs(ranges - hint)))
         if abs(ranges[i] - hint) > HINT_TOLERANCE * hint + 1e-3:
             raise InputError(f"no peak near {name} = {hint} m (nearest at {ranges[i]:.6g} m)")
@@ -291,7 +296,7 @@ def choose_peaks(peaks: list[Peak], chirp, range_per_cycle: float, fiber_hint, t
         per_metre = weighted_median(slopes, precision)
         per_metre_std = 1 / math.sqrt(precision.sum())
 
-        def fibre_like(i):
+        def fibre_like(i: int) -> bool:
             b, std = chirps[i]
             spread = math.hypot(std, per_metre_std * ranges[i])
             return abs(b - per_metre * ranges[i]) < max(CHIRPED_RAD, 5 * spread, 0.25 * abs(per_metre) * ranges[i])

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
@@ -199,8 +200,8 @@ def band_phase(band: BandSignal, start: int = 0, stop: int | None = None) -> np.
 
 def unwrap(phase: np.ndarray) -> np.ndarray:
     """``numpy.unwrap`` of a phase in ``(-pi, pi]``: the same whole turns added (but at a step of exactly
-    pi), counted in integers, so that nothing drifts (numpy's float corrections drift by ~3e-6 rad over 2 M
-    points, these by the rounding of the phase itself) in a seventh of the time."""
+    pi), counted in integers, so that nothing drifts (numpy's float corrections accumulate over a long record,
+    these err only by the rounding of the phase itself), and computed in place."""
     if phase.size < 2:
         return phase.copy()
     turns = np.diff(phase)                     # in place from here: a record-long temporary less each
@@ -233,7 +234,8 @@ def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float) -> tuple[int,
     if others.size and others.max() > 0.01 * amplitude.size:
         gap = np.argsort(lengths)[-2]
         lo, hi = sorted((int(stops[min(main, gap)]), int(starts[max(main, gap)])))
-        raise InputError(f"the reference beat drops out between {lo * spacing / fs:.6g} s and {hi * spacing / fs:.6g} s: "
+        raise InputError(f"the reference beat drops out between {lo * spacing / fs:.6g} s and "
+                         f"{hi * spacing / fs:.6g} s: "
                          "its phase breaks there; crop the capture around the dropout or repair the reference channel "
                          "(if the record holds several sweeps: calib calibrate finds them with --sweeps auto)")
     return int(starts[main]), int(stops[main]) - 1
@@ -310,7 +312,8 @@ def beat_band(reference: np.ndarray) -> tuple[float, float]:
         if sample_kurtosis(np.concatenate(segments)) < BEAT_KURTOSIS:
             raise InputError(
                 f"the reference channel's beat is spread over the whole band (its peak only {contrast} over the "
-                "floor), yet its samples are those of a sinusoid, not of noise: a beat whose frequency jitters faster than the sampling can "
+                "floor), yet its samples are those of a sinusoid, not of noise: a beat whose frequency jitters "
+                "faster than the sampling can "
                 "follow, i.e. laser frequency noise too fast for this reference delay and sampling rate; no usable "
                 "clock (sample faster, use a shorter reference delay or a narrower-linewidth laser)")
         raise InputError(
@@ -332,7 +335,7 @@ def averaged_power(x: np.ndarray, length: int, count: int, *, batch: int = 64) -
     """Mean periodogram of ``count`` Hann-windowed segments of ``length`` samples spread evenly over ``x`` (each
     less its mean), transformed ``batch`` at a time. A swept beat shows each segment's instantaneous frequency:
     together they cover the sweep."""
-    weights = window("hann", length, periodic=True)
+    weights = cast(np.ndarray, window("hann", length, periodic=True))    # not rectangular: weights
     power = np.zeros(length // 2 + 1)
     starts = segment_starts(x.size, length, count)
     for first in range(0, starts.size, batch):
@@ -429,7 +432,7 @@ BLOCK_MARGIN = 1 << 12
 BLOCKS_PER_BATCH = 16
 
 
-def blocked_band_signal(x, lo: float, hi: float, *, oversample: float = 4.0, taper: float = BAND_TAPER,
+def blocked_band_signal(x: np.ndarray, lo: float, hi: float, *, oversample: float = 4.0, taper: float = BAND_TAPER,
                         block: int = BLOCK, margin: int = BLOCK_MARGIN) -> BandSignal:
     """The band ``lo..hi`` (cycles per sample) of a long real signal, decimated, without one long FFT.
 
@@ -465,7 +468,9 @@ def blocked_band_signal(x, lo: float, hi: float, *, oversample: float = 4.0, tap
     return BandSignal(values=values, carrier_bin=carrier, n_fft=block, spacing=float(decimation), bins=width)
 
 
-def _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rotation, placed, out, bar):
+def _extract_blocks(x: np.ndarray, starts: np.ndarray, block: int, lo_bin: int, hi_bin: int, slots: np.ndarray,
+                    weights: np.ndarray, keep: slice, rotation: np.ndarray, placed: np.ndarray, out: np.ndarray,
+                    bar: Any) -> None:
     blocks = len(starts)
     for first in range(0, blocks, BLOCKS_PER_BATCH):
         batch = _frames(x, starts[first:first + BLOCKS_PER_BATCH], block)
@@ -477,7 +482,7 @@ def _extract_blocks(x, starts, block, lo_bin, hi_bin, slots, weights, keep, rota
         bar.update()
 
 
-def _frames(x, starts, block):
+def _frames(x: np.ndarray, starts: np.ndarray, block: int) -> np.ndarray:
     """Blocks ``x[s : s + block]`` for each start, zero beyond the record; a view when all lie inside."""
     if starts[0] >= 0 and starts[-1] + block <= x.shape[0]:
         hop = int(starts[1] - starts[0]) if len(starts) > 1 else block

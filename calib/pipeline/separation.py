@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,8 +38,8 @@ START_DEGREE = 4
 """Degree of the polynomial of the end-face phase whose slope at ``n = 0`` is the end-face clock's scale
 (:meth:`Separated.fiber_start_frequency`). A delay fibre unlike the reference leaves ``n**2`` (and ``n**3``
 with beta3); a drifting reference leaves ``a n t(n)``, which a nonlinear sweep makes more than cubic. A lower
-degree biases the scale under drift, each higher one costs precision: 4 is the compromise measured in
-docs/benchmarks.md."""
+degree biases the scale under drift, each higher one costs precision: 4 is the compromise (docs/benchmarks.md,
+figures behind the defaults)."""
 START_EXCESS_THRESHOLD = 3.84
 """The move of the start frequency with one more degree is model error when its square exceeds this many times
 its variance (chi-squared with one degree of freedom, p < 0.05). Counting any positive excess
@@ -77,10 +78,12 @@ class Separated:
 
     @property
     def spacing(self) -> float:
+        """Grid step (reference-resampled samples)."""
         return self.fiber.spacing
 
     @property
     def positions(self) -> np.ndarray:
+        """Grid positions (reference-resampled samples)."""
         return self.fiber.positions
 
     @property
@@ -93,7 +96,7 @@ class Separated:
         """Grid points up to sample ``N - 1`` and the two past it that cubic reads need."""
         return min(self.air.size, int(math.floor((self.size - 1) / self.spacing)) + 3)
 
-    def fiber_phase_at(self, n) -> np.ndarray:
+    def fiber_phase_at(self, n: float | np.ndarray) -> np.ndarray:
         """End-face phase at sample positions ``n`` (linear between grid points)."""
         return np.interp(n, self.positions, self.fiber_phase)
 
@@ -131,7 +134,7 @@ class Separated:
         return float(excess / self.fiber_start_frequency(degree))
 
 
-def default_half_width(own_bin: int, other_bins, zoom: float) -> float:
+def default_half_width(own_bin: int, other_bins: Iterable[int], zoom: float) -> float:
     """Band half width (bins of ``N``) around ``own_bin``: 0.45 of the distance to the nearest of
     ``other_bins`` (bins of the padded spectrum, ``zoom`` per bin of ``N``), at most :data:`MAX_HALF_WIDTH_BINS`."""
     gaps = [abs(int(own_bin) - int(b)) / zoom for b in other_bins if int(b) != int(own_bin)]
@@ -139,7 +142,8 @@ def default_half_width(own_bin: int, other_bins, zoom: float) -> float:
 
 
 def separate(spectrum: np.ndarray, n_fft: int, size: int, fiber_bin: int, target_bin: int, *,
-             neighbours_bins=(), half_width_bins: float | None = None, fiber_tone=None) -> Separated:
+             neighbours_bins: Iterable[int] = (), half_width_bins: float | None = None,
+             fiber_tone: tuple[float, complex] | None = None) -> Separated:
     """Cut the end face and the target out of ``spectrum = rfft(y, n_fft)`` and form ``z_air``.
 
     Parameters

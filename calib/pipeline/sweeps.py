@@ -75,6 +75,8 @@ class Span:
     clock: ClockPhase = field(repr=False)
 
     def record(self, fs: float) -> dict[str, Any]:
+        """The span as JSON-ready data: its times (s) at sampling rate ``fs``, its direction, what precedes it,
+        and its frame start."""
         return {"start_s": self.start / fs, "stop_s": self.stop / fs,
                 "direction": "same" if self.direction > 0 else "reversed", "after": self.after or None,
                 "frame_start_half_cycles": self.frame_start}
@@ -93,6 +95,7 @@ class SweepLayout:
         return len(self.spans)
 
     def describe(self) -> str:
+        """One line: the number of sweeps, the shape, each sweep's times, and what was left out."""
         times = ", ".join(f"{s.start / self.fs:.6g}-{s.stop / self.fs:.6g} s" for s in self.spans)
         return f"{len(self.spans)} sweep(s) ({self.shape}): {times}" + (f"; {self.dropped}" if self.dropped else "")
 
@@ -149,7 +152,7 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
     return SweepLayout(spans=tuple(spans), fs=fs, shape=shape, dropped=dropped)
 
 
-def _boundary(reference, band: BandSignal, end: int, start: int) -> str:
+def _boundary(reference: np.ndarray, band: BandSignal, end: int, start: int) -> str:
     """A turn (the beat still there at a low frequency) or a fly-back (no light) between grid points."""
     lo, hi = int((end + EDGE_GRID) * band.spacing), int((start - EDGE_GRID) * band.spacing)
     if hi - lo < 16:
@@ -157,10 +160,11 @@ def _boundary(reference, band: BandSignal, end: int, start: int) -> str:
     return "turn" if is_lit(reference[lo:hi], band) else "fly-back"
 
 
-def _cuts(reference, band: BandSignal, runs, kinds):
+def _cuts(reference: np.ndarray, band: BandSignal, runs: list[tuple[int, int]],
+          kinds: list[str]) -> list[tuple[float, ...]]:
     """Per boundary: the raw sample where the sweep before ends and the one (on the grid) where the next
     starts; after a fly-back also the raw sample where the light came back (the next sweep's frame origin)."""
-    cuts = []
+    cuts: list[tuple[float, ...]] = []
     for i, kind in enumerate(kinds):
         end, start = runs[i][1], runs[i + 1][0]
         if kind == "turn":
@@ -175,7 +179,7 @@ def _cuts(reference, band: BandSignal, runs, kinds):
     return cuts
 
 
-def _turning_point(reference, lo: int, hi: int) -> float:
+def _turning_point(reference: np.ndarray, lo: int, hi: int) -> float:
     """Raw sample (to half a sample) about which the reference is even: where the sweep turns.
 
     Near the turn the beat is ``cos(Phi_max - a (t - t0)**2)``: ``x(t0 + j) x(t0 - j)`` adds up, which the
@@ -193,7 +197,8 @@ def _turning_point(reference, lo: int, hi: int) -> float:
     return first + m / 2.0
 
 
-def _spans(reference, band: BandSignal, runs, kinds, cuts, band_hz) -> list[Span]:
+def _spans(reference: np.ndarray, band: BandSignal, runs: list[tuple[int, int]], kinds: list[str],
+           cuts: list[tuple[float, ...]], band_hz: tuple[float, float]) -> list[Span]:
     """Each sweep's raw stretch (on the band signal's grid), its direction and frame index, and its slice of
     the reference phase."""
     spacing = band.spacing

@@ -30,6 +30,7 @@ Distances refer to the sweep start (``n = 0``), where ``tau_ref`` is known.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,6 +72,7 @@ class Uncertainty:
     snr_target: float
 
     def std(self, name: str) -> float:
+        """Standard deviation of the quantity ``name`` (one of :attr:`names`)."""
         i = self.names.index(name)
         return float(math.sqrt(max(self.covariance[i, i], 0.0)))
 
@@ -139,7 +141,7 @@ def fisher_uncertainty(noise: NoiseModel, distance_m: float, amplitude: float, *
                        snr_fiber=amplitude_f**2 / (2 * sigma2_f), snr_target=amplitude_t**2 / (2 * sigma2_t))
 
 
-def noise_power(amplitude: np.ndarray, *, size: int, n_fft: int, center_bin: int, exclude_bins,
+def noise_power(amplitude: np.ndarray, *, size: int, n_fft: int, center_bin: int, exclude_bins: Iterable[int],
                 half_width_bins: float, reach_bins: float = 2048.0) -> float:
     """Mean squared normalised amplitude of the noise near ``center_bin`` (robust: median / ln 2).
 
@@ -193,7 +195,8 @@ def tone_frequency_std(snr: float, size: int) -> float:
     return math.sqrt(12 / ((2 * math.pi) ** 2 * snr * size * (size**2 - 1)))
 
 
-def _least_squares_rows(size: int, degree: int, weights, blocks: dict[str, list[int]]):
+def _least_squares_rows(size: int, degree: int, weights: np.ndarray | None,
+                        blocks: dict[str, list[int]]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Weighted least squares on the polynomial basis ``(n/N)**j``, ``j = 0..degree``, as small matrices.
 
     The rows mapping white noise to the coefficients of a fit on the columns
@@ -218,7 +221,7 @@ def _least_squares_rows(size: int, degree: int, weights, blocks: dict[str, list[
 
 
 def fisher_covariance(*, size: int, order: int, kappa: float, carrier: float, range_per_cycle_m: float,
-                      phase_var_fiber: float, phase_var_target: float, clock: str, weights=None,
+                      phase_var_fiber: float, phase_var_target: float, clock: str, weights: np.ndarray | None = None,
                       max_points: int = 1 << 16) -> np.ndarray:
     """Covariance of ``(k, [k2], R_air)`` from white phase noise on the end face and the target.
 

@@ -12,30 +12,40 @@ import base64
 import datetime
 import html
 import io
+import os
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from calib.core.fileio import dumps, write_text
 from calib.core.result import UM, html_table
 
 from .plots import plot_corner, plot_objective, plot_peaks, plot_repeat, plot_spectrum, pyplot
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from calib.core.result import CalibrationResult
+    from calib.pipeline.preparation import Prepared
+
 FIGURE_DPI = 110
 
 
-def _data_uri(fig) -> str:
+def _data_uri(fig: Figure) -> str:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=FIGURE_DPI, bbox_inches="tight")
     return "data:image/png;base64," + base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
-def report_path(output) -> Path:
+def report_path(output: str | os.PathLike) -> Path:
     """The page's path: ``output`` itself when it names an ``.html`` file, else ``output/index.html``."""
     out = Path(output)
     return out if out.suffix.lower() in (".html", ".htm") else out / "index.html"
 
 
-def write_report(output, prepared, result, *, repeats=(), inputs=(), settings=None, title: str = "",
-                 version: str = "") -> Path:
+def write_report(output: str | os.PathLike, prepared: Prepared, result: CalibrationResult, *,
+                 repeats: Sequence[Mapping[str, Any]] = (), inputs: Sequence[tuple[str, str]] = (),
+                 settings: Mapping[str, Any] | None = None, title: str = "", version: str = "") -> Path:
     """Write the page to :func:`report_path` ``(output)``; returns its path.
 
     ``inputs``: ``(file name, sha256)`` of each capture; ``repeats``: the rows
@@ -45,7 +55,7 @@ def write_report(output, prepared, result, *, repeats=(), inputs=(), settings=No
     plt = pyplot()
     figures = []
 
-    def figure(caption, draw, size=(9, 4.8)):
+    def figure(caption: str, draw: Callable[[Figure], object], size: tuple[float, float] = (9, 4.8)) -> None:
         fig = plt.figure(figsize=size)
         draw(fig)
         figures.append((_data_uri(fig), caption))
@@ -66,7 +76,7 @@ def write_report(output, prepared, result, *, repeats=(), inputs=(), settings=No
         figure("Repeated captures: distances before and after compensation.",
                lambda fig: plot_repeat(list(repeats), ax=fig.add_subplot()))
 
-    now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     provenance = [("tool", f"fmcw-calib {version}"), ("created (UTC)", now)]
     provenance += [(f"input {i + 1}", f"{name}  sha256 {digest}") for i, (name, digest) in enumerate(inputs)]
     provenance += [("settings", ", ".join(f"{k}={v}" for k, v in (settings or {}).items()) or "defaults")]
@@ -77,7 +87,8 @@ def write_report(output, prepared, result, *, repeats=(), inputs=(), settings=No
         ("target distance", f"{result.distance_m:.7f} m ± {result.distance_std_m * UM:.3f} µm "
                             f"(white noise {result.distance_std_stat_m * UM:.3f} µm, "
                             f"systematic {result.distance_std_sys_m * UM:.3f} µm)"),
-        ("before compensation", f"{result.uncompensated_distance_m:.7f} m, FWHM {result.uncompensated_fwhm_m * UM:.2f} µm"),
+        ("before compensation", f"{result.uncompensated_distance_m:.7f} m, "
+                                f"FWHM {result.uncompensated_fwhm_m * UM:.2f} µm"),
         ("after compensation", f"FWHM {result.fwhm_m * UM:.2f} µm (end face {result.reference_fwhm_m * UM:.2f} µm)"),
         ("end face", f"{result.fiber_range_m:.6f} m"),
         ("evaluations, time", f"{result.nfev}, {result.elapsed_s:.2f} s"),

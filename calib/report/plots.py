@@ -6,12 +6,23 @@ what it shows, with units on its axes.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from calib.core.errors import InputError
 
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
-def pyplot():
+    from calib.core.result import CalibrationResult
+    from calib.pipeline.preparation import Prepared
+
+
+def pyplot() -> ModuleType:
     """``matplotlib.pyplot`` on a non-interactive backend, or :class:`InputError` naming the ``[plot]`` extra."""
     try:
         import matplotlib
@@ -24,14 +35,14 @@ def pyplot():
     return plt
 
 
-def _axes(ax):
+def _axes(ax: Axes | None) -> Axes:
     if ax is None:
         plt = pyplot()
         _, ax = plt.subplots(figsize=(8, 4.5))
     return ax
 
 
-def plot_spectrum(prepared, *, ax=None, points: int = 6000):
+def plot_spectrum(prepared: Prepared, *, ax: Axes | None = None, points: int = 6000) -> Axes:
     """The distance spectrum after reference resampling, every detected peak marked."""
     from calib.dsp.fourier import rfft
     from calib.dsp.spectrum import amplitude_spectrum
@@ -67,7 +78,7 @@ def plot_spectrum(prepared, *, ax=None, points: int = 6000):
     return ax
 
 
-def label_levels(positions, *, gap: float = 0.13) -> list[int]:
+def label_levels(positions: Iterable[float], *, gap: float = 0.13) -> list[int]:
     """A stacking level per label at ``positions`` (sorted, fractions of the axis width): each takes the lowest
     level whose last label is at least ``gap`` to its left, so no two labels of one level overlap."""
     last: list[float] = []
@@ -82,7 +93,8 @@ def label_levels(positions, *, gap: float = 0.13) -> list[int]:
     return levels
 
 
-def plot_peaks(prepared, result, *, ax=None, reach_bins: float = 6.0):
+def plot_peaks(prepared: Prepared, result: CalibrationResult, *, ax: Axes | None = None,
+               reach_bins: float = 6.0) -> Axes:
     """End-face and target peaks before and after compensation, overlaid on the air-distance axis."""
     from calib.dsp.dtft import evaluate, local_spectrum
     from calib.pipeline.objective import SPECTRUM_REACH_BINS, air_range, compensated_spectrum
@@ -119,7 +131,8 @@ def plot_peaks(prepared, result, *, ax=None, reach_bins: float = 6.0):
     return ax
 
 
-def plot_objective(prepared, result, *, ax=None, points: int = 401, zoom_points: int = 121, paper_points: int = 5):
+def plot_objective(prepared: Prepared, result: CalibrationResult, *, ax: Axes | None = None, points: int = 401,
+                   zoom_points: int = 121, paper_points: int = 5) -> Axes:
     """Compensated peak amplitude against the coefficient over the whole search bounds (the dense sweep's own
     grid where the result has one), an inset zoomed on the optimum with the FWHM, and the paper's sweep."""
     ax = _axes(ax)
@@ -144,7 +157,8 @@ def plot_objective(prepared, result, *, ax=None, points: int = 401, zoom_points:
     span = max(20 * objective.problem.coefficient_resolution(), 10 * (result.coefficient_std or 0))
     near = np.linspace(max(lo, result.coefficient - span), min(hi, result.coefficient + span), zoom_points)
     rows = [objective.evaluate(k, result.coefficient2) for k in near]
-    inset = ax.inset_axes([0.62, 0.42, 0.36, 0.5])
+    # matplotlib documents bounds as a list [x0, y0, width, height]; its stub accepts only a tuple
+    inset = ax.inset_axes([0.62, 0.42, 0.36, 0.5])  # type: ignore[arg-type]
     inset.plot(near, [e.amplitude for e in rows], color="tab:red")
     inset.axvline(result.coefficient, color="tab:red", ls=":")
     inset.set_title("near the optimum", fontsize=8)
@@ -158,7 +172,7 @@ def plot_objective(prepared, result, *, ax=None, points: int = 401, zoom_points:
     return ax
 
 
-def plot_corner(result, *, fig=None, bins: int = 40):
+def plot_corner(result: CalibrationResult, *, fig: Figure | None = None, bins: int = 40) -> Figure:
     """Corner plot of the posterior samples (coefficient(s), distance), 68 % and 95 % intervals marked."""
     if result.samples is None:
         raise InputError("no posterior samples: the corner plot needs --method emcee")
@@ -196,7 +210,7 @@ def plot_corner(result, *, fig=None, bins: int = 40):
     return fig
 
 
-def plot_repeat(records, *, ax=None):
+def plot_repeat(records: Sequence[Mapping[str, Any]], *, ax: Axes | None = None) -> Axes:
     """Distances of repeated captures before and after compensation, relative to their means; one tick per
     capture, named by its file."""
     from pathlib import Path

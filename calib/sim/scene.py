@@ -13,14 +13,20 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 from calib.core import physics
 from calib.core.errors import InputError
 from calib.core.physics import C_M_PER_S, RECTANGULAR_FWHM_BINS
+
+if TYPE_CHECKING:
+    import numpy as np
+
+_D = TypeVar("_D")
 
 REFLECTOR_KINDS = ("leakage", "port", "end-face", "target")
 SWEEP_SHAPES = ("single", "triangle", "sawtooth")
@@ -67,7 +73,7 @@ class Sweep:
     turn_s: float | None = None
     gap_s: float | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "mu_hz_per_s", tuple(float(c) for c in self.mu_hz_per_s))
         _require(self.nu0_hz > 0, "sweep.nu0_hz must be positive (Hz)")
         _require(self.duration_s > 0, "sweep.duration_s must be positive (s)")
@@ -83,6 +89,7 @@ class Sweep:
 
     @property
     def sign(self) -> float:
+        """+1 for an up-sweep, -1 for a down-sweep."""
         return 1.0 if self.direction == "up" else -1.0
 
     @property
@@ -100,14 +107,14 @@ class Sweep:
         """Start time of each sweep in the record (s)."""
         return [i * (self.duration_s + self.pause_s) for i in range(self.count)]
 
-    def _one_speed(self, t):
+    def _one_speed(self, t: float | np.ndarray) -> float | np.ndarray:
         return self.sign * _polyval(self.mu_hz_per_s, t)
 
-    def _one_offset(self, t):
+    def _one_offset(self, t: float | np.ndarray) -> float | np.ndarray:
         integral = tuple(c / (i + 1) for i, c in enumerate(self.mu_hz_per_s))
         return self.sign * t * _polyval(integral, t)
 
-    def _pieces(self, t):
+    def _pieces(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per time: the sweep it belongs to, the time into that sweep or pause, and whether it is a pause."""
         import numpy as np
 
@@ -117,7 +124,7 @@ class Sweep:
         local = t - index * period
         return index, local, local > self.duration_s
 
-    def speed(self, t):
+    def speed(self, t: float | np.ndarray) -> float | np.ndarray:
         """Signed sweep speed ``d nu / dt`` (Hz/s) at times ``t`` (s) of the record."""
         import numpy as np
 
@@ -133,7 +140,7 @@ class Sweep:
         end = np.where(mirrored, -self._one_speed(0.0), self._one_speed(self.duration_s))
         return np.where(pause, end * (1 - 2 * u / self.pause_s), sweeping)
 
-    def offset_hz(self, t):
+    def offset_hz(self, t: float | np.ndarray) -> float | np.ndarray:
         """Signed optical frequency offset ``nu(t) - nu0`` (Hz) at times ``t`` (s) of the record."""
         import numpy as np
 
@@ -150,8 +157,8 @@ class Sweep:
         end = np.where(mirrored, -self._one_speed(0.0), self._one_speed(self.duration_s))
         return np.where(pause, np.where(mirrored, 0.0, top) + end * (u - u * u / self.pause_s), sweeping)
 
-    def lit(self, t):
-        """1 where the laser is on, 0 in a sawtooth's fly-backs."""
+    def lit(self, t: float | np.ndarray) -> np.ndarray | None:
+        """1 where the laser is on, 0 in a sawtooth's fly-backs; ``None`` for a shape without fly-backs."""
         import numpy as np
 
         if self.shape != "sawtooth":
@@ -191,7 +198,7 @@ class Reference:
     amplitude: float = 1.0
     phase_rad: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _require(self.tau_ref_s > 0, "reference.tau_ref_s must be positive (s)")
         _require(self.vg_m_per_s > 0, "reference.vg_m_per_s must be positive (m/s)")
         _require(self.amplitude > 0, "reference.amplitude must be positive")
@@ -238,7 +245,7 @@ class Reflector:
     vibration_m: float = 0.0
     vibration_hz: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _require(self.kind in REFLECTOR_KINDS, f"reflector kind must be one of {REFLECTOR_KINDS}, not {self.kind!r}")
         _require(self.range_m > 0, f"{self.kind} reflector: range_m must be positive (m)")
         _require(self.amplitude >= 0, f"{self.kind} reflector: amplitude must be >= 0")
@@ -295,7 +302,7 @@ class Imperfections:
     delay_fiber_beta2_s2_per_m: float | None = None
     delay_fiber_beta3_s3_per_m: float | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "envelope", tuple(float(c) for c in self.envelope))
         _require(self.adc_bits is None or 2 <= int(self.adc_bits) <= 32, "imperfections.adc_bits must be 2..32")
         _require(self.adc_full_scale > 0, "imperfections.adc_full_scale must be positive")
@@ -332,7 +339,7 @@ class Scene:
     imperfections: Imperfections = field(default_factory=Imperfections)
     dtype: str = "float64"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "reflectors", tuple(self.reflectors))
         _require(self.fs_hz > 0, "fs_hz must be positive (Hz)")
         _require(self.dtype in ("float64", "float32"), "dtype must be 'float64' or 'float32'")
@@ -357,10 +364,12 @@ class Scene:
     # -- derived quantities (the scene's truth) ------------------------------------
     @property
     def n_samples(self) -> int:
+        """Samples of each simulated channel: the whole record at ``fs_hz``."""
         return int(round(self.sweep.record_s * self.fs_hz))
 
     @property
     def max_speed_hz_per_s(self) -> float:
+        """Largest sweep speed ``|d nu / dt|`` while the laser is lit (Hz/s), on a fine grid of the record."""
         import numpy as np
 
         t = np.linspace(0.0, self.sweep.record_s, 2049 * self.sweep.count)
@@ -370,6 +379,7 @@ class Scene:
 
     @property
     def end_face(self) -> Reflector:
+        """The end-face reflector (:class:`InputError` if the scene has none)."""
         for r in self.reflectors:
             if r.kind == "end-face":
                 return r
@@ -377,6 +387,7 @@ class Scene:
 
     @property
     def targets(self) -> tuple[Reflector, ...]:
+        """The target reflectors, in declaration order."""
         return tuple(r for r in self.reflectors if r.kind == "target")
 
     def total_range_m(self, reflector: Reflector) -> float:
@@ -387,7 +398,8 @@ class Scene:
 
     @property
     def coefficient(self) -> float:
-        """Modulation coefficient ``k`` (:func:`calib.core.physics.coefficient`); positive for an up-sweep with ``beta2 > 0``."""
+        """Modulation coefficient ``k`` (:func:`calib.core.physics.coefficient`); positive for an up-sweep with
+        ``beta2 > 0``."""
         ref = self.reference
         return physics.coefficient(ref.beta2_s2_per_m, ref.vg_m_per_s, ref.tau_ref_s, sign=self.sweep.sign)
 
@@ -406,7 +418,7 @@ class Scene:
         """Expected number of reference-resampled samples, ``|Phi_ref(T)| / pi``."""
         import numpy as np
 
-        dw = 2 * np.pi * self.sweep._one_offset(self.sweep.duration_s)
+        dw = 2 * np.pi * cast(float, self.sweep._one_offset(self.sweep.duration_s))   # a float at a float time
         ref = self.reference
         phi = ref.opd_m * (dw / ref.vg_m_per_s + ref.beta2_s2_per_m * dw**2 / 2 + ref.beta3_s3_per_m * dw**3 / 6)
         return int(abs(phi) / np.pi) + 1
@@ -456,11 +468,12 @@ class Scene:
                         "coefficient2": physics.coefficient2(beta2, ref.beta3_s3_per_m, vg, tau)})
         return out
 
-    def replace(self, **changes) -> "Scene":
+    def replace(self, **changes: Any) -> Scene:
+        """A copy with the given fields changed (:func:`dataclasses.replace`)."""
         return dataclasses.replace(self, **changes)
 
     def with_overrides(self, *, measurement_snr_db: float | None = None, reference_snr_db: float | None = None,
-                       target_air_range_m: float | None = None) -> "Scene":
+                       target_air_range_m: float | None = None) -> Scene:
         """The scene with the noise levels and the (first) target's air range replaced where given."""
         scene = self
         if measurement_snr_db is not None or reference_snr_db is not None:
@@ -478,7 +491,7 @@ class Scene:
         return scene
 
 
-def _polyval(coeffs, t):
+def _polyval(coeffs: Sequence[float], t: float | np.ndarray) -> float | np.ndarray:
     out = 0.0 * t + coeffs[-1]
     for c in reversed(coeffs[:-1]):
         out = out * t + c
@@ -542,7 +555,7 @@ def scene_from_dict(data: dict[str, Any], *, source: str = "scene") -> Scene:
         raise InputError(f"{source}: {exc}") from None
 
 
-def _check_keys(cls, table: dict, where: str) -> dict:
+def _check_keys(cls: type, table: dict, where: str) -> dict:
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(table) - names
     if unknown:
@@ -550,7 +563,7 @@ def _check_keys(cls, table: dict, where: str) -> dict:
     return table
 
 
-def _build(cls, table, where):
+def _build(cls: type[_D], table: Any, where: str) -> _D:
     if not isinstance(table, dict):
         raise InputError(f"[{where}] must be a table")
     try:

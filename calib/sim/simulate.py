@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -28,10 +29,14 @@ from calib.core.physics import C_M_PER_S
 
 from .scene import Scene
 
+if TYPE_CHECKING:
+    from .scene import Reference
+
 CHUNK_SAMPLES = 1 << 19
 
 
-def simulate(scene: Scene, *, rng=None, chunk_samples: int = CHUNK_SAMPLES) -> Capture:
+def simulate(scene: Scene, *, rng: np.random.Generator | int | None = None,
+             chunk_samples: int = CHUNK_SAMPLES) -> Capture:
     """Simulate both DAQ channels of ``scene``.
 
     Parameters
@@ -117,15 +122,16 @@ def simulate(scene: Scene, *, rng=None, chunk_samples: int = CHUNK_SAMPLES) -> C
         measurement=measurement,
         fs=float(scene.fs_hz),
         reference_delay_s=float(ref.tau_ref_s),
-        metadata={"source": "calib.simulate", "truth": scene.truth(), "scene": json.loads(json.dumps(_scene_dict(scene)))},
+        metadata={"source": "calib.simulate", "truth": scene.truth(),
+                  "scene": json.loads(json.dumps(_scene_dict(scene)))},
     )
 
 
-def _or(value, default):
+def _or(value: float | None, default: float) -> float:
     return default if value is None else value
 
 
-def _propagation(ref, dw):
+def _propagation(ref: Reference, dw: float | np.ndarray) -> tuple[float | np.ndarray, float | np.ndarray]:
     """Fibre propagation phase per metre ``D(dw)`` and group delay per metre ``dD/d dw``."""
     beta1 = 1.0 / ref.vg_m_per_s
     prop = dw * (beta1 + dw * (ref.beta2_s2_per_m / 2 + dw * ref.beta3_s3_per_m / 6))
@@ -133,9 +139,10 @@ def _propagation(ref, dw):
     return prop, group
 
 
-def _extra_phase(delay_s, speed, laser, laser_phase, t):
+def _extra_phase(delay_s: float | np.ndarray, speed: float | np.ndarray | None, laser: _LaserPhase,
+                 laser_phase: np.ndarray | None, t: np.ndarray) -> float | np.ndarray:
     """Residual video phase and laser phase noise of a path with group delay ``delay_s``."""
-    extra = 0.0
+    extra: float | np.ndarray = 0.0
     if speed is not None:
         extra = -np.pi * speed * delay_s**2
     if laser_phase is not None:
@@ -143,7 +150,7 @@ def _extra_phase(delay_s, speed, laser, laser_phase, t):
     return extra
 
 
-def _measurement_paths(scene: Scene):
+def _measurement_paths(scene: Scene) -> list[dict[str, Any]]:
     ref = scene.reference
     x_fib = None
     if any(r.kind == "end-face" for r in scene.reflectors):
@@ -152,7 +159,7 @@ def _measurement_paths(scene: Scene):
     for r in scene.reflectors:
         if r.amplitude == 0:
             continue
-        fibre_m = x_fib if r.kind == "target" else 2 * ref.vg_m_per_s * r.range_m / C_M_PER_S
+        fibre_m = cast(float, x_fib) if r.kind == "target" else 2 * ref.vg_m_per_s * r.range_m / C_M_PER_S
         air = r.range_m if r.kind == "target" else None
         max_delay = fibre_m / ref.vg_m_per_s * 1.01 + (2 * (r.range_m + r.vibration_m) / C_M_PER_S if air else 0.0)
         paths.append({
@@ -162,7 +169,7 @@ def _measurement_paths(scene: Scene):
     return paths
 
 
-def _noise_sigmas(scene: Scene):
+def _noise_sigmas(scene: Scene) -> tuple[float, float]:
     """Noise standard deviations from per-sample SNR ``A**2 / (2 sigma**2)`` (dB)."""
     noise = scene.noise
     sigma_ref = sigma_meas = 0.0
@@ -175,7 +182,7 @@ def _noise_sigmas(scene: Scene):
     return float(sigma_ref), float(sigma_meas)
 
 
-def _quantise(x, bits, full_scale):
+def _quantise(x: np.ndarray, bits: int, full_scale: float) -> np.ndarray:
     lsb = 2 * full_scale / 2**bits
     return np.clip(np.round(x / lsb), -(2 ** (bits - 1)), 2 ** (bits - 1) - 1) * lsb
 
@@ -183,7 +190,10 @@ def _quantise(x, bits, full_scale):
 class _LaserPhase:
     """Wiener laser phase on the sample grid, with enough history for delayed copies."""
 
-    def __init__(self, linewidth_hz, fs, max_delay_s, rng):
+    values: np.ndarray | None   # the phase history; None when the linewidth is 0
+
+    def __init__(self, linewidth_hz: float, fs: float, max_delay_s: float,
+                 rng: np.random.Generator) -> None:
         self.enabled = linewidth_hz > 0
         self.fs = fs
         self.step_sigma = np.sqrt(2 * np.pi * linewidth_hz / fs) if self.enabled else 0.0
@@ -192,20 +202,22 @@ class _LaserPhase:
         self.t0 = -self.history / fs
         self.values = np.cumsum(self.step_sigma * rng.standard_normal(self.history)) if self.enabled else None
 
-    def next_chunk(self, t):
+    def next_chunk(self, t: np.ndarray) -> np.ndarray | None:
         if not self.enabled:
             return None
         steps = self.step_sigma * self.rng.standard_normal(t.size)
-        new = self.values[-1] + np.cumsum(steps)
-        keep = self.values[-self.history:]
+        values = cast(np.ndarray, self.values)   # enabled: a history
+        new = values[-1] + np.cumsum(steps)
+        keep = values[-self.history:]
         self.t0 = t[0] - keep.size / self.fs
         self.values = np.concatenate([keep, new])
         return new
 
-    def delayed(self, t):
-        grid_t = self.t0 + np.arange(self.values.size) / self.fs
-        return np.interp(t, grid_t, self.values)
+    def delayed(self, t: np.ndarray) -> np.ndarray:
+        values = cast(np.ndarray, self.values)   # called only when enabled (a phase chunk was drawn)
+        grid_t = self.t0 + np.arange(values.size) / self.fs
+        return np.interp(t, grid_t, values)
 
 
-def _scene_dict(scene: Scene):
+def _scene_dict(scene: Scene) -> dict[str, Any]:
     return dataclasses.asdict(scene)
