@@ -27,6 +27,7 @@ nav:
   - Uncertainty: uncertainty.md
   - Hard cases: hard-cases.md
   - Benchmarks: benchmarks.md
+  - Figures behind the defaults: figures.md
   - Architecture: architecture.md
   - Model: model.md
   - API reference:

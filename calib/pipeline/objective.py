@@ -48,7 +48,7 @@ FWHM_CRITERION_ROUNDS = 5
 """Refinements of the half-maximum points when the FWHM is the criterion: over a few standard deviations of
 ``k`` it changes by about the accuracy of 3 rounds (:data:`FWHM_REPORT_ROUNDS`), whose linear interpolation
 leaves kinks and false local minima there (docs/benchmarks.md, figures behind the defaults;
-docs/figures-core.md)."""
+docs/figures.md)."""
 SPECTRUM_REACH_BINS = SEARCH_HALF_WIDTH_BINS + FWHM_REACH_BINS
 """Half width (bins of the compensated record) of the local spectrum read at each evaluation: the band the peak
 is searched in, and room for its half-maximum points."""
