@@ -60,6 +60,7 @@ def test_calibrate_any_method_json(capture_file, args, status):
     assert abs(record["distance_m"] - 6.5) < 1e-6
 
 
+@pytest.mark.slow
 def test_compare_prints_one_object_per_strategy(capture_file):
     proc = run("compare", str(capture_file), "--json", "--steps", "100", "--bounds", "1e-11", "4e-11")
     records = [json.loads(line) for line in proc.stdout.strip().splitlines()]

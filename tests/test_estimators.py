@@ -105,6 +105,7 @@ def test_emcee_is_seeded(noisy_prepared):
     assert not np.array_equal(first.samples, other.samples) and other.distance_m != first.distance_m
 
 
+@pytest.mark.slow
 def test_laplace_of_the_joint_likelihood_is_the_fisher_covariance(noisy_prepared, noisy_scene):
     """The curvature of log L at its optimum (synthetic model) equals the closed-form Fisher covariance."""
     import jax

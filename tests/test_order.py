@@ -100,6 +100,7 @@ def test_measuring_with_a_two_coefficient_calibration_carries_both(tmp_path):
     assert measured.distance_std_m == pytest.approx(calib.calibrate(other).distance_std_m, rel=0.25)
 
 
+@pytest.mark.slow
 def test_the_statistic_is_chi_squared_on_either_clock():
     """Without beta3 the likelihood ratio is chi-squared with one degree of freedom (mean 1) on both clocks.
 
@@ -150,6 +151,7 @@ def test_the_choice_of_order_widens_the_coefficients_by_the_closed_form_spread()
         assert one[0, 0] == pytest.approx(6e-13**2 - 1e-13**2 + w2 * (k - k1) ** 2, rel=1e-12, abs=0)
 
 
+@pytest.mark.slow
 def test_coefficient_std_is_honest_when_fibre_has_beta3_the_test_cannot_see():
     """Standard fibre's ``beta3`` on a short instrument (100 m reference, 1 m target, 10 dB; captures built with
     plain numpy): the order test chooses one coefficient about half the time, and that fit's ``k`` lies several
@@ -187,6 +189,7 @@ def test_calibrations_that_chose_the_same_order_are_compared_by_their_models_own
     assert comparison_std(one, one, old) == 6e-13 and comparison_std(old, one, old) == 4e-13
 
 
+@pytest.mark.slow
 def test_a_one_coefficient_calibration_measures_another_range_honestly_on_fibre_with_beta3():
     """Calibrated where the order test chose one coefficient (standard fibre's beta3 unseen), measured at
     another range: the cubic residual biases that distance, which the one-coefficient slope does not carry

@@ -29,6 +29,7 @@ PARAMS = [pytest.param(case, window, id=f"{case.name}-{window}")
           for case in IMPERFECTIONS for window in ("rectangular", "hann")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case, window", PARAMS)
 def test_right_or_flagged(case, window):
     seeds = (1,) if case.inside else (1, 2)

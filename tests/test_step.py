@@ -75,6 +75,7 @@ def test_a_stepped_record_gives_the_every_half_cycle_result(clock):
     assert second[0].coefficient2_std == pytest.approx(second[1].coefficient2_std, rel=0.1)
 
 
+@pytest.mark.slow
 def test_the_posterior_of_a_stepped_record_is_the_every_half_cycle_one():
     """emcee on the joint model (the synthetic clock's end-face frequency a nuisance parameter, per half
     cycle): the same posterior within its own sampling noise."""
@@ -99,6 +100,7 @@ def test_a_calibration_measures_a_record_of_another_step():
     assert abs(measured.distance_m - every.distance_m) < 0.5 * every.distance_std_m
 
 
+@pytest.mark.slow
 def test_stepped_records_are_honest_over_seeds():
     """Ten noise seeds at 10 dB, each at step 4 (one coefficient): every result converged, the pulls of k
     and of the distance of unit size (RMS within 0.6-1.5), and each within 0.3 of the same capture's pull
