@@ -19,12 +19,13 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
-import numpy.typing as npt
 
 from calib.core.result import CalibrationResult
 from calib.pipeline.objective import Objective
 
 if TYPE_CHECKING:
+    import numpy.typing as npt
+
     from calib.pipeline.compensation import AirProblem
 
 Bounds = Sequence[tuple[float, float]]

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-import numpy.typing as npt
 
 from calib.core.errors import InputError, check_choice
 from calib.core.result import Status, search_result
@@ -21,6 +20,8 @@ from calib.core.result import Status, search_result
 from .base import best_seen, near_edge, search_basis
 
 if TYPE_CHECKING:
+    import numpy.typing as npt
+
     from calib.core.result import CalibrationResult
     from calib.pipeline.objective import Objective
 

@@ -6,12 +6,14 @@ import enum
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import Field, dataclass, field, fields, replace
-from typing import Any, Protocol, SupportsFloat, cast
+from typing import TYPE_CHECKING, Any, Protocol, SupportsFloat, cast
 
 import numpy as np
-import numpy.typing as npt
 
 from .fileio import jsonable
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
 
 UM = 1e6
 

@@ -12,14 +12,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import numpy.typing as npt
 
 from calib.core.errors import InputError
 
 from .fourier import fast_length, ifft
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
 
 
 class BandSignal(NamedTuple):

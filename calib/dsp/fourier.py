@@ -18,10 +18,11 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import numpy.typing as npt
 
 if TYPE_CHECKING:
     from concurrent.futures import ThreadPoolExecutor
+
+    import numpy.typing as npt
 
 MIN_SPLIT_POINTS = 1 << 16
 """A batch smaller than this many points is transformed on the calling thread (a thread's hand-off costs

@@ -12,14 +12,16 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import cast
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
-import numpy.typing as npt
 
 from calib.core.errors import check_choice
 
 from .fourier import fast_length, rfft
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
 
 WINDOWS = ("rectangular", "hann", "hamming", "blackman", "blackmanharris", "flattop")
 ZERO_PAD = 1.25

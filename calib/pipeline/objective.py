@@ -24,7 +24,6 @@ from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import numpy.typing as npt
 
 from calib.core.errors import InputError
 from calib.core.jaxtools import float64, jit
@@ -34,6 +33,8 @@ from calib.dsp.dtft import coarse_peak, evaluate, half_max_points, local_spectru
 from .compensation import SEARCH_HALF_WIDTH_BINS, AirProblem, compensate
 
 if TYPE_CHECKING:
+    import numpy.typing as npt
+
     from calib.core.jaxtools import Array
     from calib.dsp.dtft import LocalSpectrum
 

@@ -15,10 +15,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import numpy.typing as npt
 
 from calib.core.errors import InputError
 from calib.dsp.bands import band_signal, phase_fit
@@ -26,6 +25,9 @@ from calib.dsp.dtft import evaluate, half_max_points, local_spectrum, refine_pea
 from calib.dsp.spectrum import DistanceSpectrum, sidelobe_envelope
 
 from .separation import GRID_OVERSAMPLE, MIN_HALF_WIDTH_BINS, default_half_width
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
 
 MIN_FREQUENCY_BINS = 8
 """Peaks nearer DC than this many bins are offsets and envelope, not reflections."""
