@@ -11,7 +11,7 @@ Data flow, one package per concern, each importing only those below it (docs/arc
 >>> result.coefficient, result.distance_m                         # doctest: +SKIP
 
 ``import calib`` loads what a file-to-distance calibration needs; the rest of
-the package (batches, joint and multi-sweep calibration, calibration files,
+the package (the simulator and its scenes, batches, joint and multi-sweep calibration, calibration files,
 the service's client, the version read from the installed metadata) is imported the first time it is named
 (``calib.batch``, ``from calib import Calibration``): a fresh process that calibrates one capture does not
 pay for it.
@@ -32,13 +32,12 @@ from .dsp.resample import resample
 from .io.formats import load_capture, save_capture
 from .pipeline.objective import Evaluation, Objective
 from .pipeline.preparation import Prepared, prepare
-from .sim.scene import Scene, load_scene, preset
-from .sim.simulate import simulate
 
 LAZY = {
     "batch": "calibration.batches", "Calibration": "calibration.calfile", "Client": "service.client",
     "calibrate_joint": "calibration.joint", "calibrate_record": "calibration.records",
     "calibrate_sweeps": "calibration.records", "find_sweeps": "pipeline.sweeps",
+    "Scene": "sim.scene", "load_scene": "sim.scene", "preset": "sim.scene", "simulate": "sim.simulate",
 }
 """Names of the package imported from their module when first named (``Client``: no httpx for ``import calib``)."""
 
