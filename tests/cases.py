@@ -226,7 +226,8 @@ class Imperfection:
     """One departure from the ideal instrument, and what "right" means for it.
 
     ``inside``: the model covers it, so the result must succeed within ``within_m`` of the truth (noise-free
-    captures, ``within_m`` absolute). Otherwise the rule of every result: a success lies within
+    captures, ``within_m`` absolute). ``harmless``: physics says it costs nothing, so the result must succeed
+    with a std within twice the clean capture's. Otherwise the rule of every result: a success lies within
     3 stated sigma + 50 nm of the truth; where the method cannot be right, the status is not success.
     """
 
@@ -234,6 +235,7 @@ class Imperfection:
     instrument: Instrument
     inside: bool = False
     within_m: float = 0.1e-6
+    harmless: bool = False      # physically harmless: must succeed, with the clean capture's precision (2x)
 
 
 IMPERFECTIONS = [
@@ -262,4 +264,40 @@ IMPERFECTIONS = [
     Imperfection("all at once: beta3, drift 1e-7, delay fibre +1 %, 100 kHz, envelope, 14 bits",
                  _AT_20_DB.with_(beta3_s3_per_m=1e-40, drift_per_s=1e-7, delay_beta2_s2_per_m=23e-27 * 1.01,
                                  linewidth_hz=1e5, envelope=(0.2, -0.05), dc=(0.3, -0.2), adc_bits=14)),
+    # docs/model.md, section 8: more of a real bench
+    Imperfection("a stray 30 dB below a target brighter than the end face, 2 m behind it",
+                 _AT_20_DB.with_(targets=((6.5, 2.0), (8.5, 2.0 * 10 ** (-30 / 20))), primary=0)),
+    Imperfection("a ghost (double reflection) at twice the target's air range",
+                 _AT_20_DB.with_(targets=((6.5, 0.6), (13.0, 0.6 * 0.03)), primary=0)),
+    Imperfection("a connector brighter than the end face", _AT_20_DB.with_(fibre_peaks=((0.5, 0.3), (1.5, 2.0)))),
+    Imperfection("a weak target, 65 dB below the end face", _AT_20_DB.with_(targets=((6.5, 10 ** (-65 / 20)),))),
+    Imperfection("a weak target, 75 dB below the end face", _AT_20_DB.with_(targets=((6.5, 10 ** (-75 / 20)),),
+                                                                           target_snr_db=30.0)),
+    # 1/f noise of 0.02 rms lies far below the white floor at the beats (tens of kHz): harmless there
+    Imperfection("mains hum with harmonics and a 1/f floor", _AT_20_DB.with_(hum=(50.0, 0.3, 6), flicker_rms=0.02),
+                 harmless=True),
+    Imperfection("mains hum and a 1/f floor as strong as the white one at the beats",
+                 _AT_20_DB.with_(hum=(50.0, 0.3, 6), flicker_rms=0.1)),
+    Imperfection("strong 60 Hz hum, 20 harmonics", _AT_20_DB.with_(hum=(60.0, 3.0, 20))),
+    # a sub-sample skew chirps the end face on this accelerating sweep (the clock test sees it at 20 dB): the
+    # end-face clock is chosen, at a larger std; physics, not a fault
+    Imperfection("channel skew of 0.3 samples", _AT_20_DB.with_(skew_s=0.3e-6)),
+    Imperfection("channel skew of 3 samples", _AT_20_DB.with_(skew_s=3e-6)),
+    Imperfection("channel skew of 30 samples", _AT_20_DB.with_(skew_s=30e-6)),
+    Imperfection("an anti-alias filter at 0.4 fs on the measurement channel",
+                 _AT_20_DB.with_(measurement_lowpass=(4, 0.4e6)), harmless=True),
+    Imperfection("a small mode hop (20 MHz) mid-sweep", _AT_20_DB.with_(mode_hops=((1.0, 20e6),))),
+    Imperfection("a large mode hop (2 GHz) mid-sweep", _AT_20_DB.with_(mode_hops=((1.0, 2e9),))),
+    Imperfection("a target moving at 0.1 mm/s", _AT_20_DB.with_(velocity_m_per_s=1e-4)),
+    Imperfection("several at once: stray, ghost, hum, connector, skew of 2 samples",
+                 _AT_20_DB.with_(targets=((6.5, 2.0), (8.5, 0.06), (13.0, 0.04)), primary=0,
+                                 fibre_peaks=((0.5, 0.3), (1.5, 2.5)), hum=(50.0, 0.3, 6), skew_s=2e-6)),
+]
+
+OPEN_IMPERFECTIONS = [
+    # what the decisions issue still leaves open: each must come out right or flagged, and does not yet
+    Imperfection("reference fading to 3 % and 5 % (polarisation)",
+                 _AT_20_DB.with_(fading=((0.5, 0.02, 0.03), (1.4, 0.03, 0.05))), harmless=True),
+    Imperfection("a target moving at 10 um/s", _AT_20_DB.with_(velocity_m_per_s=1e-5)),
+    Imperfection("a target moving at 1 mm/s", _AT_20_DB.with_(velocity_m_per_s=1e-3)),
 ]

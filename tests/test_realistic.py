@@ -6,7 +6,7 @@ import pytest
 
 import calib
 
-from cases import IMPERFECTIONS
+from cases import IMPERFECTIONS, OPEN_IMPERFECTIONS
 from realistic import build
 
 CLEAN_20_DB = next(c.instrument for c in IMPERFECTIONS if c.name == "clean, 20 dB")
@@ -14,12 +14,16 @@ SLACK_M = 50e-9
 """The rule's allowance beyond 3 sigma: the method's floor on noise-free captures (tens of nanometres)."""
 
 
-def _judge(case, result):
+def _judge(case, result, clean=None):
     truth = case.instrument.distance_m
     error = result.distance_m - truth
     if case.inside:
         assert result.success, (case.name, result.status, result.message)
         assert abs(error) < case.within_m, (case.name, error)
+    if case.harmless:
+        assert result.success, (case.name, result.status, result.message)
+        assert result.distance_std_m < 2 * clean.distance_std_m, (case.name, result.distance_std_m,
+                                                                  clean.distance_std_m)
     if result.success:
         assert abs(error) < 3 * result.distance_std_m + SLACK_M, (case.name, error, result.distance_std_m,
                                                                  result.clock, result.order)
@@ -34,7 +38,22 @@ PARAMS = [pytest.param(case, window, id=f"{case.name}-{window}")
 def test_right_or_flagged(case, window):
     seeds = (1,) if case.inside else (1, 2)
     for seed in seeds:
-        _judge(case, calib.calibrate(build(case.instrument, rng=seed), window=window))
+        clean = calib.calibrate(build(CLEAN_20_DB, rng=seed), window=window) if case.harmless else None
+        _judge(case, calib.calibrate(build(case.instrument, rng=seed), window=window), clean)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", [pytest.param(c, id=c.name) for c in OPEN_IMPERFECTIONS])
+@pytest.mark.xfail(strict=True, reason="open: reference fading is judged by amplitude, a moving target's misfit "
+                                       "is not tested yet (issue: every decision a statistic)")
+def test_open_imperfections_are_right_or_flagged(case):
+    seed = 1
+    try:
+        result = calib.calibrate(build(case.instrument, rng=seed))
+    except calib.InputError as error:
+        raise AssertionError(f"refused: {error}") from None
+    clean = calib.calibrate(build(CLEAN_20_DB, rng=seed)) if case.harmless else None
+    _judge(case, result, clean)
 
 
 def test_the_clock_follows_the_end_face():
@@ -50,27 +69,31 @@ def test_the_clock_follows_the_end_face():
     assert forced.status is calib.Status.CLOCK and not forced.success and "--clock auto" in forced.message
 
 
-def test_an_unsure_end_face_is_a_status_not_a_guess():
-    """A port reflection stronger than the end face: the farthest fibre-like peak is taken, and the result
-    says the choice is ambiguous and how to settle it; the hint settles it."""
+def test_a_connector_brighter_than_the_end_face_is_told_by_its_chirp():
+    """A port reflection stronger than the end face: the chirps say which peak is the end face (the port and
+    the end face share the fibre's chirp per metre, the target carries the air's on top); the roles are in the
+    result, and the hint agrees."""
     inst = CLEAN_20_DB.with_(fibre_peaks=((0.5, 0.3), (1.5, 2.0)))
     result = calib.calibrate(build(inst, rng=1))
-    assert result.status is calib.Status.AMBIGUOUS and not result.success
-    assert "--fiber-range" in result.message and "1.5 m" in result.message and "10 m" in result.message
+    assert result.success and abs(result.distance_m - inst.distance_m) < 3 * result.distance_std_m + SLACK_M
+    roles = [(round(p["range_m"], 1), p["role"]) for p in result.peaks if "range_m" in p]
+    assert roles == [(0.5, "fibre"), (1.5, "fibre"), (10.0, "end-face"), (16.5, "target")]
+    assert result.peaks[-1]["role"] == "assignment" and result.peaks[-1]["probability"] > 0.99
     settled = calib.calibrate(build(inst, rng=1), fiber_range_m=10.0)
-    assert settled.success and abs(settled.distance_m - inst.distance_m) < 3 * settled.distance_std_m + SLACK_M
+    assert settled.success and settled.distance_m == result.distance_m
 
 
-def test_a_faint_peak_beyond_the_target_is_not_taken_for_it():
-    """A peak 72 dB below the end face beyond the target (a resampler image, stray light): the target is the
-    farthest peak within 60 dB of the strongest, the result is ambiguous and names the faint peak and
-    --target-range; with the hint the faint peak is the target, measured with its own (large) std."""
-    inst = CLEAN_20_DB.with_(targets=((6.5, 0.6), (12.0, 5e-4)), target_snr_db=40.0)
+def test_a_faint_peak_beyond_the_target_is_another_target_not_the_primary():
+    """A peak 72 dB below the end face beyond the target (stray light): an air path, so a second target,
+    measured at the coefficient of the strong one (the primary: the strongest target); with the hint the faint
+    peak is the primary, measured with its own (large) std."""
+    inst = CLEAN_20_DB.with_(targets=((6.5, 0.6), (12.0, 5e-4)), target_snr_db=40.0, primary=0)
     result = calib.calibrate(build(inst, rng=1))
-    assert result.status is calib.Status.AMBIGUOUS and not result.success
-    assert "--target-range" in result.message and "21.9997 m (-72 dB)" in result.message, result.message
+    assert result.success, result.message
     assert abs(result.distance_m - 6.5) < 3 * result.distance_std_m + SLACK_M   # the strong one was used
-    assert [round(t["distance_m"], 1) for t in result.targets] == [6.5]
+    assert [round(t["distance_m"], 1) for t in result.targets] == [6.5, 12.0]
+    faint = result.targets[1]
+    assert abs(faint["distance_m"] - 12.0) < 3 * faint["distance_std_m"] + SLACK_M
     hinted = calib.calibrate(build(inst, rng=1), target_range_m=22.0)
     assert hinted.success and abs(hinted.distance_m - 12.0) < 3 * hinted.distance_std_m + SLACK_M
     assert hinted.distance_std_m > 100 * result.distance_std_m

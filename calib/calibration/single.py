@@ -174,6 +174,7 @@ def reported(prepared: Prepared, search: SearchSettings, found: CalibrationResul
         clock=prepared.problem.clock,
         criterion=search.criterion,
         clock_test=prepared.clock_test.record() if prepared.clock_test is not None else {},
+        peaks=[dict(row) for row in prepared.peak_roles],
         order=len(bounds),
         order_test=order_test.record() if order_test is not None else {},
     )

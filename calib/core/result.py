@@ -134,6 +134,11 @@ class CalibrationResult:
     clock_test : dict
         With ``clock="auto"``: the end face's test for a tone, the clock ``chosen``
         (:func:`calib.pipeline.preparation.choose_clock`).
+    peaks : list of dict
+        Every peak of the distance spectrum with its role (fibre, end face, target, ghost) and the evidence,
+        and last the assignment's posterior probability (:func:`calib.pipeline.peaks.choose_peaks`).
+    fit_test : dict
+        Whether the compensated target is explained by the model (:func:`calib.pipeline.fit.fit_test`).
     order_test : dict
         When the order came from the data: the likelihood-ratio ``statistic``, its ``threshold`` and
         ``p_value``, the order ``chosen`` and each order's fit (:func:`calib.calibration.order.choose_order`).
@@ -194,6 +199,8 @@ class CalibrationResult:
     targets: list[dict[str, float]] = field(default_factory=list)
     order_test: dict[str, Any] = field(default_factory=dict)
     clock_test: dict[str, Any] = field(default_factory=dict)
+    peaks: list[dict[str, Any]] = field(default_factory=list)
+    fit_test: dict[str, Any] = field(default_factory=dict)
 
     @property
     def success(self) -> bool:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -26,9 +26,6 @@ from calib.dsp.spectrum import DistanceSpectrum, sidelobe_envelope
 
 from .separation import GRID_OVERSAMPLE, MIN_HALF_WIDTH_BINS, default_half_width
 
-if TYPE_CHECKING:
-    import numpy.typing as npt
-
 MIN_FREQUENCY_BINS = 8
 """Peaks nearer DC than this many bins are offsets and envelope, not reflections."""
 HINT_TOLERANCE = 0.05
@@ -38,12 +35,6 @@ PEAK_REACH_BINS = 16.0
 DYNAMIC_RANGE_DB = 100.0
 """Peaks more than this far below the strongest are not reflections: beyond a 16-bit DAQ's range, a feature
 there is leakage of a window or the numerical floor of a noise-free capture, whatever its local floor says."""
-TARGET_FLOOR_DB = 60.0
-"""Without a hint, the target is the farthest peak within this of the strongest. A fainter peak beyond it (a
-resampler image, stray light, a ghost of the ADC) is not taken for the target, nor silently dropped: the
-result is ambiguous and names ``--target-range``."""
-CHIRPED_RAD = 0.1
-"""A peak whose quadratic phase over the record exceeds this (and 5 sigma) is an air path, not a fibre one."""
 
 
 class Peak(NamedTuple):
@@ -88,6 +79,8 @@ class PeakChoice:
         Index in ``targets`` of the target the coefficient is calibrated on.
     ambiguity : str
         Empty, or why the end face is not sure (:func:`choose_peaks`).
+    roles : list of dict
+        Every peak with its role and the evidence, and the assignment's posterior (:func:`choose_peaks`).
     """
 
     peaks: list[Peak]
@@ -95,6 +88,7 @@ class PeakChoice:
     targets: tuple[Reflection, ...]
     primary: int
     ambiguity: str = ""
+    roles: tuple[dict[str, Any], ...] = ()
 
     @property
     def target(self) -> Reflection:
@@ -103,7 +97,7 @@ class PeakChoice:
 
 
 def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_range_m: float | None = None,
-                   target_range_m: float | None = None) -> PeakChoice:
+                   target_range_m: float | None = None, max_chirp_per_m: float = math.inf) -> PeakChoice:
     """Detect the peaks of ``spec``, fit them, and choose the end face and the targets (:func:`choose_peaks`).
 
     Parameters
@@ -115,6 +109,9 @@ def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_ra
     fiber_range_m, target_range_m : float, optional
         Hints: approximate ranges (m) of the end face and of the target on the
         reference-resampled axis (the target's includes the fibre).
+    max_chirp_per_m : float, optional
+        The largest chirp per metre a reflection can carry (:func:`max_chirp_per_metre`); peaks beyond it are
+        lines, not reflections.
     """
     size, n_fft = spec.size, spec.n_fft
     peaks = detect_peaks(spec.amplitude, size=size, n_fft=n_fft, window_name=spec.window,
@@ -128,11 +125,12 @@ def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_ra
     def chirp(i: int) -> tuple[float, float]:
         return peak_chirp(spec.spectrum, n_fft, size, peaks[i].bin, neighbours_bins=neighbours)
 
-    fiber_i, target_is, primary_i, ambiguity = choose_peaks(peaks, chirp, range_per_cycle_m, fiber_range_m,
-                                                            target_range_m)
+    fiber_i, target_is, primary_i, ambiguity, roles = choose_peaks(
+        peaks, chirp, range_per_cycle_m, fiber_range_m, target_range_m, resolution_m=range_per_cycle_m / size,
+        max_chirp_per_m=max_chirp_per_m)
     fiber = reflection(fiber_i)
     return PeakChoice(peaks=peaks, fiber=fiber, targets=tuple(reflection(i) for i in target_is),
-                      primary=target_is.index(primary_i), ambiguity=ambiguity)
+                      primary=target_is.index(primary_i), ambiguity=ambiguity, roles=tuple(roles))
 
 
 def local_floor(values: np.ndarray, block: int) -> np.ndarray:
@@ -224,39 +222,136 @@ def peak_chirp(spectrum: np.ndarray, n_fft: int, size: int, peak_bin: int, *,
     return float(coef[2]), float(math.sqrt(max(cov[2, 2], 0.0)))
 
 
-def weighted_median(values: npt.ArrayLike, weights: npt.ArrayLike) -> float:
-    """The value below which half the total weight lies."""
-    order = np.argsort(values)
-    cumulative = np.cumsum(np.asarray(weights)[order])
-    return float(np.asarray(values)[order][np.searchsorted(cumulative, 0.5 * cumulative[-1])])
+AIR_PRIOR_ODDS = 1e-3
+"""Prior odds of each air peak beyond the first: an assignment that needs one more air path than another must
+explain the chirps that much better. With no chirp to tell (no dispersion) the end face is the last peak but one
+(or the one before the hinted target)."""
+ASSIGNMENT_PROBABILITY = 0.99
+"""The posterior probability the chosen assignment of roles must reach; below it the result is ambiguous and
+names the runner-up and the option that settles it."""
+CHIRP_MODEL_RAD = 0.05
+"""The chirp model's own floor (rad over the record), added in quadrature to each peak's chirp std: what the
+straight-line fibre model leaves (a port before the delay fibre, a drift not linear in range) below it."""
+LINE_SIGMAS = 5.0
+"""A peak whose chirp exceeds the largest a reflection can carry (:func:`max_chirp_per_metre`) by this many
+sigma (a false-alarm probability of 3e-7) is no reflection: a line fixed in time (mains hum, 1/f noise), which
+reference resampling chirps strongly."""
+GHOST_RESOLUTIONS = 3.0
+"""An air peak within this many resolutions of twice another's air range, and weaker, is that one's double
+reflection between the end face and the target (a ghost), not a target."""
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """One hypothesis of :func:`assign_roles`: the end face, and the fit of every peak's chirp under it.
+
+    Attributes
+    ----------
+    end_face : int
+        Index of the end face among the peaks (fibre paths before it, air paths after it).
+    log_likelihood : float
+        ``-chi2 / 2`` of the chirps under the two-parameter model (fibre chirp per metre, air chirp per metre).
+    log_prior : float
+    fibre_per_metre, air_per_metre : float
+        The fitted chirps (rad over the record per metre of range, of air range).
+    """
+
+    end_face: int
+    log_likelihood: float
+    log_prior: float
+    fibre_per_metre: float
+    air_per_metre: float
+
+    @property
+    def log_posterior(self) -> float:
+        """Unnormalised log posterior."""
+        return self.log_likelihood + self.log_prior
+
+
+def max_chirp_per_metre(k_max: float, size: int, range_per_cycle_m: float, step: int = 1) -> float:
+    """The largest chirp (rad over the record) per metre of range a reflection can carry: an air path at the
+    largest coefficient ``k_max`` (:func:`calib.core.physics.default_bounds`), ``2 pi k step N**2 / range per
+    cycle`` (the air term ``pi (tau_air / tau_ref) k n**2`` of docs/model.md, section 3, over ``N`` samples of
+    ``step`` half cycles)."""
+    return 2 * math.pi * abs(k_max) * step * size**2 / range_per_cycle_m
+
+
+def fit_assignment(end_face: int, ranges: np.ndarray, chirps: np.ndarray, stds: np.ndarray,
+                   last: int) -> Assignment:
+    """The chirps of peaks ``0 .. last - 1`` under "peak ``end_face`` is the end face" (:func:`assign_roles`).
+
+    A fibre path of range ``r`` carries ``c r`` (none for a stable reference of one fibre type; a drift or a
+    delay fibre unlike the reference's give ``c != 0``); an air path at air range ``R`` beyond the end face
+    carries ``c r + a R``, the dispersion's chirp on top (docs/model.md, sections 3 and 7). ``(c, a)`` by
+    weighted least squares; each peak's std is its fit's and :data:`CHIRP_MODEL_RAD` in quadrature.
+    """
+    r, b = ranges[:last], chirps[:last]
+    sigma = np.hypot(stds[:last], CHIRP_MODEL_RAD)
+    air = np.where(np.arange(last) > end_face, r - ranges[end_face], 0.0)
+    design = np.column_stack([r, air]) / sigma[:, None]
+    coef, *_ = np.linalg.lstsq(design, b / sigma, rcond=None)
+    chi2 = float(np.sum((b / sigma - design @ coef) ** 2))
+    n_air = last - end_face - 1
+    return Assignment(end_face=end_face, log_likelihood=-0.5 * chi2,
+                      log_prior=(n_air - 1) * math.log(AIR_PRIOR_ODDS), fibre_per_metre=float(coef[0]),
+                      air_per_metre=float(coef[1]))
+
+
+def assign_roles(ranges: np.ndarray, chirps: np.ndarray, stds: np.ndarray, *, last: int,
+                 end_faces: Sequence[int]) -> list[Assignment]:
+    """Every end face of ``end_faces`` as a hypothesis over peaks ``0 .. last - 1``, by posterior, best first."""
+    fits = [fit_assignment(e, ranges, chirps, stds, last) for e in end_faces]
+    return sorted(fits, key=lambda a: -a.log_posterior)
+
+
+def posterior_probabilities(assignments: Sequence[Assignment]) -> np.ndarray:
+    """The assignments' posterior probabilities (they are taken as exhaustive)."""
+    logp = np.array([a.log_posterior for a in assignments])
+    weights = np.exp(logp - logp.max())
+    return weights / weights.sum()
+
+
+def ghosts(ranges: np.ndarray, amplitudes: np.ndarray, end_face: int, air: Sequence[int],
+           resolution_m: float) -> dict[int, int]:
+    """The air peaks that are double reflections: ``{ghost: target}`` where the ghost lies at twice the target's
+    air range (within :data:`GHOST_RESOLUTIONS`) and is weaker."""
+    found = {}
+    for j in air:
+        for i in air:
+            twice = 2 * (ranges[i] - ranges[end_face])
+            if i != j and amplitudes[j] < amplitudes[i] and \
+                    abs(ranges[j] - ranges[end_face] - twice) <= GHOST_RESOLUTIONS * resolution_m:
+                found[j] = i
+                break
+    return found
 
 
 def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]], range_per_cycle: float,
-                 fiber_hint: float | None, target_hint: float | None) -> tuple[int, list[int], int, str]:
-    """Indices of the end face, of every target behind it, and of the primary target; and what is ambiguous.
+                 fiber_hint: float | None, target_hint: float | None, *, resolution_m: float = 0.0,
+                 max_chirp_per_m: float = math.inf) -> tuple[int, list[int], int, str, list[dict[str, Any]]]:
+    """Indices of the end face, of every target behind it, and of the primary target; what is ambiguous; and
+    every peak with its role and the evidence.
 
-    The primary target is the farthest peak within :data:`TARGET_FLOOR_DB`
-    of the strongest (or the one nearest ``target_hint``); a fainter peak
-    beyond it makes the choice ambiguous. The end face is the peak nearest ``fiber_hint``; or else
-    the farthest *fibre-like* peak before the primary target. After reference
-    resampling every fibre path carries the same chirp per metre of range:
-    none for a stable reference and one fibre type, ``a T`` (drift) or
-    ``eps k`` (a delay fibre unlike the reference) otherwise; an air path
-    carries the dispersion chirp on top. ``chirp(i)`` is a peak's quadratic
-    phase over the record and its std (:func:`peak_chirp`); the common chirp
-    per metre is the precision-weighted median over the candidates (an air
-    path among them does not move it), and a candidate is
-    fibre-like within 5 sigma, 0.1 rad or a quarter of its own fibre chirp.
-    Every peak beyond the end face is a target.
+    The roles follow from a model of the chirps, not from thresholds (:func:`assign_roles`): after reference
+    resampling every fibre path carries the same chirp per metre of range, an air path that and the
+    dispersion's chirp per metre of air range. Each candidate end face is a hypothesis (fibre paths before it,
+    air paths after it), scored by the chirps' likelihood and the prior :data:`AIR_PRIOR_ODDS`; the most
+    probable is taken, and where its posterior probability is below :data:`ASSIGNMENT_PROBABILITY` the result
+    is ambiguous, naming the runner-up and ``--fiber-range``. Of the air peaks, those at twice another's air
+    range are its ghosts (:func:`ghosts`); the others are targets, and the primary target (the one the
+    coefficient is calibrated on) is the strongest of them, or the one nearest ``target_hint``.
+    ``fiber_hint`` fixes the end face. ``chirp(i)`` is a peak's quadratic phase over the record and its std
+    (:func:`peak_chirp`). A peak whose chirp no reflection can carry (beyond ``max_chirp_per_m`` times its
+    range by :data:`LINE_SIGMAS`) is a line (hum, 1/f), and takes no part.
 
     Returns
     -------
     fiber, targets, primary : int, list of int, int
     ambiguity : str
-        Empty, or why the choice is not sure: no fibre-like peak, a stronger
-        peak than the chosen end face before the target (it could be the end
-        face), or faint peaks beyond the target. The choice is made anyway;
-        the calibration's status says so.
+        Empty, or why the choice is not sure. The choice is made anyway; the calibration's status says so.
+    roles : list of dict
+        Every peak: ``range_m``, ``amplitude``, ``level_db`` (below the strongest), ``chirp_rad`` and its std,
+        ``role`` (``fibre``, ``end-face``, ``target``, ``ghost``, ``line``) and the assignment's posterior probability.
     """
     max_range = range_per_cycle / 2
     for name, hint in (("fiber_range_m", fiber_hint), ("target_range_m", target_hint)):
@@ -265,60 +360,71 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
     if len(peaks) < 2:
         raise InputError(f"found {len(peaks)} strong peak(s) in the reference-resampled spectrum; "
                          "need the fibre end face and a target behind it")
-    ranges = np.array([p.frequency * range_per_cycle for p in peaks])
+    all_ranges = np.array([p.frequency * range_per_cycle for p in peaks])
 
     def nearest(hint: float, name: str) -> int:
-        i = int(np.argmin(np.abs(ranges - hint)))
-        if abs(ranges[i] - hint) > HINT_TOLERANCE * hint + 1e-3:
-            raise InputError(f"no peak near {name} = {hint} m (nearest at {ranges[i]:.6g} m)")
+        i = int(np.argmin(np.abs(all_ranges - hint)))
+        if abs(all_ranges[i] - hint) > HINT_TOLERANCE * hint + 1e-3:
+            raise InputError(f"no peak near {name} = {hint} m (nearest at {all_ranges[i]:.6g} m)")
         return i
 
+    hinted = {name: nearest(hint, name) for name, hint in (("fiber_range_m", fiber_hint),
+                                                           ("target_range_m", target_hint)) if hint is not None}
+    measured = [chirp(i) for i in range(len(peaks))]
+    line = [abs(b) - LINE_SIGMAS * std > max_chirp_per_m * all_ranges[i] and i not in hinted.values()
+            for i, (b, std) in enumerate(measured)]
+    kept = [i for i in range(len(peaks)) if not line[i]]          # the reflections, by range
+    ranges = all_ranges[kept]
+    amplitudes = np.array([peaks[i].amplitude for i in kept])
+    chirps = np.array([measured[i][0] for i in kept])
+    stds = np.array([min(measured[i][1], 1e6) for i in kept])
+    hinted_target = kept.index(hinted["target_range_m"]) if "target_range_m" in hinted else None
+    hinted_fiber = kept.index(hinted["fiber_range_m"]) if "fiber_range_m" in hinted else None
+    last = len(kept)
+    no_end_face = InputError("no end-face peak before the target: the end face must lie nearer than the target "
+                             f"(peaks at {', '.join(f'{r:.6g}' for r in all_ranges)} m)")
+    if last < 2:
+        raise InputError(f"found {last} reflection(s) in the reference-resampled spectrum"
+                         + (f" (and {len(peaks) - last} line(s) no reflection can make)" if last < len(peaks) else "")
+                         + "; need the fibre end face and a target behind it")
+    if hinted_fiber is not None:
+        if hinted_fiber >= last - 1 or (hinted_target is not None and hinted_fiber >= hinted_target):
+            raise no_end_face
+        end_faces = [hinted_fiber]
+    else:
+        end_faces = list(range(hinted_target if hinted_target is not None else last - 1))
+    if not end_faces:
+        raise no_end_face
+    assignments = assign_roles(ranges, chirps, stds, last=last, end_faces=end_faces)
+    probabilities = posterior_probabilities(assignments)
+    best = assignments[0]
+    fiber = best.end_face
+    air = list(range(fiber + 1, last))
+    ghost_of = ghosts(ranges, amplitudes, fiber, air, resolution_m) if hinted_target is None else {}
+    targets = [j for j in air if j not in ghost_of]
+    primary = hinted_target if hinted_target is not None else max(targets, key=lambda j: amplitudes[j])
     ambiguity = ""
-    if target_hint is not None:
-        primary = nearest(target_hint, "target_range_m")
-        last = len(peaks)
-    else:
-        top = max(p.amplitude for p in peaks)
-        strong = [i for i, p in enumerate(peaks) if p.amplitude >= top * 10 ** (-TARGET_FLOOR_DB / 20)]
-        primary = strong[-1]
-        last = primary + 1
-        if last < len(peaks):
-            faint = ", ".join(f"{ranges[i]:.6g} m ({20 * math.log10(peaks[i].amplitude / top):.0f} dB)"
-                              for i in range(last, len(peaks)))
-            ambiguity = (f"the target is taken at {ranges[primary]:.6g} m, the farthest peak within "
-                         f"{TARGET_FLOOR_DB:.0f} dB of the strongest; fainter peaks lie beyond it at {faint} "
-                         "(a faint target, or a resampler image or stray light): give --target-range M")
-    if fiber_hint is not None:
-        fiber = nearest(fiber_hint, "fiber_range_m")
-    elif primary >= 1:
-        candidates = list(range(primary))
-        chirps = {i: chirp(i) for i in candidates}
-        slopes = np.array([chirps[i][0] / ranges[i] for i in candidates])
-        precision = np.array([(ranges[i] / max(chirps[i][1], 1e-12)) ** 2 for i in candidates])   # 1 / var(slope)
-        per_metre = weighted_median(slopes, precision)
-        per_metre_std = 1 / math.sqrt(precision.sum())
-
-        def fibre_like(i: int) -> bool:
-            b, std = chirps[i]
-            spread = math.hypot(std, per_metre_std * ranges[i])
-            return abs(b - per_metre * ranges[i]) < max(CHIRPED_RAD, 5 * spread, 0.25 * abs(per_metre) * ranges[i])
-
-        like = [i for i in candidates if fibre_like(i)]
-        strongest = max(candidates, key=lambda i: peaks[i].amplitude)
-        fiber = like[-1] if like else strongest
-        end_face_doubt = ""
-        if not like:
-            end_face_doubt = "no peak before the target looks like a fibre path (all carry unlike chirps)"
-        elif strongest != fiber:
-            end_face_doubt = (f"the end face is taken at {ranges[fiber]:.6g} m (the farthest fibre-like peak), but the "
-                         f"peak at {ranges[strongest]:.6g} m is stronger")
-        if end_face_doubt:
-            listed = ", ".join(f"{ranges[i]:.6g} m" for i in candidates)
-            end_face_doubt += f"; end-face candidates {listed}: give --fiber-range M (and --target-range M)"
-            ambiguity = "; ".join(a for a in (end_face_doubt, ambiguity) if a)
-    else:
-        fiber = -1
-    if fiber < 0 or fiber >= primary:
-        raise InputError("no end-face peak before the target: the end face must lie nearer than the target "
-                         f"(peaks at {', '.join(f'{r:.6g}' for r in ranges)} m)")
-    return fiber, list(range(fiber + 1, last)), primary, ambiguity
+    if probabilities[0] < ASSIGNMENT_PROBABILITY:
+        other = assignments[1]
+        ambiguity = (f"the end face is taken at {ranges[fiber]:.6g} m (posterior probability "
+                     f"{probabilities[0]:.3g}), but it may be the peak at {ranges[other.end_face]:.6g} m "
+                     f"({probabilities[1]:.3g}); end-face candidates "
+                     f"{', '.join(f'{ranges[a.end_face]:.6g} m' for a in assignments)}: "
+                     "give --fiber-range M (and --target-range M)")
+    top = float(max(p.amplitude for p in peaks))
+    role_of = {kept[i]: "fibre" if i < fiber else "end-face" if i == fiber else "ghost" if i in ghost_of else "target"
+               for i in range(last)}
+    roles = []
+    for i, p in enumerate(peaks):
+        row: dict[str, Any] = dict(range_m=float(all_ranges[i]), amplitude=float(p.amplitude),
+                                   level_db=float(20 * math.log10(p.amplitude / top)),
+                                   chirp_rad=float(measured[i][0]), chirp_std_rad=float(measured[i][1]),
+                                   role=role_of.get(i, "line"))
+        if i in kept and kept.index(i) in ghost_of:
+            row["ghost_of_m"] = float(ranges[ghost_of[kept.index(i)]])
+        if i in kept and kept.index(i) == primary:
+            row["primary"] = True
+        roles.append(row)
+    roles.append(dict(role="assignment", probability=float(probabilities[0]),
+                      fibre_chirp_per_m=best.fibre_per_metre, air_chirp_per_m=best.air_per_metre))
+    return kept[fiber], [kept[j] for j in targets], kept[primary], ambiguity, roles

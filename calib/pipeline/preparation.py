@@ -18,6 +18,7 @@ import numpy as np
 
 from calib.core.capture import Capture
 from calib.core.errors import InputError, check_choice
+from calib.core.physics import default_bounds
 from calib.core.result import html_table
 from calib.dsp.bands import phase_fit
 from calib.dsp.spectrum import check_window, distance_spectrum
@@ -25,7 +26,7 @@ from calib.dsp.spectrum import check_window, distance_spectrum
 from .compensation import CLOCKS, AirProblem, air_problem
 from .likelihood import PosteriorModel, joint_model, target_model
 from .objective import Objective
-from .peaks import Peak, PeakFit, Reflection, identify_peaks
+from .peaks import Peak, PeakFit, Reflection, identify_peaks, max_chirp_per_metre
 from .reference import STEP_FILL, ClockPhase, ReferenceResampled, resample_measurement
 from .separation import START_DEGREE, Separated, separate
 from .uncertainty import MAX_SNR_PER_SAMPLE, NoiseModel, noise_power, noise_variance, raw_noise_sigma
@@ -138,6 +139,8 @@ class Prepared:
         clock; a forced synthetic clock it rejects makes the result's status ``clock``.
     ambiguity : str
         Empty, or why the end face is not sure (:func:`calib.pipeline.peaks.choose_peaks`).
+    peak_roles : tuple of dict
+        Every peak with its role and the evidence (:func:`calib.pipeline.peaks.choose_peaks`).
     reference_delay_std_relative : float
         ``tau_ref``'s relative uncertainty, as given (every distance is proportional to it).
     half_width_bins : float or None
@@ -159,6 +162,7 @@ class Prepared:
     density: float | None = None
     clock_test: ClockTest | None = None
     ambiguity: str = ""
+    peak_roles: tuple[dict[str, Any], ...] = ()
     reference_delay_std_relative: float = 0.0
     half_width_bins: float | None = None
     capture: Capture | None = field(default=None, repr=False, compare=False)
@@ -424,8 +428,10 @@ def prepare_resampled(resampled: ReferenceResampled, settings: PrepareSettings) 
     y -= y.mean()   # a DC offset's sidelobes would reach every band: take it out (a real offset, not a peak)
     range_per_cycle = resampled.range_per_cycle_m
     spec = distance_spectrum(y, window)
+    (_, k_max), = default_bounds(resampled.tau_ref_s)
     choice = identify_peaks(spec, range_per_cycle_m=range_per_cycle, fiber_range_m=settings.fiber_range_m,
-                            target_range_m=settings.target_range_m)
+                            target_range_m=settings.target_range_m,
+                            max_chirp_per_m=max_chirp_per_metre(k_max, spec.size, range_per_cycle, resampled.step))
     timings["spectrum"] = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -457,7 +463,7 @@ def prepare_resampled(resampled: ReferenceResampled, settings: PrepareSettings) 
     return Prepared(resampled=resampled, n_fft=spec.n_fft, peaks=choice.peaks, fiber=fiber,
                     targets=(primary, *others), problem=problem, range_per_cycle_m=range_per_cycle, window=window,
                     noise_fiber=noise_fiber, timings_s=timings, density=settings.density, clock_test=clock_test,
-                    ambiguity=choice.ambiguity, half_width_bins=half_width_bins,
+                    ambiguity=choice.ambiguity, peak_roles=choice.roles, half_width_bins=half_width_bins,
                     reference_delay_std_relative=settings.reference_delay_std_s / resampled.tau_ref_s)
 
 
