@@ -286,7 +286,10 @@ IMPERFECTIONS = [
     Imperfection("channel skew of 30 samples", _AT_20_DB.with_(skew_s=30e-6)),
     Imperfection("an anti-alias filter at 0.4 fs on the measurement channel",
                  _AT_20_DB.with_(measurement_lowpass=(4, 0.4e6)), harmless=True),
+    Imperfection("reference fading to 3 % and 5 % (polarisation)",
+                 _AT_20_DB.with_(fading=((0.5, 0.02, 0.03), (1.4, 0.03, 0.05))), harmless=True),
     Imperfection("a small mode hop (20 MHz) mid-sweep", _AT_20_DB.with_(mode_hops=((1.0, 20e6),))),
+    Imperfection("a mode hop (1 GHz) late in the sweep", _AT_20_DB.with_(mode_hops=((1.6, 1e9),))),
     Imperfection("a large mode hop (2 GHz) mid-sweep", _AT_20_DB.with_(mode_hops=((1.0, 2e9),))),
     Imperfection("a target moving at 0.1 mm/s", _AT_20_DB.with_(velocity_m_per_s=1e-4)),
     Imperfection("several at once: stray, ghost, hum, connector, skew of 2 samples",
@@ -296,8 +299,6 @@ IMPERFECTIONS = [
 
 OPEN_IMPERFECTIONS = [
     # what the decisions issue still leaves open: each must come out right or flagged, and does not yet
-    Imperfection("reference fading to 3 % and 5 % (polarisation)",
-                 _AT_20_DB.with_(fading=((0.5, 0.02, 0.03), (1.4, 0.03, 0.05))), harmless=True),
     Imperfection("a target moving at 10 um/s", _AT_20_DB.with_(velocity_m_per_s=1e-5)),
     Imperfection("a target moving at 1 mm/s", _AT_20_DB.with_(velocity_m_per_s=1e-3)),
 ]

@@ -75,7 +75,10 @@ def test_a_one_coefficient_strategy_says_when_the_data_need_two():
     assert "likelihood ratio" in brent.message
     golden = calibrate_prepared(prepared, "optimistix", solver="golden")
     assert golden.status is Status.ORDER
-    assert calibrate_prepared(prepared, "brent", order=1).success     # forced: the user's choice
+    # forced, the user's choice: no order status, but the compensated target is no tone without k2 (50 um off
+    # at a stated 0.8 nm); the goodness-of-fit test says so
+    forced = calibrate_prepared(prepared, "brent", order=1)
+    assert forced.status is Status.MISFIT and forced.fit_test["p_value"] < 1e-4
 
 
 def test_two_pairs_of_bounds_need_the_order_too(small_prepared):

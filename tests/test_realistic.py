@@ -44,8 +44,8 @@ def test_right_or_flagged(case, window):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", [pytest.param(c, id=c.name) for c in OPEN_IMPERFECTIONS])
-@pytest.mark.xfail(strict=True, reason="open: reference fading is judged by amplitude, a moving target's misfit "
-                                       "is not tested yet (issue: every decision a statistic)")
+@pytest.mark.xfail(strict=True, reason="open: a moving target's Doppler chirp is absorbed by the coefficient "
+                                       "(10 um/s) or smears the target below detection (1 mm/s)")
 def test_open_imperfections_are_right_or_flagged(case):
     seed = 1
     try:
@@ -137,3 +137,42 @@ def test_a_stored_synthetic_clock_on_an_end_face_that_drifted_is_flagged():
     drifted = calibration.apply(build(CLEAN_20_DB.with_(drift_per_s=1e-6), rng=2))
     assert drifted.status is calib.Status.CLOCK and not drifted.success and "--clock auto" in drifted.message
     assert drifted.clock_test["chosen"] == "end-face"
+
+
+def test_a_mode_hop_is_a_misfit_and_without_the_test_it_is_metres_off(monkeypatch):
+    """A 1 GHz hop of the laser late in the sweep: the compensated target is no tone (a phase departure well
+    beyond the noise and material), so the status is misfit and says what remains. Without the test the same capture
+    is "converged", metres off."""
+    from calib.pipeline import fit
+
+    inst = CLEAN_20_DB.with_(mode_hops=((1.6, 1e9),))
+    capture = build(inst, rng=1)
+    result = calib.calibrate(capture)
+    assert result.status is calib.Status.MISFIT and not result.success
+    assert result.fit_test["p_value"] < fit.MISFIT_PROBABILITY and result.fit_test["off_peak_fraction"] > fit.MISFIT_FRACTION
+    assert "moving" in result.message and "hopped" in result.message
+    monkeypatch.setattr(fit, "MISFIT_FRACTION", float("inf"))
+    blind = calib.calibrate(capture)
+    assert blind.success and abs(blind.distance_m - inst.distance_m) > 100 * blind.distance_std_m
+
+
+def test_the_fit_test_rarely_fails_a_capture_the_model_explains():
+    """Clean captures at 20 dB and -30 dB per sample (noise far above the method's floor): the statistic is
+    chi-squared with 16 degrees of freedom, no p-value below the false-alarm probability."""
+    from calib.pipeline import fit
+
+    stats = []
+    for snr, seed in [(20.0, 1), (20.0, 2), (-30.0, 1), (-30.0, 2), (-30.0, 4), (-30.0, 5)]:
+        result = calib.calibrate(build(CLEAN_20_DB.with_(target_snr_db=snr), rng=seed))
+        assert result.success and result.fit_test["dof"] == 16
+        assert result.fit_test["p_value"] > fit.MISFIT_PROBABILITY, (snr, seed, result.fit_test)
+        stats.append(result.fit_test["statistic"])
+    assert 4 < np.median(stats[2:]) < 40          # the noise-dominated ones: around the degrees of freedom
+
+
+def test_a_fade_the_noise_swallows_is_still_a_dropout():
+    """The reference fading to 3 % at 10 dB per sample: its phase is lost in the noise there (the phase floor
+    says so), and the record is refused, saying where."""
+    inst = CLEAN_20_DB.with_(reference_snr_db=10.0, fading=((0.5, 0.02, 0.03),))
+    with pytest.raises(calib.InputError, match="drops out between 0.4"):
+        calib.calibrate(build(inst, rng=1))

@@ -20,6 +20,7 @@ from calib.core.errors import InputError
 from calib.core.physics import default_bounds
 from calib.core.result import CalibrationResult, Status
 from calib.pipeline.distance import measure_target, target_record
+from calib.pipeline.fit import describe, fit_test
 from calib.pipeline.objective import Objective
 from calib.pipeline.preparation import Prepared, clock_doubt, prepare
 from calib.pipeline.reference import ClockPhase
@@ -99,6 +100,7 @@ def calibrate_prepared(prepared: Prepared, method: str | Estimator = "sweep", *,
     order, order_test = decide_order(prepared, search, order_test)
     bounds = search_bounds(prepared, search.bounds, order, order_test)
     result = reported(prepared, search, *run_search(prepared, search, order, bounds, order_test), start=start)
+    result = with_fit_test(prepared, result)
     result, criterion_shift = with_uncertainty(prepared, search, result, replicates)
     scale = prepared.distance_scale(result.coefficient)
     result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
@@ -183,6 +185,14 @@ def reported(prepared: Prepared, search: SearchSettings, found: CalibrationResul
     return result
 
 
+def with_fit_test(prepared: Prepared, result: CalibrationResult) -> CalibrationResult:
+    """``result`` with the goodness of fit of its compensated target (:func:`calib.pipeline.fit.fit_test`), at
+    the reported coefficients and the compensated peak's air range."""
+    test = fit_test(prepared.problem, prepared.noise_target, result.coefficient, result.coefficient2,
+                    result.distance_m)
+    return result.replace(fit_test=test.record())
+
+
 def with_uncertainty(prepared: Prepared, search: SearchSettings, result: CalibrationResult,
                      replicates: int) -> tuple[CalibrationResult, float]:
     """``result`` with its noise figures and, but where the strategy gave its own (a posterior), the Fisher
@@ -250,8 +260,9 @@ def with_targets(prepared: Prepared, result: CalibrationResult) -> CalibrationRe
 
 def with_statuses(prepared: Prepared, result: CalibrationResult, order_test: OrderTest | None) -> CalibrationResult:
     """A successful ``result`` made ``ambiguous`` (the end face is not sure), ``clock`` (a synthetic clock on
-    an end face that is no tone) or ``order`` (the data need a coefficient the strategy does not search), and
-    ``flat`` where the data cannot place the coefficient (:func:`flat_check`)."""
+    an end face that is no tone), ``order`` (the data need a coefficient the strategy does not search) or,
+    failing those, ``misfit`` (the compensated target is not the model's tone, or its FWHM cannot be measured),
+    and ``flat`` where the data cannot place the coefficient (:func:`flat_check`)."""
     if prepared.ambiguity and result.success:
         result = result.with_status(Status.AMBIGUOUS, prepared.ambiguity)
     doubt = clock_doubt(prepared)
@@ -260,6 +271,11 @@ def with_statuses(prepared: Prepared, result: CalibrationResult, order_test: Ord
     if order_test is not None and result.order < order_test.order and result.success:
         result = result.with_status(Status.ORDER, f"likelihood ratio {order_test.statistic:.1f} "
                                                   f"> {order_test.threshold:g}")
+    # the specific diagnoses first: each of them leaves the compensated target unexplained too
+    if result.success and result.fit_test.get("misfit"):
+        result = result.with_status(Status.MISFIT, describe(result.fit_test))
+    elif result.success and not math.isfinite(result.fwhm_m):
+        result = result.with_status(Status.MISFIT, "the compensated target's FWHM cannot be measured: it is no peak")
     return flat_check(result)
 
 

@@ -33,6 +33,8 @@ class Status(enum.Enum):
              "the reference): the synthetic clock assumes one and is biased here; use --clock auto or end-face")
     ORDER = ("the data need a second coefficient (third-order dispersion) that this method does not search: "
              "use --method sweep, nlopt or optimistix, or --order 1 to force one")
+    MISFIT = ("the compensated target is not the tone the model predicts (a moving target, a mode hop, a second "
+              "reflection unresolved from the target): the note says what remains; the distance is not to be trusted")
     SWEEPS = ("the record's sweeps disagree beyond their uncertainties (a moving target, a reference drifting "
               "between sweeps, or sweeps that do not start where the first did): the note lists each sweep's "
               "distance; calibrate one with --sweep-index")

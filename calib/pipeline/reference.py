@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from statistics import NormalDist
 from typing import Any, cast
 
 import numpy as np
@@ -30,7 +31,7 @@ from calib.dsp.fourier import ifft, rfft
 from calib.dsp.resample import resample
 from calib.dsp.spectrum import window
 
-from .peaks import DYNAMIC_RANGE_DB
+from .peaks import DYNAMIC_RANGE_DB, local_floor
 
 PHASE_OVERSAMPLE = 4
 """Coarse phase grid points per bin of beat bandwidth (>= 2 avoids aliasing the baseband)."""
@@ -126,7 +127,7 @@ def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference
     """The clock of a one-sweep record from its beat's band signal (``lo..hi`` cycles per sample): trimmed to
     where the beat is present, a dropout inside it refused, the half cycles before it
     (:func:`lead_in_half_cycles`) counted."""
-    first, last = _beat_extent(np.abs(band.values), band.spacing, fs)
+    first, last = _beat_extent(np.abs(band.values), band.spacing, fs, bandwidth=hi - lo)
     phase = band_phase(band, 0, last + 1)
     first, before = sweep_start(reference, band, first, phase)
     return ClockPhase(phase=phase[first:], spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
@@ -215,36 +216,84 @@ def unwrap(phase: np.ndarray) -> np.ndarray:
 
 
 DROPOUT_FRACTION = 0.25
-"""A beat weaker than this fraction of its median amplitude carries no usable phase."""
+"""A beat weaker than this fraction of its median amplitude is absent, for finding the sweeps of a record (the
+light's presence; :func:`beat_runs`). Whether its phase can clock across a weak stretch is judged by its SNR
+(:func:`phase_floor`)."""
+PHASE_SLIP_PROBABILITY = 1e-6
+"""The probability, over the whole record, that the noise slips the unwrapped reference phase by a turn where
+:func:`phase_floor` bridges a weak stretch: the beat is usable wherever its amplitude keeps the phase noise that
+far from a slip, however faint it is against its median (polarisation fading to a few per cent)."""
+NUMERIC_FLOOR = 1e-9
+"""The band signal's noise is taken as at least this fraction of its median amplitude (rounding, a quantiser)."""
 
 
-def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float) -> tuple[int, int]:
+def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float, *, bandwidth: float = 0.0) -> tuple[int, int]:
     """First and last grid points of the beat (its longest unbroken stretch); a dropout inside it is refused.
 
     A sweep starting from rest, or fading out, leaves short weak stretches at
     the ends: they are trimmed. Beat on both sides of a weak stretch longer
-    than 1 % of the record is a dropout: the phase across it is lost.
+    than 1 % of the record is a dropout, unless its phase stays usable across the stretch
+    (:func:`phase_floor`: a polarisation fade to a few per cent): then the stretch is bridged.
     """
     starts, stops = beat_runs(amplitude)
     if starts.size == 0:
         raise InputError("the reference beat is missing: no usable clock")
-    lengths = stops - starts
-    main = int(np.argmax(lengths))
-    others = np.delete(lengths, main)
-    if others.size and others.max() > 0.01 * amplitude.size:
-        gap = np.argsort(lengths)[-2]
-        lo, hi = sorted((int(stops[min(main, gap)]), int(starts[max(main, gap)])))
-        raise InputError(f"the reference beat drops out between {lo * spacing / fs:.6g} s and "
-                         f"{hi * spacing / fs:.6g} s: "
-                         "its phase breaks there; crop the capture around the dropout or repair the reference channel "
-                         "(if the record holds several sweeps: calib calibrate finds them with --sweeps auto)")
-    return int(starts[main]), int(stops[main]) - 1
+    floor = phase_floor(amplitude, spacing * bandwidth)
+    while True:
+        lengths = stops - starts
+        main = int(np.argmax(lengths))
+        others = np.delete(lengths, main)
+        if not (others.size and others.max() > 0.01 * amplitude.size):
+            return int(starts[main]), int(stops[main]) - 1
+        gap = int(np.argsort(lengths)[-2])
+        a, b = sorted((main, gap))
+        lo, hi = int(stops[a]), int(starts[b])
+        if not np.all(amplitude[lo:hi] > floor[lo:hi]):
+            raise InputError(f"the reference beat drops out between {lo * spacing / fs:.6g} s and "
+                             f"{hi * spacing / fs:.6g} s: "
+                             "its phase breaks there; crop the capture around the dropout or repair the reference "
+                             "channel (if the record holds several sweeps: calib calibrate finds them with "
+                             "--sweeps auto)")
+        keep = np.ones(starts.size, dtype=bool)        # bridge the fade: the runs a..b become one
+        keep[a + 1:b + 1] = False
+        stops = np.concatenate([stops[:a], [stops[b]], stops[b + 1:]])
+        starts = starts[keep]
 
 
 def beat_runs(amplitude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Grid runs ``[start, stop)`` where the beat is present (above :data:`DROPOUT_FRACTION` of its median)."""
-    present = np.concatenate([[False], amplitude > DROPOUT_FRACTION * np.median(amplitude), [False]])
-    edges = np.flatnonzero(np.diff(present.astype(np.int8)))
+    return _runs(amplitude > DROPOUT_FRACTION * np.median(amplitude))
+
+
+NOISE_BLOCK = 256
+"""Grid points of the blocks the band signal's local noise is read over (:func:`band_noise_sigma`)."""
+
+
+def band_noise_sigma(amplitude: np.ndarray, width: float = 0.0) -> np.ndarray:
+    """The band signal's local noise per component at each grid point: a robust std of its amplitude's
+    grid-to-grid steps in blocks of :data:`NOISE_BLOCK` (the beat's own amplitude changes far slower than the
+    grid), over ``sqrt(2 (1 - sinc(width)))``: the noise of neighbouring points is correlated by the band
+    (``width``: its width in cycles per grid step)."""
+    steps = np.abs(np.diff(amplitude, append=amplitude[-1:]))
+    correlation = float(np.sinc(width)) if width > 0 else 0.0
+    scale = 1.4826 / math.sqrt(2 * max(1 - correlation, 1e-6))
+    sigma = scale * local_floor(steps, min(NOISE_BLOCK, max(steps.size, 1)))
+    return np.maximum(sigma, NUMERIC_FLOOR * float(np.median(amplitude)))
+
+
+def phase_floor(amplitude: np.ndarray, width: float = 0.0) -> np.ndarray:
+    """The amplitude at each grid point below which the beat's phase may slip (:data:`PHASE_SLIP_PROBABILITY`
+    over the record; ``width`` as :func:`band_noise_sigma`'s).
+
+    At amplitude ``a`` and noise ``sigma`` per component the phase noise is ``sigma / a``; the phase of two
+    neighbouring grid points (oversampled: less than a quarter turn apart) slips a turn when their noise
+    difference, std ``sqrt(2) sigma / a``, exceeds ``pi / 2``. Bonferroni over the record's points."""
+    z = -NormalDist().inv_cdf(PHASE_SLIP_PROBABILITY / (2 * max(amplitude.size, 1)))
+    return 2 * math.sqrt(2) / math.pi * z * band_noise_sigma(amplitude, width)
+
+
+def _runs(present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], present, [False]]).astype(np.int8)))
     return edges[0::2], edges[1::2]
 
 
