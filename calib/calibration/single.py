@@ -271,8 +271,9 @@ def with_statuses(prepared: Prepared, result: CalibrationResult, order_test: Ord
     if order_test is not None and result.order < order_test.order and result.success:
         result = result.with_status(Status.ORDER, f"likelihood ratio {order_test.statistic:.1f} "
                                                   f"> {order_test.threshold:g}")
-    # the specific diagnoses first: each of them leaves the compensated target unexplained too
-    if result.success and result.fit_test.get("misfit"):
+    # the specific diagnoses first: each of them leaves the compensated target unexplained too. A grid's best
+    # point is off the optimum by design: its residual chirp is the grid's, which its std carries
+    if result.success and result.status is not Status.GRID and result.fit_test.get("misfit"):
         result = result.with_status(Status.MISFIT, describe(result.fit_test))
     elif result.success and not math.isfinite(result.fwhm_m):
         result = result.with_status(Status.MISFIT, "the compensated target's FWHM cannot be measured: it is no peak")
