@@ -238,7 +238,7 @@ def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float, *, bandwidth:
     starts, stops = beat_runs(amplitude)
     if starts.size == 0:
         raise InputError("the reference beat is missing: no usable clock")
-    floor = phase_floor(amplitude, spacing * bandwidth)
+    floor = None                                    # read only where a weak stretch must be judged
     while True:
         lengths = stops - starts
         main = int(np.argmax(lengths))
@@ -248,6 +248,8 @@ def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float, *, bandwidth:
         gap = int(np.argsort(lengths)[-2])
         a, b = sorted((main, gap))
         lo, hi = int(stops[a]), int(starts[b])
+        if floor is None:
+            floor = phase_floor(amplitude, spacing * bandwidth)
         if not np.all(amplitude[lo:hi] > floor[lo:hi]):
             raise InputError(f"the reference beat drops out between {lo * spacing / fs:.6g} s and "
                              f"{hi * spacing / fs:.6g} s: "
