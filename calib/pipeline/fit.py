@@ -22,6 +22,7 @@ import numpy as np
 from calib.dsp.dtft import evaluate, local_spectrum, refine_peak
 
 from .compensation import AirProblem, compensate, output_weights
+from .objective import air_frequency
 
 FIT_REACH_BINS = 8
 """Bins above the compensated peak's (``M``) the quadrature part is read at."""
@@ -83,7 +84,6 @@ class FitTest:
         return dict(asdict(self), false_alarm=MISFIT_PROBABILITY, material_fraction=MISFIT_FRACTION)
 
 
-
 def fit_test(problem: AirProblem, noise_power: float, k: float, k2: float, distance_m: float) -> FitTest:
     """The goodness of fit of the compensated target at ``(k, k2)``, its peak near air range ``distance_m``.
 
@@ -93,9 +93,9 @@ def fit_test(problem: AirProblem, noise_power: float, k: float, k2: float, dista
     count = int(output.shape[0])
     weights = output_weights(count, "rectangular")
     spec = local_spectrum(output, 0.0, (FIT_REACH_BINS + 2) / count, weights=weights)
-    guess = (distance_m / problem.range_per_radian_m - problem.kappa0) * float(step) / (2 * math.pi)
+    guess = float(air_frequency(problem, distance_m, float(step)))
     guess = guess if math.isfinite(guess) else 0.0
-    peak, amplitude = refine_peak(spec, guess, 0.125 / count, points=17)
+    peak, _ = refine_peak(spec, guess, 0.125 / count, points=17)
     tone = complex(evaluate(spec, peak))
     n = np.arange(count)
     turned = np.asarray(output) * np.exp(-1j * (2 * math.pi * float(peak) * n + np.angle(tone)))

@@ -40,7 +40,7 @@ from calib.core.physics import tied_coefficient2
 from calib.dsp.dtft import LocalSpectrum, evaluate, local_spectrum
 
 from .compensation import AirProblem, air_problem
-from .objective import compensated_spectrum
+from .objective import air_frequency, compensated_spectrum
 from .uncertainty import NoiseModel
 
 if TYPE_CHECKING:
@@ -105,8 +105,7 @@ class JointModel:
         fiber = evaluate(self.fiber_spectrum, f_f * self.step, xp=xp)
         problem = self.problem_at(f_f, xp)
         _, spec, step = compensated_spectrum(problem, k, k2, xp=xp)
-        nu = (distance / problem.range_per_radian_m - problem.kappa0) * step / (2 * math.pi)   # inverse of air_range
-        target = evaluate(spec, nu, xp=xp)
+        target = evaluate(spec, air_frequency(problem, distance, step), xp=xp)
         return (_power(fiber) / self.noise_fiber) + (_power(target) / self.noise_target)
 
     def as_xp(self, xp: ModuleType) -> JointModel:
@@ -148,8 +147,7 @@ class TargetModel:
         k2 = theta[1] if self.order == 2 else tied_coefficient2(k)
         problem = self.problem
         _, spec, step = compensated_spectrum(problem, k, k2, xp=xp)
-        nu = (theta[-1] / problem.range_per_radian_m - problem.kappa0) * step / (2 * math.pi)
-        return _power(evaluate(spec, nu, xp=xp)) / self.noise_target
+        return _power(evaluate(spec, air_frequency(problem, theta[-1], step), xp=xp)) / self.noise_target
 
     def as_xp(self, xp: ModuleType) -> TargetModel:
         """The same model with its arrays in namespace ``xp``."""

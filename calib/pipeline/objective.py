@@ -118,6 +118,12 @@ def air_range(problem: AirProblem, nu: Array, step: Array) -> Array:
     return (problem.kappa0 + 2 * math.pi * nu / step) * problem.range_per_radian_m
 
 
+def air_frequency(problem: AirProblem, distance_m: Array, step: Array) -> Array:
+    """Frequency (cycles per output sample) of the compensated record at air range ``distance_m``: the inverse
+    of :func:`air_range`."""
+    return (distance_m / problem.range_per_radian_m - problem.kappa0) * step / (2 * math.pi)
+
+
 def evaluate_peak(problem: AirProblem, k: Array, k2: Array = 0.0, *, xp: ModuleType = np,
                   with_fwhm: bool | str = True, fwhm_rounds: int = FWHM_REPORT_ROUNDS) -> tuple[Array, Any, Array]:
     """Amplitude, FWHM (m) and air range (m) of the compensated peak at ``(k, k2)``.

@@ -412,17 +412,18 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
                      f"{', '.join(f'{ranges[a.end_face]:.6g} m' for a in assignments)}: "
                      "give --fiber-range M (and --target-range M)")
     top = float(max(p.amplitude for p in peaks))
-    role_of = {kept[i]: "fibre" if i < fiber else "end-face" if i == fiber else "ghost" if i in ghost_of else "target"
-               for i in range(last)}
+    position = {peak: i for i, peak in enumerate(kept)}          # a peak's index among the reflections
     roles = []
     for i, p in enumerate(peaks):
+        j = position.get(i)
+        role = ("line" if j is None else "fibre" if j < fiber else "end-face" if j == fiber
+                else "ghost" if j in ghost_of else "target")
         row: dict[str, Any] = dict(range_m=float(all_ranges[i]), amplitude=float(p.amplitude),
                                    level_db=float(20 * math.log10(p.amplitude / top)),
-                                   chirp_rad=float(measured[i][0]), chirp_std_rad=float(measured[i][1]),
-                                   role=role_of.get(i, "line"))
-        if i in kept and kept.index(i) in ghost_of:
-            row["ghost_of_m"] = float(ranges[ghost_of[kept.index(i)]])
-        if i in kept and kept.index(i) == primary:
+                                   chirp_rad=float(measured[i][0]), chirp_std_rad=float(measured[i][1]), role=role)
+        if j in ghost_of:
+            row["ghost_of_m"] = float(ranges[ghost_of[j]])
+        if j == primary:
             row["primary"] = True
         roles.append(row)
     roles.append(dict(role="assignment", probability=float(probabilities[0]),
