@@ -291,14 +291,13 @@ IMPERFECTIONS = [
     Imperfection("a small mode hop (20 MHz) mid-sweep", _AT_20_DB.with_(mode_hops=((1.0, 20e6),))),
     Imperfection("a mode hop (1 GHz) late in the sweep", _AT_20_DB.with_(mode_hops=((1.6, 1e9),))),
     Imperfection("a large mode hop (2 GHz) mid-sweep", _AT_20_DB.with_(mode_hops=((1.0, 2e9),))),
+    # a moving target: its Doppler chirp on this accelerating sweep is no dispersion's: misfit (the fit test), or at
+    # 1 mm/s smeared over 6 cm, a feature the smallest-of floor still detects (docs/model.md, section 8)
+    Imperfection("a target moving at 1 um/s", _AT_20_DB.with_(velocity_m_per_s=1e-6)),
+    Imperfection("a target moving at 10 um/s", _AT_20_DB.with_(velocity_m_per_s=1e-5)),
     Imperfection("a target moving at 0.1 mm/s", _AT_20_DB.with_(velocity_m_per_s=1e-4)),
+    Imperfection("a target moving at 1 mm/s", _AT_20_DB.with_(velocity_m_per_s=1e-3)),
     Imperfection("several at once: stray, ghost, hum, connector, skew of 2 samples",
                  _AT_20_DB.with_(targets=((6.5, 2.0), (8.5, 0.06), (13.0, 0.04)), primary=0,
                                  fibre_peaks=((0.5, 0.3), (1.5, 2.5)), hum=(50.0, 0.3, 6), skew_s=2e-6)),
-]
-
-OPEN_IMPERFECTIONS = [
-    # what the decisions issue still leaves open: each must come out right or flagged, and does not yet
-    Imperfection("a target moving at 10 um/s", _AT_20_DB.with_(velocity_m_per_s=1e-5)),
-    Imperfection("a target moving at 1 mm/s", _AT_20_DB.with_(velocity_m_per_s=1e-3)),
 ]

@@ -6,7 +6,7 @@ import pytest
 
 import calib
 
-from cases import IMPERFECTIONS, OPEN_IMPERFECTIONS
+from cases import IMPERFECTIONS
 from realistic import build
 
 CLEAN_20_DB = next(c.instrument for c in IMPERFECTIONS if c.name == "clean, 20 dB")
@@ -40,20 +40,6 @@ def test_right_or_flagged(case, window):
     for seed in seeds:
         clean = calib.calibrate(build(CLEAN_20_DB, rng=seed), window=window) if case.harmless else None
         _judge(case, calib.calibrate(build(case.instrument, rng=seed), window=window), clean)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("case", [pytest.param(c, id=c.name) for c in OPEN_IMPERFECTIONS])
-@pytest.mark.xfail(strict=True, reason="open: a moving target's Doppler chirp is absorbed by the coefficient "
-                                       "(10 um/s) or smears the target below detection (1 mm/s)")
-def test_open_imperfections_are_right_or_flagged(case):
-    seed = 1
-    try:
-        result = calib.calibrate(build(case.instrument, rng=seed))
-    except calib.InputError as error:
-        raise AssertionError(f"refused: {error}") from None
-    clean = calib.calibrate(build(CLEAN_20_DB, rng=seed)) if case.harmless else None
-    _judge(case, result, clean)
 
 
 def test_the_clock_follows_the_end_face():
@@ -116,10 +102,13 @@ def test_frequency_noise_too_fast_for_the_clock_says_so():
 @pytest.mark.parametrize("window", ["rectangular", "hann"])
 def test_no_resampler_images_near_nyquist(window):
     """A k-clock beat up to 0.49 fs (raw over resampled rate 1.2, noise-free: nothing hides an image): the
-    spectrum holds the four reflections and nothing else."""
+    spectrum holds the four reflections, and anything else the detector finds above the numerical floor lies
+    90 dB below the strongest (the cubic interpolation's own residue, far below any ADC's floor)."""
     case = next(c for c in IMPERFECTIONS if c.name.startswith("k-clock at 0.49 fs"))
     prepared = calib.prepare(build(case.instrument), window=window)
-    ranges = [p.frequency * prepared.range_per_cycle_m for p in prepared.peaks]
+    top = max(p.amplitude for p in prepared.peaks)
+    strong = [p for p in prepared.peaks if p.amplitude > top * 10 ** (-90 / 20)]
+    ranges = [p.frequency * prepared.range_per_cycle_m for p in strong]
     assert np.allclose(ranges, [0.5, 1.5, 10.0, 16.5], atol=1e-3), ranges
 
 
@@ -139,21 +128,84 @@ def test_a_stored_synthetic_clock_on_an_end_face_that_drifted_is_flagged():
     assert drifted.clock_test["chosen"] == "end-face"
 
 
-def test_a_mode_hop_is_a_misfit_and_without_the_test_it_is_metres_off(monkeypatch):
-    """A 1 GHz hop of the laser late in the sweep: the compensated target is no tone (a phase departure well
-    beyond the noise and material), so the status is misfit and says what remains. Without the test the same capture
-    is "converged", metres off."""
-    from calib.pipeline import fit
+def test_a_mode_hop_is_found_in_the_reference_phase_and_the_record_cut_before_it(monkeypatch):
+    """A 1 GHz hop of the laser late in the sweep: a step of the reference phase far beyond its noise, found
+    where it is; the record is calibrated on its part before the hop, right within its std. Without the search
+    for hops the same capture is "converged", metres off (the compensated target stays nearly a tone)."""
+    from calib.pipeline import reference
 
     inst = CLEAN_20_DB.with_(mode_hops=((1.6, 1e9),))
     capture = build(inst, rng=1)
     result = calib.calibrate(capture)
-    assert result.status is calib.Status.MISFIT and not result.success
-    assert result.fit_test["p_value"] < fit.MISFIT_PROBABILITY and result.fit_test["off_peak_fraction"] > fit.MISFIT_FRACTION
-    assert "moving" in result.message and "hopped" in result.message
-    monkeypatch.setattr(fit, "MISFIT_FRACTION", float("inf"))
+    assert result.success and abs(result.distance_m - inst.distance_m) < 3 * result.distance_std_m + SLACK_M
+    assert [round(h["time_s"], 3) for h in result.reference_hops] == [1.6]
+    assert result.reference_hops[0]["sigmas"] > 50
+    monkeypatch.setattr(reference, "phase_steps", lambda phase: [])
     blind = calib.calibrate(capture)
     assert blind.success and abs(blind.distance_m - inst.distance_m) > 100 * blind.distance_std_m
+
+
+def test_a_mode_hop_early_in_the_sweep_is_refused_saying_where():
+    """A hop at 0.4 s of a 2 s sweep: the longest hop-free part follows it, and the half cycles before that
+    part are lost in the hop: refused, with the time."""
+    with pytest.raises(calib.InputError, match=r"laser hopped at 0\.4 s"):
+        calib.calibrate(build(CLEAN_20_DB.with_(mode_hops=((0.4, 1e9),)), rng=1))
+
+
+def test_no_hops_in_a_noisy_reference_or_a_broad_laser():
+    """The hop search's false alarms: none in references at 3 and 10 dB per sample, nor with a 700 kHz laser."""
+    from calib.pipeline.reference import reference_phase
+
+    for inst in (CLEAN_20_DB.with_(reference_snr_db=10.0), CLEAN_20_DB.with_(reference_snr_db=3.0),
+                 CLEAN_20_DB.with_(linewidth_hz=7e5)):
+        capture = build(inst, rng=2)
+        assert reference_phase(np.asarray(capture.reference, float), capture.fs).hops == ()
+
+
+def test_a_target_moving_at_10_um_per_s_is_a_misfit_and_without_the_test_it_is_millimetres_off(monkeypatch):
+    """The Doppler term of a target at 10 um/s on an accelerating sweep is a chirp no dispersion gives: the
+    coefficient absorbs its quadratic part (2x off), the rest stays in the compensated target, which the fit
+    test finds (its bias bound beyond twice the std). Without the test: "converged", millimetres off."""
+    from calib.pipeline import fit
+
+    inst = CLEAN_20_DB.with_(velocity_m_per_s=1e-5)
+    capture = build(inst, rng=1)
+    result = calib.calibrate(capture)
+    assert result.status is calib.Status.MISFIT and result.fit_test["misfit"]
+    assert result.fit_test["bias_bound_m"] > fit.MISFIT_SIGMAS * result.distance_std_stat_m
+    monkeypatch.setattr(fit, "BIAS_PER_BIN", 0.0)
+    blind = calib.calibrate(capture)
+    assert blind.success and abs(blind.distance_m - inst.distance_m) > 1e-3
+
+
+def test_a_target_smeared_by_motion_is_detected_and_without_the_smallest_of_floor_it_is_metres_off(monkeypatch):
+    """At 1 mm/s the target smears over 6 cm (700 bins): its own block's median is the smear, but the lowest
+    floor around it is the noise's, so it is detected, taken as the target, and fails the fit test. With each
+    block's own median as the floor it vanishes, the end face is taken for the target: "converged", metres off."""
+    from calib.pipeline import peaks
+
+    inst = CLEAN_20_DB.with_(velocity_m_per_s=1e-3)
+    capture = build(inst, rng=1)
+    result = calib.calibrate(capture)
+    assert not result.success
+    assert any(p.get("role") == "target" and 16.7 < p["range_m"] < 16.9 for p in result.peaks)
+    monkeypatch.setattr(peaks, "FLOOR_NEIGHBOURS", 0)
+    blind = calib.calibrate(capture)
+    assert blind.success and abs(blind.distance_m - inst.distance_m) > 1.0
+
+
+def test_a_drift_during_a_linear_sweep_is_hidden_and_moves_the_coefficient_as_physics_says():
+    """What no single sweep can see (docs/model.md, section 8): a target drifting at v during a linear sweep adds
+    the Doppler shift v nu0 / mu to its range and the chirp of its range's change, ``pi v n**2 / (c tau_ref**2
+    mu)``, the shape of the air path's dispersion term: the coefficient comes out lower by ``v / (2 R tau_ref
+    mu)``, 1.6 % per um/s here, within its std of that, and the fit test passes."""
+    for v in (1e-6, -2e-6):
+        inst = CLEAN_20_DB.with_(mu_hz_per_s=(6.3e11, 0.0, 0.0), velocity_m_per_s=v)
+        result = calib.calibrate(build(inst, rng=1))
+        assert result.success and result.fit_test["p_value"] > 1e-4
+        implied = inst.coefficient - v / (2 * inst.distance_m * inst.tau_ref_s * 6.3e11)
+        assert abs(result.coefficient - implied) < 3 * result.coefficient_std, (v, result.coefficient, implied)
+        assert abs(result.coefficient - inst.coefficient) > 10 * result.coefficient_std
 
 
 def test_the_fit_test_rarely_fails_a_capture_the_model_explains():

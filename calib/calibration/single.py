@@ -20,7 +20,7 @@ from calib.core.errors import InputError
 from calib.core.physics import default_bounds
 from calib.core.result import CalibrationResult, Status
 from calib.pipeline.distance import measure_target, target_record
-from calib.pipeline.fit import describe, fit_test
+from calib.pipeline.fit import departure_std, describe, fit_test, material
 from calib.pipeline.objective import Objective
 from calib.pipeline.preparation import Prepared, clock_doubt, prepare
 from calib.pipeline.reference import ClockPhase
@@ -100,7 +100,7 @@ def calibrate_prepared(prepared: Prepared, method: str | Estimator = "sweep", *,
     order, order_test = decide_order(prepared, search, order_test)
     bounds = search_bounds(prepared, search.bounds, order, order_test)
     result = reported(prepared, search, *run_search(prepared, search, order, bounds, order_test), start=start)
-    result = with_fit_test(prepared, result)
+    result = with_fit_test(prepared, result).replace(reference_hops=list(prepared.resampled.clock.hops))
     result, criterion_shift = with_uncertainty(prepared, search, result, replicates)
     scale = prepared.distance_scale(result.coefficient)
     result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
@@ -239,9 +239,11 @@ def with_order_choice(result: CalibrationResult, order_test: OrderTest | None) -
 
 def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shift_m: float) -> CalibrationResult:
     """``result``'s distance std as the total of its statistical part and the systematic one
-    (:meth:`Prepared.systematic_relative`: ``tau_ref``'s and the end-face clock's scale; and the criterion's
-    shift), each kept apart."""
-    systematic = math.hypot(prepared.systematic_relative() * abs(result.distance_m), criterion_shift_m)
+    (:meth:`Prepared.systematic_relative`: ``tau_ref``'s and the end-face clock's scale; the criterion's
+    shift; and a significant departure of the compensated target from the model's tone that is too small to be
+    a misfit, :func:`calib.pipeline.fit.departure_std`), each kept apart."""
+    systematic = math.hypot(prepared.systematic_relative() * abs(result.distance_m), criterion_shift_m,
+                            departure_std(result.fit_test))
     total = math.hypot(result.distance_std_m, systematic)
     return result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
                           distance_std_m=total,
@@ -273,6 +275,9 @@ def with_statuses(prepared: Prepared, result: CalibrationResult, order_test: Ord
                                                   f"> {order_test.threshold:g}")
     # the specific diagnoses first: each of them leaves the compensated target unexplained too. A grid's best
     # point is off the optimum by design: its residual chirp is the grid's, which its std carries
+    if result.fit_test:
+        result = result.replace(fit_test={**result.fit_test,
+                                          "misfit": material(result.fit_test, result.distance_std_stat_m)})
     if result.success and result.status is not Status.GRID and result.fit_test.get("misfit"):
         result = result.with_status(Status.MISFIT, describe(result.fit_test))
     elif result.success and not math.isfinite(result.fwhm_m):

@@ -141,6 +141,9 @@ class CalibrationResult:
         and last the assignment's posterior probability (:func:`calib.pipeline.peaks.choose_peaks`).
     fit_test : dict
         Whether the compensated target is explained by the model (:func:`calib.pipeline.fit.fit_test`).
+    reference_hops : list of dict
+        The laser's mode hops found in the reference phase (:func:`calib.pipeline.reference.phase_steps`); the
+        record was calibrated on its part before the first.
     order_test : dict
         When the order came from the data: the likelihood-ratio ``statistic``, its ``threshold`` and
         ``p_value``, the order ``chosen`` and each order's fit (:func:`calib.calibration.order.choose_order`).
@@ -203,6 +206,7 @@ class CalibrationResult:
     clock_test: dict[str, Any] = field(default_factory=dict)
     peaks: list[dict[str, Any]] = field(default_factory=list)
     fit_test: dict[str, Any] = field(default_factory=dict)
+    reference_hops: list[dict[str, float]] = field(default_factory=list)
 
     @property
     def success(self) -> bool:

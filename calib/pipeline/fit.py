@@ -7,8 +7,9 @@ record is real (its amplitude may vary: a power envelope, fading) and its quadra
 ``P / 2`` per bin on average. So the quadrature energy ``E`` at the ``M`` bins above the peak's, times
 ``4 / P``, is chi-squared with ``2 M`` degrees of freedom where the model holds, beyond the method's own
 floor (:data:`MODEL_FLOOR`). A target the model does not explain (a Doppler chirp, a mode hop, a second
-reflection unresolved from it) puts a phase departure there: its p-value is tiny, and where the departure is
-material (:data:`MISFIT_FRACTION`) the calibration's status is ``misfit``.
+reflection unresolved from it) puts a phase departure there: its p-value is tiny, and where the departure could
+move the distance by more than twice its noise std (:func:`material`) the calibration's status is ``misfit``; a
+smaller significant departure enters the distance's budget (:func:`departure_std`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 from calib.dsp.dtft import evaluate, local_spectrum, refine_peak
 
 from .compensation import AirProblem, compensate, output_weights
-from .objective import air_frequency
+from .objective import air_frequency, air_range
 
 FIT_REACH_BINS = 8
 """Bins above the compensated peak's (``M``) the quadrature part is read at."""
@@ -32,12 +33,35 @@ capture (the band-pass's ends, the clock's last fraction of a sample): at most 4
 captures of tests/cases.py; 1e-9 is taken as known and not held against the model."""
 MISFIT_PROBABILITY = 1e-4
 """False-alarm probability of the test: a capture the model explains fails it this rarely."""
-MISFIT_FRACTION = 1e-3
-"""Materiality: a capture fails the test (significance) and is a misfit only where the quadrature energy beyond
-what noise and the floor explain exceeds this fraction of the peak's. At high SNR the test sees departures far too
-small to move the peak (end-face leakage into a weak target's band, a reference's clock jitter, a skew of a few
-samples: 1e-8 to 1e-4 of the peak's energy in tests/cases.py), while a target the model does not explain loses a
-large share of its energy to them (a mode hop: 15 to 30 %; a target at 0.1 mm/s: 40 %)."""
+BIAS_PER_BIN = 1.0
+"""How far (in bins of the compensated record) a phase departure of 1 rad rms at the tested bins can move the
+peak: a phase ripple of ``m`` cycles over the record and amplitude ``c`` puts ``c**2 / 4`` of the energy at bin
+``m`` above the peak (the quadrature part read) and moves a least-squares frequency by ``3 c / (pi**2 m)`` bins,
+so at most ``0.6 sqrt(excess)`` bins for ``m = 1``; 1 rounds it up."""
+
+
+MISFIT_SIGMAS = 2.0
+"""A significant departure that could move the distance by more than this many of its noise std is not the
+model's target: a bias no stated std should carry (a moving target, a mode hop). A smaller one is a systematic
+term of the distance's budget (:func:`departure_std`): at high SNR the test sees departures too small to matter
+as a fault (end-face leakage into a weak target's band, a reference's clock jitter), not too small to count."""
+
+
+def significant(record: dict[str, Any]) -> bool:
+    """Whether the fit test's p-value is below :data:`MISFIT_PROBABILITY`."""
+    return bool(record.get("p_value", 1.0) < MISFIT_PROBABILITY)
+
+
+def departure_std(record: dict[str, Any]) -> float:
+    """The distance's systematic term for a significant departure: its bound ``bias_bound_m``
+    (:func:`fit_test`); 0 where the test passes."""
+    return float(record.get("bias_bound_m", 0.0)) if significant(record) else 0.0
+
+
+def material(record: dict[str, Any], distance_std_m: float) -> bool:
+    """Whether a fit test's departure makes a misfit of a result whose noise std is ``distance_std_m``:
+    significant and able to move the distance by more than :data:`MISFIT_SIGMAS` of it."""
+    return significant(record) and not record.get("bias_bound_m", 0.0) <= MISFIT_SIGMAS * distance_std_m
 
 
 def chi2_sf_even(x: float, dof: int) -> float:
@@ -68,8 +92,9 @@ class FitTest:
         ``E / A**2``: the quadrature energy at those bins, as a share of the peak's.
     expected_fraction : float
         What noise and the floor put there: ``(M P / 2 + floor A**2) / A**2``.
-    misfit : bool
-        ``p_value < MISFIT_PROBABILITY`` and the excess over ``expected_fraction`` above :data:`MISFIT_FRACTION`.
+    bias_bound_m : float
+        How far the departure beyond ``expected_fraction`` could move the distance: ``BIAS_PER_BIN`` times the
+        square root of that excess, in bins of the compensated record (m of air range).
     """
 
     statistic: float
@@ -77,11 +102,11 @@ class FitTest:
     p_value: float
     off_peak_fraction: float
     expected_fraction: float
-    misfit: bool
+    bias_bound_m: float
 
     def record(self) -> dict[str, Any]:
         """The figures as a JSON-ready dict, the false-alarm probability beside them."""
-        return dict(asdict(self), false_alarm=MISFIT_PROBABILITY, material_fraction=MISFIT_FRACTION)
+        return dict(asdict(self), false_alarm=MISFIT_PROBABILITY)
 
 
 def fit_test(problem: AirProblem, noise_power: float, k: float, k2: float, distance_m: float) -> FitTest:
@@ -108,15 +133,18 @@ def fit_test(problem: AirProblem, noise_power: float, k: float, k2: float, dista
     p_value = chi2_sf_even(statistic, dof)
     fraction = off / top if top > 0 else math.inf
     expected = (FIT_REACH_BINS * noise_power / 2 + MODEL_FLOOR * top) / top if top > 0 else math.inf
+    bin_m = abs(float(air_range(problem, 1.0 / count, float(step)) - air_range(problem, 0.0, float(step))))
+    bias = BIAS_PER_BIN * math.sqrt(max(fraction - expected, 0.0)) * bin_m if math.isfinite(fraction) else math.inf
     return FitTest(statistic=float(statistic), dof=dof, p_value=p_value, off_peak_fraction=float(fraction),
-                   expected_fraction=float(expected),
-                   misfit=p_value < MISFIT_PROBABILITY and fraction - expected > MISFIT_FRACTION)
+                   expected_fraction=float(expected), bias_bound_m=float(bias))
+
 
 
 def describe(record: dict[str, Any]) -> str:
     """What a misfit's message says, from :meth:`FitTest.record`."""
     return (f"a phase departure of {100 * record['off_peak_fraction']:.3g} % of the compensated target's energy "
             f"remains, where noise and the method leave {100 * record['expected_fraction']:.2g} % (chi-squared "
-            f"{record['statistic']:.4g} with {record['dof']} degrees of freedom, p = {record['p_value']:.2g}): the "
+            f"{record['statistic']:.4g} with {record['dof']} degrees of freedom, p = {record['p_value']:.2g}), "
+            f"enough to move the distance by up to {record['bias_bound_m'] * 1e6:.3g} um: the "
             "target is not one tone after compensation: it may be moving, the laser may have hopped, or a second "
             "reflection lies within the resolution of it")

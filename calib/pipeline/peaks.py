@@ -43,6 +43,8 @@ class Peak(NamedTuple):
     bin: int          # bin of the zero-padded transform
     frequency: float  # cycles per sample (bin centre)
     amplitude: float  # normalised amplitude at that bin
+    snr_db: float = math.inf       # its power over the local noise floor's mean power
+    false_alarm: float = 0.0       # probability that noise alone puts a peak this high anywhere in the spectrum
 
 
 class PeakFit(NamedTuple):
@@ -142,20 +144,34 @@ def local_floor(values: np.ndarray, block: int) -> np.ndarray:
     return np.repeat(medians, block)[: values.size]
 
 
-def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: str = "rectangular",
-                 min_frequency: float = 0.0, snr: float = 10.0, sidelobe_margin: float = 10.0,
-                 floor_block: int = 512, valley: float = 0.5, valley_reach: int = 512) -> list[Peak]:
-    """Strong, genuine peaks of an amplitude spectrum, sorted by frequency.
+PEAK_FALSE_ALARM = 1e-6
+"""Probability that noise alone puts one peak anywhere in the spectrum above the detection threshold (CFAR)."""
+FLOOR_NEIGHBOURS = 4
+"""The floor at a bin is the lowest block median within this many blocks either side (a smallest-of CFAR): a
+feature wider than a block (a smeared, moving target) does not raise its own floor."""
 
-    A bin is a peak when it is a local maximum, ``snr`` times above the local
-    noise floor (the median of its block of ``floor_block`` bins: noise need
-    not be white, e.g. clock jitter from a noisy reference spreads skirts over
-    a band), ``sidelobe_margin`` times above the sidelobes that the window
-    puts there from every stronger peak (its sidelobe envelope), and
-    separated from every stronger peak nearby by a valley below ``valley``
-    times its own height (the ripple on a chirp-broadened peak has shallow
-    dips; two reflections have a deep one). That keeps a weak target a few
-    hundred bins from a strong end face.
+
+def false_alarm(power_ratio: np.ndarray | float, independent_bins: int) -> np.ndarray:
+    """Probability that noise puts a peak ``power_ratio`` times its mean power at one of ``independent_bins``
+    bins: the power of complex Gaussian noise at a bin is exponential, ``P(> T) = exp(-T)`` each."""
+    return np.minimum(1.0, independent_bins * np.exp(-np.asarray(power_ratio, dtype=float)))
+
+
+def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: str = "rectangular",
+                 min_frequency: float = 0.0, probability: float | None = None, sidelobe_margin: float = 10.0,
+                 floor_block: int = 512, valley: float = 0.5, valley_reach: int = 512) -> list[Peak]:
+    """Strong, genuine peaks of an amplitude spectrum, sorted by frequency, with their SNR and false alarm.
+
+    A bin is a peak when it is a local maximum above the local noise floor at the false-alarm probability
+    ``probability`` (:data:`PEAK_FALSE_ALARM`: a constant false-alarm rate detector). The floor is the
+    noise's mean power, from the median amplitude of blocks of ``floor_block`` bins (noise need not be white:
+    clock jitter from a noisy reference spreads skirts over a band), the lowest within
+    :data:`FLOOR_NEIGHBOURS` blocks; the threshold on the power over it is ``ln(N / probability)`` for the
+    ``N = size / 2`` independent bins. A peak must also stand ``sidelobe_margin`` times above the sidelobes
+    that the window puts there from every stronger peak (its sidelobe envelope), and be separated from every
+    stronger peak nearby by a valley below ``valley`` times its own height (the ripple on a chirp-broadened
+    peak has shallow dips; two reflections have a deep one). That keeps a weak target a few hundred bins from
+    a strong end face.
 
     Parameters
     ----------
@@ -164,12 +180,24 @@ def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: s
     size : int
         Length of the sequence before zero padding (bin widths are ``1/size``).
     """
+    probability = PEAK_FALSE_ALARM if probability is None else probability
     start = max(1, int(math.ceil(min_frequency * n_fft)))
     body = amplitude[start:-1]
     if body.size < 3:
         return []
-    floor = local_floor(body, max(16, int(floor_block * n_fft / size)))
-    local = (body[1:-1] > body[:-2]) & (body[1:-1] >= body[2:]) & (body[1:-1] > snr * floor[1:-1])
+    independent = max(1, size // 2)
+    block = max(16, int(floor_block * n_fft / size))
+    floor = local_floor(body, block)
+    if FLOOR_NEIGHBOURS:
+        medians = floor[::block]
+        padded = np.pad(medians, FLOOR_NEIGHBOURS, mode="edge")
+        lowest = np.min(np.lib.stride_tricks.sliding_window_view(padded, 2 * FLOOR_NEIGHBOURS + 1), axis=1)
+        floor = np.repeat(lowest, block)[: body.size]
+    noise_power = floor**2 / math.log(2)            # a Rayleigh amplitude's median is sigma sqrt(2 ln 2)
+    threshold = math.log(independent / probability)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(noise_power > 0, body**2 / noise_power, np.inf)
+    local = (body[1:-1] > body[:-2]) & (body[1:-1] >= body[2:]) & (ratio[1:-1] > threshold)
     candidates = np.flatnonzero(local) + start + 1
     candidates = candidates[np.argsort(amplitude[candidates])[::-1]][:4096]
     if candidates.size:
@@ -187,7 +215,12 @@ def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: s
                    for p in accepted if abs(c - p) <= reach):
                 continue          # part of a stronger, broadened peak
         accepted.append(int(c))
-    return [Peak(b, b / n_fft, float(amplitude[b])) for b in sorted(accepted)]
+    found = []
+    for b in sorted(accepted):
+        r = float(ratio[b - start])
+        found.append(Peak(b, b / n_fft, float(amplitude[b]), snr_db=float(10 * math.log10(r)) if r > 0 else -math.inf,
+                          false_alarm=float(false_alarm(r, independent))))
+    return found
 
 
 def fit_peak(y: np.ndarray, frequency: float, *, weights: np.ndarray | None = None,
@@ -277,30 +310,41 @@ def max_chirp_per_metre(k_max: float, size: int, range_per_cycle_m: float, step:
 
 
 def fit_assignment(end_face: int, ranges: np.ndarray, chirps: np.ndarray, stds: np.ndarray,
-                   last: int) -> Assignment:
+                   last: int, max_air_per_metre: float = math.inf) -> Assignment:
     """The chirps of peaks ``0 .. last - 1`` under "peak ``end_face`` is the end face" (:func:`assign_roles`).
 
     A fibre path of range ``r`` carries ``c r`` (none for a stable reference of one fibre type; a drift or a
     delay fibre unlike the reference's give ``c != 0``); an air path at air range ``R`` beyond the end face
     carries ``c r + a R``, the dispersion's chirp on top (docs/model.md, sections 3 and 7). ``(c, a)`` by
     weighted least squares; each peak's std is its fit's and :data:`CHIRP_MODEL_RAD` in quadrature.
+
+    ``a`` is the coefficient's, so its prior is uniform within ``+-max_air_per_metre`` (the largest
+    coefficient's, :func:`max_chirp_per_metre`): the likelihood is integrated over it (Laplace), and an
+    assignment pays the Occam factor ``sqrt(2 pi) std(a) / (2 max)`` for its air paths. With no air path
+    (``end_face == last - 1``: the target is a feature no reflection makes) there is no ``a`` to pay for.
     """
     r, b = ranges[:last], chirps[:last]
     sigma = np.hypot(stds[:last], CHIRP_MODEL_RAD)
+    n_air = last - end_face - 1
     air = np.where(np.arange(last) > end_face, r - ranges[end_face], 0.0)
-    design = np.column_stack([r, air]) / sigma[:, None]
+    design = (np.column_stack([r, air]) if n_air else r[:, None]) / sigma[:, None]
     coef, *_ = np.linalg.lstsq(design, b / sigma, rcond=None)
     chi2 = float(np.sum((b / sigma - design @ coef) ** 2))
-    n_air = last - end_face - 1
-    return Assignment(end_face=end_face, log_likelihood=-0.5 * chi2,
-                      log_prior=(n_air - 1) * math.log(AIR_PRIOR_ODDS), fibre_per_metre=float(coef[0]),
-                      air_per_metre=float(coef[1]))
+    occam = 0.0
+    if n_air and math.isfinite(max_air_per_metre):
+        covariance = np.linalg.pinv(design.T @ design)
+        occam = math.log(max(math.sqrt(2 * math.pi * max(covariance[1, 1], 0.0)) / (2 * max_air_per_metre),
+                             1e-300))
+        occam = min(occam, 0.0)
+    return Assignment(end_face=end_face, log_likelihood=-0.5 * chi2 + occam,
+                      log_prior=abs(n_air - 1) * math.log(AIR_PRIOR_ODDS), fibre_per_metre=float(coef[0]),
+                      air_per_metre=float(coef[1]) if n_air else 0.0)
 
 
 def assign_roles(ranges: np.ndarray, chirps: np.ndarray, stds: np.ndarray, *, last: int,
-                 end_faces: Sequence[int]) -> list[Assignment]:
+                 end_faces: Sequence[int], max_air_per_metre: float = math.inf) -> list[Assignment]:
     """Every end face of ``end_faces`` as a hypothesis over peaks ``0 .. last - 1``, by posterior, best first."""
-    fits = [fit_assignment(e, ranges, chirps, stds, last) for e in end_faces]
+    fits = [fit_assignment(e, ranges, chirps, stds, last, max_air_per_metre) for e in end_faces]
     return sorted(fits, key=lambda a: -a.log_posterior)
 
 
@@ -342,7 +386,11 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
     coefficient is calibrated on) is the strongest of them, or the one nearest ``target_hint``.
     ``fiber_hint`` fixes the end face. ``chirp(i)`` is a peak's quadratic phase over the record and its std
     (:func:`peak_chirp`). A peak whose chirp no reflection can carry (beyond ``max_chirp_per_m`` times its
-    range by :data:`LINE_SIGMAS`) is a line (hum, 1/f), and takes no part.
+    range by :data:`LINE_SIGMAS`) is a line (hum, 1/f), and takes no part; but where one lies beyond every
+    reflection, "the last reflection is the end face and the target is that feature" (a target smeared by its
+    motion) is a hypothesis too, with no air chirp to fit and the prior of one air path less than needed.
+    The air chirp per metre is the coefficient's (``max_chirp_per_m`` bounds it), so each assignment with air
+    paths pays its Occam factor (:func:`fit_assignment`).
 
     Returns
     -------
@@ -393,12 +441,21 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
         end_faces = [hinted_fiber]
     else:
         end_faces = list(range(hinted_target if hinted_target is not None else last - 1))
+    beyond = [i for i in range(len(peaks)) if line[i] and all_ranges[i] > ranges[-1]]
+    if not hinted and beyond:
+        end_faces.append(last - 1)    # the target may be a feature no reflection makes: a target moving fast
     if not end_faces:
         raise no_end_face
-    assignments = assign_roles(ranges, chirps, stds, last=last, end_faces=end_faces)
+    assignments = assign_roles(ranges, chirps, stds, last=last, end_faces=end_faces,
+                               max_air_per_metre=max_chirp_per_m)
     probabilities = posterior_probabilities(assignments)
     best = assignments[0]
     fiber = best.end_face
+    if fiber == last - 1:             # that one: the strongest feature beyond the end face is the target
+        smeared = max(beyond, key=lambda i: peaks[i].amplitude)
+        kept, ranges = kept + [smeared], np.append(ranges, all_ranges[smeared])
+        amplitudes = np.append(amplitudes, peaks[smeared].amplitude)
+        last += 1
     air = list(range(fiber + 1, last))
     ghost_of = ghosts(ranges, amplitudes, fiber, air, resolution_m) if hinted_target is None else {}
     targets = [j for j in air if j not in ghost_of]
@@ -419,7 +476,8 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
         role = ("line" if j is None else "fibre" if j < fiber else "end-face" if j == fiber
                 else "ghost" if j in ghost_of else "target")
         row: dict[str, Any] = dict(range_m=float(all_ranges[i]), amplitude=float(p.amplitude),
-                                   level_db=float(20 * math.log10(p.amplitude / top)),
+                                   level_db=float(20 * math.log10(p.amplitude / top)), snr_db=p.snr_db,
+                                   false_alarm=p.false_alarm,
                                    chirp_rad=float(measured[i][0]), chirp_std_rad=float(measured[i][1]), role=role)
         if j in ghost_of:
             row["ghost_of_m"] = float(ranges[ghost_of[j]])

@@ -54,6 +54,9 @@ class ClockPhase:
         starting from rest) or out is trimmed to where the beat is present.
     start_half_cycles : float
         Half cycles of the reference before ``phase[0]`` (0 unless trimmed).
+    hops : tuple of dict
+        The laser's mode hops found in the phase (:func:`phase_steps`): ``time_s``, ``step_rad`` (the step as
+        the band-limited phase shows it, modulo whole turns), ``sigmas``; the clock ends before the first.
     """
 
     phase: np.ndarray
@@ -61,6 +64,7 @@ class ClockPhase:
     band_hz: tuple[float, float]
     offset: int = 0
     start_half_cycles: float = 0.0
+    hops: tuple[dict[str, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -130,8 +134,79 @@ def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference
     first, last = _beat_extent(np.abs(band.values), band.spacing, fs, bandwidth=hi - lo)
     phase = band_phase(band, 0, last + 1)
     first, before = sweep_start(reference, band, first, phase)
-    return ClockPhase(phase=phase[first:], spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
-                      start_half_cycles=before)
+    phase = phase[first:]
+    steps = phase_steps(phase)
+    hops: tuple[dict[str, float], ...] = ()
+    if steps:
+        phase, hops = before_hop(phase, steps, band.spacing, fs, first)
+    return ClockPhase(phase=phase, spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
+                      start_half_cycles=before, hops=hops)
+
+
+HOP_PROBABILITY = 1e-6
+"""False-alarm probability, over the record, of finding a mode hop in a reference phase that has none."""
+HOP_LAG = 16
+"""Grid points either side of the lag-difference that reads a phase step (:func:`phase_steps`): wider than the
+band filter's step response, so a step counts whole."""
+HOP_FLOOR_RAD = 1e-3
+"""The phase noise is taken as at least this (rad): a step a few times it moves the clock by a thousandth of a
+cycle, nothing a distance can see; on a noise-free record the floor keeps the numerical residue from counting."""
+
+
+def phase_steps(phase: np.ndarray) -> list[tuple[int, float, float]]:
+    """The steps of the reference phase beyond its noise (a laser's mode hop: the optical frequency jumps, so
+    the phase jumps by ``2 pi tau_ref dnu``): ``(grid index, step rad, sigmas)`` each.
+
+    The lag difference ``phase[i + L] - 2 phase[i] + phase[i - L]`` (:data:`HOP_LAG`) is smooth where the sweep
+    is (its curvature times ``L**2``, taken out by a running mean over ``16 L``) and holds a step's height
+    ``+-S`` for ``L`` points either side of it. Its noise is read robustly per block (:data:`NOISE_BLOCK`); a
+    step is where the residual exceeds the Gaussian threshold of :data:`HOP_PROBABILITY` over the record
+    (Bonferroni), its position where the residual's lobes change sign.
+    """
+    lag = HOP_LAG
+    span = 16 * lag
+    if phase.size < 4 * span:
+        return []
+    curvature = phase[2 * lag:] - 2 * phase[lag:-lag] + phase[:-2 * lag]
+    sums = np.concatenate([[0.0], np.cumsum(curvature)])
+    trend = (sums[span:] - sums[:-span]) / span
+    residual = curvature[span // 2: span // 2 + trend.size] - trend       # centred at phase index i + lag
+    residual = residual[span:-span]                                       # the running mean's ends
+    sigma = np.maximum(local_floor(np.abs(residual), min(NOISE_BLOCK, residual.size)) / 0.6745, HOP_FLOOR_RAD)
+    z = np.abs(residual) / sigma
+    threshold = -NormalDist().inv_cdf(HOP_PROBABILITY / (2 * max(residual.size, 1)))
+    above = np.flatnonzero(z > threshold)
+    if above.size == 0:
+        return []
+    offset = span // 2 + lag + span                                       # residual index 0 in phase indices
+    groups = np.split(above, np.flatnonzero(np.diff(above) > span) + 1)   # a step's echo off the running mean
+    found = []
+    for group in groups:
+        lo, hi = int(group[0]), int(group[-1]) + 1
+        peak = lo + int(np.argmax(np.abs(residual[lo:hi])))      # the step, not its echo off the mean
+        signs = np.sign(residual[lo:hi])
+        flips = np.flatnonzero(np.diff(signs) != 0)
+        centre = lo + int(flips[np.argmin(np.abs(flips + lo - peak))]) + 1 if flips.size else peak
+        found.append((centre + offset, float(abs(residual[peak])), float(z[peak])))
+    return found
+
+
+def before_hop(phase: np.ndarray, steps: list[tuple[int, float, float]], spacing: float, fs: float,
+               offset: int) -> tuple[np.ndarray, tuple[dict[str, float], ...]]:
+    """The clock's part before the first mode hop, and the hops (times from the record's start); refused when
+    a later part is longer: the half cycles before it are lost in the hop, so the distance could not be
+    referred to the sweep's start."""
+    hops = tuple(dict(time_s=(offset + i) * spacing / fs, step_rad=step, sigmas=sigmas) for i, step, sigmas in steps)
+    cuts = [0] + [i for i, _, _ in steps] + [phase.size]
+    lengths = np.diff(cuts)
+    where = ", ".join(f"{h['time_s']:.6g} s ({h['step_rad']:.3g} rad, {h['sigmas']:.3g} sigma)" for h in hops)
+    if int(np.argmax(lengths)) != 0:
+        raise InputError(f"the laser hopped at {where} (steps of the reference phase beyond its noise, false-alarm "
+                         f"probability {HOP_PROBABILITY:g}): the longest hop-free part is not the first, and the "
+                         "half cycles before it are lost in the hop; crop the capture to that part "
+                         "(it then starts as a sweep of its own)")
+    end = max(cuts[1] - 2 * HOP_LAG, 0)
+    return phase[:end], hops
 
 
 EDGE_GRID = 8
