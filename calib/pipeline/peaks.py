@@ -135,13 +135,18 @@ def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_ra
                       primary=target_is.index(primary_i), ambiguity=ambiguity, roles=tuple(roles))
 
 
-def local_floor(values: np.ndarray, block: int) -> np.ndarray:
-    """Median of each block of ``block`` values, spread back over the block (a step-wise local floor)."""
+def block_medians(values: np.ndarray, block: int) -> np.ndarray:
+    """Median of each block of ``block`` values (the last may be shorter)."""
     full = values.size // block
     medians = np.median(values[: full * block].reshape(full, block), axis=1)    # one partition, not a loop
     if values.size > full * block:
         medians = np.append(medians, np.median(values[full * block:]))
-    return np.repeat(medians, block)[: values.size]
+    return medians
+
+
+def local_floor(values: np.ndarray, block: int) -> np.ndarray:
+    """Median of each block of ``block`` values, spread back over the block (a step-wise local floor)."""
+    return np.repeat(block_medians(values, block), block)[: values.size]
 
 
 PEAK_FALSE_ALARM = 1e-6
@@ -187,17 +192,15 @@ def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: s
         return []
     independent = max(1, size // 2)
     block = max(16, int(floor_block * n_fft / size))
-    floor = local_floor(body, block)
+    medians = block_medians(body, block)
     if FLOOR_NEIGHBOURS:
-        medians = floor[::block]
         padded = np.pad(medians, FLOOR_NEIGHBOURS, mode="edge")
-        lowest = np.min(np.lib.stride_tricks.sliding_window_view(padded, 2 * FLOOR_NEIGHBOURS + 1), axis=1)
-        floor = np.repeat(lowest, block)[: body.size]
-    noise_power = floor**2 / math.log(2)            # a Rayleigh amplitude's median is sigma sqrt(2 ln 2)
+        medians = np.min(np.lib.stride_tricks.sliding_window_view(padded, 2 * FLOOR_NEIGHBOURS + 1), axis=1)
     threshold = math.log(independent / probability)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(noise_power > 0, body**2 / noise_power, np.inf)
-    local = (body[1:-1] > body[:-2]) & (body[1:-1] >= body[2:]) & (ratio[1:-1] > threshold)
+    # the amplitude threshold: the noise's mean power is the median amplitude squared over ln 2 (a Rayleigh
+    # amplitude's median is sigma sqrt(2 ln 2)), times the threshold
+    level = np.repeat(medians * math.sqrt(threshold / math.log(2)), block)[: body.size]
+    local = (body[1:-1] > body[:-2]) & (body[1:-1] >= body[2:]) & (body[1:-1] > level[1:-1])
     candidates = np.flatnonzero(local) + start + 1
     candidates = candidates[np.argsort(amplitude[candidates])[::-1]][:4096]
     if candidates.size:
@@ -217,7 +220,7 @@ def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: s
         accepted.append(int(c))
     found = []
     for b in sorted(accepted):
-        r = float(ratio[b - start])
+        r = threshold * float(amplitude[b] / level[b - start]) ** 2 if level[b - start] > 0 else math.inf
         found.append(Peak(b, b / n_fft, float(amplitude[b]), snr_db=float(10 * math.log10(r)) if r > 0 else -math.inf,
                           false_alarm=float(false_alarm(r, independent))))
     return found

@@ -31,7 +31,7 @@ from calib.dsp.fourier import ifft, rfft
 from calib.dsp.resample import resample
 from calib.dsp.spectrum import window
 
-from .peaks import DYNAMIC_RANGE_DB, local_floor
+from .peaks import DYNAMIC_RANGE_DB, block_medians, local_floor
 
 PHASE_OVERSAMPLE = 4
 """Coarse phase grid points per bin of beat bandwidth (>= 2 avoids aliasing the baseband)."""
@@ -161,21 +161,26 @@ def phase_steps(phase: np.ndarray) -> list[tuple[int, float, float]]:
     is (its curvature times ``L**2``, taken out by a running mean over ``16 L``) and holds a step's height
     ``+-S`` for ``L`` points either side of it. Its noise is read robustly per block (:data:`NOISE_BLOCK`); a
     step is where the residual exceeds the Gaussian threshold of :data:`HOP_PROBABILITY` over the record
-    (Bonferroni), its position where the residual's lobes change sign.
+    (Bonferroni), its position where the residual's lobes change sign. It is read at every
+    :data:`PHASE_OVERSAMPLE`-th grid point (the band's own sampling; a step spans the lag either way).
     """
-    lag = HOP_LAG
+    every = PHASE_OVERSAMPLE        # the grid oversamples the band this much: every such point is enough
+    lag = HOP_LAG // every
     span = 16 * lag
-    if phase.size < 4 * span:
+    if phase.size < 4 * span * every:
         return []
+    phase = phase[::every]
     curvature = phase[2 * lag:] - 2 * phase[lag:-lag] + phase[:-2 * lag]
     sums = np.concatenate([[0.0], np.cumsum(curvature)])
     trend = (sums[span:] - sums[:-span]) / span
     residual = curvature[span // 2: span // 2 + trend.size] - trend       # centred at phase index i + lag
     residual = residual[span:-span]                                       # the running mean's ends
-    sigma = np.maximum(local_floor(np.abs(residual), min(NOISE_BLOCK, residual.size)) / 0.6745, HOP_FLOOR_RAD)
-    z = np.abs(residual) / sigma
+    size = np.abs(residual)
+    block = max(min(NOISE_BLOCK, residual.size), 1)
+    sigma = np.maximum(block_medians(size, block) / 0.6745, HOP_FLOOR_RAD)
     threshold = -NormalDist().inv_cdf(HOP_PROBABILITY / (2 * max(residual.size, 1)))
-    above = np.flatnonzero(z > threshold)
+    limit = np.repeat(threshold * sigma, block)[: residual.size]
+    above = np.flatnonzero(size > limit)
     if above.size == 0:
         return []
     offset = span // 2 + lag + span                                       # residual index 0 in phase indices
@@ -187,7 +192,7 @@ def phase_steps(phase: np.ndarray) -> list[tuple[int, float, float]]:
         signs = np.sign(residual[lo:hi])
         flips = np.flatnonzero(np.diff(signs) != 0)
         centre = lo + int(flips[np.argmin(np.abs(flips + lo - peak))]) + 1 if flips.size else peak
-        found.append((centre + offset, float(abs(residual[peak])), float(z[peak])))
+        found.append(((centre + offset) * every, float(size[peak]), float(threshold * size[peak] / limit[peak])))
     return found
 
 
