@@ -150,3 +150,14 @@ def test_quiet_silences_the_notes(tmp_path, scene_file, capsys):
     assert capsys.readouterr().err == "" and out.exists()
     assert main(["convert", str(out), str(tmp_path / "q.h5")]) == 0
     assert "wrote" in capsys.readouterr().err                          # without -q the note is there
+
+
+def test_channel_skew_is_taken_out_and_saved(capture_file, tmp_path):
+    """``--channel-skew S`` reaches the preparation and the calibration file keeps it for ``calib measure``."""
+    saved = tmp_path / "cal.json"
+    proc = run("calibrate", str(capture_file), "--json", "--points", "5", "--channel-skew", "2e-7",
+               "--save", str(saved))
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(saved.read_text())["channel_skew_s"] == 2e-7
+    bad = run("calibrate", str(capture_file), "--channel-skew", "1e3")
+    assert bad.returncode == 2 and "channel skew" in bad.stderr

@@ -78,3 +78,20 @@ def test_a_forked_child_transforms_a_batch(tmp_path):
 
 def test_workers_are_at_most_two_and_at_least_one():
     assert 1 <= fourier.fft_workers() <= 2
+
+
+@pytest.mark.parametrize("samples", [0.3, 2.75, -13.5])
+def test_shift_reads_a_tone_later_exactly_away_from_the_ends(samples):
+    """A tone below Nyquist read ``samples`` later is the tone at ``n + samples`` (closed form), within the
+    record; what lies beyond it reads as zero."""
+    n = np.arange(4096)
+    f = 0.3127
+    x = np.cos(2 * np.pi * f * n + 0.4) * np.hanning(n.size)          # no edges for the band limit to ring at
+    y = fourier.shift(x, samples)
+    expected = np.cos(2 * np.pi * f * (n + samples) + 0.4) * np.interp(n + samples, n, np.hanning(n.size),
+                                                                        left=0.0, right=0.0)
+    inner = slice(64, -64)
+    assert np.max(np.abs(y[inner] - expected[inner])) < 2e-3
+    assert np.array_equal(fourier.shift(x, 0.0), x)
+    with pytest.raises(ValueError):
+        fourier.shift(x, 5000.0)

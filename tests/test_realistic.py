@@ -228,3 +228,28 @@ def test_a_fade_the_noise_swallows_is_still_a_dropout():
     inst = CLEAN_20_DB.with_(reference_snr_db=10.0, fading=((0.5, 0.02, 0.03),))
     with pytest.raises(calib.InputError, match="drops out between 0.4"):
         calib.calibrate(build(inst, rng=1))
+
+
+def test_a_known_channel_skew_is_taken_out_and_kept_in_the_calibration_file(tmp_path):
+    """30 samples of skew chirp the end face on this accelerating sweep: the end-face clock is chosen, at
+    about ten times the clean capture's std. With ``channel_skew_s`` the measurement is read that much later:
+    the end face is a tone again (synthetic clock), the std the clean capture's, right within it; the
+    calibration file keeps the skew and measures a new capture with it."""
+    from calib.calibration.calfile import Calibration
+
+    inst = CLEAN_20_DB.with_(skew_s=30e-6)
+    capture = build(inst, rng=1)
+    clean = calib.calibrate(build(CLEAN_20_DB, rng=1))
+    skewed = calib.calibrate(capture)
+    corrected = calib.calibrate(capture, channel_skew_s=30e-6)
+    assert skewed.clock == "end-face" and skewed.distance_std_m > 3 * clean.distance_std_m
+    assert corrected.success and corrected.clock == "synthetic"
+    assert corrected.distance_std_m < 1.5 * clean.distance_std_m
+    assert abs(corrected.distance_m - inst.distance_m) < 3 * corrected.distance_std_m + SLACK_M
+    path = Calibration.from_result(corrected, capture, channel_skew_s=30e-6).save(tmp_path / "skew.json")
+    stored = Calibration.load(path)
+    assert stored.channel_skew_s == 30e-6
+    measured = stored.apply(build(inst, rng=2))
+    assert measured.success and abs(measured.distance_m - inst.distance_m) < 3 * measured.distance_std_m + SLACK_M
+    with pytest.raises(calib.InputError, match="channel skew"):
+        calib.calibrate(capture, channel_skew_s=1.0)

@@ -147,6 +147,9 @@ class Calibration:
         reference is refused).
     reference_delay_std_s : float
         Its standard uncertainty, as given when calibrating (a systematic part of every distance).
+    channel_skew_s : float
+        The measurement channel's known lag behind the reference (s) taken out when calibrating; every capture
+        measured with this calibration has it taken out too (the instrument's, like ``tau_ref``).
     clock, window : str
     density : float or None
         Synthetic clock density, if one was asked for.
@@ -178,6 +181,7 @@ class Calibration:
     coefficient_std_stat: float = math.nan
     open_covariance: list[list[float]] | None = None
     reference_delay_std_s: float = 0.0
+    channel_skew_s: float = 0.0
     order: int = 1
     clock: str = "synthetic"
     window: str = "rectangular"
@@ -196,7 +200,7 @@ class Calibration:
     def from_result(cls, result: Calibrated, capture: Capture, *, source: str | Path | None = None,
                     settings: dict[str, Any] | None = None, window: str = "rectangular",
                     density: float | None = None, reference_delay_std_s: float = 0.0,
-                    input_layout: dict[str, Any] | None = None,
+                    channel_skew_s: float = 0.0, input_layout: dict[str, Any] | None = None,
                     input_options: dict[str, float] | None = None) -> Calibration:
         """The calibration ``result`` found on ``capture`` (read from ``source``, if a file)."""
         if not result.success:
@@ -214,7 +218,7 @@ class Calibration:
             coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
             coefficient_covariance=result.coefficient_covariance_matrix().tolist() if result.order == 2 else None,
             reference_delay_s=capture.reference_delay_s, reference_delay_std_s=reference_delay_std_s,
-            clock=result.clock, window=window, density=density,
+            channel_skew_s=channel_skew_s, clock=result.clock, window=window, density=density,
             method=result.method, settings=dict(settings or {}), source=src,
             calibration_target={"distance_m": result.distance_m, "distance_std_m": result.distance_std_m,
                                 "fwhm_m": result.fwhm_m, "reference_fwhm_m": result.reference_fwhm_m,
@@ -237,7 +241,8 @@ class Calibration:
         return cls.from_result(result, capture, source=source, settings=settings.search.options(),
                                window=prepare.window, density=prepare.density,
                                reference_delay_std_s=prepare.reference_delay_std_s,
-                               input_layout=(layout or Layout()).record(), input_options=dict(scalars or {}))
+                               channel_skew_s=prepare.channel_skew_s, input_layout=(layout or Layout()).record(),
+                               input_options=dict(scalars or {}))
 
     def reading(self, given: dict[str, Any] | None = None,
                 options: dict[str, float] | None = None) -> tuple[Layout, dict[str, float], dict[str, str]]:
@@ -309,10 +314,12 @@ class Calibration:
                              f"calibration's ({self.reference_delay_s:.9g} s): the coefficient belongs to another "
                              "reference interferometer")
         start = time.perf_counter()
-        if prepared is None or prepared.problem.clock != self.clock or prepared.window != self.window:
+        if prepared is None or prepared.problem.clock != self.clock or prepared.window != self.window \
+                or prepared.resampled.skew_s != self.channel_skew_s:
             prepared = prepare(capture, window=self.window, clock=self.clock, density=self.density,
                                fiber_range_m=fiber_range_m, target_range_m=target_range_m,
-                               reference_delay_std_s=self.reference_delay_std_s)
+                               reference_delay_std_s=self.reference_delay_std_s,
+                               channel_skew_s=self.channel_skew_s)
         targets = [measure_target(prepared, target, self) for target in prepared.targets]
         primary = targets[0]                  # the primary target comes first
         lo, hi = self.validity.get("air_distance_m", [-math.inf, math.inf])

@@ -358,6 +358,10 @@ def _add_preparation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reference-delay-std", type=float, default=0.0, dest="reference_delay_std_s",
                    help="standard uncertainty of tau_ref (s): a systematic part of every distance, which is "
                         "proportional to tau_ref")
+    p.add_argument("--channel-skew", type=float, default=0.0, dest="channel_skew_s", metavar="S",
+                   help="known lag of the measurement channel behind the reference (s; a cable, a filter's "
+                        "latency), taken out before resampling and stored in the calibration file; one capture "
+                        "cannot see it")
 
 
 SUBMIT = ("Upload a capture to a calibration service and start its calibration (a job). The token may come from the "

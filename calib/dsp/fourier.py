@@ -111,3 +111,18 @@ def fast_length(target: int, *, real: bool = False) -> int:
         products = grown
     return min([best] + [value for value in products if value >= target])
 
+
+
+def shift(x: npt.ArrayLike, samples: float) -> np.ndarray:
+    """``x`` read ``samples`` later, band-limited: ``y[j] = x(j + samples)`` (a fractional delay of ``-samples``,
+    exact for a signal below Nyquist), what lies beyond the record read as zero. The record is zero-padded by
+    more than ``|samples|`` so that the transform's wrap falls in the padding."""
+    x = np.asarray(x, dtype=np.float64)
+    if samples == 0 or x.size == 0:
+        return x.copy()
+    if not abs(samples) < x.size:
+        raise ValueError(f"a shift of {samples} samples leaves nothing of a record of {x.size}")
+    size = fast_length(x.size + int(np.ceil(abs(samples))) + 1, real=True)
+    spectrum = rfft(x, size)
+    spectrum *= np.exp(2j * np.pi * samples * np.fft.rfftfreq(size))
+    return np.fft.irfft(spectrum, size)[: x.size]

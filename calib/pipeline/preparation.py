@@ -273,11 +273,13 @@ class Prepared:
         sigma = self.raw_noise_sigma() if sigma is None else sigma
         raw = self.capture.measurement
         noisy = replace(self.capture, measurement=raw + sigma * rng.standard_normal(raw.size))
-        resampled = resample_measurement(noisy, clock=self.resampled.clock, step=self.resampled.step)
+        resampled = resample_measurement(noisy, clock=self.resampled.clock, step=self.resampled.step,
+                                         skew_s=self.resampled.skew_s)
         settings = PrepareSettings(window=self.window, clock=self.problem.clock, density=self.density,
                                    fiber_range_m=self.fiber.range_m, target_range_m=self.target.range_m,
                                    half_width_bins=self.half_width_bins,
-                                   reference_delay_std_s=self.reference_delay_std_relative * self.resampled.tau_ref_s)
+                                   reference_delay_std_s=self.reference_delay_std_relative * self.resampled.tau_ref_s,
+                                   channel_skew_s=self.resampled.skew_s)
         return prepare_resampled(resampled, settings)
 
     def raw_noise_sigma(self) -> float:
@@ -346,6 +348,9 @@ class PrepareSettings:
         Reference half cycles per resampled sample; default from the two channels
         (:func:`calib.pipeline.reference.measurement_step`: 1 unless the measurement's beats lie far below the
         resampled Nyquist frequency). The result does not depend on it beyond its noise.
+    channel_skew_s : float
+        A known lag of the measurement channel behind the reference (s), taken out before resampling
+        (:func:`calib.pipeline.reference.resample_measurement`); 0 by default, as one capture cannot see it.
     """
 
     window: str = "rectangular"
@@ -356,9 +361,12 @@ class PrepareSettings:
     half_width_bins: float | None = None
     reference_delay_std_s: float = 0.0
     step: int | None = None
+    channel_skew_s: float = 0.0
 
     def __post_init__(self) -> None:
         check_window(self.window)
+        if not math.isfinite(self.channel_skew_s):
+            raise InputError(f"channel_skew_s must be finite (s), got {self.channel_skew_s}")
         if not (math.isfinite(self.reference_delay_std_s) and self.reference_delay_std_s >= 0):
             raise InputError(f"reference_delay_std_s must be >= 0 (s), got {self.reference_delay_std_s}")
         check_choice(self.clock, ("auto",) + CLOCKS, "clock")
@@ -385,13 +393,14 @@ def prepare(capture: Capture, settings: PrepareSettings | None = None, *, refere
     """
     settings = prepare_settings(settings, options)
     start = time.perf_counter()
-    resampled = resample_measurement(capture, clock=reference_clock, step=settings.step)
+    resampled = resample_measurement(capture, clock=reference_clock, step=settings.step,
+                                     skew_s=settings.channel_skew_s)
     elapsed = time.perf_counter() - start
     prepared = prepare_resampled(resampled, settings)
     if settings.step is None and resampled.step > 1 and aliased(prepared):
         # a beat the raw periodogram missed came back from beyond the step's Nyquist frequency: every half cycle
         start = time.perf_counter()
-        resampled = resample_measurement(capture, clock=resampled.clock, step=1)
+        resampled = resample_measurement(capture, clock=resampled.clock, step=1, skew_s=settings.channel_skew_s)
         elapsed += time.perf_counter() - start
         prepared = prepare_resampled(resampled, settings)
     return replace(prepared, timings_s={"reference_resampling": elapsed, **prepared.timings_s}, capture=capture)

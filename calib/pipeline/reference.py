@@ -27,7 +27,7 @@ from calib.core.errors import InputError
 from calib.core.physics import C_M_PER_S
 from calib.core.progress import progress
 from calib.dsp.bands import BAND_TAPER, BandSignal, band_mask
-from calib.dsp.fourier import ifft, rfft
+from calib.dsp.fourier import ifft, rfft, shift
 from calib.dsp.resample import resample
 from calib.dsp.spectrum import window
 
@@ -86,6 +86,8 @@ class ReferenceResampled:
         the record is what a reference of delay ``tau_ref / step`` would have
         clocked. Its spectrum, peaks and bands are in that record's samples;
         the modulated clock's ``n`` and every coefficient are in half cycles.
+    skew_s : float
+        The measurement channel's lag behind the reference that was taken out (s; :func:`resample_measurement`).
     """
 
     samples: np.ndarray
@@ -93,6 +95,7 @@ class ReferenceResampled:
     clock: ClockPhase
     tau_ref_s: float
     step: int = 1
+    skew_s: float = 0.0
 
     @property
     def start_index(self) -> float:
@@ -380,12 +383,21 @@ def _runs(present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def resample_measurement(capture: Capture, *, clock: ClockPhase | None = None,
-                         step: int | None = None) -> ReferenceResampled:
+                         step: int | None = None, skew_s: float = 0.0) -> ReferenceResampled:
     """Stage 1: the measurement sampled at every peak and valley of the reference, or every ``step``-th
-    (default: :func:`measurement_step`, from the two channels) with the box sampler over the step."""
+    (default: :func:`measurement_step`, from the two channels) with the box sampler over the step.
+
+    ``skew_s``: a known lag of the measurement channel behind the reference (s: a longer cable, a digital
+    filter's latency, an ADC's channel delay); the measurement is read that much later
+    (:func:`calib.dsp.fourier.shift`, band-limited) before it is resampled. One capture cannot see a skew
+    (docs/model.md, section 7)."""
     clock = clock or reference_phase(capture.reference, capture.fs)
     skip = int(round(clock.offset * clock.spacing))          # raw samples before the (trimmed) clock
-    measurement = capture.measurement[skip:]
+    if not (math.isfinite(skew_s) and abs(skew_s) * capture.fs < capture.n_samples / 4):
+        raise InputError(f"channel skew {skew_s} s: it must be finite and under a quarter of the record "
+                         f"({capture.n_samples / 4 / capture.fs:.6g} s)")
+    measurement = capture.measurement[skip:] if not skew_s else \
+        shift(capture.measurement, skew_s * capture.fs)[skip:]
     if step is None:
         step = measurement_step(measurement, clock, capture.fs)
     if not (isinstance(step, (int, np.integer)) and step >= 1):
@@ -398,7 +410,7 @@ def resample_measurement(capture: Capture, *, clock: ClockPhase | None = None,
     if capture.measurement_scale != 1.0:
         samples *= capture.measurement_scale
     return ReferenceResampled(samples=samples, positions=out.positions + skip, clock=clock,
-                              tau_ref_s=capture.reference_delay_s, step=int(step))
+                              tau_ref_s=capture.reference_delay_s, step=int(step), skew_s=float(skew_s))
 
 
 SEGMENTS = 256
