@@ -44,10 +44,11 @@ BETA3_SMF = 1.2e-40       # SMF-28 at 1550 nm: S = 0.09 ps/nm^2/km
 
 
 def numpy_triangle(count=2, *, fs=1e6, duration=2.0, turn=0.03, mu=7e11, beta3=BETA3_SMF, fiber_m=10.0,
-                   air_m=(6.5,), snr_db=20.0, seed=0, start=0.0, delay_beta2=BETA2):
+                   air_m=(6.5,), snr_db=20.0, seed=0, start=0.0, delay_beta2=BETA2, velocity=0.0):
     """Both channels of a triangle record from the formulas of the model: ``Phi = x D(dw)`` on each path, the
     speed through each turn ``mu cos(pi u / turn)``; ``air_m`` per sweep (a target that moves);
-    ``delay_beta2``: delay fibre 2's (another batch than the reference's)."""
+    ``delay_beta2``: delay fibre 2's (another batch than the reference's); ``velocity`` (m/s): the target
+    moving all along, the carrier term ``omega0 2 v t / c`` included (1550 nm)."""
     rng = np.random.default_rng(seed)
     period = duration + turn
     n = int(round((count * duration + (count - 1) * turn) * fs))
@@ -64,10 +65,13 @@ def numpy_triangle(count=2, *, fs=1e6, duration=2.0, turn=0.03, mu=7e11, beta3=B
     delay = dw / VG + delay_beta2 * dw**2 / 2 + beta3 * dw**3 / 6         # delay fibre 2 (measurement paths)
     x_ref, x_fib = TAU_REF * VG, 2 * VG * fiber_m / C_M_PER_S
     air = np.asarray(air_m, dtype=float)[np.minimum(index.astype(int), len(air_m) - 1)]
+    moved = velocity * (t - t.mean())
+    air = air + moved
+    carrier = 2 * np.pi * C_M_PER_S / 1550e-9 * 2 * moved / C_M_PER_S
     sigma = 0.6 / math.sqrt(2 * 10 ** (snr_db / 10))
     reference = np.cos(x_ref * prop) + 0.01 * rng.standard_normal(n)
     measurement = (0.3 * np.cos(2 * VG * 0.4 / C_M_PER_S * delay) + np.cos(x_fib * delay)
-                   + 0.6 * np.cos(x_fib * delay + 2 * air / C_M_PER_S * dw) + sigma * rng.standard_normal(n))
+                   + 0.6 * np.cos(x_fib * delay + 2 * air / C_M_PER_S * dw + carrier) + sigma * rng.standard_normal(n))
     return calib.Capture(reference=reference, measurement=measurement, fs=fs, reference_delay_s=TAU_REF)
 
 
@@ -307,3 +311,40 @@ def test_a_record_that_starts_dark(small_capture):
     single = calib.calibrate(_dark_lead_in(small_capture, 0.06))
     truth = small_capture.metadata["truth"]["target_air_ranges_m"][0]
     assert single.success and abs(single.distance_m - truth) < 3 * single.distance_std_m
+
+
+def test_a_sawtooth_of_short_sweeps_starts_where_the_light_returns():
+    """Eight sweeps of 0.26 s with the simulator's fly-back (1 % of a sweep, 2.6 ms: shorter than the stretch
+    the onset is looked for in): each sweep's frame starts where the light comes back, the change point of
+    the reference's envelope, not at the lit end of the sweep before; one coefficient, every distance right.
+    (Taking the first lit sample of that stretch put the starts 2 ms early: status sweeps, 14 sigma off.)"""
+    from calib.pipeline.reference import light_onset
+
+    scene = multi_sweep_scene("sawtooth", count=8, measurement=40.0, reference=40.0)
+    scene = scene.replace(sweep=dataclasses.replace(scene.sweep, duration_s=0.26))
+    capture = calib.simulate(scene, rng=1)
+    truths = scene.sweep_truths()
+    fs = capture.fs
+    ref = np.asarray(capture.reference, dtype=float)
+    for truth in truths[1:3]:
+        onset = light_onset(ref, int(truth["start_s"] * fs) - 50, 64.0)
+        assert abs(onset - truth["start_s"] * fs) < 3, (onset, truth["start_s"] * fs)
+    result = calibrate_sweeps(capture)
+    assert result.success, result.message
+    for sweep in result.sweeps:
+        assert abs(sweep["distance_m"] - 6.5) < 3 * sweep["distance_std_m"] + 50e-9, sweep
+
+
+def test_a_triangle_of_a_target_moving_during_the_sweeps_is_a_sweeps_status_not_a_refusal():
+    """A target at 0.1 mm/s all along a triangle: the range's change chirps the up- and the down-sweep oppositely,
+    and their own coefficients, in the first sweep's frame, have opposite signs. No coefficient is shared: the
+    status is ``sweeps`` (it was an input error, exit 2), the message says why, each sweep's own calibration is
+    listed, and the JSON record has no combined distance."""
+    result = calibrate_sweeps(numpy_triangle(2, velocity=1e-4, beta3=0.0))
+    assert result.status is calib.Status.SWEEPS and not result.success
+    assert "opposite signs" in result.message and "moving" in result.message
+    signs = [math.copysign(1.0, s["coefficient"]) for s in result.sweeps]
+    assert len(result.sweeps) == 2 and signs[0] != signs[1]
+    record = result.to_dict()
+    assert record["status"] == "sweeps" and record["distance_m"] is None
+    json.dumps(record, allow_nan=False)

@@ -209,6 +209,16 @@ class JointSearch:
         return JointCoefficients(order=c.order, coefficient=k, coefficient2=k2, covariance=jac @ c.covariance @ jac.T)
 
 
+class OppositeSigns(InputError):
+    """The captures' own coefficients, carried to one frame, have opposite signs: no coefficient is shared.
+    ``single`` holds each capture's calibration alone (:func:`joint_search` raises it)."""
+
+    def __init__(self, message: str, single: Sequence[Any], signed: Sequence[float]) -> None:
+        super().__init__(message)
+        self.single = list(single)
+        self.signed = list(signed)
+
+
 def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, bounds: PairBounds | None = None,
                  maps: Sequence[FrameMap] | None = None) -> JointSearch:
     """The shared coefficient(s) of ``prepared``: each calibrated alone first (the start and the spread),
@@ -216,10 +226,10 @@ def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, boun
     prepared = list(prepared)
     maps = list(maps) if maps is not None else [FrameMap()] * len(prepared)
     single = [calibrate_prepared(p, bounds=_own_bounds(bounds, m), order=order) for p, m in zip(prepared, maps)]
-    signs = {math.copysign(1.0, m.direction * r.coefficient) for r, m in zip(single, maps)}
-    if len(signs) > 1:
-        raise InputError("the captures' coefficients have opposite signs (sweeps in opposite directions): "
-                         "calibrate up- and down-sweeps apart, or flip the down-sweeps' sign")
+    signed = [m.direction * r.coefficient for r, m in zip(single, maps)]
+    if len({math.copysign(1.0, k) for k in signed}) > 1:
+        raise OppositeSigns("the captures' coefficients have opposite signs (sweeps in opposite directions): "
+                            "calibrate up- and down-sweeps apart, or flip the down-sweeps' sign", single, signed)
     chosen = order is None
     if order is None:
         order = 2 if sum(r.order == 2 for r in single) * 2 > len(single) else 1

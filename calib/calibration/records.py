@@ -163,7 +163,7 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     search is the default one (the joint likelihood's, from each sweep's own dense sweep). ``layout``: the
     sweeps, found already.
     """
-    from .joint import FrameMap, joint_search
+    from .joint import FrameMap, OppositeSigns, joint_search
     from .single import given_settings
 
     settings = given_settings(settings, "sweep", options, lambda: Settings.build(**options))
@@ -176,7 +176,10 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     if order is None and any(s.direction < 0 for s in layout.spans):
         order = 2       # up and down sweeps differ by beta3's dispersion slope: k2 is free (module docstring)
     maps = [FrameMap(s.direction, s.frame_start) for s in layout.spans]
-    search = joint_search(prepared, order=order, bounds=settings.search.bounds, maps=maps)
+    try:
+        search = joint_search(prepared, order=order, bounds=settings.search.bounds, maps=maps)
+    except OppositeSigns as opposite:
+        return disagreeing(capture, layout, prepared, opposite, time.perf_counter() - start)
     d, cov, records = sweep_distances(capture, layout, prepared, search, origin)
     combined, combined_var, chi2 = combined_distance(d, cov)
     tau_rel = prepared[0].reference_delay_std_relative      # one reference delay: all sweeps' distances scale
@@ -195,6 +198,32 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
                         clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
                         reference_fwhm_m=first.fiber.fwhm_m, fwhm_m=records[0]["fwhm_m"],
                         covariance=shared.covariance, method=f"sweep, joint over {d.size} sweeps")
+
+
+def disagreeing(capture: Capture, layout: SweepLayout, prepared: Sequence[Prepared], opposite: Any,
+                elapsed_s: float) -> SweepsResult:
+    """The result of a record whose sweeps share no coefficient (their own coefficients, in the first sweep's
+    frame, have opposite signs: :class:`calib.calibration.joint.OppositeSigns`): status ``sweeps``, each
+    sweep's calibration alone, no combined distance. A target moving during the sweeps does this: its range's
+    change chirps an up-sweep and a down-sweep oppositely (docs/model.md, section 7)."""
+    records = [{**span.record(capture.fs), "coefficient": k, "distance_m": r.distance_m,
+                "distance_std_m": r.distance_std_m, "fwhm_m": r.fwhm_m, "single_coefficient": r.coefficient,
+                "single_coefficient_std": r.coefficient_std, "single_distance_m": r.distance_m,
+                "single_distance_std_m": r.distance_std_m, "single_status": r.status.name.lower()}
+               for span, r, k in zip(layout.spans, opposite.single, opposite.signed)]
+    listed = ", ".join(f"{k:.4g}" for k in opposite.signed)
+    message = (f"the sweeps' own coefficients have opposite signs in the first sweep's frame ({listed}): they share "
+               "no coefficient. A target moving during the sweeps chirps up- and down-sweeps oppositely; so does "
+               "a fibre that changed between them. Each sweep's calibration alone is listed")
+    order = max(r.order for r in opposite.single)
+    joint = _Joint(coefficient=math.nan, coefficient_std=math.nan, coefficient2=math.nan, coefficient2_std=math.nan,
+                   order=order, nfev=sum(r.nfev for r in opposite.single))
+    first = prepared[0]
+    return SweepsResult(layout=layout, joint=joint, sweeps=records, distance_m=math.nan, distance_std_m=math.nan,
+                        chi2=math.nan, status=Status.SWEEPS, message=message, elapsed_s=elapsed_s,
+                        clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
+                        reference_fwhm_m=first.fiber.fwhm_m, fwhm_m=records[0]["fwhm_m"],
+                        method=f"sweep, {len(records)} sweeps alone")
 
 
 def prepare_sweeps(capture: Capture, full: SweepLayout, layout: SweepLayout,

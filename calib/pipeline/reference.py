@@ -261,16 +261,25 @@ def half_cycles_since(band: BandSignal, start: int, onset: float) -> float:
 
 
 def light_onset(reference: np.ndarray, near: int, spacing: float) -> float:
-    """Raw sample where the light comes on: the reference's envelope crosses half its lit level, looked for a
-    few grid steps around ``near``."""
+    """Raw sample where the light comes on: the change point where the reference's envelope rises through half
+    its lit level, the rise nearest ``near`` within a few grid steps of it.
+
+    The envelope is ``|reference|`` averaged over a grid step, centred, so a step of the light crosses half its
+    level where the light comes on, to a fraction of the beat's period. A rise, not the first lit sample: the
+    stretch looked at may reach back over a short fly-back into the sweep before.
+    """
     reach = int(64 * spacing)
     lo, hi = max(0, near - reach), min(reference.size, near + reach)
     x = np.abs(np.asarray(reference[lo:hi], dtype=np.float64) - np.mean(reference[near:hi]))
     window = max(4, int(spacing))
     envelope = np.convolve(x, np.ones(window) / window, mode="same")
     lit = float(np.median(envelope[-window * 8:])) if envelope.size > window * 8 else float(envelope.max())
-    above = np.flatnonzero(envelope > 0.5 * lit)
-    return float(lo + (above[0] if above.size else near - lo))
+    above = envelope > 0.5 * lit
+    rises = np.flatnonzero(~above[:-1] & above[1:]) + 1
+    if rises.size:
+        return float(lo + rises[int(np.argmin(np.abs(lo + rises - near)))])
+    first = np.flatnonzero(above)
+    return float(lo + (first[0] if first.size else near - lo))
 
 
 def band_phase(band: BandSignal, start: int = 0, stop: int | None = None) -> np.ndarray:
