@@ -115,3 +115,79 @@ def test_the_realistic_preset():
     imp = scene.imperfections
     assert scene.reference.beta3_s3_per_m == 1e-40 and imp.laser_linewidth_hz == 1e5 and imp.adc_bits == 14
     assert imp.tau_ref_drift_per_s > 0 and imp.envelope and imp.delay_fiber_beta2_s2_per_m is not None
+
+
+def _short(scene, duration_s=0.05):
+    return scene.replace(sweep=calib.preset("paper-table1").sweep.__class__(
+        nu0_hz=193.54e12, mu_hz_per_s=(6.3e11, 0.0, 4.35e10), duration_s=duration_s))
+
+
+def test_a_moving_target_carries_the_carrier_term_and_a_mode_hop_steps_every_path():
+    """docs/model.md, section 7, written out here: a target at ``v`` has the beat phase ``omega(t) tau(t)``, so
+    on top of the swept part ``2 (R + v (t - T/2)) / c * dw`` it carries ``2 pi nu0 2 v (t - T/2) / c`` (the
+    carrier term, ~340x the swept part's change); a hop of ``dnu`` at ``t_h`` adds ``2 pi dnu`` to ``dw``."""
+    v, hop_t, hop_hz = 1e-4, 0.03, 2e7
+    base = _short(small_table1())
+    target = next(r for r in base.reflectors if r.kind == "target")
+    moving = base.replace(reflectors=tuple(Reflector("target", r.range_m, r.amplitude, velocity_m_per_s=v)
+                                           if r is target else r for r in base.reflectors),
+                          imperfections=Imperfections(mode_hops=((hop_t, hop_hz),)))
+    capture = calib.simulate(moving)
+    t = np.arange(capture.n_samples) / moving.fs_hz
+    s, ref = moving.sweep, moving.reference
+    mu0, _, mu2 = s.mu_hz_per_s
+    dw = 2 * np.pi * (mu0 * t + mu2 * t**3 / 3) + 2 * np.pi * hop_hz * (t >= hop_t)
+    fibre = dw / ref.vg_m_per_s + ref.beta2_s2_per_m * dw**2 / 2
+    x_ref = ref.tau_ref_s * ref.vg_m_per_s
+    np.testing.assert_allclose(capture.reference, np.cos(x_ref * fibre), atol=1e-9)
+    x_fib = 2 * ref.vg_m_per_s * moving.end_face.range_m / C_M_PER_S
+    moved = v * (t - s.duration_s / 2)
+    expected = 0.0
+    for r in moving.reflectors:
+        if r.kind == "target":
+            phase = x_fib * fibre + 2 * (r.range_m + moved) / C_M_PER_S * dw + 2 * np.pi * s.nu0_hz * 2 * moved / C_M_PER_S
+        else:
+            phase = 2 * ref.vg_m_per_s * r.range_m / C_M_PER_S * fibre
+        expected = expected + r.amplitude * np.cos(phase)
+    np.testing.assert_allclose(capture.measurement, expected, atol=1e-8)
+
+
+def test_fading_hum_flicker_skew_and_a_filter_are_what_they_declare():
+    """Each departure alone against what it says: the reference's amplitude at a fade's centre is its depth; hum
+    is its lines; the 1/f floor has its rms; a skewed measurement is the unskewed one read that much earlier; the
+    anti-alias filter is scipy's causal Butterworth over the whole record (the chunks carry its state)."""
+    from scipy.signal import butter, sosfilt
+
+    from calib.dsp.fourier import shift
+
+    base = _short(small_table1())
+    clean = calib.simulate(base)
+    t = np.arange(clean.n_samples) / base.fs_hz
+    faded = calib.simulate(base.replace(imperfections=Imperfections(reference_fading=((0.025, 0.002, 0.05),))))
+    window = np.abs(t - 0.025) < 2e-5
+    assert np.max(np.abs(faded.reference[window])) == pytest.approx(0.05, rel=0.02)
+    hummed = calib.simulate(base.replace(imperfections=Imperfections(hum=(50.0, 0.3, 4))))
+    lines = sum(0.3 / h * np.cos(2 * np.pi * 50.0 * h * t + 0.3 * h) for h in range(1, 5))
+    np.testing.assert_allclose(hummed.measurement - clean.measurement, lines, atol=1e-12)
+    flicker = calib.simulate(base.replace(imperfections=Imperfections(flicker_rms=0.1)), rng=3)
+    assert np.std(flicker.measurement - clean.measurement) == pytest.approx(0.1, rel=1e-6)
+    np.testing.assert_array_equal(flicker.reference, clean.reference)
+    skewed = calib.simulate(base.replace(imperfections=Imperfections(channel_skew_s=3.5e-6)))
+    inner = slice(200, -200)
+    np.testing.assert_allclose(skewed.measurement[inner], shift(clean.measurement, -3.5)[inner], atol=2e-3)
+    np.testing.assert_array_equal(skewed.reference, clean.reference)
+    filtered = calib.simulate(base.replace(imperfections=Imperfections(measurement_lowpass=(4, 2e5))),
+                              chunk_samples=7777)
+    np.testing.assert_allclose(filtered.measurement, sosfilt(butter(4, 2e5, fs=base.fs_hz, output="sos"),
+                                                             clean.measurement), atol=1e-9)
+
+
+def test_a_simulated_mode_hop_is_found_by_the_calibration():
+    """The simulator's hop through the pipeline: the reference phase's step is found where it was declared, and
+    the calibration is made on the sweep before it, right within its std."""
+    scene = small_table1(noise=Noise(measurement_snr_db=20.0, reference_snr_db=40.0),
+                         imperfections=Imperfections(mode_hops=((1.5, 1e9),)))
+    result = calib.calibrate(calib.simulate(scene, rng=1))
+    assert [round(h["time_s"], 3) for h in result.reference_hops] == [1.5]
+    target = next(r for r in scene.reflectors if r.kind == "target")
+    assert result.success and abs(result.distance_m - target.range_m) < 3 * result.distance_std_m + 50e-9

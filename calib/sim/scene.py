@@ -236,6 +236,10 @@ class Reflector:
         Targets only: amplitude of a sinusoidal range vibration (m).
     vibration_hz : float
         Targets only: frequency of that vibration (Hz).
+    velocity_m_per_s : float
+        Targets only: a constant speed along the beam (m/s, away positive), about ``range_m`` at the record's
+        middle. A moving or vibrating target's beat phase is the optical frequency times its delay: the carrier
+        term ``2 pi nu0 2 dR(t) / c`` is in, a few hundred times the swept part (docs/model.md, section 7).
     """
 
     kind: str
@@ -244,12 +248,14 @@ class Reflector:
     phase_rad: float = 0.0
     vibration_m: float = 0.0
     vibration_hz: float = 0.0
+    velocity_m_per_s: float = 0.0
 
     def __post_init__(self) -> None:
         _require(self.kind in REFLECTOR_KINDS, f"reflector kind must be one of {REFLECTOR_KINDS}, not {self.kind!r}")
         _require(self.range_m > 0, f"{self.kind} reflector: range_m must be positive (m)")
         _require(self.amplitude >= 0, f"{self.kind} reflector: amplitude must be >= 0")
         _require(self.kind == "target" or self.vibration_m == 0, "only targets vibrate (vibration_m)")
+        _require(self.kind == "target" or self.velocity_m_per_s == 0, "only targets move (velocity_m_per_s)")
 
 
 @dataclass(frozen=True)
@@ -291,6 +297,20 @@ class Imperfections:
         Dispersion of delay fibre 2 (the measurement interferometer's), when
         it is not the reference's fibre (another batch or type); ``None``: the
         reference's. The end face then carries a chirp of its own.
+    mode_hops : tuple of (float, float)
+        Laser mode hops: ``(time s, optical frequency step Hz)`` each, seen by every path.
+    reference_fading : tuple of (float, float, float)
+        Polarisation fading of the reference beat: ``(centre s, width s, depth)`` each, a Gaussian dip of its
+        amplitude down to ``depth``.
+    hum : tuple of float
+        Mains hum on the measurement channel: ``(mains Hz, amplitude of the fundamental, harmonics)``, the
+        ``h``-th harmonic ``1/h`` of the fundamental.
+    flicker_rms : float
+        RMS of a 1/f floor on the measurement channel (detector units).
+    channel_skew_s : float
+        The measurement channel sampled this much later than the reference (s).
+    measurement_lowpass : tuple of float
+        ``(order, cutoff Hz)``: a causal Butterworth low-pass (an anti-alias filter) on the measurement channel.
     """
 
     envelope: tuple[float, ...] = ()
@@ -301,9 +321,27 @@ class Imperfections:
     laser_linewidth_hz: float = 0.0
     delay_fiber_beta2_s2_per_m: float | None = None
     delay_fiber_beta3_s3_per_m: float | None = None
+    mode_hops: tuple[tuple[float, float], ...] = ()
+    reference_fading: tuple[tuple[float, float, float], ...] = ()
+    hum: tuple[float, ...] = ()
+    flicker_rms: float = 0.0
+    channel_skew_s: float = 0.0
+    measurement_lowpass: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "envelope", tuple(float(c) for c in self.envelope))
+        for name, width in (("mode_hops", 2), ("reference_fading", 3)):
+            rows = tuple(tuple(float(v) for v in row) for row in getattr(self, name))
+            _require(all(len(row) == width for row in rows), f"imperfections.{name}: rows of {width} numbers")
+            object.__setattr__(self, name, rows)
+        object.__setattr__(self, "hum", tuple(float(v) for v in self.hum))
+        object.__setattr__(self, "measurement_lowpass", tuple(float(v) for v in self.measurement_lowpass))
+        _require(len(self.hum) in (0, 3), "imperfections.hum is [mains Hz, amplitude, harmonics]")
+        _require(len(self.measurement_lowpass) in (0, 2), "imperfections.measurement_lowpass is [order, cutoff Hz]")
+        _require(all(w > 0 and 0 <= d <= 1 for _, w, d in self.reference_fading),
+                 "imperfections.reference_fading: widths > 0 s and depths in 0..1")
+        _require(self.flicker_rms >= 0, "imperfections.flicker_rms must be >= 0")
+        _require(self.channel_skew_s >= 0, "imperfections.channel_skew_s is the measurement's lag: >= 0 (s)")
         _require(self.adc_bits is None or 2 <= int(self.adc_bits) <= 32, "imperfections.adc_bits must be 2..32")
         _require(self.adc_full_scale > 0, "imperfections.adc_full_scale must be positive")
         _require(self.laser_linewidth_hz >= 0, "imperfections.laser_linewidth_hz must be >= 0 (Hz)")
