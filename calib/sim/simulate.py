@@ -13,8 +13,9 @@ Each channel is ``sum_p A_p cos(Phi_p + phase_p)`` plus whatever the scene
 declares (noise, envelope, quantisation, video phase, drift, vibration and
 motion with the carrier term, laser phase noise, mode hops, reference fading,
 hum and a 1/f floor, a channel skew, an anti-alias filter on the measurement).
-Samples are generated in chunks, so a full-size scene (2 s at 8 MHz) needs little more memory than its two output channels, and the
-random streams do not depend on the chunk size.
+Samples are generated in chunks, so a full-size scene (2 s at 8 MHz) needs
+little more memory than its two output channels, and the random streams do not
+depend on the chunk size (a 1/f floor is drawn whole, from a stream of its own).
 """
 
 from __future__ import annotations
