@@ -89,8 +89,12 @@ HARD_CASES = [
          k_rel=None, distance_m=None),
     Case("noisy reference, 10 dB per sample", lambda: base(noise=Noise(reference_snr_db=10.0)), sigmas=4.0,
          k_rel=None, distance_m=None),
+    # no dispersion: no chirp tells the end face from a target, the prior's guess (one target) is taken but the
+    # result is ambiguous; the hint (or the instrument's stored peak map) settles it
     Case("no dispersion (beta2 = 0)", lambda: with_reference(base(), beta2_s2_per_m=0.0), sigmas=4.0,
-         k_rel=None, distance_m=1e-6),
+         k_rel=None, distance_m=1e-6, status=Status.AMBIGUOUS),
+    Case("no dispersion, the end face hinted", lambda: with_reference(base(), beta2_s2_per_m=0.0), sigmas=4.0,
+         k_rel=None, distance_m=1e-6, options={"fiber_range_m": 10.0}),
     # 10x the dispersion makes k2 = 2 k**2 matter (0.03 rad over the record): the one-coefficient model carries it
     Case("strong dispersion, 10x the paper's coefficient", lambda: with_reference(base(), beta2_s2_per_m=230e-27),
          distance_m=0.1e-6),
@@ -100,8 +104,11 @@ HARD_CASES = [
     Case("sweep starting almost at rest", lambda: with_sweep(base(), mu_hz_per_s=(3e9, 6.3e11))),
     Case("strong nonlinearity, speed 5x across the sweep",
          lambda: with_sweep(base(fs_hz=2.0e6), mu_hz_per_s=(3e11, 0.0, 3e11))),
+    # 2 cm of air chirp the target too little to tell it from the end face: ambiguous unless hinted (the case is
+    # about the bands, so it is hinted)
     Case("target close behind the end face (bands nearly touch)",
-         lambda: with_reflectors(base(), *FIBRE, Reflector("target", 0.02, 0.6)), k_rel=0.1, distance_m=1e-7),
+         lambda: with_reflectors(base(), *FIBRE, Reflector("target", 0.02, 0.6)), k_rel=0.1, distance_m=1e-7,
+         options={"fiber_range_m": 10.0}),
     Case("target farther beyond the end face than its range",
          lambda: with_reflectors(base(), *FIBRE, Reflector("target", 25.0, 0.6))),
     Case("target farther, denser synthetic clock",

@@ -161,3 +161,15 @@ def test_channel_skew_is_taken_out_and_saved(capture_file, tmp_path):
     assert json.loads(saved.read_text())["channel_skew_s"] == 2e-7
     bad = run("calibrate", str(capture_file), "--channel-skew", "1e3")
     assert bad.returncode == 2 and "channel skew" in bad.stderr
+
+
+def test_peak_map_from_a_calibration_file(capture_file, tmp_path):
+    """``--peak-map CAL.json``: the stored end face is matched first, the match in the record's peaks."""
+    saved = tmp_path / "cal.json"
+    assert run("calibrate", str(capture_file), "--points", "5", "--save", str(saved)).returncode == 0
+    proc = run("calibrate", str(capture_file), "--json", "--points", "5", "--peak-map", str(saved))
+    assert proc.returncode == 0, proc.stderr
+    rows = [p for p in json.loads(proc.stdout)["peaks"] if p.get("role") == "peak-map"]
+    assert rows and rows[0]["matched"]
+    missing = run("calibrate", str(capture_file), "--peak-map", str(tmp_path / "none.json"))
+    assert missing.returncode == 2 and "no such calibration file" in missing.stderr

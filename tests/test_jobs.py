@@ -110,6 +110,28 @@ def test_a_calibration_job_gives_the_command_lines_record(service, files, tmp_pa
     assert abs(measured["distance_m"] - 6.5) < 3 * measured["distance_std_m"] + 50e-9
 
 
+def test_a_new_calibration_matches_the_instruments_peak_map_first(service, tmp_path):
+    """The service keeps each instrument's peak map with its calibrations: the next calibration of the
+    instrument looks for its end face there first, and says so in its peaks (the match's row); the first
+    calibration of an instrument has no map to match."""
+    first_file, second_file = capture_file(tmp_path, "map-a", 51), capture_file(tmp_path, "map-b", 52)
+    records = []
+    with service.client(service.tokens["calibrate"]) as client:
+        for path in (first_file, second_file):
+            capture = upload(client, path, "map-1")
+            accepted = client.post(f"{API}/calibrations", json={"capture": capture})
+            assert accepted.status_code == 202, accepted.text
+            job = wait(client, accepted.json()["job"])
+            assert job["state"] == "succeeded", job
+            records.append(client.get(f"{API}/calibrations/{job['result']}").json())
+    assert not any(p.get("role") == "peak-map" for p in records[0]["peaks"])
+    assert [p["range_m"] for p in records[0]["calibration_record"]["peak_map"] if p["role"] == "end-face"] == \
+        [pytest.approx(10.0, abs=1e-3)]
+    matched = [p for p in records[1]["peaks"] if p.get("role") == "peak-map"]
+    assert matched and matched[0]["matched"] and matched[0]["end_face_m"] == pytest.approx(10.0, abs=1e-3)
+    assert records[1]["success"] and abs(records[1]["distance_m"] - 6.5) < 3 * records[1]["distance_std_m"] + 50e-9
+
+
 def test_joint_history_and_drift(service, files):
     """A joint calibration of two captures; the instrument's history newest first; the drift series with
     an alert where the coefficient jumps (a fibre 5 % off under the same instrument name)."""

@@ -50,14 +50,20 @@ def test_a_double_reflection_is_a_ghost_not_a_target():
     assert roles[4]["role"] == "ghost" and roles[4]["ghost_of_m"] == pytest.approx(16.5)
 
 
-def test_without_chirps_the_prior_takes_the_last_peak_but_one():
+def test_without_chirps_the_prior_chooses_but_the_result_is_ambiguous():
     """No dispersion: every chirp is zero and the data cannot tell; the prior (AIR_PRIOR_ODDS per extra air
-    peak) takes the end face as the last peak but one, with that posterior."""
+    peak) takes the end face as the last peak but one, with that posterior, but the chirps alone give each
+    candidate a third: a prior is no measurement, so the result is ambiguous and names the options that settle
+    it (a hint, or the instrument's stored peak map)."""
     ranges, amplitudes = [0.5, 1.5, 10.0, 16.5], [0.3, 0.4, 1.0, 0.6]
     fiber, targets, primary, ambiguity, roles = _choose(ranges, amplitudes, lambda i: (0.0, 1e-3))
-    assert (fiber, targets, ambiguity) == (2, [3], "")
+    assert (fiber, targets) == (2, [3])
+    assert "--fiber-range" in ambiguity and "--peak-map" in ambiguity
     expected = 1 / (1 + AIR_PRIOR_ODDS + AIR_PRIOR_ODDS**2)
     assert roles[-1]["probability"] == pytest.approx(expected, rel=1e-6)
+    assert roles[-1]["data_probability"] == pytest.approx(1 / 3, rel=1e-6)
+    settled = _choose(ranges, amplitudes, lambda i: (0.0, 1e-3), fiber=10.0)
+    assert settled[:2] == (2, [3]) and settled[3] == ""
 
 
 def test_chirps_that_cannot_decide_make_the_result_ambiguous_and_name_both():

@@ -181,7 +181,8 @@ def test_a_target_moving_at_10_um_per_s_is_a_misfit_and_without_the_test_it_is_m
 def test_a_target_smeared_by_motion_is_detected_and_without_the_smallest_of_floor_it_is_metres_off(monkeypatch):
     """At 1 mm/s the target smears over 6 cm (700 bins): its own block's median is the smear, but the lowest
     floor around it is the noise's, so it is detected, taken as the target, and fails the fit test. With each
-    block's own median as the floor it vanishes, the end face is taken for the target: "converged", metres off."""
+    block's own median as the floor it vanishes from the peaks (the end face was then taken for the target:
+    "converged", metres off; the chirps' own test now flags that choice as ambiguous)."""
     from calib.pipeline import peaks
 
     inst = CLEAN_20_DB.with_(velocity_m_per_s=1e-3)
@@ -191,7 +192,8 @@ def test_a_target_smeared_by_motion_is_detected_and_without_the_smallest_of_floo
     assert any(p.get("role") == "target" and 16.7 < p["range_m"] < 16.9 for p in result.peaks)
     monkeypatch.setattr(peaks, "FLOOR_NEIGHBOURS", 0)
     blind = calib.calibrate(capture)
-    assert blind.success and abs(blind.distance_m - inst.distance_m) > 1.0
+    assert not any(16.7 < p.get("range_m", 0.0) < 16.9 for p in blind.peaks)
+    assert not (blind.success and abs(blind.distance_m - inst.distance_m) < 1.0)
 
 
 def test_a_drift_during_a_linear_sweep_is_hidden_and_moves_the_coefficient_as_physics_says():
@@ -253,3 +255,30 @@ def test_a_known_channel_skew_is_taken_out_and_kept_in_the_calibration_file(tmp_
     assert measured.success and abs(measured.distance_m - inst.distance_m) < 3 * measured.distance_std_m + SLACK_M
     with pytest.raises(calib.InputError, match="channel skew"):
         calib.calibrate(capture, channel_skew_s=1.0)
+
+
+def test_a_prior_alone_does_not_decide_the_end_face_and_the_peak_map_settles_it(monkeypatch):
+    """Two strong targets 2 m and 6.5 m beyond the end face on a fibre of 1 ps^2/km: the chirps are too weak
+    to tell the nearer target from the end face, and the prior (one air path) takes it for the end face at a
+    posterior of 0.998: 2 m off. The chirps alone give that choice a third: ambiguous, naming the options.
+    A calibration of the instrument made with the hint keeps its peak map; matched first, it settles the
+    next capture. Without the chirps' own test the same capture is "converged", metres off."""
+    from calib.calibration.calfile import Calibration
+    from calib.pipeline import peaks
+
+    inst = CLEAN_20_DB.with_(beta2_s2_per_m=1e-27, targets=((6.5, 0.6), (2.0, 0.5)), primary=0)
+    capture = build(inst, rng=1)
+    result = calib.calibrate(capture)
+    assert result.status is calib.Status.AMBIGUOUS and "--peak-map" in result.message
+    row = next(p for p in result.peaks if p.get("role") == "assignment")
+    assert row["probability"] > 0.99 > row["data_probability"]
+    hinted = calib.calibrate(capture, fiber_range_m=10.0)
+    assert hinted.success and abs(hinted.distance_m - inst.distance_m) < 3 * hinted.distance_std_m + SLACK_M
+    stored = Calibration.from_result(hinted, capture)
+    again = calib.calibrate(build(inst, rng=2), peak_map=stored.peak_map_pairs())
+    assert again.success and abs(again.distance_m - inst.distance_m) < 3 * again.distance_std_m + SLACK_M
+    assert next(p for p in again.peaks if p.get("role") == "peak-map")["matched"]
+    monkeypatch.setattr(peaks, "posterior_probabilities",
+                        lambda assignments, prior=True, _real=peaks.posterior_probabilities: _real(assignments))
+    blind = calib.calibrate(capture)
+    assert blind.success and abs(blind.distance_m - inst.distance_m) > 1.0

@@ -243,7 +243,7 @@ def test_uploads_over_the_limit_are_refused_before_and_while_reading(tmp_path, p
             declared = upload(c, big)
             chunked = upload(c, (big[i:i + 65536] for i in range(0, len(big), 65536)))
             listed = c.get(f"{API}/captures").json()
-    assert declared.status_code == 413 and "(2,104" in declared.json()["detail"]
+    assert declared.status_code == 413 and f"({len(big):,} bytes)" in declared.json()["detail"]
     assert chunked.request.headers.get("transfer-encoding") == "chunked"
     assert chunked.status_code == 413 and "over the limit of 1,048,576 bytes" in chunked.json()["detail"]
     assert listed == []

@@ -150,6 +150,10 @@ class Calibration:
     channel_skew_s : float
         The measurement channel's known lag behind the reference (s) taken out when calibrating; every capture
         measured with this calibration has it taken out too (the instrument's, like ``tau_ref``).
+    peak_map : list of dict
+        The calibrating capture's reflections with their roles (``range_m``, ``role``, ``level_db``): the
+        instrument's peak map, which a new calibration of it matches first (``--peak-map``;
+        :meth:`peak_map_pairs`).
     clock, window : str
     density : float or None
         Synthetic clock density, if one was asked for.
@@ -182,6 +186,7 @@ class Calibration:
     open_covariance: list[list[float]] | None = None
     reference_delay_std_s: float = 0.0
     channel_skew_s: float = 0.0
+    peak_map: list[dict[str, Any]] = field(default_factory=list)
     order: int = 1
     clock: str = "synthetic"
     window: str = "rectangular"
@@ -218,7 +223,9 @@ class Calibration:
             coefficient2=result.coefficient2, coefficient2_std=result.coefficient2_std, order=result.order,
             coefficient_covariance=result.coefficient_covariance_matrix().tolist() if result.order == 2 else None,
             reference_delay_s=capture.reference_delay_s, reference_delay_std_s=reference_delay_std_s,
-            channel_skew_s=channel_skew_s, clock=result.clock, window=window, density=density,
+            channel_skew_s=channel_skew_s, clock=result.clock,
+            peak_map=[{k: p[k] for k in ("range_m", "role", "level_db") if k in p}
+                      for p in getattr(result, "peaks", []) if "range_m" in p], window=window, density=density,
             method=result.method, settings=dict(settings or {}), source=src,
             calibration_target={"distance_m": result.distance_m, "distance_std_m": result.distance_std_m,
                                 "fwhm_m": result.fwhm_m, "reference_fwhm_m": result.reference_fwhm_m,
@@ -254,6 +261,11 @@ class Calibration:
         stored = {k: v for k, v in self.input_options.items() if k not in options}
         origins = {k: f"the calibration file's input_options ({k} = {v!r})" for k, v in stored.items()}
         return layout, {**stored, **options}, origins
+
+    def peak_map_pairs(self) -> tuple[tuple[float, str], ...]:
+        """The peak map as ``(range m, role)`` pairs, what :class:`calib.pipeline.preparation.PrepareSettings`
+        takes."""
+        return tuple((float(p["range_m"]), str(p["role"])) for p in self.peak_map if "range_m" in p and "role" in p)
 
     def coefficient_covariance_matrix(self) -> np.ndarray:
         """Covariance of the ``order`` coefficients (the stored matrix, or the stds alone)."""

@@ -39,9 +39,15 @@ def _load(path: str | os.PathLike[str], args: argparse.Namespace,
 
 
 def _preparation_kwargs(args: argparse.Namespace) -> dict:
+    peak_map: tuple = ()
+    if getattr(args, "peak_map", None):
+        from calib.calibration.calfile import Calibration
+
+        peak_map = Calibration.load(args.peak_map).peak_map_pairs()
     return dict(clock=args.clock, density=args.density, window=args.window, fiber_range_m=args.fiber_range_m,
                 target_range_m=args.target_range_m, half_width_bins=args.half_width_bins,
-                reference_delay_std_s=args.reference_delay_std_s, channel_skew_s=args.channel_skew_s)
+                reference_delay_std_s=args.reference_delay_std_s, channel_skew_s=args.channel_skew_s,
+                peak_map=peak_map)
 
 
 def _hints(args: argparse.Namespace) -> dict:

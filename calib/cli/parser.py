@@ -362,6 +362,9 @@ def _add_preparation_options(p: argparse.ArgumentParser) -> None:
                    help="known lag of the measurement channel behind the reference (s; a cable, a filter's "
                         "latency), taken out before resampling and stored in the calibration file; one capture "
                         "cannot see it")
+    p.add_argument("--peak-map", metavar="CAL.json",
+                   help="a stored calibration of the same instrument: its end face is matched first (its fibre does "
+                        "not move), the roles listed with the match")
 
 
 SUBMIT = ("Upload a capture to a calibration service and start its calibration (a job). The token may come from the "

@@ -99,7 +99,8 @@ class PeakChoice:
 
 
 def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_range_m: float | None = None,
-                   target_range_m: float | None = None, max_chirp_per_m: float = math.inf) -> PeakChoice:
+                   target_range_m: float | None = None, max_chirp_per_m: float = math.inf,
+                   peak_map: Sequence[tuple[float, str]] = ()) -> PeakChoice:
     """Detect the peaks of ``spec``, fit them, and choose the end face and the targets (:func:`choose_peaks`).
 
     Parameters
@@ -114,11 +115,17 @@ def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_ra
     max_chirp_per_m : float, optional
         The largest chirp per metre a reflection can carry (:func:`max_chirp_per_metre`); peaks beyond it are
         lines, not reflections.
+    peak_map : sequence of (float, str)
+        The instrument's reflections, ``(range m, role)``, from a stored calibration
+        (:attr:`calib.Calibration.peak_map`): matched first (:func:`match_peak_map`).
     """
     size, n_fft = spec.size, spec.n_fft
     peaks = detect_peaks(spec.amplitude, size=size, n_fft=n_fft, window_name=spec.window,
                          min_frequency=MIN_FREQUENCY_BINS / size)
     neighbours = [p.bin for p in peaks]
+    matched: dict[str, Any] = {}
+    if fiber_range_m is None and peak_map:
+        fiber_range_m, matched = match_peak_map(peak_map, [p.frequency * range_per_cycle_m for p in peaks])
 
     def reflection(i: int) -> Reflection:
         fitted = fit_peak(spec.samples, peaks[i].frequency, weights=spec.weights, range_per_cycle_m=range_per_cycle_m)
@@ -132,7 +139,24 @@ def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_ra
         max_chirp_per_m=max_chirp_per_m)
     fiber = reflection(fiber_i)
     return PeakChoice(peaks=peaks, fiber=fiber, targets=tuple(reflection(i) for i in target_is),
-                      primary=target_is.index(primary_i), ambiguity=ambiguity, roles=tuple(roles))
+                      primary=target_is.index(primary_i), ambiguity=ambiguity,
+                      roles=tuple(roles) + ((matched,) if matched else ()))
+
+
+def match_peak_map(peak_map: Sequence[tuple[float, str]], ranges: Sequence[float]) -> tuple[float | None, dict]:
+    """The end face of the instrument's peak map among the detected peaks' ``ranges``: its range when a peak
+    lies within :data:`HINT_TOLERANCE` of the stored one (the instrument's fibre does not move between
+    captures; its targets may), else None; and the row the result's roles list gets."""
+    stored = [r for r, role in peak_map if role == "end-face"]
+    if not stored or not len(ranges):
+        return None, {}
+    end_face = float(stored[0])
+    nearest = min(ranges, key=lambda r: abs(r - end_face))
+    found = abs(nearest - end_face) <= HINT_TOLERANCE * end_face + 1e-3
+    return (float(nearest) if found else None), dict(
+        role="peak-map", end_face_m=end_face, matched=bool(found), matched_m=float(nearest) if found else None,
+        note="the end face of the instrument's stored peak map" if found else
+        "the stored end face is not among this capture's peaks: the roles are the model's alone")
 
 
 def block_medians(values: np.ndarray, block: int) -> np.ndarray:
@@ -263,11 +287,27 @@ AIR_PRIOR_ODDS = 1e-3
 explain the chirps that much better. With no chirp to tell (no dispersion) the end face is the last peak but one
 (or the one before the hinted target)."""
 ASSIGNMENT_PROBABILITY = 0.99
-"""The posterior probability the chosen assignment of roles must reach; below it the result is ambiguous and
-names the runner-up and the option that settles it."""
+"""The posterior probability the chosen assignment of roles must reach, and the probability the chirps alone must
+give it (each assignment's evidence, without :data:`AIR_PRIOR_ODDS`); below either the result is ambiguous and
+names the runner-up and the options that settle it. Where the chirps cannot tell (no dispersion, or a dispersion
+too weak to chirp a second target apart from the end face) the prior alone would choose, and a prior is no
+measurement."""
 CHIRP_MODEL_RAD = 0.05
-"""The chirp model's own floor (rad over the record), added in quadrature to each peak's chirp std: what the
-straight-line fibre model leaves (a port before the delay fibre, a drift not linear in range) below it."""
+"""The chirp model's own floor (rad over the record) on the test bench (tests/realistic.py), added in quadrature
+to each peak's chirp std: what the straight-line fibre model leaves (a port before the delay fibre, a drift not
+linear in range) below it. It is the floor where the record's scale is not known (:func:`chirp_floor`)."""
+CHIRP_MODEL_AIR_M = 3.3e-3
+"""The floor elsewhere: the chirp this much air carries at the largest coefficient (:func:`max_chirp_per_metre`:
+15.3 rad per metre on the test bench, so 0.05 rad there). Every chirp, and what the model leaves of one, scales as
+that does: with the record's length squared and the coefficient's scale."""
+
+
+def chirp_floor(max_chirp_per_m: float) -> float:
+    """The chirp model's floor for a record whose reflections carry at most ``max_chirp_per_m`` per metre
+    (:data:`CHIRP_MODEL_AIR_M` of it; :data:`CHIRP_MODEL_RAD` where that is not known)."""
+    return CHIRP_MODEL_AIR_M * max_chirp_per_m if math.isfinite(max_chirp_per_m) else CHIRP_MODEL_RAD
+
+
 LINE_SIGMAS = 5.0
 """A peak whose chirp exceeds the largest a reflection can carry (:func:`max_chirp_per_metre`) by this many
 sigma (a false-alarm probability of 3e-7) is no reflection: a line fixed in time (mains hum, 1/f noise), which
@@ -319,7 +359,8 @@ def fit_assignment(end_face: int, ranges: np.ndarray, chirps: np.ndarray, stds: 
     A fibre path of range ``r`` carries ``c r`` (none for a stable reference of one fibre type; a drift or a
     delay fibre unlike the reference's give ``c != 0``); an air path at air range ``R`` beyond the end face
     carries ``c r + a R``, the dispersion's chirp on top (docs/model.md, sections 3 and 7). ``(c, a)`` by
-    weighted least squares; each peak's std is its fit's and :data:`CHIRP_MODEL_RAD` in quadrature.
+    weighted least squares; each peak's std ``stds`` is its fit's and the model's floor (:func:`chirp_floor`) in
+    quadrature.
 
     ``a`` is the coefficient's, so its prior is uniform within ``+-max_air_per_metre`` (the largest
     coefficient's, :func:`max_chirp_per_metre`): the likelihood is integrated over it (Laplace), and an
@@ -327,7 +368,7 @@ def fit_assignment(end_face: int, ranges: np.ndarray, chirps: np.ndarray, stds: 
     (``end_face == last - 1``: the target is a feature no reflection makes) there is no ``a`` to pay for.
     """
     r, b = ranges[:last], chirps[:last]
-    sigma = np.hypot(stds[:last], CHIRP_MODEL_RAD)
+    sigma = stds[:last]
     n_air = last - end_face - 1
     air = np.where(np.arange(last) > end_face, r - ranges[end_face], 0.0)
     design = (np.column_stack([r, air]) if n_air else r[:, None]) / sigma[:, None]
@@ -351,9 +392,10 @@ def assign_roles(ranges: np.ndarray, chirps: np.ndarray, stds: np.ndarray, *, la
     return sorted(fits, key=lambda a: -a.log_posterior)
 
 
-def posterior_probabilities(assignments: Sequence[Assignment]) -> np.ndarray:
-    """The assignments' posterior probabilities (they are taken as exhaustive)."""
-    logp = np.array([a.log_posterior for a in assignments])
+def posterior_probabilities(assignments: Sequence[Assignment], *, prior: bool = True) -> np.ndarray:
+    """The assignments' posterior probabilities (they are taken as exhaustive); ``prior=False``: the data's
+    alone (each assignment's evidence, the same prior for all)."""
+    logp = np.array([a.log_posterior if prior else a.log_likelihood for a in assignments])
     weights = np.exp(logp - logp.max())
     return weights / weights.sum()
 
@@ -393,7 +435,8 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
     reflection, "the last reflection is the end face and the target is that feature" (a target smeared by its
     motion) is a hypothesis too, with no air chirp to fit and the prior of one air path less than needed.
     The air chirp per metre is the coefficient's (``max_chirp_per_m`` bounds it), so each assignment with air
-    paths pays its Occam factor (:func:`fit_assignment`).
+    paths pays its Occam factor (:func:`fit_assignment`); the chirp model's floor scales with it too
+    (:func:`chirp_floor`).
 
     Returns
     -------
@@ -428,7 +471,7 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
     ranges = all_ranges[kept]
     amplitudes = np.array([peaks[i].amplitude for i in kept])
     chirps = np.array([measured[i][0] for i in kept])
-    stds = np.array([min(measured[i][1], 1e6) for i in kept])
+    stds = np.hypot([min(measured[i][1], 1e6) for i in kept], chirp_floor(max_chirp_per_m))
     hinted_target = kept.index(hinted["target_range_m"]) if "target_range_m" in hinted else None
     hinted_fiber = kept.index(hinted["fiber_range_m"]) if "fiber_range_m" in hinted else None
     last = len(kept)
@@ -464,13 +507,15 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
     targets = [j for j in air if j not in ghost_of]
     primary = hinted_target if hinted_target is not None else max(targets, key=lambda j: amplitudes[j])
     ambiguity = ""
-    if probabilities[0] < ASSIGNMENT_PROBABILITY:
-        other = assignments[1]
+    evidence = posterior_probabilities(assignments, prior=False)
+    if probabilities[0] < ASSIGNMENT_PROBABILITY or evidence[0] < ASSIGNMENT_PROBABILITY:
+        other = assignments[1] if probabilities[0] < ASSIGNMENT_PROBABILITY else \
+            assignments[int(np.argsort(evidence)[-1 if int(np.argmax(evidence)) != 0 else -2])]
         ambiguity = (f"the end face is taken at {ranges[fiber]:.6g} m (posterior probability "
-                     f"{probabilities[0]:.3g}), but it may be the peak at {ranges[other.end_face]:.6g} m "
-                     f"({probabilities[1]:.3g}); end-face candidates "
+                     f"{probabilities[0]:.3g}, the chirps' alone {evidence[0]:.3g}), but it may be the peak at "
+                     f"{ranges[other.end_face]:.6g} m; end-face candidates "
                      f"{', '.join(f'{ranges[a.end_face]:.6g} m' for a in assignments)}: "
-                     "give --fiber-range M (and --target-range M)")
+                     "give --fiber-range M (and --target-range M), or --peak-map CAL.json of the instrument")
     top = float(max(p.amplitude for p in peaks))
     position = {peak: i for i, peak in enumerate(kept)}          # a peak's index among the reflections
     roles = []
@@ -487,6 +532,6 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
         if j == primary:
             row["primary"] = True
         roles.append(row)
-    roles.append(dict(role="assignment", probability=float(probabilities[0]),
+    roles.append(dict(role="assignment", probability=float(probabilities[0]), data_probability=float(evidence[0]),
                       fibre_chirp_per_m=best.fibre_per_metre, air_chirp_per_m=best.air_per_metre))
     return kept[fiber], [kept[j] for j in targets], kept[primary], ambiguity, roles

@@ -351,6 +351,9 @@ class PrepareSettings:
     channel_skew_s : float
         A known lag of the measurement channel behind the reference (s), taken out before resampling
         (:func:`calib.pipeline.reference.resample_measurement`); 0 by default, as one capture cannot see it.
+    peak_map : tuple of (float, str)
+        The instrument's reflections, ``(range m, role)``, from a stored calibration: its end face is matched
+        first, unless ``fiber_range_m`` is given (:func:`calib.pipeline.peaks.match_peak_map`).
     """
 
     window: str = "rectangular"
@@ -362,8 +365,14 @@ class PrepareSettings:
     reference_delay_std_s: float = 0.0
     step: int | None = None
     channel_skew_s: float = 0.0
+    peak_map: tuple[tuple[float, str], ...] = ()
 
     def __post_init__(self) -> None:
+        try:
+            pairs = tuple((float(r), str(role)) for r, role in self.peak_map)
+        except (TypeError, ValueError):
+            raise InputError("peak_map must be pairs (range m, role), as a calibration file's peak_map holds") from None
+        object.__setattr__(self, "peak_map", pairs)
         check_window(self.window)
         if not math.isfinite(self.channel_skew_s):
             raise InputError(f"channel_skew_s must be finite (s), got {self.channel_skew_s}")
@@ -439,7 +448,7 @@ def prepare_resampled(resampled: ReferenceResampled, settings: PrepareSettings) 
     spec = distance_spectrum(y, window)
     (_, k_max), = default_bounds(resampled.tau_ref_s)
     choice = identify_peaks(spec, range_per_cycle_m=range_per_cycle, fiber_range_m=settings.fiber_range_m,
-                            target_range_m=settings.target_range_m,
+                            target_range_m=settings.target_range_m, peak_map=settings.peak_map,
                             max_chirp_per_m=max_chirp_per_metre(k_max, spec.size, range_per_cycle, resampled.step))
     timings["spectrum"] = time.perf_counter() - start
 

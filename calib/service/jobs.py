@@ -257,8 +257,32 @@ class JobRunner:
         if job.kind == "measurement":
             path, spec = self._capture_spec(payload["capture"], None)
             return run_one, str(path), replace(spec, calibration=self._calibration_file(payload["calibration"]))
-        path, spec = self._capture_spec(payload["capture"], Settings.from_record(payload.get("options", {})))
+        settings = Settings.from_record(payload.get("options", {}))
+        if settings.prepare.fiber_range_m is None and not settings.prepare.peak_map:
+            settings = settings.with_prepare(peak_map=self._peak_map(payload["capture"]))
+        path, spec = self._capture_spec(payload["capture"], settings)
         return run_one, str(path), replace(spec, keep_calibration=True)
+
+    def _peak_map(self, capture_id: str) -> tuple[tuple[float, str], ...]:
+        """The peak map of the latest successful calibration of the capture's instrument (what a new calibration
+        of it matches first), or none."""
+        from calib.calibration.calfile import Calibration as CalibrationFile
+
+        with self.registry.session() as session:
+            capture = session.get(Capture, capture_id)
+            if capture is None:
+                return ()
+            rows = session.scalars(select(Calibration).where(Calibration.instrument == capture.instrument)
+                                   .order_by(Calibration.created_at.desc(), Calibration.id.desc()).limit(20)).all()
+            records = [json.loads(row.record) for row in rows]
+        for record in records:
+            stored = record.get("calibration_record")
+            if isinstance(stored, dict) and stored.get("peak_map"):
+                try:
+                    return CalibrationFile.from_record(stored).peak_map_pairs()
+                except InputError:
+                    continue
+        return ()
 
     def _capture_spec(self, capture_id: str, settings: Settings | None) -> tuple[Path, WorkSpec]:
         """The stored capture's file and how to read it, with ``settings``."""
