@@ -415,6 +415,45 @@ def ghosts(ranges: np.ndarray, amplitudes: np.ndarray, end_face: int, air: Seque
     return found
 
 
+def ambiguous_end_face(assignments: Sequence[Assignment], probabilities: np.ndarray, evidence: np.ndarray,
+                       ranges: np.ndarray) -> str:
+    """Why the end face of ``assignments[0]`` is not sure, or empty: its posterior probability or the chirps'
+    alone (``evidence``) below :data:`ASSIGNMENT_PROBABILITY`, naming the runner-up (by the one that fell
+    short) and the options that settle it."""
+    if len(assignments) < 2 or min(probabilities[0], evidence[0]) >= ASSIGNMENT_PROBABILITY:
+        return ""
+    by = probabilities if probabilities[0] < ASSIGNMENT_PROBABILITY else evidence
+    other = assignments[max(range(1, len(assignments)), key=lambda i: by[i])]
+    return (f"the end face is taken at {ranges[assignments[0].end_face]:.6g} m (posterior probability "
+            f"{probabilities[0]:.3g}, the chirps' alone {evidence[0]:.3g}), but it may be the peak at "
+            f"{ranges[other.end_face]:.6g} m; end-face candidates "
+            f"{', '.join(f'{ranges[a.end_face]:.6g} m' for a in assignments)}: "
+            "give --fiber-range M (and --target-range M), or --peak-map CAL.json of the instrument")
+
+
+def role_rows(peaks: Sequence[Peak], ranges: np.ndarray, measured: Sequence[tuple[float, float]],
+              kept: Sequence[int], *, fiber: int, ghost_of: dict[int, int], primary: int) -> list[dict[str, Any]]:
+    """Every peak's row of the result's roles: its range, amplitude, level below the strongest, SNR and false
+    alarm, chirp and std, and role (``fiber``, ``ghost_of`` and ``primary`` index the reflections ``kept``)."""
+    top = float(max(p.amplitude for p in peaks))
+    position = {peak: i for i, peak in enumerate(kept)}          # a peak's index among the reflections
+    rows = []
+    for i, p in enumerate(peaks):
+        j = position.get(i)
+        role = ("line" if j is None else "fibre" if j < fiber else "end-face" if j == fiber
+                else "ghost" if j in ghost_of else "target")
+        row: dict[str, Any] = dict(range_m=float(ranges[i]), amplitude=float(p.amplitude),
+                                   level_db=float(20 * math.log10(p.amplitude / top)), snr_db=p.snr_db,
+                                   false_alarm=p.false_alarm,
+                                   chirp_rad=float(measured[i][0]), chirp_std_rad=float(measured[i][1]), role=role)
+        if j in ghost_of:
+            row["ghost_of_m"] = float(ranges[kept[ghost_of[j]]])
+        if j == primary:
+            row["primary"] = True
+        rows.append(row)
+    return rows
+
+
 def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]], range_per_cycle: float,
                  fiber_hint: float | None, target_hint: float | None, *, resolution_m: float = 0.0,
                  max_chirp_per_m: float = math.inf) -> tuple[int, list[int], int, str, list[dict[str, Any]]]:
@@ -506,32 +545,9 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
     ghost_of = ghosts(ranges, amplitudes, fiber, air, resolution_m) if hinted_target is None else {}
     targets = [j for j in air if j not in ghost_of]
     primary = hinted_target if hinted_target is not None else max(targets, key=lambda j: amplitudes[j])
-    ambiguity = ""
     evidence = posterior_probabilities(assignments, prior=False)
-    if probabilities[0] < ASSIGNMENT_PROBABILITY or evidence[0] < ASSIGNMENT_PROBABILITY:
-        other = assignments[1] if probabilities[0] < ASSIGNMENT_PROBABILITY else \
-            assignments[int(np.argsort(evidence)[-1 if int(np.argmax(evidence)) != 0 else -2])]
-        ambiguity = (f"the end face is taken at {ranges[fiber]:.6g} m (posterior probability "
-                     f"{probabilities[0]:.3g}, the chirps' alone {evidence[0]:.3g}), but it may be the peak at "
-                     f"{ranges[other.end_face]:.6g} m; end-face candidates "
-                     f"{', '.join(f'{ranges[a.end_face]:.6g} m' for a in assignments)}: "
-                     "give --fiber-range M (and --target-range M), or --peak-map CAL.json of the instrument")
-    top = float(max(p.amplitude for p in peaks))
-    position = {peak: i for i, peak in enumerate(kept)}          # a peak's index among the reflections
-    roles = []
-    for i, p in enumerate(peaks):
-        j = position.get(i)
-        role = ("line" if j is None else "fibre" if j < fiber else "end-face" if j == fiber
-                else "ghost" if j in ghost_of else "target")
-        row: dict[str, Any] = dict(range_m=float(all_ranges[i]), amplitude=float(p.amplitude),
-                                   level_db=float(20 * math.log10(p.amplitude / top)), snr_db=p.snr_db,
-                                   false_alarm=p.false_alarm,
-                                   chirp_rad=float(measured[i][0]), chirp_std_rad=float(measured[i][1]), role=role)
-        if j in ghost_of:
-            row["ghost_of_m"] = float(ranges[ghost_of[j]])
-        if j == primary:
-            row["primary"] = True
-        roles.append(row)
+    ambiguity = ambiguous_end_face(assignments, probabilities, evidence, ranges)
+    roles = role_rows(peaks, all_ranges, measured, kept, fiber=fiber, ghost_of=ghost_of, primary=primary)
     roles.append(dict(role="assignment", probability=float(probabilities[0]), data_probability=float(evidence[0]),
                       fibre_chirp_per_m=best.fibre_per_metre, air_chirp_per_m=best.air_per_metre))
     return kept[fiber], [kept[j] for j in targets], kept[primary], ambiguity, roles
