@@ -145,11 +145,17 @@ def test_a_mode_hop_is_found_in_the_reference_phase_and_the_record_cut_before_it
     assert blind.success and abs(blind.distance_m - inst.distance_m) > 100 * blind.distance_std_m
 
 
-def test_a_mode_hop_early_in_the_sweep_is_refused_saying_where():
-    """A hop at 0.4 s of a 2 s sweep: the longest hop-free part follows it, and the half cycles before that
-    part are lost in the hop: refused, with the time."""
-    with pytest.raises(calib.InputError, match=r"laser hopped at 0\.4 s"):
-        calib.calibrate(build(CLEAN_20_DB.with_(mode_hops=((0.4, 1e9),)), rng=1))
+def test_a_mode_hop_early_in_the_sweep_leaves_the_part_before_it_saying_so():
+    """A hop at 0.4 s of a 2 s sweep: the part before it is calibrated (a fifth of the clock: a measurable
+    capture is not refused), and the hop's row says that a later part is longer and how to calibrate it. The
+    result is right within its std, or its status says why not."""
+    inst = CLEAN_20_DB.with_(mode_hops=((0.4, 1e9),))
+    result = calib.calibrate(build(inst, rng=1))
+    hop = result.reference_hops[0]
+    assert round(hop["time_s"], 3) == 0.4 and 0.15 < hop["kept_fraction"] < 0.25
+    assert "a later part is longer" in hop["note"]
+    if result.success:
+        assert abs(result.distance_m - inst.distance_m) < 3 * result.distance_std_m + SLACK_M
 
 
 def test_no_hops_in_a_noisy_reference_or_a_broad_laser():

@@ -56,7 +56,8 @@ class ClockPhase:
         Half cycles of the reference before ``phase[0]`` (0 unless trimmed).
     hops : tuple of dict
         The laser's mode hops found in the phase (:func:`phase_steps`): ``time_s``, ``step_rad`` (the step as
-        the band-limited phase shows it, modulo whole turns), ``sigmas``; the clock ends before the first.
+        the band-limited phase shows it, modulo whole turns), ``sigmas``; the clock ends before the first,
+        whose row also says how much of the clock is kept (``kept_fraction``, ``note``: :func:`before_hop`).
     """
 
     phase: np.ndarray
@@ -201,20 +202,21 @@ def phase_steps(phase: np.ndarray) -> list[tuple[int, float, float]]:
 
 def before_hop(phase: np.ndarray, steps: list[tuple[int, float, float]], spacing: float, fs: float,
                offset: int) -> tuple[np.ndarray, tuple[dict[str, float], ...]]:
-    """The clock's part before the first mode hop, and the hops (times from the record's start); refused when
-    a later part is longer: the half cycles before it are lost in the hop, so the distance could not be
-    referred to the sweep's start."""
-    hops = tuple(dict(time_s=(offset + i) * spacing / fs, step_rad=step, sigmas=sigmas) for i, step, sigmas in steps)
+    """The clock's part before the first mode hop, and the hops (times from the record's start; the first says
+    how much of the record the cut leaves out, and whether a later part is longer). Only the first part can be
+    calibrated as it stands: the half cycles before a later part are lost in the hop, so its distance could not
+    be referred to the sweep's start; a user may crop the capture to a later part (it is then a sweep of its
+    own)."""
     cuts = [0] + [i for i, _, _ in steps] + [phase.size]
     lengths = np.diff(cuts)
-    where = ", ".join(f"{h['time_s']:.6g} s ({h['step_rad']:.3g} rad, {h['sigmas']:.3g} sigma)" for h in hops)
-    if int(np.argmax(lengths)) != 0:
-        raise InputError(f"the laser hopped at {where} (steps of the reference phase beyond its noise, false-alarm "
-                         f"probability {HOP_PROBABILITY:g}): the longest hop-free part is not the first, and the "
-                         "half cycles before it are lost in the hop; crop the capture to that part "
-                         "(it then starts as a sweep of its own)")
     end = max(cuts[1] - 2 * HOP_LAG, 0)
-    return phase[:end], hops
+    hops = tuple(dict(time_s=(offset + i) * spacing / fs, step_rad=step, sigmas=sigmas) for i, step, sigmas in steps)
+    kept = float(end / phase.size)
+    note = (f"calibrated on the part before {hops[0]['time_s']:.6g} s ({100 * kept:.3g} % of the clock)"
+            + ("; a later part is longer: crop the capture to it to calibrate it as a sweep of its own"
+               if int(np.argmax(lengths)) != 0 else ""))
+    return phase[:end], (dict(hops[0], kept_fraction=kept, note=note),) + hops[1:]
+
 
 
 EDGE_GRID = 8
