@@ -206,7 +206,7 @@ class CalibrationResult:
     clock_test: dict[str, Any] = field(default_factory=dict)
     peaks: list[dict[str, Any]] = field(default_factory=list)
     fit_test: dict[str, Any] = field(default_factory=dict)
-    reference_hops: list[dict[str, float]] = field(default_factory=list)
+    reference_hops: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def success(self) -> bool:

@@ -65,7 +65,7 @@ class ClockPhase:
     band_hz: tuple[float, float]
     offset: int = 0
     start_half_cycles: float = 0.0
-    hops: tuple[dict[str, float], ...] = ()
+    hops: tuple[dict[str, Any], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference
     first, before = sweep_start(reference, band, first, phase)
     phase = phase[first:]
     steps = phase_steps(phase)
-    hops: tuple[dict[str, float], ...] = ()
+    hops: tuple[dict[str, Any], ...] = ()
     if steps:
         phase, hops = before_hop(phase, steps, band.spacing, fs, first)
     return ClockPhase(phase=phase, spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
@@ -201,7 +201,7 @@ def phase_steps(phase: np.ndarray) -> list[tuple[int, float, float]]:
 
 
 def before_hop(phase: np.ndarray, steps: list[tuple[int, float, float]], spacing: float, fs: float,
-               offset: int) -> tuple[np.ndarray, tuple[dict[str, float], ...]]:
+               offset: int) -> tuple[np.ndarray, tuple[dict[str, Any], ...]]:
     """The clock's part before the first mode hop, and the hops (times from the record's start; the first says
     how much of the record the cut leaves out, and whether a later part is longer). Only the first part can be
     calibrated as it stands: the half cycles before a later part are lost in the hop, so its distance could not
