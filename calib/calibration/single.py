@@ -260,6 +260,13 @@ def with_targets(prepared: Prepared, result: CalibrationResult) -> CalibrationRe
     return result.replace(targets=sorted([primary] + others, key=lambda t: t["range_m"]))
 
 
+def reference_std(result: CalibrationResult) -> float:
+    """The std a fit test's departure is weighed against (:func:`calib.pipeline.fit.material`): the distance's
+    total but the departure's own term (the noise, and what is systematic by design: a FWHM criterion's shift,
+    ``tau_ref``'s scale), so a criterion whose optimum is off the amplitude's is not a misfit for it."""
+    return math.sqrt(max(result.distance_std_m ** 2 - departure_std(result.fit_test) ** 2, 0.0))
+
+
 def with_statuses(prepared: Prepared, result: CalibrationResult, order_test: OrderTest | None) -> CalibrationResult:
     """A successful ``result`` made ``ambiguous`` (the end face is not sure), ``clock`` (a synthetic clock on
     an end face that is no tone), ``order`` (the data need a coefficient the strategy does not search) or,
@@ -277,7 +284,7 @@ def with_statuses(prepared: Prepared, result: CalibrationResult, order_test: Ord
     # point is off the optimum by design: its residual chirp is the grid's, which its std carries
     if result.fit_test:
         result = result.replace(fit_test={**result.fit_test,
-                                          "misfit": material(result.fit_test, result.distance_std_stat_m)})
+                                          "misfit": material(result.fit_test, reference_std(result))})
     if result.success and result.status is not Status.GRID and result.fit_test.get("misfit"):
         result = result.with_status(Status.MISFIT, describe(result.fit_test))
     elif result.success and not math.isfinite(result.fwhm_m):

@@ -294,7 +294,11 @@ class Prepared:
         """
         capture = cast("Capture", self.capture)      # set by prepare() (replicate() says so where it is not)
         fs = capture.fs
-        fastest = 2 * max(p.frequency for p in self.peaks) / self.resampled.step * self.resampled.clock.band_hz[1] / fs
+        # a beat whose power lies below the method's floor cannot raise the noise read above that floor
+        least = self.target.amplitude / math.sqrt(MAX_SNR_PER_SAMPLE)
+        audible = [p.frequency for p in self.peaks if p.amplitude > least]
+        fastest = 2 * max(audible or [p.frequency for p in self.peaks]) / self.resampled.step \
+            * self.resampled.clock.band_hz[1] / fs
         sigma = raw_noise_sigma(capture.measurement, above=1.25 * fastest)
         if not math.isfinite(sigma):
             raise InputError(f"the measurement's beats reach {fastest * fs:.4g} Hz of the {fs / 2:.4g} Hz band: "
