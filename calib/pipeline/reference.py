@@ -157,6 +157,12 @@ HOP_FLOOR_RAD = 1e-3
 cycle, nothing a distance can see; on a noise-free record the floor keeps the numerical residue from counting."""
 
 
+def bonferroni_sigmas(probability: float, count: int) -> float:
+    """How many sigma a two-sided Gaussian excursion must reach for ``count`` tests to give one, anywhere, with
+    probability ``probability`` (Bonferroni)."""
+    return -NormalDist().inv_cdf(probability / (2 * max(count, 1)))
+
+
 def phase_steps(phase: np.ndarray) -> list[tuple[int, float, float]]:
     """The steps of the reference phase beyond its noise (a laser's mode hop: the optical frequency jumps, so
     the phase jumps by ``2 pi tau_ref dnu``): ``(grid index, step rad, sigmas)`` each.
@@ -182,7 +188,7 @@ def phase_steps(phase: np.ndarray) -> list[tuple[int, float, float]]:
     size = np.abs(residual)
     block = max(min(NOISE_BLOCK, residual.size), 1)
     sigma = np.maximum(block_medians(size, block) / 0.6745, HOP_FLOOR_RAD)
-    threshold = -NormalDist().inv_cdf(HOP_PROBABILITY / (2 * max(residual.size, 1)))
+    threshold = bonferroni_sigmas(HOP_PROBABILITY, residual.size)
     limit = np.repeat(threshold * sigma, block)[: residual.size]
     above = np.flatnonzero(size > limit)
     if above.size == 0:
@@ -384,7 +390,7 @@ def phase_floor(amplitude: np.ndarray, width: float = 0.0) -> np.ndarray:
     At amplitude ``a`` and noise ``sigma`` per component the phase noise is ``sigma / a``; the phase of two
     neighbouring grid points (oversampled: less than a quarter turn apart) slips a turn when their noise
     difference, std ``sqrt(2) sigma / a``, exceeds ``pi / 2``. Bonferroni over the record's points."""
-    z = -NormalDist().inv_cdf(PHASE_SLIP_PROBABILITY / (2 * max(amplitude.size, 1)))
+    z = bonferroni_sigmas(PHASE_SLIP_PROBABILITY, amplitude.size)
     return 2 * math.sqrt(2) / math.pi * z * band_noise_sigma(amplitude, width)
 
 
