@@ -69,6 +69,30 @@ def test_a_connector_brighter_than_the_end_face_is_told_by_its_chirp():
     assert settled.success and settled.distance_m == result.distance_m
 
 
+def test_a_rectangular_windows_leakage_of_the_end_face_is_in_the_budget(monkeypatch):
+    """A target 60 dB below the end face, 3 m beyond it, at 40 dB per sample, on the default rectangular window:
+    the end face's sidelobes (falling as 1 / (pi d) only) put a coherent interference of a few tenths of a per
+    cent into the target's band, a bias of ~0.5 um that the target's noise does not show. The budget carries
+    it (``Prepared.leakage_m``): the result is right within its std, and the leakage is most of it. Without that
+    term the same capture is "converged" more than 2 sigma off (or a misfit, where the fit test sees the
+    interference and weighs it against the noise alone). A Hann window's sidelobes leave nothing there."""
+    from calib.pipeline.preparation import Prepared
+
+    inst = CLEAN_20_DB.with_(targets=((3.0, 10 ** (-60 / 20)),), target_snr_db=40.0)
+    capture = build(inst, rng=1)
+    prepared = calib.prepare(capture)
+    result = calib.calibrate(capture)
+    assert result.success, (result.status, result.message)
+    error = result.distance_m - inst.distance_m
+    assert abs(error) < 3 * result.distance_std_m + SLACK_M
+    assert abs(error) > 3 * result.distance_std_stat_m          # the bias is real, and the noise alone misses it
+    assert prepared.leakage_m() > 0.8 * result.distance_std_sys_m
+    assert calib.prepare(capture, window="hann").leakage_m() < 1e-3 * prepared.leakage_m()
+    monkeypatch.setattr(Prepared, "leakage_m", lambda self, fit=None: 0.0)
+    bare = calib.calibrate(capture)
+    assert not bare.success or abs(bare.distance_m - inst.distance_m) > 2 * bare.distance_std_m
+
+
 def test_a_faint_peak_beyond_the_target_is_another_target_not_the_primary():
     """A peak 72 dB below the end face beyond the target (stray light): an air path, so a second target,
     measured at the coefficient of the strong one (the primary: the strongest target); with the hint the faint

@@ -240,10 +240,11 @@ def with_order_choice(result: CalibrationResult, order_test: OrderTest | None) -
 def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shift_m: float) -> CalibrationResult:
     """``result``'s distance std as the total of its statistical part and the systematic one
     (:meth:`Prepared.systematic_relative`: ``tau_ref``'s and the end-face clock's scale; the criterion's
-    shift; and a significant departure of the compensated target from the model's tone that is too small to be
-    a misfit, :func:`calib.pipeline.fit.departure_std`), each kept apart."""
+    shift; a significant departure of the compensated target from the model's tone that is too small to be
+    a misfit, :func:`calib.pipeline.fit.departure_std`; the window's leakage of the other peaks into the
+    target's band, :meth:`Prepared.leakage_m`), each kept apart."""
     systematic = math.hypot(prepared.systematic_relative() * abs(result.distance_m), criterion_shift_m,
-                            departure_std(result.fit_test))
+                            departure_std(result.fit_test), prepared.leakage_m())
     total = math.hypot(result.distance_std_m, systematic)
     return result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
                           distance_std_m=total,

@@ -21,12 +21,13 @@ from calib.core.errors import InputError, check_choice
 from calib.core.physics import default_bounds
 from calib.core.result import html_table
 from calib.dsp.bands import phase_fit
-from calib.dsp.spectrum import check_window, distance_spectrum
+from calib.dsp.spectrum import check_window, distance_spectrum, sidelobe_envelope
 
 from .compensation import CLOCKS, AirProblem, air_problem
+from .fit import BIAS_PER_BIN
 from .likelihood import PosteriorModel, joint_model, target_model
 from .objective import Objective
-from .peaks import Peak, PeakFit, Reflection, identify_peaks, max_chirp_per_metre
+from .peaks import PEAK_REACH_BINS, Peak, PeakFit, Reflection, identify_peaks, max_chirp_per_metre
 from .reference import STEP_FILL, ClockPhase, ReferenceResampled, resample_measurement
 from .separation import START_DEGREE, Separated, separate
 from .uncertainty import MAX_SNR_PER_SAMPLE, NoiseModel, noise_power, noise_variance, raw_noise_sigma
@@ -313,6 +314,30 @@ class Prepared:
         scale beyond its polynomial (:meth:`calib.pipeline.separation.Separated.fiber_start_excess`)."""
         clock = self.separated.fiber_start_excess() if self.problem.clock == "end-face" else 0.0
         return math.hypot(self.reference_delay_std_relative, clock)
+
+    def leakage_m(self, fit: PeakFit | None = None) -> float:
+        """The std of what the window's sidelobes of every other peak at a target (the primary unless ``fit``)
+        do to its distance: they can move it by ``sum_j A_j W(d_j) / A`` bins of the resampled record (``W``:
+        the window's sidelobe envelope, :func:`calib.dsp.spectrum.sidelobe_envelope`, ``d_j`` bins away), the
+        bias a coherent interference of that relative amplitude puts on a peak's position
+        (:data:`calib.pipeline.fit.BIAS_PER_BIN`); the bound is taken as a uniform distribution within it.
+
+        It is the dynamic range the window physically leaves: nothing on a Hann window at a few thousand bins,
+        but a rectangular window's sidelobes fall as ``1 / (pi d)`` only, so an end face 55 dB above a target
+        6.5 m beyond it leaks a ~0.3 % interference into the target's band: a bias of up to a few tenths of a
+        micrometre that the compensated target's noise does not show (docs/model.md, section 8)."""
+        fit = fit or self.target
+        if not fit.amplitude > 0:
+            return math.inf
+        size = self.resampled.size
+        others = [p for p in self.peaks if abs(p.frequency - fit.frequency) * size > 2 * PEAK_REACH_BINS]
+        if not others:
+            return 0.0
+        distance = np.array([(p.frequency - fit.frequency) * size for p in others])
+        amplitude = np.array([p.amplitude for p in others])
+        interference = float(np.sum(amplitude * sidelobe_envelope(self.window, distance))) / fit.amplitude
+        # a bound, taken as a rectangular distribution within it (GUM 4.3.7): its std is the bound over sqrt(3)
+        return BIAS_PER_BIN * interference * self.range_per_cycle_m / size / math.sqrt(3)
 
     def distance_scale(self, coefficient: float) -> float:
         """Air range of the record's first sample to that of the sweep start: 1 unless the clock was trimmed.
