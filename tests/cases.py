@@ -64,14 +64,17 @@ class Case:
 
 
 def _raw_counts(capture):
-    """int16 DAQ counts with a scale, DC offsets, and a few clipped samples."""
+    """int16 DAQ counts with a scale, DC offsets, and a few clipped samples: the ADC's full scale lies at the
+    measurement's 40th highest sample, so the 40 above it read the top code (clipping lowers a sample; setting
+    the 40 highest to the top code instead, as this case once did, adds impulses of a fifth of the full scale,
+    whose features 93 dB down the detector sees)."""
     scale = 2.6 / 32767
     reference = np.round(capture.reference / scale * 0.9 + 1200).astype(np.int16)
     counts = capture.measurement / scale * 0.9 + 800
-    counts[np.argsort(counts)[-40:]] = 32767        # clip the 40 highest samples
-    measurement = np.clip(np.round(counts), -32768, 32767).astype(np.int16)
+    top = np.sort(counts)[-40]
+    measurement = np.round(np.minimum(counts, top) * (32767 / top)).astype(np.int16)   # clip the 40 highest
     return calib.Capture(reference=reference, measurement=measurement, fs=capture.fs,
-                         reference_delay_s=capture.reference_delay_s, measurement_scale=scale / 0.9)
+                         reference_delay_s=capture.reference_delay_s, measurement_scale=scale / 0.9 * top / 32767)
 
 
 def _float32(capture):

@@ -141,3 +141,11 @@ def dask_cluster(tmp_path):
                 proc.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
+
+
+def catmull_rom_response(f):
+    """The Catmull-Rom kernel's Fourier transform at ``f`` cycles per sample, by quadrature of the kernel."""
+    x = np.linspace(-2, 2, 400001)
+    a = np.abs(x)
+    kernel = np.where(a < 1, 1.5 * a**3 - 2.5 * a**2 + 1, np.where(a < 2, -0.5 * a**3 + 2.5 * a**2 - 4 * a + 2, 0))
+    return np.trapezoid(kernel * np.cos(2 * np.pi * f * x), x)

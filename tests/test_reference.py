@@ -10,15 +10,15 @@ from calib.pipeline.reference import reference_phase, resample_measurement
 from calib.core.physics import C_M_PER_S
 from calib.sim.scene import Noise, Reflector
 
-from conftest import small_table1
+from conftest import catmull_rom_response, small_table1
 
 
 @pytest.mark.parametrize("fs_hz, tolerance", [(1e6, 4e-3), (8e6, 2e-4)])
 def test_fibre_path_becomes_a_pure_tone_whatever_the_dispersion(fs_hz, tolerance):
     """Phi_p = (x_p/x_ref) Phi_ref exactly: on the reference clock the end face is cos(2 pi f n + phase).
 
-    What is left is the box sampler's reading of the raw samples as a linear
-    interpolant: images ~(pi f_raw)**2, a quarter for each doubling of fs.
+    What is left is the box sampler's reading of the raw samples as their Catmull-Rom
+    interpolant: its response at the raw beat frequency, and images far below the tone.
     """
     scene = small_table1(fs_hz=fs_hz).replace(reflectors=(Reflector("end-face", 10.0, 1.0, phase_rad=0.3),))
     out = resample_measurement(calib.simulate(scene))
@@ -31,7 +31,7 @@ def test_fibre_path_becomes_a_pure_tone_whatever_the_dispersion(fs_hz, tolerance
     amplitude = np.hypot(*coef)
     assert np.max(np.abs(residual)) < tolerance * amplitude
     raw_cycles = f * out.size / out.positions[-1]                 # cycles per raw sample
-    assert amplitude == pytest.approx(np.sinc(f) * np.sinc(raw_cycles) ** 2, rel=tolerance)
+    assert amplitude == pytest.approx(np.sinc(f) * catmull_rom_response(raw_cycles), rel=tolerance)
     assert out.size == pytest.approx(scene.resampled_length, abs=3)
 
 

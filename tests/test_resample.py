@@ -8,6 +8,7 @@ from hypothesis import given, strategies as st
 
 from calib import InputError, resample
 from calib.dsp.resample import box_means, crossings, interpolate
+from conftest import catmull_rom_response
 
 import reference_impl as ref
 
@@ -78,15 +79,31 @@ def test_box_sampler_means_and_sinc_response():
     interior = slice(1, -1)  # the two end boxes are cut by the record
     np.testing.assert_allclose(out.values[interior], 3.0 + 0.01 * out.positions[interior], rtol=0, atol=1e-8)
     # a tone at f cycles per output sample comes out scaled by sinc(f), in phase; reading the
-    # raw samples as a linear interpolant adds sinc(f_raw)**2 for f_raw cycles per raw sample
+    # raw samples as their Catmull-Rom interpolant adds that kernel's response at f_raw cycles per raw sample
     step_samples = np.pi / 0.4
     f_out = 0.17
     f_raw = f_out / step_samples
     tone = np.cos(2 * np.pi * f_raw * t)
     out = resample(tone, phase, np.pi, kind="box")
     m = np.arange(out.values.size)
-    expected = np.sinc(f_out) * np.sinc(f_raw) ** 2 * np.cos(2 * np.pi * f_out * m)
-    assert np.max(np.abs(out.values[5:-5] - expected[5:-5])) < 2e-4
+    expected = np.sinc(f_out) * catmull_rom_response(f_raw) * np.cos(2 * np.pi * f_out * m)
+    assert np.max(np.abs(out.values[5:-5] - expected[5:-5])) < 2e-5
+    linear = np.sinc(f_out) * np.sinc(f_raw) ** 2 * np.cos(2 * np.pi * f_out * m)   # the linear interpolant's
+    assert np.max(np.abs(out.values[5:-5] - linear[5:-5])) > 1e-3
+
+
+def test_box_sampler_reads_the_cubic_interpolant():
+    """The box mean equals the Catmull-Rom interpolant's mean over each step, integrated by quadrature (the slow
+    obvious reference), on an irregular clock and a random signal."""
+    rng = np.random.default_rng(3)
+    signal = rng.standard_normal(300)
+    phase = np.cumsum(rng.uniform(0.3, 1.7, 300))
+    out = resample(signal, phase, 2.1, kind="box")
+    edges = np.interp(phase[0] - 1.05 + 2.1 * np.arange(out.values.size + 1), phase, np.arange(300.0))
+    for m in range(3, out.values.size - 3):
+        grid = np.linspace(edges[m], edges[m + 1], 2001)
+        mean = np.trapezoid(interpolate(signal, grid), grid) / (edges[m + 1] - edges[m])
+        assert out.values[m] == pytest.approx(mean, abs=1e-6)
 
 
 def test_box_sampler_is_an_anti_alias_filter(rng):

@@ -68,7 +68,7 @@ def resample(signal: Array, phase: Array, step: Array, *, phase_spacing: float =
         crossing inside the phase record (numpy only: JAX needs it static).
     kind : {"cubic", "linear", "box"}
         How to read the signal between its samples: Catmull-Rom cubic, linear,
-        or ``"box"``: the mean of the (linearly interpolated) signal over each
+        or ``"box"``: the mean of the (Catmull-Rom interpolated) signal over each
         step ``[m - 1/2, m + 1/2]``, an integrate-and-dump sampler that is its
         own anti-alias filter (white noise keeps the variance of an ideal
         low-pass decimator) and scales every tone at ``f`` cycles per output
@@ -150,11 +150,12 @@ def interpolate(signal: Array, positions: Array, *, kind: str = "cubic", xp: Mod
 
 
 def box_means(signal: Array, edges: Array, *, xp: ModuleType = np) -> Array:
-    """Mean of the linearly interpolated ``signal`` between consecutive ``edges`` (samples).
+    """Mean of the Catmull-Rom interpolant of ``signal`` (``interpolate(kind="cubic")``) between consecutive
+    ``edges`` (samples).
 
     numpy sums the whole samples of each box with ``add.reduceat`` (one pass,
     no record-long temporary); other namespaces difference a running
-    integral. Both add the same partial trapezoids at the box ends.
+    integral. Both add the same end terms at the box ends (:func:`_partial_trapezoids`).
     """
     width = xp.maximum(edges[1:] - edges[:-1], 1e-12)
     if xp is not np:
@@ -167,7 +168,7 @@ def box_means(signal: Array, edges: Array, *, xp: ModuleType = np) -> Array:
 
 
 def running_integral(signal: Array, positions: Array, *, xp: ModuleType = np) -> Array:
-    """``integral_0^p signal`` of the linearly interpolated signal at positions ``p`` (samples)."""
+    """``integral_0^p signal`` of the Catmull-Rom interpolant at positions ``p`` (samples), up to a constant."""
     cumulative = xp.cumsum(signal, dtype=xp.float64 if xp.isrealobj(signal) else xp.complex128)
     base, local = _partial_trapezoids(signal, positions, xp)
     # the trapezoid sum up to sample i is cumsum[i] - (x[0] + x[i]) / 2; `local` holds the -x[i]/2
@@ -175,10 +176,25 @@ def running_integral(signal: Array, positions: Array, *, xp: ModuleType = np) ->
 
 
 def _partial_trapezoids(signal: Array, positions: Array, xp: ModuleType) -> tuple[Array, Array]:
-    """Sample index ``i = floor(p)`` and ``-x[i]/2 + integral_i^p`` of the linear piece at each position."""
-    base, t, x_i, x_next = _bracket(signal, positions, xp)
-    half_t2 = 0.5 * t * t
-    return base, x_i * (t - 0.5 - half_t2) + x_next * half_t2
+    """Sample index ``i = floor(p)`` and, at each position, what the Catmull-Rom interpolant's running integral
+    adds to the plain sum of the samples ``x[0..i]``.
+
+    The interpolant's integral over a whole interval ``[j, j+1]`` is ``(-x[j-1] + 13 x[j] + 13 x[j+1] -
+    x[j+2]) / 24``: the trapezoid plus ``(x[j] - x[j-1] - (x[j+2] - x[j+1])) / 24``, which telescopes over a run
+    of intervals, so the integral up to ``i`` is the sum ``x[0..i]`` less ``x[0]/2`` (added by the caller),
+    ``x[i]/2`` and ``(x[i+1] - x[i-1]) / 24`` (up to a constant that cancels in every box), and the partial
+    interval ``[i, p]`` is the cubic's integral in closed form. Reading the raw samples as the linear
+    interpolant instead leaves images of every tone ~``(pi f)**2`` below it (``f`` cycles per raw sample), which
+    on a nonlinear sweep spread a strong end face into a floor ~125 dB below it that a weak target feels.
+    """
+    size = signal.shape[0]
+    base, t, x1, x2 = _bracket(signal, positions, xp)
+    x0 = xp.take(signal, xp.clip(base - 1, 0, size - 1)) * 1.0
+    x3 = xp.take(signal, xp.clip(base + 2, 0, size - 1)) * 1.0
+    # integral_0^t of interpolate(kind="cubic") on [i, i+1]
+    partial = t * (x1 + t * (0.25 * (x2 - x0) + t * ((2 * x0 - 5 * x1 + 4 * x2 - x3) / 6
+                                                        + t * (3 * (x1 - x2) + x3 - x0) / 8)))
+    return base, partial - 0.5 * x1 - (x2 - x0) / 24
 
 
 def _check_clock(rising: np.ndarray, step: float) -> None:
