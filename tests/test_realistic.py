@@ -75,7 +75,9 @@ def test_a_rectangular_windows_leakage_of_the_end_face_is_in_the_budget(monkeypa
     cent into the target's band, a bias of ~0.5 um that the target's noise does not show. The budget carries
     it (``Prepared.leakage_m``): the result is right within its std, and the leakage is most of it. Without that
     term the same capture is "converged" more than 2 sigma off (or a misfit, where the fit test sees the
-    interference and weighs it against the noise alone). A Hann window's sidelobes leave nothing there."""
+    interference and weighs it against the noise alone). A Hann window's sidelobes leave nothing there, and
+    its weights ignore the rectangular leakage the bands carry at the record's ends: it succeeds at its noise's
+    precision, where the fit test, holding that leakage against the model, made it a misfit."""
     from calib.pipeline.preparation import Prepared
 
     inst = CLEAN_20_DB.with_(targets=((3.0, 10 ** (-60 / 20)),), target_snr_db=40.0)
@@ -88,9 +90,17 @@ def test_a_rectangular_windows_leakage_of_the_end_face_is_in_the_budget(monkeypa
     assert abs(error) > 3 * result.distance_std_stat_m          # the bias is real, and the noise alone misses it
     assert prepared.leakage_m() > 0.8 * result.distance_std_sys_m
     assert calib.prepare(capture, window="hann").leakage_m() < 1e-3 * prepared.leakage_m()
+    # on a Hann window the leakage sits at the record's ends, which the window's weights ignore: the fit test
+    # counts the rectangular interference as the method's, and the distance keeps its noise's precision
+    hann = calib.calibrate(capture, window="hann")
+    assert hann.success, (hann.status, hann.message)
+    assert abs(hann.distance_m - inst.distance_m) < 3 * hann.distance_std_m + SLACK_M
+    assert hann.distance_std_m < 0.1 * result.distance_std_m
     monkeypatch.setattr(Prepared, "leakage_m", lambda self, fit=None: 0.0)
     bare = calib.calibrate(capture)
     assert not bare.success or abs(bare.distance_m - inst.distance_m) > 2 * bare.distance_std_m
+    monkeypatch.setattr(Prepared, "interference", lambda self, fit=None, window=None: 0.0)
+    assert calib.calibrate(capture, window="hann").status is calib.Status.MISFIT     # a measurable capture refused
 
 
 def test_a_faint_peak_beyond_the_target_is_another_target_not_the_primary():

@@ -189,7 +189,7 @@ def with_fit_test(prepared: Prepared, result: CalibrationResult) -> CalibrationR
     """``result`` with the goodness of fit of its compensated target (:func:`calib.pipeline.fit.fit_test`), at
     the reported coefficients and the compensated peak's air range."""
     test = fit_test(prepared.problem, prepared.noise_target, result.coefficient, result.coefficient2,
-                    result.distance_m)
+                    result.distance_m, interference=prepared.interference(window="rectangular"))
     return result.replace(fit_test=test.record())
 
 

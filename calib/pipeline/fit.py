@@ -6,7 +6,8 @@ The model's claim is about phase: turned back by the fitted tone (frequency and 
 record is real (its amplitude may vary: a power envelope, fading) and its quadrature part is noise alone,
 ``P / 2`` per bin on average. So the quadrature energy ``E`` at the ``M`` bins above the peak's, times
 ``4 / P``, is chi-squared with ``2 M`` degrees of freedom where the model holds, beyond the method's own
-floor (:data:`MODEL_FLOOR`). A target the model does not explain (a Doppler chirp, a mode hop, a second
+floor (:data:`MODEL_FLOOR`, and the other peaks' rectangular-window leakage into the target's band: the
+bands are cut from the rectangular spectrum). A target the model does not explain (a Doppler chirp, a mode hop, a second
 reflection unresolved from it) puts a phase departure there: its p-value is tiny, and where the departure could
 move the distance by more than twice its noise std (:func:`material`) the calibration's status is ``misfit``; a
 smaller significant departure enters the distance's budget (:func:`departure_std`).
@@ -109,10 +110,15 @@ class FitTest:
         return dict(asdict(self), false_alarm=MISFIT_PROBABILITY)
 
 
-def fit_test(problem: AirProblem, noise_power: float, k: float, k2: float, distance_m: float) -> FitTest:
+def fit_test(problem: AirProblem, noise_power: float, k: float, k2: float, distance_m: float, *,
+             interference: float = 0.0) -> FitTest:
     """The goodness of fit of the compensated target at ``(k, k2)``, its peak near air range ``distance_m``.
 
     ``noise_power`` is ``P`` near the target (:attr:`calib.pipeline.preparation.Target.noise_power`).
+    ``interference``: the relative amplitude of the other peaks' rectangular-window sidelobes at the target
+    (:meth:`calib.pipeline.preparation.Prepared.interference`), which the bands carry whatever the window: its
+    energy, ``interference**2`` of the peak's, is the method's, not held against the model (what it does to
+    the distance is in the budget, :meth:`calib.pipeline.preparation.Prepared.leakage_m`).
     """
     output, step = compensate(problem, k, k2)
     count = int(output.shape[0])
@@ -129,10 +135,11 @@ def fit_test(problem: AirProblem, noise_power: float, k: float, k2: float, dista
     top = abs(tone) ** 2
     off = float(power.sum())
     dof = 2 * FIT_REACH_BINS
-    statistic = 4 * max(off - MODEL_FLOOR * top, 0.0) / noise_power if noise_power > 0 else math.inf
+    floor = MODEL_FLOOR + interference**2
+    statistic = 4 * max(off - floor * top, 0.0) / noise_power if noise_power > 0 else math.inf
     p_value = chi2_sf_even(statistic, dof)
     fraction = off / top if top > 0 else math.inf
-    expected = (FIT_REACH_BINS * noise_power / 2 + MODEL_FLOOR * top) / top if top > 0 else math.inf
+    expected = (FIT_REACH_BINS * noise_power / 2 + floor * top) / top if top > 0 else math.inf
     bin_m = abs(float(air_range(problem, 1.0 / count, float(step)) - air_range(problem, 0.0, float(step))))
     bias = BIAS_PER_BIN * math.sqrt(max(fraction - expected, 0.0)) * bin_m if math.isfinite(fraction) else math.inf
     return FitTest(statistic=float(statistic), dof=dof, p_value=p_value, off_peak_fraction=float(fraction),

@@ -315,17 +315,17 @@ class Prepared:
         clock = self.separated.fiber_start_excess() if self.problem.clock == "end-face" else 0.0
         return math.hypot(self.reference_delay_std_relative, clock)
 
-    def leakage_m(self, fit: PeakFit | None = None) -> float:
-        """The std of what the window's sidelobes of every other peak at a target (the primary unless ``fit``)
-        do to its distance: they can move it by ``sum_j A_j W(d_j) / A`` bins of the resampled record (``W``:
-        the window's sidelobe envelope, :func:`calib.dsp.spectrum.sidelobe_envelope`, ``d_j`` bins away), the
-        bias a coherent interference of that relative amplitude puts on a peak's position
-        (:data:`calib.pipeline.fit.BIAS_PER_BIN`); the bound is taken as a uniform distribution within it.
+    def interference(self, fit: PeakFit | None = None, window: str | None = None) -> float:
+        """The relative amplitude at a target (the primary unless ``fit``) of every other peak's sidelobes in
+        ``window`` (default: the capture's): ``sum_j A_j W(d_j) / A``, ``W`` the window's sidelobe envelope
+        (:func:`calib.dsp.spectrum.sidelobe_envelope`) ``d_j`` bins away.
 
         It is the dynamic range the window physically leaves: nothing on a Hann window at a few thousand bins,
         but a rectangular window's sidelobes fall as ``1 / (pi d)`` only, so an end face 55 dB above a target
-        6.5 m beyond it leaks a ~0.3 % interference into the target's band: a bias of up to a few tenths of a
-        micrometre that the compensated target's noise does not show (docs/model.md, section 8)."""
+        6.5 m beyond it leaks a ~0.3 % interference into the target's band, which the compensated target's
+        noise does not show (docs/model.md, section 8). The bands are cut from the rectangular spectrum, so
+        the rectangular window's interference lies in the target's band whatever the objective's window
+        (there, at the record's ends: a Hann window's weights ignore it)."""
         fit = fit or self.target
         if not fit.amplitude > 0:
             return math.inf
@@ -335,8 +335,15 @@ class Prepared:
             return 0.0
         distance = np.array([(p.frequency - fit.frequency) * size for p in others])
         amplitude = np.array([p.amplitude for p in others])
-        interference = float(np.sum(amplitude * sidelobe_envelope(self.window, distance))) / fit.amplitude
-        # a bound, taken as a rectangular distribution within it (GUM 4.3.7): its std is the bound over sqrt(3)
+        return float(np.sum(amplitude * sidelobe_envelope(window or self.window, distance))) / fit.amplitude
+
+    def leakage_m(self, fit: PeakFit | None = None) -> float:
+        """The std of what the other peaks' sidelobes in the capture's window (:meth:`interference`) do to a
+        target's distance: a coherent interference of relative amplitude ``a`` can move a peak by ``a`` bins
+        of the resampled record (:data:`calib.pipeline.fit.BIAS_PER_BIN`), a bound taken as a uniform
+        distribution within it (GUM 4.3.7: the bound over sqrt(3))."""
+        interference = self.interference(fit)
+        size = self.resampled.size
         return BIAS_PER_BIN * interference * self.range_per_cycle_m / size / math.sqrt(3)
 
     def distance_scale(self, coefficient: float) -> float:
