@@ -213,9 +213,42 @@ def test_a_target_moving_at_10_um_per_s_is_a_misfit_and_without_the_test_it_is_m
     result = calib.calibrate(capture)
     assert result.status is calib.Status.MISFIT and result.fit_test["misfit"]
     assert result.fit_test["bias_bound_m"] > fit.MISFIT_SIGMAS * result.distance_std_stat_m
+    # what remains is said: the phase ripples, the amplitude does not (a chirp, not a beat)
+    assert "a chirp no dispersion gives remains" in result.message and "a beat" not in result.message
+    assert result.fit_test["amplitude_rms"] < 0.1 * result.fit_test["phase_rms_rad"]
     monkeypatch.setattr(fit, "BIAS_PER_BIN", 0.0)
     blind = calib.calibrate(capture)
     assert blind.success and abs(blind.distance_m - inst.distance_m) > 1e-3
+
+
+def test_a_second_reflection_within_the_resolution_is_a_misfit_that_says_so():
+    """A second reflector a bin (0.11 mm) behind the target, a third of its amplitude: one peak in the spectrum,
+    but the compensated target beats with it, its amplitude rippling as much as its phase: a misfit whose message
+    names a second reflection (not a moving target). Nearer still (a third of a bin) the beat is too slow to
+    show in the test's bins: docs/hard-cases.md says what it costs."""
+    inst = CLEAN_20_DB.with_(targets=((6.5, 0.6), (6.5 + 1.09e-4, 0.2)))
+    result = calib.calibrate(build(inst, rng=1))
+    assert result.status is calib.Status.MISFIT
+    assert "a beat: a second reflection" in result.message and "a chirp no dispersion" not in result.message
+    ripple = result.fit_test
+    assert 0.5 < ripple["amplitude_rms"] / ripple["phase_rms_rad"] < 2
+
+
+def test_the_ripples_of_a_chirp_and_of_a_beat():
+    """Closed forms: a phase of c P3(x) (Legendre) ripples the phase by c sqrt(1/7) rms and not the amplitude; a
+    second tone of relative amplitude b at m cycles over the record ripples each by b / sqrt(2)."""
+    from calib.pipeline.fit import ripples
+
+    n = 20000
+    x = np.linspace(-1, 1, n)
+    core = slice(n // 16, n - n // 16)
+    cubic = 0.01 * (2.5 * x**3 - 1.5 * x)
+    phase, amplitude = ripples(np.exp(1j * cubic))
+    expected = np.sqrt(np.mean((cubic[core] - np.polyval(np.polyfit(x[core], cubic[core], 2), x[core])) ** 2))
+    assert phase == pytest.approx(expected, rel=1e-3) and amplitude < 1e-9
+    beat = 1 + 0.01 * np.exp(2j * np.pi * 7 * (x + 1) / 2)
+    phase, amplitude = ripples(beat)
+    assert phase == pytest.approx(0.01 / np.sqrt(2), rel=0.05) and amplitude == pytest.approx(0.01 / np.sqrt(2), rel=0.05)
 
 
 def test_a_target_smeared_by_motion_is_detected_and_without_the_smallest_of_floor_it_is_metres_off(monkeypatch):

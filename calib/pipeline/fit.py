@@ -96,6 +96,11 @@ class FitTest:
     bias_bound_m : float
         How far the departure beyond ``expected_fraction`` could move the distance: ``BIAS_PER_BIN`` times the
         square root of that excess, in bins of the compensated record (m of air range).
+    phase_rms_rad, amplitude_rms : float
+        What remains, by kind (:func:`ripples`): the turned record's phase (rad) and relative amplitude
+        ripples beyond their smooth parts and the noise. A chirp no dispersion gives (a moving target's
+        Doppler chirp) ripples the phase alone; a second tone within the resolution (an unresolved
+        reflection) beats with the target, rippling both alike.
     """
 
     statistic: float
@@ -104,6 +109,8 @@ class FitTest:
     off_peak_fraction: float
     expected_fraction: float
     bias_bound_m: float
+    phase_rms_rad: float = 0.0
+    amplitude_rms: float = 0.0
 
     def record(self) -> dict[str, Any]:
         """The figures as a JSON-ready dict, the false-alarm probability beside them."""
@@ -142,9 +149,44 @@ def fit_test(problem: AirProblem, noise_power: float, k: float, k2: float, dista
     expected = (FIT_REACH_BINS * noise_power / 2 + floor * top) / top if top > 0 else math.inf
     bin_m = abs(float(air_range(problem, 1.0 / count, float(step)) - air_range(problem, 0.0, float(step))))
     bias = BIAS_PER_BIN * math.sqrt(max(fraction - expected, 0.0)) * bin_m if math.isfinite(fraction) else math.inf
+    phase_rms, amplitude_rms = ripples(turned)
     return FitTest(statistic=float(statistic), dof=dof, p_value=p_value, off_peak_fraction=float(fraction),
-                   expected_fraction=float(expected), bias_bound_m=float(bias))
+                   expected_fraction=float(expected), bias_bound_m=float(bias), phase_rms_rad=phase_rms,
+                   amplitude_rms=amplitude_rms)
 
+
+RIPPLE_DEGREE = 2
+"""The smooth part of the turned record's phase and amplitude that :func:`ripples` takes out: the line the tone
+leaves (and the quadratic its coefficient leaves at a grid's point); for the amplitude, a power envelope's."""
+RIPPLE_LAG = 8
+"""Samples apart of the differences :func:`ripples` reads the noise from (beyond the compensated record's
+oversampling, so that the noise in them is independent)."""
+
+
+def ripples(turned: np.ndarray) -> tuple[float, float]:
+    """The phase (rad) and relative amplitude ripples of ``turned`` (the compensated record turned back by its
+    tone) beyond the noise: each one's rms about its least-squares polynomial of degree :data:`RIPPLE_DEGREE`
+    (weighted by the power), less the noise's (half the mean square of differences :data:`RIPPLE_LAG` samples
+    apart), in quadrature. All but the sixteenth at each end count (the band-pass's transients droop the
+    amplitude there by ~1 %)."""
+    turned = turned[turned.size // 16: turned.size - turned.size // 16]
+    amplitude = np.abs(turned)
+    weights = amplitude**2
+    if turned.size <= 4 * RIPPLE_LAG or not weights.sum() > 0:
+        return 0.0, 0.0
+    x = np.linspace(-1.0, 1.0, turned.size)
+    root = np.sqrt(weights)
+    basis = np.vander(x, RIPPLE_DEGREE + 1) * root[:, None]
+
+    def excess(values: np.ndarray) -> float:
+        coef, *_ = np.linalg.lstsq(basis, values * root, rcond=None)
+        ripple = float(np.sum((values * root - basis @ coef) ** 2) / weights.sum())
+        steps = values[RIPPLE_LAG:] - values[:-RIPPLE_LAG]
+        noise = float(np.sum(weights[RIPPLE_LAG:] * steps**2) / weights[RIPPLE_LAG:].sum()) / 2
+        return math.sqrt(max(ripple - noise, 0.0))
+
+    level = float(np.sum(weights * amplitude) / weights.sum())
+    return excess(np.unwrap(np.angle(turned))), excess(amplitude / level) if level > 0 else 0.0
 
 
 def describe(record: dict[str, Any]) -> str:
@@ -152,6 +194,21 @@ def describe(record: dict[str, Any]) -> str:
     return (f"a phase departure of {100 * record['off_peak_fraction']:.3g} % of the compensated target's energy "
             f"remains, where noise and the method leave {100 * record['expected_fraction']:.2g} % (chi-squared "
             f"{record['statistic']:.4g} with {record['dof']} degrees of freedom, p = {record['p_value']:.2g}), "
-            f"enough to move the distance by up to {record['bias_bound_m'] * 1e6:.3g} um: the "
-            "target is not one tone after compensation: it may be moving, the laser may have hopped, or a second "
-            "reflection lies within the resolution of it")
+            f"enough to move the distance by up to {record['bias_bound_m'] * 1e6:.3g} um: {remains(record)}")
+
+
+PHASE_ALONE = 0.5
+"""A departure is the phase's alone where the amplitude's ripple beyond the noise is less than this share of the
+phase's (a beat of two tones ripples both alike)."""
+
+
+def remains(record: dict[str, Any]) -> str:
+    """What a misfit's departure is, by kind (:func:`ripples`): the phase's alone, or a beat."""
+    phase, amplitude = record.get("phase_rms_rad", 0.0), record.get("amplitude_rms", 0.0)
+    if amplitude < PHASE_ALONE * phase:
+        return (f"the compensated target's phase ripples by {phase:.2g} rad rms beyond a line and the noise, its "
+                f"amplitude by {amplitude:.2g} rms only: a chirp no dispersion gives remains: the target may be "
+                "moving (a Doppler chirp on a nonlinear sweep), or the laser hopped (reference_hops)")
+    return (f"the compensated target's amplitude ripples with its phase ({amplitude:.2g} rms against "
+            f"{phase:.2g} rad rms beyond the noise): a beat: a second reflection lies within the resolution of "
+            "the target, or it vibrates")
