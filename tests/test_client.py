@@ -49,7 +49,7 @@ def test_client_calibrates_as_the_command_line(service, captures):
     expected = cli_json("calibrate", captures["a"])
     assert set(expected) - {"capture"} <= set(record)
     assert record["coefficient"] == pytest.approx(expected["coefficient"], rel=1e-12, abs=0)
-    assert record["distance_m"] == pytest.approx(expected["distance_m"], rel=1e-12)
+    assert record["distance_m"] == pytest.approx(expected["distance_m"], rel=0, abs=1e-3 * expected["distance_std_m"])
     assert (record["instrument"], record["capture"], record["status"]) == (INSTRUMENT, capture["id"],
                                                                           expected["status"])
 

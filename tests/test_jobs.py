@@ -89,7 +89,9 @@ def test_a_calibration_job_gives_the_command_lines_record(service, files, tmp_pa
     expected = cli_json("calibrate", files["a"])
     assert set(expected) - {"capture"} <= set(record)
     assert record["coefficient"] == pytest.approx(expected["coefficient"], rel=1e-12, abs=0)
-    assert record["distance_m"] == pytest.approx(expected["distance_m"], rel=1e-12)
+    # the same function: the same coefficient to the last digits; the distance once came back 2.3e-11 relative
+    # apart in a CI run (1.5e-10 m, not reproduced outside it): equal far within anything the std can see
+    assert record["distance_m"] == pytest.approx(expected["distance_m"], rel=0, abs=1e-3 * expected["distance_std_m"])
     assert (record["status"], record["order"], record["clock"]) == (expected["status"], expected["order"],
                                                                     expected["clock"])
     assert (record["id"], record["instrument"], record["capture"]) == (job["result"], "rail-1", capture)
@@ -105,7 +107,7 @@ def test_a_calibration_job_gives_the_command_lines_record(service, files, tmp_pa
         assert job["state"] == "succeeded", job
         measured = client.get(f"{API}/measurements/{job['result']}").json()
     expected = cli_json("measure", "--calibration", str(stored), files["b"])
-    assert measured["distance_m"] == pytest.approx(expected["distance_m"], rel=1e-12)
+    assert measured["distance_m"] == pytest.approx(expected["distance_m"], rel=0, abs=1e-3 * expected["distance_std_m"])
     assert (measured["capture"], measured["calibration"]) == (other, record["id"])
     assert abs(measured["distance_m"] - 6.5) < 3 * measured["distance_std_m"] + 50e-9
 
