@@ -216,6 +216,10 @@ def test_a_target_moving_at_10_um_per_s_is_a_misfit_and_without_the_test_it_is_m
     # what remains is said: the phase ripples, the amplitude does not (a chirp, not a beat)
     assert "a chirp no dispersion gives remains" in result.message and "a beat" not in result.message
     assert result.fit_test["amplitude_rms"] < 0.1 * result.fit_test["phase_rms_rad"]
+    # the FWHM criterion's optimum is off the amplitude's by ~5 um here: that shift is no cover for the misfit
+    # (the test is made at the amplitude criterion's optimum, weighed against the noise); it was "converged" 3 mm off
+    fwhm = calib.calibrate(capture, criterion="fwhm")
+    assert fwhm.status is calib.Status.MISFIT and fwhm.fit_test["at"] == "the amplitude criterion's optimum"
     monkeypatch.setattr(fit, "BIAS_PER_BIN", 0.0)
     blind = calib.calibrate(capture)
     assert blind.success and abs(blind.distance_m - inst.distance_m) > 1e-3

@@ -209,9 +209,15 @@ def with_uncertainty(prepared: Prepared, search: SearchSettings, result: Calibra
         # the criterion's own bias: how far the amplitude criterion's distance is on the same data
         reference = prepared.objective(order)
         found_a = estimator.minimize(reference, bounds)
+        k2_a = found_a.x[1] if order == 2 else 0.0
         d_a = reference.evaluate(found_a.x[0], found_a.x[1] if order == 2 else None).distance_m
         criterion_shift = abs(result.distance_m - d_a)
+        # whether the model explains the target is the model's question, asked at its own optimum: the criterion's
+        # optimum is off it by design, and the compensated target there no tone even where the model holds
+        test = fit_test(prepared.problem, prepared.noise_target, float(found_a.x[0]), float(k2_a), d_a,
+                        interference=prepared.interference(window="rectangular"))
         result = result.replace(**fields, nfev=result.nfev + spent + reference.nfev,
+                                fit_test={**test.record(), "at": "the amplitude criterion's optimum"},
                                 note=_joined(result.note, f"uncertainty from {replicates} noise replicates"))
     if result.covariance is None:  # point estimators: the Fisher information at the optimum
         result = result.replace(covariance=uncertainty.covariance, covariance_names=uncertainty.names,
@@ -246,8 +252,13 @@ def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shi
     systematic = math.hypot(prepared.systematic_relative() * abs(result.distance_m), criterion_shift_m,
                             departure_std(result.fit_test), prepared.leakage_m())
     total = math.hypot(result.distance_std_m, systematic)
+    # what a departure is weighed against (reference_std): the noise and the terms that are not the fit's own,
+    # nor a criterion's shift (a large one is no cover for a target the model does not explain)
+    reference = math.hypot(result.distance_std_m, prepared.systematic_relative() * abs(result.distance_m),
+                           prepared.leakage_m())
+    fit = {**result.fit_test, "reference_std_m": reference} if result.fit_test else result.fit_test
     return result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
-                          distance_std_m=total,
+                          distance_std_m=total, fit_test=fit,
                           intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
                                               result.distance_std_m, result.distance_m, total))
 
@@ -262,9 +273,13 @@ def with_targets(prepared: Prepared, result: CalibrationResult) -> CalibrationRe
 
 
 def reference_std(result: CalibrationResult) -> float:
-    """The std a fit test's departure is weighed against (:func:`calib.pipeline.fit.material`): the distance's
-    total but the departure's own term (the noise, and what is systematic by design: a FWHM criterion's shift,
-    ``tau_ref``'s scale), so a criterion whose optimum is off the amplitude's is not a misfit for it."""
+    """The std a fit test's departure is weighed against (:func:`calib.pipeline.fit.material`): the noise's,
+    ``tau_ref``'s scale and the window's leakage (:func:`with_systematic` keeps it in the test's record); not
+    the departure's own term, nor a criterion's shift from the amplitude's optimum (the test is made there:
+    :func:`with_uncertainty`): a target at 1 um/s had made the FWHM criterion's shift 0.49 um, and that shift
+    covered a 0.29 um departure, "converged" 0.31 mm off."""
+    if "reference_std_m" in result.fit_test:
+        return float(result.fit_test["reference_std_m"])
     return math.sqrt(max(result.distance_std_m ** 2 - departure_std(result.fit_test) ** 2, 0.0))
 
 
