@@ -100,7 +100,10 @@ def calibrate_prepared(prepared: Prepared, method: str | Estimator = "sweep", *,
     order, order_test = decide_order(prepared, search, order_test)
     bounds = search_bounds(prepared, search.bounds, order, order_test)
     result = reported(prepared, search, *run_search(prepared, search, order, bounds, order_test), start=start)
-    result = with_fit_test(prepared, result).replace(reference_hops=list(prepared.resampled.clock.hops))
+    # with another criterion the test is made at the amplitude criterion's optimum (with_uncertainty)
+    if search.criterion == "amplitude":
+        result = with_fit_test(prepared, result)
+    result = result.replace(reference_hops=list(prepared.resampled.clock.hops))
     result, criterion_shift = with_uncertainty(prepared, search, result, replicates)
     scale = prepared.distance_scale(result.coefficient)
     result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
@@ -185,12 +188,16 @@ def reported(prepared: Prepared, search: SearchSettings, found: CalibrationResul
     return result
 
 
-def with_fit_test(prepared: Prepared, result: CalibrationResult) -> CalibrationResult:
+def with_fit_test(prepared: Prepared, result: CalibrationResult, *,
+                  at: tuple[float, float, float] | None = None) -> CalibrationResult:
     """``result`` with the goodness of fit of its compensated target (:func:`calib.pipeline.fit.fit_test`), at
-    the reported coefficients and the compensated peak's air range."""
-    test = fit_test(prepared.problem, prepared.noise_target, result.coefficient, result.coefficient2,
-                    result.distance_m, interference=prepared.interference(window="rectangular"))
-    return result.replace(fit_test=test.record())
+    the reported coefficients and the compensated peak's air range, or at ``at`` (``k``, ``k2``, distance: the
+    amplitude criterion's optimum, for another criterion's result)."""
+    k, k2, distance = at or (result.coefficient, result.coefficient2, result.distance_m)
+    test = fit_test(prepared.problem, prepared.noise_target, k, k2, distance,
+                    interference=prepared.interference(window="rectangular"))
+    record = test.record() if at is None else {**test.record(), "at": "the amplitude criterion's optimum"}
+    return result.replace(fit_test=record)
 
 
 def with_uncertainty(prepared: Prepared, search: SearchSettings, result: CalibrationResult,
@@ -209,15 +216,13 @@ def with_uncertainty(prepared: Prepared, search: SearchSettings, result: Calibra
         # the criterion's own bias: how far the amplitude criterion's distance is on the same data
         reference = prepared.objective(order)
         found_a = estimator.minimize(reference, bounds)
-        k2_a = found_a.x[1] if order == 2 else 0.0
-        d_a = reference.evaluate(found_a.x[0], found_a.x[1] if order == 2 else None).distance_m
+        k2_a = found_a.x[1] if order == 2 else None
+        d_a = reference.evaluate(found_a.x[0], k2_a).distance_m
         criterion_shift = abs(result.distance_m - d_a)
         # whether the model explains the target is the model's question, asked at its own optimum: the criterion's
         # optimum is off it by design, and the compensated target there no tone even where the model holds
-        test = fit_test(prepared.problem, prepared.noise_target, float(found_a.x[0]), float(k2_a), d_a,
-                        interference=prepared.interference(window="rectangular"))
+        result = with_fit_test(prepared, result, at=(float(found_a.x[0]), float(k2_a or 0.0), d_a))
         result = result.replace(**fields, nfev=result.nfev + spent + reference.nfev,
-                                fit_test={**test.record(), "at": "the amplitude criterion's optimum"},
                                 note=_joined(result.note, f"uncertainty from {replicates} noise replicates"))
     if result.covariance is None:  # point estimators: the Fisher information at the optimum
         result = result.replace(covariance=uncertainty.covariance, covariance_names=uncertainty.names,
@@ -249,13 +254,12 @@ def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shi
     shift; a significant departure of the compensated target from the model's tone that is too small to be
     a misfit, :func:`calib.pipeline.fit.departure_std`; the window's leakage of the other peaks into the
     target's band, :meth:`Prepared.leakage_m`), each kept apart."""
-    systematic = math.hypot(prepared.systematic_relative() * abs(result.distance_m), criterion_shift_m,
-                            departure_std(result.fit_test), prepared.leakage_m())
+    scale, leakage = prepared.systematic_relative() * abs(result.distance_m), prepared.leakage_m()
+    systematic = math.hypot(scale, criterion_shift_m, departure_std(result.fit_test), leakage)
     total = math.hypot(result.distance_std_m, systematic)
     # what a departure is weighed against (reference_std): the noise and the terms that are not the fit's own,
     # nor a criterion's shift (a large one is no cover for a target the model does not explain)
-    reference = math.hypot(result.distance_std_m, prepared.systematic_relative() * abs(result.distance_m),
-                           prepared.leakage_m())
+    reference = math.hypot(result.distance_std_m, scale, leakage)
     fit = {**result.fit_test, "reference_std_m": reference} if result.fit_test else result.fit_test
     return result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
                           distance_std_m=total, fit_test=fit,
@@ -278,9 +282,7 @@ def reference_std(result: CalibrationResult) -> float:
     the departure's own term, nor a criterion's shift from the amplitude's optimum (the test is made there:
     :func:`with_uncertainty`): a target at 1 um/s had made the FWHM criterion's shift 0.49 um, and that shift
     covered a 0.29 um departure, "converged" 0.31 mm off."""
-    if "reference_std_m" in result.fit_test:
-        return float(result.fit_test["reference_std_m"])
-    return math.sqrt(max(result.distance_std_m ** 2 - departure_std(result.fit_test) ** 2, 0.0))
+    return float(result.fit_test["reference_std_m"])
 
 
 def with_statuses(prepared: Prepared, result: CalibrationResult, order_test: OrderTest | None) -> CalibrationResult:

@@ -331,8 +331,6 @@ class Prepared:
             return math.inf
         size = self.resampled.size
         others = [p for p in self.peaks if abs(p.frequency - fit.frequency) * size > 2 * PEAK_REACH_BINS]
-        if not others:
-            return 0.0
         distance = np.array([(p.frequency - fit.frequency) * size for p in others])
         amplitude = np.array([p.amplitude for p in others])
         return float(np.sum(amplitude * sidelobe_envelope(window or self.window, distance))) / fit.amplitude
