@@ -313,11 +313,52 @@ def test_a_record_that_starts_dark(small_capture):
     assert single.success and abs(single.distance_m - truth) < 3 * single.distance_std_m
 
 
+def test_the_light_onset_lies_within_its_stated_bound():
+    """1500 onsets of a beat built here (a cosine switched on at a random fractional sample, detector noise
+    before it) at random beat frequencies up to Nyquist, phases and averaging windows: every one found within
+    the bound :func:`onset_std_samples` states (its std times sqrt 3), and the bound no more than an order of
+    magnitude wider than the median error. Half a window was the bound first: near Nyquist, and on slow
+    beats, the sampled beat ripples longer than a window, and onsets lay 5 bounds off."""
+    from calib.pipeline.reference import light_onset, onset_std_samples
+
+    rng = np.random.default_rng(5)
+    t = np.arange(10_000)
+    ratios = []
+    for spacing in (4.0, 6.0, 8.0, 16.0, 64.0):
+        for _ in range(300):
+            f, on, phase = rng.uniform(0.002, 0.498), rng.uniform(3000, 5000), rng.uniform(0, 2 * np.pi)
+            x = np.where(t >= on, np.cos(2 * np.pi * f * (t - on) + phase), 0.0) + 0.01 * rng.standard_normal(t.size)
+            found = light_onset(x, int(on) + int(rng.uniform(-3, 3) * spacing), spacing)
+            ratios.append(abs(found - on) / (math.sqrt(3) * onset_std_samples(spacing, 2 * f)))
+    assert max(ratios) < 1.0, max(ratios)
+    assert np.median(ratios) > 0.02, np.median(ratios)
+
+
+def test_where_a_dark_record_starts_is_in_the_budget(small_capture):
+    """A record that starts dark counts its sweep from the light's onset: that count's std is the clock's, it
+    moves the distance by 2 k per half cycle, and the systematic part carries it; a record lit from its first
+    sample has none."""
+    from calib.pipeline.preparation import prepare
+
+    dark = prepare(_dark_lead_in(small_capture, 0.06))
+    lit = prepare(small_capture)
+    clock = dark.resampled.clock
+    assert clock.start_half_cycles > 0 and clock.start_half_cycles_std > 0
+    assert lit.resampled.clock.start_half_cycles_std == 0 and lit.start_relative(1e-9) == 0
+    k = 2e-9
+    expected = 2 * k * clock.start_half_cycles_std / (1 - 2 * k * clock.start_half_cycles)
+    assert math.isclose(dark.start_relative(k), expected, rel_tol=1e-12)
+    assert dark.systematic_relative(k) > dark.systematic_relative(0.0)
+    result = calib.calibrate(_dark_lead_in(small_capture, 0.06))
+    assert result.distance_std_sys_m >= dark.start_relative(result.coefficient) * result.distance_m
+
+
 def test_a_sawtooth_of_short_sweeps_starts_where_the_light_returns():
     """Eight sweeps of 0.26 s with the simulator's fly-back (1 % of a sweep, 2.6 ms: shorter than the stretch
     the onset is looked for in): each sweep's frame starts where the light comes back, the change point of
-    the reference's envelope, not at the lit end of the sweep before; one coefficient, every distance right.
-    (Taking the first lit sample of that stretch put the starts 2 ms early: status sweeps, 14 sigma off.)"""
+    the reference's envelope, not at the lit end of the sweep before; one coefficient, every distance right,
+    and their combination. (Taking the first lit sample of that stretch put the starts 2 ms early: status
+    sweeps, 14 sigma off.)"""
     from calib.pipeline.reference import light_onset
 
     scene = multi_sweep_scene("sawtooth", count=8, measurement=40.0, reference=40.0)
@@ -333,6 +374,11 @@ def test_a_sawtooth_of_short_sweeps_starts_where_the_light_returns():
     assert result.success, result.message
     for sweep in result.sweeps:
         assert abs(sweep["distance_m"] - 6.5) < 3 * sweep["distance_std_m"] + 50e-9, sweep
+    # every sweep's target band has the end face's leakage in it (57 nm each), moving with where its record
+    # starts: fully correlated in the combination (as independent terms it was -44.9 nm at 14.5 nm: 3.1 sigma)
+    assert abs(result.distance_m - 6.5) < 2 * result.distance_std_m, (result.distance_m, result.distance_std_m)
+    layout = find_sweeps(capture)                     # each sweep after a fly-back: its frame start's std
+    assert all(s.clock.start_half_cycles_std > 0 for s in layout.spans[1:])
 
 
 def test_a_triangle_of_a_target_moving_during_the_sweeps_is_a_sweeps_status_not_a_refusal():

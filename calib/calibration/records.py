@@ -180,8 +180,9 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
         search = joint_search(prepared, order=order, bounds=settings.search.bounds, maps=maps)
     except OppositeSigns as opposite:
         return disagreeing(capture, layout, prepared, opposite, time.perf_counter() - start)
-    d, cov, records = sweep_distances(capture, layout, prepared, search, origin)
-    combined, combined_var, chi2 = combined_distance(d, cov)
+    d, cov, spread, records = sweep_distances(capture, layout, prepared, search, origin)
+    combined, combined_var, _ = combined_distance(d, cov)
+    chi2 = combined_distance(d, spread)[2]          # the sweeps' consistency: each one's leakage its own
     tau_rel = prepared[0].reference_delay_std_relative      # one reference delay: all sweeps' distances scale
     combined_std = math.hypot(math.sqrt(combined_var), tau_rel * abs(combined))
     for record in records:
@@ -244,16 +245,18 @@ def prepare_sweeps(capture: Capture, full: SweepLayout, layout: SweepLayout,
 
 
 def sweep_distances(capture: Capture, layout: SweepLayout, prepared: Sequence[Prepared], search: JointSearch,
-                    origin: Prepared | None) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
+                    origin: Prepared | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
     """Each sweep's distance in the first sweep's frame at the joint coefficient(s), their covariance (each
-    one's own noise, the shared coefficients' through their slopes, the first sweep's end-face frequency they
-    share), and a record per sweep (its times, direction, own coefficient and distance, and its calibration
+    one's own noise and systematic terms, the shared coefficients' through their slopes, the first sweep's
+    end-face frequency and the window's leakage they share), the same with each sweep's leakage its own (for
+    their consistency), and a record per sweep (its times, direction, own coefficient and distance, and its calibration
     alone)."""
     shared = search.coefficients
     scales, common = _end_face_scales(prepared, origin)
-    distances, gradients, conditional, records = [], [], [], []
+    distances, gradients, conditional, leakage, records = [], [], [], [], []
     for i, (span, p, r) in enumerate(zip(layout.spans, prepared, search.single)):
-        distance, gradient, variance, fwhm = _sweep_distance(p, search, i, scales[i][:2])
+        distance, gradient, variance, fwhm, leak = _sweep_distance(p, search, i, scales[i][:2])
+        leakage.append(leak)
         distances.append(distance)
         gradients.append(gradient)
         conditional.append(variance)
@@ -264,10 +267,17 @@ def sweep_distances(capture: Capture, layout: SweepLayout, prepared: Sequence[Pr
     d = np.array(distances)
     g = np.array(gradients)
     shares = d * np.array([sc[2] for sc in scales])                # the first sweep's end-face frequency
-    cov = np.diag(conditional) + g @ shared.covariance @ g.T + common * np.outer(shares, shares)
+    # the end face's sidelobes leak into every sweep's target band (one scene, one geometry), by an amount
+    # that moves with where each sweep's record begins in the beats: for the combined distance taken as fully
+    # correlated, so that averaging sweeps does not average it away (8 sweeps of a sawtooth at 40 dB: all
+    # 17-69 nm short, a 57 nm leakage each; as independent terms the mean was 3 sigma off), for the sweeps'
+    # consistency as independent (so that its spread between sweeps is no disagreement)
+    base = np.diag(conditional) + g @ shared.covariance @ g.T + common * np.outer(shares, shares)
+    leaked = np.asarray(leakage)
+    cov, spread = base + np.outer(leaked, leaked), base + np.diag(leaked**2)
     for record, var in zip(records, np.diag(cov)):
         record["distance_std_m"] = math.sqrt(var)
-    return d, cov, records
+    return d, cov, spread, records
 
 
 def combined_distance(d: np.ndarray, cov: np.ndarray) -> tuple[float, float, float]:
@@ -374,10 +384,12 @@ def _end_face_scales(prepared: Sequence[Prepared],
 
 
 def _sweep_distance(prepared: Prepared, search: JointSearch, i: int,
-                    scale: tuple[float, float] = (1.0, 0.0)) -> tuple[float, np.ndarray, float, float]:
+                    scale: tuple[float, float] = (1.0, 0.0)) -> tuple[float, np.ndarray, float, float, float]:
     """Sweep ``i``'s distance in the first sweep's frame (its own divided by ``q``, and by the end-face
     clock's correction ``scale = (ratio, its relative variance)``), its gradient against the shared
-    coefficients, its variance given them, and its FWHM.
+    coefficients, its variance given them (with its own systematic terms: the end-face clock's scale and
+    where the sweep begins, :meth:`Prepared.own_relative`), its FWHM, and the std of the window's leakage
+    into it (:meth:`Prepared.leakage_m`), which every sweep of one scene shares.
 
     The gradient has two parts: the own distance's slope against the own
     coefficients (through the map's Jacobian) and ``1 / q``'s.
@@ -397,9 +409,9 @@ def _sweep_distance(prepared: Prepared, search: JointSearch, i: int,
     factor = trim / (q * ratio)
     distance = e.distance_m * factor
     gradient = (slope @ jac) * factor - distance * dq / q
-    clock = prepared.separated.fiber_start_excess() if prepared.problem.clock == "end-face" else 0.0
-    variance = conditional * factor**2 + (clock * distance) ** 2 + ratio_variance * distance**2
-    return distance, gradient, variance, e.fwhm_m
+    own_scale = prepared.own_relative(own.coefficient)     # the end-face clock's scale, where the sweep begins
+    variance = conditional * factor**2 + (own_scale * distance) ** 2 + ratio_variance * distance**2
+    return distance, gradient, variance, e.fwhm_m, prepared.leakage_m() * abs(factor)
 
 
 def calibrate_record(capture: Capture, method: str | Estimator = "sweep", *, settings: Settings | None = None,

@@ -250,11 +250,13 @@ def with_order_choice(result: CalibrationResult, order_test: OrderTest | None) -
 
 def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shift_m: float) -> CalibrationResult:
     """``result``'s distance std as the total of its statistical part and the systematic one
-    (:meth:`Prepared.systematic_relative`: ``tau_ref``'s and the end-face clock's scale; the criterion's
+    (:meth:`Prepared.systematic_relative`: ``tau_ref``'s, the end-face clock's scale and where the sweep's
+    count begins; the criterion's
     shift; a significant departure of the compensated target from the model's tone that is too small to be
     a misfit, :func:`calib.pipeline.fit.departure_std`; the window's leakage of the other peaks into the
     target's band, :meth:`Prepared.leakage_m`), each kept apart."""
-    scale, leakage = prepared.systematic_relative() * abs(result.distance_m), prepared.leakage_m()
+    scale = prepared.systematic_relative(result.coefficient) * abs(result.distance_m)
+    leakage = prepared.leakage_m()
     systematic = math.hypot(scale, criterion_shift_m, departure_std(result.fit_test), leakage)
     total = math.hypot(result.distance_std_m, systematic)
     # what a departure is weighed against (reference_std): the noise and the terms that are not the fit's own,

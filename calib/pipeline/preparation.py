@@ -309,11 +309,28 @@ class Prepared:
         floor = self.target.amplitude / scale / math.sqrt(2 * MAX_SNR_PER_SAMPLE)     # the method's own accuracy
         return max(sigma, floor)
 
-    def systematic_relative(self) -> float:
-        """The distance's systematic uncertainty as a fraction of it: ``tau_ref``'s, and the end-face clock's
-        scale beyond its polynomial (:meth:`calib.pipeline.separation.Separated.fiber_start_excess`)."""
+    def systematic_relative(self, coefficient: float = 0.0) -> float:
+        """The distance's systematic uncertainty as a fraction of it: ``tau_ref``'s, the end-face clock's
+        scale beyond its polynomial (:meth:`calib.pipeline.separation.Separated.fiber_start_excess`), and at
+        ``coefficient`` where the sweep's count begins (:meth:`start_relative`)."""
+        return math.hypot(self.reference_delay_std_relative, self.own_relative(coefficient))
+
+    def own_relative(self, coefficient: float = 0.0) -> float:
+        """The part of :meth:`systematic_relative` that is this capture's own, not ``tau_ref``'s (which the
+        sweeps of one record share): the end-face clock's scale and where the count begins."""
         clock = self.separated.fiber_start_excess() if self.problem.clock == "end-face" else 0.0
-        return math.hypot(self.reference_delay_std_relative, clock)
+        return math.hypot(clock, self.start_relative(coefficient))
+
+    def start_relative(self, coefficient: float) -> float:
+        """The distance's relative std from where the clock's count of half cycles begins
+        (:attr:`calib.pipeline.reference.ClockPhase.start_half_cycles_std`: the light's onset, where a record
+        starts dark or a sawtooth's sweep after its fly-back): a count ``n_s`` scales the distance by
+        ``1 / (1 - 2 k n_s)`` (:meth:`distance_scale`), so a half cycle's error moves it by ``2 k`` of itself
+        (0.29 nm of 6.5 m at the test bench's coefficient)."""
+        std = self.resampled.clock.start_half_cycles_std
+        if not std:
+            return 0.0
+        return abs(2.0 * coefficient * std / (1.0 - 2.0 * coefficient * self.resampled.start_index))
 
     def interference(self, fit: PeakFit | None = None, window: str | None = None) -> float:
         """The relative amplitude at a target (the primary unless ``fit``) of every other peak's sidelobes in

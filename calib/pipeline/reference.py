@@ -54,6 +54,11 @@ class ClockPhase:
         starting from rest) or out is trimmed to where the beat is present.
     start_half_cycles : float
         Half cycles of the reference before ``phase[0]`` (0 unless trimmed).
+    start_half_cycles_std : float
+        The standard uncertainty of where that count begins: 0 where it is the beat's own unwrapped phase; where
+        it begins at the light's onset (a record that starts dark, a sawtooth's sweep after its fly-back), the
+        onset's (:func:`onset_std_samples`) times the beat's rate there. It scales the distance by
+        ``2 k`` per half cycle (:meth:`calib.pipeline.preparation.Prepared.start_relative`).
     hops : tuple of dict
         The laser's mode hops found in the phase (:func:`phase_steps`): ``time_s``, ``step_rad`` (the step as
         the band-limited phase shows it, modulo whole turns), ``sigmas``; the clock ends before the first,
@@ -66,6 +71,7 @@ class ClockPhase:
     offset: int = 0
     start_half_cycles: float = 0.0
     hops: tuple[dict[str, Any], ...] = ()
+    start_half_cycles_std: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -137,14 +143,14 @@ def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference
     (:func:`lead_in_half_cycles`) counted."""
     first, last = _beat_extent(np.abs(band.values), band.spacing, fs, bandwidth=hi - lo)
     phase = band_phase(band, 0, last + 1)
-    first, before = sweep_start(reference, band, first, phase)
+    first, before, before_std = sweep_start(reference, band, first, phase)
     phase = phase[first:]
     steps = phase_steps(phase)
     hops: tuple[dict[str, Any], ...] = ()
     if steps:
         phase, hops = before_hop(phase, steps, band.spacing, fs, first)
     return ClockPhase(phase=phase, spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
-                      start_half_cycles=before, hops=hops)
+                      start_half_cycles=before, hops=hops, start_half_cycles_std=before_std)
 
 
 HOP_PROBABILITY = 1e-6
@@ -231,26 +237,28 @@ LIT_LEVEL = 0.5
 """A raw reference weaker than this fraction of the beat's RMS is dark (no light): a fly-back, a laser off."""
 
 
-def sweep_start(reference: np.ndarray, band: BandSignal, first: int, phase: np.ndarray) -> tuple[int, float]:
-    """The grid point the clock starts at, and the reference half cycles between the sweep's start and it,
-    given ``first``, where the beat is first present.
+def sweep_start(reference: np.ndarray, band: BandSignal, first: int,
+                phase: np.ndarray) -> tuple[int, float, float]:
+    """The grid point the clock starts at, the reference half cycles between the sweep's start and it, and
+    their std, given ``first``, where the beat is first present.
 
     A sweep that starts from rest has a beat too slow for the band before it:
-    its phase there is still the sweep's (the band signal's, unwrapped). A
-    record that starts dark (before the light, in a fly-back) has noise
-    there: the sweep starts where the light does (:func:`light_onset`), the
-    clock at the first grid point after it (the band filter rings a few
-    points ahead of the light), and the half cycles between are the beat's
-    rate times that time.
+    its phase there is still the sweep's (the band signal's, unwrapped): no
+    uncertainty beyond the phase's. A record that starts dark (before the
+    light, in a fly-back) has noise there: the sweep starts where the light
+    does (:func:`light_onset`), the clock at the first grid point after it
+    (the band filter rings a few points ahead of the light), and the half
+    cycles between are the beat's rate times that time, uncertain by the
+    onset's (:func:`half_cycles_since`).
     """
     if first <= 0:
-        return 0, 0.0
+        return 0, 0.0, 0.0
     spacing = band.spacing
     if is_lit(reference[: max(16, int((first - EDGE_GRID) * spacing))], band):
-        return first, float(abs(phase[first] - phase[0]) / np.pi)
+        return first, float(abs(phase[first] - phase[0]) / np.pi), 0.0
     onset = light_onset(reference, int(first * spacing), spacing)
     start = max(first, int(np.floor(onset / spacing)) + 1)
-    return start, half_cycles_since(band, start, onset)
+    return (start, *half_cycles_since(band, start, onset))
 
 
 def is_lit(stretch: np.ndarray, band: BandSignal) -> bool:
@@ -261,11 +269,34 @@ def is_lit(stretch: np.ndarray, band: BandSignal) -> bool:
     return bool(stretch.size) and float(np.std(stretch)) > LIT_LEVEL * beat_rms
 
 
-def half_cycles_since(band: BandSignal, start: int, onset: float) -> float:
+def half_cycles_since(band: BandSignal, start: int, onset: float) -> tuple[float, float]:
     """Reference half cycles from raw sample ``onset`` (where the light came on) to grid point ``start``: the
-    beat's rate there times that time."""
+    beat's rate there times that time; and their std, the rate times the onset's
+    (:func:`onset_std_samples`)."""
     local = band_phase(band, start, start + 2)
-    return float(abs(local[1] - local[0]) / band.spacing / np.pi * (start * band.spacing - onset))
+    rate = float(abs(local[1] - local[0]) / band.spacing / np.pi)       # half cycles per raw sample
+    return rate * (start * band.spacing - onset), rate * onset_std_samples(band.spacing, rate)
+
+
+def onset_window(spacing: float) -> int:
+    """Raw samples the reference's envelope is averaged over to find where the light comes on: a grid step."""
+    return max(4, int(spacing))
+
+
+def onset_std_samples(spacing: float, rate: float) -> float:
+    """The standard uncertainty (raw samples) of :func:`light_onset` on a beat of ``rate`` half cycles per
+    raw sample: a bound on how far from where the light came on the averaged envelope crosses half its lit
+    level, taken uniform (over sqrt 3; GUM 4.3.7). The bound is the averaging window, or the time over which
+    the sampled beat's ``|cos|`` ripples where that is longer (``1 / d``, ``d`` the beat's distance from 0
+    or half a cycle per sample: a slow beat's period; near Nyquist, the samples' own beat against it; the
+    lit level is read over a few windows of that ripple), and a sample (the rise is a whole sample). A
+    bound, not a fit: 1500 plain-numpy onsets at random beats, phases and windows lie within half of it
+    (tests/test_sweeps.py), most within a tenth; the distance it moves is 2 k per half cycle
+    (:meth:`calib.pipeline.preparation.Prepared.start_relative`), a fraction of a nanometre."""
+    f = (rate / 2) % 0.5                                   # cycles per raw sample, folded to [0, 0.5)
+    d = min(f, 0.5 - f)
+    ripple = 1.0 / d if d > 0 else math.inf
+    return (max(onset_window(spacing), ripple) + 1) / math.sqrt(3)
 
 
 def light_onset(reference: np.ndarray, near: int, spacing: float) -> float:
@@ -279,7 +310,7 @@ def light_onset(reference: np.ndarray, near: int, spacing: float) -> float:
     reach = int(64 * spacing)
     lo, hi = max(0, near - reach), min(reference.size, near + reach)
     x = np.abs(np.asarray(reference[lo:hi], dtype=np.float64) - np.mean(reference[near:hi]))
-    window = max(4, int(spacing))
+    window = onset_window(spacing)
     envelope = np.convolve(x, np.ones(window) / window, mode="same")
     lit = float(np.median(envelope[-window * 8:])) if envelope.size > window * 8 else float(envelope.max())
     above = envelope > 0.5 * lit

@@ -207,6 +207,7 @@ def _spans(reference: np.ndarray, band: BandSignal, runs: list[tuple[int, int]],
     firsts: list[int] = []
     anchors: list[tuple[int, float]] = []  # per sweep: an index into its phase and the frame index there
     for i, (run_start, run_stop) in enumerate(runs):
+        frame_std = 0.0
         if i == 0:
             first, direction, frame = 0, 1, 0.0
         elif kinds[i - 1] == "turn":
@@ -218,15 +219,17 @@ def _spans(reference: np.ndarray, band: BandSignal, runs: list[tuple[int, int]],
             direction, frame = -prev.direction, there + prev.direction * advance
         else:
             first = max(run_start, int(round(cuts[i - 1][1] / spacing)))
-            direction, frame = spans[-1].direction, half_cycles_since(band, first, cuts[i - 1][2])
+            direction = spans[-1].direction
+            frame, frame_std = half_cycles_since(band, first, cuts[i - 1][2])       # from the light's return
         last = run_stop - 1 if i == len(cuts) else min(run_stop - 1, int(math.floor(cuts[i][0] / spacing)))
         phase = band_phase(band, first, run_stop)
         if i == 0:      # trimmed where the beat fades in, as a single capture's clock is
-            skip, before = sweep_start(reference, band, run_start, phase)
+            skip, before, before_std = sweep_start(reference, band, run_start, phase)
             clock = ClockPhase(phase=phase[skip:last + 1], spacing=spacing, band_hz=band_hz, offset=skip,
-                               start_half_cycles=before)
-        else:
-            clock = ClockPhase(phase=phase[:last + 1 - first], spacing=spacing, band_hz=band_hz)
+                               start_half_cycles=before, start_half_cycles_std=before_std)
+        else:           # its frame start is the span's; the uncertainty of where that begins is the clock's
+            clock = ClockPhase(phase=phase[:last + 1 - first], spacing=spacing, band_hz=band_hz,
+                               start_half_cycles_std=frame_std)
         spans.append(Span(start=int(round(first * spacing)), stop=min(reference.size, int(round((last + 1) * spacing))),
                           direction=direction, frame_start=float(frame), after="" if i == 0 else kinds[i - 1],
                           clock=clock))
