@@ -298,6 +298,10 @@ IMPERFECTIONS = [
                  _AT_20_DB.with_(measurement_lowpass=(4, 0.4e6)), harmless=True),
     Imperfection("reference fading to 3 % and 5 % (polarisation)",
                  _AT_20_DB.with_(fading=((0.5, 0.02, 0.03), (1.4, 0.03, 0.05))), harmless=True),
+    # at 10 dB per sample the fades' phase is lost in the noise: bridged from the sweep either side
+    Imperfection("reference fading to 3 % and 5 % at 10 dB per sample (phase lost there)",
+                 _AT_20_DB.with_(reference_snr_db=10.0, fading=((0.5, 0.02, 0.03), (1.4, 0.03, 0.05))),
+                 harmless=True),
     Imperfection("a small mode hop (20 MHz) mid-sweep", _AT_20_DB.with_(mode_hops=((1.0, 20e6),))),
     Imperfection("a mode hop (1 GHz) late in the sweep", _AT_20_DB.with_(mode_hops=((1.6, 1e9),))),
     Imperfection("a large mode hop (2 GHz) mid-sweep", _AT_20_DB.with_(mode_hops=((1.0, 2e9),))),

@@ -174,7 +174,7 @@ def test_a_mode_hop_is_found_in_the_reference_phase_and_the_record_cut_before_it
     assert result.success and abs(result.distance_m - inst.distance_m) < 3 * result.distance_std_m + SLACK_M
     assert [round(h["time_s"], 3) for h in result.reference_hops] == [1.6]
     assert result.reference_hops[0]["sigmas"] > 50
-    monkeypatch.setattr(reference, "phase_steps", lambda phase: [])
+    monkeypatch.setattr(reference, "phase_steps", lambda phase, bridged=(): [])
     blind = calib.calibrate(capture)
     assert blind.success and abs(blind.distance_m - inst.distance_m) > 100 * blind.distance_std_m
 
@@ -301,12 +301,28 @@ def test_the_fit_test_rarely_fails_a_capture_the_model_explains():
     assert 4 < np.median(stats[2:]) < 40          # the noise-dominated ones: around the degrees of freedom
 
 
-def test_a_fade_the_noise_swallows_is_still_a_dropout():
-    """The reference fading to 3 % at 10 dB per sample: its phase is lost in the noise there (the phase floor
-    says so), and the record is refused, saying where."""
-    inst = CLEAN_20_DB.with_(reference_snr_db=10.0, fading=((0.5, 0.02, 0.03),))
-    with pytest.raises(calib.InputError, match="drops out between 0.4"):
-        calib.calibrate(build(inst, rng=1))
+def test_a_fade_the_noise_swallows_is_bridged():
+    """The reference fading to 3 % and 5 % at 10 dB per sample: its phase is lost in the noise there (the phase
+    floor says so), and was refused as a dropout. It is bridged: the sweep's phase either side carries the
+    turns across (:func:`calib.pipeline.reference.bridge_phase`), the result is right at the precision of the
+    same capture without the fades, the bridges are listed and their cost is in the systematic part. A mode
+    hop during a fade leaves no whole number of turns across it: refused, saying so."""
+    from calib.pipeline.preparation import prepare
+
+    steady = CLEAN_20_DB.with_(reference_snr_db=10.0)
+    inst = steady.with_(fading=((0.5, 0.02, 0.03), (1.4, 0.03, 0.05)))
+    capture = build(inst, rng=1)
+    result = calib.calibrate(capture)
+    assert result.success, result.message
+    assert abs(result.distance_m - inst.distance_m) < 3 * result.distance_std_m + SLACK_M
+    assert result.distance_std_m < 1.5 * calib.calibrate(build(steady, rng=1)).distance_std_m
+    assert [round(b["start_s"], 1) for b in result.reference_bridges] == [0.5, 1.4]
+    assert all(b["slip_probability"] < 1e-6 and b["std_rad"] < 0.05 for b in result.reference_bridges)
+    bridge = prepare(capture).bridge_m()
+    assert 0 < bridge <= result.distance_std_sys_m
+    hopped = steady.with_(fading=((0.5, 0.02, 0.03),), mode_hops=((0.5, 20e6),))
+    with pytest.raises(calib.InputError, match="drops out between 0.4.*hopped during the fade"):
+        calib.calibrate(build(hopped, rng=1))
 
 
 def test_a_known_channel_skew_is_taken_out_and_kept_in_the_calibration_file(tmp_path):

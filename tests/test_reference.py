@@ -87,3 +87,86 @@ def test_unwrap_adds_whole_turns_as_numpy_does():
     assert np.abs(ours - true).max() < 1e-9
     assert np.abs(ours - np.unwrap(wrapped)).max() < 1e-5
     assert np.array_equal(unwrap(wrapped[:1]), wrapped[:1]) and unwrap(wrapped[:0]).size == 0
+
+
+def _faded_phase(rng, *, step_rad=0.0, size=20_000, gap=(9_000, 11_000), noise=0.1):
+    """A sweep's band phase on its grid (a cubic in time, ~0.3 rad per point) with band-limited noise, and a
+    fade over ``gap`` where the phase is garbage (noise's own phase, whole turns lost); ``step_rad`` more after
+    it (a mode hop during the fade)."""
+    t = np.arange(size) / size
+    true = 2 * np.pi * (1500 * t + 300 * t**2 + 40 * t**3) + 0.7
+    white = rng.standard_normal(size + 8)
+    correlated = np.convolve(white, np.ones(4) / 2, mode="valid")[:size] * noise   # over ~4 points, as a band's
+    measured = true + correlated
+    lo, hi = gap
+    measured[lo:hi] = true[lo] + np.cumsum(rng.uniform(-3, 3, hi - lo))           # slips, turns lost
+    measured[hi:] += 2 * np.pi * rng.integers(-40, 40) + step_rad
+    amplitude = np.ones(size)
+    amplitude[lo:hi] = 0.01
+    return true, measured, amplitude, np.full(size, noise / np.sqrt(2))
+
+
+def test_a_fade_is_bridged_within_its_stated_error():
+    """200 fades of a sweep's phase with whole turns lost inside: :func:`bridge_phase` recounts the turns
+    after the fade every time and interpolates inside within its stated std (the largest over the fade): 99 %
+    within 3 sigma, and the std not more than ~3x the error's spread (the band's noise is correlated from
+    point to point: without that in the std, the interpolation was 5 sigma off)."""
+    from calib.pipeline.reference import bridge_phase
+
+    rng = np.random.default_rng(3)
+    ratios = []
+    for _ in range(200):
+        true, measured, amplitude, sigma = _faded_phase(rng)
+        bridged, info = bridge_phase(measured, 9_000, 11_000, amplitude, sigma)
+        after = bridged[11_000:] - true[11_000:]
+        assert abs(np.median(after)) < 0.05                                 # the turns recounted
+        error = bridged[9_000:11_000] - true[9_000:11_000]
+        offset = np.mean(np.r_[bridged[7_000:9_000] - true[7_000:9_000], after[:2_000]])
+        ratios.append(np.max(np.abs(error - offset)) / info["std_rad"])
+        assert info["slip_probability"] < 1e-6
+    ratios = np.array(ratios)
+    assert np.mean(ratios < 3) >= 0.99, np.sort(ratios)[-5:]
+    assert np.median(ratios) > 0.3, np.median(ratios)
+
+
+def test_a_hop_during_a_fade_is_refused():
+    """A phase step of 2 rad beyond whole turns across the fade (a mode hop there): no whole number of turns
+    explains it, and the bridge refuses, saying so."""
+    from calib.pipeline.reference import bridge_phase
+
+    true, measured, amplitude, sigma = _faded_phase(np.random.default_rng(4), step_rad=2.0)
+    with pytest.raises(InputError, match="hopped during the fade"):
+        bridge_phase(measured, 9_000, 11_000, amplitude, sigma)
+
+
+def test_a_fade_leaves_no_hole_in_the_beat_band():
+    """A reference at 20 dB per sample fading to 5 % at 1.4 s of an accelerating sweep: the beat's frequencies
+    swept during the fade are a hole in the averaged periodogram, wider than a fixed step over it (8 bins):
+    the band stopped there, and the clock at 1.375 s of 2 s (31 % of the sweep lost, silently). The band now
+    covers the sweep, and the clock the whole record."""
+    from realistic import Instrument, build
+
+    inst = Instrument(target_snr_db=20.0, reference_snr_db=20.0, fading=((1.4, 0.03, 0.05),))
+    capture = build(inst, rng=1)
+    clock = reference_phase(capture.reference, capture.fs)
+    end_s = (clock.offset + clock.phase.size) * clock.spacing / capture.fs
+    assert end_s > 1.99, end_s
+    fastest = 3.3356409519815204e-07 * (6.3e11 + 4.35e10 * 4) / capture.fs      # the beat at the sweep's end
+    assert clock.band_hz[1] / capture.fs > fastest
+
+
+def test_two_fades_close_together_are_bridged_from_the_sweep_between_and_beside_them():
+    """Two fades 1000 points apart, turns lost in both: each is bridged from the sweep beside it, not from the
+    other's garbage (the context reaches as far as a fade is long, here past the other one; clock_from_band
+    passes each bridge the limits of its neighbours)."""
+    rng = np.random.default_rng(6)
+    true, measured, amplitude, sigma = _faded_phase(rng, size=30_000, gap=(9_000, 11_000))
+    measured[12_000:14_000] = measured[12_000] + np.cumsum(rng.uniform(-3, 3, 2_000))
+    measured[14_000:] += 2 * np.pi * 17
+    amplitude[12_000:14_000] = 0.01
+    from calib.pipeline.reference import bridge_phase
+
+    out, _ = bridge_phase(measured, 9_000, 11_000, amplitude, sigma, limits=(0, 12_000))
+    out, _ = bridge_phase(out, 12_000, 14_000, amplitude, sigma, limits=(11_000, out.size))
+    error = out - true
+    assert np.max(np.abs(error - np.median(error))) < 0.5       # no turn lost anywhere

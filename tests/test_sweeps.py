@@ -259,6 +259,7 @@ def test_cli_on_a_triangle_record(tmp_path, numpy_record):
     proc = subprocess.run([sys.executable, "-m", "calib", "calibrate", str(path), "--sweeps", "1"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 2 and "drops out" in proc.stderr and "--sweeps auto" in proc.stderr
+    assert "a turn of the sweep, not a fade" in proc.stderr         # not bridged as a fade would be
 
 
 @pytest.mark.parametrize("before, after", [(900, 200), (200, 900), (500, 500)])

@@ -410,7 +410,8 @@ def _sweep_distance(prepared: Prepared, search: JointSearch, i: int,
     distance = e.distance_m * factor
     gradient = (slope @ jac) * factor - distance * dq / q
     own_scale = prepared.own_relative(own.coefficient)     # the end-face clock's scale, where the sweep begins
-    variance = conditional * factor**2 + (own_scale * distance) ** 2 + ratio_variance * distance**2
+    variance = (conditional + prepared.bridge_m() ** 2) * factor**2 + (own_scale * distance) ** 2 \
+        + ratio_variance * distance**2
     return distance, gradient, variance, e.fwhm_m, prepared.leakage_m() * abs(factor)
 
 

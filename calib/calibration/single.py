@@ -103,7 +103,10 @@ def calibrate_prepared(prepared: Prepared, method: str | Estimator = "sweep", *,
     # with another criterion the test is made at the amplitude criterion's optimum (with_uncertainty)
     if search.criterion == "amplitude":
         result = with_fit_test(prepared, result)
-    result = result.replace(reference_hops=list(prepared.resampled.clock.hops))
+    clock = prepared.resampled.clock
+    result = result.replace(reference_hops=list(clock.hops),
+                            reference_bridges=[{k: v for k, v in b.items() if k not in ("first", "stop")}
+                                               for b in clock.bridges])
     result, criterion_shift = with_uncertainty(prepared, search, result, replicates)
     scale = prepared.distance_scale(result.coefficient)
     result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
@@ -254,9 +257,10 @@ def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shi
     count begins; the criterion's
     shift; a significant departure of the compensated target from the model's tone that is too small to be
     a misfit, :func:`calib.pipeline.fit.departure_std`; the window's leakage of the other peaks into the
-    target's band, :meth:`Prepared.leakage_m`), each kept apart."""
+    target's band, :meth:`Prepared.leakage_m`; the clock's bridged fades, :meth:`Prepared.bridge_m`), each
+    kept apart."""
     scale = prepared.systematic_relative(result.coefficient) * abs(result.distance_m)
-    leakage = prepared.leakage_m()
+    leakage = math.hypot(prepared.leakage_m(), prepared.bridge_m())
     systematic = math.hypot(scale, criterion_shift_m, departure_std(result.fit_test), leakage)
     total = math.hypot(result.distance_std_m, systematic)
     # what a departure is weighed against (reference_std): the noise and the terms that are not the fit's own,

@@ -144,6 +144,10 @@ class CalibrationResult:
     reference_hops : list of dict
         The laser's mode hops found in the reference phase (:func:`calib.pipeline.reference.phase_steps`); the
         record was calibrated on its part before the first.
+    reference_bridges : list of dict
+        Fades of the reference beat too deep for its phase to be followed, interpolated across
+        (:func:`calib.pipeline.reference.bridge_phase`): where, the interpolation's std, the probability of a
+        wrong turn; what they cost the distance is in its systematic part.
     order_test : dict
         When the order came from the data: the likelihood-ratio ``statistic``, its ``threshold`` and
         ``p_value``, the order ``chosen`` and each order's fit (:func:`calib.calibration.order.choose_order`).
@@ -207,6 +211,7 @@ class CalibrationResult:
     peaks: list[dict[str, Any]] = field(default_factory=list)
     fit_test: dict[str, Any] = field(default_factory=dict)
     reference_hops: list[dict[str, Any]] = field(default_factory=list)
+    reference_bridges: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def success(self) -> bool:

@@ -65,7 +65,7 @@ def measure_target(prepared: Prepared, target: Target, calibrated: _Calibrated) 
         carried = slope @ calibrated.coefficient_covariance_matrix() @ slope
     std = math.sqrt(max(conditional, 0.0) + max(carried, 0.0))
     std = math.hypot(std, prepared.systematic_relative(calibrated.coefficient) * e.distance_m,
-                     prepared.leakage_m(target.fit))
+                     prepared.leakage_m(target.fit), prepared.bridge_m(target.fit))
     scale = prepared.distance_scale(calibrated.coefficient)
     return target_record(prepared, target.fit, distance_m=e.distance_m * scale, distance_std_m=std * scale,
                          fwhm_m=e.fwhm_m, amplitude=e.amplitude)

@@ -361,6 +361,32 @@ class Prepared:
         size = self.resampled.size
         return BIAS_PER_BIN * interference * self.range_per_cycle_m / size / math.sqrt(3)
 
+    def bridge_m(self, fit: PeakFit | None = None) -> float:
+        """The std of what the clock's bridged fades (:attr:`calib.pipeline.reference.ClockPhase.bridges`) do to
+        a target's distance (the primary unless ``fit``). A clock error ``e`` (rad of the reference) is a
+        phase error ``2 f e / step`` of a target at ``f`` cycles per resampled sample; over a bridge's samples
+        ``n`` it moves the fitted frequency by ``sum (n - c) e_n / (2 pi sum (n - c)**2)`` (``c`` the record's
+        centre). The interpolation's own error, smooth over the bridge, is bounded by its largest std taken
+        all of one sign (``sum |n - c|``); the laser's frequency noise, which the clock there no longer follows
+        (the fit's residual jitter), as each sample's own (``sqrt(sum (n - c)**2)``). Bridges add in
+        quadrature."""
+        clock = self.resampled.clock
+        if not clock.bridges:
+            return 0.0
+        fit = fit or self.target
+        size, step = self.resampled.size, self.resampled.step
+        ratio = 2.0 * abs(fit.frequency) / step
+        centre = 0.5 * (size - 1)
+        spread = size * (size**2 - 1) / 12.0                     # sum (n - c)**2 over the record
+        variance = 0.0
+        for bridge in clock.bridges:
+            ends = np.abs(clock.phase[[int(bridge["first"]), int(bridge["stop"]) - 1]] - clock.phase[0])
+            n = np.arange(math.floor(ends[0] / (math.pi * step)), math.ceil(ends[1] / (math.pi * step)) + 1) - centre
+            smooth = float(bridge["std_rad"]) * float(np.sum(np.abs(n)))
+            jitter = float(bridge["jitter_rad"]) * math.sqrt(float(np.sum(n**2)))
+            variance += (ratio / (2 * math.pi * spread)) ** 2 * (smooth**2 + jitter**2)
+        return math.sqrt(variance) * self.range_per_cycle_m
+
     def distance_scale(self, coefficient: float) -> float:
         """Air range of the record's first sample to that of the sweep start: 1 unless the clock was trimmed.
 

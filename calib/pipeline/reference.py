@@ -16,6 +16,7 @@ anti-alias filter of the new sampling rate; at every ``step``-th crossing
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Any, cast
@@ -54,6 +55,10 @@ class ClockPhase:
         starting from rest) or out is trimmed to where the beat is present.
     start_half_cycles : float
         Half cycles of the reference before ``phase[0]`` (0 unless trimmed).
+    bridges : tuple of dict
+        Fades of the beat below :func:`phase_floor` whose phase was interpolated (:func:`bridge_phase`):
+        ``first``, ``stop`` (grid indices of ``phase``), ``start_s``, ``stop_s``, ``std_rad``, ``jitter_rad``,
+        ``degree``, ``slip_probability``.
     start_half_cycles_std : float
         The standard uncertainty of where that count begins: 0 where it is the beat's own unwrapped phase; where
         it begins at the light's onset (a record that starts dark, a sawtooth's sweep after its fly-back), the
@@ -72,6 +77,7 @@ class ClockPhase:
     start_half_cycles: float = 0.0
     hops: tuple[dict[str, Any], ...] = ()
     start_half_cycles_std: float = 0.0
+    bridges: tuple[dict[str, Any], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -141,16 +147,36 @@ def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference
     """The clock of a one-sweep record from its beat's band signal (``lo..hi`` cycles per sample): trimmed to
     where the beat is present, a dropout inside it refused, the half cycles before it
     (:func:`lead_in_half_cycles`) counted."""
-    first, last = _beat_extent(np.abs(band.values), band.spacing, fs, bandwidth=hi - lo)
+    amplitude = np.abs(band.values)
+    first, last, weak = _beat_extent(amplitude, band.spacing, fs, bandwidth=hi - lo)
     phase = band_phase(band, 0, last + 1)
+    bridges: list[dict[str, Any]] = []
+    if weak:
+        sigma = band_noise_sigma(amplitude, band.spacing * (hi - lo))
+    for i, (a, b) in enumerate(weak):
+        limits = (weak[i - 1][1] if i else 0, weak[i + 1][0] if i + 1 < len(weak) else phase.size)
+        try:
+            if is_lit(reference[int(a * band.spacing):int(b * band.spacing)], band):
+                raise InputError("the light stays on while the beat leaves its band (a turn of the sweep, not a "
+                                 "fade)")
+            phase, bridge = bridge_phase(phase, a, b, amplitude, sigma, limits=limits)
+        except InputError as e:
+            raise InputError(f"the reference beat drops out between {a * band.spacing / fs:.6g} s and "
+                             f"{b * band.spacing / fs:.6g} s and {e}: "
+                             "its phase breaks there; crop the capture around the dropout or repair the reference "
+                             "channel (if the record holds several sweeps: calib calibrate finds them with "
+                             "--sweeps auto)") from None
+        bridges.append(dict(bridge, start_s=a * band.spacing / fs, stop_s=b * band.spacing / fs))
     first, before, before_std = sweep_start(reference, band, first, phase)
     phase = phase[first:]
-    steps = phase_steps(phase)
+    bridges = [dict(bridge, first=bridge["first"] - first, stop=bridge["stop"] - first) for bridge in bridges]
+    steps = phase_steps(phase, bridged=[(int(b["first"]), int(b["stop"])) for b in bridges])
     hops: tuple[dict[str, Any], ...] = ()
     if steps:
         phase, hops = before_hop(phase, steps, band.spacing, fs, first)
     return ClockPhase(phase=phase, spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
-                      start_half_cycles=before, hops=hops, start_half_cycles_std=before_std)
+                      start_half_cycles=before, hops=hops, start_half_cycles_std=before_std,
+                      bridges=tuple(b for b in bridges if b["stop"] <= phase.size))
 
 
 HOP_PROBABILITY = 1e-6
@@ -169,7 +195,7 @@ def bonferroni_sigmas(probability: float, count: int) -> float:
     return -NormalDist().inv_cdf(probability / (2 * max(count, 1)))
 
 
-def phase_steps(phase: np.ndarray) -> list[tuple[int, float, float]]:
+def phase_steps(phase: np.ndarray, bridged: Sequence[tuple[int, int]] = ()) -> list[tuple[int, float, float]]:
     """The steps of the reference phase beyond its noise (a laser's mode hop: the optical frequency jumps, so
     the phase jumps by ``2 pi tau_ref dnu``): ``(grid index, step rad, sigmas)`` each.
 
@@ -179,6 +205,8 @@ def phase_steps(phase: np.ndarray) -> list[tuple[int, float, float]]:
     step is where the residual exceeds the Gaussian threshold of :data:`HOP_PROBABILITY` over the record
     (Bonferroni), its position where the residual's lobes change sign. It is read at every
     :data:`PHASE_OVERSAMPLE`-th grid point (the band's own sampling; a step spans the lag either way).
+    Not within a noise block and the running mean's reach of a ``bridged`` range (:func:`bridge_phase`): the
+    interpolated phase is smooth, and the measured one beside it, noisy, would read as a step there.
     """
     every = PHASE_OVERSAMPLE        # the grid oversamples the band this much: every such point is enough
     lag = HOP_LAG // every
@@ -208,7 +236,11 @@ def phase_steps(phase: np.ndarray) -> list[tuple[int, float, float]]:
         signs = np.sign(residual[lo:hi])
         flips = np.flatnonzero(np.diff(signs) != 0)
         centre = lo + int(flips[np.argmin(np.abs(flips + lo - peak))]) + 1 if flips.size else peak
-        found.append(((centre + offset) * every, float(size[peak]), float(threshold * size[peak] / limit[peak])))
+        at = (centre + offset) * every
+        reach = (2 * span + block) * every
+        if any(first - reach <= at < stop + reach for first, stop in bridged):
+            continue
+        found.append((at, float(size[peak]), float(threshold * size[peak] / limit[peak])))
     return found
 
 
@@ -358,39 +390,130 @@ NUMERIC_FLOOR = 1e-9
 """The band signal's noise is taken as at least this fraction of its median amplitude (rounding, a quantiser)."""
 
 
-def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float, *, bandwidth: float = 0.0) -> tuple[int, int]:
-    """First and last grid points of the beat (its longest unbroken stretch); a dropout inside it is refused.
+def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float, *,
+                 bandwidth: float = 0.0) -> tuple[int, int, list[tuple[int, int]]]:
+    """First and last grid points of the beat (its longest unbroken stretch), and the grid ranges inside it
+    whose phase must be bridged (:func:`bridge_phase`).
 
     A sweep starting from rest, or fading out, leaves short weak stretches at
     the ends: they are trimmed. Beat on both sides of a weak stretch longer
-    than 1 % of the record is a dropout, unless its phase stays usable across the stretch
-    (:func:`phase_floor`: a polarisation fade to a few per cent): then the stretch is bridged.
+    than 1 % of the record is a fade: where its phase stays usable across the
+    stretch (:func:`phase_floor`: a polarisation fade to a few per cent on a
+    clean reference) the stretch is kept as it is; where it falls below that
+    floor, the points below it (and :data:`HOP_LAG` either side) are a bridge.
     """
     starts, stops = beat_runs(amplitude)
     if starts.size == 0:
         raise InputError("the reference beat is missing: no usable clock")
-    floor = None                                    # read only where a weak stretch must be judged
-    while True:
-        lengths = stops - starts
-        main = int(np.argmax(lengths))
-        others = np.delete(lengths, main)
-        if not (others.size and others.max() > 0.01 * amplitude.size):
-            return int(starts[main]), int(stops[main]) - 1
-        gap = int(np.argsort(lengths)[-2])
-        a, b = sorted((main, gap))
-        lo, hi = int(stops[a]), int(starts[b])
-        if floor is None:
-            floor = phase_floor(amplitude, spacing * bandwidth)
-        if not np.all(amplitude[lo:hi] > floor[lo:hi]):
-            raise InputError(f"the reference beat drops out between {lo * spacing / fs:.6g} s and "
-                             f"{hi * spacing / fs:.6g} s: "
-                             "its phase breaks there; crop the capture around the dropout or repair the reference "
-                             "channel (if the record holds several sweeps: calib calibrate finds them with "
-                             "--sweeps auto)")
-        keep = np.ones(starts.size, dtype=bool)        # bridge the fade: the runs a..b become one
-        keep[a + 1:b + 1] = False
-        stops = np.concatenate([stops[:a], [stops[b]], stops[b + 1:]])
-        starts = starts[keep]
+    lengths = stops - starts
+    big = lengths > 0.01 * amplitude.size
+    big[int(np.argmax(lengths))] = True
+    runs = np.flatnonzero(big)                      # in order: the weak stretches lie between consecutive ones
+    bridges: list[tuple[int, int]] = []
+    if runs.size > 1:
+        floor = phase_floor(amplitude, spacing * bandwidth)
+        for left, right in zip(runs[:-1], runs[1:]):
+            lo, hi = int(stops[left]), int(starts[right])
+            weak = np.flatnonzero(amplitude[lo:hi] <= floor[lo:hi])
+            if weak.size:
+                bridges.append((max(lo + int(weak[0]) - HOP_LAG, int(starts[left]) + 1),
+                                min(lo + int(weak[-1]) + 1 + HOP_LAG, int(stops[right]) - 1)))
+    return int(starts[runs[0]]), int(stops[runs[-1]]) - 1, bridges
+
+
+def integrated_correlation(r: np.ndarray, reach: int) -> float:
+    """``1 + 2 sum_k rho_k`` of a residual series ``r``, its autocorrelation summed over lags ``1..reach``
+    until it first turns negative: how many consecutive points hold one independent one's information
+    (at least 1)."""
+    r = r - r.mean()
+    power = float(np.dot(r, r))
+    if not power > 0:
+        return 1.0
+    total = 1.0
+    for k in range(1, min(reach, r.size // 4) + 1):
+        rho = float(np.dot(r[:-k], r[k:])) / power
+        if rho <= 0:
+            break
+        total += 2 * rho
+    return total
+
+
+BRIDGE_DEGREES = range(2, 9)
+"""Degrees of the Legendre series :func:`bridge_phase` chooses among (by BIC) for the sweep's phase around a
+bridge."""
+
+
+def bridge_phase(phase: np.ndarray, lo: int, hi: int, amplitude: np.ndarray, sigma: np.ndarray, *,
+                 limits: tuple[int, int] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    """``phase`` with the grid points ``lo:hi`` (a fade whose phase may have slipped) interpolated, the whole
+    turns after them recounted, and what that cost.
+
+    The sweep's phase on as many points either side (at least 256; within ``limits``, the bridges beside it)
+    is fitted with a Legendre series (its degree
+    by BIC, :data:`BRIDGE_DEGREES`) and a step at ``hi`` (what the unwrap counted wrong across the fade),
+    weighted by each point's phase noise ``sigma / amplitude`` and scaled by the fit's own residuals (a laser's
+    frequency noise, which the series cannot follow) and by their correlation from point to point
+    (:func:`integrated_correlation`: the grid oversamples the band). The step rounds to whole turns; the
+    bridge holds where the probability of the wrong turn is below :data:`PHASE_SLIP_PROBABILITY` and what is
+    left over the whole turns is noise (at :data:`HOP_PROBABILITY`: a mode hop during the fade steps the phase
+    by ``2 pi tau_ref dnu``), else it raises. Inside, the series (refitted with the step whole); its std there
+    (``std_rad``, the largest) and the residuals' (``jitter_rad``) go to the distance's budget
+    (:meth:`calib.pipeline.preparation.Prepared.bridge_m`).
+    """
+    reach = max(hi - lo, 256)
+    first, stop = limits or (0, phase.size)
+    a, b = max(first, lo - reach), min(stop, hi + reach)
+    index = np.r_[a:lo, hi:b]
+    if lo - a < 16 or b - hi < 16:
+        raise InputError("too little beat either side to carry the phase across")
+    x = (index - 0.5 * (a + b)) / (0.5 * (b - a))
+    step = (index >= hi).astype(float)
+    w = (np.maximum(amplitude[index], 1e-300) / np.maximum(sigma[index], 1e-300)) ** 2
+    y = phase[index]
+    sw = np.sqrt(w)
+
+    def fit(degree: int) -> tuple[np.ndarray, np.ndarray, float]:
+        design = np.column_stack([np.polynomial.legendre.legvander(x, degree), step])
+        coef = np.linalg.lstsq(design * sw[:, None], y * sw, rcond=None)[0]
+        return coef, design, float(np.sum(w * (y - design @ coef) ** 2))
+
+    coef, design, _ = fit(max(BRIDGE_DEGREES))
+    # the band's noise is correlated from one grid point to the next: its integrated autocorrelation time
+    # (from the richest fit's weighted residuals) is how many points count as one
+    correlation = integrated_correlation(sw * (y - design @ coef), reach=64)
+    best: tuple[float, int, np.ndarray, np.ndarray, float] | None = None
+    for degree in BRIDGE_DEGREES:
+        coef, design, chi2 = fit(degree)
+        bic = chi2 / correlation + design.shape[1] * math.log(index.size / correlation)
+        if best is None or bic < best[0]:
+            best = (bic, degree, coef, design, chi2)
+    assert best is not None
+    _, degree, coef, design, chi2 = best
+    dof = max(index.size - design.shape[1], 1)
+    scale = max(chi2 / dof, 1.0) * correlation          # what the series cannot follow counts as noise
+    cov = np.linalg.inv((design * w[:, None]).T @ design) * scale
+    offset, offset_std = float(coef[-1]), float(math.sqrt(cov[-1, -1]))
+    turns = round(offset / (2 * np.pi))
+    left = offset - 2 * np.pi * turns
+    slip = math.erfc((np.pi - abs(left)) / offset_std / math.sqrt(2)) if offset_std > 0 else 0.0   # two-sided
+    if not slip < PHASE_SLIP_PROBABILITY:
+        raise InputError(f"the phase cannot be carried across it (the turns there known to +-{offset_std:.3g} "
+                         f"rad, a wrong turn {slip:.2g} likely)")
+    if offset_std > 0 and math.erfc(abs(left) / offset_std / math.sqrt(2)) < HOP_PROBABILITY:
+        raise InputError(f"the phase steps across it by {left:+.3g} rad beyond whole turns "
+                         f"({abs(left) / offset_std:.3g} sigma): the laser hopped during the fade")
+    out = phase.copy()
+    out[hi:] -= 2 * np.pi * turns
+    design = design[:, :-1]                              # the step whole: refit the series alone
+    y = out[index]
+    coef, *_ = np.linalg.lstsq(design * sw[:, None], y * sw, rcond=None)
+    cov = np.linalg.inv((design * w[:, None]).T @ design) * scale
+    inside = np.polynomial.legendre.legvander((np.arange(lo, hi) - 0.5 * (a + b)) / (0.5 * (b - a)), degree)
+    out[lo:hi] = inside @ coef
+    std = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", inside, cov, inside), 0.0))
+    jitter = float(math.sqrt(max(chi2 / dof, 1.0) / np.median(w)))
+    return out, dict(first=lo, stop=hi, degree=degree, std_rad=float(std.max()), jitter_rad=jitter,
+                     slip_probability=slip)
 
 
 def beat_runs(amplitude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -486,7 +609,12 @@ def beat_band(reference: np.ndarray) -> tuple[float, float]:
     From the averaged periodogram of ``SEGMENTS`` Hann-windowed segments
     spread over the record (a swept beat shows each segment's instantaneous
     frequency, so together they cover the sweep): the band is where the
-    power stands out of the floor, widened by an eighth each side.
+    power stands out of the floor (halfway, in dB, from the floor to the
+    peak), widened by an eighth each side. It steps over holes narrower than
+    what it spans so far: a fade of the beat leaves one at the frequencies it
+    swept through meanwhile (10 bins for a 5 % fade of 60 ms on the test
+    bench), where a fixed step of :data:`BAND_HOLE` bins cut the band and
+    lost the last 30 % of the sweep.
     """
     length = min(SEGMENT, reference.size)
     power = averaged_power(reference, length, SEGMENTS)
@@ -511,11 +639,10 @@ def beat_band(reference: np.ndarray) -> tuple[float, float]:
             "the reference channel shows no beat above its noise floor "
             f"(peak {contrast} over the floor): no usable clock")
     above = power > np.sqrt(level * floor)
-    lo = peak
-    while lo > skip and above[max(skip, lo - BAND_HOLE):lo].any():
+    lo = hi = peak
+    while lo > skip and above[max(skip, lo - max(BAND_HOLE, hi - lo)):lo].any():
         lo -= 1
-    hi = peak
-    while hi + 1 < power.size and above[hi + 1:hi + 1 + BAND_HOLE].any():
+    while hi + 1 < power.size and above[hi + 1:hi + 1 + max(BAND_HOLE, hi - lo)].any():
         hi += 1
     margin = max(4, (hi - lo) // 8)
     lo, hi = max(1, lo - margin), min(power.size - 2, hi + margin)
