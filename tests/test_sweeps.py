@@ -317,8 +317,8 @@ def test_a_record_that_starts_dark(small_capture):
 def test_the_light_onset_lies_within_its_stated_bound():
     """1500 onsets of a beat built here (a cosine switched on at a random fractional sample, detector noise
     before it) at random beat frequencies up to Nyquist, phases and averaging windows: every one found within
-    the bound :func:`onset_std_samples` states (its std times sqrt 3), and the bound no more than an order of
-    magnitude wider than the median error. Half a window was the bound first: near Nyquist, and on slow
+    the bound :func:`onset_std_samples` states (its std times sqrt 3; the largest 0.57 of it), and the bound no
+    more than 50 times the median error (20 times: wide, on a fraction of a nanometre). Half a window was the bound first: near Nyquist, and on slow
     beats, the sampled beat ripples longer than a window, and onsets lay 5 bounds off."""
     from calib.pipeline.reference import light_onset, onset_std_samples
 

@@ -322,9 +322,9 @@ def onset_std_samples(spacing: float, rate: float) -> float:
     the sampled beat's ``|cos|`` ripples where that is longer (``1 / d``, ``d`` the beat's distance from 0
     or half a cycle per sample: a slow beat's period; near Nyquist, the samples' own beat against it; the
     lit level is read over a few windows of that ripple), and a sample (the rise is a whole sample). A
-    bound, not a fit: 1500 plain-numpy onsets at random beats, phases and windows lie within half of it
-    (tests/test_sweeps.py), most within a tenth; the distance it moves is 2 k per half cycle
-    (:meth:`calib.pipeline.preparation.Prepared.start_relative`), a fraction of a nanometre."""
+    bound, not a fit: 1500 plain-numpy onsets at random beats, phases and windows lie within 0.57 of it
+    (tests/test_sweeps.py), their median within a twentieth: a wide bound, on a fraction of a nanometre (2 k
+    per half cycle of the distance: :meth:`calib.pipeline.preparation.Prepared.start_relative`)."""
     f = (rate / 2) % 0.5                                   # cycles per raw sample, folded to [0, 0.5)
     d = min(f, 0.5 - f)
     ripple = 1.0 / d if d > 0 else math.inf
