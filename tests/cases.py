@@ -160,8 +160,12 @@ def _nan(data):
 
 
 def _dropout(data):
+    """A millisecond without the reference, and its beat's sign flipped after it (half a turn): no whole number
+    of turns carries the phase across, and the refusal says where. (A dropout alone is bridged:
+    tests/test_realistic.py.)"""
     x = data["reference"].copy()
     x[6000:7000] = 0.0
+    x[7000:] *= -1
     return x
 
 

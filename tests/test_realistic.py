@@ -321,7 +321,7 @@ def test_a_fade_the_noise_swallows_is_bridged():
     bridge = prepare(capture).bridge_m()
     assert 0 < bridge <= result.distance_std_sys_m
     hopped = steady.with_(fading=((0.5, 0.02, 0.03),), mode_hops=((0.5, 20e6),))
-    with pytest.raises(calib.InputError, match="drops out between 0.4.*hopped during the fade"):
+    with pytest.raises(calib.InputError, match="drops out between 0.4.*stepped it during the fade"):
         calib.calibrate(build(hopped, rng=1))
 
 

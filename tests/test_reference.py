@@ -135,7 +135,7 @@ def test_a_hop_during_a_fade_is_refused():
     from calib.pipeline.reference import bridge_phase
 
     true, measured, amplitude, sigma = _faded_phase(np.random.default_rng(4), step_rad=2.0)
-    with pytest.raises(InputError, match="hopped during the fade"):
+    with pytest.raises(InputError, match="stepped it during the fade"):
         bridge_phase(measured, 9_000, 11_000, amplitude, sigma)
 
 

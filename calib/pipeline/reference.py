@@ -495,13 +495,14 @@ def bridge_phase(phase: np.ndarray, lo: int, hi: int, amplitude: np.ndarray, sig
     offset, offset_std = float(coef[-1]), float(math.sqrt(cov[-1, -1]))
     turns = round(offset / (2 * np.pi))
     left = offset - 2 * np.pi * turns
+    if offset_std > 0 and math.erfc(abs(left) / offset_std / math.sqrt(2)) < HOP_PROBABILITY:
+        raise InputError(f"the phase steps across it by {left:+.3g} rad beyond whole turns "
+                         f"({abs(left) / offset_std:.3g} sigma): something stepped it during the fade (a mode hop "
+                         "of the laser)")
     slip = math.erfc((np.pi - abs(left)) / offset_std / math.sqrt(2)) if offset_std > 0 else 0.0   # two-sided
     if not slip < PHASE_SLIP_PROBABILITY:
         raise InputError(f"the phase cannot be carried across it (the turns there known to +-{offset_std:.3g} "
                          f"rad, a wrong turn {slip:.2g} likely)")
-    if offset_std > 0 and math.erfc(abs(left) / offset_std / math.sqrt(2)) < HOP_PROBABILITY:
-        raise InputError(f"the phase steps across it by {left:+.3g} rad beyond whole turns "
-                         f"({abs(left) / offset_std:.3g} sigma): the laser hopped during the fade")
     out = phase.copy()
     out[hi:] -= 2 * np.pi * turns
     design = design[:, :-1]                              # the step whole: refit the series alone
