@@ -170,3 +170,19 @@ def test_two_fades_close_together_are_bridged_from_the_sweep_between_and_beside_
     out, _ = bridge_phase(out, 12_000, 14_000, amplitude, sigma, limits=(11_000, out.size))
     error = out - true
     assert np.max(np.abs(error - np.median(error))) < 0.5       # no turn lost anywhere
+
+
+def test_a_hop_beside_a_bridge_is_still_found():
+    """A 1 rad step 550-1400 grid points after a bridged stretch (within the noise blocks beside it): found,
+    and the bridge's own junctions are not taken for hops. (Leaving out a noise block and more around every
+    bridge had hidden hops there.)"""
+    from calib.pipeline.reference import phase_steps
+
+    rng = np.random.default_rng(0)
+    t = np.arange(40_000) / 40_000
+    for at in (12_150, 12_500, 13_000, 20_000):
+        phase = 2 * np.pi * (3000 * t + 300 * t**2) + 0.01 * rng.standard_normal(t.size)
+        phase[11_000:11_600] = np.linspace(phase[11_000], phase[11_600], 600)        # interpolated: smooth
+        phase[at:] += 1.0
+        found = phase_steps(phase, bridged=[(11_000, 11_600)])
+        assert [abs(i - at) < 8 for i, _, _ in found] == [True], (at, found)

@@ -354,6 +354,31 @@ def test_where_a_dark_record_starts_is_in_the_budget(small_capture):
     assert result.distance_std_sys_m >= dark.start_relative(result.coefficient) * result.distance_m
 
 
+def test_a_fly_back_is_no_fade(simulated):
+    """A sawtooth calibrated as one capture: between its sweeps the light is off, and both channels are dark:
+    no fade of the reference to bridge (the sweep starts again there), refused saying so."""
+    scene, capture = simulated
+    if scene.sweep.shape != "sawtooth":
+        pytest.skip("a triangle's turn: tests/test_sweeps.py::test_cli_on_a_triangle_record")
+    with pytest.raises(calib.InputError, match="measurement channel is dark there too"):
+        calib.calibrate(capture)
+
+
+def test_the_sweeps_are_weighed_with_each_ones_leakage_its_own():
+    """Two sweeps with 10 and 60 nm of leakage and 1 nm of noise, biased by +10 and -60 nm (the leakage's sign
+    moves with where each record begins): the combination's weights are positive and its std covers the
+    error. With the leakage as one shared error in the weights too, they were (1.20, -0.20), the std 1.2 nm
+    and the combination 24 nm off (20 sigma)."""
+    from calib.calibration.records import combined_distance
+
+    leak = np.array([10e-9, 60e-9])
+    base = np.eye(2) * 1e-18
+    d = 6.5 + np.array([10e-9, -60e-9])
+    combined, var, chi2 = combined_distance(d, base + np.diag(leak**2), variance_cov=base + np.outer(leak, leak))
+    assert abs(combined - 6.5) < 2 * math.sqrt(var), (combined - 6.5, math.sqrt(var))
+    assert chi2 < 3
+
+
 def test_a_sawtooth_of_short_sweeps_starts_where_the_light_returns():
     """Eight sweeps of 0.26 s with the simulator's fly-back (1 % of a sweep, 2.6 ms: shorter than the stretch
     the onset is looked for in): each sweep's frame starts where the light comes back, the change point of

@@ -181,8 +181,10 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     except OppositeSigns as opposite:
         return disagreeing(capture, layout, prepared, opposite, time.perf_counter() - start)
     d, cov, spread, records = sweep_distances(capture, layout, prepared, search, origin)
-    combined, combined_var, _ = combined_distance(d, cov)
-    chi2 = combined_distance(d, spread)[2]          # the sweeps' consistency: each one's leakage its own
+    # weighed with each sweep's leakage its own (a common error taken as known multiples of one would be solved
+    # for and extrapolated, with negative weights where the sweeps' leakages differ); its variance with the
+    # leakage fully correlated, which averaging does not reduce
+    combined, combined_var, chi2 = combined_distance(d, spread, variance_cov=cov)
     tau_rel = prepared[0].reference_delay_std_relative      # one reference delay: all sweeps' distances scale
     combined_std = math.hypot(math.sqrt(combined_var), tau_rel * abs(combined))
     for record in records:
@@ -268,10 +270,10 @@ def sweep_distances(capture: Capture, layout: SweepLayout, prepared: Sequence[Pr
     g = np.array(gradients)
     shares = d * np.array([sc[2] for sc in scales])                # the first sweep's end-face frequency
     # the end face's sidelobes leak into every sweep's target band (one scene, one geometry), by an amount
-    # that moves with where each sweep's record begins in the beats: for the combined distance taken as fully
-    # correlated, so that averaging sweeps does not average it away (8 sweeps of a sawtooth at 40 dB: all
-    # 17-69 nm short, a 57 nm leakage each; as independent terms the mean was 3 sigma off), for the sweeps'
-    # consistency as independent (so that its spread between sweeps is no disagreement)
+    # that moves with where each sweep's record begins in the beats: for the combined distance's variance
+    # taken as fully correlated, so that averaging sweeps does not average it away (8 sweeps of a sawtooth at
+    # 40 dB: all 17-69 nm short, a 57 nm leakage each; as independent terms the mean was 3 sigma off), for
+    # the weights and the sweeps' consistency as each one's own (its spread between sweeps is no disagreement)
     base = np.diag(conditional) + g @ shared.covariance @ g.T + common * np.outer(shares, shares)
     leaked = np.asarray(leakage)
     cov, spread = base + np.outer(leaked, leaked), base + np.diag(leaked**2)
@@ -280,13 +282,16 @@ def sweep_distances(capture: Capture, layout: SweepLayout, prepared: Sequence[Pr
     return d, cov, spread, records
 
 
-def combined_distance(d: np.ndarray, cov: np.ndarray) -> tuple[float, float, float]:
+def combined_distance(d: np.ndarray, cov: np.ndarray, *,
+                      variance_cov: np.ndarray | None = None) -> tuple[float, float, float]:
     """The generalised least-squares mean of the distances ``d`` with covariance ``cov``, its variance, and the
-    distances' chi-squared about it."""
+    distances' chi-squared about it; with ``variance_cov``, the same mean's variance under that covariance
+    instead (``w' V w``, ``w`` the weights ``cov`` gives)."""
     inv = np.linalg.inv(cov)
     ones = np.ones(d.size)
-    combined_var = 1.0 / float(ones @ inv @ ones)
-    combined = combined_var * float(ones @ inv @ d)
+    weights = inv @ ones / float(ones @ inv @ ones)
+    combined = float(weights @ d)
+    combined_var = float(weights @ (cov if variance_cov is None else variance_cov) @ weights)
     chi2 = float((d - combined) @ inv @ (d - combined))
     return combined, combined_var, chi2
 

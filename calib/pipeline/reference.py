@@ -131,8 +131,10 @@ class ReferenceResampled:
         return C_M_PER_S * self.tau_ref_s / self.step
 
 
-def reference_phase(reference: np.ndarray, fs: float, *, oversample: int = PHASE_OVERSAMPLE) -> ClockPhase:
-    """Band-limited, unwrapped Hilbert phase of the reference beat.
+def reference_phase(reference: np.ndarray, fs: float, *, oversample: int = PHASE_OVERSAMPLE,
+                    measurement: np.ndarray | None = None) -> ClockPhase:
+    """Band-limited, unwrapped Hilbert phase of the reference beat (``measurement``: the other channel, which
+    tells a fade of the reference from the light going off, :func:`clock_from_band`).
 
     Raises
     ------
@@ -140,10 +142,12 @@ def reference_phase(reference: np.ndarray, fs: float, *, oversample: int = PHASE
         When the channel has no beat to follow (flat, or no band stands out).
     """
     lo, hi = beat_band(reference)
-    return clock_from_band(blocked_band_signal(reference, lo, hi, oversample=oversample), lo, hi, fs, reference)
+    return clock_from_band(blocked_band_signal(reference, lo, hi, oversample=oversample), lo, hi, fs, reference,
+                           measurement=measurement)
 
 
-def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference: np.ndarray) -> ClockPhase:
+def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference: np.ndarray, *,
+                    measurement: np.ndarray | None = None) -> ClockPhase:
     """The clock of a one-sweep record from its beat's band signal (``lo..hi`` cycles per sample): trimmed to
     where the beat is present, a dropout inside it refused, the half cycles before it
     (:func:`lead_in_half_cycles`) counted."""
@@ -156,9 +160,13 @@ def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference
     for i, (a, b) in enumerate(weak):
         limits = (weak[i - 1][1] if i else 0, weak[i + 1][0] if i + 1 < len(weak) else phase.size)
         try:
-            if is_lit(reference[int(a * band.spacing):int(b * band.spacing)], band):
+            raw = slice(int(a * band.spacing), int(b * band.spacing))
+            if is_lit(reference[raw], band):
                 raise InputError("the light stays on while the beat leaves its band (a turn of the sweep, not a "
                                  "fade)")
+            if measurement is not None and is_dark(measurement, raw):
+                raise InputError("the measurement channel is dark there too (the light went off: a fly-back or "
+                                 "a dropout of the laser, not a fade of the reference)")
             phase, bridge = bridge_phase(phase, a, b, amplitude, sigma, limits=limits)
         except InputError as e:
             raise InputError(f"the reference beat drops out between {a * band.spacing / fs:.6g} s and "
@@ -205,8 +213,9 @@ def phase_steps(phase: np.ndarray, bridged: Sequence[tuple[int, int]] = ()) -> l
     step is where the residual exceeds the Gaussian threshold of :data:`HOP_PROBABILITY` over the record
     (Bonferroni), its position where the residual's lobes change sign. It is read at every
     :data:`PHASE_OVERSAMPLE`-th grid point (the band's own sampling; a step spans the lag either way).
-    Not within a noise block and the running mean's reach of a ``bridged`` range (:func:`bridge_phase`): the
-    interpolated phase is smooth, and the measured one beside it, noisy, would read as a step there.
+    Not inside a ``bridged`` range (:func:`bridge_phase`) nor within the running mean's reach of its ends:
+    the interpolated phase is smooth, and the measured one beside it, noisy, would read as a step there; the
+    blocks that hold a bridge read their noise from the measured phase.
     """
     every = PHASE_OVERSAMPLE        # the grid oversamples the band this much: every such point is enough
     lag = HOP_LAG // every
@@ -220,14 +229,20 @@ def phase_steps(phase: np.ndarray, bridged: Sequence[tuple[int, int]] = ()) -> l
     residual = curvature[span // 2: span // 2 + trend.size] - trend       # centred at phase index i + lag
     residual = residual[span:-span]                                       # the running mean's ends
     size = np.abs(residual)
+    offset = span // 2 + lag + span                                       # residual index 0 in phase indices
+    inside = np.zeros(size.size, dtype=bool)                              # the bridges: interpolated, smooth
+    for first, stop in bridged:
+        inside[max(0, first // every - offset):max(0, -(-stop // every) - offset)] = True
+    noise = size.copy()
+    if inside.any() and not inside.all():                                 # their blocks read the measured noise
+        noise[inside] = np.median(size[~inside])
     block = max(min(NOISE_BLOCK, residual.size), 1)
-    sigma = np.maximum(block_medians(size, block) / 0.6745, HOP_FLOOR_RAD)
+    sigma = np.maximum(block_medians(noise, block) / 0.6745, HOP_FLOOR_RAD)
     threshold = bonferroni_sigmas(HOP_PROBABILITY, residual.size)
     limit = np.repeat(threshold * sigma, block)[: residual.size]
     above = np.flatnonzero(size > limit)
     if above.size == 0:
         return []
-    offset = span // 2 + lag + span                                       # residual index 0 in phase indices
     groups = np.split(above, np.flatnonzero(np.diff(above) > span) + 1)   # a step's echo off the running mean
     found = []
     for group in groups:
@@ -237,7 +252,7 @@ def phase_steps(phase: np.ndarray, bridged: Sequence[tuple[int, int]] = ()) -> l
         flips = np.flatnonzero(np.diff(signs) != 0)
         centre = lo + int(flips[np.argmin(np.abs(flips + lo - peak))]) + 1 if flips.size else peak
         at = (centre + offset) * every
-        reach = (2 * span + block) * every
+        reach = (span + 2 * lag) * every          # a junction's lobes and their echo off the running mean
         if any(first - reach <= at < stop + reach for first, stop in bridged):
             continue
         found.append((at, float(size[peak]), float(threshold * size[peak] / limit[peak])))
@@ -301,6 +316,14 @@ def is_lit(stretch: np.ndarray, band: BandSignal) -> bool:
     return bool(stretch.size) and float(np.std(stretch)) > LIT_LEVEL * beat_rms
 
 
+def is_dark(channel: np.ndarray, stretch: slice) -> bool:
+    """Whether a channel is dark over ``stretch`` of its raw samples: its RMS there below :data:`LIT_LEVEL` of
+    its RMS over the record (its beats' light gone, not only one interferometer's)."""
+    x = np.asarray(channel[stretch], dtype=np.float64)
+    whole = float(np.std(np.asarray(channel, dtype=np.float64)))
+    return bool(x.size) and float(np.std(x)) < LIT_LEVEL * whole
+
+
 def half_cycles_since(band: BandSignal, start: int, onset: float) -> tuple[float, float]:
     """Reference half cycles from raw sample ``onset`` (where the light came on) to grid point ``start``: the
     beat's rate there times that time; and their std, the rate times the onset's
@@ -324,7 +347,9 @@ def onset_std_samples(spacing: float, rate: float) -> float:
     lit level is read over a few windows of that ripple), and a sample (the rise is a whole sample). A
     bound, not a fit: 1500 plain-numpy onsets at random beats, phases and windows lie within 0.57 of it
     (tests/test_sweeps.py), their median within a twentieth: a wide bound, on a fraction of a nanometre (2 k
-    per half cycle of the distance: :meth:`calib.pipeline.preparation.Prepared.start_relative`)."""
+    per half cycle of the distance: :meth:`calib.pipeline.preparation.Prepared.start_relative`). Those
+    references are 40 dB above their noise; the noise's share of the crossing is not in the bound (at 10 dB
+    per sample onsets fall up to 2.2 bounds off: still a nanometre)."""
     f = (rate / 2) % 0.5                                   # cycles per raw sample, folded to [0, 0.5)
     d = min(f, 0.5 - f)
     ripple = 1.0 / d if d > 0 else math.inf
@@ -563,7 +588,7 @@ def resample_measurement(capture: Capture, *, clock: ClockPhase | None = None,
     filter's latency, an ADC's channel delay); the measurement is read that much later
     (:func:`calib.dsp.fourier.shift`, band-limited) before it is resampled. One capture cannot see a skew
     (docs/model.md, section 7)."""
-    clock = clock or reference_phase(capture.reference, capture.fs)
+    clock = clock or reference_phase(capture.reference, capture.fs, measurement=capture.measurement)
     skip = int(round(clock.offset * clock.spacing))          # raw samples before the (trimmed) clock
     if not (math.isfinite(skew_s) and abs(skew_s) * capture.fs < capture.n_samples / 4):
         raise InputError(f"channel skew {skew_s} s: it must be finite and under a quarter of the record "

@@ -122,7 +122,7 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
     starts, stops = starts[keep], stops[keep]
     band_hz = (lo * fs, hi * fs)
     if starts.size <= 1:      # one sweep: the whole record, trimmed (or refused) as a single capture's clock
-        clock = clock_from_band(band, lo, hi, fs, reference)
+        clock = clock_from_band(band, lo, hi, fs, reference, measurement=capture.measurement)
         return SweepLayout(spans=(Span(0, reference.size, 1, 0.0, "", clock),), fs=fs, shape="single")
     runs = [(int(a), int(b)) for a, b in zip(starts, stops)]
     kinds = [_boundary(reference, band, runs[i][1], runs[i + 1][0]) for i in range(len(runs) - 1)]
