@@ -320,6 +320,10 @@ def test_a_fade_the_noise_swallows_is_bridged():
     assert all(b["slip_probability"] < 1e-6 and b["std_rad"] < 0.05 for b in result.reference_bridges)
     bridge = prepare(capture).bridge_m()
     assert 0 < bridge <= result.distance_std_sys_m
+    from calib.calibration.records import calibrate_record        # the command line's default: sweeps found
+
+    record = calibrate_record(capture)          # a fade, not a fly-back: the measurement stays lit
+    assert record.success and record.distance_m == result.distance_m
     hopped = steady.with_(fading=((0.5, 0.02, 0.03),), mode_hops=((0.5, 20e6),))
     with pytest.raises(calib.InputError, match="drops out between 0.4.*stepped it during the fade"):
         calib.calibrate(build(hopped, rng=1))

@@ -219,12 +219,24 @@ def test_partial_sweeps_at_the_ends(numpy_record):
 
 
 def test_a_dropout_inside_one_sweep_is_not_taken_for_two(small_capture):
+    """The reference dark for 3 % of the record while the measurement stays lit: a fade of the reference, one
+    sweep, bridged (it was refused as a dropout); both channels dark there (the light off): not sweeps of one
+    laser, refused."""
+    n = small_capture.reference.size
+    dark = slice(int(0.3 * n), int(0.33 * n))
     reference = small_capture.reference.copy()
-    n = reference.size
-    reference[int(0.3 * n):int(0.33 * n)] = 0.0
-    broken = dataclasses.replace(small_capture, reference=reference)
-    with pytest.raises(calib.InputError, match="drops out inside"):
-        find_sweeps(broken)
+    reference[dark] = 0.0
+    faded = dataclasses.replace(small_capture, reference=reference)
+    layout = find_sweeps(faded)
+    assert layout.shape == "single" and len(layout.spans[0].clock.bridges) == 1
+    result = calib.calibrate(faded)
+    truth = small_capture.metadata["truth"]["target_air_ranges_m"][0]
+    assert result.success and abs(result.distance_m - truth) < 3 * result.distance_std_m + 50e-9
+    measurement = small_capture.measurement.copy()
+    measurement[dark] = 0.0
+    off = dataclasses.replace(faded, measurement=measurement)
+    with pytest.raises(calib.InputError, match="drops out"):
+        find_sweeps(off)
 
 
 def test_selecting_sweeps(numpy_record):

@@ -35,6 +35,7 @@ from .reference import (
     blocked_band_signal,
     clock_from_band,
     half_cycles_since,
+    is_dark,
     is_lit,
     light_onset,
     sweep_start,
@@ -125,7 +126,15 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
         clock = clock_from_band(band, lo, hi, fs, reference, measurement=capture.measurement)
         return SweepLayout(spans=(Span(0, reference.size, 1, 0.0, "", clock),), fs=fs, shape="single")
     runs = [(int(a), int(b)) for a, b in zip(starts, stops)]
-    kinds = [_boundary(reference, band, runs[i][1], runs[i + 1][0]) for i in range(len(runs) - 1)]
+    kinds = [_boundary(reference, band, runs[i][1], runs[i + 1][0], capture.measurement)
+             for i in range(len(runs) - 1)]
+    if set(kinds) == {"fade"}:  # the light stayed on: one sweep whose reference faded (bridged, or refused)
+        clock = clock_from_band(band, lo, hi, fs, reference, measurement=capture.measurement)
+        return SweepLayout(spans=(Span(0, reference.size, 1, 0.0, "", clock),), fs=fs, shape="single")
+    if "fade" in kinds:
+        at = runs[kinds.index("fade")][1] * band.spacing / fs
+        raise InputError(f"the reference fades at {at:.6g} s inside a record of several sweeps (the measurement "
+                         "channel stays lit there): calibrate its sweeps one at a time (crop the capture to each)")
     cuts = _cuts(reference, band, runs, kinds)
     spans = _spans(reference, band, runs, kinds, cuts, band_hz)
     lengths = np.array([_half_cycles(s) for s in spans])
@@ -152,12 +161,17 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
     return SweepLayout(spans=tuple(spans), fs=fs, shape=shape, dropped=dropped)
 
 
-def _boundary(reference: np.ndarray, band: BandSignal, end: int, start: int) -> str:
-    """A turn (the beat still there at a low frequency) or a fly-back (no light) between grid points."""
+def _boundary(reference: np.ndarray, band: BandSignal, end: int, start: int,
+              measurement: np.ndarray | None = None) -> str:
+    """A turn (the beat still there at a low frequency), a fly-back (no light) or a fade (the reference dark,
+    the measurement channel lit: one interferometer's polarisation, :func:`calib.pipeline.reference.bridge_phase`)
+    between grid points."""
     lo, hi = int((end + EDGE_GRID) * band.spacing), int((start - EDGE_GRID) * band.spacing)
     if hi - lo < 16:
         lo, hi = int(end * band.spacing), int(start * band.spacing)
-    return "turn" if is_lit(reference[lo:hi], band) else "fly-back"
+    if is_lit(reference[lo:hi], band):
+        return "turn"
+    return "fly-back" if measurement is None or is_dark(measurement, slice(lo, hi)) else "fade"
 
 
 def _cuts(reference: np.ndarray, band: BandSignal, runs: list[tuple[int, int]],
