@@ -260,6 +260,8 @@ IMPERFECTIONS = [
     Imperfection("power envelope and DC offsets, noise-free", Instrument(envelope=(0.2, -0.05), dc=(0.3, -0.2)),
                  inside=True),
     Imperfection("k-clock at 0.49 fs, noise-free (raw over resampled rate 1.2)", Instrument(fs_hz=5.5e5), inside=True),
+    Imperfection("k-clock at 0.38 fs on a sweep linear in time, noise-free (the resampler's images are tones)",
+                 Instrument(fs_hz=5.5e5, mu_hz_per_s=(6.3e11,)), inside=True),
     Imperfection("clean, 20 dB", _AT_20_DB),
     Imperfection("standard fibre's beta3, 20 dB, up", _AT_20_DB.with_(beta3_s3_per_m=1e-40)),
     Imperfection("standard fibre's beta3, 20 dB, down", _AT_20_DB.with_(beta3_s3_per_m=1e-40, direction=-1)),

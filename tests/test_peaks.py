@@ -89,3 +89,35 @@ def test_hints_fix_the_roles_and_are_checked():
         _choose(ranges, amplitudes, _chirps(ranges, 2), fiber=16.5, target=10.0)
     with pytest.raises(InputError, match="no peak near"):
         _choose(ranges, amplitudes, _chirps(ranges, 2), fiber=5.0)
+
+
+def test_a_peak_on_a_stronger_peaks_image_track_at_its_level_is_its_image():
+    """At a constant 1.3086 raw samples per point a target at 0.165 cycles per point has its first image at
+    0.165 + 1.3086 folded (0.4736) with the level image_levels gives: a peak there at that level is its image
+    (order 1); the same peak 30 dB stronger, or one 20 bins off the track, is not; with no rate, none is."""
+    from calib.dsp.resample import image_levels
+    from calib.pipeline.peaks import resampler_images
+
+    size, per_point = 1 << 18, np.full((1 << 18) - 1, 1.3086)
+    level = float(image_levels(0.165, 1.3086, np.array([1]))[0])
+    place = abs((0.165 + 1.3086 + 0.5) % 1.0 - 0.5)
+    frequencies = np.array([0.1, 0.165, place, place + 20 / size])
+    amplitudes = np.array([1.0, 0.5, 0.5 * level, 0.5 * level])
+    found = resampler_images(frequencies, amplitudes, per_point, size=size)
+    assert set(found) == {2} and found[2]["image_of"] == 1 and found[2]["order"] == 1
+    assert found[2]["predicted_db"] == pytest.approx(20 * np.log10(level), abs=1e-6)
+    assert resampler_images(frequencies, amplitudes * np.array([1, 1, 31.6, 1]), per_point, size=size) == {}
+    assert resampler_images(frequencies, amplitudes, None, size=size) == {}
+
+
+def test_an_image_takes_no_part_in_the_roles():
+    """The image of a target beyond it would be the target, and the target the end face; as an image it is
+    listed with its source and order, and the end face stays."""
+    ranges, amplitudes = [0.5, 10.0, 16.5, 47.36], [0.3, 1.0, 0.6, 1e-4]
+    chirp = _chirps([0.5, 10.0, 16.5], 1)
+    values = lambda i: chirp(i) if i < 3 else (-0.0, 1e-3)
+    images = {3: dict(image_of=2, order=1, predicted_db=-80.0, level_db=-75.6)}
+    fiber, targets, primary, _, roles = choose_peaks(_peaks(ranges, amplitudes), values, RANGE_PER_CYCLE, None,
+                                                     None, resolution_m=1e-3, images=images)
+    assert (fiber, targets, primary) == (1, [2], 2)
+    assert roles[3]["role"] == "image" and roles[3]["image_of_m"] == 16.5 and roles[3]["image_order"] == 1

@@ -7,7 +7,7 @@ import pytest
 import calib
 
 from cases import IMPERFECTIONS
-from realistic import build
+from realistic import Instrument, build
 
 CLEAN_20_DB = next(c.instrument for c in IMPERFECTIONS if c.name == "clean, 20 dB")
 SLACK_M = 50e-9
@@ -160,6 +160,27 @@ def test_a_stored_synthetic_clock_on_an_end_face_that_drifted_is_flagged():
     drifted = calibration.apply(build(CLEAN_20_DB.with_(drift_per_s=1e-6), rng=2))
     assert drifted.status is calib.Status.CLOCK and not drifted.success and "--clock auto" in drifted.message
     assert drifted.clock_test["chosen"] == "end-face"
+
+
+def test_the_resamplers_image_of_the_target_is_no_target(monkeypatch):
+    """A k-clock near the Nyquist frequency on a sweep linear in time (1.31 raw samples per point): the cubic
+    interpolant and the box leave an image of the target at 47.4 m, 86 dB below the strongest peak, a tone
+    where the sweep is linear. Its place and level are the resampler's (within 3 dB of the prediction): it is
+    listed as the target's image and takes no part. Without the image model it is the "target", the real
+    target the end face, and the result "converged" 24 m off at a 3.4 um std."""
+    from calib.pipeline import peaks
+
+    inst = Instrument(fs_hz=5.5e5, mu_hz_per_s=(6.3e11,))
+    capture = build(inst, rng=1)
+    result = calib.calibrate(capture)
+    assert result.success and abs(result.distance_m - inst.distance_m) < 0.1e-6
+    image, = [p for p in result.peaks if p.get("role") == "image"]
+    assert image["range_m"] == pytest.approx(47.36, abs=0.01) and image["image_order"] == 1
+    assert image["image_of_m"] == pytest.approx(16.5, abs=1e-3)
+    assert abs(image["level_db"] - image["image_predicted_db"]) < 3.0
+    monkeypatch.setattr(peaks, "resampler_images", lambda *args, **kwargs: {})
+    blind = calib.calibrate(capture)
+    assert blind.success and abs(blind.distance_m - inst.distance_m) > 1.0
 
 
 def test_a_mode_hop_is_found_in_the_reference_phase_and_the_record_cut_before_it(monkeypatch):

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from calib import InputError, resample
-from calib.dsp.resample import box_means, crossings, interpolate
+from calib.dsp.resample import box_means, crossings, cubic_response, image_levels, interpolate
 from conftest import catmull_rom_response
 
 import reference_impl as ref
@@ -104,6 +104,36 @@ def test_box_sampler_reads_the_cubic_interpolant():
         grid = np.linspace(edges[m], edges[m + 1], 2001)
         mean = np.trapezoid(interpolate(signal, grid), grid) / (edges[m + 1] - edges[m])
         assert out.values[m] == pytest.approx(mean, abs=1e-6)
+
+
+def test_cubic_response_in_closed_form_matches_the_kernel_quadrature():
+    """sinc(f)**3 (3 sinc(f) - 2 cos(pi f)) is the Catmull-Rom kernel's transform (quadrature: the slow
+    reference), with triple zeros at the whole frequencies."""
+    f = np.array([0.0, 0.013, 0.2, 0.49, 0.8, 1.0 - 1e-3, 1.3, 2.0, 2.7, 3.9])
+    assert np.allclose(cubic_response(f), [catmull_rom_response(x) for x in f], atol=1e-9)
+    assert abs(cubic_response(1.0 + 1e-2)) < 1e-5 and cubic_response(0.0) == 1.0
+
+
+@pytest.mark.parametrize("f_raw, per_point", [(0.05, 3.3), (0.2, 1.2), (0.1, 2.7), (0.03, 7.77)])
+def test_image_levels_are_what_the_box_sampler_leaves(f_raw, per_point):
+    """A tone resampled at a constant rate (``per_point`` raw samples per point): every image the cubic
+    interpolant and the box leave lies at ``F + m L`` (folded) with the level image_levels predicts, measured
+    on the resampled record's Hann spectrum (within 1 dB where no two images share a place; 0.1 dB but one)."""
+    n = 1 << 18
+    x = np.cos(2 * np.pi * f_raw * np.arange(n) + 0.3)
+    out = resample(x, np.pi * np.arange(n) / per_point, np.pi, kind="box").values[10:-10]
+    spectrum = np.abs(np.fft.rfft(out * np.hanning(out.size), 8 * out.size))
+    spectrum /= spectrum.max()
+    frequency = f_raw * per_point
+    orders = np.array([-6, -5, -4, -3, -2, -1, 1, 2, 3, 4, 5, 6])
+    places = np.abs((frequency + orders * per_point + 0.5) % 1.0 - 0.5)
+    for order, place, level in zip(orders, places, image_levels(frequency, per_point, orders)):
+        others = np.delete(places, list(orders).index(order))
+        if abs(order) > 2 or np.min(np.abs(others - place)) < 0.01 or 20 * np.log10(level) < -160:
+            continue                                       # images that add, or below the Hann floor
+        b = int(round(place * 8 * out.size))
+        found = spectrum[b - 8:b + 9].max()
+        assert 20 * np.log10(found) == pytest.approx(20 * np.log10(level), abs=1.0), (order, place)
 
 
 def test_box_sampler_is_an_anti_alias_filter(rng):

@@ -197,6 +197,36 @@ def _partial_trapezoids(signal: Array, positions: Array, xp: ModuleType) -> tupl
     return base, partial - 0.5 * x1 - (x2 - x0) / 24
 
 
+def cubic_response(frequency: np.ndarray | float) -> np.ndarray:
+    """Frequency response of the Catmull-Rom interpolant (:func:`interpolate`, ``kind="cubic"``) at ``frequency``
+    cycles per sample: the Fourier transform of its kernel, ``sinc(f)**3 (3 sinc(f) - 2 cos(pi f))``.
+
+    It is 1 at 0 and has triple zeros at every other whole frequency (the interpolant reproduces quadratics):
+    the samples of a tone at ``f`` are read as that tone times ``H(f)`` plus images at ``f + m`` times
+    ``H(f + m)``."""
+    f = np.asarray(frequency, dtype=float)
+    s = np.sinc(f)
+    return s**3 * (3 * s - 2 * np.cos(np.pi * f))
+
+
+def image_levels(frequency: float, samples_per_point: np.ndarray | float, orders: np.ndarray) -> np.ndarray:
+    """Amplitude, relative to the tone's own, of the box resampler's images (``kind="box"``) of a tone that lands
+    at ``frequency`` cycles per resampled point, where a box spans ``samples_per_point`` raw samples.
+
+    The tone is at ``f = frequency / L`` cycles per raw sample (``L = samples_per_point``); the interpolant puts
+    its image ``m`` at ``f + m`` with ``H(f + m)`` (:func:`cubic_response`), and the box mean over ``L`` samples
+    weighs a component at ``nu`` by ``sinc(nu L)``. Image ``m`` therefore lands at ``frequency + m L`` cycles
+    per point (folded into the band) with the relative amplitude ``|H(f + m) sinc(frequency + m L)| /
+    |H(f) sinc(frequency)|``; a real tone's negative frequency gives the orders ``-m``. Shape
+    ``(len(orders),) + shape(samples_per_point)``.
+    """
+    L = np.asarray(samples_per_point, dtype=float)
+    f = frequency / L
+    m = np.asarray(orders, dtype=float).reshape((-1,) + (1,) * L.ndim)
+    own = np.abs(cubic_response(f) * np.sinc(frequency))
+    return np.abs(cubic_response(f + m) * np.sinc(frequency + m * L)) / np.maximum(own, 1e-300)
+
+
 def _check_clock(rising: np.ndarray, step: float) -> None:
     if not step > 0:
         raise InputError(f"phase step must be positive, got {step}")

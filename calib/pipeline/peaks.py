@@ -22,6 +22,7 @@ import numpy as np
 from calib.core.errors import InputError
 from calib.dsp.bands import band_signal, phase_fit
 from calib.dsp.dtft import evaluate, half_max_points, local_spectrum, refine_peak
+from calib.dsp.resample import image_levels
 from calib.dsp.spectrum import DistanceSpectrum, sidelobe_envelope
 
 from .separation import GRID_OVERSAMPLE, MIN_HALF_WIDTH_BINS, default_half_width
@@ -32,9 +33,28 @@ HINT_TOLERANCE = 0.05
 """A range hint names the peak within this fraction of it (and 1 mm)."""
 PEAK_REACH_BINS = 16.0
 """Half width (bins) of the local DTFT a peak is fitted on."""
-DYNAMIC_RANGE_DB = 100.0
-"""Peaks more than this far below the strongest are not reflections: beyond a 16-bit DAQ's range, a feature
-there is leakage of a window or the numerical floor of a noise-free capture, whatever its local floor says."""
+SIDELOBE_MARGIN = 10.0
+"""A peak must stand this many times (in amplitude) above what stronger peaks put at its place through the
+window's sidelobes (:func:`detect_peaks`) or the resampler's images (:func:`resampler_images`)."""
+NUMERICAL_RANGE_DB = 140.0
+"""The processing chain's own floor (rounding, in the wide sense): on noise-free float64 captures the reference
+phase's estimate leaves sidebands of every strong peak, and the record's ends their spurs, down to 155-160 dB
+below the strongest peak (the imperfection table's noise-free rows, both windows, once the resampler's images
+are accounted for: docs/model.md, section 4). Peaks farther below the strongest than this are not kept, whatever
+their local floor: it keeps :data:`SIDELOBE_MARGIN` over those spurs. A capture's own noise lies far above it
+(a 16-bit DAQ's quantisation over 2**20 samples: ~155 dB below a full-scale tone)."""
+ALIAS_RANGE_DB = 100.0
+"""A resampling step above one half cycle (:func:`calib.pipeline.reference.measurement_step`) is chosen for the
+beats down to this far below the strongest of the raw record's averaged periodogram; what lies lower may alias
+back into the stepped record, so there the detector keeps no peak this far below the strongest
+(:func:`range_floor`). A record resampled at every half cycle aliases nothing: there the chain's own floor applies."""
+IMAGE_ORDERS = 8
+"""The box resampler's images of orders ``+-1 .. +-IMAGE_ORDERS`` are predicted (order -5 of a target at 0.165
+cycles per point, 1.31 raw samples per point, lies 138 dB below it, above :data:`NUMERICAL_RANGE_DB`; higher
+orders fall as ``1 / m**4`` more, :func:`calib.dsp.resample.cubic_response`)."""
+IMAGE_BLOCKS = 512
+"""The raw samples per resampled point are followed over the record in this many blocks (their means: the
+clock's jitter averages out), each image's track and chirp rate with them."""
 
 
 class Peak(NamedTuple):
@@ -100,7 +120,8 @@ class PeakChoice:
 
 def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_range_m: float | None = None,
                    target_range_m: float | None = None, max_chirp_per_m: float = math.inf,
-                   peak_map: Sequence[tuple[float, str]] = ()) -> PeakChoice:
+                   peak_map: Sequence[tuple[float, str]] = (), samples_per_point: np.ndarray | None = None,
+                   step: int = 1) -> PeakChoice:
     """Detect the peaks of ``spec``, fit them, and choose the end face and the targets (:func:`choose_peaks`).
 
     Parameters
@@ -118,10 +139,18 @@ def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_ra
     peak_map : sequence of (float, str)
         The instrument's reflections, ``(range m, role)``, from a stored calibration
         (:attr:`calib.Calibration.peak_map`): matched first (:func:`match_peak_map`).
+    samples_per_point : numpy.ndarray, optional
+        Raw samples per resampled point over the record (the boxes' widths): the resampler's images of every
+        peak are predicted from them (:func:`resampler_images`); ``None``: none are.
+    step : int
+        Half cycles per resampled point: above 1, what the step let alias back sets the floor (:func:`range_floor`).
     """
     size, n_fft = spec.size, spec.n_fft
     peaks = detect_peaks(spec.amplitude, size=size, n_fft=n_fft, window_name=spec.window,
-                         min_frequency=MIN_FREQUENCY_BINS / size)
+                         min_frequency=MIN_FREQUENCY_BINS / size, floor_of_range=range_floor(step))
+    gain = 1.0 if spec.weights is None else float(np.max(spec.weights) / np.mean(spec.weights))
+    images = resampler_images(np.array([p.frequency for p in peaks]), np.array([p.amplitude for p in peaks]),
+                              samples_per_point, size=size, window_gain=gain)
     neighbours = [p.bin for p in peaks]
     matched: dict[str, Any] = {}
     if fiber_range_m is None and peak_map:
@@ -136,7 +165,7 @@ def identify_peaks(spec: DistanceSpectrum, *, range_per_cycle_m: float, fiber_ra
 
     fiber_i, target_is, primary_i, ambiguity, roles = choose_peaks(
         peaks, chirp, range_per_cycle_m, fiber_range_m, target_range_m, resolution_m=range_per_cycle_m / size,
-        max_chirp_per_m=max_chirp_per_m)
+        max_chirp_per_m=max_chirp_per_m, images=images)
     fiber = reflection(fiber_i)
     return PeakChoice(peaks=peaks, fiber=fiber, targets=tuple(reflection(i) for i in target_is),
                       primary=target_is.index(primary_i), ambiguity=ambiguity,
@@ -180,6 +209,60 @@ FLOOR_NEIGHBOURS = 4
 feature wider than a block (a smeared, moving target) does not raise its own floor."""
 
 
+def range_floor(step: int) -> float:
+    """The fraction of the strongest peak below which no peak is kept: the chain's own floor
+    (:data:`NUMERICAL_RANGE_DB`) or, in a record resampled at ``step`` > 1 half cycles, what its step may have
+    let alias back (:data:`ALIAS_RANGE_DB`)."""
+    return 10 ** (-(ALIAS_RANGE_DB if step > 1 else NUMERICAL_RANGE_DB) / 20)
+
+
+def resampler_images(frequencies: np.ndarray, amplitudes: np.ndarray, samples_per_point: np.ndarray | None, *,
+                     size: int, window_gain: float = 1.0,
+                     margin: float = SIDELOBE_MARGIN) -> dict[int, dict[str, Any]]:
+    """The peaks that are the box resampler's images of stronger ones: ``{image: evidence}``.
+
+    A reflection at ``F`` cycles per resampled point puts image ``m`` at ``F + m L`` (folded into the band),
+    ``L`` the raw samples per point, with the amplitude :func:`calib.dsp.resample.image_levels` gives; where
+    ``L`` changes over the record (a sweep that is not linear in time), the image is a chirp of rate ``m dL/dn``
+    and the spectrum reads it lower by stationary phase, ``1 / (N sqrt(|m dL/dn|))`` (at most 1), and by up to
+    ``window_gain`` higher (the window's peak over its mean). A weaker peak that such a track crosses
+    (within the block's frequency span and two bins) and that stands no more than ``margin`` times above the
+    image's reading there is that image. ``samples_per_point``: each resampled point's raw samples (its
+    box's width); ``None``: no images predicted. The evidence: the source's index, the order, and the predicted
+    and found levels (dB below the source).
+    """
+    if samples_per_point is None or len(frequencies) < 2:
+        return {}
+    L = np.asarray(samples_per_point, dtype=float)
+    block = max(1, L.size // IMAGE_BLOCKS)
+    count = max(1, L.size // block)
+    means = L[: count * block].reshape(count, block).mean(axis=1)
+    rate = np.abs(np.gradient(means)) / block if count > 1 else np.zeros(1)    # dL/dn per point
+    orders = np.array([m for m in range(-IMAGE_ORDERS, IMAGE_ORDERS + 1) if m])
+    frequencies, amplitudes = np.asarray(frequencies, dtype=float), np.asarray(amplitudes, dtype=float)
+    found: dict[int, dict[str, Any]] = {}
+    chirp = np.abs(orders)[:, None] * rate[None, :]                              # (orders, blocks)
+    coherence = np.minimum(1.0, 1.0 / (size * np.sqrt(np.maximum(chirp, 1e-300))))
+    reach = 0.5 * chirp * block + 2.0 / size
+    for j in np.argsort(amplitudes)[::-1]:
+        if j in found:
+            continue
+        weaker = np.array([i for i in range(len(frequencies)) if amplitudes[i] < amplitudes[j] and i not in found])
+        if not weaker.size:
+            continue
+        reading = image_levels(float(frequencies[j]), means, orders) * window_gain * coherence
+        track = np.abs((frequencies[j] + orders[:, None] * means[None, :] + 0.5) % 1.0 - 0.5)
+        ratio = amplitudes[weaker] / amplitudes[j]
+        near = ((np.abs(track[..., None] - frequencies[weaker]) <= reach[..., None])
+                & (ratio <= margin * reading[..., None]))                           # (orders, blocks, weaker)
+        for k in np.flatnonzero(near.any(axis=(0, 1))):
+            o, b = np.unravel_index(int(np.argmax(np.where(near[..., k], reading, -1.0))), reading.shape)
+            found[int(weaker[k])] = dict(image_of=int(j), order=int(orders[o]),
+                                         predicted_db=float(20 * math.log10(max(reading[o, b], 1e-300))),
+                                         level_db=float(20 * math.log10(ratio[k])))
+    return found
+
+
 def false_alarm(power_ratio: np.ndarray | float, independent_bins: int) -> np.ndarray:
     """Probability that noise puts a peak ``power_ratio`` times its mean power at one of ``independent_bins``
     bins: the power of complex Gaussian noise at a bin is exponential, ``P(> T) = exp(-T)`` each."""
@@ -187,8 +270,9 @@ def false_alarm(power_ratio: np.ndarray | float, independent_bins: int) -> np.nd
 
 
 def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: str = "rectangular",
-                 min_frequency: float = 0.0, probability: float | None = None, sidelobe_margin: float = 10.0,
-                 floor_block: int = 512, valley: float = 0.5, valley_reach: int = 512) -> list[Peak]:
+                 min_frequency: float = 0.0, probability: float | None = None,
+                 sidelobe_margin: float = SIDELOBE_MARGIN, floor_of_range: float = 0.0, floor_block: int = 512,
+                 valley: float = 0.5, valley_reach: int = 512) -> list[Peak]:
     """Strong, genuine peaks of an amplitude spectrum, sorted by frequency, with their SNR and false alarm.
 
     A bin is a peak when it is a local maximum above the local noise floor at the false-alarm probability
@@ -200,7 +284,9 @@ def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: s
     that the window puts there from every stronger peak (its sidelobe envelope), and be separated from every
     stronger peak nearby by a valley below ``valley`` times its own height (the ripple on a chirp-broadened
     peak has shallow dips; two reflections have a deep one). That keeps a weak target a few hundred bins from
-    a strong end face.
+    a strong end face. ``floor_of_range``: peaks below this fraction of the strongest are not kept (the chain's
+    own floor, or what a resampling step let alias back: :func:`range_floor`). No other dynamic range applies:
+    the resampler's images are predicted peak by peak (:func:`resampler_images`).
 
     Parameters
     ----------
@@ -227,9 +313,8 @@ def detect_peaks(amplitude: np.ndarray, *, size: int, n_fft: int, window_name: s
     local = (body[1:-1] > body[:-2]) & (body[1:-1] >= body[2:]) & (body[1:-1] > level[1:-1])
     candidates = np.flatnonzero(local) + start + 1
     candidates = candidates[np.argsort(amplitude[candidates])[::-1]][:4096]
-    if candidates.size:
-        floor_of_range = amplitude[candidates[0]] * 10 ** (-DYNAMIC_RANGE_DB / 20)
-        candidates = candidates[amplitude[candidates] > floor_of_range]
+    if candidates.size and floor_of_range > 0:
+        candidates = candidates[amplitude[candidates] > floor_of_range * amplitude[candidates[0]]]
     accepted: list[int] = []
     reach = int(valley_reach * n_fft / size)
     for c in candidates:
@@ -432,22 +517,29 @@ def ambiguous_end_face(assignments: Sequence[Assignment], probabilities: np.ndar
 
 
 def role_rows(peaks: Sequence[Peak], ranges: np.ndarray, measured: Sequence[tuple[float, float]],
-              kept: Sequence[int], *, fiber: int, ghost_of: dict[int, int], primary: int) -> list[dict[str, Any]]:
+              kept: Sequence[int], *, fiber: int, ghost_of: dict[int, int], primary: int,
+              images: dict[int, dict[str, Any]] | None = None) -> list[dict[str, Any]]:
     """Every peak's row of the result's roles: its range, amplitude, level below the strongest, SNR and false
-    alarm, chirp and std, and role (``fiber``, ``ghost_of`` and ``primary`` index the reflections ``kept``)."""
+    alarm, chirp and std, and role (``fiber``, ``ghost_of`` and ``primary`` index the reflections ``kept``;
+    ``images`` the peaks that are the resampler's images, :func:`resampler_images`)."""
+    images = images or {}
     top = float(max(p.amplitude for p in peaks))
     position = {peak: i for i, peak in enumerate(kept)}          # a peak's index among the reflections
     rows = []
     for i, p in enumerate(peaks):
         j = position.get(i)
-        role = ("line" if j is None else "fibre" if j < fiber else "end-face" if j == fiber
-                else "ghost" if j in ghost_of else "target")
+        role = (("image" if i in images else "line") if j is None else "fibre" if j < fiber
+                else "end-face" if j == fiber else "ghost" if j in ghost_of else "target")
         row: dict[str, Any] = dict(range_m=float(ranges[i]), amplitude=float(p.amplitude),
                                    level_db=float(20 * math.log10(p.amplitude / top)), snr_db=p.snr_db,
                                    false_alarm=p.false_alarm,
                                    chirp_rad=float(measured[i][0]), chirp_std_rad=float(measured[i][1]), role=role)
         if j in ghost_of:
             row["ghost_of_m"] = float(ranges[kept[ghost_of[j]]])
+        if j is None and i in images:
+            image, source = images[i], peaks[images[i]["image_of"]]
+            row.update(image_of_m=float(ranges[image["image_of"]]), image_order=image["order"],
+                       image_predicted_db=image["predicted_db"] + float(20 * math.log10(source.amplitude / top)))
         if j == primary:
             row["primary"] = True
         rows.append(row)
@@ -456,7 +548,8 @@ def role_rows(peaks: Sequence[Peak], ranges: np.ndarray, measured: Sequence[tupl
 
 def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]], range_per_cycle: float,
                  fiber_hint: float | None, target_hint: float | None, *, resolution_m: float = 0.0,
-                 max_chirp_per_m: float = math.inf) -> tuple[int, list[int], int, str, list[dict[str, Any]]]:
+                 max_chirp_per_m: float = math.inf, images: dict[int, dict[str, Any]] | None = None
+                 ) -> tuple[int, list[int], int, str, list[dict[str, Any]]]:
     """Indices of the end face, of every target behind it, and of the primary target; what is ambiguous; and
     every peak with its role and the evidence.
 
@@ -473,6 +566,8 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
     range by :data:`LINE_SIGMAS`) is a line (hum, 1/f), and takes no part; but where one lies beyond every
     reflection, "the last reflection is the end face and the target is that feature" (a target smeared by its
     motion) is a hypothesis too, with no air chirp to fit and the prior of one air path less than needed.
+    A peak of ``images`` (:func:`resampler_images`: one the resampler's images of a stronger peak explain) takes
+    no part either, unless hinted.
     The air chirp per metre is the coefficient's (``max_chirp_per_m`` bounds it), so each assignment with air
     paths pays its Occam factor (:func:`fit_assignment`); the chirp model's floor scales with it too
     (:func:`chirp_floor`).
@@ -484,8 +579,10 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
         Empty, or why the choice is not sure. The choice is made anyway; the calibration's status says so.
     roles : list of dict
         Every peak: ``range_m``, ``amplitude``, ``level_db`` (below the strongest), ``chirp_rad`` and its std,
-        ``role`` (``fibre``, ``end-face``, ``target``, ``ghost``, ``line``) and the assignment's posterior probability.
+        ``role`` (``fibre``, ``end-face``, ``target``, ``ghost``, ``line``, ``image``) and the assignment's
+        posterior probability.
     """
+    images = images or {}
     max_range = range_per_cycle / 2
     for name, hint in (("fiber_range_m", fiber_hint), ("target_range_m", target_hint)):
         if hint is not None and not 0 < hint < max_range:
@@ -506,7 +603,8 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
     measured = [chirp(i) for i in range(len(peaks))]
     line = [abs(b) - LINE_SIGMAS * std > max_chirp_per_m * all_ranges[i] and i not in hinted.values()
             for i, (b, std) in enumerate(measured)]
-    kept = [i for i in range(len(peaks)) if not line[i]]          # the reflections, by range
+    imaged = [i in images and i not in hinted.values() for i in range(len(peaks))]
+    kept = [i for i in range(len(peaks)) if not (line[i] or imaged[i])]          # the reflections, by range
     ranges = all_ranges[kept]
     amplitudes = np.array([peaks[i].amplitude for i in kept])
     chirps = np.array([measured[i][0] for i in kept])
@@ -518,7 +616,8 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
                              f"(peaks at {', '.join(f'{r:.6g}' for r in all_ranges)} m)")
     if last < 2:
         raise InputError(f"found {last} reflection(s) in the reference-resampled spectrum"
-                         + (f" (and {len(peaks) - last} line(s) no reflection can make)" if last < len(peaks) else "")
+                         + (f" (and {len(peaks) - last} line(s) or resampler image(s) no reflection makes)"
+                            if last < len(peaks) else "")
                          + "; need the fibre end face and a target behind it")
     if hinted_fiber is not None:
         if hinted_fiber >= last - 1 or (hinted_target is not None and hinted_fiber >= hinted_target):
@@ -547,7 +646,8 @@ def choose_peaks(peaks: list[Peak], chirp: Callable[[int], tuple[float, float]],
     primary = hinted_target if hinted_target is not None else max(targets, key=lambda j: amplitudes[j])
     evidence = posterior_probabilities(assignments, prior=False)
     ambiguity = ambiguous_end_face(assignments, probabilities, evidence, ranges)
-    roles = role_rows(peaks, all_ranges, measured, kept, fiber=fiber, ghost_of=ghost_of, primary=primary)
+    roles = role_rows(peaks, all_ranges, measured, kept, fiber=fiber, ghost_of=ghost_of, primary=primary,
+                      images=images)
     roles.append(dict(role="assignment", probability=float(probabilities[0]), data_probability=float(evidence[0]),
                       fibre_chirp_per_m=best.fibre_per_metre, air_chirp_per_m=best.air_per_metre))
     return kept[fiber], [kept[j] for j in targets], kept[primary], ambiguity, roles

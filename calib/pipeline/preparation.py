@@ -526,7 +526,8 @@ def prepare_resampled(resampled: ReferenceResampled, settings: PrepareSettings) 
     (_, k_max), = default_bounds(resampled.tau_ref_s)
     choice = identify_peaks(spec, range_per_cycle_m=range_per_cycle, fiber_range_m=settings.fiber_range_m,
                             target_range_m=settings.target_range_m, peak_map=settings.peak_map,
-                            max_chirp_per_m=max_chirp_per_metre(k_max, spec.size, range_per_cycle, resampled.step))
+                            max_chirp_per_m=max_chirp_per_metre(k_max, spec.size, range_per_cycle, resampled.step),
+                            samples_per_point=np.diff(resampled.positions), step=resampled.step)
     timings["spectrum"] = time.perf_counter() - start
 
     start = time.perf_counter()

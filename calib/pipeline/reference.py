@@ -32,7 +32,7 @@ from calib.dsp.fourier import ifft, rfft, shift
 from calib.dsp.resample import resample
 from calib.dsp.spectrum import window
 
-from .peaks import DYNAMIC_RANGE_DB, block_medians, local_floor
+from .peaks import ALIAS_RANGE_DB, block_medians, local_floor
 
 PHASE_OVERSAMPLE = 4
 """Coarse phase grid points per bin of beat bandwidth (>= 2 avoids aliasing the baseband)."""
@@ -746,15 +746,15 @@ def measurement_step(measurement: np.ndarray, clock: ClockPhase, fs: float) -> i
 
 def _occupied_top(x: np.ndarray, length: int, count: int) -> float:
     """Upper edge (cycles per raw sample) of the highest bin of the averaged periodogram above
-    :data:`OCCUPIED_LEVEL` times its floor and within the peaks' dynamic range of the strongest
-    (:data:`calib.pipeline.peaks.DYNAMIC_RANGE_DB`: what aliases back from below it is no peak the spectrum keeps; a
-    noise-free record's floor is rounding, far below its beats' window leakage); Nyquist when the floor is
-    not finite and positive."""
+    :data:`OCCUPIED_LEVEL` times its floor and within :data:`calib.pipeline.peaks.ALIAS_RANGE_DB` of the strongest
+    (a noise-free record's floor is rounding, far below its beats' window leakage; what aliases back from below
+    that range is no peak the stepped spectrum keeps: :func:`calib.pipeline.peaks.range_floor`); Nyquist when the
+    floor is not finite and positive."""
     power = averaged_power(x, length, count)
     floor = float(np.percentile(power, 10))
     if not (np.isfinite(power).all() and floor > 0):
         return 0.5
-    level = max(OCCUPIED_LEVEL * floor, float(power.max()) * 10 ** (-DYNAMIC_RANGE_DB / 10))
+    level = max(OCCUPIED_LEVEL * floor, float(power.max()) * 10 ** (-ALIAS_RANGE_DB / 10))
     above = np.flatnonzero(power > level)
     return 0.5 if above.size == 0 else min(0.5, (int(above[-1]) + 1) / length)
 
