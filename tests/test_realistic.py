@@ -200,6 +200,18 @@ def test_a_mode_hop_is_found_in_the_reference_phase_and_the_record_cut_before_it
     assert blind.success and abs(blind.distance_m - inst.distance_m) > 100 * blind.distance_std_m
 
 
+def test_where_the_clock_runs_is_in_the_result():
+    """A mode hop at 1.6 s of a 2 s record: the clock runs 0-1.6 s, 80 % of it, and the result and its summary
+    say so; a clean record's clock runs through."""
+    result = calib.calibrate(build(CLEAN_20_DB.with_(mode_hops=((1.6, 1e9),)), rng=1))
+    extent = result.reference_extent
+    assert extent["start_s"] == pytest.approx(0.0, abs=1e-3) and extent["stop_s"] == pytest.approx(1.6, abs=1e-3)
+    assert extent["record_s"] == 2.0 and extent["kept_fraction"] == pytest.approx(0.8, abs=1e-3)
+    assert "clock        0-1.6 s of the record's 2 s (80 %), cut before a mode hop at 1.6 s" in result.summary()
+    clean = calib.calibrate(build(CLEAN_20_DB, rng=1)).reference_extent
+    assert clean["kept_fraction"] == pytest.approx(1.0, abs=1e-6)
+
+
 def test_a_mode_hop_early_in_the_sweep_leaves_the_part_before_it_saying_so():
     """A hop at 0.4 s of a 2 s sweep: the part before it is calibrated (a fifth of the clock: a measurable
     capture is not refused), and the hop's row says that a later part is longer and how to calibrate it. The

@@ -104,9 +104,11 @@ def calibrate_prepared(prepared: Prepared, method: str | Estimator = "sweep", *,
     if search.criterion == "amplitude":
         result = with_fit_test(prepared, result)
     clock = prepared.resampled.clock
+    capture = prepared.capture
     result = result.replace(reference_hops=list(clock.hops),
                             reference_bridges=[{k: v for k, v in b.items() if k not in ("first", "stop")}
-                                               for b in clock.bridges])
+                                               for b in clock.bridges],
+                            reference_extent={} if capture is None else clock.extent(capture.fs, capture.n_samples))
     result, criterion_shift = with_uncertainty(prepared, search, result, replicates)
     scale = prepared.distance_scale(result.coefficient)
     result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)

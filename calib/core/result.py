@@ -148,6 +148,9 @@ class CalibrationResult:
         Fades of the reference beat too deep for its phase to be followed, interpolated across
         (:func:`calib.pipeline.reference.bridge_phase`): where, the interpolation's std, the probability of a
         wrong turn; what they cost the distance is in its systematic part.
+    reference_extent : dict
+        Where the clock runs in the record (:meth:`calib.pipeline.reference.ClockPhase.extent`): ``start_s``,
+        ``stop_s``, ``record_s``, ``kept_fraction``. Only that stretch is calibrated on.
     order_test : dict
         When the order came from the data: the likelihood-ratio ``statistic``, its ``threshold`` and
         ``p_value``, the order ``chosen`` and each order's fit (:func:`calib.calibration.order.choose_order`).
@@ -212,6 +215,7 @@ class CalibrationResult:
     fit_test: dict[str, Any] = field(default_factory=dict)
     reference_hops: list[dict[str, Any]] = field(default_factory=list)
     reference_bridges: list[dict[str, Any]] = field(default_factory=list)
+    reference_extent: dict[str, float] = field(default_factory=dict)
 
     @property
     def success(self) -> bool:
@@ -268,6 +272,13 @@ class CalibrationResult:
             lines.append(f"order        {result.order}: likelihood ratio of two coefficients against one "
                          f"{test['statistic']:.1f} ({'>' if test['chosen'] == 2 else '<='} {test['threshold']:g}, "
                          f"p = {test['p_value']:.2g})")
+        extent = result.reference_extent
+        if extent:
+            lines.append(f"clock        {extent['start_s']:.4g}-{extent['stop_s']:.4g} s of the record's "
+                         f"{extent['record_s']:.4g} s ({100 * extent['kept_fraction']:.0f} %)"
+                         + (f", {len(result.reference_bridges)} fade(s) bridged" if result.reference_bridges else "")
+                         + (f", cut before a mode hop at {result.reference_hops[0]['time_s']:.4g} s"
+                            if result.reference_hops else ""))
         lines.append(f"end face     range {result.fiber_range_m:.6f} m, FWHM {result.reference_fwhm_m * UM:.2f} um")
         header = f"{'':22}{'before':>14}{'after':>14}"
         if truth is not None:

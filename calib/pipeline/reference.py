@@ -79,6 +79,15 @@ class ClockPhase:
     start_half_cycles_std: float = 0.0
     bridges: tuple[dict[str, Any], ...] = ()
 
+    def extent(self, fs: float, n_samples: int) -> dict[str, float]:
+        """Where in a record of ``n_samples`` at ``fs`` the clock runs: ``start_s``, ``stop_s``, the record's
+        ``record_s`` and the ``kept_fraction`` (a beat that fades in or out, or a weak tail of the band, is left
+        out at the ends; a hop cuts the record before it)."""
+        start = self.offset * self.spacing
+        stop = start + (self.phase.size - 1) * self.spacing
+        return dict(start_s=start / fs, stop_s=stop / fs, record_s=n_samples / fs,
+                    kept_fraction=(stop - start) / max(n_samples - 1, 1))
+
 
 @dataclass(frozen=True)
 class ReferenceResampled:
