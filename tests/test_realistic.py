@@ -195,7 +195,7 @@ def test_a_mode_hop_is_found_in_the_reference_phase_and_the_record_cut_before_it
     assert result.success and abs(result.distance_m - inst.distance_m) < 3 * result.distance_std_m + SLACK_M
     assert [round(h["time_s"], 3) for h in result.reference_hops] == [1.6]
     assert result.reference_hops[0]["sigmas"] > 50
-    monkeypatch.setattr(reference, "phase_steps", lambda phase, bridged=(): [])
+    monkeypatch.setattr(reference, "phase_steps", lambda phase, bridged=(), flat=None: [])
     blind = calib.calibrate(capture)
     assert blind.success and abs(blind.distance_m - inst.distance_m) > 100 * blind.distance_std_m
 

@@ -432,3 +432,39 @@ def test_a_triangle_of_a_target_moving_during_the_sweeps_is_a_sweeps_status_not_
     record = result.to_dict()
     assert record["status"] == "sweeps" and record["distance_m"] is None
     json.dumps(record, allow_nan=False)
+
+
+@pytest.mark.parametrize("shape", ["sawtooth", "triangle"])
+def test_a_mode_hop_in_a_later_sweep_leaves_the_sweeps_before_it(shape, monkeypatch):
+    """Three sweeps, a 1 GHz hop of the laser halfway through the second (its band signal's two sides cancel for
+    a few points, which had split the sweep in two: refused as "drops out inside a sweep"). The hop is found in
+    the second sweep's phase; it and the third (whose optical frequency the hop moved) are left out, and the
+    first is calibrated, right within its std, the hop said in ``reference_hops``. Without the search in each
+    sweep's phase the hop's sweep joins the joint fit: not a right success."""
+    from calib.calibration.records import calibrate_record
+    from calib.pipeline import sweeps
+
+    scene = multi_sweep_scene(shape, count=3)
+    hop_at = 1.5 * scene.sweep.duration_s * (1.01 if shape == "sawtooth" else 1.0)
+    scene = scene.replace(imperfections=dataclasses.replace(scene.imperfections, mode_hops=((hop_at, 1e9),)))
+    capture = calib.simulate(scene, rng=3)
+    truth = scene.truth()["target_air_ranges_m"][0]
+    layout = find_sweeps(capture)
+    assert len(layout) == 1 and "sweep 2 and the 1 after it left out" in layout.spans[0].clock.hops[0]["note"]
+    result = calibrate_record(capture)
+    assert result.success and abs(result.distance_m - truth) < 3 * result.distance_std_m + 50e-9
+    assert result.reference_hops[0]["time_s"] == pytest.approx(hop_at, abs=1e-3)
+    assert result.reference_extent["stop_s"] == pytest.approx(scene.sweep.duration_s, abs=0.01)
+    monkeypatch.setattr(sweeps, "_before_hops", lambda spans, spacing, fs, size, turns: (spans, ""))
+    blind = calibrate_record(capture)
+    assert not (blind.success and abs(blind.distance_m - truth) < 3 * blind.distance_std_m + 50e-9)
+
+
+def test_a_triangles_turns_are_no_mode_hops():
+    """The simulator turns a triangle with a jump in the sweep's acceleration: through the band filter that
+    steps the phase by ~0.06 rad (7 sigma at 40 dB), which the hop search leaves alone within a turn's length
+    of it; every sweep is kept, on three seeds."""
+    scene = multi_sweep_scene("triangle", count=3)
+    for seed in (3, 4, 5):
+        layout = find_sweeps(calib.simulate(scene, rng=seed))
+        assert len(layout) == 3 and not layout.dropped, (seed, layout.describe())

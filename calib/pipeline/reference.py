@@ -187,7 +187,8 @@ def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference
     first, before, before_std = sweep_start(reference, band, first, phase)
     phase = phase[first:]
     bridges = [dict(bridge, first=bridge["first"] - first, stop=bridge["stop"] - first) for bridge in bridges]
-    steps = phase_steps(phase, bridged=[(int(b["first"]), int(b["stop"])) for b in bridges])
+    steps = phase_steps(phase, bridged=[(int(b["first"]), int(b["stop"])) for b in bridges],
+                        flat=flat_top((lo * fs, hi * fs), fs, band.spacing))
     hops: tuple[dict[str, Any], ...] = ()
     if steps:
         phase, hops = before_hop(phase, steps, band.spacing, fs, first)
@@ -212,7 +213,8 @@ def bonferroni_sigmas(probability: float, count: int) -> float:
     return -NormalDist().inv_cdf(probability / (2 * max(count, 1)))
 
 
-def phase_steps(phase: np.ndarray, bridged: Sequence[tuple[int, int]] = ()) -> list[tuple[int, float, float]]:
+def phase_steps(phase: np.ndarray, bridged: Sequence[tuple[int, int]] = (),
+                flat: tuple[float, float] | None = None) -> list[tuple[int, float, float]]:
     """The steps of the reference phase beyond its noise (a laser's mode hop: the optical frequency jumps, so
     the phase jumps by ``2 pi tau_ref dnu``): ``(grid index, step rad, sigmas)`` each.
 
@@ -224,7 +226,10 @@ def phase_steps(phase: np.ndarray, bridged: Sequence[tuple[int, int]] = ()) -> l
     :data:`PHASE_OVERSAMPLE`-th grid point (the band's own sampling; a step spans the lag either way).
     Not inside a ``bridged`` range (:func:`bridge_phase`) nor within the running mean's reach of its ends:
     the interpolated phase is smooth, and the measured one beside it, noisy, would read as a step there; the
-    blocks that hold a bridge read their noise from the measured phase.
+    blocks that hold a bridge read their noise from the measured phase. ``flat``: the band mask's flat top, in
+    radians of ``phase`` per grid point (:func:`flat_top`): no step is taken where the beat lies outside it,
+    on the mask's edge, where a change in the beat's chirp rate (a triangle's drive turning the sweep with a
+    jump in its acceleration) shifts its filtered phase by a few hundredths of a radian.
     """
     every = PHASE_OVERSAMPLE        # the grid oversamples the band this much: every such point is enough
     lag = HOP_LAG // every
@@ -264,8 +269,23 @@ def phase_steps(phase: np.ndarray, bridged: Sequence[tuple[int, int]] = ()) -> l
         reach = (span + 2 * lag) * every          # a junction's lobes and their echo off the running mean
         if any(first - reach <= at < stop + reach for first, stop in bridged):
             continue
+        if flat is not None:
+            i = centre + offset
+            a, b = max(i - span, 0), min(i + span, phase.size - 1)
+            rate = abs(phase[b] - phase[a]) / (every * (b - a))       # rad per grid point
+            if not flat[0] <= rate <= flat[1]:
+                continue       # the beat on the mask's edge: a change of its chirp rate shifts its filtered phase
         found.append((at, float(size[peak]), float(threshold * size[peak] / limit[peak])))
     return found
+
+
+def flat_top(band_hz: tuple[float, float], fs: float, spacing: float) -> tuple[float, float]:
+    """The band mask's flat top (:func:`calib.dsp.bands.band_mask`: :data:`calib.dsp.bands.BAND_TAPER` of the
+    width rolls off at each edge) for a beat band ``band_hz``, as the reference phase's advance per grid point of
+    ``spacing`` raw samples at ``fs`` (what :func:`phase_steps` reads)."""
+    lo, hi = band_hz[0] / fs, band_hz[1] / fs
+    edge = BAND_TAPER * (hi - lo)
+    return 2 * math.pi * spacing * (lo + edge), 2 * math.pi * spacing * (hi - edge)
 
 
 def before_hop(phase: np.ndarray, steps: list[tuple[int, float, float]], spacing: float, fs: float,

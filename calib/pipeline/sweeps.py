@@ -32,12 +32,15 @@ from .reference import (
     band_phase,
     beat_band,
     beat_runs,
+    before_hop,
     blocked_band_signal,
     clock_from_band,
     half_cycles_since,
     is_dark,
     is_lit,
+    flat_top,
     light_onset,
+    phase_steps,
     sweep_start,
 )
 
@@ -128,7 +131,8 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
     runs = [(int(a), int(b)) for a, b in zip(starts, stops)]
     kinds = [_boundary(reference, band, runs[i][1], runs[i + 1][0], capture.measurement)
              for i in range(len(runs) - 1)]
-    if set(kinds) == {"fade"}:  # the light stayed on: one sweep whose reference faded (bridged, or refused)
+    runs, kinds = _join_steps(runs, kinds)
+    if set(kinds) <= {"fade"}:  # the light stayed on: one sweep whose reference faded (bridged, or refused)
         clock = clock_from_band(band, lo, hi, fs, reference, measurement=capture.measurement)
         return SweepLayout(spans=(Span(0, reference.size, 1, 0.0, "", clock),), fs=fs, shape="single")
     if "fade" in kinds:
@@ -137,8 +141,12 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
                          "channel stays lit there): calibrate its sweeps one at a time (crop the capture to each)")
     cuts = _cuts(reference, band, runs, kinds)
     spans = _spans(reference, band, runs, kinds, cuts, band_hz)
+    turns = [runs[i + 1][0] - runs[i][1] if kind == "turn" else 0 for i, kind in enumerate(kinds)]
+    spans, dropped = _before_hops(spans, band.spacing, fs, reference.size, turns)
+    if len(spans) == 1:
+        return SweepLayout(spans=tuple(spans), fs=fs, shape="single", dropped=dropped)
+    kinds = kinds[:len(spans) - 1]
     lengths = np.array([_half_cycles(s) for s in spans])
-    dropped = ""
     longest = lengths.max()
     if lengths[0] < FULL_SWEEP * longest:
         raise InputError(f"the reference beat breaks at {spans[0].stop / fs:.6g} s into stretches of unequal length "
@@ -147,7 +155,8 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
                          "to refer to: trigger the DAQ at a sweep start, or crop the record there) or the beat drops "
                          "out inside one (crop the capture around the dropout or repair the reference channel)")
     if lengths[-1] < FULL_SWEEP * longest:
-        dropped = f"the last sweep is partial ({lengths[-1]:,.0f} of {longest:,.0f} half cycles) and left out"
+        dropped = "; ".join(filter(None, (dropped, f"the last sweep is partial ({lengths[-1]:,.0f} of "
+                                                   f"{longest:,.0f} half cycles) and left out")))
         spans, lengths, kinds = spans[:-1], lengths[:-1], kinds[:-1]
     short = [i for i, n in enumerate(lengths) if n < FULL_SWEEP * longest]
     if short:
@@ -165,13 +174,69 @@ def _boundary(reference: np.ndarray, band: BandSignal, end: int, start: int,
               measurement: np.ndarray | None = None) -> str:
     """A turn (the beat still there at a low frequency), a fly-back (no light) or a fade (the reference dark,
     the measurement channel lit: one interferometer's polarisation, :func:`calib.pipeline.reference.bridge_phase`)
-    between grid points."""
+    between grid points; or a step of the phase (a mode hop: the band signal's two sides cancel for the band
+    filter's transient): a break no longer than two transients (:data:`calib.pipeline.reference.EDGE_GRID` each),
+    which no turn or fly-back can be, the beat never having left the band."""
+    if start - end <= 2 * EDGE_GRID:
+        return "step"
     lo, hi = int((end + EDGE_GRID) * band.spacing), int((start - EDGE_GRID) * band.spacing)
     if hi - lo < 16:
         lo, hi = int(end * band.spacing), int(start * band.spacing)
     if is_lit(reference[lo:hi], band):
         return "turn"
     return "fly-back" if measurement is None or is_dark(measurement, slice(lo, hi)) else "fade"
+
+
+def _join_steps(runs: list[tuple[int, int]], kinds: list[str]) -> tuple[list[tuple[int, int]], list[str]]:
+    """The runs with those a step of the phase (:func:`_boundary`) separates joined: one sweep, whose phase
+    the hop search reads (:func:`_before_hops`)."""
+    joined, between = [runs[0]], []
+    for kind, run in zip(kinds, runs[1:]):
+        if kind == "step":
+            joined[-1] = (joined[-1][0], run[1])
+        else:
+            joined.append(run)
+            between.append(kind)
+    return joined, between
+
+
+def _before_hops(spans: list[Span], spacing: float, fs: float, size: int,
+                 turns: list[int]) -> tuple[list[Span], str]:
+    """The sweeps before the first mode hop (:func:`calib.pipeline.reference.phase_steps` on each sweep's phase),
+    and what was left out. After a hop the laser's optical frequency is not the one it had (a hop is seen only
+    as its step modulo whole turns), so no later sweep shares the first one's frame: they are left out. A hop in
+    the first sweep leaves that sweep's part before it, as a single capture's clock
+    (:func:`calib.pipeline.reference.before_hop`). ``size``: the record's raw samples; ``turns``: per boundary,
+    the grid points a turn keeps the beat out of its band (0: no turn). Within that much of a turn the sweep
+    decelerates into it, and a jump in its acceleration (a drive that turns it abruptly) shifts the band
+    filter's phase as a step would: the search leaves those ends out (a hop there is not seen)."""
+    for i, span in enumerate(spans):
+        clock = span.clock
+        head = turns[i - 1] if i > 0 and i - 1 < len(turns) else 0
+        tail = turns[i] if i < len(turns) else 0
+        inner = clock.phase[head:clock.phase.size - tail]
+        steps = [(at + head, step, sigmas) for at, step, sigmas in
+                 phase_steps(inner, flat=flat_top(clock.band_hz, fs, spacing))] if inner.size else []
+        if not steps:
+            continue
+        at = span.start / fs + (clock.offset + steps[0][0]) * spacing / fs
+        later = f" and the {len(spans) - i - 1} after it" if i + 1 < len(spans) else ""
+        if i == 0:
+            phase, hops = before_hop(clock.phase, steps, spacing, fs, clock.offset)
+            first = replace(span, clock=replace(clock, phase=phase, hops=hops),
+                            stop=min(span.stop, span.start + int(round((clock.offset + phase.size) * spacing))))
+            return [first], (f"a mode hop at {at:.6g} s inside the first sweep: {hops[0]['note']}; the sweeps after "
+                            "it are left out (after a hop the laser's frequency is not the one it had)"
+                            if len(spans) > 1 else "")
+        note = (f"a mode hop at {at:.6g} s ({steps[0][2]:.1f} sigma): sweep {i + 1}{later} left out (after a "
+                "hop the laser's frequency is not the one it had, so no later sweep shares the first one's frame)")
+        kept = spans[:i]
+        if i == 1:      # one sweep is left: calibrated as a single capture's, whose hops say this
+            hop = dict(time_s=at, step_rad=steps[0][1], sigmas=steps[0][2],
+                       kept_fraction=float(kept[0].clock.phase.size * spacing / size), note=note)
+            kept = [replace(kept[0], clock=replace(kept[0].clock, hops=(hop,)))]
+        return kept, note
+    return spans, ""
 
 
 def _cuts(reference: np.ndarray, band: BandSignal, runs: list[tuple[int, int]],
