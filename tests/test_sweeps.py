@@ -468,3 +468,20 @@ def test_a_triangles_turns_are_no_mode_hops():
     for seed in (3, 4, 5):
         layout = find_sweeps(calib.simulate(scene, rng=seed))
         assert len(layout) == 3 and not layout.dropped, (seed, layout.describe())
+
+
+def test_a_fade_of_the_reference_inside_a_later_sweep_is_bridged():
+    """A sawtooth of three sweeps whose reference fades out completely for 20 ms in the second (the measurement
+    channel lit): the fade is bridged in that sweep's clock as a single capture's is, every sweep is kept, and
+    the joint result is right within its std (it was refused: "calibrate its sweeps one at a time")."""
+    from calib.calibration.records import calibrate_record
+
+    scene = multi_sweep_scene("sawtooth", count=3)
+    at = 1.5 * scene.sweep.duration_s * 1.01
+    scene = scene.replace(imperfections=dataclasses.replace(scene.imperfections, reference_fading=((at, 0.02, 0.0),)))
+    capture = calib.simulate(scene, rng=4)
+    layout = find_sweeps(capture)
+    assert len(layout) == 3 and [len(s.clock.bridges) for s in layout.spans] == [0, 1, 0]
+    result = calibrate_record(capture)
+    truth = scene.truth()["target_air_ranges_m"][0]
+    assert result.success and abs(result.distance_m - truth) < 3 * result.distance_std_m + 50e-9

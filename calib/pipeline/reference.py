@@ -163,27 +163,7 @@ def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference
     amplitude = np.abs(band.values)
     first, last, weak = _beat_extent(amplitude, band.spacing, fs, bandwidth=hi - lo)
     phase = band_phase(band, 0, last + 1)
-    bridges: list[dict[str, Any]] = []
-    if weak:
-        sigma = band_noise_sigma(amplitude, band.spacing * (hi - lo))
-    for i, (a, b) in enumerate(weak):
-        limits = (weak[i - 1][1] if i else 0, weak[i + 1][0] if i + 1 < len(weak) else phase.size)
-        try:
-            raw = slice(int(a * band.spacing), int(b * band.spacing))
-            if is_lit(reference[raw], band):
-                raise InputError("the light stays on while the beat leaves its band (a turn of the sweep, not a "
-                                 "fade)")
-            if measurement is not None and is_dark(measurement, raw):
-                raise InputError("the measurement channel is dark there too (the light went off: a fly-back or "
-                                 "a dropout of the laser, not a fade of the reference)")
-            phase, bridge = bridge_phase(phase, a, b, amplitude, sigma, limits=limits)
-        except InputError as e:
-            raise InputError(f"the reference beat drops out between {a * band.spacing / fs:.6g} s and "
-                             f"{b * band.spacing / fs:.6g} s and {e}: "
-                             "its phase breaks there; crop the capture around the dropout or repair the reference "
-                             "channel (if the record holds several sweeps: calib calibrate finds them with "
-                             "--sweeps auto)") from None
-        bridges.append(dict(bridge, start_s=a * band.spacing / fs, stop_s=b * band.spacing / fs))
+    phase, bridges = bridge_fades(phase, weak, band, fs, reference, measurement, bandwidth=hi - lo)
     first, before, before_std = sweep_start(reference, band, first, phase)
     phase = phase[first:]
     bridges = [dict(bridge, first=bridge["first"] - first, stop=bridge["stop"] - first) for bridge in bridges]
@@ -195,6 +175,41 @@ def clock_from_band(band: BandSignal, lo: float, hi: float, fs: float, reference
     return ClockPhase(phase=phase, spacing=band.spacing, band_hz=(lo * fs, hi * fs), offset=first,
                       start_half_cycles=before, hops=hops, start_half_cycles_std=before_std,
                       bridges=tuple(b for b in bridges if b["stop"] <= phase.size))
+
+
+def bridge_fades(phase: np.ndarray, weak: Sequence[tuple[int, int]], band: BandSignal, fs: float,
+                 reference: np.ndarray, measurement: np.ndarray | None, *, bandwidth: float,
+                 first: int = 0) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """``phase`` (the band signal's from grid point ``first``) with each ``weak`` range (grid points from
+    ``first``) bridged (:func:`bridge_phase`), and the bridges (their ``first``/``stop`` from ``first`` too, and
+    their times). A weak range where the raw reference stays lit is a turn, one where the measurement channel
+    is dark too is the light off: neither is a fade, and the record is refused, saying where; so is one the
+    bridge cannot carry."""
+    bridges: list[dict[str, Any]] = []
+    if not weak:
+        return phase, bridges
+    amplitude = np.abs(band.values)
+    sigma = band_noise_sigma(amplitude, band.spacing * bandwidth)[first:first + phase.size]
+    amplitude = amplitude[first:first + phase.size]
+    for i, (a, b) in enumerate(weak):
+        limits = (weak[i - 1][1] if i else 0, weak[i + 1][0] if i + 1 < len(weak) else phase.size)
+        start_s, stop_s = (first + a) * band.spacing / fs, (first + b) * band.spacing / fs
+        try:
+            raw = slice(int((first + a) * band.spacing), int((first + b) * band.spacing))
+            if is_lit(reference[raw], band):
+                raise InputError("the light stays on while the beat leaves its band (a turn of the sweep, not a "
+                                 "fade)")
+            if measurement is not None and is_dark(measurement, raw):
+                raise InputError("the measurement channel is dark there too (the light went off: a fly-back or "
+                                 "a dropout of the laser, not a fade of the reference)")
+            phase, bridge = bridge_phase(phase, a, b, amplitude, sigma, limits=limits)
+        except InputError as e:
+            raise InputError(f"the reference beat drops out between {start_s:.6g} s and {stop_s:.6g} s and {e}: "
+                             "its phase breaks there; crop the capture around the dropout or repair the reference "
+                             "channel (if the record holds several sweeps: calib calibrate finds them with "
+                             "--sweeps auto)") from None
+        bridges.append(dict(bridge, start_s=start_s, stop_s=stop_s))
+    return phase, bridges
 
 
 HOP_PROBABILITY = 1e-6

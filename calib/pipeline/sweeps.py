@@ -16,6 +16,7 @@ phase, its direction and where it starts in the first sweep's frame: what
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -27,6 +28,7 @@ from calib.dsp.bands import BandSignal
 
 from .reference import (
     EDGE_GRID,
+    HOP_LAG,
     PHASE_OVERSAMPLE,
     ClockPhase,
     band_phase,
@@ -34,12 +36,14 @@ from .reference import (
     beat_runs,
     before_hop,
     blocked_band_signal,
+    bridge_fades,
     clock_from_band,
     flat_top,
     half_cycles_since,
     is_dark,
     is_lit,
     light_onset,
+    phase_floor,
     phase_steps,
     sweep_start,
 )
@@ -131,16 +135,13 @@ def find_sweeps(capture: Capture, *, oversample: int = PHASE_OVERSAMPLE) -> Swee
     runs = [(int(a), int(b)) for a, b in zip(starts, stops)]
     kinds = [_boundary(reference, band, runs[i][1], runs[i + 1][0], capture.measurement)
              for i in range(len(runs) - 1)]
-    runs, kinds = _join_steps(runs, kinds)
-    if set(kinds) <= {"fade"}:  # the light stayed on: one sweep whose reference faded (bridged, or refused)
+    if set(kinds) <= {"fade", "step"}:  # the light stayed on: one sweep, its fades bridged (or refused)
         clock = clock_from_band(band, lo, hi, fs, reference, measurement=capture.measurement)
         return SweepLayout(spans=(Span(0, reference.size, 1, 0.0, "", clock),), fs=fs, shape="single")
-    if "fade" in kinds:
-        at = runs[kinds.index("fade")][1] * band.spacing / fs
-        raise InputError(f"the reference fades at {at:.6g} s inside a record of several sweeps (the measurement "
-                         "channel stays lit there): calibrate its sweeps one at a time (crop the capture to each)")
+    runs, kinds, fades = _join(runs, kinds)
     cuts = _cuts(reference, band, runs, kinds)
-    spans = _spans(reference, band, runs, kinds, cuts, band_hz)
+    spans = _spans(reference, band, runs, kinds, cuts, band_hz,
+                   fades=_fade_bridges(band, fades, hi - lo), fs=fs, measurement=capture.measurement)
     turns = [runs[i + 1][0] - runs[i][1] if kind == "turn" else 0 for i, kind in enumerate(kinds)]
     spans, dropped = _before_hops(spans, band.spacing, fs, reference.size, turns)
     if len(spans) == 1:
@@ -187,17 +188,37 @@ def _boundary(reference: np.ndarray, band: BandSignal, end: int, start: int,
     return "fly-back" if measurement is None or is_dark(measurement, slice(lo, hi)) else "fade"
 
 
-def _join_steps(runs: list[tuple[int, int]], kinds: list[str]) -> tuple[list[tuple[int, int]], list[str]]:
-    """The runs with those a step of the phase (:func:`_boundary`) separates joined: one sweep, whose phase
-    the hop search reads (:func:`_before_hops`)."""
-    joined, between = [runs[0]], []
+def _join(runs: list[tuple[int, int]],
+          kinds: list[str]) -> tuple[list[tuple[int, int]], list[str], list[tuple[int, int]]]:
+    """The runs with those a step of the phase or a fade of the reference (:func:`_boundary`) separates joined
+    (one sweep, whose phase the hop search reads, :func:`_before_hops`, and whose fades are bridged), the
+    boundaries left, and the fades' grid ranges."""
+    joined, between, fades = [runs[0]], [], []
     for kind, run in zip(kinds, runs[1:]):
-        if kind == "step":
+        if kind in ("step", "fade"):
+            if kind == "fade":
+                fades.append((joined[-1][1], run[0]))
             joined[-1] = (joined[-1][0], run[1])
         else:
             joined.append(run)
             between.append(kind)
-    return joined, between
+    return joined, between, fades
+
+
+def _fade_bridges(band: BandSignal, fades: list[tuple[int, int]], bandwidth: float) -> list[tuple[int, int]]:
+    """Of each fade's grid range, the points where the beat's phase may slip (below
+    :func:`calib.pipeline.reference.phase_floor`) and :data:`calib.pipeline.reference.HOP_LAG` either side:
+    what must be bridged, as a single capture's fades are (a fade the phase survives needs none)."""
+    if not fades:
+        return []
+    amplitude = np.abs(band.values)
+    floor = phase_floor(amplitude, band.spacing * bandwidth)
+    bridges = []
+    for lo, hi in fades:
+        weak = np.flatnonzero(amplitude[lo:hi] <= floor[lo:hi])
+        if weak.size:
+            bridges.append((lo + int(weak[0]) - HOP_LAG, lo + int(weak[-1]) + 1 + HOP_LAG))
+    return bridges
 
 
 def _before_hops(spans: list[Span], spacing: float, fs: float, size: int,
@@ -215,15 +236,17 @@ def _before_hops(spans: list[Span], spacing: float, fs: float, size: int,
         head = turns[i - 1] if i > 0 and i - 1 < len(turns) else 0
         tail = turns[i] if i < len(turns) else 0
         inner = clock.phase[head:clock.phase.size - tail]
+        bridged = [(int(b["first"]) - head, int(b["stop"]) - head) for b in clock.bridges]
         steps = [(at + head, step, sigmas) for at, step, sigmas in
-                 phase_steps(inner, flat=flat_top(clock.band_hz, fs, spacing))] if inner.size else []
+                 phase_steps(inner, bridged=bridged, flat=flat_top(clock.band_hz, fs, spacing))] if inner.size else []
         if not steps:
             continue
         at = span.start / fs + (clock.offset + steps[0][0]) * spacing / fs
         later = f" and the {len(spans) - i - 1} after it" if i + 1 < len(spans) else ""
         if i == 0:
             phase, hops = before_hop(clock.phase, steps, spacing, fs, clock.offset)
-            first = replace(span, clock=replace(clock, phase=phase, hops=hops),
+            first = replace(span, clock=replace(clock, phase=phase, hops=hops,
+                                                bridges=tuple(b for b in clock.bridges if b["stop"] <= phase.size)),
                             stop=min(span.stop, span.start + int(round((clock.offset + phase.size) * spacing))))
             return [first], (f"a mode hop at {at:.6g} s inside the first sweep: {hops[0]['note']}; the sweeps after "
                             "it are left out (after a hop the laser's frequency is not the one it had)"
@@ -277,9 +300,11 @@ def _turning_point(reference: np.ndarray, lo: int, hi: int) -> float:
 
 
 def _spans(reference: np.ndarray, band: BandSignal, runs: list[tuple[int, int]], kinds: list[str],
-           cuts: list[tuple[float, ...]], band_hz: tuple[float, float]) -> list[Span]:
+           cuts: list[tuple[float, ...]], band_hz: tuple[float, float], *, fades: Sequence[tuple[int, int]] = (),
+           fs: float = 1.0, measurement: np.ndarray | None = None) -> list[Span]:
     """Each sweep's raw stretch (on the band signal's grid), its direction and frame index, and its slice of
-    the reference phase."""
+    the reference phase, the ``fades`` inside it (grid ranges, :func:`_fade_bridges`) bridged
+    (:func:`calib.pipeline.reference.bridge_fades`)."""
     spacing = band.spacing
     spans: list[Span] = []
     phases: list[np.ndarray] = []          # each sweep's phase from its first grid point to its run's end
@@ -302,13 +327,18 @@ def _spans(reference: np.ndarray, band: BandSignal, runs: list[tuple[int, int]],
             frame, frame_std = half_cycles_since(band, first, cuts[i - 1][2])       # from the light's return
         last = run_stop - 1 if i == len(cuts) else min(run_stop - 1, int(math.floor(cuts[i][0] / spacing)))
         phase = band_phase(band, first, run_stop)
+        inside = [(a - first, b - first) for a, b in fades if first < a and b < run_stop]
+        phase, bridged = bridge_fades(phase, inside, band, fs, reference, measurement,
+                                      bandwidth=(band_hz[1] - band_hz[0]) / fs, first=first)
         if i == 0:      # trimmed where the beat fades in, as a single capture's clock is
             skip, before, before_std = sweep_start(reference, band, run_start, phase)
-            clock = ClockPhase(phase=phase[skip:last + 1], spacing=spacing, band_hz=band_hz, offset=skip,
-                               start_half_cycles=before, start_half_cycles_std=before_std)
         else:           # its frame start is the span's; the uncertainty of where that begins is the clock's
-            clock = ClockPhase(phase=phase[:last + 1 - first], spacing=spacing, band_hz=band_hz,
-                               start_half_cycles_std=frame_std)
+            skip, before, before_std = 0, 0.0, frame_std
+        stop = last + 1 - first
+        bridges = tuple(dict(b, first=b["first"] - skip, stop=b["stop"] - skip) for b in bridged
+                        if b["first"] >= skip and b["stop"] <= stop)
+        clock = ClockPhase(phase=phase[skip:stop], spacing=spacing, band_hz=band_hz, offset=skip,
+                           start_half_cycles=before, start_half_cycles_std=before_std, bridges=bridges)
         spans.append(Span(start=int(round(first * spacing)), stop=min(reference.size, int(round((last + 1) * spacing))),
                           direction=direction, frame_start=float(frame), after="" if i == 0 else kinds[i - 1],
                           clock=clock))
