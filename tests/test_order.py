@@ -221,3 +221,116 @@ def test_a_one_coefficient_calibration_measures_another_range_honestly_on_fibre_
     assert len(pulls) >= 6
     assert closed_rms > 2.0                      # the one-coefficient slope is not honest here
     assert 0.5 < rms < 1.6
+
+
+@pytest.mark.parametrize("snr_db, beta3", [(20.0, 0.0), (20.0, 1.2e-40), (0.0, 0.0), (0.0, 1.2e-40)])
+def test_the_evidence_by_laplace_is_the_integral_of_the_likelihood(snr_db, beta3):
+    """Each model's evidence (calib.calibration.order.order_evidence: Laplace around its fit, the fibre table's
+    prior on delta = k2 - 2 k**2) against direct integration of the same likelihood, ``exp(scale A**2)``, on
+    grids: over ``k`` alone; and over ``delta`` (fine around each fibre's prior and across the likelihood) of
+    the prior times the integral over ``k`` at that ``delta`` (a grid of 7 conditional sigma either way). The
+    log Bayes factors agree within 0.1."""
+    import sys
+    from pathlib import Path
+
+    from calib.calibration.order import coefficient2_prior
+    from calib.core.physics import tied_coefficient2
+    from calib.pipeline.objective import batched_amplitude
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from realistic import Instrument, build
+
+    inst = Instrument(target_snr_db=snr_db, reference_snr_db=30.0, beta3_s3_per_m=beta3, duration_s=0.5)
+    prepared = calib.prepare(build(inst, rng=5))
+    test = choose_order(prepared)
+    evidence = test.evidence
+    problem, scale = prepared.objective(2).problem, evidence.scale
+    top = max(float(np.max(np.abs(test.fits[o].fun))) for o in (1, 2)) ** 2 * scale
+
+    def likelihood(ks, k2s):
+        return np.exp(np.asarray(batched_amplitude(problem, ks, k2s)) ** 2 * scale - top)
+
+    u = np.linspace(-7, 7, 71)
+    k1, s1 = float(test.fits[1].x[0]), math.sqrt(evidence.covariances[1][0, 0])
+    ks = k1 + s1 * u
+    log_z1 = math.log(np.trapezoid(likelihood(ks, tied_coefficient2(ks)), ks))
+
+    k, k2 = (float(v) for v in test.fits[2].x[:2])
+    jacobian = np.array([[1.0, 0.0], [-4 * k, 1.0]])                  # (k, k2) -> (k, delta)
+    c = jacobian @ evidence.covariances[2] @ jacobian.T
+    delta0, sd = k2 - tied_coefficient2(k), math.sqrt(c[1, 1])
+    slope, sk = c[0, 1] / c[1, 1], math.sqrt(c[0, 0] - c[0, 1] ** 2 / c[1, 1])
+    prior = coefficient2_prior(prepared.resampled.tau_ref_s)
+    deltas = np.unique(np.concatenate([delta0 + sd * np.linspace(-9, 9, 91)]
+                                      + [m + s * np.linspace(-8, 8, 41) for _, m, s in prior]))
+    density = sum(w * np.exp(-0.5 * ((deltas - m) / s) ** 2) / (math.sqrt(2 * math.pi) * s) for w, m, s in prior)
+    keep = density > 1e-12 * density.max()
+    deltas, density = deltas[keep], density[keep]
+    inner = np.empty(deltas.size)
+    for i, d in enumerate(deltas):
+        kk = k + slope * (d - delta0) + sk * u
+        inner[i] = np.trapezoid(likelihood(kk, tied_coefficient2(kk) + d), kk)
+    log_z2 = math.log(np.trapezoid(density * inner, deltas))
+    laplace = evidence.log_evidence[2] - evidence.log_evidence[1]
+    assert laplace == pytest.approx(log_z2 - log_z1, abs=0.1), (laplace, log_z2 - log_z1, evidence.record())
+
+
+def test_the_fibre_table_gives_the_dispersion_datasheets_do():
+    """Standard fibre at 1550 nm: beta2 -21.7 ps^2/km and beta3 0.13 ps^3/km from D = 17 ps/nm/km and
+    S = 0.058 ps/nm^2/km; a dispersion-compensating fibre's beta3 is negative; an unknown name is refused,
+    naming the table."""
+    from calib.core.fibres import FIBRES, fibre
+
+    smf = fibre("g.652")
+    assert smf.beta2_s2_per_m == pytest.approx(-21.68e-27, rel=2e-3)
+    assert smf.beta3_s3_per_m == pytest.approx(0.1300e-39, rel=2e-3)
+    assert FIBRES["DCF"].beta3_s3_per_m < -0.5e-39 < 0 < FIBRES["G.655"].beta3_s3_per_m
+    with pytest.raises(calib.InputError, match="G.652"):
+        fibre("SMF-99")
+
+
+def test_the_two_coefficient_model_within_a_narrow_prior_is_its_regression_on_delta():
+    """A Gaussian of (k, k2, distance) and a prior on delta = k2 - 2 k**2 far narrower than the likelihood: the
+    posterior of delta is the prior's, so k and the distance move by their regression on delta times the
+    prior's offset from the fit, and lose their regression's share of the variance."""
+    from calib.calibration.order import prior_posterior, within_prior
+    from calib.core.physics import tied_coefficient2
+
+    k, k2 = 2.0e-11, tied_coefficient2(2.0e-11) + 3e-19
+    c = np.array([[4e-28, 1e-35, 2e-16], [1e-35, 1e-36, 4e-24], [2e-16, 4e-24, 1e-12]])
+    prior = ((1.0, -1e-19, 1e-22),)
+    out = within_prior(c, k, k2, prior)
+    g = np.array([-4 * k, 1.0, 0.0])
+    var = g @ c @ g
+    beta = (c @ g) / var
+    offset = -1e-19 - 3e-19
+    assert out["shift_k"] == pytest.approx(beta[0] * offset, rel=1e-6)
+    assert out["shift_d"] == pytest.approx(beta[2] * offset, rel=1e-6)
+    assert out["less_var_d"] == pytest.approx(beta[2] ** 2 * var, rel=1e-4)
+    log_total, weights, mean, variance = prior_posterior(3e-19, math.sqrt(var), prior)
+    assert weights == [1.0] and mean == pytest.approx(-1e-19, rel=1e-4) and variance < 1e-6 * var
+    assert log_total == pytest.approx(-0.5 * offset**2 / var - 0.5 * math.log(2 * math.pi * var), rel=1e-6)
+
+
+def test_the_evidence_spends_no_precision_where_the_fibre_needs_one_coefficient():
+    """Without beta3, 0.5 s sweeps at 10 dB per sample (three seeds): the default's distance std is within 1.3 times
+    the one-coefficient oracle's (the second coefficient's Occam factor, the two-coefficient model taken within
+    the fibres' prior); the likelihood-ratio weights it replaced gave about twice. With standard fibre's beta3
+    at 20 dB over a 2 s sweep, two coefficients are chosen; every result is right within 3 sigma + 50 nm."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from realistic import Instrument, build
+
+    inst = Instrument(target_snr_db=10.0, reference_snr_db=30.0, duration_s=0.5)
+    for seed in (1, 2, 3):
+        capture = build(inst, rng=seed)
+        default, oracle = calib.calibrate(capture), calib.calibrate(capture, order=1)
+        assert default.distance_std_m < 1.3 * oracle.distance_std_m, (seed, default.distance_std_m,
+                                                                      oracle.distance_std_m)
+        assert abs(default.distance_m - inst.distance_m) < 3 * default.distance_std_m + 50e-9
+    smf = Instrument(target_snr_db=20.0, reference_snr_db=30.0, beta3_s3_per_m=1.2e-40)
+    result = calib.calibrate(build(smf, rng=1))
+    assert result.order == 2 and result.order_test["evidence"]["probability"]["2"] > 0.99
+    assert abs(result.distance_m - smf.distance_m) < 3 * result.distance_std_m + 50e-9

@@ -10,12 +10,13 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from calib.core.physics import default_bounds, tied_coefficient2
+from calib.core.fibres import FIBRES
+from calib.core.physics import NOMINAL_VG_M_PER_S, coefficient2_offset, default_bounds, tied_coefficient2
 from calib.core.result import CalibrationResult
 from calib.pipeline.preparation import CLOCK_DISTANCE_FLOOR, Prepared
 from calib.pipeline.uncertainty import effective_noise_power, fisher_uncertainty
@@ -44,6 +45,157 @@ ORDER_DISTANCE_FLOOR = CLOCK_DISTANCE_FLOOR
 (22 nm in the paper's scene). Noise-free captures leave processing residuals (band edges, interpolation) that
 a second coefficient absorbs by a large likelihood ratio while moving the distance by a few nm (the hard
 cases of tests/cases.py); a second coefficient that moves nothing a user can see is not taken."""
+
+
+EVIDENCE_STEP = 0.5
+"""The steps of the finite differences that read the log-likelihood's curvature at each fit, in the Fisher
+stds of its coefficients (:func:`order_evidence`)."""
+
+
+def coefficient2_prior(tau_ref_s: float, vg_m_per_s: float = NOMINAL_VG_M_PER_S,
+                       fibres: Sequence[str] | None = None) -> tuple[tuple[float, float, float], ...]:
+    """The prior on ``delta = k2 - 2 k**2`` the fibre table gives (:data:`calib.core.fibres.FIBRES`, through
+    :func:`calib.core.physics.coefficient2_offset`): ``(weight, mean, std)`` of a Gaussian per fibre, the fibres
+    ``fibres`` (default: every one in the table) at equal odds."""
+    names = list(FIBRES) if fibres is None else list(fibres)
+    scale = abs(coefficient2_offset(1.0, vg_m_per_s, tau_ref_s))
+    return tuple((1.0 / len(names), coefficient2_offset(FIBRES[n].beta3_s3_per_m, vg_m_per_s, tau_ref_s),
+                  scale * FIBRES[n].beta3_std_s3_per_m) for n in names)
+
+
+def _normal(x: float, mean: float, std: float) -> float:
+    return math.exp(-0.5 * ((x - mean) / std) ** 2) / (math.sqrt(2 * math.pi) * std)
+
+
+def prior_posterior(delta: float, spread: float,
+                    prior: Sequence[tuple[float, float, float]]) -> tuple[float, list[float], float, float]:
+    """A Gaussian likelihood ``N(delta, spread)`` of ``delta = k2 - 2 k**2`` under the mixture ``prior``
+    (:func:`coefficient2_prior`): the log of ``integral likelihood x prior`` (per unit ``delta``: the evidence's
+    factor), each component's posterior weight, and the posterior's mean and variance."""
+    joint = [w * _normal(m, delta, math.hypot(spread, s)) for w, m, s in prior]
+    total = sum(joint)
+    if not total > 0:
+        nearest = min(range(len(prior)), key=lambda j: abs(prior[j][1] - delta) / math.hypot(spread, prior[j][2]))
+        joint = [float(j == nearest) for j in range(len(prior))]
+        total, log_total = 1.0, -0.5 * ((prior[nearest][1] - delta) / math.hypot(spread, prior[nearest][2])) ** 2
+    else:
+        log_total = math.log(total)
+    weights = [j / total for j in joint]
+    means, variances = [], []
+    for _, m, s in prior:
+        precision = 1 / spread**2 + 1 / max(s, 1e-300) ** 2
+        variances.append(1 / precision)
+        means.append((delta / spread**2 + m / max(s, 1e-300) ** 2) / precision)
+    mean = sum(r * m for r, m in zip(weights, means))
+    variance = sum(r * (v + m * m) for r, v, m in zip(weights, variances, means)) - mean * mean
+    return log_total, weights, mean, max(variance, 0.0)
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """Each model's marginal likelihood (Laplace), and the models' posterior probabilities (even prior odds).
+
+    Attributes
+    ----------
+    log_evidence : dict
+        ``log Z`` of the one- and two-coefficient models, up to a constant they share (the likelihood's
+        normalisation and the prior on ``k``).
+    probabilities : dict
+        ``Z_m / (Z_1 + Z_2)``.
+    covariances : dict
+        Each model's covariance of its coefficients from the log-likelihood's own curvature at its fit.
+    fibres : dict
+        Each fibre's posterior probability under the two-coefficient model (:func:`prior_posterior`).
+    curvature : str
+        ``"likelihood"``, or ``"fisher"`` where the finite differences gave no maximum (the Fisher covariance
+        stands in).
+    scale : float
+        The log-likelihood per squared compensated amplitude, ``log L = scale A**2`` (:func:`model_evidence`).
+    """
+
+    log_evidence: dict[int, float]
+    probabilities: dict[int, float]
+    covariances: dict[int, np.ndarray]
+    fibres: dict[str, float]
+    curvature: str = "likelihood"
+    scale: float = math.nan
+
+    def record(self) -> dict[str, Any]:
+        """The JSON part of a result's ``order_test``."""
+        return {"log_evidence": {str(o): v for o, v in self.log_evidence.items()},
+                "probability": {str(o): v for o, v in self.probabilities.items()},
+                "fibres": self.fibres, "curvature": self.curvature}
+
+
+def order_evidence(log_likelihood: dict[int, Any], fits: dict[int, np.ndarray], fisher: dict[int, np.ndarray],
+                   prior: Sequence[tuple[float, float, float]], names: Sequence[str] = ()) -> Evidence:
+    """Both models' evidence by Laplace's approximation around their fits, under the fibre table's prior on
+    ``k2 - 2 k**2`` (:func:`coefficient2_prior`; ``names``: its fibres, for the record).
+
+    ``log_likelihood[m](x)`` is the model's log-likelihood at its coefficients ``x`` (its amplitudes and
+    phases maximised out); ``fits[m]`` its maximum; ``fisher[m]`` the Fisher covariance there, which sets the
+    finite differences' steps (:data:`EVIDENCE_STEP`). ``log Z_m = log L_m + (d_m / 2) log 2 pi + 1/2 log det
+    Sigma_m + log prior``, ``Sigma_m`` the inverse of minus the log-likelihood's Hessian; the prior on ``k`` is
+    the same in both and cancels; the two-coefficient model's integral over ``k2`` is its Gaussian in
+    ``delta = k2 - 2 k**2`` (to first order in ``k``) integrated against the prior (:func:`prior_posterior`):
+    the Occam factor a second coefficient pays. One coefficient is ``delta = 0``, which no real fibre has.
+    """
+    covariances: dict[int, np.ndarray] = {}
+    logs: dict[int, float] = {}
+    curvature = "likelihood"
+    for order in (1, 2):
+        x = np.asarray(fits[order], dtype=float)[:order]
+        f = log_likelihood[order]
+        f0 = float(f(x))
+        h = EVIDENCE_STEP * np.sqrt(np.diag(np.atleast_2d(fisher[order]))[:order])
+        hessian = np.empty((order, order))
+        for i in range(order):
+            e = np.zeros(order)
+            e[i] = h[i]
+            hessian[i, i] = (f(x + e) - 2 * f0 + f(x - e)) / h[i] ** 2
+            for j in range(i):
+                d = np.zeros(order)
+                d[j] = h[j]
+                hessian[i, j] = hessian[j, i] = (f(x + e + d) - f(x + e - d) - f(x - e + d) + f(x - e - d)) \
+                    / (4 * h[i] * h[j])
+        try:
+            covariance = np.linalg.inv(-hessian)
+            np.linalg.cholesky(covariance)
+        except np.linalg.LinAlgError:
+            covariance, curvature = np.atleast_2d(np.asarray(fisher[order], dtype=float))[:order, :order], "fisher"
+        covariances[order] = covariance
+        logs[order] = f0 + 0.5 * order * math.log(2 * math.pi) + 0.5 * math.log(max(np.linalg.det(covariance),
+                                                                                     1e-300))
+    k, k2 = (float(v) for v in np.asarray(fits[2], dtype=float)[:2])
+    gradient = np.array([-4 * k, 1.0])              # d delta / d (k, k2)
+    delta, spread = k2 - tied_coefficient2(k), math.sqrt(max(float(gradient @ covariances[2] @ gradient), 1e-300))
+    log_prior, fibres, _, _ = prior_posterior(delta, spread, prior)
+    logs[2] += log_prior        # 2 pi sqrt(det) times the prior's mean over the Gaussian of delta
+    top = max(logs.values())
+    weights = {o: math.exp(v - top) for o, v in logs.items()}
+    total = sum(weights.values())
+    return Evidence(log_evidence=logs, probabilities={o: w / total for o, w in weights.items()},
+                    covariances=covariances, curvature=curvature,
+                    fibres={str(n): float(w) for n, w in zip(names or range(len(prior)), fibres)})
+
+
+def within_prior(covariance: np.ndarray, k: float, k2: float,
+                 prior: Sequence[tuple[float, float, float]]) -> dict[str, float]:
+    """The two-coefficient model's ``k`` and distance under the fibre table's prior on ``delta = k2 - 2 k**2``
+    (:func:`coefficient2_prior`): the Gaussian of ``(k, k2, distance)`` (``covariance``, at the fit ``(k, k2)``)
+    times the prior in ``delta`` (:func:`prior_posterior`). Returns the shifts of ``k`` and of the distance from
+    the fit's and the variances removed from each (``beta**2 (var_delta - var_posterior)``, ``beta`` the
+    regression of each on ``delta``)."""
+    c = np.asarray(covariance, dtype=float)
+    g = np.array([-4 * k, 1.0, 0.0])
+    var_delta = float(g @ c @ g)
+    if not var_delta > 0:
+        return dict(shift_k=0.0, shift_d=0.0, less_var_k=0.0, less_var_d=0.0)
+    delta = k2 - tied_coefficient2(k)
+    _, _, mean, var = prior_posterior(delta, math.sqrt(var_delta), prior)
+    beta = (c @ g) / var_delta
+    return dict(shift_k=float(beta[0] * (mean - delta)), shift_d=float(beta[2] * (mean - delta)),
+                less_var_k=float(beta[0] ** 2 * (var_delta - var)), less_var_d=float(beta[2] ** 2 * (var_delta - var)))
 
 
 @dataclass(frozen=True)
@@ -79,10 +231,18 @@ class OrderTest:
     """Each model's Fisher std of ``k`` at its fit (conditional on the model)."""
     coefficient_covariance_2: np.ndarray | None = None
     """The two-coefficient model's Fisher covariance of ``(k, k2)`` at its fit."""
+    evidence: Evidence | None = None
+    """Both models' marginal likelihoods and posterior probabilities (:func:`order_evidence`)."""
+    prior: dict[str, float] = field(default_factory=dict)
+    """The two-coefficient model within the fibres' prior (:func:`within_prior`; the distance's in metres of the
+    reported distance)."""
 
     def weight(self, order: int) -> float:
-        """Weight of the model with ``order`` coefficients in the average: ``1 / (1 + exp(-/+ (statistic - c) / 2))``,
-        ``c`` = :data:`AVERAGE_PENALTY`."""
+        """Weight of the model with ``order`` coefficients in the average: its posterior probability
+        (:attr:`evidence`); without one, ``1 / (1 + exp(-/+ (statistic - c) / 2))``, ``c`` =
+        :data:`AVERAGE_PENALTY`."""
+        if self.evidence is not None:
+            return self.evidence.probabilities[order]
         log_odds = (self.statistic - AVERAGE_PENALTY) / 2.0     # log(w2 / w1) = dlogL - penalty / 2
         w2 = 1.0 / (1.0 + math.exp(-log_odds)) if math.isfinite(log_odds) else float(log_odds > 0)
         return w2 if order == 2 else 1.0 - w2
@@ -117,6 +277,11 @@ class OrderTest:
         std = dict(self.distance_stds_m)
         d[self.order], std[self.order] = distance_m, distance_std_m
         w = {o: self.weight(o) for o in d}
+        if self.prior:      # the evidence's average: the two-coefficient model within the fibres' prior
+            d[2] += self.prior["shift_d"]
+            std[2] = math.sqrt(max(std[2] ** 2 - self.prior["less_var_d"], 0.0))
+            mean = sum(w[o] * d[o] for o in d)
+            return mean, math.sqrt(sum(w[o] * (std[o] ** 2 + (d[o] - mean) ** 2) for o in d))
         mean = sum(w[o] * d[o] for o in d)
         return mean, w[1] * math.sqrt(std[1] ** 2 + (d[1] - mean) ** 2) + w[2] * std[2]
 
@@ -143,6 +308,11 @@ class OrderTest:
         if order == 2:
             return self.weight(1) * np.outer(delta, delta)
         stds = self.coefficient_stds
+        if self.prior and stds:     # the mixture of one coefficient and two within the fibres' prior
+            w2 = self.weight(2)
+            var2 = max(stds.get(2, 0.0) ** 2 - self.prior["less_var_k"], 0.0)
+            gap = delta[0] + self.prior["shift_k"]
+            return np.array([[w2 * max(var2 - stds.get(1, 0.0) ** 2, 0.0) + w2 * (1 - w2) * gap ** 2]])
         excess = max(stds.get(2, 0.0) ** 2 - stds.get(1, 0.0) ** 2, 0.0) if stds else 0.0
         return np.array([[excess + self.weight(2) * delta[0] ** 2]])
 
@@ -173,7 +343,8 @@ class OrderTest:
                                       "peak_amplitude": -r.fun, "distance_m": self.distances_m[order],
                                       "distance_std_m": self.distance_stds_m[order],
                                       "weight": self.weight(order), "status": r.status.name.lower()}
-                         for order, r in self.fits.items()}}
+                         for order, r in self.fits.items()},
+                **({"evidence": self.evidence.record()} if self.evidence is not None else {})}
 
 
 def target_share(prepared: Prepared, evaluation: Evaluation) -> float:
@@ -215,7 +386,8 @@ def choose_order(prepared: Prepared, bounds: Sequence[tuple[float, float]] | Non
     second = dense_sweep(2).minimize(prepared.objective(2), ((max(lo, k1 - reach), min(hi, k1 + reach)), (lo2, hi2)))
     noise = effective_noise_power(prepared.noise_target, -first.fun, prepared.resampled.half_cycles)
     evaluations = {1: prepared.objective(1).evaluate(k1), 2: prepared.objective(2).evaluate(*second.x)}
-    statistic = 2 * (second.fun**2 - first.fun**2) / noise * target_share(prepared, evaluations[2])
+    share = target_share(prepared, evaluations[2])
+    statistic = 2 * (second.fun**2 - first.fun**2) / noise * share
     p_value = math.erfc(math.sqrt(max(statistic, 0.0) / 2))          # chi-squared(1)'s survival function
     scale = prepared.distance_scale(k1)
     scales = {1: scale, 2: prepared.distance_scale(second.x[0])}
@@ -226,7 +398,39 @@ def choose_order(prepared: Prepared, bounds: Sequence[tuple[float, float]] | Non
     resolution = prepared.range_per_cycle_m / prepared.resampled.size
     visible = abs(distances[2] - distances[1]) > ORDER_DISTANCE_FLOOR * resolution
     order = 2 if second.success and statistic > threshold and visible else 1     # NaN: 1
+    evidence = model_evidence(prepared, {1: first.x, 2: second.x}, noise / share,
+                              {o: np.asarray(u.covariance) for o, u in uncertainties.items()})
+    prior: dict[str, float] = {}
+    if evidence is not None:
+        prior = within_prior(np.asarray(uncertainties[2].covariance), float(second.x[0]), float(second.x[1]),
+                             coefficient2_prior(prepared.resampled.tau_ref_s))
+        prior = dict(prior, shift_d=prior["shift_d"] * scales[2], less_var_d=prior["less_var_d"] * scales[2] ** 2)
+        # the order whose fit lies nearer the models' average k: the two-coefficient fit where the data tell k2
+        # (its model probable), the one-coefficient fit where they cannot (the two-coefficient fit then wanders
+        # along the ridge, and the model within the fibres' prior is the one-coefficient fit moved a little)
+        p2 = evidence.probabilities[2]
+        mean = (1 - p2) * k1 + p2 * (float(second.x[0]) + prior["shift_k"])
+        nearer = abs(float(second.x[0]) - mean) < abs(k1 - mean)
+        order = 2 if second.success and p2 > 0.5 and nearer and visible else 1
     return OrderTest(order=order, statistic=float(statistic), threshold=threshold, p_value=p_value,
                      fits={1: first, 2: second}, distances_m=distances, distance_stds_m=stds,
                      coefficient_stds={o: u.std("coefficient") for o, u in uncertainties.items()},
-                     coefficient_covariance_2=np.asarray(uncertainties[2].covariance)[:2, :2])
+                     coefficient_covariance_2=np.asarray(uncertainties[2].covariance)[:2, :2], evidence=evidence,
+                     prior=prior)
+
+
+def model_evidence(prepared: Prepared, fits: dict[int, np.ndarray], noise: float,
+                   fisher: dict[int, np.ndarray]) -> Evidence | None:
+    """:func:`order_evidence` of ``prepared``: each model's log-likelihood ``A**2 / noise`` (``A`` the compensated
+    target's peak, ``noise`` its noise power over the statistic's share: what the likelihood ratio of
+    :class:`OrderTest` is made of), its fits and Fisher covariances; ``None`` where a fit is not finite."""
+    if not all(np.isfinite(np.asarray(x, dtype=float)).all() for x in fits.values()) or not noise > 0:
+        return None
+    objectives = {1: prepared.objective(1), 2: prepared.objective(2)}
+
+    def log_likelihood(order: int) -> Any:
+        return lambda x: objectives[order].evaluate(*(float(v) for v in x[:order])).amplitude ** 2 / noise
+
+    evidence = order_evidence({o: log_likelihood(o) for o in (1, 2)}, fits, fisher,
+                              coefficient2_prior(prepared.resampled.tau_ref_s), names=list(FIBRES))
+    return replace(evidence, scale=1.0 / noise)

@@ -44,7 +44,13 @@ def coefficient2(beta2_s2_per_m: float, beta3_s3_per_m: float, vg_m_per_s: float
     sweep direction.
     """
     k = coefficient(beta2_s2_per_m, vg_m_per_s, tau_ref_s)
-    return 2 * k * k - math.pi**2 * vg_m_per_s * beta3_s3_per_m / (6 * tau_ref_s**2)
+    return 2 * k * k + coefficient2_offset(beta3_s3_per_m, vg_m_per_s, tau_ref_s)
+
+
+def coefficient2_offset(beta3_s3_per_m: float, vg_m_per_s: float, tau_ref_s: float) -> float:
+    """``k2 - 2 k**2``: what ``beta3`` adds to the second coefficient, ``-pi**2 vg beta3 / (6 tau_ref**2)``
+    (:func:`coefficient2`)."""
+    return -math.pi**2 * vg_m_per_s * beta3_s3_per_m / (6 * tau_ref_s**2)
 
 
 def tied_coefficient2(k: Any) -> Any:

@@ -269,9 +269,15 @@ class CalibrationResult:
             lines.append(f"             k2 = {result.coefficient2:.6e} ± {result.coefficient2_std:.2e}")
         test = result.order_test
         if test:
-            lines.append(f"order        {result.order}: likelihood ratio of two coefficients against one "
-                         f"{test['statistic']:.1f} ({'>' if test['chosen'] == 2 else '<='} {test['threshold']:g}, "
-                         f"p = {test['p_value']:.2g})")
+            evidence = test.get("evidence")
+            if evidence:
+                lines.append(f"order        {result.order}: probability of two coefficients "
+                             f"{evidence['probability']['2']:.3g} by the evidence (fibres' prior on beta3); "
+                             f"likelihood ratio {test['statistic']:.1f}, p = {test['p_value']:.2g}")
+            else:
+                lines.append(f"order        {result.order}: likelihood ratio of two coefficients against one "
+                             f"{test['statistic']:.1f} ({'>' if test['chosen'] == 2 else '<='} {test['threshold']:g}, "
+                             f"p = {test['p_value']:.2g})")
         extent = result.reference_extent
         if extent:
             lines.append(f"clock        {extent['start_s']:.4g}-{extent['stop_s']:.4g} s of the record's "
