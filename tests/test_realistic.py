@@ -36,10 +36,17 @@ PARAMS = [pytest.param(case, window, id=f"{case.name}-{window}")
 @pytest.mark.slow
 @pytest.mark.parametrize("case, window", PARAMS)
 def test_right_or_flagged(case, window):
+    """Every imperfection row: right within 3 sigma + 50 nm or flagged; inside the model, right; harmless, a
+    success with the clean capture's precision (twice at most) on the clock the data chose: a sub-sample skew
+    or a low-pass's group delay chirps the end face on this accelerating sweep, so the end-face clock is
+    called for (the synthetic one would be biased, docs/model.md, section 7) and its precision is the normal
+    one there, 2.2 times the synthetic clock's at 20 dB."""
     seeds = (1,) if case.inside else (1, 2)
     for seed in seeds:
-        clean = calib.calibrate(build(CLEAN_20_DB, rng=seed), window=window) if case.harmless else None
-        _judge(case, calib.calibrate(build(case.instrument, rng=seed), window=window), clean)
+        result = calib.calibrate(build(case.instrument, rng=seed), window=window)
+        clean = calib.calibrate(build(CLEAN_20_DB, rng=seed), window=window, clock=result.clock) \
+            if case.harmless else None
+        _judge(case, result, clean)
 
 
 def test_the_clock_follows_the_end_face():
