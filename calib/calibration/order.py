@@ -91,6 +91,15 @@ def prior_posterior(delta: float, spread: float,
     return log_total, weights, mean, max(variance, 0.0)
 
 
+def delta_of(covariance: np.ndarray, k: float, k2: float) -> tuple[float, float, np.ndarray]:
+    """``delta = k2 - 2 k**2`` at ``(k, k2)``, its variance under ``covariance`` (of ``(k, k2, ...)``, to first
+    order in ``k``) and the covariance of every entry with it."""
+    c = np.asarray(covariance, dtype=float)
+    g = np.zeros(c.shape[0])
+    g[:2] = -4 * k, 1.0
+    return k2 - tied_coefficient2(k), float(g @ c @ g), c @ g
+
+
 @dataclass(frozen=True)
 class Evidence:
     """Each model's marginal likelihood (Laplace), and the models' posterior probabilities (even prior odds).
@@ -166,10 +175,8 @@ def order_evidence(log_likelihood: dict[int, Any], fits: dict[int, np.ndarray], 
         covariances[order] = covariance
         logs[order] = f0 + 0.5 * order * math.log(2 * math.pi) + 0.5 * math.log(max(np.linalg.det(covariance),
                                                                                      1e-300))
-    k, k2 = (float(v) for v in np.asarray(fits[2], dtype=float)[:2])
-    gradient = np.array([-4 * k, 1.0])              # d delta / d (k, k2)
-    delta, spread = k2 - tied_coefficient2(k), math.sqrt(max(float(gradient @ covariances[2] @ gradient), 1e-300))
-    log_prior, fibres, _, _ = prior_posterior(delta, spread, prior)
+    delta, var_delta, _ = delta_of(covariances[2], *(float(v) for v in np.asarray(fits[2], dtype=float)[:2]))
+    log_prior, fibres, _, _ = prior_posterior(delta, math.sqrt(max(var_delta, 1e-300)), prior)
     logs[2] += log_prior        # 2 pi sqrt(det) times the prior's mean over the Gaussian of delta
     top = max(logs.values())
     weights = {o: math.exp(v - top) for o, v in logs.items()}
@@ -186,14 +193,11 @@ def within_prior(covariance: np.ndarray, k: float, k2: float,
     times the prior in ``delta`` (:func:`prior_posterior`). Returns the shifts of ``k`` and of the distance from
     the fit's and the variances removed from each (``beta**2 (var_delta - var_posterior)``, ``beta`` the
     regression of each on ``delta``)."""
-    c = np.asarray(covariance, dtype=float)
-    g = np.array([-4 * k, 1.0, 0.0])
-    var_delta = float(g @ c @ g)
+    delta, var_delta, with_delta = delta_of(covariance, k, k2)
     if not var_delta > 0:
         return dict(shift_k=0.0, shift_d=0.0, less_var_k=0.0, less_var_d=0.0)
-    delta = k2 - tied_coefficient2(k)
     _, _, mean, var = prior_posterior(delta, math.sqrt(var_delta), prior)
-    beta = (c @ g) / var_delta
+    beta = with_delta / var_delta
     return dict(shift_k=float(beta[0] * (mean - delta)), shift_d=float(beta[2] * (mean - delta)),
                 less_var_k=float(beta[0] ** 2 * (var_delta - var)), less_var_d=float(beta[2] ** 2 * (var_delta - var)))
 
@@ -398,12 +402,13 @@ def choose_order(prepared: Prepared, bounds: Sequence[tuple[float, float]] | Non
     resolution = prepared.range_per_cycle_m / prepared.resampled.size
     visible = abs(distances[2] - distances[1]) > ORDER_DISTANCE_FLOOR * resolution
     order = 2 if second.success and statistic > threshold and visible else 1     # NaN: 1
+    fibre_prior = coefficient2_prior(prepared.resampled.tau_ref_s)
     evidence = model_evidence(prepared, {1: first.x, 2: second.x}, noise / share,
-                              {o: np.asarray(u.covariance) for o, u in uncertainties.items()})
+                              {o: np.asarray(u.covariance) for o, u in uncertainties.items()}, fibre_prior)
     prior: dict[str, float] = {}
     if evidence is not None:
         prior = within_prior(np.asarray(uncertainties[2].covariance), float(second.x[0]), float(second.x[1]),
-                             coefficient2_prior(prepared.resampled.tau_ref_s))
+                             fibre_prior)
         prior = dict(prior, shift_d=prior["shift_d"] * scales[2], less_var_d=prior["less_var_d"] * scales[2] ** 2)
         # the order whose fit lies nearer the models' average k: the two-coefficient fit where the data tell k2
         # (its model probable), the one-coefficient fit where they cannot (the two-coefficient fit then wanders
@@ -419,11 +424,12 @@ def choose_order(prepared: Prepared, bounds: Sequence[tuple[float, float]] | Non
                      prior=prior)
 
 
-def model_evidence(prepared: Prepared, fits: dict[int, np.ndarray], noise: float,
-                   fisher: dict[int, np.ndarray]) -> Evidence | None:
+def model_evidence(prepared: Prepared, fits: dict[int, np.ndarray], noise: float, fisher: dict[int, np.ndarray],
+                   prior: Sequence[tuple[float, float, float]]) -> Evidence | None:
     """:func:`order_evidence` of ``prepared``: each model's log-likelihood ``A**2 / noise`` (``A`` the compensated
     target's peak, ``noise`` its noise power over the statistic's share: what the likelihood ratio of
-    :class:`OrderTest` is made of), its fits and Fisher covariances; ``None`` where a fit is not finite."""
+    :class:`OrderTest` is made of), its fits and Fisher covariances, under ``prior`` (:func:`coefficient2_prior`
+    of every fibre in the table); ``None`` where a fit is not finite."""
     if not all(np.isfinite(np.asarray(x, dtype=float)).all() for x in fits.values()) or not noise > 0:
         return None
     objectives = {1: prepared.objective(1), 2: prepared.objective(2)}
@@ -431,6 +437,5 @@ def model_evidence(prepared: Prepared, fits: dict[int, np.ndarray], noise: float
     def log_likelihood(order: int) -> Any:
         return lambda x: objectives[order].evaluate(*(float(v) for v in x[:order])).amplitude ** 2 / noise
 
-    evidence = order_evidence({o: log_likelihood(o) for o in (1, 2)}, fits, fisher,
-                              coefficient2_prior(prepared.resampled.tau_ref_s), names=list(FIBRES))
+    evidence = order_evidence({o: log_likelihood(o) for o in (1, 2)}, fits, fisher, prior, names=list(FIBRES))
     return replace(evidence, scale=1.0 / noise)

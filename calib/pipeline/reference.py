@@ -482,12 +482,18 @@ def _beat_extent(amplitude: np.ndarray, spacing: float, fs: float, *,
     if runs.size > 1:
         floor = phase_floor(amplitude, spacing * bandwidth)
         for left, right in zip(runs[:-1], runs[1:]):
-            lo, hi = int(stops[left]), int(starts[right])
-            weak = np.flatnonzero(amplitude[lo:hi] <= floor[lo:hi])
-            if weak.size:
-                bridges.append((max(lo + int(weak[0]) - HOP_LAG, int(starts[left]) + 1),
-                                min(lo + int(weak[-1]) + 1 + HOP_LAG, int(stops[right]) - 1)))
+            weak = fade_bridge(amplitude, floor, int(stops[left]), int(starts[right]))
+            if weak is not None:
+                bridges.append((max(weak[0], int(starts[left]) + 1), min(weak[1], int(stops[right]) - 1)))
     return int(starts[runs[0]]), int(stops[runs[-1]]) - 1, bridges
+
+
+def fade_bridge(amplitude: np.ndarray, floor: np.ndarray, lo: int, hi: int) -> tuple[int, int] | None:
+    """Of a weak stretch ``lo:hi`` of the band signal (grid points), what must be bridged: from its first to its
+    last point below the phase's ``floor`` (:func:`phase_floor`), and :data:`HOP_LAG` either side; ``None``
+    where the phase survives the whole stretch."""
+    weak = np.flatnonzero(amplitude[lo:hi] <= floor[lo:hi])
+    return (lo + int(weak[0]) - HOP_LAG, lo + int(weak[-1]) + 1 + HOP_LAG) if weak.size else None
 
 
 def integrated_correlation(r: np.ndarray, reach: int) -> float:

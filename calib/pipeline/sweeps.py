@@ -28,7 +28,6 @@ from calib.dsp.bands import BandSignal
 
 from .reference import (
     EDGE_GRID,
-    HOP_LAG,
     PHASE_OVERSAMPLE,
     ClockPhase,
     band_phase,
@@ -38,6 +37,7 @@ from .reference import (
     blocked_band_signal,
     bridge_fades,
     clock_from_band,
+    fade_bridge,
     flat_top,
     half_cycles_since,
     is_dark,
@@ -206,19 +206,13 @@ def _join(runs: list[tuple[int, int]],
 
 
 def _fade_bridges(band: BandSignal, fades: list[tuple[int, int]], bandwidth: float) -> list[tuple[int, int]]:
-    """Of each fade's grid range, the points where the beat's phase may slip (below
-    :func:`calib.pipeline.reference.phase_floor`) and :data:`calib.pipeline.reference.HOP_LAG` either side:
-    what must be bridged, as a single capture's fades are (a fade the phase survives needs none)."""
+    """Of each fade's grid range, what must be bridged (:func:`calib.pipeline.reference.fade_bridge`, as a single
+    capture's fades are; a fade the phase survives needs none)."""
     if not fades:
         return []
     amplitude = np.abs(band.values)
     floor = phase_floor(amplitude, band.spacing * bandwidth)
-    bridges = []
-    for lo, hi in fades:
-        weak = np.flatnonzero(amplitude[lo:hi] <= floor[lo:hi])
-        if weak.size:
-            bridges.append((lo + int(weak[0]) - HOP_LAG, lo + int(weak[-1]) + 1 + HOP_LAG))
-    return bridges
+    return [b for b in (fade_bridge(amplitude, floor, lo, hi) for lo, hi in fades) if b is not None]
 
 
 def _before_hops(spans: list[Span], spacing: float, fs: float, size: int,
