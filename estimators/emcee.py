@@ -13,17 +13,24 @@ ball around a point estimate (distinct points, scaled by the Fisher errors),
 the log-probability is vectorised (``vectorize=True``) over a jitted
 ``jax.vmap``, the sampler is seeded explicitly, and burn-in and thinning
 follow from the autocorrelation time. A chain shorter than 50
-autocorrelation times is reported as such. The moves are emcee's
-differential-evolution mix (80 % DEMove, 20 % DESnookerMove), which on this
-nearly Gaussian, strongly correlated posterior decorrelates in fewer steps
-than the default stretch move (docs/benchmarks.md).
+autocorrelation times is reported as such. The moves: an independence proposal from Laplace's approximation
+of the posterior at the start (the log-likelihood's Hessian by finite differences over every parameter, the
+nuisance included: :func:`calib.pipeline.uncertainty.finite_hessian`), a multivariate Student t
+(:data:`PROPOSAL_DOF` degrees of freedom, :data:`PROPOSAL_SCALE` times its scale), for
+:data:`INDEPENDENCE_SHARE` of the steps, and emcee's differential-evolution mix (80 % DEMove, 20 %
+DESnookerMove) for the rest. On this nearly Gaussian posterior the independence proposal is accepted most of
+the time and each walker's successive samples are nearly independent: the autocorrelation time falls from
+~20-40 steps (DE alone) to a few (docs/benchmarks.md). The proposal is fixed, so the chain is a valid
+Metropolis-Hastings chain whatever the approximation's quality; its tails are heavier than a Gaussian's, and
+where the posterior is not the approximation the DE moves do the work and the autocorrelation time says so.
+The walkers start from draws of the approximation.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -33,7 +40,7 @@ from calib.core.physics import tied_coefficient2
 from calib.core.progress import progress
 from calib.core.result import Status, search_result
 from calib.pipeline.likelihood import batched_log_likelihood
-from calib.pipeline.uncertainty import fisher_uncertainty, tone_frequency_std
+from calib.pipeline.uncertainty import finite_hessian, fisher_uncertainty, tone_frequency_std
 
 from .base import Estimator
 from .sweep import dense_sweep
@@ -45,6 +52,60 @@ if TYPE_CHECKING:
     from .base import Bounds
 
 MIN_AUTOCORR_TIMES = 50
+INDEPENDENCE_SHARE = 0.7
+"""The share of the moves that are independence proposals (the rest DE)."""
+TUNE_FRACTION = 0.15
+"""The share of the steps that DE moves alone take first (burn-in, from the approximation's draws): their
+second half's mean centres the independence proposal (a point estimate of the objective sits a few posterior
+stds off the joint posterior's centre, the end face's frequency being fitted apart)."""
+HESSIAN_STEP = 0.5
+"""The finite differences' steps for the proposal's Hessian, in the start ball's scales (Fisher stds)."""
+PROPOSAL_DOF = 5.0
+"""Degrees of freedom of the Student-t independence proposal (heavier tails than the posterior's Gaussian)."""
+PROPOSAL_SCALE = 1.2
+"""The proposal's scale over the first phase's covariance (a little wider: the ratio of the densities then
+stays bounded where the posterior is nearly Gaussian)."""
+
+
+def laplace_covariance(log_prob: Any, center: np.ndarray, steps: np.ndarray) -> np.ndarray | None:
+    """Laplace's approximation of the posterior's covariance at ``center``: the inverse of minus the
+    log-probability's Hessian (:func:`calib.pipeline.uncertainty.finite_hessian`, ``log_prob`` vectorised over
+    points); ``None`` where it is not positive definite (no maximum there)."""
+    hessian = finite_hessian(log_prob, center, steps)
+    if not np.all(np.isfinite(hessian)):
+        return None
+    try:
+        covariance = np.linalg.inv(-hessian)
+        np.linalg.cholesky(covariance)
+    except np.linalg.LinAlgError:
+        return None
+    return 0.5 * (covariance + covariance.T)
+
+
+def independence_move(mean: np.ndarray, covariance: np.ndarray, *, dof: float = PROPOSAL_DOF,
+                      scale: float = PROPOSAL_SCALE) -> Any:
+    """An emcee Metropolis-Hastings move proposing each walker's next point from a multivariate Student t
+    around ``mean`` with shape ``scale**2 covariance``, independent of where it is; ``None`` where the
+    covariance is not positive definite."""
+    import emcee
+
+    try:
+        chol = scale * np.linalg.cholesky(np.asarray(covariance, dtype=float))
+    except np.linalg.LinAlgError:
+        return None
+    d = mean.size
+
+    def log_q(x: np.ndarray) -> np.ndarray:
+        z = np.linalg.solve(chol, (x - mean).T)
+        return -0.5 * (dof + d) * np.log1p(np.sum(z * z, axis=0) / dof)
+
+    def proposal(coords: np.ndarray, random: np.random.RandomState) -> tuple[np.ndarray, np.ndarray]:
+        n = coords.shape[0]
+        z = random.standard_normal((n, d)) / np.sqrt(random.chisquare(dof, n) / dof)[:, None]
+        new = mean + z @ chol.T
+        return new, log_q(coords) - log_q(new)      # ln q(x) - ln q(x') for an independence proposal
+
+    return emcee.moves.MHMove(proposal)
 
 
 @dataclass(frozen=True)
@@ -114,21 +175,39 @@ class Emcee:
                 return np.where(inside & np.isfinite(values), values, -np.inf)
 
             rng = np.random.default_rng(self.seed)
-            start = center + 0.1 * scales * rng.standard_normal((self.walkers, ndim))
+            laplace = laplace_covariance(log_prob, center, HESSIAN_STEP * scales)
+            if laplace is None:
+                start = center + 0.1 * scales * rng.standard_normal((self.walkers, ndim))
+            else:
+                start = rng.multivariate_normal(center, laplace, size=self.walkers, method="cholesky")
             start = np.clip(start, lows + 1e-3 * (highs - lows), highs - 1e-3 * (highs - lows))
-            moves = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
-            sampler = emcee.EnsembleSampler(self.walkers, ndim, log_prob, vectorize=True, moves=moves)
-            sampler.random_state = np.random.RandomState(self.seed).get_state()
+            de = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+            tune = max(2, int(TUNE_FRACTION * self.steps)) if laplace is not None else 0
+            steps = self.steps - tune
+            random = np.random.RandomState(self.seed)
+            move = None
             with progress(self.steps, "emcee") as bar:
-                for _ in sampler.sample(start, iterations=self.steps):
+                if tune and laplace is not None:        # DE from the approximation's draws: the posterior's centre
+                    tuning = emcee.EnsembleSampler(self.walkers, ndim, log_prob, vectorize=True, moves=de)
+                    tuning.random_state = random.get_state()
+                    for _ in tuning.sample(start, iterations=tune):
+                        bar.update()
+                    middle = tuning.get_chain(discard=tune // 2, flat=True).mean(axis=0)
+                    move = independence_move(middle, laplace)
+                    start, random = tuning.get_last_sample(), tuning.random_state
+                moves = de if move is None else [(move, INDEPENDENCE_SHARE)] + [
+                    (m, w * (1 - INDEPENDENCE_SHARE)) for m, w in de]
+                sampler = emcee.EnsembleSampler(self.walkers, ndim, log_prob, vectorize=True, moves=moves)
+                sampler.random_state = random if isinstance(random, tuple) else random.get_state()
+                for _ in sampler.sample(start, iterations=steps):
                     bar.update()
 
         tau = np.asarray(sampler.get_autocorr_time(tol=0), dtype=float)
-        tau_max = float(np.nanmax(tau)) if np.all(np.isfinite(tau)) else float(self.steps)
-        burn = min(int(math.ceil(3 * tau_max)), self.steps // 2)
+        tau_max = float(np.nanmax(tau)) if np.all(np.isfinite(tau)) else float(steps)
+        burn = min(int(math.ceil(3 * tau_max)), steps // 2)
         thin = max(1, int(0.5 * np.nanmin(tau))) if np.all(np.isfinite(tau)) else 1
         chain = sampler.get_chain(discard=burn, thin=thin, flat=True)
-        short = self.steps < MIN_AUTOCORR_TIMES * tau_max
+        short = steps < MIN_AUTOCORR_TIMES * tau_max
         status = Status.CHAIN_SHORT if short else Status.CONVERGED
         names = ("fiber_frequency",) * nuisance + ("coefficient",) + (("coefficient2",) if order == 2 else ()) \
             + ("distance_m",)
@@ -144,8 +223,10 @@ class Emcee:
         for i, name in enumerate(names[int(nuisance):]):
             q = median[i] + widen[i] * (np.percentile(quantities[:, i], [2.5, 16, 84, 97.5]) - median[i])
             intervals[name] = {"68": [float(q[1]), float(q[2])], "95": [float(q[0]), float(q[3])]}
-        n_effective = (self.steps - burn) * self.walkers / tau_max
-        summary = {"walkers": self.walkers, "steps": self.steps, "burn_in": burn, "thin": thin,
+        n_effective = (steps - burn) * self.walkers / tau_max
+        summary = {"walkers": self.walkers, "steps": self.steps, "tuning_steps": tune, "burn_in": tune + burn,
+                   "thin": thin,
+                   "independence_proposal": move is not None,
                    "autocorr_time": {n: float(t) for n, t in zip(names, tau)}, "effective_samples": n_effective,
                    "acceptance": float(np.mean(sampler.acceptance_fraction)), "seed": self.seed,
                    "start": point.method}

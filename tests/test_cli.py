@@ -48,8 +48,8 @@ def test_calibrate_json(capture_file):
 @pytest.mark.parametrize("args, status", [
     (["--method", "nlopt", "--algorithm", "LN_COBYLA"], "converged"),
     (["--method", "optimistix", "--solver", "golden", "--bounds", "1e-11", "4e-11"], "converged"),
-    # 200 steps of 16 walkers are fewer than 50 autocorrelation times: a status, exit 1, and still a result
-    (["--method", "emcee", "--walkers", "16", "--steps", "200", "--bounds", "1e-11", "4e-11"], "chain_short"),
+    # 60 steps of 16 walkers are fewer than 50 autocorrelation times: a status, exit 1, and still a result
+    (["--method", "emcee", "--walkers", "16", "--steps", "60", "--bounds", "1e-11", "4e-11"], "chain_short"),
 ])
 def test_calibrate_any_method_json(capture_file, args, status):
     proc = run("calibrate", str(capture_file), "--json", *args)
@@ -173,3 +173,46 @@ def test_peak_map_from_a_calibration_file(capture_file, tmp_path):
     assert rows and rows[0]["matched"]
     missing = run("calibrate", str(capture_file), "--peak-map", str(tmp_path / "none.json"))
     assert missing.returncode == 2 and "no such calibration file" in missing.stderr
+
+
+def test_a_named_fibre_reaches_the_calibration_file_and_measure(capture_file, tmp_path):
+    """``--fiber NAME`` (any case) takes the table's priors; the result and the calibration file name the fibre
+    with its test, and ``calib measure`` with that file reports the fibre its coefficients rest on. An unknown
+    name exits 2 naming the table's fibres."""
+    saved = tmp_path / "cal.json"
+    proc = run("calibrate", str(capture_file), "--json", "--fiber", "g.652", "--save", str(saved))
+    assert proc.returncode == 0, proc.stderr
+    record = json.loads(proc.stdout)
+    assert record["fiber"]["name"] == "G.652" and {"k", "delta", "false_alarm"} <= set(record["fiber"])
+    stored = json.loads(saved.read_text())
+    assert stored["fiber"]["name"] == "G.652" and stored["order"] == record["order"]
+    measured = run("measure", str(capture_file), "--calibration", str(saved), "--json")
+    assert measured.returncode == 0, measured.stderr
+    assert json.loads(measured.stdout.splitlines()[0])["fiber"]["name"] == "G.652"
+    bad = run("calibrate", str(capture_file), "--fiber", "SMF-99")
+    assert bad.returncode == 2 and "G.652" in bad.stderr and "DCF" in bad.stderr
+    forced = run("calibrate", str(capture_file), "--fiber", "G.652", "--order", "1")
+    assert forced.returncode == 2 and "give one of them" in forced.stderr
+
+
+def test_a_scene_naming_its_fibre_takes_the_table_and_demo_its_priors(tmp_path, capsys):
+    """``[reference] fiber = "G.652"`` without beta2 or beta3: the scene's fibre has the table's nominal
+    dispersion, and ``calib demo`` calibrates it with that fibre's priors; an unknown fibre is refused."""
+    from calib.core.fibres import FIBRES
+
+    text = calib.sim.scene.resources.files("calib.sim").joinpath("presets", "paper-table1.toml").read_text()
+    text = text.replace("fs_hz = 8.0e6", "fs_hz = 1.0e6")
+    lines = [line for line in text.splitlines() if not line.strip().startswith(("beta2_s2_per_m", "beta3_s3_per_m"))]
+    at = lines.index("[reference]") + 1
+    path = tmp_path / "fibre.toml"
+    path.write_text("\n".join(lines[:at] + ['fiber = "g.652"'] + lines[at:]) + "\n")
+    scene = calib.sim.scene.load_scene(path)
+    assert scene.reference.fiber == "G.652"
+    assert scene.reference.beta3_s3_per_m == FIBRES["G.652"].beta3_s3_per_m
+    assert main(["demo", "--scene", str(path), "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["fiber"]["name"] == "G.652" and record["order"] == 2
+    assert abs(record["distance_m"] - 6.5) < 3 * record["distance_std_m"] + 50e-9
+    path.write_text(path.read_text().replace('"g.652"', '"SMF-99"'))
+    with pytest.raises(calib.InputError, match="unknown fibre"):
+        calib.sim.scene.load_scene(path)

@@ -165,7 +165,7 @@ def test_submit_that_does_not_succeed_exits_1(server, captures):
     common = ["--server", server.url, "--token", server.tokens["calibrate"], "--instrument", "submitted", "--wait",
               "--json"]
     status, out, err = cli("submit", captures["d"], *common, "--method", "emcee", "--options",
-                           '{"walkers": 16, "steps": 200, "bounds": [[1e-11, 4e-11]]}')
+                           '{"walkers": 16, "steps": 60, "bounds": [[1e-11, 4e-11]]}')
     assert status == 1, err
     record = json.loads(out)
     assert record["status"] == "chain_short" and record["success"] is False

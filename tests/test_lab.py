@@ -123,8 +123,14 @@ def test_report_is_one_self_contained_page(tmp_path, small_capture, small_scene)
         assert hashlib.sha256(path.read_bytes()).hexdigest() in page and path.name in page
     assert f"fmcw-calib {calib.__version__}" in page and "created (UTC)" in page and "method=emcee" in page
     assert "<th>file</th>" in page and "second.npz</td>" in page and "µm" in page
-    assert main(["report", str(first), "-o", str(tmp_path / "dir"), "-q"]) == 0
-    assert (tmp_path / "dir" / "index.html").exists()
+    assert main(["report", str(first), "-o", str(tmp_path / "dir"), "-q", "--instrument", "bench-7",
+                 "--reference-delay-std", "1e-15"]) == 0
+    page = (tmp_path / "dir" / "index.html").read_text()
+    # the certificate's table: the instrument, the input's sha256, the date and every contribution
+    certificate = page[page.index("Uncertainty budget (JCGM 100:2008)"):page.index("<h2>Record")]
+    assert "bench-7" in certificate and hashlib.sha256(first.read_bytes()).hexdigest() in certificate
+    assert "date (UTC)" in certificate and "white noise" in certificate and "reference delay tau_ref" in certificate
+    assert "expanded uncertainty U = 2 u_c" in certificate and "k = 2" in certificate
 
 
 def test_spectrum_labels_do_not_overlap():

@@ -334,3 +334,87 @@ def test_the_evidence_spends_no_precision_where_the_fibre_needs_one_coefficient(
     result = calib.calibrate(build(smf, rng=1))
     assert result.order == 2 and result.order_test["evidence"]["probability"]["2"] > 0.99
     assert abs(result.distance_m - smf.distance_m) < 3 * result.distance_std_m + 50e-9
+
+
+def _realistic():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    import realistic
+
+    return realistic
+
+
+def test_a_named_fibre_reaches_one_coefficient_precision_without_beta3_bias():
+    """Standard fibre (G.652) with its beta3, its beta2 half a tolerance off the datasheet's nominal, 2 s sweeps at
+    10 dB per sample, 16 seeds. With ``fiber="G.652"`` the distance RMS is within 1.15 times that of the
+    one-coefficient oracle on the same instrument without beta3 (the same noise), and its stated std
+    within 0.75-1.35 of its RMS; the free two-coefficient fit (the truth's model without the prior) is about
+    2.5 times worse. The paired design makes the ratios stable: a std 1.5 times too large or too small fails."""
+    from calib.core.fibres import FIBRES
+
+    realistic = _realistic()
+    smf = FIBRES["G.652"]
+    beta2 = abs(smf.beta2_s2_per_m) + 0.5 * smf.beta2_std_s2_per_m * math.sqrt(3)
+    base = realistic.Instrument(end_face=(2.0, 1.0), targets=((1.0, 0.6),), target_snr_db=10.0,
+                                beta2_s2_per_m=beta2)
+    with_beta3 = base.with_(beta3_s3_per_m=smf.beta3_s3_per_m)
+    errors: dict[str, list[float]] = {"oracle": [], "fibre": [], "free": []}
+    stds: dict[str, list[float]] = {"oracle": [], "fibre": [], "free": []}
+    for seed in range(16):
+        for label, inst, options in (("oracle", base, dict(order=1)), ("fibre", with_beta3, dict(fiber="G.652")),
+                                     ("free", with_beta3, dict(order=2))):
+            r = calib.calibrate(realistic.build(inst, rng=100 + seed), **options)
+            assert r.success, (label, seed, r.message)
+            errors[label].append(r.distance_m - inst.distance_m)
+            stds[label].append(r.distance_std_m)
+            if label == "fibre":
+                assert r.order == 2 and r.fiber["name"] == "G.652" and r.fiber["delta"]["used"] and not r.warnings
+    rms = {label: math.sqrt(np.mean(np.square(e))) for label, e in errors.items()}
+    assert rms["fibre"] <= 1.15 * rms["oracle"], rms
+    assert rms["free"] > 1.8 * rms["fibre"], rms
+    assert 0.75 <= np.mean(stds["fibre"]) / rms["fibre"] <= 1.35, (np.mean(stds["fibre"]), rms)
+
+
+def test_a_fibre_the_coefficients_contradict_is_a_warning_and_its_priors_go():
+    """A standard-fibre capture calibrated as dispersion-shifted fibre (G.655, a quarter of the dispersion): its
+    k lies many sigma from that fibre's prior, so the result warns, names the coefficient and the fibre, uses
+    neither prior (the table's evidence decides, as with no fibre named) and stays right within its std."""
+    realistic = _realistic()
+    inst = realistic.Instrument(end_face=(2.0, 1.0), targets=((1.0, 0.6),), target_snr_db=10.0,
+                                beta3_s3_per_m=1.3e-40)
+    capture = realistic.build(inst, rng=3)
+    named, plain = calib.calibrate(capture, fiber="g.655"), calib.calibrate(capture)
+    assert named.fiber["name"] == "G.655" and not named.fiber["k"]["used"] and not named.fiber["delta"]["used"]
+    assert abs(named.fiber["k"]["z"]) > 5 and len(named.warnings) == 1 and "G.655" in named.warnings[0]
+    assert named.distance_m == plain.distance_m and named.distance_std_m == plain.distance_std_m
+    assert "warning" in named.summary() and "G.655" in named.summary()
+
+
+def test_the_posterior_within_a_fibre_is_the_gaussian_conditional():
+    """A Gaussian of (k, k2, distance) and a fibre's priors on delta = k2 - 2 k**2 and on |k|: the result of
+    :func:`within_fibre` is the exact Gaussian posterior of the linearised model, checked against the
+    information-form update (precision of the likelihood plus the priors' rows) computed directly."""
+    from calib.calibration.order import FibrePrior, fibre_test, within_fibre
+
+    k = 2.0e-11
+    k2 = 2 * k * k + 3e-19
+    stds = np.array([2e-13, 1e-18, 1e-6])
+    corr = np.array([[1.0, 0.95, 0.9], [0.95, 1.0, 0.85], [0.9, 0.85, 1.0]])
+    c = corr * np.outer(stds, stds)
+    prior = FibrePrior(name="test", k=(2.02e-11, 1e-13), delta=(2e-19, 2e-20))
+    g = np.array([-4 * k, 1.0, 0.0])
+    test = fibre_test(prior, k, c[0, 0], k2 - 2 * k * k, float(g @ c @ g))
+    assert test["k"]["used"] and test["delta"]["used"]
+    post, cov = within_fibre(np.array([k, k2, 1.0]), c, test)
+    # direct: the linearised posterior over (k, k2, d) with the rows of delta and k as measurements
+    rows = np.array([g, [1.0, 0.0, 0.0]])
+    r = np.diag([prior.delta[1] ** 2, prior.k[1] ** 2])
+    y = np.array([prior.delta[0] - (k2 - 2 * k * k) + g @ np.array([k, k2, 1.0]), prior.k[0]])
+    gain = c @ rows.T @ np.linalg.inv(rows @ c @ rows.T + r)
+    direct = np.array([k, k2, 1.0]) + gain @ (y - rows @ np.array([k, k2, 1.0]))
+    direct_cov = c - gain @ rows @ c
+    scale = np.sqrt(np.diag(direct_cov))
+    assert np.all(np.abs(post - direct) <= 1e-3 * scale), (post - direct) / scale
+    assert np.allclose(cov / np.outer(scale, scale), direct_cov / np.outer(scale, scale), rtol=0, atol=2e-3)

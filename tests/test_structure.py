@@ -208,7 +208,7 @@ def test_gradient_evaluations_are_counted_apart(small_prepared, small_scene):
 def test_result_repr_is_short_and_readable(small_prepared):
     result = calibrate_prepared(small_prepared, "emcee", walkers=16, steps=40)
     text = repr(result)
-    assert len(text) < 2300 and len(text.splitlines()) < 45            # a line a set field
+    assert len(text) < 2600 and len(text.splitlines()) < 48            # a line a set field
     lines = dict(line.strip().split(": ", 1) for line in text.splitlines())
     assert lines["status"] == "chain_short" and lines["success"] == "False"
     assert float(lines["distance_m"]) == result.distance_m            # floats in full

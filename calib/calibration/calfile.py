@@ -174,6 +174,10 @@ class Calibration:
         differ from the defaults); ``calib measure`` reads new files of the same layout with it.
     input_options : dict
         Scalars the capture file lacked and the options supplied (``fs``, ``reference_delay_s``, scales).
+    fiber : dict
+        With ``--fiber``: the reference fibre named, its priors on ``|k|`` and ``k2 - 2 k**2`` and how the
+        calibrating capture stood against them (:func:`calib.calibration.order.fibre_test`); the stored
+        coefficients and covariance are those within the priors, which every measurement with them carries.
     """
 
     coefficient: float
@@ -200,6 +204,7 @@ class Calibration:
     created_utc: str = ""
     input_layout: dict[str, Any] = field(default_factory=dict)
     input_options: dict[str, float] = field(default_factory=dict)
+    fiber: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_result(cls, result: Calibrated, capture: Capture, *, source: str | Path | None = None,
@@ -235,6 +240,7 @@ class Calibration:
             versions=package_versions(),
             created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             input_layout=dict(input_layout or {}), input_options=dict(input_options or {}),
+            fiber=dict(getattr(result, "fiber", None) or {}),
         )
 
     @classmethod
@@ -353,7 +359,8 @@ class Calibration:
             uncompensated_distance_m=prepared.uncompensated_distance_m, uncompensated_fwhm_m=prepared.target.fwhm_m,
             elapsed_s=time.perf_counter() - start, timings_s=dict(prepared.timings_s), clock=self.clock,
             clock_test=prepared.clock_test.record() if prepared.clock_test is not None else {},
-            order=self.order, noise_sigma=prepared.noise_sigma, targets=sorted(targets, key=lambda t: t["range_m"]))
+            order=self.order, noise_sigma=prepared.noise_sigma, targets=sorted(targets, key=lambda t: t["range_m"]),
+            fiber=dict(self.fiber), warnings=list(self.fiber.get("warnings", [])))
 
 
 def sha256(path: str | Path, chunk: int = 1 << 22) -> str:

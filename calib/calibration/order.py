@@ -15,11 +15,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from calib.core.fibres import FIBRES
-from calib.core.physics import NOMINAL_VG_M_PER_S, coefficient2_offset, default_bounds, tied_coefficient2
+from calib.core.fibres import FIBRES, fibre
+from calib.core.physics import NOMINAL_VG_M_PER_S, coefficient, coefficient2_offset, default_bounds, tied_coefficient2
 from calib.core.result import CalibrationResult
 from calib.pipeline.preparation import CLOCK_DISTANCE_FLOOR, Prepared
-from calib.pipeline.uncertainty import effective_noise_power, fisher_uncertainty
+from calib.pipeline.uncertainty import effective_noise_power, finite_hessian, fisher_uncertainty
 
 from .settings import check_bounds
 
@@ -50,6 +50,108 @@ cases of tests/cases.py); a second coefficient that moves nothing a user can see
 EVIDENCE_STEP = 0.5
 """The steps of the finite differences that read the log-likelihood's curvature at each fit, in the Fisher
 stds of its coefficients (:func:`order_evidence`)."""
+
+
+FIBRE_FALSE_ALARM = 1e-3
+"""The false-alarm probability of the test that a capture's coefficients contradict the fibre named
+(:func:`fibre_test`): a named fibre's priors are dropped, and a warning says so, when either coefficient lies
+further from its prior than a Gaussian's two-sided 0.05 % (3.48 sigma of the prior and the data together; two
+tests, so that the fibre is refused wrongly at most 0.1 % of the time)."""
+
+
+@dataclass(frozen=True)
+class FibrePrior:
+    """The priors a named fibre gives the coefficients (:data:`calib.core.fibres.FIBRES`, its tolerances as
+    standard uncertainties): on ``|k|`` from ``beta2`` (:func:`calib.core.physics.coefficient`; the sign follows
+    the sweep direction, which the prior leaves to the data) and on ``delta = k2 - 2 k**2`` from ``beta3``
+    (:func:`calib.core.physics.coefficient2_offset`)."""
+
+    name: str
+    k: tuple[float, float]
+    delta: tuple[float, float]
+
+    @classmethod
+    def of(cls, name: str, tau_ref_s: float, vg_m_per_s: float = NOMINAL_VG_M_PER_S) -> FibrePrior:
+        """The priors of the table's fibre ``name`` on a reference of delay ``tau_ref_s``."""
+        f = fibre(name)
+        (_, mean, std), = coefficient2_prior(tau_ref_s, vg_m_per_s, [f.name])
+        return cls(name=f.name, k=(abs(coefficient(f.beta2_s2_per_m, vg_m_per_s, tau_ref_s)),
+                                   abs(coefficient(f.beta2_std_s2_per_m, vg_m_per_s, tau_ref_s))),
+                   delta=(mean, std))
+
+
+def _two_sided(z: float) -> float:
+    return math.erfc(abs(z) / math.sqrt(2))
+
+
+def fibre_test(prior: FibrePrior, k: float, var_k: float, delta: float, var_delta: float) -> dict[str, Any]:
+    """Whether a capture's coefficients agree with the fibre named: ``|k|`` (variance ``var_k``) against the
+    prior on ``|k|``, ``delta`` (``var_delta``: the two-coefficient fit's) against the prior on ``delta``, each by
+    its two-sided normal p-value. The fibre stands where both p-values are at least half
+    :data:`FIBRE_FALSE_ALARM`; then both priors are ``used``, else neither (the reference is not that fibre),
+    and a ``warnings`` line says which coefficient refused it."""
+    out: dict[str, Any] = {"name": prior.name, "false_alarm": FIBRE_FALSE_ALARM, "warnings": []}
+    what = {"k": "k (the fibre's beta2)", "delta": "k2 - 2 k**2 (the fibre's beta3)"}
+    for key, value, var in (("k", abs(k), var_k), ("delta", delta, var_delta)):
+        mean, std = getattr(prior, key)
+        z = (value - mean) / math.sqrt(std**2 + max(var, 0.0))
+        p = _two_sided(z) if math.isfinite(z) else 0.0
+        out[key] = {"prior_mean": mean, "prior_std": std, "value": value, "data_var": max(var, 0.0), "z": z,
+                    "p_value": p}
+        if p < FIBRE_FALSE_ALARM / 2:
+            out["warnings"].append(
+                f"{what[key]} = {value:.4g} lies {z:+.1f} sigma from fibre {prior.name}'s prior {mean:.4g} "
+                f"+/- {std:.2g} (p = {p:.2g} < {FIBRE_FALSE_ALARM / 2:g}): the reference is not that fibre, or not "
+                "within its datasheet's tolerance; its priors are not used (the order by the table's evidence)")
+    for key in ("k", "delta"):
+        out[key]["used"] = not out["warnings"]
+    return out
+
+
+def within_fibre(x: np.ndarray, covariance: np.ndarray, test: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """``(k, k2, distance)`` and their covariance under a named fibre's priors (those :func:`fibre_test` kept).
+
+    ``x`` and ``covariance`` are a two-coefficient fit and its (Fisher) covariance, at ``delta`` anywhere (the
+    free fit's, or a fit with ``delta`` held at the prior's mean). With ``delta`` known, ``(k, distance)`` are
+    the fit's moved along their regression on ``delta`` to it, with the conditional covariance; ``delta``'s
+    posterior is its prior times the data's Gaussian (the free fit's ``test["delta"]``), and its variance
+    returns through the regression. The prior on ``|k|`` is a Gaussian update of the result. Linear in ``delta``
+    about ``x``: exact for a Gaussian likelihood."""
+    x = np.asarray(x, dtype=float).copy()
+    c = np.asarray(covariance, dtype=float)
+    k, k2 = float(x[0]), float(x[1])
+    row = test["delta"]
+    if row["used"]:
+        delta_x, var_x, with_delta = delta_of(c, k, k2)
+        prior_mean, prior_std = row["prior_mean"], row["prior_std"]
+        data_var = row["data_var"] if math.isfinite(row["data_var"]) else 0.0
+        precision = 1 / prior_std**2 + (1 / data_var if data_var > 0 else 0.0)
+        post_var = 1 / precision
+        post = (prior_mean / prior_std**2 + (row["value"] / data_var if data_var > 0 else 0.0)) / precision
+        beta = with_delta / var_x if var_x > 0 else np.zeros_like(with_delta)
+        moved = x + beta * (post - delta_x)
+        conditional = c - np.outer(with_delta, with_delta) / var_x if var_x > 0 else c
+        keep = [0] + list(range(2, len(x)))       # (k, distance): k2 follows from k and delta
+        cov_kd = conditional[np.ix_(keep, keep)] + np.outer(beta[keep], beta[keep]) * post_var
+        k = float(moved[0])
+        x = moved
+        x[1] = tied_coefficient2(k) + post
+        # (k, delta, d) -> (k, k2 = 2 k**2 + delta, d)
+        n = len(x)
+        full = np.zeros((n, n))
+        full[np.ix_(keep, keep)] = cov_kd
+        full[1, 1] = post_var
+        full[1, keep] = full[keep, 1] = beta[keep] * post_var
+        jacobian = np.eye(n)
+        jacobian[1, 0] = 4 * k
+        c = jacobian @ full @ jacobian.T
+    row = test["k"]
+    if row["used"]:
+        mean = math.copysign(row["prior_mean"], x[0])
+        gain = c[:, 0] / (c[0, 0] + row["prior_std"] ** 2)
+        x = x + gain * (mean - x[0])
+        c = c - np.outer(gain, c[0, :])
+    return x, 0.5 * (c + c.T)
 
 
 def coefficient2_prior(tau_ref_s: float, vg_m_per_s: float = NOMINAL_VG_M_PER_S,
@@ -157,16 +259,10 @@ def order_evidence(log_likelihood: dict[int, Any], fits: dict[int, np.ndarray], 
         f = log_likelihood[order]
         f0 = float(f(x))
         h = EVIDENCE_STEP * np.sqrt(np.diag(np.atleast_2d(fisher[order]))[:order])
-        hessian = np.empty((order, order))
-        for i in range(order):
-            e = np.zeros(order)
-            e[i] = h[i]
-            hessian[i, i] = (f(x + e) - 2 * f0 + f(x - e)) / h[i] ** 2
-            for j in range(i):
-                d = np.zeros(order)
-                d[j] = h[j]
-                hessian[i, j] = hessian[j, i] = (f(x + e + d) - f(x + e - d) - f(x - e + d) + f(x - e - d)) \
-                    / (4 * h[i] * h[j])
+        def batch(points: np.ndarray, f: Any = f) -> np.ndarray:
+            return np.array([f(p) for p in points])
+
+        hessian = finite_hessian(batch, x, h)
         try:
             covariance = np.linalg.inv(-hessian)
             np.linalg.cholesky(covariance)
@@ -240,11 +336,25 @@ class OrderTest:
     prior: dict[str, float] = field(default_factory=dict)
     """The two-coefficient model within the fibres' prior (:func:`within_prior`; the distance's in metres of the
     reported distance)."""
+    fibre: dict[str, Any] = field(default_factory=dict)
+    """With a fibre named: :func:`fibre_test` of its priors against the fits."""
+    fibre_fit: CalibrationResult | None = None
+    """With a fibre named and its ``beta3`` prior kept: the fit of ``k`` with ``k2 = 2 k**2 + delta`` held at the
+    prior's mean (``x = [k, k2]``): the two-coefficient model within a tight prior, searched in one coefficient."""
+
+    @property
+    def fibre_used(self) -> bool:
+        """Whether the named fibre's prior on ``delta`` decides the model (:func:`within_fibre`): two
+        coefficients, the second within the fibre's tolerance."""
+        return bool(self.fibre) and bool(self.fibre["delta"]["used"])
 
     def weight(self, order: int) -> float:
         """Weight of the model with ``order`` coefficients in the average: its posterior probability
         (:attr:`evidence`); without one, ``1 / (1 + exp(-/+ (statistic - c) / 2))``, ``c`` =
-        :data:`AVERAGE_PENALTY`."""
+        :data:`AVERAGE_PENALTY`. With a named fibre's prior (:attr:`fibre_used`) the two-coefficient model
+        alone: no real fibre has ``delta = 0``, and the prior says where it is."""
+        if self.fibre_used:
+            return float(order == 2)
         if self.evidence is not None:
             return self.evidence.probabilities[order]
         log_odds = (self.statistic - AVERAGE_PENALTY) / 2.0     # log(w2 / w1) = dlogL - penalty / 2
@@ -277,6 +387,8 @@ class OrderTest:
         tuple of (float, float)
             The averaged distance and its std (m).
         """
+        if self.fibre_used:     # one model: its posterior is the result's (calib.calibration.single)
+            return distance_m, distance_std_m
         d = dict(self.distances_m)
         std = dict(self.distance_stds_m)
         d[self.order], std[self.order] = distance_m, distance_std_m
@@ -348,7 +460,8 @@ class OrderTest:
                                       "distance_std_m": self.distance_stds_m[order],
                                       "weight": self.weight(order), "status": r.status.name.lower()}
                          for order, r in self.fits.items()},
-                **({"evidence": self.evidence.record()} if self.evidence is not None else {})}
+                **({"evidence": self.evidence.record()} if self.evidence is not None else {}),
+                **({"fibre": self.fibre} if self.fibre else {})}
 
 
 def target_share(prepared: Prepared, evaluation: Evaluation) -> float:
@@ -369,11 +482,13 @@ def target_share(prepared: Prepared, evaluation: Evaluation) -> float:
 
 
 def choose_order(prepared: Prepared, bounds: Sequence[tuple[float, float]] | None = None, *,
-                 threshold: float = ORDER_THRESHOLD) -> OrderTest:
-    """Choose one or two coefficients for ``prepared`` by the likelihood-ratio test of :class:`OrderTest`.
+                 threshold: float = ORDER_THRESHOLD, fiber: str | None = None) -> OrderTest:
+    """Choose one or two coefficients for ``prepared`` by the models' evidence (:func:`model_evidence`).
 
     ``bounds``: one pair, the first coefficient's (default :func:`calib.core.physics.default_bounds`); the second's
-    are the default.
+    are the default. ``fiber``: the reference fibre's name in the table (:data:`calib.core.fibres.FIBRES`):
+    its priors (:class:`FibrePrior`), tested against the fits (:func:`fibre_test`), replace the table's mixture;
+    where its ``beta3`` prior holds, the model is two coefficients within it (:attr:`OrderTest.fibre_used`).
     """
     from estimators import dense_sweep
     from estimators.base import RIDGE
@@ -402,9 +517,28 @@ def choose_order(prepared: Prepared, bounds: Sequence[tuple[float, float]] | Non
     resolution = prepared.range_per_cycle_m / prepared.resampled.size
     visible = abs(distances[2] - distances[1]) > ORDER_DISTANCE_FLOOR * resolution
     order = 2 if second.success and statistic > threshold and visible else 1     # NaN: 1
-    fibre_prior = coefficient2_prior(prepared.resampled.tau_ref_s)
+    tau_ref = prepared.resampled.tau_ref_s
+    fibre_prior, names = coefficient2_prior(tau_ref), tuple(FIBRES)
+    tested: dict[str, Any] = {}
+    fibre_fit = None
+    if fiber is not None:
+        named = FibrePrior.of(fiber, tau_ref)
+        offset = named.delta[0]
+        near = RIDGE * prepared.resampled.half_cycles * (abs(offset) + 6 * named.delta[1]) \
+            + 4 * prepared.problem.coefficient_resolution(1)      # the ridge's k at delta within the prior
+        fibre_fit = dense_sweep(1).minimize(prepared.objective(1, offset=offset),
+                                            ((max(lo, k1 - near), min(hi, k1 + near)),))
+        k_m = float(fibre_fit.x[0])
+        held = prepared.objective(1, offset=offset).evaluate(k_m)
+        var_k = fisher_uncertainty(prepared.noise_model(), held.distance_m, held.amplitude,
+                                   order=1).std("coefficient") ** 2
+        delta, var_delta, _ = delta_of(np.asarray(uncertainties[2].covariance), *(float(v) for v in second.x[:2]))
+        tested = fibre_test(named, k_m, var_k, delta, var_delta)
+        fibre_fit = fibre_fit.replace(x=np.array([k_m, tied_coefficient2(k_m) + offset]))
+        if tested["delta"]["used"]:
+            fibre_prior, names = coefficient2_prior(tau_ref, fibres=[named.name]), (named.name,)
     evidence = model_evidence(prepared, {1: first.x, 2: second.x}, noise / share,
-                              {o: np.asarray(u.covariance) for o, u in uncertainties.items()}, fibre_prior)
+                              {o: np.asarray(u.covariance) for o, u in uncertainties.items()}, fibre_prior, names)
     prior: dict[str, float] = {}
     if evidence is not None:
         prior = within_prior(np.asarray(uncertainties[2].covariance), float(second.x[0]), float(second.x[1]),
@@ -417,19 +551,22 @@ def choose_order(prepared: Prepared, bounds: Sequence[tuple[float, float]] | Non
         mean = (1 - p2) * k1 + p2 * (float(second.x[0]) + prior["shift_k"])
         nearer = abs(float(second.x[0]) - mean) < abs(k1 - mean)
         order = 2 if second.success and p2 > 0.5 and nearer and visible else 1
+    if tested and tested["delta"]["used"]:
+        order = 2 if fibre_fit is not None and fibre_fit.success else order
     return OrderTest(order=order, statistic=float(statistic), threshold=threshold, p_value=p_value,
                      fits={1: first, 2: second}, distances_m=distances, distance_stds_m=stds,
                      coefficient_stds={o: u.std("coefficient") for o, u in uncertainties.items()},
                      coefficient_covariance_2=np.asarray(uncertainties[2].covariance)[:2, :2], evidence=evidence,
-                     prior=prior)
+                     prior=prior, fibre=tested, fibre_fit=fibre_fit if tested and tested["delta"]["used"] else None)
 
 
 def model_evidence(prepared: Prepared, fits: dict[int, np.ndarray], noise: float, fisher: dict[int, np.ndarray],
-                   prior: Sequence[tuple[float, float, float]]) -> Evidence | None:
+                   prior: Sequence[tuple[float, float, float]],
+                   names: Sequence[str] = tuple(FIBRES)) -> Evidence | None:
     """:func:`order_evidence` of ``prepared``: each model's log-likelihood ``A**2 / noise`` (``A`` the compensated
     target's peak, ``noise`` its noise power over the statistic's share: what the likelihood ratio of
     :class:`OrderTest` is made of), its fits and Fisher covariances, under ``prior`` (:func:`coefficient2_prior`
-    of every fibre in the table); ``None`` where a fit is not finite."""
+    of every fibre in the table, or the fibre named: ``names``); ``None`` where a fit is not finite."""
     if not all(np.isfinite(np.asarray(x, dtype=float)).all() for x in fits.values()) or not noise > 0:
         return None
     objectives = {1: prepared.objective(1), 2: prepared.objective(2)}
@@ -437,5 +574,5 @@ def model_evidence(prepared: Prepared, fits: dict[int, np.ndarray], noise: float
     def log_likelihood(order: int) -> Any:
         return lambda x: objectives[order].evaluate(*(float(v) for v in x[:order])).amplitude ** 2 / noise
 
-    evidence = order_evidence({o: log_likelihood(o) for o in (1, 2)}, fits, fisher, prior, names=list(FIBRES))
+    evidence = order_evidence({o: log_likelihood(o) for o in (1, 2)}, fits, fisher, prior, names=list(names))
     return replace(evidence, scale=1.0 / noise)

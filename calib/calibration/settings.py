@@ -78,6 +78,9 @@ class SearchSettings:
         Number of coefficients; ``None``: the data choose (:func:`calib.calibration.order.choose_order`).
     criterion : {"amplitude", "fwhm"}
         What a coefficient is judged by.
+    fiber : str, optional
+        The reference fibre's type, a name of the fibre table (:data:`calib.core.fibres.FIBRES`): its datasheet
+        tolerances become priors on ``k`` and ``k2`` (:func:`calib.calibration.order.choose_order`).
     """
 
     estimator: Estimator
@@ -85,13 +88,15 @@ class SearchSettings:
     bounds: Bounds | None = None
     order: int | None = None
     criterion: str = "amplitude"
+    fiber: str | None = None
 
     @classmethod
     def build(cls, method: str | Estimator = "sweep", *, bounds: Any = None, order: int | None = None,
-              criterion: str = "amplitude", **options: Any) -> SearchSettings:
+              criterion: str = "amplitude", fiber: str | None = None, **options: Any) -> SearchSettings:
         """The search of ``method`` (a name of :data:`estimators.METHODS` with its ``options``, or an estimator
-        object), checked: unknown methods, options, criteria, orders and malformed bounds are refused."""
+        object), checked: unknown methods, options, criteria, orders, fibres and malformed bounds are refused."""
         import estimators
+        from calib.core.fibres import fibre
 
         if isinstance(method, str):
             estimator = estimators.get(method, **options)
@@ -108,8 +113,13 @@ class SearchSettings:
         if criterion != "amplitude" and estimator.name in AMPLITUDE_ONLY:
             raise InputError(f"--criterion {criterion} needs a derivative-free point estimator (sweep, brent, "
                              f"nlopt): {estimator.name} {AMPLITUDE_ONLY[estimator.name]}")
+        if fiber is not None and not isinstance(fiber, str):
+            raise InputError(f"fiber must be a fibre's name, got {type(fiber).__name__}")
+        if fiber is not None and order is not None:
+            raise InputError(f"--fiber {fiber} sets the second coefficient's prior, which a forced --order "
+                             f"{order} overrides: give one of them")
         return cls(estimator=estimator, given=given, bounds=check_search(bounds, order), order=order,
-                   criterion=criterion)
+                   criterion=criterion, fiber=None if fiber is None else fibre(fiber).name)
 
     @property
     def method(self) -> str:

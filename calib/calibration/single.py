@@ -11,10 +11,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from calib.core.budget import Contribution, budget, with_contribution
 from calib.core.capture import Capture
 from calib.core.errors import InputError
 from calib.core.physics import default_bounds
@@ -26,7 +28,7 @@ from calib.pipeline.preparation import Prepared, clock_doubt, prepare
 from calib.pipeline.reference import ClockPhase
 from calib.pipeline.uncertainty import fisher_uncertainty
 
-from .order import OrderTest, choose_order
+from .order import OrderTest, choose_order, delta_of, within_fibre
 from .settings import Bounds, SearchSettings, Settings, check_bounds
 
 if TYPE_CHECKING:
@@ -72,7 +74,37 @@ def calibrate(capture: Capture, method: str | Estimator = "sweep", *, settings: 
     start = time.perf_counter()
     prepared = prepare(capture, settings.prepare, reference_clock=reference_clock)
     result = calibrate_prepared(prepared, settings=settings.search)
+    if settings.prepare.channel_skew_std_s > 0 and math.isfinite(result.distance_m):
+        result = with_skew(result, capture, settings, reference_clock)
     return result.replace(elapsed_s=time.perf_counter() - start)
+
+
+def with_skew(result: CalibrationResult, capture: Capture, settings: Settings,
+              reference_clock: ClockPhase | None = None) -> CalibrationResult:
+    """``result`` with the channels' skew tolerance ``u(s)`` (``channel_skew_std_s``) in its systematic part and
+    budget. The sensitivity ``c = d distance / d s`` is measured, not modelled: the capture calibrated again
+    with the skew taken out ``u(s)`` further (a skew is a chirp ``s mu'/mu`` on the measurement, which the
+    coefficient absorbs in part: on the test bench's accelerating sweep a tenth of a microsecond moves the
+    distance ~1 nm on the end-face clock and ~100 nm on the synthetic one, whose end face carries it too).
+    The response is linear in ``s`` over microseconds, so one step of ``u(s)`` reads it."""
+    u = settings.prepare.channel_skew_std_s
+    shifted = settings.with_prepare(channel_skew_s=settings.prepare.channel_skew_s + u,
+                                    channel_skew_std_s=0.0)
+    twin = calibrate_prepared(prepare(capture, shifted.prepare, reference_clock=reference_clock),
+                              settings=settings.search)
+    # the twin's distance is what is read: its status may differ (a forced clock's test on a skewed capture)
+    sensitivity = (twin.distance_m - result.distance_m) / u
+    if not math.isfinite(sensitivity):
+        return result.with_status(Status.FAILED, f"the skew tolerance's sensitivity could not be measured: the "
+                                                 f"capture with the skew moved by {u:g} s gave no distance "
+                                                 f"({twin.message})")
+    row = Contribution("channel skew tolerance (--channel-skew-std)", u, "s", sensitivity, "B")
+    systematic = math.hypot(result.distance_std_sys_m, row.u_m)
+    total = math.hypot(result.distance_std_stat_m, systematic)
+    return result.replace(distance_std_sys_m=systematic, distance_std_m=total,
+                          uncertainty_budget=with_contribution(result.uncertainty_budget, row),
+                          intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
+                                              result.distance_std_m, result.distance_m, total))
 
 
 def calibrate_prepared(prepared: Prepared, method: str | Estimator = "sweep", *,
@@ -112,8 +144,9 @@ def calibrate_prepared(prepared: Prepared, method: str | Estimator = "sweep", *,
     result, criterion_shift = with_uncertainty(prepared, search, result, replicates)
     scale = prepared.distance_scale(result.coefficient)
     result = result.replace(distance_m=result.distance_m * scale, distance_std_m=result.distance_std_m * scale)
+    noise = noise_contribution(result, search, replicates, order_test)
     result = with_order_choice(result, order_test)
-    result = with_systematic(prepared, result, criterion_shift * scale)
+    result = with_systematic(prepared, result, criterion_shift * scale, noise)
     result = with_targets(prepared, result)
     return with_statuses(prepared, result, order_test)
 
@@ -133,7 +166,7 @@ def decide_order(prepared: Prepared, search: SearchSettings,
     no more than the strategy searches (a status says so, :func:`with_statuses`)."""
     if search.order is not None:
         return search.order, None
-    order_test = order_test or choose_order(prepared, search.bounds)
+    order_test = order_test or choose_order(prepared, search.bounds, fiber=search.fiber)
     return min(order_test.order, search.estimator.max_order), order_test
 
 
@@ -155,7 +188,10 @@ def run_search(prepared: Prepared, search: SearchSettings, order: int, bounds: B
     test's other evaluations, the bounds and the test."""
     objective = prepared.objective(order, search.criterion)
     reuse = order_test is not None and search.is_default_sweep
-    found = order_test.fits[order] if reuse and order_test is not None else search.estimator.minimize(objective, bounds)
+    if reuse and order_test is not None:      # within a named fibre's tight prior: the fit held at its mean
+        found = order_test.fibre_fit if order == 2 and order_test.fibre_fit is not None else order_test.fits[order]
+    else:
+        found = search.estimator.minimize(objective, bounds)
     tested = sum(r.nfev for o, r in order_test.fits.items() if not (reuse and o == order)) if order_test else 0
     return found, objective, tested, bounds, order_test
 
@@ -243,8 +279,12 @@ def with_order_choice(result: CalibrationResult, order_test: OrderTest | None) -
     both models (:class:`calib.calibration.order.OrderTest`)."""
     result = result.replace(coefficient_std_stat=result.coefficient_std, coefficient2_std_stat=result.coefficient2_std)
     order = result.order
+    if order_test is not None and order_test.fibre:
+        result = result.replace(fiber=order_test.fibre, warnings=result.warnings + order_test.fibre["warnings"])
     if order_test is None or order != order_test.order:
         return result
+    if order_test.fibre_used and result.covariance is not None:
+        return with_fibre(result, order_test.fibre)
     result = with_coefficient_spread(result, order_test.coefficient_spread(order))
     result = result.replace(open_covariance=order_test.open_covariance())
     distance, distance_std = order_test.averaged(result.distance_m, result.distance_std_m)
@@ -253,7 +293,43 @@ def with_order_choice(result: CalibrationResult, order_test: OrderTest | None) -
                                               result.distance_std_m, distance, distance_std))
 
 
-def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shift_m: float) -> CalibrationResult:
+def with_fibre(result: CalibrationResult, test: dict[str, Any]) -> CalibrationResult:
+    """``result`` (two coefficients) within a named fibre's priors (:func:`calib.calibration.order.within_fibre`):
+    its coefficients, distance, covariance and stds the posterior's; nothing left to average (one model)."""
+    x = np.array([result.coefficient, result.coefficient2, result.distance_m])
+    covariance = np.asarray(result.covariance, dtype=float)
+    post, cov = within_fibre(x, covariance, test)
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return result.replace(coefficient=float(post[0]), coefficient2=float(post[1]), distance_m=float(post[2]),
+                          covariance=cov, coefficient_std=float(std[0]), coefficient2_std=float(std[1]),
+                          coefficient_std_stat=float(std[0]), coefficient2_std_stat=float(std[1]),
+                          distance_std_m=float(std[2]),
+                          intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
+                                              result.distance_std_m, float(post[2]), float(std[2])))
+
+
+def noise_contribution(result: CalibrationResult, search: SearchSettings, replicates: int,
+                       order_test: OrderTest | None = None) -> Contribution:
+    """The white noise's row of the budget: the chosen model's own distance std at its fit (before what the
+    choice of order adds), from the Fisher information (type A: the noise is the capture's own, measured off the
+    peaks), a posterior's spread, or ``replicates`` noise replicates (``replicates - 1`` degrees of freedom).
+    Within a named fibre's prior, the std with ``delta = k2 - 2 k**2`` held (what the prior's own row leaves)."""
+    if order_test is not None and order_test.fibre_used and result.covariance is not None and result.order == 2:
+        c = np.asarray(result.covariance, dtype=float)
+        _, var_delta, with_delta = delta_of(c, result.coefficient, result.coefficient2)
+        held = c[2, 2] - with_delta[2] ** 2 / var_delta if var_delta > 0 else c[2, 2]
+        scale = result.distance_std_m / math.sqrt(c[2, 2]) if c[2, 2] > 0 else 1.0
+        return Contribution("white noise (Fisher information, k2 - 2 k**2 held)", math.sqrt(max(held, 0.0)) * scale,
+                            kind="A")
+    if search.criterion != "amplitude":
+        return Contribution(f"white noise ({replicates} noise replicates)", result.distance_std_m, kind="A",
+                            dof=replicates - 1)
+    how = "posterior" if result.chain else "Fisher information at the fit"
+    return Contribution(f"white noise ({how})", result.distance_std_m, kind="A")
+
+
+def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shift_m: float,
+                    noise: Contribution | None = None) -> CalibrationResult:
     """``result``'s distance std as the total of its statistical part and the systematic one
     (:meth:`Prepared.systematic_relative`: ``tau_ref``'s, the end-face clock's scale and where the sweep's
     count begins; the criterion's
@@ -269,8 +345,26 @@ def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shi
     # nor a criterion's shift (a large one is no cover for a target the model does not explain)
     reference = math.hypot(result.distance_std_m, scale, leakage)
     fit = {**result.fit_test, "reference_std_m": reference} if result.fit_test else result.fit_test
+    noise = noise or Contribution("white noise", result.distance_std_m, kind="A")
+    choice = math.sqrt(max(result.distance_std_m ** 2 - noise.u_m ** 2, 0.0))
+    tau_ref = prepared.resampled.tau_ref_s
+    noise = replace(noise, standard_uncertainty=min(noise.u_m, result.distance_std_m))
+    rows = [noise,
+            Contribution(f"fibre {result.fiber['name']}'s beta3 tolerance (prior on k2)"
+                         if result.fiber.get("delta", {}).get("used") else
+                         "model order (evidence average over one and two coefficients)", choice),
+            Contribution("reference delay tau_ref (--reference-delay-std)",
+                         prepared.reference_delay_std_relative * tau_ref, "s", result.distance_m / tau_ref),
+            Contribution("end-face clock's scale beyond its polynomial",
+                         prepared.clock_scale_relative() * abs(result.distance_m)),
+            Contribution("where the sweep's count of half cycles begins",
+                         prepared.start_relative(result.coefficient) * abs(result.distance_m)),
+            Contribution("criterion's shift from the amplitude's optimum", criterion_shift_m),
+            Contribution("departure of the target from the model's tone", departure_std(result.fit_test)),
+            Contribution("window leakage of the other peaks (bound / sqrt 3)", prepared.leakage_m()),
+            Contribution("bridged fades of the reference", prepared.bridge_m())]
     return result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
-                          distance_std_m=total, fit_test=fit,
+                          distance_std_m=total, fit_test=fit, uncertainty_budget=budget(rows),
                           intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
                                               result.distance_std_m, result.distance_m, total))
 

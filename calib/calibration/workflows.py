@@ -61,15 +61,15 @@ class Compared(NamedTuple):
 
 
 def compare(prepared: Prepared, *, order: int | None = None, bounds: Sequence[tuple[float, float]] | None = None,
-            steps: int | None = None, fwhm: bool = True) -> Iterator[Compared]:
+            steps: int | None = None, fwhm: bool = True, fiber: str | None = None) -> Iterator[Compared]:
     """Run every strategy (:data:`STRATEGIES`, or :data:`STRATEGIES_ORDER2`) on one prepared capture, in turn.
 
-    ``order=None``: from the data, one test for all (:func:`calib.calibration.order.choose_order`).
-    ``steps`` sets emcee's chain length. With one coefficient and ``fwhm``, the
-    :data:`STRATEGIES_FWHM` follow (the FWHM criterion, with its replicate
+    ``order=None``: from the data, one test for all (:func:`calib.calibration.order.choose_order`; ``fiber``:
+    the reference fibre's name, its priors in the test). ``steps`` sets emcee's chain length. With one
+    coefficient and ``fwhm``, the :data:`STRATEGIES_FWHM` follow (the FWHM criterion, with its replicate
     uncertainty). A generator: each result comes as soon as its search ends.
     """
-    test = choose_order(prepared, bounds) if order is None else None
+    test = choose_order(prepared, bounds, fiber=fiber) if order is None else None
     chosen = test.order if test is not None else order
     runs = [(label, method, options, "amplitude")
             for label, method, options in (STRATEGIES if chosen == 1 else STRATEGIES_ORDER2)]
@@ -80,7 +80,7 @@ def compare(prepared: Prepared, *, order: int | None = None, bounds: Sequence[tu
             options = dict(options, steps=steps)
         start = time.perf_counter()
         result = calibrate_prepared(prepared, method, bounds=bounds, order=order, order_test=test,
-                                    criterion=criterion, **options)
+                                    criterion=criterion, fiber=fiber, **options)
         yield Compared(label, result.replace(elapsed_s=time.perf_counter() - start))
 
 

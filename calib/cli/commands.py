@@ -47,7 +47,7 @@ def _preparation_kwargs(args: argparse.Namespace) -> dict:
     return dict(clock=args.clock, density=args.density, window=args.window, fiber_range_m=args.fiber_range_m,
                 target_range_m=args.target_range_m, half_width_bins=args.half_width_bins,
                 reference_delay_std_s=args.reference_delay_std_s, channel_skew_s=args.channel_skew_s,
-                peak_map=peak_map)
+                channel_skew_std_s=args.channel_skew_std_s, peak_map=peak_map)
 
 
 def _hints(args: argparse.Namespace) -> dict:
@@ -68,6 +68,7 @@ def _estimator_options(args: argparse.Namespace) -> dict:
 def _settings(args: argparse.Namespace) -> Settings:
     """The calibration's settings from the command's options, built and checked once, before any file is read."""
     return Settings.build(args.method, bounds=split_bounds(args.bounds), order=args.order, criterion=args.criterion,
+                          fiber=getattr(args, "fiber", None),
                           sweeps=getattr(args, "sweeps", "auto"), sweep_index=getattr(args, "sweep_index", None),
                           **_preparation_kwargs(args), **_estimator_options(args))
 
@@ -122,6 +123,8 @@ def _calibrate_joint(args: argparse.Namespace) -> int:
     paths = ([args.capture] if args.capture else []) + list(args.joint)
     if args.save:
         raise InputError("--save stores one capture's calibration; a joint calibration's record is its --json")
+    if getattr(args, "fiber", None):
+        raise InputError("--fiber sets the priors of one capture's order test; a joint calibration takes --order")
     captures = [_load(path, args)[0] for path in paths]
     result = calibrate_joint(captures, labels=[str(p) for p in paths], order=args.order,
                              bounds=split_bounds(args.bounds), **_preparation_kwargs(args))
@@ -193,7 +196,7 @@ def _compare(args: argparse.Namespace) -> int:
         print(COMPARE_HEADER)
     worst = EXIT_OK
     for label, result in compare(prepared, order=args.order, bounds=split_bounds(args.bounds), steps=args.steps,
-                                 fwhm=args.fwhm):
+                                 fwhm=args.fwhm, fiber=args.fiber):
         if not result.success:
             worst = EXIT_UNSUCCESSFUL
         if args.json:
@@ -350,7 +353,7 @@ def _report(args: argparse.Namespace) -> int:
     shown.update(layout.record(), **options)
     inputs = [(str(path), sha256(path)) for path in args.captures]
     index = write_report(args.output, prepared, result, repeats=repeats, inputs=inputs, settings=shown,
-                         title=str(args.captures[0]), version=installed_version())
+                         title=str(args.captures[0]), version=installed_version(), instrument=args.instrument)
     _said(f"wrote {index}")
     return EXIT_OK if result.success else EXIT_UNSUCCESSFUL
 
@@ -454,6 +457,8 @@ def _demo(args: argparse.Namespace) -> int:
     from calib.sim.simulate import simulate
 
     scene = load_scene(args.scene)
+    if args.fiber is None and scene.reference.fiber is not None:      # the scene names its reference fibre
+        args.fiber = scene.reference.fiber
     settings = _settings(args)
     if not args.json:
         _said(f"simulating {scene.name}: {scene.n_samples:,} samples a channel at {scene.fs_hz / 1e6:g} MHz ...")

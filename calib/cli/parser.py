@@ -158,6 +158,8 @@ def _report_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("captures", nargs="+", help="capture files (several: a table of each and repeat statistics)")
     p.add_argument("-o", "--output", required=True, metavar="PAGE.html",
                      help="the page to write (a directory: DIR/index.html)")
+    p.add_argument("--instrument", default="", metavar="NAME",
+                   help="the instrument calibrated, as the certificate's uncertainty table names it")
     add_capture_options(p)
     _add_calibration_options(p, json_option=False)
 
@@ -333,7 +335,17 @@ def _add_calibration_options(p: argparse.ArgumentParser, *, json_option: bool = 
         p.add_argument("-o", "--output", help="also write the JSON record to this file (atomically)")
 
 
+def _fibre_name(value: str) -> str:
+    from calib.core.fibres import fibre
+
+    try:
+        return fibre(value).name
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _add_preparation_options(p: argparse.ArgumentParser) -> None:
+    from calib.core.fibres import FIBRES
     from calib.dsp.spectrum import WINDOWS
     from calib.pipeline.compensation import CLOCKS
     from calib.pipeline.objective import CRITERIA
@@ -343,6 +355,9 @@ def _add_preparation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--order", type=int, choices=(1, 2),
                    help="coefficients to search (2: third-order dispersion; default: the data choose, by a "
                         "likelihood-ratio test)")
+    p.add_argument("--fiber", metavar="NAME", type=_fibre_name,
+                   help="the reference fibre's type in the fibre table (" + ", ".join(FIBRES) + "): its datasheet "
+                        "tolerances become priors on k and k2, and a coefficient outside them a warning")
     p.add_argument("--criterion", default="amplitude", choices=CRITERIA,
                    help="what a coefficient is judged by: the compensated peak's amplitude (the paper's peak "
                         "variation; closed-form uncertainty) or its FWHM (uncertainty from 24 noise replicates: "
@@ -362,6 +377,9 @@ def _add_preparation_options(p: argparse.ArgumentParser) -> None:
                    help="known lag of the measurement channel behind the reference (s; a cable, a filter's "
                         "latency), taken out before resampling and stored in the calibration file; one capture "
                         "cannot see it")
+    p.add_argument("--channel-skew-std", type=float, default=0.0, dest="channel_skew_std_s", metavar="S",
+                   help="standard uncertainty of that lag (s): its effect on the distance is measured (the capture "
+                        "calibrated once more with the skew moved by S) and joins the uncertainty budget")
     p.add_argument("--peak-map", metavar="CAL.json",
                    help="a stored calibration of the same instrument: its end face is matched first (its fibre does "
                         "not move), the roles listed with the match")

@@ -151,6 +151,15 @@ class CalibrationResult:
     reference_extent : dict
         Where the clock runs in the record (:meth:`calib.pipeline.reference.ClockPhase.extent`): ``start_s``,
         ``stop_s``, ``record_s``, ``kept_fraction``. Only that stretch is calibrated on.
+    fiber : dict
+        With ``fiber`` named: its priors on ``|k|`` and ``delta = k2 - 2 k**2``, each with the capture's value, its
+        ``z`` and ``p_value`` and whether it was ``used`` (:func:`calib.calibration.order.fibre_test`).
+    warnings : list of str
+        What a user should know that leaves the status a success: a coefficient outside its fibre's prior.
+    uncertainty_budget : dict
+        The distance's GUM budget (:func:`calib.core.budget.budget`): each contribution with its input's
+        standard uncertainty, sensitivity coefficient and share; ``combined_m`` (``distance_std_m``),
+        ``dof_effective`` and ``expanded_m`` at ``coverage_factor`` 2.
     order_test : dict
         When the order came from the data: the likelihood-ratio ``statistic``, its ``threshold`` and
         ``p_value``, the order ``chosen`` and each order's fit (:func:`calib.calibration.order.choose_order`).
@@ -216,6 +225,9 @@ class CalibrationResult:
     reference_hops: list[dict[str, Any]] = field(default_factory=list)
     reference_bridges: list[dict[str, Any]] = field(default_factory=list)
     reference_extent: dict[str, float] = field(default_factory=dict)
+    fiber: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    uncertainty_budget: dict[str, Any] = field(default_factory=dict)
 
     @property
     def success(self) -> bool:
@@ -278,6 +290,12 @@ class CalibrationResult:
                 lines.append(f"order        {result.order}: likelihood ratio of two coefficients against one "
                              f"{test['statistic']:.1f} ({'>' if test['chosen'] == 2 else '<='} {test['threshold']:g}, "
                              f"p = {test['p_value']:.2g})")
+        if result.fiber:
+            rows = [f"{label} {result.fiber[key]['z']:+.2f} sigma"
+                    + ("" if result.fiber[key]["used"] else " (not used)")
+                    for key, label in (("k", "|k|"), ("delta", "k2 - 2k^2"))]
+            lines.append(f"fibre        {result.fiber['name']}'s datasheet priors: {', '.join(rows)} from them")
+        lines += [f"warning      {w}" for w in result.warnings]
         extent = result.reference_extent
         if extent:
             lines.append(f"clock        {extent['start_s']:.4g}-{extent['stop_s']:.4g} s of the record's "
@@ -305,6 +323,9 @@ class CalibrationResult:
             nearest = cast(list[float], ranges)[0]
             lines.append(f"{'distance error (um)':22}{(result.uncompensated_distance_m - nearest) * UM:14.3f}"
                          f"{(result.distance_m - nearest) * UM:14.3f}")
+        from calib.core.budget import budget_lines
+
+        lines += budget_lines(result.uncertainty_budget)
         timings = ", ".join(f"{k} {v:.3f}" for k, v in result.timings_s.items())
         lines.append(f"elapsed      {result.elapsed_s:.3f} s ({timings})")
         return "\n".join(lines)

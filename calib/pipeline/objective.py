@@ -181,6 +181,9 @@ class Objective:
         capture's record, which the model is built from, alive).
     criterion : {"amplitude", "fwhm"}
         What a coefficient is judged by (:data:`CRITERIA`).
+    offset : float
+        What a one-coefficient model adds to its tied second coefficient, ``k2 = 2 k**2 + offset``: 0, or a named
+        fibre's ``beta3`` (:func:`calib.core.physics.coefficient2_offset`).
     history : list of Evaluation
     elapsed_s : float
         Time spent in :meth:`evaluate`.
@@ -190,6 +193,7 @@ class Objective:
     order: int = 1
     posterior: Callable[[int], object] | None = None
     criterion: str = "amplitude"
+    offset: float = 0.0
     history: list[Evaluation] = field(default_factory=list)
     elapsed_s: float = 0.0
 
@@ -203,10 +207,11 @@ class Objective:
         return len(self.history)
 
     def evaluate(self, k: float, k2: float | None = None) -> Evaluation:
-        """The objective at ``(k, k2)``; ``k2`` omitted: the one-coefficient model's, ``2 k**2``."""
+        """The objective at ``(k, k2)``; ``k2`` omitted: the one-coefficient model's, ``2 k**2`` (and the
+        :attr:`offset`)."""
         start = time.perf_counter()
         k = float(k)
-        k2 = tied_coefficient2(k) if k2 is None else float(k2)
+        k2 = tied_coefficient2(k) + self.offset if k2 is None else float(k2)
         rounds = FWHM_REPORT_ROUNDS if self.criterion == "amplitude" else FWHM_CRITERION_ROUNDS
         amplitude, fwhm, distance = evaluate_peak(self.problem, k, k2, fwhm_rounds=rounds,
                                                   with_fwhm="later" if self.criterion == "amplitude" else True)
@@ -249,7 +254,8 @@ class Objective:
         with float64():
             problem = self.problem.as_xp(jnp)
         single = _jitted_amplitude()
-        return lambda k, k2=None: single(problem, k, tied_coefficient2(k) if k2 is None else k2)
+        offset = self.offset
+        return lambda k, k2=None: single(problem, k, tied_coefficient2(k) + offset if k2 is None else k2)
 
 
 def jax_amplitude(problem: AirProblem, k: Array, k2: Array = 0.0) -> Array:

@@ -144,6 +144,8 @@ class Prepared:
         Every peak with its role and the evidence (:func:`calib.pipeline.peaks.choose_peaks`).
     reference_delay_std_relative : float
         ``tau_ref``'s relative uncertainty, as given (every distance is proportional to it).
+    channel_skew_std_s : float
+        The standard uncertainty of the channels' skew, as given (:func:`calib.calibration.single.with_skew`).
     half_width_bins : float or None
         The band half width asked for (``None``: from the peak spacing).
     capture : Capture or None
@@ -167,6 +169,7 @@ class Prepared:
     reference_delay_std_relative: float = 0.0
     half_width_bins: float | None = None
     capture: Capture | None = field(default=None, repr=False, compare=False)
+    channel_skew_std_s: float = 0.0
 
     def _rows(self) -> list[tuple[str, str]]:
         """What a notebook shows of a preparation: the record, the clock, the peaks, the noise."""
@@ -222,9 +225,11 @@ class Prepared:
         """The primary target's distance beyond the end face on the reference-resampled axis (no compensation)."""
         return self.target.range_m - self.fiber.range_m
 
-    def objective(self, order: int = 1, criterion: str = "amplitude") -> Objective:
-        """The search's objective on the primary target: ``order`` coefficients, judged by ``criterion``."""
-        return Objective(self.problem, order=order, posterior=self.posterior_model, criterion=criterion)
+    def objective(self, order: int = 1, criterion: str = "amplitude", *, offset: float = 0.0) -> Objective:
+        """The search's objective on the primary target: ``order`` coefficients, judged by ``criterion``; one
+        coefficient's tied ``k2`` is ``2 k**2 + offset`` (:attr:`Objective.offset`)."""
+        return Objective(self.problem, order=order, posterior=self.posterior_model, criterion=criterion,
+                         offset=offset)
 
     def posterior_model(self, order: int = 1) -> PosteriorModel:
         """The posterior model of the primary target on the prepared clock (:mod:`calib.pipeline.likelihood`)."""
@@ -318,8 +323,12 @@ class Prepared:
     def own_relative(self, coefficient: float = 0.0) -> float:
         """The part of :meth:`systematic_relative` that is this capture's own, not ``tau_ref``'s (which the
         sweeps of one record share): the end-face clock's scale and where the count begins."""
-        clock = self.separated.fiber_start_excess() if self.problem.clock == "end-face" else 0.0
-        return math.hypot(clock, self.start_relative(coefficient))
+        return math.hypot(self.clock_scale_relative(), self.start_relative(coefficient))
+
+    def clock_scale_relative(self) -> float:
+        """The end-face clock's scale beyond its polynomial, a fraction of the distance
+        (:meth:`calib.pipeline.separation.Separated.fiber_start_excess`); 0 on the synthetic clock."""
+        return self.separated.fiber_start_excess() if self.problem.clock == "end-face" else 0.0
 
     def start_relative(self, coefficient: float) -> float:
         """The distance's relative std from where the clock's count of half cycles begins
@@ -428,6 +437,9 @@ class PrepareSettings:
     channel_skew_s : float
         A known lag of the measurement channel behind the reference (s), taken out before resampling
         (:func:`calib.pipeline.reference.resample_measurement`); 0 by default, as one capture cannot see it.
+    channel_skew_std_s : float
+        The standard uncertainty of that lag (s): a systematic part of every distance on a sweep whose speed
+        changes, in the budget (:func:`calib.calibration.single.with_skew`).
     peak_map : tuple of (float, str)
         The instrument's reflections, ``(range m, role)``, from a stored calibration: its end face is matched
         first, unless ``fiber_range_m`` is given (:func:`calib.pipeline.peaks.match_peak_map`).
@@ -442,6 +454,7 @@ class PrepareSettings:
     reference_delay_std_s: float = 0.0
     step: int | None = None
     channel_skew_s: float = 0.0
+    channel_skew_std_s: float = 0.0
     peak_map: tuple[tuple[float, str], ...] = ()
 
     def __post_init__(self) -> None:
@@ -453,8 +466,10 @@ class PrepareSettings:
         check_window(self.window)
         if not math.isfinite(self.channel_skew_s):
             raise InputError(f"channel_skew_s must be finite (s), got {self.channel_skew_s}")
-        if not (math.isfinite(self.reference_delay_std_s) and self.reference_delay_std_s >= 0):
-            raise InputError(f"reference_delay_std_s must be >= 0 (s), got {self.reference_delay_std_s}")
+        for name in ("reference_delay_std_s", "channel_skew_std_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise InputError(f"{name} must be >= 0 (s), got {value}")
         check_choice(self.clock, ("auto",) + CLOCKS, "clock")
 
 
@@ -560,7 +575,8 @@ def prepare_resampled(resampled: ReferenceResampled, settings: PrepareSettings) 
                     targets=(primary, *others), problem=problem, range_per_cycle_m=range_per_cycle, window=window,
                     noise_fiber=noise_fiber, timings_s=timings, density=settings.density, clock_test=clock_test,
                     ambiguity=choice.ambiguity, peak_roles=choice.roles, half_width_bins=half_width_bins,
-                    reference_delay_std_relative=settings.reference_delay_std_s / resampled.tau_ref_s)
+                    reference_delay_std_relative=settings.reference_delay_std_s / resampled.tau_ref_s,
+                    channel_skew_std_s=settings.channel_skew_std_s)
 
 
 def clock_doubt(prepared: Prepared) -> str:

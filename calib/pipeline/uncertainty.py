@@ -30,7 +30,7 @@ Distances refer to the sweep start (``n = 0``), where ``tau_ref`` is known.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -281,3 +281,30 @@ def fisher_covariance(*, size: int, order: int, kappa: float, carrier: float, ra
     # each subsampled point stands for `stride` samples of white noise: variance / stride
     scale = 1.0 / stride
     return scale * (phase_var_target * a_t @ second @ a_t.T + phase_var_fiber * a_f @ second @ a_f.T)
+
+
+def finite_hessian(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """The Hessian of ``f`` at ``x`` by central differences of steps ``h`` (one per coordinate): ``f`` takes a
+    batch of points ``(m, d)`` and returns their values ``(m,)``, so that every point is evaluated in one call
+    (``1 + 2 d**2`` of them). What Laplace's approximation reads the curvature of a log-likelihood from
+    (:func:`calib.calibration.order.order_evidence`, the emcee estimator's proposal)."""
+    x = np.asarray(x, dtype=float)
+    h = np.asarray(h, dtype=float)
+    d = x.size
+    eye = np.diag(h)
+    points = [x]
+    for i in range(d):
+        points += [x + eye[i], x - eye[i]]
+        for j in range(i):
+            points += [x + eye[i] + eye[j], x + eye[i] - eye[j], x - eye[i] + eye[j], x - eye[i] - eye[j]]
+    values = np.asarray(f(np.array(points)), dtype=float)
+    f0, at = values[0], 1
+    hessian = np.empty((d, d))
+    for i in range(d):
+        hessian[i, i] = (values[at] - 2 * f0 + values[at + 1]) / h[i] ** 2
+        at += 2
+        for j in range(i):
+            pp, pm, mp, mm = values[at:at + 4]
+            hessian[i, j] = hessian[j, i] = (pp - pm - mp + mm) / (4 * h[i] * h[j])
+            at += 4
+    return hessian

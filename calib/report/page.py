@@ -37,6 +37,33 @@ def _data_uri(fig: Figure) -> str:
     return "data:image/png;base64," + base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
+def certificate(result: CalibrationResult, *, instrument: str = "", inputs: Sequence[tuple[str, str]] = (),
+                date: str = "") -> str:
+    """The distance's uncertainty budget as the table a calibration certificate carries (JCGM 100:2008, section 7):
+    the measurand, the instrument, the inputs with their sha256 and the date; each contribution's standard
+    uncertainty, sensitivity coefficient, contribution, share, type and degrees of freedom; the combined and
+    expanded uncertainties. Empty where the result has no budget."""
+    record = result.uncertainty_budget
+    if not record:
+        return ""
+    head = [("measurand", "distance of the target beyond the fibre end face (air range, m)"),
+            ("instrument", instrument or "not named (calib report --instrument NAME)"), ("date (UTC)", date)]
+    head += [(f"input {i + 1}", f"{Path(name).name}  sha256 {digest}") for i, (name, digest) in enumerate(inputs)]
+    head += [("result", f"d = {result.distance_m:.9f} m, U = {record['expanded_m'] * UM:.3f} µm "
+                        f"(k = {record['coverage_factor']:g}, about 95 %)")]
+    rows = [(r["name"], f"{r['standard_uncertainty']:.4g} {r['unit']}",
+             f"{r['sensitivity']:.4g} {r['sensitivity_unit']}", f"{r['u_m'] * 1e9:.2f}", f"{100 * r['share']:.1f} %",
+             r["type"], "∞" if r["dof"] is None else f"{r['dof']:g}") for r in record["contributions"]]
+    dof = record["dof_effective"]
+    rows += [("combined standard uncertainty u_c", "", "", f"{record['combined_m'] * 1e9:.2f}", "100 %", "",
+              "∞" if dof is None else f"{dof:.3g}"),
+             (f"expanded uncertainty U = {record['coverage_factor']:g} u_c", "", "",
+              f"{record['expanded_m'] * 1e9:.2f}", "", "", "")]
+    return ("<h2>Uncertainty budget (JCGM 100:2008)</h2>" + html_table(head)
+            + html_table(rows, header=["input quantity", "u(x_i)", "c_i", "u_i (nm)", "share", "type",
+                                       "degrees of freedom"]))
+
+
 def report_path(output: str | os.PathLike) -> Path:
     """The page's path: ``output`` itself when it names an ``.html`` file, else ``output/index.html``."""
     out = Path(output)
@@ -45,12 +72,14 @@ def report_path(output: str | os.PathLike) -> Path:
 
 def write_report(output: str | os.PathLike, prepared: Prepared, result: CalibrationResult, *,
                  repeats: Sequence[Mapping[str, Any]] = (), inputs: Sequence[tuple[str, str]] = (),
-                 settings: Mapping[str, Any] | None = None, title: str = "", version: str = "") -> Path:
+                 settings: Mapping[str, Any] | None = None, title: str = "", version: str = "",
+                 instrument: str = "") -> Path:
     """Write the page to :func:`report_path` ``(output)``; returns its path.
 
     ``inputs``: ``(file name, sha256)`` of each capture; ``repeats``: the rows
     of :func:`calib.calibration.workflows.repeat_rows` (one per capture); ``settings``:
-    the options the calibration ran with.
+    the options the calibration ran with; ``instrument``: its name on the certificate's uncertainty table
+    (:func:`certificate`).
     """
     plt = pyplot()
     figures = []
@@ -116,6 +145,7 @@ td{{padding-right:1em}} img{{max-width:100%}} pre{{background:#f4f4f4;padding:1e
 <body><h1>Calibration report</h1><p>{html.escape(title)}</p>
 <div class="provenance">{html_table(provenance)}</div>
 <h2>Result</h2>{html_table(rows)}
+{certificate(result, instrument=instrument, inputs=inputs, date=now)}
 {captures}
 {images}
 <h2>Record</h2><pre>{record}</pre></body></html>

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 from calib.core import physics
 from calib.core.errors import InputError
+from calib.core.fibres import fibre
 from calib.core.physics import C_M_PER_S, RECTANGULAR_FWHM_BINS
 
 if TYPE_CHECKING:
@@ -189,6 +190,10 @@ class Reference:
         Beat amplitude of the reference channel (detector units).
     phase_rad : float
         Constant phase of the reference beat (rad).
+    fiber : str, optional
+        The fibre's type in the fibre table (:data:`calib.core.fibres.FIBRES`): where the scene gives no
+        ``beta2_s2_per_m`` or ``beta3_s3_per_m`` they are the table's nominal values, and ``calib demo``
+        calibrates with its priors (``--fiber``).
     """
 
     tau_ref_s: float
@@ -197,8 +202,11 @@ class Reference:
     beta3_s3_per_m: float = 0.0
     amplitude: float = 1.0
     phase_rad: float = 0.0
+    fiber: str | None = None
 
     def __post_init__(self) -> None:
+        if self.fiber is not None:
+            object.__setattr__(self, "fiber", fibre(str(self.fiber)).name)
         _require(self.tau_ref_s > 0, "reference.tau_ref_s must be positive (s)")
         _require(self.vg_m_per_s > 0, "reference.vg_m_per_s must be positive (m/s)")
         _require(self.amplitude > 0, "reference.amplitude must be positive")
@@ -581,7 +589,7 @@ def scene_from_dict(data: dict[str, Any], *, source: str = "scene") -> Scene:
         return Scene(
             name=data.pop("name", source),
             sweep=_build(Sweep, sweep, "sweep"),
-            reference=_build(Reference, reference, "reference"),
+            reference=_build(Reference, _with_fibre(reference), "reference"),
             reflectors=tuple(_build(Reflector, r, "reflectors") for r in reflectors),
             noise=_build(Noise, noise, "noise"),
             imperfections=_build(Imperfections, imperfections, "imperfections"),
@@ -591,6 +599,14 @@ def scene_from_dict(data: dict[str, Any], *, source: str = "scene") -> Scene:
         raise InputError(f"{source}: missing table or key {exc}") from None
     except InputError as exc:
         raise InputError(f"{source}: {exc}") from None
+
+
+def _with_fibre(table: Any) -> Any:
+    """A ``[reference]`` table with the dispersion of its ``fiber`` (the table's nominal) where it gives none."""
+    if not isinstance(table, dict) or table.get("fiber") is None:
+        return table
+    f = fibre(str(table["fiber"]))
+    return {"beta2_s2_per_m": f.beta2_s2_per_m, "beta3_s3_per_m": f.beta3_s3_per_m, **table}
 
 
 def _check_keys(cls: type, table: dict, where: str) -> dict:
