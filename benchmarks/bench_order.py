@@ -1,6 +1,12 @@
 """Is k right within its stated std when the data choose the order? Pulls over seeds, with beta3 in the fibre.
 
     python benchmarks/bench_order.py [--seeds 40] [--snr-db 10] [--beta3 0,0.6e-40,1.2e-40,3e-40] [--measure 1.8]
+    python benchmarks/bench_order.py --grid [--seeds 60]
+
+``--grid``: the honesty grid of the order by evidence (tests/realistic.py's ``honesty_row``, the slow test
+``test_the_default_is_honest_over_the_grid``): default settings at -10, 0, +10 and +20 dB per sample, without
+and with standard fibre's beta3, on the small instrument (2 s sweeps): one-sigma coverage of the distance and
+of k, stated std over RMS error, and the RMS against the oracle's (the truth's order forced).
 
 A short instrument (100 m reference, end face 2 m, target 1 m) built with plain numpy
 (tests/realistic.py), default settings: the order test is undecided there, the case where the
@@ -25,7 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
 
 import calib  # noqa: E402
-from realistic import Instrument, build  # noqa: E402
+from realistic import SMALL, Instrument, build, honesty_line, honesty_row  # noqa: E402
 
 
 def rms(x) -> float:
@@ -39,7 +45,14 @@ def main(argv=None) -> int:
     parser.add_argument("--snr-db", type=float, default=10.0)
     parser.add_argument("--beta3", default="0,0.6e-40,1.2e-40,3e-40", help="the fibre's beta3 values (s^3/m)")
     parser.add_argument("--measure", type=float, help="also measure a target at this range (m) with each calibration")
+    parser.add_argument("--grid", action="store_true", help="the honesty grid (4 SNRs, with and without beta3)")
     args = parser.parse_args(argv)
+    if args.grid:
+        for beta3 in (0.0, 1.3e-40):
+            for snr in (-10.0, 0.0, 10.0, 20.0):
+                row = honesty_row(SMALL.with_(target_snr_db=snr, beta3_s3_per_m=beta3), args.seeds)
+                print(honesty_line(snr, beta3, row), flush=True)
+        return 0
     base = Instrument(end_face=(2.0, 1.0), targets=((1.0, 0.6),), target_snr_db=args.snr_db)
     print(f"100 m reference, end face 2 m, target 1 m at {args.snr_db:g} dB, {args.seeds} seeds, default settings")
     for beta3 in (float(b) for b in args.beta3.split(",")):

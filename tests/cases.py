@@ -218,6 +218,12 @@ def check(case: Case, scene, result) -> None:
         assert len(measured) == len(truth_d), (case.name, measured)
         for m, t in zip(measured, truth_d):
             assert abs(m - t) < case.distance_m, (case.name, m, t)
+    if result.success:      # the rule of every result, noise-free or not: right within 3 stated sigma + 50 nm
+        measured = sorted(t["distance_m"] for t in result.targets)
+        stds = [t["distance_std_m"] for t in sorted(result.targets, key=lambda t: t["distance_m"])]
+        if len(measured) == len(truth_d):
+            for m, s, t in zip(measured, stds, truth_d):
+                assert abs(m - t) < 3 * s + 50e-9, (case.name, m - t, s)
     if case.sigmas is not None:
         assert abs(result.distance_m - truth_d[-1]) < case.sigmas * result.distance_std_m, (
             case.name, result.distance_m, result.distance_std_m)

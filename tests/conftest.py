@@ -13,6 +13,21 @@ import serving
 
 jax.config.update("jax_enable_x64", True)
 
+_approx = pytest.approx
+
+
+def _no_default_absolute_tolerance(expected, rel=None, abs=None, nan_ok=False):
+    """``pytest.approx`` without its default absolute tolerance of 1e-12, which is larger than every coefficient
+    (~1e-11 and ~1e-19 per sample) and every std of a distance (~1e-9 m) these tests compare: with it a
+    comparison of such values could not fail. A tolerance absolute or relative is given, or it is 1e-6
+    relative."""
+    if abs is None:
+        return _approx(expected, rel=1e-6 if rel is None else rel, abs=0.0, nan_ok=nan_ok)
+    return _approx(expected, rel=rel, abs=abs, nan_ok=nan_ok)
+
+
+pytest.approx = _no_default_absolute_tolerance
+
 settings.register_profile("ci", derandomize=True, deadline=None, max_examples=30,
                           suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile("ci")

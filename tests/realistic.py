@@ -167,3 +167,43 @@ def build(inst: Instrument, *, rng=0) -> calib.Capture:
         measurement = np.clip(np.round(measurement / lsb), -top, top - 1).astype(np.int32)
     return calib.Capture(reference=reference, measurement=measurement, fs=inst.fs_hz,
                          reference_delay_s=inst.tau_ref_s)
+
+
+SMALL = Instrument(end_face=(2.0, 1.0), targets=((1.0, 0.6),))
+"""The small instrument of the honesty rows: a 100 m reference, the end face at 2 m and a target 1 m beyond it,
+2 s sweeps (benchmarks/bench_order.py, tests/test_order.py)."""
+
+
+def honesty_row(inst: Instrument, seeds: int, *, first: int = 100, oracle: bool = True, **options) -> dict:
+    """Default settings (or ``options``) over ``seeds`` captures of ``inst``: one-sigma coverage of the distance
+    and of ``k``, the mean stated distance std over the RMS error, and with ``oracle`` the RMS error of the
+    truth's model forced (``order=2`` with ``beta3``, else 1) on the same captures."""
+    rows = []
+    for seed in range(first, first + seeds):
+        capture = build(inst, rng=seed)
+        r = calib.calibrate(capture, **options)
+        o = calib.calibrate(capture, order=2 if inst.beta3_s3_per_m else 1) if oracle else None
+        rows.append((r.success, r.order, r.distance_m - inst.distance_m, r.distance_std_m,
+                     r.coefficient - inst.coefficient, r.coefficient_std,
+                     (o.distance_m - inst.distance_m) if o is not None else np.nan))
+    a = np.array(rows, dtype=float)
+    ok = a[:, 0] > 0
+    e, s, ke, ks, oe = (a[ok, i] for i in (2, 3, 4, 5, 6))
+    rms = float(np.sqrt(np.mean(e ** 2)))
+    out = {"seeds": seeds, "succeeded": int(ok.sum()), "order2": float(np.mean(a[ok, 1] == 2)),
+           "distance_coverage": float(np.mean(np.abs(e) < s)), "k_coverage": float(np.mean(np.abs(ke) < ks)),
+           "stated_over_rms": float(np.mean(s) / rms), "rms_m": rms}
+    if oracle:
+        out["oracle_rms_m"] = float(np.sqrt(np.mean(oe ** 2)))
+        out["over_oracle"] = rms / out["oracle_rms_m"]
+    return out
+
+
+def honesty_line(snr_db: float, beta3: float, row: dict) -> str:
+    """One printed row of :func:`honesty_row`."""
+    text = (f"beta3 {beta3:.1e} {snr_db:+5.1f} dB: {row['succeeded']}/{row['seeds']} succeeded, order 2 in "
+            f"{row['order2']:.2f}; coverage distance {row['distance_coverage']:.2f}, k {row['k_coverage']:.2f}; "
+            f"stated/RMS {row['stated_over_rms']:.2f}; RMS {row['rms_m'] * 1e9:.1f} nm")
+    if "over_oracle" in row:
+        text += f", oracle {row['oracle_rms_m'] * 1e9:.1f} nm ({row['over_oracle']:.2f}x)"
+    return text

@@ -145,7 +145,7 @@ def test_fisher_covariance_equals_the_explicit_least_squares_rows(order, clock, 
         fast, slow = fisher_covariance(**args), explicit(**args)
         assert fast.shape == slow.shape == (order + 1, order + 1)
         assert np.allclose(fast, slow, rtol=rel, atol=rel * np.sqrt(np.outer(np.diag(slow), np.diag(slow))).max())
-        assert np.allclose(np.sqrt(np.diag(fast)), np.sqrt(np.diag(slow)), rtol=rel)
+        assert np.allclose(np.sqrt(np.diag(fast)), np.sqrt(np.diag(slow)), rtol=rel, atol=0)
 
 
 @pytest.mark.slow

@@ -260,7 +260,8 @@ def test_the_evidence_by_laplace_is_the_integral_of_the_likelihood(snr_db, beta3
     c = jacobian @ evidence.covariances[2] @ jacobian.T
     delta0, sd = k2 - tied_coefficient2(k), math.sqrt(c[1, 1])
     slope, sk = c[0, 1] / c[1, 1], math.sqrt(c[0, 0] - c[0, 1] ** 2 / c[1, 1])
-    prior = coefficient2_prior(prepared.resampled.tau_ref_s)
+    # the prior the test used: each fibre's odds its beta2's likelihood of the one-coefficient fit's |k|
+    prior = coefficient2_prior(prepared.resampled.tau_ref_s, k=k1, var_k=test.coefficient_stds[1] ** 2)
     deltas = np.unique(np.concatenate([delta0 + sd * np.linspace(-9, 9, 91)]
                                       + [m + s * np.linspace(-8, 8, 41) for _, m, s in prior]))
     density = sum(w * np.exp(-0.5 * ((deltas - m) / s) ** 2) / (math.sqrt(2 * math.pi) * s) for w, m, s in prior)
@@ -418,3 +419,45 @@ def test_the_posterior_within_a_fibre_is_the_gaussian_conditional():
     scale = np.sqrt(np.diag(direct_cov))
     assert np.all(np.abs(post - direct) <= 1e-3 * scale), (post - direct) / scale
     assert np.allclose(cov / np.outer(scale, scale), direct_cov / np.outer(scale, scale), rtol=0, atol=2e-3)
+
+
+@pytest.mark.parametrize("beta3", [0.0, 1.3e-40], ids=["no beta3", "standard fibre's beta3"])
+def test_the_default_is_honest_over_sixty_seeds(beta3):
+    """Default settings, 60 seeds at 10 dB per sample on the small instrument (2 s sweeps), without and with
+    standard fibre's beta3: the truth within one stated sigma in 55-85 % of them, distance and k, and the mean
+    stated distance std within 0.8-1.3 of the RMS error. Measured 2026-12-24: 0.73 / 0.70 / 1.12 without
+    beta3, 0.62 / 0.63 / 0.89 with: a std 1.5 times too large or too small leaves the last range."""
+    realistic = _realistic()
+    row = realistic.honesty_row(realistic.SMALL.with_(target_snr_db=10.0, beta3_s3_per_m=beta3), 60, oracle=False)
+    assert row["succeeded"] == 60, row
+    assert 0.55 <= row["distance_coverage"] <= 0.85, row
+    assert 0.55 <= row["k_coverage"] <= 0.85, row
+    assert 0.8 <= row["stated_over_rms"] <= 1.3, row
+
+
+# the rows where the default's RMS exceeds 1.25 times the oracle's, and why (docs/uncertainty.md): without beta3
+# (no real fibre) at 10 and 20 dB, the table's fibres whose beta2 the capture's k matches (G.652, PM1550 and
+# HI1060 at 1060 nm, whose |beta2| is 22.6 ps^2/km too) put delta 1.6-5 sigma from 0, so the evidence is not
+# decisive and the average leans towards their beta3; measured 1.60 at both
+GRID_OVER_ORACLE = {(0.0, 10.0): 1.8, (0.0, 20.0): 1.8}
+
+
+@pytest.mark.slow
+def test_the_default_is_honest_over_the_grid(capsys):
+    """60 seeds at -10, 0, +10 and +20 dB per sample, without and with standard fibre's beta3, default settings:
+    distance and k coverage within 55-85 % (k within 55-95 % at 20 dB without beta3: measured 0.92, the
+    coefficient's spread cautious there), stated std over RMS error within 0.75-1.35, and the RMS at most
+    1.25 times the oracle's (the truth's order forced), but for :data:`GRID_OVER_ORACLE`'s rows."""
+    realistic = _realistic()
+    lines = []
+    for beta3 in (0.0, 1.3e-40):
+        for snr in (-10.0, 0.0, 10.0, 20.0):
+            row = realistic.honesty_row(realistic.SMALL.with_(target_snr_db=snr, beta3_s3_per_m=beta3), 60)
+            lines.append(realistic.honesty_line(snr, beta3, row))
+            assert row["succeeded"] == 60, lines[-1]
+            assert 0.55 <= row["distance_coverage"] <= 0.85, lines[-1]
+            assert 0.55 <= row["k_coverage"] <= (0.95 if (beta3, snr) == (0.0, 20.0) else 0.85), lines[-1]
+            assert 0.75 <= row["stated_over_rms"] <= 1.35, lines[-1]
+            assert row["over_oracle"] <= GRID_OVER_ORACLE.get((beta3, snr), 1.25), lines[-1]
+    with capsys.disabled():
+        print("\n" + "\n".join(lines))

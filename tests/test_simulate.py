@@ -72,13 +72,13 @@ def test_imperfections_are_applied():
     clean = calib.simulate(base)
     quantised = calib.simulate(base.replace(imperfections=Imperfections(adc_bits=8, adc_full_scale=4.0)))
     lsb = 8.0 / 256
-    assert np.allclose(quantised.measurement / lsb, np.round(quantised.measurement / lsb))
+    assert np.allclose(quantised.measurement / lsb, np.round(quantised.measurement / lsb), rtol=0, atol=1e-9)
     assert np.max(np.abs(quantised.measurement - clean.measurement)) <= lsb / 2 + 1e-12
     enveloped = calib.simulate(base.replace(imperfections=Imperfections(envelope=(10.0,))))
     t_end = (clean.n_samples - 1) / base.fs_hz
     assert enveloped.reference[-1] == pytest.approx(clean.reference[-1] * (1 + 10.0 * t_end))
     vib = base.replace(reflectors=base.reflectors[:3] + (Reflector("target", 6.5, 0.6, vibration_m=1e-6, vibration_hz=50),))
-    assert not np.allclose(calib.simulate(vib).measurement, clean.measurement)
+    assert not np.allclose(calib.simulate(vib).measurement, clean.measurement, rtol=0, atol=1e-6)
     float32 = calib.simulate(base.replace(dtype="float32"))
     assert float32.measurement.dtype == np.float32
 
@@ -102,7 +102,7 @@ def test_a_delay_fibre_of_its_own():
     assert np.array_equal(a.measurement, b.measurement) and np.array_equal(a.reference, b.reference)
     other = scene.replace(imperfections=dataclasses.replace(scene.imperfections, delay_fiber_beta2_s2_per_m=5e-27))
     capture = calib.simulate(other, rng=3)
-    assert not np.allclose(capture.measurement, a.measurement)
+    assert not np.allclose(capture.measurement, a.measurement, rtol=0, atol=1e-6)
     result = calib.calibrate(calib.Capture(reference=capture.reference, measurement=capture.measurement,
                                            fs=capture.fs, reference_delay_s=capture.reference_delay_s))
     assert result.clock == "end-face" and result.success

@@ -116,7 +116,7 @@ def test_the_frame_map_is_the_cubic_phase_expanded_about_the_sweep_start():
         q = fm.q(k, k2)
         carried = direction * (phase(big_n + direction * m) - phase(big_n))
         assert np.allclose(carried, q * m * (1 - own_k * m + own_k2 * m * m), rtol=1e-12, atol=1e-6)
-        assert np.allclose(fm.shared(own_k, own_k2, 2), (k, k2), rtol=1e-12)
+        assert np.allclose(fm.shared(own_k, own_k2, 2), (k, k2), rtol=1e-12, atol=0)
     tied = FrameMap(-1, big_n)
     assert tied.shared(*tied.own(k, 2 * k * k), 1)[0] == pytest.approx(k, rel=1e-13)
 

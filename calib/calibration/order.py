@@ -155,14 +155,30 @@ def within_fibre(x: np.ndarray, covariance: np.ndarray, test: dict[str, Any]) ->
 
 
 def coefficient2_prior(tau_ref_s: float, vg_m_per_s: float = NOMINAL_VG_M_PER_S,
-                       fibres: Sequence[str] | None = None) -> tuple[tuple[float, float, float], ...]:
+                       fibres: Sequence[str] | None = None, *, k: float | None = None,
+                       var_k: float = 0.0) -> tuple[tuple[float, float, float], ...]:
     """The prior on ``delta = k2 - 2 k**2`` the fibre table gives (:data:`calib.core.fibres.FIBRES`, through
     :func:`calib.core.physics.coefficient2_offset`): ``(weight, mean, std)`` of a Gaussian per fibre, the fibres
-    ``fibres`` (default: every one in the table) at equal odds."""
+    ``fibres`` (default: every one in the table) at equal odds before the data; given the capture's ``k``
+    (variance ``var_k``), each fibre's odds times the likelihood of ``|k|`` under its ``beta2``
+    (:class:`FibrePrior`): ``beta2`` says which fibre the reference is, and so which ``beta3`` it has. Where no
+    fibre's ``beta2`` is within reach of ``k`` (every likelihood below 1e-300 of the best's), equal odds."""
     names = list(FIBRES) if fibres is None else list(fibres)
     scale = abs(coefficient2_offset(1.0, vg_m_per_s, tau_ref_s))
-    return tuple((1.0 / len(names), coefficient2_offset(FIBRES[n].beta3_s3_per_m, vg_m_per_s, tau_ref_s),
-                  scale * FIBRES[n].beta3_std_s3_per_m) for n in names)
+    weights = np.ones(len(names))
+    if k is not None and len(names) > 1:
+        logs = []
+        for n in names:
+            f = FIBRES[n]
+            mean = abs(coefficient(f.beta2_s2_per_m, vg_m_per_s, tau_ref_s))
+            var = coefficient(f.beta2_std_s2_per_m, vg_m_per_s, tau_ref_s) ** 2 + max(var_k, 0.0)
+            logs.append(-0.5 * (abs(k) - mean) ** 2 / var - 0.5 * math.log(var) if var > 0 else -math.inf)
+        top = max(logs)
+        if math.isfinite(top):
+            weights = np.exp(np.array(logs) - top)
+    weights = weights / weights.sum()
+    return tuple((float(w), coefficient2_offset(FIBRES[n].beta3_s3_per_m, vg_m_per_s, tau_ref_s),
+                  scale * FIBRES[n].beta3_std_s3_per_m) for w, n in zip(weights, names))
 
 
 def _normal(x: float, mean: float, std: float) -> float:
@@ -432,6 +448,23 @@ class OrderTest:
         excess = max(stds.get(2, 0.0) ** 2 - stds.get(1, 0.0) ** 2, 0.0) if stds else 0.0
         return np.array([[excess + self.weight(2) * delta[0] ** 2]])
 
+    def coefficient_mixture(self) -> tuple[float, float] | None:
+        """``k``'s mean and variance over both models with their posterior probabilities: the one-coefficient
+        fit and the two-coefficient model within the fibres' prior (:attr:`prior`), what the distance's average
+        (:meth:`averaged`) goes with. The chosen fit's ``k`` is one of the mixture's components: where the
+        models are near even, ``k`` of a fibre with ``beta3`` lies beyond the one-coefficient fit's by the
+        ridge's shift, and the mixture's centre is nearer it. ``None`` without the evidence's prior, or within a
+        named fibre's (one model)."""
+        if not self.prior or len(self.coefficient_stds) < 2 or self.fibre_used:
+            return None
+        w1, w2 = self.weight(1), self.weight(2)
+        k1 = float(self.fits[1].x[0])
+        k2 = float(self.fits[2].x[0]) + self.prior["shift_k"]
+        v1 = self.coefficient_stds[1] ** 2
+        v2 = max(self.coefficient_stds[2] ** 2 - self.prior["less_var_k"], 0.0)
+        mean = w1 * k1 + w2 * k2
+        return mean, w1 * (v1 + (k1 - mean) ** 2) + w2 * (v2 + (k2 - mean) ** 2)
+
     def fits_difference(self) -> np.ndarray:
         """``delta``: the two-coefficient fit's ``(k, k2)`` less the one-coefficient fit's ``(k_1, 2 k_1**2)``."""
         k1, (k, k2) = float(self.fits[1].x[0]), (float(v) for v in self.fits[2].x[:2])
@@ -518,7 +551,8 @@ def choose_order(prepared: Prepared, bounds: Sequence[tuple[float, float]] | Non
     visible = abs(distances[2] - distances[1]) > ORDER_DISTANCE_FLOOR * resolution
     order = 2 if second.success and statistic > threshold and visible else 1     # NaN: 1
     tau_ref = prepared.resampled.tau_ref_s
-    fibre_prior, names = coefficient2_prior(tau_ref), tuple(FIBRES)
+    var_k1 = uncertainties[1].std("coefficient") ** 2
+    fibre_prior, names = coefficient2_prior(tau_ref, k=k1, var_k=var_k1), tuple(FIBRES)
     tested: dict[str, Any] = {}
     fibre_fit = None
     if fiber is not None:

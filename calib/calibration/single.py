@@ -19,7 +19,7 @@ import numpy as np
 from calib.core.budget import Contribution, budget, with_contribution
 from calib.core.capture import Capture
 from calib.core.errors import InputError
-from calib.core.physics import default_bounds
+from calib.core.physics import default_bounds, tied_coefficient2
 from calib.core.result import CalibrationResult, Status
 from calib.pipeline.distance import measure_target, target_record
 from calib.pipeline.fit import departure_std, describe, fit_test, material
@@ -286,6 +286,15 @@ def with_order_choice(result: CalibrationResult, order_test: OrderTest | None) -
     if order_test.fibre_used and result.covariance is not None:
         return with_fibre(result, order_test.fibre)
     result = with_coefficient_spread(result, order_test.coefficient_spread(order))
+    mixture = order_test.coefficient_mixture()
+    if mixture is not None:     # k at the models' average, as the distance below
+        k = result.coefficient + mixture[0] - float(order_test.fits[order].x[0])
+        std = math.sqrt(mixture[1])
+        result = result.replace(coefficient=k, coefficient2=tied_coefficient2(k) if order == 1 else result.coefficient2,
+                                coefficient_std=std,
+                                coefficient_std_sys=math.sqrt(max(std ** 2 - result.coefficient_std_stat ** 2, 0.0)),
+                                intervals=_rescaled(result.intervals, "coefficient", result.coefficient,
+                                                    result.coefficient_std, k, std))
     result = result.replace(open_covariance=order_test.open_covariance())
     distance, distance_std = order_test.averaged(result.distance_m, result.distance_std_m)
     return result.replace(distance_m=distance, distance_std_m=distance_std,
