@@ -187,11 +187,49 @@ def test_numpy_triangle_with_real_beta3(numpy_record):
         assert abs(record["distance_m"] - 6.5) < 3 * record["distance_std_m"]
 
 
-def test_a_target_that_moves_between_sweeps_is_flagged():
-    record = numpy_triangle(count=2, air_m=(6.5, 6.5 + 2e-6), seed=1)
+def test_a_target_that_jumps_between_sweeps_is_flagged():
+    """Three sweeps of a triangle, the target 2 um further in the third: no steady velocity explains it (the
+    motion model leaves one degree of freedom), so the sweeps disagree. (With two sweeps a jump is a velocity.)"""
+    record = numpy_triangle(count=3, air_m=(6.5, 6.5, 6.5 + 2e-6), seed=1)
     result = calibrate_sweeps(record)
     assert result.status is calib.Status.SWEEPS
     assert "disagree" in result.message and "6.50000" in result.message
+
+
+@pytest.mark.parametrize("velocity", [0.0, 1e-6, 1e-5], ids=["at rest", "1 um/s", "10 um/s"])
+def test_a_triangle_measures_the_targets_velocity(velocity):
+    """Up and down sweeps of a target moving at ``v`` (plain numpy, the carrier term included): each sweep's
+    distance is its range at its start plus the Doppler shift's ``+/- v nu / mu`` (~276 s here: 1 um/s is
+    0.28 mm of apparent range), and the chirp the range's change puts on each sweep moves its own ``k`` by
+    ``-v / (2 mu tau_ref R)``. With the wavelength (the first sweep's start) the joint fit gives the distance
+    at the sweeps' mean instant and ``v``: within 3 sigma + 50 nm and 3 sigma; the chirp's own velocity
+    agrees within 3 sigma; without it, the Doppler shift in Hz (``2 v nu / c`` within the 0.7 % the sweeps'
+    span moves ``nu``)."""
+    record = numpy_triangle(count=2, velocity=velocity, seed=1)
+    result = calibrate_sweeps(record, wavelength_m=1550e-9)
+    assert result.success, result.message
+    motion = result.motion
+    middle = (record.n_samples - 1) / record.fs / 2              # numpy_triangle's range is 6.5 m there
+    truth = 6.5 + velocity * (motion["distance_time_s"] - middle)
+    assert abs(result.distance_m - truth) < 3 * result.distance_std_m + 50e-9, (result.distance_m - truth)
+    assert abs(motion["velocity_m_per_s"] - velocity) < 3 * motion["velocity_std_m_per_s"], motion
+    assert abs(motion["chirp_doppler_z"]) < 3, motion
+    assert result.to_dict()["velocity_m_per_s"] == motion["velocity_m_per_s"]
+    plain = calibrate_sweeps(record)
+    doppler = 2 * velocity / 1550e-9        # at the first sweep's start; the sweeps span 0.7 % of nu more
+    assert abs(plain.motion["doppler_hz"] - doppler) < 3 * plain.motion["doppler_std_hz"] + 0.01 * abs(doppler)
+    assert "velocity_m_per_s" not in plain.motion and "--wavelength" in plain.motion["note"]
+
+
+def test_a_sawtooth_says_a_velocity_is_not_separable(simulated):
+    """Sweeps that all run one way: the record says a target's velocity cannot be told from its distance, and
+    how far it would move it (``nu / mu`` seconds with the wavelength; per Hz of Doppler shift without)."""
+    scene, capture = simulated
+    if scene.sweep.shape != "sawtooth":
+        pytest.skip("a triangle separates it")
+    result = calibrate_sweeps(capture, wavelength_m=1550e-9)
+    assert result.motion["separable"] is False and result.motion["sensitivity_s"] > 100
+    assert "cannot be told" in result.summary()
 
 
 def test_a_delay_fibre_of_another_batch():
@@ -419,19 +457,26 @@ def test_a_sawtooth_of_short_sweeps_starts_where_the_light_returns():
     assert all(s.clock.start_half_cycles_std > 0 for s in layout.spans[1:])
 
 
-def test_a_triangle_of_a_target_moving_during_the_sweeps_is_a_sweeps_status_not_a_refusal():
-    """A target at 0.1 mm/s all along a triangle: the range's change chirps the up- and the down-sweep oppositely,
-    and their own coefficients, in the first sweep's frame, have opposite signs. No coefficient is shared: the
-    status is ``sweeps`` (it was an input error, exit 2), the message says why, each sweep's own calibration is
-    listed, and the JSON record has no combined distance."""
-    result = calibrate_sweeps(numpy_triangle(2, velocity=1e-4, beta3=0.0))
-    assert result.status is calib.Status.SWEEPS and not result.success
-    assert "opposite signs" in result.message and "moving" in result.message
-    signs = [math.copysign(1.0, s["coefficient"]) for s in result.sweeps]
-    assert len(result.sweeps) == 2 and signs[0] != signs[1]
-    record = result.to_dict()
-    assert record["status"] == "sweeps" and record["distance_m"] is None
-    json.dumps(record, allow_nan=False)
+def test_a_triangle_of_a_target_at_a_tenth_of_a_mm_per_s():
+    """A target at 0.1 mm/s all along a triangle: the range's change chirps each sweep by 1.5 times the fibre's
+    own k, so their own coefficients, in the first sweep's frame, have opposite signs (once refused as "no
+    coefficient shared"). The joint fit takes the chirp out (its share in each sweep the first's apparent range
+    over its own: the Doppler shift moves them 28 mm apart): converged, the distance within 3 sigma + 50 nm at
+    its instant, v within 3 sigma, the chirp's velocity and the Doppler's agreeing. A wrong wavelength (1310 nm
+    given for 1550 nm) makes the Doppler's velocity 15 % off the chirp's: a ``sweeps`` status that says so."""
+    record = numpy_triangle(2, velocity=1e-4, beta3=0.0, seed=2)
+    result = calibrate_sweeps(record, wavelength_m=1550e-9)
+    assert result.success, result.message
+    motion = result.motion
+    signs = [math.copysign(1.0, s["single_coefficient"]) for s in result.sweeps]
+    assert signs[0] == signs[1]         # own frames: one sign; the shared frame flips the reversed sweep's
+    truth = 6.5 + 1e-4 * (motion["distance_time_s"] - (record.n_samples - 1) / record.fs / 2)
+    assert abs(result.distance_m - truth) < 3 * result.distance_std_m + 50e-9
+    assert abs(motion["velocity_m_per_s"] - 1e-4) < 3 * motion["velocity_std_m_per_s"]
+    assert abs(motion["chirp_doppler_z"]) < 3 and "opposite signs" not in result.message
+    wrong = calibrate_sweeps(record, wavelength_m=1310e-9)
+    assert wrong.status is calib.Status.SWEEPS and "wavelength" in wrong.message
+    json.dumps(result.to_dict(), allow_nan=False)
 
 
 @pytest.mark.parametrize("shape", ["sawtooth", "triangle"])

@@ -30,7 +30,7 @@ import numpy as np
 from calib.core.capture import Capture
 from calib.core.errors import InputError
 from calib.core.fileio import jsonable
-from calib.core.physics import tied_coefficient2
+from calib.core.physics import default_bounds, tied_coefficient2
 from calib.core.result import Status
 from calib.pipeline.distance import measure_target
 from calib.pipeline.preparation import Prepared, prepare
@@ -194,6 +194,40 @@ class JointSearch:
     spread: np.ndarray | None = None
     """What the captures' choice of order adds to the coefficients' variances (:func:`choice_spread`, over
     ``M``); ``coefficients.covariance`` is the joint model's own, which distances measured with them carry."""
+    chirp: float | None = None
+    """With ``chirp=True`` (:func:`joint_search`): the offset every capture's own ``k`` carries beyond the
+    shared coefficients' (in its own frame): a target moving at ``v`` chirps each sweep as ``k`` does, by
+    ``-v / (2 |mu| tau_ref R)``, of one sign in every sweep's own frame and so of opposite signs in the shared
+    one for sweeps that run the other way (docs/model.md, section 8)."""
+    full_covariance: np.ndarray | None = None
+    """With the chirp: the covariance of ``(k, [k2], chirp)``; ``coefficients.covariance`` its block."""
+    chirp_scales: tuple[float, ...] = ()
+    """Each capture's share of :attr:`chirp` (the first's is 1): the motion's phase ``(v / mu) dnu**2`` is one,
+    but a ``k`` offset acts on ``r n**2``, ``r`` the target's apparent air range, which the Doppler shift makes
+    differ between up- and down-sweeps (by ``2 v nu / (mu R)``, 0.85 % at 0.1 mm/s on the test bench): the
+    first capture's apparent range over each one's (their fits alone)."""
+
+    def chirp_of(self, i: int) -> float:
+        """Capture ``i``'s own ``k`` offset from the moving target (0 without the chirp)."""
+        return (self.chirp or 0.0) * (self.chirp_scales[i] if self.chirp_scales else 1.0)
+
+    @property
+    def chirp_std(self) -> float:
+        """The chirp's std (NaN without it)."""
+        return math.sqrt(self.full_covariance[-1, -1]) if self.full_covariance is not None else math.nan
+
+    def own_jacobian(self, i: int) -> np.ndarray:
+        """``d own / d (shared, [chirp])`` of capture ``i`` at the joint optimum (``order`` rows)."""
+        c = self.coefficients
+        jac = self.maps[i].jacobian(c.coefficient, c.coefficient2, c.order)
+        if self.chirp is None:
+            return jac
+        own_k = self.maps[i].own(c.coefficient, c.coefficient2)[0]
+        scale = self.chirp_scales[i] if self.chirp_scales else 1.0
+        column = chirp_column(own_k, c.order) * scale
+        if c.order == 2:        # k2's offset 2 k c moves with k too
+            jac = jac + np.array([[0.0, 0.0], [2.0 * self.chirp_of(i), 0.0]]) @ jac
+        return np.hstack([jac, column])
 
     def coefficient_stds(self) -> tuple[np.ndarray, np.ndarray]:
         """The stds of the shared coefficient(s): the joint model's own, and with :attr:`spread`."""
@@ -203,10 +237,37 @@ class JointSearch:
     def own(self, i: int) -> JointCoefficients:
         """Capture ``i``'s own coefficients at the joint optimum, with their covariance."""
         c = self.coefficients
-        m = self.maps[i]
-        k, k2 = m.own(c.coefficient, c.coefficient2)
-        jac = m.jacobian(c.coefficient, c.coefficient2, c.order)
-        return JointCoefficients(order=c.order, coefficient=k, coefficient2=k2, covariance=jac @ c.covariance @ jac.T)
+        k, k2 = self.maps[i].own(c.coefficient, c.coefficient2)
+        if self.chirp is not None:
+            k, k2 = with_chirp(k, k2, self.chirp_of(i), c.order)
+        jac = self.own_jacobian(i)
+        covariance = self.full_covariance if self.chirp is not None else c.covariance
+        return JointCoefficients(order=c.order, coefficient=k, coefficient2=k2, covariance=jac @ covariance @ jac.T)
+
+
+def with_chirp(k: float, k2: float, chirp: float, order: int) -> tuple[float, float]:
+    """A capture's own ``(k, k2)`` with a moving target's chirp: the range's change during a sweep adds
+    ``A dnu**2`` to the air phase, and ``dnu`` is ``n (1 - k n + ...)``, so the chirp ``c`` goes into ``k``
+    and ``2 k c`` into ``k2`` (:attr:`JointSearch.chirp`); one coefficient's ``k2`` stays tied."""
+    moved = k + chirp
+    return moved, (k2 + 2 * k * chirp if order == 2 else tied_coefficient2(moved))
+
+
+def without_chirp(k: float, k2: float, chirp: float, order: int) -> tuple[float, float]:
+    """The inverse of :func:`with_chirp`: the fibre's own ``(k, k2)`` under a capture's observed ones."""
+    fibre = k - chirp
+    return fibre, (k2 - 2 * fibre * chirp if order == 2 else tied_coefficient2(fibre))
+
+
+def chirp_column(k: float, order: int) -> np.ndarray:
+    """``d (k, [k2]) / d chirp`` of :func:`with_chirp` (``order`` rows, one column)."""
+    return np.array([[1.0], [2.0 * k]])[:order]
+
+
+CHIRP_ROOM = 4.0
+"""With a moving target's chirp fitted (up- and down-sweeps), each sweep's own ``k`` is searched over this many
+times the physics bounds: the chirp ``v / (2 mu tau_ref R)`` is 1.5 times the fibre's ``k`` at 0.1 mm/s and 15
+times at 1 mm/s on the test bench (2 s sweeps at 0.7 THz/s, 6.5 m), where the bounds are 13 times ``k``."""
 
 
 class OppositeSigns(InputError):
@@ -220,14 +281,18 @@ class OppositeSigns(InputError):
 
 
 def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, bounds: PairBounds | None = None,
-                 maps: Sequence[FrameMap] | None = None) -> JointSearch:
+                 maps: Sequence[FrameMap] | None = None, chirp: bool = False) -> JointSearch:
     """The shared coefficient(s) of ``prepared``: each calibrated alone first (the start and the spread),
     then the sum of their log-likelihoods maximised; ``maps`` give each capture's own coefficients."""
     prepared = list(prepared)
     maps = list(maps) if maps is not None else [FrameMap()] * len(prepared)
+    if chirp and bounds is None:    # a moving target's chirp adds to each sweep's own k: room for mm/s
+        bounds = [(CHIRP_ROOM * lo, CHIRP_ROOM * hi) for lo, hi in default_bounds(prepared[0].resampled.tau_ref_s, 1)]
+        if order == 2:
+            bounds += list(default_bounds(prepared[0].resampled.tau_ref_s, 2)[1:])
     single = [calibrate_prepared(p, bounds=_own_bounds(bounds, m), order=order) for p, m in zip(prepared, maps)]
     signed = [m.direction * r.coefficient for r, m in zip(single, maps)]
-    if len({math.copysign(1.0, k) for k in signed}) > 1:
+    if not chirp and len({math.copysign(1.0, k) for k in signed}) > 1:
         raise OppositeSigns("the captures' coefficients have opposite signs (sweeps in opposite directions): "
                             "calibrate up- and down-sweeps apart, or flip the down-sweeps' sign", single, signed)
     chosen = order is None
@@ -239,6 +304,8 @@ def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, boun
              for p, r in zip(prepared, single)]
     objectives = [p.objective(order) for p in prepared]
     evaluations = [0]
+    ranges = [abs(r.distance_m) for r in single]
+    scales = [ranges[0] / r if chirp and r > 0 else 1.0 for r in ranges]
 
     def shared(x: Sequence[float] | np.ndarray) -> tuple[float, float]:
         return float(x[0]), float(x[1]) if order == 2 else tied_coefficient2(float(x[0]))
@@ -246,17 +313,31 @@ def joint_search(prepared: Sequence[Prepared], *, order: int | None = None, boun
     def log_likelihood(x: Sequence[float] | np.ndarray) -> float:
         evaluations[0] += 1
         k, k2 = shared(x)
-        return float(sum(o.evaluate(*m.own(k, k2)).amplitude ** 2 / n for o, m, n in zip(objectives, maps, noise)))
+        offset = float(x[order]) if chirp else 0.0
+        return float(sum(o.evaluate(*with_chirp(*m.own(k, k2), offset * s, order)).amplitude ** 2 / n
+                         for o, m, n, s in zip(objectives, maps, noise, scales)))
 
     starts = np.array([m.shared(r.coefficient, r.coefficient2, order) for r, m in zip(single, maps)])
     stds = np.array([[r.coefficient_std_stat, r.coefficient2_std_stat if order == 2 else 0.0] for r in single])
-    best, message = _maximise(log_likelihood, starts, stds, order)
+    if chirp:       # frames k_i = k + s_i chirp to first order: the start by least squares, then the search
+        signs = np.array([float(m.direction) for m in maps])
+        design = np.column_stack([np.ones(signs.size), signs])
+        (k0, c0), *_ = np.linalg.lstsq(design, starts[:, 0], rcond=None)
+        start = np.array([k0] + ([float(np.mean(starts[:, 1]))] if order == 2 else []) + [c0])
+        scale = np.array(list(stds.max(axis=0)[:order]) + [stds[:, 0].max()])
+        best, message = _nelder_mead(log_likelihood, start, scale)
+    else:
+        best, message = _maximise(log_likelihood, starts, stds, order)
     k, k2 = shared(best)
-    covariance = _joint_covariance(prepared, objectives, maps, k, k2, order)
+    full = _joint_covariance(prepared, objectives, maps, k, k2, order, chirp=float(best[order]) if chirp else None,
+                             scales=scales)
+    covariance = full[:order, :order]
     spread = choice_spread(single, order) / len(single) if chosen else np.zeros((order, order))
     coefficients = JointCoefficients(order=order, coefficient=k, coefficient2=k2, covariance=covariance)
     return JointSearch(coefficients=coefficients, single=single, maps=maps, objectives=objectives, message=message,
-                       nfev=evaluations[0] + sum(r.nfev for r in single), spread=spread)
+                       nfev=evaluations[0] + sum(r.nfev for r in single), spread=spread,
+                       chirp=float(best[order]) if chirp else None, full_covariance=full if chirp else None,
+                       chirp_scales=tuple(scales) if chirp else ())
 
 
 def choice_spread(single: Sequence[CalibrationResult], order: int) -> np.ndarray:
@@ -334,20 +415,37 @@ def _maximise(log_likelihood: Callable[[Sequence[float] | np.ndarray], float], x
         edge = min(found.x - lo, hi - found.x) < 1e-3 * (hi - lo)
         return np.array([found.x]), ("the joint optimum is on the edge of the captures' spread: they do not share "
                                      "one coefficient" if edge else "")
-    scale = stds.max(axis=0)
-    found = scipy.optimize.minimize(lambda u: -log_likelihood(start + u * scale), np.zeros(2), method="Nelder-Mead",
-                                    options={"xatol": 1e-4, "fatol": 1e-12, "maxfev": 2000})
+    return _nelder_mead(log_likelihood, start, stds.max(axis=0))
+
+
+def _nelder_mead(log_likelihood: Callable[[Sequence[float] | np.ndarray], float], start: np.ndarray,
+                 scale: np.ndarray) -> tuple[np.ndarray, str]:
+    """Nelder-Mead from ``start`` in coordinates scaled by ``scale``: the maximum and a message ("" if
+    converged)."""
+    import scipy.optimize
+
+    found = scipy.optimize.minimize(lambda u: -log_likelihood(start + u * scale), np.zeros(start.size),
+                                    method="Nelder-Mead",
+                                    options={"xatol": 1e-4, "fatol": 1e-12, "maxfev": 1000 * start.size})
     return start + found.x * scale, ("" if found.success else f"the joint search did not converge ({found.message})")
 
 
 def _joint_covariance(prepared: list[Prepared], objectives: Sequence[Objective], maps: Sequence[FrameMap], k: float,
-                      k2: float, order: int) -> np.ndarray:
+                      k2: float, order: int, chirp: float | None = None,
+                      scales: Sequence[float] | None = None) -> np.ndarray:
     """Inverse of the summed Fisher informations on the shared coefficients (each capture's distance profiled
-    out, its information carried through its map's Jacobian)."""
-    information = np.zeros((order, order))
-    for p, o, m in zip(prepared, objectives, maps):
-        e = o.evaluate(*m.own(k, k2))
+    out, its information carried through its map's Jacobian); with ``chirp``, on ``(k, [k2], chirp)``."""
+    size = order + (chirp is not None)
+    information = np.zeros((size, size))
+    for i, (p, o, m) in enumerate(zip(prepared, objectives, maps)):
+        own_k, own_k2 = m.own(k, k2)
+        scale = scales[i] if scales else 1.0
+        e = o.evaluate(*with_chirp(own_k, own_k2, (chirp or 0.0) * scale, order))
         own = fisher_uncertainty(p.noise_model(), e.distance_m, e.amplitude, order=order).covariance
         jac = m.jacobian(k, k2, order)
+        if chirp is not None:
+            if order == 2:
+                jac = jac + np.array([[0.0, 0.0], [2.0 * chirp * scale, 0.0]]) @ jac
+            jac = np.hstack([jac, chirp_column(own_k, order) * scale])
         information += jac.T @ np.linalg.inv(own[:order, :order]) @ jac
     return np.linalg.inv(information)

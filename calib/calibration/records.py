@@ -76,6 +76,7 @@ class SweepsResult:
     covariance: np.ndarray | None = field(default=None, repr=False)
     method: str = "sweep"
     targets: tuple = ()
+    motion: dict[str, Any] = field(default_factory=dict)
 
     @property
     def success(self) -> bool:
@@ -129,7 +130,9 @@ class SweepsResult:
             "sweep_count": len(self.layout), "shape": self.layout.shape, "sweeps_chi2": self.chi2,
             "method": self.method, "clock": self.clock, "fiber_range_m": self.fiber_range_m,
             "nfev": joint.nfev, "elapsed_s": self.elapsed_s, "sweeps": self.sweeps,
-            "dropped": self.layout.dropped or None})
+            "dropped": self.layout.dropped or None, "motion": self.motion or None,
+            **{k: self.motion.get(k) for k in ("velocity_m_per_s", "velocity_std_m_per_s", "distance_time_s")
+               if k in self.motion}})
 
     def summary(self, header: str = "", truth: dict[str, Any] | None = None) -> str:
         """A few lines for a person: the layout, status, coefficient, combined distance and each sweep's; with
@@ -141,6 +144,8 @@ class SweepsResult:
                   f"coefficient k = {self.coefficient:.6e} +- {self.coefficient_std:.2e} (first sweep's frame)",
                   f"distance = {self.distance_m:.9f} m +- {self.distance_std_m * um:.3f} um "
                   f"(over {len(self.sweeps)} sweeps, chi2 {self.chi2:.2f})"]
+        if self.motion:
+            lines.append(f"motion: {self.motion['note']}")
         for i, s in enumerate(self.sweeps):
             lines.append(f"  sweep {i} ({s['direction']}, {s['start_s']:.6g}-{s['stop_s']:.6g} s): k' "
                          f"{s['coefficient']:.6e}, distance {s['distance_m']:.9f} m +- "
@@ -177,27 +182,40 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
         order = 2       # up and down sweeps differ by beta3's dispersion slope: k2 is free (module docstring)
     maps = [FrameMap(s.direction, s.frame_start) for s in layout.spans]
     try:
-        search = joint_search(prepared, order=order, bounds=settings.search.bounds, maps=maps)
+        both = len({s.direction for s in layout.spans}) > 1     # up and down: a moving target's chirp is told
+        search = joint_search(prepared, order=order, bounds=settings.search.bounds, maps=maps, chirp=both)
     except OppositeSigns as opposite:
         return disagreeing(capture, layout, prepared, opposite, time.perf_counter() - start)
     d, cov, spread, records = sweep_distances(capture, layout, prepared, search, origin)
     # weighed with each sweep's leakage its own (a common error taken as known multiples of one would be solved
     # for and extrapolated, with negative weights where the sweeps' leakages differ); its variance with the
     # leakage fully correlated, which averaging does not reduce
-    combined, combined_var, chi2 = combined_distance(d, spread, variance_cov=cov)
+    times, speeds, offsets = sweep_times(capture, layout, prepared, search.coefficients.coefficient,
+                                         search.coefficients.coefficient2)
+    motion = motion_fit(d, spread, cov, times, speeds, [s.direction for s in layout.spans], settings.wavelength_m,
+                        offsets)
+    if motion:      # up- and down-sweeps: the distance at an instant and the velocity (or Doppler shift)
+        motion["tau_ref_s"] = prepared[0].resampled.tau_ref_s
+        combined, combined_var, chi2 = motion["distance_m"], motion["distance_std_m"] ** 2, motion["chi2"]
+    else:
+        combined, combined_var, chi2 = combined_distance(d, spread, variance_cov=cov)
     tau_rel = prepared[0].reference_delay_std_relative      # one reference delay: all sweeps' distances scale
     combined_std = math.hypot(math.sqrt(combined_var), tau_rel * abs(combined))
     for record in records:
         record["distance_std_m"] = math.hypot(record["distance_std_m"], tau_rel * abs(record["distance_m"]))
-    status, message = sweeps_status(search, layout, d, records, chi2)
+    status, message = sweeps_status(search, layout, d, records, chi2, motion)
     shared = search.coefficients
     own, stds = search.coefficient_stds()                  # with the spread the captures' choice of order adds
     joint = _Joint(coefficient=shared.coefficient, coefficient_std=float(stds[0]), coefficient2=shared.coefficient2,
                    coefficient2_std=float(stds[1]) if shared.order == 2 else math.nan, order=shared.order,
                    nfev=search.nfev, coefficient_std_stat=float(own[0]))
     first = prepared[0]
+    if motion:
+        motion["distance_std_m"] = combined_std
+    else:
+        motion = motion_sensitivity(speeds, settings.wavelength_m, offsets)
     return SweepsResult(layout=layout, joint=joint, sweeps=records, distance_m=combined, distance_std_m=combined_std,
-                        chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start,
+                        chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start, motion=motion,
                         clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
                         reference_fwhm_m=first.fiber.fwhm_m, fwhm_m=records[0]["fwhm_m"],
                         covariance=shared.covariance, method=f"sweep, joint over {d.size} sweeps")
@@ -274,7 +292,8 @@ def sweep_distances(capture: Capture, layout: SweepLayout, prepared: Sequence[Pr
     # taken as fully correlated, so that averaging sweeps does not average it away (8 sweeps of a sawtooth at
     # 40 dB: all 17-69 nm short, a 57 nm leakage each; as independent terms the mean was 3 sigma off), for
     # the weights and the sweeps' consistency as each one's own (its spread between sweeps is no disagreement)
-    base = np.diag(conditional) + g @ shared.covariance @ g.T + common * np.outer(shares, shares)
+    joint_cov = search.full_covariance if search.full_covariance is not None else shared.covariance
+    base = np.diag(conditional) + g @ joint_cov @ g.T + common * np.outer(shares, shares)
     leaked = np.asarray(leakage)
     cov, spread = base + np.outer(leaked, leaked), base + np.diag(leaked**2)
     for record, var in zip(records, np.diag(cov)):
@@ -282,22 +301,131 @@ def sweep_distances(capture: Capture, layout: SweepLayout, prepared: Sequence[Pr
     return d, cov, spread, records
 
 
+def generalised_least_squares(d: np.ndarray, cov: np.ndarray, design: np.ndarray, *,
+                              variance_cov: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """``d = design @ beta`` by generalised least squares with ``d``'s covariance ``cov``: ``beta``, its covariance
+    (with ``variance_cov``: under that covariance instead, ``A V A'`` with ``A`` the estimator ``cov`` gives) and
+    the residuals' chi-squared."""
+    inv = np.linalg.inv(cov)
+    x = np.atleast_2d(np.asarray(design, dtype=float).T).T
+    normal = np.linalg.inv(x.T @ inv @ x)
+    estimator = normal @ x.T @ inv
+    beta = estimator @ d
+    var = estimator @ (cov if variance_cov is None else variance_cov) @ estimator.T
+    residual = d - x @ beta
+    return beta, var, float(residual @ inv @ residual)
+
+
 def combined_distance(d: np.ndarray, cov: np.ndarray, *,
                       variance_cov: np.ndarray | None = None) -> tuple[float, float, float]:
     """The generalised least-squares mean of the distances ``d`` with covariance ``cov``, its variance, and the
     distances' chi-squared about it; with ``variance_cov``, the same mean's variance under that covariance
     instead (``w' V w``, ``w`` the weights ``cov`` gives)."""
-    inv = np.linalg.inv(cov)
-    ones = np.ones(d.size)
-    weights = inv @ ones / float(ones @ inv @ ones)
-    combined = float(weights @ d)
-    combined_var = float(weights @ (cov if variance_cov is None else variance_cov) @ weights)
-    chi2 = float((d - combined) @ inv @ (d - combined))
-    return combined, combined_var, chi2
+    beta, var, chi2 = generalised_least_squares(d, cov, np.ones((d.size, 1)), variance_cov=variance_cov)
+    return float(beta[0]), float(var[0, 0]), chi2
+
+
+def sweep_times(capture: Capture, layout: SweepLayout, prepared: Sequence[Prepared], k: float = 0.0,
+                k2: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each sweep's instant, speed and optical frequency as its distance sees them: the time (s, from the
+    record's start) of its clock's start, where its distance is read (the compensated air phase's slope at
+    ``n = 0``: the chirp a moving target's range puts on a sweep goes into its ``k``, as dispersion's does); its
+    sweep speed ``|d nu / dt|`` (Hz/s: the slope of a line fitted to its optical frequency over the sweep's
+    central 80 %, clear of a turn's ends: the speed the compensated phase's fit over the whole sweep sees; on a
+    sweep whose speed changes, its mean); and how far its start's optical frequency lies above the first
+    sweep's (Hz). The optical frequency is the reference's count ``n`` of half cycles in the first sweep's frame
+    through the fibre's dispersion, ``n (1 - k n + k2 n**2) / (2 tau_ref)`` (the shared coefficients: the
+    reference's own delay grows with the frequency, 2e-5 over the test bench's sweep)."""
+    times, speeds, offsets = [], [], []
+    for span, p in zip(layout.spans, prepared):
+        clock = span.clock
+        phase = np.abs(clock.phase - clock.phase[0])
+        grid = (clock.offset + np.arange(phase.size)) * clock.spacing / capture.fs
+        times.append(span.start / capture.fs + float(grid[0]))
+        tau = p.resampled.tau_ref_s
+        n = span.frame_start + span.direction * phase / math.pi
+
+        def optical(n: Any, tau: float = tau) -> Any:
+            return n * (1 - k * n + k2 * n * n) / (2 * tau)
+
+        inner = slice(phase.size // 10, phase.size - phase.size // 10)
+        if phase[inner].size > 8:
+            speeds.append(abs(float(np.polyfit(grid[inner], optical(n[inner]), 1)[0])))
+        else:
+            speeds.append(math.nan)
+        offsets.append(float(optical(span.frame_start)))
+    return np.array(times), np.array(speeds), np.array(offsets)
+
+
+def motion_sensitivity(speeds: np.ndarray, wavelength_m: float | None,
+                       offsets: np.ndarray | None = None) -> dict[str, Any]:
+    """What a record whose sweeps all run one way (a sawtooth) says of a moving target: ``v`` is not separable
+    from the distance, which it moves by ``nu / mu`` times itself (seconds, :func:`motion_fit`): the Doppler
+    shift and the range are one term there. With ``wavelength_m`` the sensitivity in seconds, else per Hz of
+    Doppler shift (``c / (2 mu)`` m/Hz)."""
+    from calib.core.physics import C_M_PER_S
+
+    if not np.all(np.isfinite(speeds)) or not speeds.size:
+        return {}
+    speed = float(np.mean(speeds))
+    out: dict[str, Any] = {"separable": False, "sweep_speed_hz_per_s": speed}
+    if wavelength_m is not None:
+        nu = C_M_PER_S / wavelength_m + float(np.mean(offsets if offsets is not None else 0.0))
+        out.update(sensitivity_s=nu / speed, note=f"the sweeps run one way: a velocity v of the target cannot be "
+                   f"told from the distance, which it moves by nu/mu v ({nu / speed:.3g} s: 1 nm/s is "
+                   f"{nu / speed:.3g} nm); sweeps up and down (a triangle) separate them")
+    else:
+        out.update(sensitivity_m_per_hz=C_M_PER_S / (2 * speed),
+                   note=f"the sweeps run one way: a Doppler shift f_D of a moving target cannot be told from the "
+                        f"distance, which it moves by c/(2 mu) f_D ({C_M_PER_S / (2 * speed) * 1e6:.3g} um per Hz); "
+                        "sweeps up and down (a triangle) separate them")
+    return out
+
+
+def motion_fit(d: np.ndarray, cov: np.ndarray, variance_cov: np.ndarray, times: np.ndarray, speeds: np.ndarray,
+               directions: Sequence[int], wavelength_m: float | None,
+               offsets: np.ndarray | None = None) -> dict[str, Any]:
+    """A target moving at ``v`` in a record of up- and down-sweeps (a triangle): each sweep's distance is
+    ``R(t_i) + s_i v nu_i / mu_i`` (docs/model.md, section 8), its range at its start ``t_i``
+    (:func:`sweep_times`) plus the Doppler shift's range, of the sign of its direction ``s_i`` (relative to the
+    first sweep, taken as rising in optical frequency: the reference's beat cannot tell) and ``nu_i / mu_i``
+    seconds (~300 s at 1550 nm and 0.6 THz/s), ``nu_i`` the sweep's start's optical frequency: the wavelength's
+    (the first sweep's start) plus ``offsets`` (:func:`sweep_times`). With ``wavelength_m``: the distance at the
+    sweeps' mean instant and ``v``, by generalised least squares over the sweeps (``cov`` weighs,
+    ``variance_cov`` gives their covariance), with their covariance; without it, the Doppler shift ``f_D = 2 v
+    nu0 / c`` in Hz, the range's own change between sweeps left out (``mu / nu0`` of the Doppler term: ~0.3 %
+    a second). Empty where every sweep runs one way: ``v`` is then not separable from the distance, whose
+    sensitivity to it (``nu0 / mu``) the record says (:func:`motion_sensitivity`)."""
+    from calib.core.physics import C_M_PER_S
+
+    signs = np.asarray(directions, dtype=float)
+    if not (np.any(signs > 0) and np.any(signs < 0)) or not np.all(np.isfinite(speeds)):
+        return {}
+    t0 = float(np.mean(times))
+    if wavelength_m is not None:
+        nu = C_M_PER_S / wavelength_m + (np.zeros(d.size) if offsets is None else offsets)
+        design = np.column_stack([np.ones(d.size), (times - t0) + signs * nu / speeds])
+    else:
+        design = np.column_stack([np.ones(d.size), signs * C_M_PER_S / (2 * speeds)])
+    beta, var, chi2 = generalised_least_squares(d, cov, design, variance_cov=variance_cov)
+    out: dict[str, Any] = {"model": "R(t) + s v nu0 / mu", "distance_m": float(beta[0]),
+                           "distance_std_m": math.sqrt(var[0, 0]), "distance_time_s": t0, "chi2": chi2,
+                           "dof": d.size - 2, "sweep_times_s": times.tolist(), "sweep_speeds_hz_per_s": speeds.tolist(),
+                           "sweep_distances_m": d.tolist()}
+    if wavelength_m is not None:
+        out.update(velocity_m_per_s=float(beta[1]), velocity_std_m_per_s=math.sqrt(var[1, 1]),
+                   distance_velocity_covariance=float(var[0, 1]), wavelength_m=wavelength_m,
+                   note=f"v = {beta[1]:.4g} +- {math.sqrt(var[1, 1]):.2g} m/s (positive: receding, the first sweep "
+                        f"rising in frequency); the distance at t = {t0:.4g} s")
+    else:
+        out.update(doppler_hz=float(beta[1]), doppler_std_hz=math.sqrt(var[1, 1]),
+                   note=f"Doppler shift {beta[1]:.4g} +- {math.sqrt(var[1, 1]):.2g} Hz (give --wavelength for the "
+                        f"velocity); the distance at t = {t0:.4g} s")
+    return out
 
 
 def sweeps_status(search: JointSearch, layout: SweepLayout, d: np.ndarray, records: Sequence[Mapping[str, Any]],
-                  chi2: float) -> tuple[Status, str]:
+                  chi2: float, motion: dict[str, Any] | None = None) -> tuple[Status, str]:
     """Converged unless the joint search or a sweep alone did not, or the sweeps disagree beyond chi-squared at
     :data:`CONSISTENCY_P` on the distance (``sweeps``) or the coefficient (``sweeps``, or ``order`` where
     up- and down-sweeps need the second coefficient); the message says which."""
@@ -306,22 +434,30 @@ def sweeps_status(search: JointSearch, layout: SweepLayout, d: np.ndarray, recor
     from .joint import joint_status
 
     labels = [f"sweep {i}" for i in range(len(layout.spans))]
-    dof = d.size - 1
-    p_value = float(scipy.stats.chi2.sf(chi2, dof)) if dof else 1.0
+    dof = d.size - (2 if motion else 1)
+    p_value = float(scipy.stats.chi2.sf(chi2, dof)) if dof > 0 else 1.0
     status, message = joint_status(search, labels)
     if status is Status.CONVERGED and p_value < CONSISTENCY_P:
         status = Status.SWEEPS
         message = (f"the sweeps' distances disagree (chi2 {chi2:.1f} over {dof} degrees of freedom, p "
                    f"{p_value:.2g}): " + ", ".join(f"{x:.9f} +- {s['distance_std_m'] * 1e6:.3f} um"
                                                   for x, s in zip(d, records)))
-    disagree = _coefficient_spread(search) if status is Status.CONVERGED else ""
+    disagree = _coefficient_spread(search, motion) if status is Status.CONVERGED else ""
     if disagree:
         reversed_sweeps = any(s.direction < 0 for s in layout.spans)
         status = Status.ORDER if search.coefficients.order == 1 and reversed_sweeps else Status.SWEEPS
         message = disagree + ("; up- and down-sweeps differ by third-order dispersion: use --order 2"
                               if status is Status.ORDER else "")
+    elif status is Status.CONVERGED and motion and "chirp_doppler_z" in motion \
+            and math.erfc(abs(motion["chirp_doppler_z"]) / math.sqrt(2)) < CONSISTENCY_P:
+        status = Status.SWEEPS
+        message = (f"the target's velocity from the Doppler shift ({motion['velocity_m_per_s']:.4g} m/s) and from "
+                   f"the chirp its range's change puts on each sweep ({motion['velocity_from_chirp_m_per_s']:.4g} "
+                   f"m/s) disagree by {motion['chirp_doppler_z']:.1f} sigma: the wavelength given is not the laser's, "
+                   "or the target does not move steadily")
     elif status is Status.CONVERGED:
-        message = f"one coefficient over {d.size} sweeps ({layout.shape})"
+        message = f"one coefficient over {d.size} sweeps ({layout.shape})" + (
+            f"; {motion['note']}" if motion else "")
     return status, message
 
 
@@ -336,24 +472,42 @@ class _Joint:
     coefficient_std_stat: float = math.nan
 
 
-def _coefficient_spread(search: JointSearch) -> str:
+def _coefficient_spread(search: JointSearch, motion: dict[str, Any] | None = None) -> str:
     """Empty, or how the sweeps' own coefficients, carried to the first sweep's frame (with their covariance,
     through the inverse of each map's Jacobian), scatter about the joint ones beyond chi-squared at
-    :data:`CONSISTENCY_P`."""
+    :data:`CONSISTENCY_P`. A moving target's chirp, where the joint search fitted it (:attr:`JointSearch.chirp`,
+    up- and down-sweeps), is taken out of each sweep's own ``k`` first (one degree of freedom less); with
+    ``motion`` (:func:`motion_fit`) the velocity it gives, ``-2 |mu| tau_ref R chirp`` (no wavelength needed),
+    and, where the Doppler term gave one, their agreement, are written into it."""
     shared = search.coefficients
     order = shared.order
     joint = np.array([shared.coefficient, shared.coefficient2][:order])
+    from .joint import without_chirp
+
+    rows = []
+    for i, (m, r) in enumerate(zip(search.maps, search.single)):
+        fibre = without_chirp(r.coefficient, r.coefficient2, search.chirp_of(i), order)  # the fibre's, as seen
+        frame = np.array(m.shared(*fibre, order)[:order])
+        inverse = np.linalg.inv(m.jacobian(*m.shared(*fibre, order), order))
+        rows.append((frame, inverse @ r.coefficient_covariance_matrix() @ inverse.T, float(m.direction)))
+    if motion and search.chirp is not None:     # the velocity the chirp gives, and its agreement with the Doppler's
+        # the chirp is the first sweep's k offset: its speed and its apparent range (Doppler's included)
+        speed = float(motion["sweep_speeds_hz_per_s"][0])
+        scale = -2 * speed * motion["tau_ref_s"] * motion["sweep_distances_m"][0]
+        motion.update(chirp=search.chirp, chirp_std=search.chirp_std, velocity_from_chirp_m_per_s=scale * search.chirp,
+                      velocity_from_chirp_std_m_per_s=abs(scale) * search.chirp_std)
+        if "velocity_m_per_s" in motion:
+            gap = motion["velocity_m_per_s"] - scale * search.chirp
+            motion["chirp_doppler_z"] = gap / math.hypot(motion["velocity_std_m_per_s"],
+                                                         abs(scale) * search.chirp_std)
     chi2, frames = 0.0, []
-    for m, r in zip(search.maps, search.single):
-        frame = np.array(m.shared(r.coefficient, r.coefficient2, order)[:order])
-        inverse = np.linalg.inv(m.jacobian(*m.shared(r.coefficient, r.coefficient2, order), order))
-        covariance = inverse @ r.coefficient_covariance_matrix() @ inverse.T
+    for frame, covariance, _ in rows:
         delta = frame - joint
         chi2 += float(delta @ np.linalg.solve(covariance, delta))
         frames.append((frame[0], math.sqrt(covariance[0, 0])))
     import scipy.stats
 
-    dof = order * (len(frames) - 1)
+    dof = order * (len(frames) - 1) - (search.chirp is not None)
     if not dof or scipy.stats.chi2.sf(chi2, dof) >= CONSISTENCY_P:
         return ""
     return (f"the sweeps disagree on the coefficient (chi2 {chi2:.1f} over {dof} degrees of freedom): "
@@ -406,10 +560,13 @@ def _sweep_distance(prepared: Prepared, search: JointSearch, i: int,
     m = search.maps[i]
     own = search.own(i)
     e, conditional, slope = distance_at(prepared, prepared.targets[0], own)
-    trim = prepared.distance_scale(own.coefficient)          # a clock trimmed at the sweep's start
+    # a clock trimmed at the sweep's start: the fibre's coefficient scales it, not a moving target's chirp
+    trim = prepared.distance_scale(m.own(shared.coefficient, shared.coefficient2)[0])
     q = m.q(shared.coefficient, shared.coefficient2)
-    jac = m.jacobian(shared.coefficient, shared.coefficient2, order)
+    jac = search.own_jacobian(i)            # against (k, [k2], [the moving target's chirp])
     dq = m.q_gradient(shared.coefficient, order)
+    if search.chirp is not None:
+        dq = np.append(dq, 0.0)
     ratio, ratio_variance = scale
     factor = trim / (q * ratio)
     distance = e.distance_m * factor

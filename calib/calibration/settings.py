@@ -30,7 +30,7 @@ AMPLITUDE_ONLY = {"optimistix": "follows the amplitude's gradient (the FWHM's ha
 """Methods whose criterion is the amplitude by construction."""
 
 PREPARE_FIELDS = tuple(f.name for f in dataclasses.fields(PrepareSettings))
-RECORD_FIELDS = ("sweeps", "sweep_index")
+RECORD_FIELDS = ("sweeps", "sweep_index", "wavelength_m")
 JOINT_FIELDS = ("order", "bounds")
 """What a joint calibration takes besides the preparation's options: it has no strategy of its own."""
 
@@ -151,20 +151,24 @@ class Settings:
         the record is one sweep, without looking).
     sweep_index : int, optional
         One sweep of the record alone.
+    wavelength_m : float, optional
+        The laser's wavelength (m): a triangle record's Doppler term then gives the target's velocity in m/s
+        (:func:`calib.calibration.records.motion_fit`); without it, the Doppler shift in Hz.
     """
 
     search: SearchSettings
     prepare: PrepareSettings = field(default_factory=PrepareSettings)
     sweeps: str | int = "auto"
     sweep_index: int | None = None
+    wavelength_m: float | None = None
 
     @classmethod
     def build(cls, method: str | Estimator = "sweep", *, record: bool = True, **options: Any) -> Settings:
         """The settings of ``options`` (:func:`calib.calibrate`'s keyword names), split by the fields of the
         stage each belongs to and checked; ``record``: the sweeps' options are taken too
         (:func:`calib.calibration.records.calibrate_record`)."""
-        chosen = {"sweeps": _sweeps(options.pop("sweeps", "auto")), "sweep_index": options.pop("sweep_index", None)} \
-            if record else {}
+        chosen = {"sweeps": _sweeps(options.pop("sweeps", "auto")), "sweep_index": options.pop("sweep_index", None),
+                  "wavelength_m": _wavelength(options.pop("wavelength_m", None))} if record else {}
         prepare = {name: options.pop(name) for name in PREPARE_FIELDS if name in options}
         search = SearchSettings.build(method, **options)
         return cls(search=search, prepare=PrepareSettings(**prepare), **chosen)
@@ -193,6 +197,19 @@ class Settings:
     def with_prepare(self, **changes: Any) -> Settings:
         """These settings with the preparation's ``changes``."""
         return dataclasses.replace(self, prepare=dataclasses.replace(self.prepare, **changes))
+
+
+def _wavelength(value: Any) -> float | None:
+    """A laser wavelength in metres (0.2-20 um), or ``None``."""
+    if value is None:
+        return None
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"--wavelength takes metres (1.55e-6 for 1550 nm), not {value!r}") from None
+    if not 2e-7 <= value <= 2e-5:
+        raise InputError(f"--wavelength {value:g} m is no laser's: give metres (1.55e-6 for 1550 nm)")
+    return value
 
 
 def _sweeps(value: Any) -> str | int:

@@ -70,6 +70,7 @@ def _settings(args: argparse.Namespace) -> Settings:
     return Settings.build(args.method, bounds=split_bounds(args.bounds), order=args.order, criterion=args.criterion,
                           fiber=getattr(args, "fiber", None),
                           sweeps=getattr(args, "sweeps", "auto"), sweep_index=getattr(args, "sweep_index", None),
+                          wavelength_m=getattr(args, "wavelength_m", None),
                           **_preparation_kwargs(args), **_estimator_options(args))
 
 

@@ -298,6 +298,9 @@ def _add_sweep_options(p: argparse.ArgumentParser) -> None:
                         "a sawtooth) and calibrates them jointly; N: the first N; 1: the record is one sweep, "
                         "no looking")
     p.add_argument("--sweep-index", type=int, metavar="I", help="calibrate sweep I (from 0) of the record alone")
+    p.add_argument("--wavelength", type=float, dest="wavelength_m", metavar="M",
+                   help="the laser's wavelength at the first sweep's start (m, e.g. 1.55e-6): a record of up- and "
+                        "down-sweeps then gives the target's velocity in m/s (without it, its Doppler shift in Hz)")
 
 
 def _add_calibration_options(p: argparse.ArgumentParser, *, json_option: bool = True) -> None:
