@@ -290,9 +290,12 @@ def with_order_choice(result: CalibrationResult, order_test: OrderTest | None) -
     if mixture is not None:     # k at the models' average, as the distance below
         k = result.coefficient + mixture[0] - float(order_test.fits[order].x[0])
         std = math.sqrt(mixture[1])
+        # the fibres' prior can make the mixture tighter than the free two-coefficient model's own std: the
+        # model's own is then the mixture's (std**2 = stat**2 + sys**2 holds)
+        stat = min(result.coefficient_std_stat, std)
         result = result.replace(coefficient=k, coefficient2=tied_coefficient2(k) if order == 1 else result.coefficient2,
-                                coefficient_std=std,
-                                coefficient_std_sys=math.sqrt(max(std ** 2 - result.coefficient_std_stat ** 2, 0.0)),
+                                coefficient_std=std, coefficient_std_stat=stat,
+                                coefficient_std_sys=math.sqrt(max(std ** 2 - stat ** 2, 0.0)),
                                 intervals=_rescaled(result.intervals, "coefficient", result.coefficient,
                                                     result.coefficient_std, k, std))
     result = result.replace(open_covariance=order_test.open_covariance())
