@@ -224,10 +224,7 @@ class JointSearch:
             return jac
         own_k = self.maps[i].own(c.coefficient, c.coefficient2)[0]
         scale = self.chirp_scales[i] if self.chirp_scales else 1.0
-        column = chirp_column(own_k, c.order) * scale
-        if c.order == 2:        # k2's offset 2 k c moves with k too
-            jac = jac + np.array([[0.0, 0.0], [2.0 * self.chirp_of(i), 0.0]]) @ jac
-        return np.hstack([jac, column])
+        return chirp_jacobian(jac, own_k, self.chirp_of(i), c.order) * np.append(np.ones(c.order), scale)
 
     def coefficient_stds(self) -> tuple[np.ndarray, np.ndarray]:
         """The stds of the shared coefficient(s): the joint model's own, and with :attr:`spread`."""
@@ -259,9 +256,13 @@ def without_chirp(k: float, k2: float, chirp: float, order: int) -> tuple[float,
     return fibre, (k2 - 2 * fibre * chirp if order == 2 else tied_coefficient2(fibre))
 
 
-def chirp_column(k: float, order: int) -> np.ndarray:
-    """``d (k, [k2]) / d chirp`` of :func:`with_chirp` (``order`` rows, one column)."""
-    return np.array([[1.0], [2.0 * k]])[:order]
+def chirp_jacobian(jac: np.ndarray, k: float, chirp: float, order: int) -> np.ndarray:
+    """A capture's ``d own / d shared`` (``jac``) extended to ``d with_chirp(own) / d (shared, chirp)``: its own
+    ``k2``'s offset ``2 k c`` moves with its ``k``, and the chirp's own column (``k`` its own ``k``,
+    ``chirp`` its share of the chirp)."""
+    if order == 2:
+        jac = jac + np.array([[0.0, 0.0], [2.0 * chirp, 0.0]]) @ jac
+    return np.hstack([jac, np.array([[1.0], [2.0 * k]])[:order]])
 
 
 CHIRP_ROOM = 4.0
@@ -444,8 +445,6 @@ def _joint_covariance(prepared: list[Prepared], objectives: Sequence[Objective],
         own = fisher_uncertainty(p.noise_model(), e.distance_m, e.amplitude, order=order).covariance
         jac = m.jacobian(k, k2, order)
         if chirp is not None:
-            if order == 2:
-                jac = jac + np.array([[0.0, 0.0], [2.0 * chirp * scale, 0.0]]) @ jac
-            jac = np.hstack([jac, chirp_column(own_k, order) * scale])
+            jac = chirp_jacobian(jac, own_k, chirp * scale, order) * np.append(np.ones(order), scale)
         information += jac.T @ np.linalg.inv(own[:order, :order]) @ jac
     return np.linalg.inv(information)

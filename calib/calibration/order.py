@@ -75,9 +75,15 @@ class FibrePrior:
         """The priors of the table's fibre ``name`` on a reference of delay ``tau_ref_s``."""
         f = fibre(name)
         (_, mean, std), = coefficient2_prior(tau_ref_s, vg_m_per_s, [f.name])
-        return cls(name=f.name, k=(abs(coefficient(f.beta2_s2_per_m, vg_m_per_s, tau_ref_s)),
-                                   abs(coefficient(f.beta2_std_s2_per_m, vg_m_per_s, tau_ref_s))),
-                   delta=(mean, std))
+        return cls(name=f.name, k=k_prior(f.name, tau_ref_s, vg_m_per_s), delta=(mean, std))
+
+
+def k_prior(name: str, tau_ref_s: float, vg_m_per_s: float = NOMINAL_VG_M_PER_S) -> tuple[float, float]:
+    """The prior on ``|k|`` the table's fibre ``name`` gives: its ``beta2`` and that tolerance's std through
+    :func:`calib.core.physics.coefficient`."""
+    f = FIBRES[name]
+    return (abs(coefficient(f.beta2_s2_per_m, vg_m_per_s, tau_ref_s)),
+            abs(coefficient(f.beta2_std_s2_per_m, vg_m_per_s, tau_ref_s)))
 
 
 def _two_sided(z: float) -> float:
@@ -169,9 +175,8 @@ def coefficient2_prior(tau_ref_s: float, vg_m_per_s: float = NOMINAL_VG_M_PER_S,
     if k is not None and len(names) > 1:
         logs = []
         for n in names:
-            f = FIBRES[n]
-            mean = abs(coefficient(f.beta2_s2_per_m, vg_m_per_s, tau_ref_s))
-            var = coefficient(f.beta2_std_s2_per_m, vg_m_per_s, tau_ref_s) ** 2 + max(var_k, 0.0)
+            mean, std = k_prior(n, tau_ref_s, vg_m_per_s)
+            var = std ** 2 + max(var_k, 0.0)
             logs.append(-0.5 * (abs(k) - mean) ** 2 / var - 0.5 * math.log(var) if var > 0 else -math.inf)
         top = max(logs)
         if math.isfinite(top):
@@ -560,10 +565,10 @@ def choose_order(prepared: Prepared, bounds: Sequence[tuple[float, float]] | Non
         offset = named.delta[0]
         near = RIDGE * prepared.resampled.half_cycles * (abs(offset) + 6 * named.delta[1]) \
             + 4 * prepared.problem.coefficient_resolution(1)      # the ridge's k at delta within the prior
-        fibre_fit = dense_sweep(1).minimize(prepared.objective(1, offset=offset),
-                                            ((max(lo, k1 - near), min(hi, k1 + near)),))
+        held_objective = prepared.objective(1, offset=offset)
+        fibre_fit = dense_sweep(1).minimize(held_objective, ((max(lo, k1 - near), min(hi, k1 + near)),))
         k_m = float(fibre_fit.x[0])
-        held = prepared.objective(1, offset=offset).evaluate(k_m)
+        held = held_objective.evaluate(k_m)
         var_k = fisher_uncertainty(prepared.noise_model(), held.distance_m, held.amplitude,
                                    order=1).std("coefficient") ** 2
         delta, var_delta, _ = delta_of(np.asarray(uncertainties[2].covariance), *(float(v) for v in second.x[:2]))
