@@ -195,6 +195,26 @@ def test_a_named_fibre_reaches_the_calibration_file_and_measure(capture_file, tm
     assert forced.returncode == 2 and "give one of them" in forced.stderr
 
 
+def test_a_target_velocity_on_the_command_line(capture_file, tmp_path):
+    """``--target-velocity-std`` (a target at rest within S) with ``--wavelength``: the budget has its row and
+    ``calib measure`` takes the same options, its result a budget too; without a wavelength, exit 2 naming it."""
+    saved = tmp_path / "cal.json"
+    proc = run("calibrate", str(capture_file), "--json", "--wavelength", "1.55e-6", "--target-velocity-std",
+               "1e-10", "--save", str(saved))
+    assert proc.returncode == 0, proc.stderr
+    record = json.loads(proc.stdout)
+    names = [row["name"] for row in record["uncertainty_budget"]["contributions"]]
+    assert "target velocity (--target-velocity-std)" in names and record["motion"]["given"] is True
+    measured = run("measure", str(capture_file), "--calibration", str(saved), "--json", "--wavelength", "1.55e-6",
+                   "--target-velocity", "0", "--target-velocity-std", "1e-10")
+    assert measured.returncode == 0, measured.stderr
+    row = json.loads(measured.stdout.splitlines()[0])
+    assert "target velocity (--target-velocity-std)" in [r["name"] for r in row["uncertainty_budget"]["contributions"]]
+    assert row["uncertainty_budget"]["combined_m"] == pytest.approx(row["distance_std_m"], rel=1e-12)
+    bad = run("calibrate", str(capture_file), "--target-velocity", "1e-6")
+    assert bad.returncode == 2 and "--wavelength" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
 def test_a_scene_naming_its_fibre_takes_the_table_and_demo_its_priors(tmp_path, capsys):
     """``[reference] fiber = "G.652"`` without beta2 or beta3: the scene's fibre has the table's nominal
     dispersion, and ``calib demo`` calibrates it with that fibre's priors; an unknown fibre is refused."""

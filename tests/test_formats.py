@@ -1,5 +1,6 @@
 """Capture formats: every reader and writer round-trips, and all end in the same validation."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -29,6 +30,23 @@ def test_round_trip(tmp_path, suffix):
     assert back.metadata == capture.metadata
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         [path.name] + ([path.name + ".json"] if suffix == ".i16" else []))
+
+
+@pytest.mark.parametrize("suffix", FORMATS + ["v7.3.mat"])
+def test_the_lasers_wavelength_is_a_capture_key_of_every_format(tmp_path, suffix):
+    """``wavelength_m`` (the laser's, m) is read and written by every format, as the scales are; a capture
+    without it has none; a value that is no laser's (nanometres given as metres) is refused naming the key."""
+    capture = dataclasses.replace(_capture(), wavelength_m=1.5501e-6)
+    options = {"mat_version": "7.3"} if suffix.startswith("v7.3") else {}
+    path = save_capture(capture, tmp_path / f"capture.{suffix.rpartition('.')[2]}", **options)
+    assert load_capture(path).wavelength_m == 1.5501e-6
+    assert load_capture(save_capture(_capture(), tmp_path / f"plain{path.suffix}", **options)).wavelength_m is None
+    with pytest.raises(InputError, match="wavelength_m.*1550 m is no laser's"):
+        dataclasses.replace(_capture(), wavelength_m=1550.0)
+    np.savez(tmp_path / "nm.npz", reference=capture.reference, measurement=capture.measurement, fs=2.5e6,
+             reference_delay_s=3.3e-7, wavelength_m=1550.0)
+    with pytest.raises(InputError, match="nm.npz: key 'wavelength_m' 1550 m is no laser's"):
+        load_capture(tmp_path / "nm.npz")
 
 
 def test_matlab_v73_is_hdf5_and_column_major(tmp_path):

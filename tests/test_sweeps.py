@@ -75,6 +75,31 @@ def numpy_triangle(count=2, *, fs=1e6, duration=2.0, turn=0.03, mu=7e11, beta3=B
     return calib.Capture(reference=reference, measurement=measurement, fs=fs, reference_delay_s=TAU_REF)
 
 
+def numpy_sawtooth(count=3, *, fs=1e6, duration=2.0, gap=0.05, mu=7e11, fiber_m=10.0, air_m=6.5, snr_db=20.0,
+                   seed=0, velocity=0.0):
+    """A sawtooth from the formulas of the model, as :func:`numpy_triangle` builds a triangle: ``count`` sweeps
+    up at ``mu``, the light off for ``gap`` seconds between them (both channels dark but for their noise), no
+    beta3; the target moving at ``velocity`` all along (the carrier term included, 1550 nm), at ``air_m`` at
+    the record's middle."""
+    rng = np.random.default_rng(seed)
+    period = duration + gap
+    n = int(round((count * period - gap) * fs))
+    t = np.arange(n) / fs
+    u = t - (t // period) * period
+    lit = u <= duration
+    dw = 2 * np.pi * mu * np.minimum(u, duration)
+    prop = dw / VG + BETA2 * dw**2 / 2
+    x_ref, x_fib = TAU_REF * VG, 2 * VG * fiber_m / C_M_PER_S
+    moved = velocity * (t - t.mean())
+    carrier = 2 * np.pi * C_M_PER_S / 1550e-9 * 2 * moved / C_M_PER_S
+    sigma = 0.6 / math.sqrt(2 * 10 ** (snr_db / 10))
+    reference = np.where(lit, np.cos(x_ref * prop), 0.0) + 0.01 * rng.standard_normal(n)
+    measurement = np.where(lit, 0.3 * np.cos(2 * VG * 0.4 / C_M_PER_S * prop) + np.cos(x_fib * prop)
+                           + 0.6 * np.cos(x_fib * prop + 2 * (air_m + moved) / C_M_PER_S * dw + carrier), 0.0)
+    measurement = measurement + sigma * rng.standard_normal(n)
+    return calib.Capture(reference=reference, measurement=measurement, fs=fs, reference_delay_s=TAU_REF)
+
+
 # -- the simulator's shapes -------------------------------------------------------------------------
 
 
@@ -219,6 +244,120 @@ def test_a_triangle_measures_the_targets_velocity(velocity):
     doppler = 2 * velocity / 1550e-9        # at the first sweep's start; the sweeps span 0.7 % of nu more
     assert abs(plain.motion["doppler_hz"] - doppler) < 3 * plain.motion["doppler_std_hz"] + 0.01 * abs(doppler)
     assert "velocity_m_per_s" not in plain.motion and "--wavelength" in plain.motion["note"]
+
+
+MOVING_SEED = 3
+
+
+@pytest.fixture(scope="module")
+def at_rest():
+    """One up-sweep of the target at rest (plain numpy, no beta3), calibrated with one coefficient: the
+    coefficient the moving target's sweeps of the same noise must come back to."""
+    return calib.calibrate(numpy_triangle(1, beta3=0.0, seed=MOVING_SEED), order=1)
+
+
+@pytest.mark.parametrize("velocity", [1e-6, 1e-5], ids=["1 um/s", "10 um/s"])
+def test_a_single_sweep_of_a_moving_target_with_its_velocity_given(at_rest, velocity):
+    """One sweep cannot tell a velocity from the distance: the Doppler term moves the distance by ``nu0 / mu``
+    times ``v`` (276 s here) and the range's change during the sweep chirps it as ``k`` does, by
+    ``-v / (2 mu tau_ref R)``: at 1 um/s 1.5 % of ``k``, hundreds of its sigmas, which no test of the capture
+    can see (the physics hides it: the result says how far each moves per m/s). Given the velocity
+    (``--target-velocity``, its std), the distance is the range at the sweep's start within 3 sigma + 50 nm, the
+    coefficient the one at rest within 3 sigma, and the std a budget row of ``c = -nu0 / mu``."""
+    capture = numpy_triangle(1, beta3=0.0, seed=MOVING_SEED, velocity=velocity)
+    plain = calib.calibrate(capture, order=1, wavelength_m=1550e-9)
+    assert plain.success
+    shift = plain.coefficient - at_rest.coefficient
+    assert abs(shift) > 50 * at_rest.coefficient_std                      # the hidden error, as large as said
+    assert plain.motion["chirp_per_velocity"] * velocity == pytest.approx(shift, rel=0.05)
+    nu_over_mu = C_M_PER_S / 1550e-9 / 7e11
+    assert plain.motion["sensitivity_s"] == pytest.approx(nu_over_mu, rel=0.01)
+    std = 1e-10
+    given = calib.calibrate(capture, order=1, wavelength_m=1550e-9, target_velocity_m_per_s=velocity,
+                            target_velocity_std_m_per_s=std)
+    assert given.success, given.message
+    middle = (capture.n_samples - 1) / capture.fs / 2
+    truth = 6.5 + velocity * (given.motion["distance_time_s"] - middle)
+    assert abs(given.distance_m - truth) < 3 * given.distance_std_m + 50e-9, (given.distance_m - truth)
+    assert abs(given.coefficient - at_rest.coefficient) < 3 * given.coefficient_std
+    assert given.coefficient_std ** 2 == pytest.approx(given.coefficient_std_stat ** 2
+                                                       + given.coefficient_std_sys ** 2, rel=1e-12)
+    rows = {r["name"]: r for r in given.uncertainty_budget["contributions"]}
+    row = rows["target velocity (--target-velocity-std)"]
+    assert row["standard_uncertainty"] == std and row["sensitivity"] == pytest.approx(-nu_over_mu, rel=0.01)
+    assert given.uncertainty_budget["combined_m"] == pytest.approx(given.distance_std_m, rel=1e-12)
+    assert "target velocity" in given.summary()
+
+
+def test_a_target_velocity_needs_the_wavelength_from_an_option_or_the_capture():
+    """``--target-velocity`` without a wavelength is refused before any work; the capture's own
+    ``wavelength_m`` serves as ``--wavelength`` does; the two disagreeing are refused."""
+    capture = numpy_triangle(1, beta3=0.0, seed=MOVING_SEED, velocity=1e-6)
+    with pytest.raises(calib.InputError, match="need the laser's wavelength"):
+        calib.calibrate(capture, order=1, target_velocity_std_m_per_s=1e-9)
+    with pytest.raises(calib.InputError, match="--target-velocity-std must be a finite number >= 0"):
+        calib.calibrate(capture, order=1, target_velocity_std_m_per_s=-1.0)
+    own = dataclasses.replace(capture, wavelength_m=1550e-9)
+    options = dict(order=1, target_velocity_m_per_s=1e-6, target_velocity_std_m_per_s=1e-10)
+    assert calib.calibrate(own, **options).distance_m == calib.calibrate(capture, wavelength_m=1550e-9,
+                                                                         **options).distance_m
+    with pytest.raises(calib.InputError, match="the capture gives wavelength_m"):
+        calib.calibrate(own, wavelength_m=1310e-9, **options)
+
+
+def test_a_triangle_takes_a_velocity_given_as_a_prior():
+    """A triangle measures ``v`` itself (1e-11 m/s here); a velocity given joins it as a Gaussian measurement
+    (the Kalman update of the fit's distance and ``v``), and one that the sweeps refute (at rest, given for
+    10 um/s) is the status ``sweeps``, with both values in the message, not a distance pulled off."""
+    record = numpy_triangle(2, velocity=1e-5, seed=1)
+    middle = (record.n_samples - 1) / record.fs / 2
+    given = calibrate_sweeps(record, wavelength_m=1550e-9, target_velocity_m_per_s=1e-5,
+                             target_velocity_std_m_per_s=1e-12)
+    assert given.success, given.message
+    motion = given.motion
+    assert motion["velocity_std_m_per_s"] < 1e-12 < motion["velocity_fit_std_m_per_s"]
+    truth = 6.5 + 1e-5 * (motion["distance_time_s"] - middle)
+    assert abs(given.distance_m - truth) < 3 * given.distance_std_m + 50e-9
+    wrong = calibrate_sweeps(record, wavelength_m=1550e-9, target_velocity_std_m_per_s=1e-9)
+    assert wrong.status is calib.Status.SWEEPS and "does not move as given" in wrong.message
+
+
+def test_a_sawtooth_of_a_moving_target_is_refused_unless_its_velocity_is_given():
+    """Sweeps that all run one way at 1 um/s: their distances move 2 um a sweep, which a target at rest cannot
+    explain (status ``sweeps``, never a silent mean). With the velocity given, the between-sweep change and the
+    prior give the distance at the sweeps' mean instant within 3 sigma + 50 nm, and the shared coefficient the
+    one at rest within 3 sigma (the chirp taken out)."""
+    moving = numpy_sawtooth(3, velocity=1e-6, seed=1)
+    plain = calibrate_sweeps(moving, wavelength_m=1550e-9)
+    assert plain.status is calib.Status.SWEEPS and "disagree" in plain.message
+    given = calibrate_sweeps(moving, wavelength_m=1550e-9, target_velocity_m_per_s=1e-6,
+                             target_velocity_std_m_per_s=1e-9)
+    assert given.success, given.message
+    middle = (moving.n_samples - 1) / moving.fs / 2
+    truth = 6.5 + 1e-6 * (given.motion["distance_time_s"] - middle)
+    assert abs(given.distance_m - truth) < 3 * given.distance_std_m + 50e-9
+    rest = calibrate_sweeps(numpy_sawtooth(3, seed=1), wavelength_m=1550e-9)
+    assert rest.success and rest.motion["separable"] is False
+    assert abs(given.coefficient - rest.coefficient) < 3 * given.coefficient_std
+
+
+def test_a_measurement_of_a_moving_target_with_a_stored_calibration(at_rest):
+    """``Calibration.apply`` (``calib measure``): the distance's GUM budget (its combined std the distance's),
+    and a velocity given taken out of the distance as a calibration's is (the coefficient the stored one)."""
+    capture = numpy_triangle(1, beta3=0.0, seed=MOVING_SEED + 1, velocity=1e-6)
+    stored = calib.Calibration.from_result(at_rest, numpy_triangle(1, beta3=0.0, seed=MOVING_SEED))
+    plain = stored.apply(capture)
+    assert plain.uncertainty_budget["combined_m"] == pytest.approx(plain.distance_std_m, rel=1e-12)
+    assert plain.distance_std_m ** 2 == pytest.approx(plain.distance_std_stat_m ** 2 + plain.distance_std_sys_m ** 2,
+                                                      rel=1e-9)
+    measured = stored.apply(capture, wavelength_m=1550e-9, target_velocity_m_per_s=1e-6,
+                            target_velocity_std_m_per_s=1e-10)
+    middle = (capture.n_samples - 1) / capture.fs / 2
+    truth = 6.5 + 1e-6 * (measured.motion["distance_time_s"] - middle)
+    assert abs(measured.distance_m - truth) < 3 * measured.distance_std_m + 50e-9, measured.distance_m - truth
+    assert abs(plain.distance_m - truth) > 1e3 * plain.distance_std_m        # 276 um of Doppler term
+    assert measured.coefficient == stored.coefficient
+    assert measured.uncertainty_budget["combined_m"] == pytest.approx(measured.distance_std_m, rel=1e-12)
 
 
 def test_a_sawtooth_says_a_velocity_is_not_separable(simulated):

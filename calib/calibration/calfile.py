@@ -18,7 +18,7 @@ import os
 import platform
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, cast
@@ -28,7 +28,7 @@ import numpy as np
 from calib.core.capture import Capture
 from calib.core.errors import InputError
 from calib.core.fileio import write_json
-from calib.core.physics import max_range_m
+from calib.core.physics import max_range_m, tied_coefficient2
 from calib.core.result import CalibrationResult, Status, own_stds
 from calib.io.layout import Layout
 from calib.pipeline.distance import measure_target
@@ -316,15 +316,34 @@ class Calibration:
             raise InputError(f"{origin}: incomplete calibration record ({exc})") from None
 
     def apply(self, capture: Capture, *, fiber_range_m: float | None = None,
-              target_range_m: float | None = None, prepared: Prepared | None = None) -> CalibrationResult:
+              target_range_m: float | None = None, prepared: Prepared | None = None,
+              wavelength_m: float | None = None, target_velocity_m_per_s: float = 0.0,
+              target_velocity_std_m_per_s: float = 0.0) -> CalibrationResult:
         """Measure ``capture`` with this calibration's coefficient(s): no search.
 
         The end face is looked for where the calibrating capture had it (its
         range, unless ``fiber_range_m`` says otherwise): the instrument's own
         fibre does not move between captures. ``prepared``: ``capture`` already
         prepared with this calibration's clock and window (the capture it was
-        made on, in ``calib report``), used as it is.
+        made on, in ``calib report``), used as it is. The result carries the
+        primary target's GUM budget (:func:`calib.pipeline.distance.measure_target`)
+        and what the capture says of a moving target, with a velocity given
+        (``target_velocity_m_per_s``, its std; the laser's ``wavelength_m``, or
+        the capture's) taken out of the distance
+        (:func:`calib.calibration.single.with_motion`; the coefficient is the
+        calibration's).
         """
+        from calib.core.budget import budget
+        from calib.core.budget import combined as combined_std
+
+        from .settings import finite_number, laser_wavelength
+        from .single import with_motion
+
+        target_velocity_m_per_s = finite_number(target_velocity_m_per_s, "--target-velocity", "m/s")
+        target_velocity_std_m_per_s = finite_number(target_velocity_std_m_per_s, "--target-velocity-std", "m/s",
+                                                    positive=True)
+        moving = bool(target_velocity_m_per_s or target_velocity_std_m_per_s)
+        wavelength = laser_wavelength(wavelength_m, capture, moving)
         if fiber_range_m is None:
             fiber_range_m = self.calibration_target.get("fiber_range_m")
         if abs(capture.reference_delay_s / self.reference_delay_s - 1) > TAU_REF_TOLERANCE:
@@ -338,8 +357,28 @@ class Calibration:
                                fiber_range_m=fiber_range_m, target_range_m=target_range_m,
                                reference_delay_std_s=self.reference_delay_std_s,
                                channel_skew_s=self.channel_skew_s)
-        targets = [measure_target(prepared, target, self) for target in prepared.targets]
+        observed, chirp_sensitivity, per_v = self, 0.0, 0.0
+        if moving and wavelength is not None:
+            # the velocity given is the primary target's: its range's change chirps the sweep as k does
+            # (single.with_motion), so it is measured at the calibration's coefficients with that chirp
+            from calib.core.physics import motion_chirp
+            from calib.pipeline.reference import optical_sweep
+
+            tau = prepared.resampled.tau_ref_s
+            _, speed, _ = optical_sweep(prepared.resampled.clock, capture.fs, tau, self.coefficient,
+                                        self.coefficient2 if self.order == 2 else tied_coefficient2(self.coefficient))
+            per_v = motion_chirp(1.0, speed, tau, prepared.uncompensated_distance_m)
+            observed = self.chirped(target_velocity_m_per_s * per_v)
+        rows: list = []
+        targets = [measure_target(prepared, target, observed if i == 0 else self,
+                                  budget_rows=rows if i == 0 else None) for i, target in enumerate(prepared.targets)]
         primary = targets[0]                  # the primary target comes first
+        if per_v and target_velocity_std_m_per_s:    # what the velocity's std does through the chirp: measured
+            u = target_velocity_std_m_per_s
+            twin = measure_target(prepared, prepared.targets[0],
+                                  self.chirped((target_velocity_m_per_s + u) * per_v))
+            chirp_sensitivity = (twin["distance_m"] - primary["distance_m"]) / u
+        stat = combined_std(rows[:2])         # its noise and the coefficients' (measure_target's first rows)
         lo, hi = self.validity.get("air_distance_m", [-math.inf, math.inf])
         inside = all(lo - 0.1 * max(hi, 1e-3) <= t["distance_m"] <= hi + 0.1 * max(hi, 1e-3) for t in targets)
         note = "measured with a stored calibration" if inside else (
@@ -347,20 +386,32 @@ class Calibration:
         doubt = clock_doubt(prepared)        # a stored synthetic clock on an end face that has become chirped
         status = Status.AMBIGUOUS if prepared.ambiguity else Status.CLOCK if doubt else Status.CONVERGED
         note = prepared.ambiguity or doubt or note
-        return CalibrationResult(
+        result = CalibrationResult(
             x=np.array([self.coefficient] + ([self.coefficient2] if self.order == 2 else [])),
             fun=-primary["amplitude"],
             status=status, note=note, nfev=len(targets), nit=0,
             method="calibration", coefficient=self.coefficient, coefficient2=self.coefficient2,
             coefficient_std=self.coefficient_std, coefficient2_std=self.coefficient2_std,
             peak_amplitude=primary["amplitude"], distance_m=primary["distance_m"],
-            distance_std_m=primary["distance_std_m"], fwhm_m=primary["fwhm_m"],
-            reference_fwhm_m=prepared.fiber.fwhm_m, fiber_range_m=prepared.fiber.range_m,
+            distance_std_m=primary["distance_std_m"], fwhm_m=primary["fwhm_m"], distance_std_stat_m=stat,
+            distance_std_sys_m=math.sqrt(max(primary["distance_std_m"] ** 2 - stat ** 2, 0.0)),
+            uncertainty_budget=budget(rows), reference_fwhm_m=prepared.fiber.fwhm_m,
+            fiber_range_m=prepared.fiber.range_m,
             uncompensated_distance_m=prepared.uncompensated_distance_m, uncompensated_fwhm_m=prepared.target.fwhm_m,
             elapsed_s=time.perf_counter() - start, timings_s=dict(prepared.timings_s), clock=self.clock,
             clock_test=prepared.clock_test.record() if prepared.clock_test is not None else {},
             order=self.order, noise_sigma=prepared.noise_sigma, targets=sorted(targets, key=lambda t: t["range_m"]),
             fiber=dict(self.fiber), warnings=list(self.fiber.get("warnings", [])))
+        return with_motion(result, prepared, wavelength, target_velocity_m_per_s, target_velocity_std_m_per_s,
+                           calibrating=False, chirp_sensitivity_s=chirp_sensitivity)
+
+    def chirped(self, chirp: float) -> Calibration:
+        """This calibration's coefficients as a capture of a moving target sees them: with the chirp its range's
+        change puts on the sweep (:func:`calib.core.physics.with_chirp`), the rest the same."""
+        from calib.core.physics import with_chirp
+
+        k, k2 = with_chirp(self.coefficient, self.coefficient2, chirp, self.order)
+        return replace(self, coefficient=k, coefficient2=k2 if self.order == 2 else self.coefficient2)
 
 
 def sha256(path: str | Path, chunk: int = 1 << 22) -> str:

@@ -30,7 +30,7 @@ import numpy as np
 from calib.core.capture import Capture
 from calib.core.errors import InputError
 from calib.core.fileio import jsonable
-from calib.core.physics import default_bounds, tied_coefficient2
+from calib.core.physics import default_bounds, tied_coefficient2, with_chirp
 from calib.core.result import Status
 from calib.pipeline.distance import measure_target
 from calib.pipeline.preparation import Prepared, prepare
@@ -240,20 +240,6 @@ class JointSearch:
         jac = self.own_jacobian(i)
         covariance = self.full_covariance if self.chirp is not None else c.covariance
         return JointCoefficients(order=c.order, coefficient=k, coefficient2=k2, covariance=jac @ covariance @ jac.T)
-
-
-def with_chirp(k: float, k2: float, chirp: float, order: int) -> tuple[float, float]:
-    """A capture's own ``(k, k2)`` with a moving target's chirp: the range's change during a sweep adds
-    ``A dnu**2`` to the air phase, and ``dnu`` is ``n (1 - k n + ...)``, so the chirp ``c`` goes into ``k``
-    and ``2 k c`` into ``k2`` (:attr:`JointSearch.chirp`); one coefficient's ``k2`` stays tied."""
-    moved = k + chirp
-    return moved, (k2 + 2 * k * chirp if order == 2 else tied_coefficient2(moved))
-
-
-def without_chirp(k: float, k2: float, chirp: float, order: int) -> tuple[float, float]:
-    """The inverse of :func:`with_chirp`: the fibre's own ``(k, k2)`` under a capture's observed ones."""
-    fibre = k - chirp
-    return fibre, (k2 - 2 * fibre * chirp if order == 2 else tied_coefficient2(fibre))
 
 
 def chirp_jacobian(jac: np.ndarray, k: float, chirp: float, order: int) -> np.ndarray:

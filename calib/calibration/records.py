@@ -43,6 +43,7 @@ from calib.core.result import Status
 from calib.pipeline.sweeps import SweepLayout, find_sweeps, select, sweep_capture
 
 from .settings import SearchSettings, Settings
+from .single import motion_sensitivity
 
 if TYPE_CHECKING:
     from calib.core.result import CalibrationResult
@@ -192,8 +193,10 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     # leakage fully correlated, which averaging does not reduce
     times, speeds, offsets = sweep_times(capture, layout, prepared, search.coefficients.coefficient,
                                          search.coefficients.coefficient2)
-    motion = motion_fit(d, spread, cov, times, speeds, [s.direction for s in layout.spans], settings.wavelength_m,
-                        offsets)
+    wavelength = settings.wavelength_of(capture)
+    prior = (settings.target_velocity_m_per_s, settings.target_velocity_std_m_per_s) if settings.moving else None
+    motion = motion_fit(d, spread, cov, times, speeds, [s.direction for s in layout.spans], wavelength, offsets,
+                        prior)
     if motion:      # up- and down-sweeps: the distance at an instant and the velocity (or Doppler shift)
         motion["tau_ref_s"] = prepared[0].resampled.tau_ref_s
         combined, combined_var, chi2 = motion["distance_m"], motion["distance_std_m"] ** 2, motion["chi2"]
@@ -206,14 +209,23 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     status, message = sweeps_status(search, layout, d, records, chi2, motion)
     shared = search.coefficients
     own, stds = search.coefficient_stds()                  # with the spread the captures' choice of order adds
-    joint = _Joint(coefficient=shared.coefficient, coefficient_std=float(stds[0]), coefficient2=shared.coefficient2,
+    k, k2, k_std = shared.coefficient, shared.coefficient2, float(stds[0])
+    if prior is not None and search.chirp is None and wavelength is not None:
+        # sweeps one way, a velocity given: their shared k carries the chirp v puts on each (single.with_motion)
+        from calib.core.physics import motion_chirp, without_chirp
+
+        per_v = motion_chirp(1.0, float(speeds[0]), prepared[0].resampled.tau_ref_s, float(d[0]))
+        k, k2 = without_chirp(k, k2, prior[0] * per_v, shared.order)
+        k_std = math.hypot(k_std, abs(per_v) * prior[1])
+        motion.update(coefficient_shift=k - shared.coefficient, chirp_per_velocity=per_v)
+    joint = _Joint(coefficient=k, coefficient_std=k_std, coefficient2=k2,
                    coefficient2_std=float(stds[1]) if shared.order == 2 else math.nan, order=shared.order,
                    nfev=search.nfev, coefficient_std_stat=float(own[0]))
     first = prepared[0]
     if motion:
         motion["distance_std_m"] = combined_std
     else:
-        motion = motion_sensitivity(speeds, settings.wavelength_m, offsets)
+        motion = motion_sensitivity(speeds, wavelength, offsets)
     return SweepsResult(layout=layout, joint=joint, sweeps=records, distance_m=combined, distance_std_m=combined_std,
                         chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start, motion=motion,
                         clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
@@ -327,64 +339,25 @@ def combined_distance(d: np.ndarray, cov: np.ndarray, *,
 
 def sweep_times(capture: Capture, layout: SweepLayout, prepared: Sequence[Prepared], k: float = 0.0,
                 k2: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Each sweep's instant, speed and optical frequency as its distance sees them: the time (s, from the
-    record's start) of its clock's start, where its distance is read (the compensated air phase's slope at
-    ``n = 0``: the chirp a moving target's range puts on a sweep goes into its ``k``, as dispersion's does); its
-    sweep speed ``|d nu / dt|`` (Hz/s: the slope of a line fitted to its optical frequency over the sweep's
-    central 80 %, clear of a turn's ends: the speed the compensated phase's fit over the whole sweep sees; on a
-    sweep whose speed changes, its mean); and how far its start's optical frequency lies above the first
-    sweep's (Hz). The optical frequency is the reference's count ``n`` of half cycles in the first sweep's frame
-    through the fibre's dispersion, ``n (1 - k n + k2 n**2) / (2 tau_ref)`` (the shared coefficients: the
-    reference's own delay grows with the frequency, 2e-5 over the test bench's sweep)."""
+    """Each sweep's instant (s, from the record's start), speed (Hz/s) and start's optical frequency above the
+    first sweep's (Hz), as its distance sees them (:func:`calib.pipeline.reference.optical_sweep`, in the first
+    sweep's frame, through the shared coefficients): the chirp a moving target's range puts on a sweep goes
+    into its ``k``, as dispersion's does."""
+    from calib.pipeline.reference import optical_sweep
+
     times, speeds, offsets = [], [], []
     for span, p in zip(layout.spans, prepared):
-        clock = span.clock
-        phase = np.abs(clock.phase - clock.phase[0])
-        grid = (clock.offset + np.arange(phase.size)) * clock.spacing / capture.fs
-        times.append(span.start / capture.fs + float(grid[0]))
-        tau = p.resampled.tau_ref_s
-        n = span.frame_start + span.direction * phase / math.pi
-
-        def optical(n: Any, tau: float = tau) -> Any:
-            return n * (1 - k * n + k2 * n * n) / (2 * tau)
-
-        inner = slice(phase.size // 10, phase.size - phase.size // 10)
-        if phase[inner].size > 8:
-            speeds.append(abs(float(np.polyfit(grid[inner], optical(n[inner]), 1)[0])))
-        else:
-            speeds.append(math.nan)
-        offsets.append(float(optical(span.frame_start)))
+        start, speed, offset = optical_sweep(span.clock, capture.fs, p.resampled.tau_ref_s, k, k2,
+                                             frame_start=span.frame_start, direction=span.direction)
+        times.append(span.start / capture.fs + start)
+        speeds.append(speed)
+        offsets.append(offset)
     return np.array(times), np.array(speeds), np.array(offsets)
-
-
-def motion_sensitivity(speeds: np.ndarray, wavelength_m: float | None,
-                       offsets: np.ndarray | None = None) -> dict[str, Any]:
-    """What a record whose sweeps all run one way (a sawtooth) says of a moving target: ``v`` is not separable
-    from the distance, which it moves by ``nu / mu`` times itself (seconds, :func:`motion_fit`): the Doppler
-    shift and the range are one term there. With ``wavelength_m`` the sensitivity in seconds, else per Hz of
-    Doppler shift (``c / (2 mu)`` m/Hz)."""
-    from calib.core.physics import C_M_PER_S
-
-    if not np.all(np.isfinite(speeds)) or not speeds.size:
-        return {}
-    speed = float(np.mean(speeds))
-    out: dict[str, Any] = {"separable": False, "sweep_speed_hz_per_s": speed}
-    if wavelength_m is not None:
-        nu = C_M_PER_S / wavelength_m + float(np.mean(offsets if offsets is not None else 0.0))
-        out.update(sensitivity_s=nu / speed, note=f"the sweeps run one way: a velocity v of the target cannot be "
-                   f"told from the distance, which it moves by nu/mu v ({nu / speed:.3g} s: 1 nm/s is "
-                   f"{nu / speed:.3g} nm); sweeps up and down (a triangle) separate them")
-    else:
-        out.update(sensitivity_m_per_hz=C_M_PER_S / (2 * speed),
-                   note=f"the sweeps run one way: a Doppler shift f_D of a moving target cannot be told from the "
-                        f"distance, which it moves by c/(2 mu) f_D ({C_M_PER_S / (2 * speed) * 1e6:.3g} um per Hz); "
-                        "sweeps up and down (a triangle) separate them")
-    return out
 
 
 def motion_fit(d: np.ndarray, cov: np.ndarray, variance_cov: np.ndarray, times: np.ndarray, speeds: np.ndarray,
                directions: Sequence[int], wavelength_m: float | None,
-               offsets: np.ndarray | None = None) -> dict[str, Any]:
+               offsets: np.ndarray | None = None, prior: tuple[float, float] | None = None) -> dict[str, Any]:
     """A target moving at ``v`` in a record of up- and down-sweeps (a triangle): each sweep's distance is
     ``R(t_i) + s_i v nu_i / mu_i`` (docs/model.md, section 8), its range at its start ``t_i``
     (:func:`sweep_times`) plus the Doppler shift's range, of the sign of its direction ``s_i`` (relative to the
@@ -395,11 +368,17 @@ def motion_fit(d: np.ndarray, cov: np.ndarray, variance_cov: np.ndarray, times: 
     ``variance_cov`` gives their covariance), with their covariance; without it, the Doppler shift ``f_D = 2 v
     nu0 / c`` in Hz, the range's own change between sweeps left out (``mu / nu0`` of the Doppler term: ~0.3 %
     a second). Empty where every sweep runs one way: ``v`` is then not separable from the distance, whose
-    sensitivity to it (``nu0 / mu``) the record says (:func:`motion_sensitivity`)."""
+    sensitivity to it (``nu0 / mu``) the record says (:func:`motion_sensitivity`) -- unless ``prior``, a
+    velocity and its std known from outside (:attr:`Settings.target_velocity_m_per_s`; with ``wavelength_m``),
+    joins the fit (:func:`with_velocity_prior`): on a sawtooth the between-sweep change of the range and the
+    prior then give both, on a triangle the prior narrows the Doppler's ``v``, and a fit ``v`` that disagrees
+    with the prior at :data:`CONSISTENCY_P` is the status ``sweeps`` (:func:`sweeps_status`)."""
     from calib.core.physics import C_M_PER_S
 
     signs = np.asarray(directions, dtype=float)
-    if not (np.any(signs > 0) and np.any(signs < 0)) or not np.all(np.isfinite(speeds)):
+    both = bool(np.any(signs > 0) and np.any(signs < 0))
+    if not (both or (prior is not None and wavelength_m is not None and np.ptp(times) > 0)) \
+            or not np.all(np.isfinite(speeds)):
         return {}
     t0 = float(np.mean(times))
     if wavelength_m is not None:
@@ -408,20 +387,40 @@ def motion_fit(d: np.ndarray, cov: np.ndarray, variance_cov: np.ndarray, times: 
     else:
         design = np.column_stack([np.ones(d.size), signs * C_M_PER_S / (2 * speeds)])
     beta, var, chi2 = generalised_least_squares(d, cov, design, variance_cov=variance_cov)
+    fitted = (float(beta[1]), math.sqrt(var[1, 1]))
+    if prior is not None and wavelength_m is not None:
+        beta, var, z = with_velocity_prior(beta, var, *prior)
     out: dict[str, Any] = {"model": "R(t) + s v nu0 / mu", "distance_m": float(beta[0]),
                            "distance_std_m": math.sqrt(var[0, 0]), "distance_time_s": t0, "chi2": chi2,
                            "dof": d.size - 2, "sweep_times_s": times.tolist(), "sweep_speeds_hz_per_s": speeds.tolist(),
                            "sweep_distances_m": d.tolist()}
     if wavelength_m is not None:
+        given = ("" if prior is None else f", with the velocity given ({prior[0]:.4g} +- {prior[1]:.2g} m/s; the "
+                 f"sweeps' own {fitted[0]:.4g} +- {fitted[1]:.2g} m/s)")
         out.update(velocity_m_per_s=float(beta[1]), velocity_std_m_per_s=math.sqrt(var[1, 1]),
                    distance_velocity_covariance=float(var[0, 1]), wavelength_m=wavelength_m,
+                   velocity_fit_m_per_s=fitted[0], velocity_fit_std_m_per_s=fitted[1],
                    note=f"v = {beta[1]:.4g} +- {math.sqrt(var[1, 1]):.2g} m/s (positive: receding, the first sweep "
-                        f"rising in frequency); the distance at t = {t0:.4g} s")
+                        f"rising in frequency){given}; the distance at t = {t0:.4g} s")
+        if prior is not None:
+            out.update(velocity_given_m_per_s=prior[0], velocity_given_std_m_per_s=prior[1], velocity_prior_z=z,
+                       separable=both)
     else:
         out.update(doppler_hz=float(beta[1]), doppler_std_hz=math.sqrt(var[1, 1]),
                    note=f"Doppler shift {beta[1]:.4g} +- {math.sqrt(var[1, 1]):.2g} Hz (give --wavelength for the "
                         f"velocity); the distance at t = {t0:.4g} s")
     return out
+
+
+def with_velocity_prior(beta: np.ndarray, var: np.ndarray, velocity: float,
+                        std: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(distance, v)`` estimated as ``beta`` with covariance ``var``, updated by a velocity known from outside
+    as ``velocity +- std`` (a Gaussian measurement of ``v``: the Kalman update with ``H = (0, 1)``; ``std = 0``
+    conditions on it): the updated pair, its covariance, and the z of the fit's ``v`` against the given one."""
+    spread = var[1, 1] + std ** 2
+    gain = var[:, 1] / spread
+    z = (float(beta[1]) - velocity) / math.sqrt(spread) if spread > 0 else 0.0
+    return beta + gain * (velocity - beta[1]), var - np.outer(gain, var[1, :]), z
 
 
 def sweeps_status(search: JointSearch, layout: SweepLayout, d: np.ndarray, records: Sequence[Mapping[str, Any]],
@@ -448,6 +447,13 @@ def sweeps_status(search: JointSearch, layout: SweepLayout, d: np.ndarray, recor
         status = Status.ORDER if search.coefficients.order == 1 and reversed_sweeps else Status.SWEEPS
         message = disagree + ("; up- and down-sweeps differ by third-order dispersion: use --order 2"
                               if status is Status.ORDER else "")
+    elif status is Status.CONVERGED and motion and "velocity_prior_z" in motion \
+            and math.erfc(abs(motion["velocity_prior_z"]) / math.sqrt(2)) < CONSISTENCY_P:
+        status = Status.SWEEPS
+        message = (f"the sweeps' own velocity ({motion['velocity_fit_m_per_s']:.4g} +- "
+                   f"{motion['velocity_fit_std_m_per_s']:.2g} m/s) and the one given "
+                   f"({motion['velocity_given_m_per_s']:.4g} +- {motion['velocity_given_std_m_per_s']:.2g} m/s) "
+                   f"disagree by {motion['velocity_prior_z']:.1f} sigma: the target does not move as given")
     elif status is Status.CONVERGED and motion and "chirp_doppler_z" in motion \
             and math.erfc(abs(motion["chirp_doppler_z"]) / math.sqrt(2)) < CONSISTENCY_P:
         status = Status.SWEEPS
@@ -482,7 +488,7 @@ def _coefficient_spread(search: JointSearch, motion: dict[str, Any] | None = Non
     shared = search.coefficients
     order = shared.order
     joint = np.array([shared.coefficient, shared.coefficient2][:order])
-    from .joint import without_chirp
+    from calib.core.physics import motion_chirp, without_chirp
 
     rows = []
     for i, (m, r) in enumerate(zip(search.maps, search.single)):
@@ -493,12 +499,12 @@ def _coefficient_spread(search: JointSearch, motion: dict[str, Any] | None = Non
     if motion and search.chirp is not None:     # the velocity the chirp gives, and its agreement with the Doppler's
         # the chirp is the first sweep's k offset: its speed and its apparent range (Doppler's included)
         speed = float(motion["sweep_speeds_hz_per_s"][0])
-        scale = -2 * speed * motion["tau_ref_s"] * motion["sweep_distances_m"][0]
+        scale = 1.0 / motion_chirp(1.0, speed, motion["tau_ref_s"], motion["sweep_distances_m"][0])   # v a chirp
         motion.update(chirp=search.chirp, chirp_std=search.chirp_std, velocity_from_chirp_m_per_s=scale * search.chirp,
                       velocity_from_chirp_std_m_per_s=abs(scale) * search.chirp_std)
-        if "velocity_m_per_s" in motion:
-            gap = motion["velocity_m_per_s"] - scale * search.chirp
-            motion["chirp_doppler_z"] = gap / math.hypot(motion["velocity_std_m_per_s"],
+        if "velocity_fit_m_per_s" in motion:     # the Doppler's own v (before a velocity given joins it)
+            gap = motion["velocity_fit_m_per_s"] - scale * search.chirp
+            motion["chirp_doppler_z"] = gap / math.hypot(motion["velocity_fit_std_m_per_s"],
                                                          abs(scale) * search.chirp_std)
     chi2, frames = 0.0, []
     for frame, covariance, _ in rows:

@@ -30,7 +30,8 @@ AMPLITUDE_ONLY = {"optimistix": "follows the amplitude's gradient (the FWHM's ha
 """Methods whose criterion is the amplitude by construction."""
 
 PREPARE_FIELDS = tuple(f.name for f in dataclasses.fields(PrepareSettings))
-RECORD_FIELDS = ("sweeps", "sweep_index", "wavelength_m")
+RECORD_FIELDS = ("sweeps", "sweep_index")
+MOTION_FIELDS = ("wavelength_m", "target_velocity_m_per_s", "target_velocity_std_m_per_s")
 JOINT_FIELDS = ("order", "bounds")
 """What a joint calibration takes besides the preparation's options: it has no strategy of its own."""
 
@@ -153,7 +154,14 @@ class Settings:
         One sweep of the record alone.
     wavelength_m : float, optional
         The laser's wavelength (m): a triangle record's Doppler term then gives the target's velocity in m/s
-        (:func:`calib.calibration.records.motion_fit`); without it, the Doppler shift in Hz.
+        (:func:`calib.calibration.records.motion_fit`); without it, the Doppler shift in Hz. A capture's own
+        ``wavelength_m`` serves where this is ``None`` (:meth:`wavelength_of`).
+    target_velocity_m_per_s, target_velocity_std_m_per_s : float
+        What is known from outside of the target's velocity (m/s, positive receding) during the capture, and its
+        standard uncertainty: a single sweep's (or a sawtooth's) distance is corrected by ``nu0 / mu`` times it
+        and its coefficient by the chirp it puts on the sweep, the std joins the budget
+        (:func:`calib.calibration.single.with_motion`); a triangle's fitted velocity takes it as a prior. Either
+        nonzero needs the wavelength.
     """
 
     search: SearchSettings
@@ -161,6 +169,8 @@ class Settings:
     sweeps: str | int = "auto"
     sweep_index: int | None = None
     wavelength_m: float | None = None
+    target_velocity_m_per_s: float = 0.0
+    target_velocity_std_m_per_s: float = 0.0
 
     @classmethod
     def build(cls, method: str | Estimator = "sweep", *, record: bool = True, **options: Any) -> Settings:
@@ -168,7 +178,12 @@ class Settings:
         stage each belongs to and checked; ``record``: the sweeps' options are taken too
         (:func:`calib.calibration.records.calibrate_record`)."""
         chosen = {"sweeps": _sweeps(options.pop("sweeps", "auto")), "sweep_index": options.pop("sweep_index", None),
-                  "wavelength_m": _wavelength(options.pop("wavelength_m", None))} if record else {}
+                  } if record else {}
+        chosen.update(wavelength_m=_wavelength(options.pop("wavelength_m", None)),
+                      target_velocity_m_per_s=finite_number(options.pop("target_velocity_m_per_s", None) or 0.0,
+                                                      "--target-velocity", "m/s"),
+                      target_velocity_std_m_per_s=finite_number(options.pop("target_velocity_std_m_per_s", None) or 0.0,
+                                                          "--target-velocity-std", "m/s", positive=True))
         prepare = {name: options.pop(name) for name in PREPARE_FIELDS if name in options}
         search = SearchSettings.build(method, **options)
         return cls(search=search, prepare=PrepareSettings(**prepare), **chosen)
@@ -194,22 +209,54 @@ class Settings:
         method = options.pop("method", "sweep")
         return cls.joint(**options) if joint else cls.build(method, **options)
 
+    @property
+    def moving(self) -> bool:
+        """Whether a target velocity (or its std) was given."""
+        return bool(self.target_velocity_m_per_s or self.target_velocity_std_m_per_s)
+
+    def wavelength_of(self, capture: Any) -> float | None:
+        """The laser's wavelength for ``capture`` (:func:`laser_wavelength`)."""
+        return laser_wavelength(self.wavelength_m, capture, self.moving)
+
     def with_prepare(self, **changes: Any) -> Settings:
         """These settings with the preparation's ``changes``."""
         return dataclasses.replace(self, prepare=dataclasses.replace(self.prepare, **changes))
 
 
+def laser_wavelength(given: float | None, capture: Any, needed: bool = False) -> float | None:
+    """The laser's wavelength for ``capture``: the one ``given``, else the capture's own ``wavelength_m``; both
+    and different is refused, as a file and an option that disagree are (:func:`calib.io.formats.load_capture`);
+    none where it is ``needed`` (a target velocity given) is refused too."""
+    from calib.core.capture import wavelength as checked
+
+    own = getattr(capture, "wavelength_m", None)
+    given = None if given is None else checked(given)
+    if given is not None and own is not None and not math.isclose(given, own, rel_tol=1e-9):
+        raise InputError(f"the capture gives wavelength_m = {own!r} but --wavelength says {given!r}; drop "
+                         "--wavelength or fix the file")
+    wavelength = given if given is not None else own
+    if wavelength is None and needed:
+        raise InputError("--target-velocity and --target-velocity-std need the laser's wavelength (the Doppler "
+                         "shift is 2 v / lambda): give --wavelength M, or wavelength_m in the capture")
+    return wavelength
+
+
 def _wavelength(value: Any) -> float | None:
-    """A laser wavelength in metres (0.2-20 um), or ``None``."""
-    if value is None:
-        return None
+    """A laser wavelength in metres (:func:`calib.core.capture.wavelength`), or ``None``."""
+    from calib.core.capture import wavelength
+
+    return None if value is None else wavelength(value)
+
+
+def finite_number(value: Any, flag: str, unit: str, *, positive: bool = False) -> float:
+    """A finite number (``positive``: >= 0) for ``flag``, or :class:`InputError` saying what it takes."""
     try:
-        value = float(value)
+        number = float(value)
     except (TypeError, ValueError):
-        raise InputError(f"--wavelength takes metres (1.55e-6 for 1550 nm), not {value!r}") from None
-    if not 2e-7 <= value <= 2e-5:
-        raise InputError(f"--wavelength {value:g} m is no laser's: give metres (1.55e-6 for 1550 nm)")
-    return value
+        raise InputError(f"{flag} takes a number in {unit}, not {value!r}") from None
+    if not math.isfinite(number) or (positive and number < 0):
+        raise InputError(f"{flag} must be a finite number{' >= 0' if positive else ''} ({unit}), got {value!r}")
+    return number
 
 
 def _sweeps(value: Any) -> str | int:

@@ -21,7 +21,7 @@ from calib.core.capture import Capture
 from calib.core.errors import InputError
 from calib.core.physics import default_bounds, tied_coefficient2
 from calib.core.result import CalibrationResult, Status
-from calib.pipeline.distance import measure_target, target_record
+from calib.pipeline.distance import measure_target, systematic_contributions, target_record
 from calib.pipeline.fit import departure_std, describe, fit_test, material
 from calib.pipeline.objective import Objective
 from calib.pipeline.preparation import Prepared, clock_doubt, prepare
@@ -76,6 +76,8 @@ def calibrate(capture: Capture, method: str | Estimator = "sweep", *, settings: 
     result = calibrate_prepared(prepared, settings=settings.search)
     if settings.prepare.channel_skew_std_s > 0 and math.isfinite(result.distance_m):
         result = with_skew(result, capture, settings, reference_clock)
+    result = with_motion(result, prepared, settings.wavelength_of(capture), settings.target_velocity_m_per_s,
+                         settings.target_velocity_std_m_per_s)
     return result.replace(elapsed_s=time.perf_counter() - start)
 
 
@@ -105,6 +107,95 @@ def with_skew(result: CalibrationResult, capture: Capture, settings: Settings,
                           uncertainty_budget=with_contribution(result.uncertainty_budget, row),
                           intervals=_rescaled(result.intervals, "distance_m", result.distance_m,
                                               result.distance_std_m, result.distance_m, total))
+
+
+def motion_sensitivity(speeds: np.ndarray, wavelength_m: float | None,
+                       offsets: np.ndarray | None = None) -> dict[str, Any]:
+    """What a record whose sweeps all run one way (a sawtooth) says of a moving target: ``v`` is not separable
+    from the distance, which it moves by ``nu / mu`` times itself (seconds, :func:`motion_fit`): the Doppler
+    shift and the range are one term there. With ``wavelength_m`` the sensitivity in seconds, else per Hz of
+    Doppler shift (``c / (2 mu)`` m/Hz)."""
+    from calib.core.physics import C_M_PER_S
+
+    if not np.all(np.isfinite(speeds)) or not speeds.size:
+        return {}
+    speed = float(np.mean(speeds))
+    out: dict[str, Any] = {"separable": False, "sweep_speed_hz_per_s": speed}
+    what = "the sweeps run one way" if speeds.size > 1 else "one sweep"
+    if wavelength_m is not None:
+        nu = C_M_PER_S / wavelength_m + float(np.mean(offsets if offsets is not None else 0.0))
+        out.update(sensitivity_s=nu / speed, wavelength_m=wavelength_m,
+                   note=f"{what}: a velocity v of the target cannot be told from the distance, which it moves by "
+                        f"nu/mu v ({nu / speed:.3g} s: 1 nm/s is {nu / speed:.3g} nm); sweeps up and down (a "
+                        "triangle) separate them, --target-velocity(-std) brings what is known")
+    else:
+        out.update(sensitivity_m_per_hz=C_M_PER_S / (2 * speed),
+                   note=f"{what}: a Doppler shift f_D of a moving target cannot be told from the distance, which it "
+                        f"moves by c/(2 mu) f_D ({C_M_PER_S / (2 * speed) * 1e6:.3g} um per Hz); sweeps up and down "
+                        "(a triangle) separate them")
+    return out
+
+
+def with_motion(result: CalibrationResult, prepared: Prepared, wavelength_m: float | None, velocity: float = 0.0,
+                velocity_std: float = 0.0, *, calibrating: bool = True,
+                chirp_sensitivity_s: float = 0.0) -> CalibrationResult:
+    """``result`` with what a single sweep says of a moving target (``motion``): ``v`` is not separable from the
+    distance, which it moves by ``nu0 / mu`` times itself (:func:`motion_sensitivity`, docs/model.md section 8).
+    With a target velocity given from outside (``velocity``, its std ``velocity_std``:
+    :attr:`Settings.target_velocity_m_per_s`; ``wavelength_m`` needed): the distance is the range at the
+    sweep's start, ``d - v nu0 / mu``; where ``calibrating`` (not a measurement with a stored coefficient), the
+    coefficient the fibre's, the chirp ``v`` puts on the sweep taken out
+    (:func:`calib.core.physics.motion_chirp`: ``-v / (2 mu tau_ref R)``, ``R`` the apparent range, 1.5 % of the
+    test bench's ``k`` at 1 um/s); the std a budget row (``c = -nu0 / mu``, seconds) and a systematic part of
+    the coefficient's (``|d chirp / d v| u(v)``). A measurement (not ``calibrating``) is made at the stored
+    coefficients with the chirp (:meth:`calib.calibration.calfile.Calibration.apply`), whose own sensitivity
+    to ``v``, measured, is ``chirp_sensitivity_s`` (about the sweep's duration). The sweep is taken as rising
+    in optical frequency (a single beat cannot tell)."""
+    from calib.core.physics import motion_chirp, without_chirp
+    from calib.pipeline.reference import optical_sweep
+
+    capture = prepared.capture
+    if capture is None or not math.isfinite(result.distance_m):
+        return result
+    tau = prepared.resampled.tau_ref_s
+    start, speed, _ = optical_sweep(prepared.resampled.clock, capture.fs, tau, result.coefficient,
+                                    result.coefficient2 if result.order == 2 else tied_coefficient2(result.coefficient))
+    motion = motion_sensitivity(np.array([speed]), wavelength_m)
+    if not motion:
+        return result
+    per_v = motion_chirp(1.0, speed, tau, result.distance_m)
+    motion.update(distance_time_s=start, chirp_per_velocity=per_v)
+    if not (velocity or velocity_std) or wavelength_m is None:
+        return result.replace(motion=motion)
+    v, u = velocity, velocity_std
+    sensitivity = motion["sensitivity_s"]
+    k, k2 = without_chirp(result.coefficient, result.coefficient2, v * per_v, result.order) if calibrating \
+        else (result.coefficient, result.coefficient2)
+    distance = result.distance_m - v * sensitivity
+    motion.update(velocity_m_per_s=v, velocity_std_m_per_s=u, given=True, distance_shift_m=-v * sensitivity,
+                  coefficient_shift=k - result.coefficient,
+                  note=f"target velocity {v:.4g} +- {u:.2g} m/s given: the distance is the range at the sweep's "
+                       f"start (moved {-v * sensitivity * 1e9:.4g} nm, nu0/mu = {sensitivity:.4g} s)"
+                       + (f" and the coefficient the fibre's (moved {k - result.coefficient:.3e})" if calibrating
+                          else ""))
+    coefficient_sys = math.hypot(result.coefficient_std_sys, abs(per_v) * u) if calibrating \
+        else result.coefficient_std_sys
+    coefficient_std = math.hypot(result.coefficient_std_stat if math.isfinite(result.coefficient_std_stat)
+                                 else result.coefficient_std, coefficient_sys) if u and calibrating \
+        else result.coefficient_std
+    row = Contribution("target velocity (--target-velocity-std)", u, "m/s", chirp_sensitivity_s - sensitivity, "B")
+    systematic = math.hypot(result.distance_std_sys_m, row.u_m)
+    total = math.hypot(result.distance_std_stat_m, systematic)
+    targets = [{**t, "distance_m": distance, "distance_std_m": total} if t.get("distance_m") == result.distance_m
+               else t for t in result.targets]          # the primary's (the velocity given is its)
+    return result.replace(distance_m=distance, coefficient=k, coefficient2=k2, coefficient_std=coefficient_std,
+                          coefficient_std_sys=coefficient_sys, distance_std_sys_m=systematic, distance_std_m=total,
+                          motion=motion, targets=targets,
+                          uncertainty_budget=with_contribution(result.uncertainty_budget, row) if u else
+                          result.uncertainty_budget,
+                          intervals=_rescaled(_rescaled(result.intervals, "coefficient", result.coefficient,
+                                                        result.coefficient_std, k, coefficient_std),
+                                              "distance_m", result.distance_m, result.distance_std_m, distance, total))
 
 
 def calibrate_prepared(prepared: Prepared, method: str | Estimator = "sweep", *,
@@ -359,22 +450,14 @@ def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shi
     fit = {**result.fit_test, "reference_std_m": reference} if result.fit_test else result.fit_test
     noise = noise or Contribution("white noise", result.distance_std_m, kind="A")
     choice = math.sqrt(max(result.distance_std_m ** 2 - noise.u_m ** 2, 0.0))
-    tau_ref = prepared.resampled.tau_ref_s
     noise = replace(noise, standard_uncertainty=min(noise.u_m, result.distance_std_m))
     rows = [noise,
             Contribution(f"fibre {result.fiber['name']}'s beta3 tolerance (prior on k2)"
                          if result.fiber.get("delta", {}).get("used") else
                          "model order (evidence average over one and two coefficients)", choice),
-            Contribution("reference delay tau_ref (--reference-delay-std)",
-                         prepared.reference_delay_std_relative * tau_ref, "s", result.distance_m / tau_ref),
-            Contribution("end-face clock's scale beyond its polynomial",
-                         prepared.clock_scale_relative() * abs(result.distance_m)),
-            Contribution("where the sweep's count of half cycles begins",
-                         prepared.start_relative(result.coefficient) * abs(result.distance_m)),
+            *systematic_contributions(prepared, result.coefficient, result.distance_m),
             Contribution("criterion's shift from the amplitude's optimum", criterion_shift_m),
-            Contribution("departure of the target from the model's tone", departure_std(result.fit_test)),
-            Contribution("window leakage of the other peaks (bound / sqrt 3)", prepared.leakage_m()),
-            Contribution("bridged fades of the reference", prepared.bridge_m())]
+            Contribution("departure of the target from the model's tone", departure_std(result.fit_test))]
     return result.replace(distance_std_stat_m=result.distance_std_m, distance_std_sys_m=systematic,
                           distance_std_m=total, fit_test=fit, uncertainty_budget=budget(rows),
                           intervals=_rescaled(result.intervals, "distance_m", result.distance_m,

@@ -86,7 +86,7 @@ def compare(prepared: Prepared, *, order: int | None = None, bounds: Sequence[tu
 
 def apply_to_files(calibration: Calibration, paths: Sequence[CapturePath], *, load: Callable[[CapturePath], Capture],
                    first: Capture | None = None, first_prepared: Prepared | None = None, label: str = "measure",
-                   **hints: float | None) -> Iterator[tuple[CapturePath, CalibrationResult]]:
+                   **hints: Any) -> Iterator[tuple[CapturePath, CalibrationResult]]:
     """Measure each capture file with ``calibration`` (no search), loading one at a time.
 
     ``first``, when given, is the capture of ``paths[0]``, already loaded

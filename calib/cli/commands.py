@@ -71,6 +71,8 @@ def _settings(args: argparse.Namespace) -> Settings:
                           fiber=getattr(args, "fiber", None),
                           sweeps=getattr(args, "sweeps", "auto"), sweep_index=getattr(args, "sweep_index", None),
                           wavelength_m=getattr(args, "wavelength_m", None),
+                          target_velocity_m_per_s=getattr(args, "target_velocity_m_per_s", None),
+                          target_velocity_std_m_per_s=getattr(args, "target_velocity_std_m_per_s", None),
                           **_preparation_kwargs(args), **_estimator_options(args))
 
 
@@ -215,8 +217,10 @@ def _measure(args: argparse.Namespace) -> int:
 
     calibration = Calibration.load(args.calibration)
     records = []
+    motion = dict(wavelength_m=args.wavelength_m, target_velocity_m_per_s=args.target_velocity_m_per_s or 0.0,
+                  target_velocity_std_m_per_s=args.target_velocity_std_m_per_s or 0.0)
     for path, result in apply_to_files(calibration, args.captures, load=_loader(args, calibration),
-                                       **_hints(args)):
+                                       **_hints(args), **motion):
         record = dict(result.to_dict(), capture=str(path), calibration=str(args.calibration))
         records.append(record)
         if args.json:

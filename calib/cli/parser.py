@@ -96,6 +96,7 @@ def _measure_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration", required=True, metavar="CAL.json", help="record written by 'calibrate --save'")
     add_capture_options(p)
     _add_hint_options(p)
+    _add_motion_options(p)
     p.add_argument("--json", action="store_true", help="one JSON object per capture per line on stdout")
 
 
@@ -298,9 +299,22 @@ def _add_sweep_options(p: argparse.ArgumentParser) -> None:
                         "a sawtooth) and calibrates them jointly; N: the first N; 1: the record is one sweep, "
                         "no looking")
     p.add_argument("--sweep-index", type=int, metavar="I", help="calibrate sweep I (from 0) of the record alone")
+    _add_motion_options(p)
+
+
+def _add_motion_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wavelength", type=float, dest="wavelength_m", metavar="M",
                    help="the laser's wavelength at the first sweep's start (m, e.g. 1.55e-6): a record of up- and "
-                        "down-sweeps then gives the target's velocity in m/s (without it, its Doppler shift in Hz)")
+                        "down-sweeps then gives the target's velocity in m/s (without it, its Doppler shift in Hz); "
+                        "default: the capture's wavelength_m")
+    p.add_argument("--target-velocity", type=float, dest="target_velocity_m_per_s", metavar="V",
+                   help="the target's velocity during the capture, known from outside (m/s, positive receding): a "
+                        "single sweep's distance moves by nu0/mu V (hundreds of seconds), which is taken out, and its "
+                        "coefficient by the chirp V puts on the sweep; a triangle's fit takes it as a prior (needs "
+                        "the wavelength)")
+    p.add_argument("--target-velocity-std", type=float, dest="target_velocity_std_m_per_s", metavar="S",
+                   help="standard uncertainty of that velocity (m/s; alone: a target at rest to within S): joins the "
+                        "uncertainty budget with c = nu0/mu")
 
 
 def _add_calibration_options(p: argparse.ArgumentParser, *, json_option: bool = True) -> None:

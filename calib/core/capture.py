@@ -10,6 +10,8 @@ A capture holds (the key schema of every file format, :mod:`calib.io.formats`):
 * ``reference_scale``, ``measurement_scale`` (optional): physical units per
   count, for raw integer DAQ data (default 1); results do not depend on them
   but for the amplitudes they report;
+* ``wavelength_m`` (optional): the laser's wavelength at the sweep's start (m): what turns a Doppler shift
+  into a velocity (:func:`calib.calibration.records.motion_fit`); a physical input, as ``--wavelength`` is;
 * ``metadata`` (optional): a JSON string (the simulator stores the scene's truth).
 
 Other keys are ignored. :class:`Capture` checks all of it and says which key
@@ -27,6 +29,10 @@ from .errors import InputError
 
 REQUIRED_KEYS = ("reference", "measurement", "fs", "reference_delay_s")
 OPTIONAL_SCALARS = ("reference_scale", "measurement_scale")
+OPTIONAL_QUANTITIES = ("wavelength_m",)
+"""Optional physical scalars without a default (``None``: not known)."""
+WAVELENGTH_RANGE_M = (2e-7, 2e-5)
+"""What a laser's wavelength may be (m): a number outside is a unit mistaken (nm given as m)."""
 MIN_SAMPLES = 1024
 
 
@@ -46,6 +52,8 @@ class Capture:
         Free-form JSON-serialisable information (source, truth, ...).
     reference_scale, measurement_scale : float
         Physical units per count of each channel (raw integer DAQ data).
+    wavelength_m : float, optional
+        The laser's wavelength at the sweep's start (m), where the file gives it.
     """
 
     reference: np.ndarray
@@ -55,6 +63,7 @@ class Capture:
     metadata: dict[str, Any] = field(default_factory=dict)
     reference_scale: float = 1.0
     measurement_scale: float = 1.0
+    wavelength_m: float | None = None
 
     def __post_init__(self) -> None:
         ref = _channel(self.reference, "reference")
@@ -70,6 +79,8 @@ class Capture:
             self.reference_delay_s, "reference_delay_s", "reference group delay tau_ref in s"))
         for name in OPTIONAL_SCALARS:
             object.__setattr__(self, name, _positive_scalar(getattr(self, name), name, "units per count"))
+        if self.wavelength_m is not None:
+            object.__setattr__(self, "wavelength_m", wavelength(self.wavelength_m, "key 'wavelength_m'"))
 
     def _rows(self) -> list[tuple[str, str]]:
         rows = [("samples", f"{self.n_samples:,} a channel ({self.n_samples / self.fs:.6g} s)"),
@@ -77,6 +88,8 @@ class Capture:
                 ("reference", f"<array {self.reference.dtype} ({self.n_samples},)>"),
                 ("measurement", f"<array {self.measurement.dtype} ({self.n_samples},)>")]
         rows += [(name, f"{getattr(self, name):.6g}") for name in OPTIONAL_SCALARS if getattr(self, name) != 1.0]
+        if self.wavelength_m is not None:
+            rows.append(("wavelength_m", f"{self.wavelength_m:.9g} m"))
         if self.metadata:
             keys = list(self.metadata)
             rows.append(("metadata", "{" + ", ".join(keys[:6]) + (f", ... ({len(keys)} keys)" if len(keys) > 6
@@ -123,4 +136,16 @@ def _positive_scalar(x: Any, name: str, what: str) -> float:
     value = float(arr.reshape(()))
     if not np.isfinite(value) or value <= 0:
         raise InputError(f"key {name!r} must be positive and finite ({what}); got {value}")
+    return value
+
+
+def wavelength(value: Any, what: str = "--wavelength") -> float:
+    """A laser's wavelength in metres, checked (:data:`WAVELENGTH_RANGE_M`); ``what`` names where it came from."""
+    try:
+        value = float(np.asarray(value).reshape(()))
+    except (TypeError, ValueError):
+        raise InputError(f"{what} takes metres (1.55e-6 for 1550 nm), not {value!r}") from None
+    lo, hi = WAVELENGTH_RANGE_M
+    if not lo <= value <= hi:
+        raise InputError(f"{what} {value:g} m is no laser's: give metres (1.55e-6 for 1550 nm)")
     return value

@@ -84,3 +84,26 @@ def default_bounds(tau_ref_s: float, order: int = 1) -> tuple[tuple[float, float
         k2_max = coefficient2(MAX_BETA2_S2_PER_M, -MAX_BETA3_S3_PER_M, NOMINAL_VG_M_PER_S, tau_ref_s)
         bounds += ((-k2_max, k2_max),)
     return bounds
+
+
+def with_chirp(k: float, k2: float, chirp: float, order: int) -> tuple[float, float]:
+    """A capture's own ``(k, k2)`` with a moving target's chirp: the range's change during a sweep adds
+    ``A dnu**2`` to the air phase, and ``dnu`` is ``n (1 - k n + ...)``, so the chirp ``c`` goes into ``k``
+    and ``2 k c`` into ``k2`` (:attr:`calib.calibration.joint.JointSearch.chirp`); one coefficient's ``k2``
+    stays tied."""
+    moved = k + chirp
+    return moved, (k2 + 2 * k * chirp if order == 2 else tied_coefficient2(moved))
+
+
+def without_chirp(k: float, k2: float, chirp: float, order: int) -> tuple[float, float]:
+    """The inverse of :func:`with_chirp`: the fibre's own ``(k, k2)`` under a capture's observed ones."""
+    fibre = k - chirp
+    return fibre, (k2 - 2 * fibre * chirp if order == 2 else tied_coefficient2(fibre))
+
+
+def motion_chirp(velocity_m_per_s: float, speed_hz_per_s: float, tau_ref_s: float, range_m: float) -> float:
+    """The offset a target moving at ``v`` (positive: receding) puts on a sweep's ``k`` (:func:`with_chirp`):
+    ``-v / (2 mu tau_ref R)``, ``mu`` the sweep's speed (Hz/s, rising) and ``R`` its apparent range (docs/model.md,
+    section 8: the range's change ``v t`` during the sweep is ``v dnu / mu`` of range in the optical frequency,
+    a phase ``2 pi (2 v / (c mu)) dnu**2 / 2`` whose ``dnu**2`` the clock's ``k`` term also makes)."""
+    return -velocity_m_per_s / (2.0 * speed_hz_per_s * tau_ref_s * range_m)

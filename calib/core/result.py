@@ -107,7 +107,8 @@ class CalibrationResult:
         model: what two calibrations of one instrument that chose the same order differ by
         (:func:`calib.service.history.drift`), a fibre's ``beta3`` being common to both.
     coefficient_std_sys : float
-        The part of ``coefficient_std`` the choice of order adds:
+        The part of ``coefficient_std`` the choice of order adds (and a given target velocity's std, whose chirp
+        it takes out: :func:`calib.calibration.single.with_motion`):
         ``coefficient_std**2 = coefficient_std_stat**2 + coefficient_std_sys**2``.
     open_covariance : numpy.ndarray or None
         Where the data chose one coefficient: the covariance of ``(k, k2)`` in the two-coefficient model
@@ -156,6 +157,11 @@ class CalibrationResult:
         ``z`` and ``p_value`` and whether it was ``used`` (:func:`calib.calibration.order.fibre_test`).
     warnings : list of str
         What a user should know that leaves the status a success: a coefficient outside its fibre's prior.
+    motion : dict
+        What the capture says of a moving target (:func:`calib.calibration.single.with_motion`): a single sweep
+        cannot tell a velocity from the distance, which it moves by ``sensitivity_s`` (``nu0 / mu``, with a
+        wavelength) times it, or ``sensitivity_m_per_hz`` per Hz of Doppler shift; with a velocity given, what it
+        moved the distance (``distance_shift_m``) and the coefficient (``coefficient_shift``) by.
     uncertainty_budget : dict
         The distance's GUM budget (:func:`calib.core.budget.budget`): each contribution with its input's
         standard uncertainty, sensitivity coefficient and share; ``combined_m`` (``distance_std_m``),
@@ -227,6 +233,7 @@ class CalibrationResult:
     reference_extent: dict[str, float] = field(default_factory=dict)
     fiber: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    motion: dict[str, Any] = field(default_factory=dict)
     uncertainty_budget: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -296,6 +303,8 @@ class CalibrationResult:
                     for key, label in (("k", "|k|"), ("delta", "k2 - 2k^2"))]
             lines.append(f"fibre        {result.fiber['name']}'s datasheet priors: {', '.join(rows)} from them")
         lines += [f"warning      {w}" for w in result.warnings]
+        if result.motion.get("given"):
+            lines.append(f"motion       {result.motion['note']}")
         extent = result.reference_extent
         if extent:
             lines.append(f"clock        {extent['start_s']:.4g}-{extent['stop_s']:.4g} s of the record's "

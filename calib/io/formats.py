@@ -18,7 +18,7 @@ The layouts by suffix (the defaults; :class:`calib.io.layout.Layout` maps any ot
   --byteorder little|big``.
 
 Optional everywhere: ``reference_scale`` and ``measurement_scale`` (units per
-count) and ``metadata`` (JSON). What a file lacks, the caller's options
+count), ``wavelength_m`` (the laser's, m) and ``metadata`` (JSON). What a file lacks, the caller's options
 supply; a file and an option that disagree are refused. A key that is missing
 or ambiguous is refused with the list of what the file holds.
 """
@@ -37,7 +37,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from calib.core.capture import OPTIONAL_SCALARS, Capture
+from calib.core.capture import OPTIONAL_QUANTITIES, OPTIONAL_SCALARS, Capture
 from calib.core.capture import REQUIRED_KEYS as FIELDS
 from calib.core.errors import InputError
 from calib.core.fileio import atomic_path, write_json
@@ -47,7 +47,7 @@ from .layout import Contents, Entry, Layout, describe, number, resolve
 
 _Reader = Callable[[], np.ndarray]   # what reads a dataset's values (calib.io.layout.Entry.read)
 
-SCALARS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS
+SCALARS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS + OPTIONAL_QUANTITIES
 SUFFIXES = (".npz", ".h5", ".hdf5", ".mat", ".csv", ".txt", ".i16")
 FORMAT_OF_SUFFIX = {".npz": "npz", ".h5": "hdf5", ".hdf5": "hdf5", ".mat": "mat", ".csv": "csv", ".txt": "csv",
                     ".i16": "raw"}
@@ -561,7 +561,8 @@ def _write_raw(path: Path, capture: Capture, *, final: Path | None = None, **_: 
     interleaved = np.empty(2 * channels[0].size, dtype="<i2")
     interleaved[0::2], interleaved[1::2] = channels
     interleaved.tofile(path)
-    side = {"fs": capture.fs, "reference_delay_s": capture.reference_delay_s, **scales, "layout": "int16 LE, "
+    side = {"fs": capture.fs, "reference_delay_s": capture.reference_delay_s, **scales,
+            **{k: v for k, v in _scales(capture).items() if k in OPTIONAL_QUANTITIES}, "layout": "int16 LE, "
             "interleaved reference/measurement", "metadata": capture.metadata}
     return lambda: write_json(_sidecar(final or path), side)
 
@@ -572,7 +573,9 @@ CONTAINERS = {"npz": _npz_contents, "hdf5": _hdf5_contents, "mat": _mat_contents
 # -- helpers -------------------------------------------------------------------------
 
 def _scales(capture: Capture) -> dict[str, float]:
-    return {k: float(getattr(capture, k)) for k in OPTIONAL_SCALARS if getattr(capture, k) != 1.0}
+    """The optional scalars ``capture`` has (scales other than 1, a wavelength), as a file stores them."""
+    return {**{k: float(getattr(capture, k)) for k in OPTIONAL_SCALARS if getattr(capture, k) != 1.0},
+            **{k: float(getattr(capture, k)) for k in OPTIONAL_QUANTITIES if getattr(capture, k) is not None}}
 
 
 def _metadata(raw: str, path: Path) -> dict:

@@ -26,10 +26,10 @@ from typing import Any
 
 import numpy as np
 
-from calib.core.capture import OPTIONAL_SCALARS
+from calib.core.capture import OPTIONAL_QUANTITIES, OPTIONAL_SCALARS
 from calib.core.errors import InputError, check_choice
 
-SCALAR_KEYS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS
+SCALAR_KEYS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS + OPTIONAL_QUANTITIES
 DTYPES = ("int16", "int32", "float32", "float64")
 BYTEORDERS = ("little", "big")
 FORMATS = ("npz", "hdf5", "mat", "csv", "raw")

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from calib.core.budget import Contribution, combined
 from calib.core.physics import tied_coefficient2
 
 from .objective import Objective
@@ -36,7 +37,8 @@ class _Calibrated(Protocol):
     def coefficient_covariance_matrix(self) -> np.ndarray: ...
 
 
-def measure_target(prepared: Prepared, target: Target, calibrated: _Calibrated) -> dict[str, float]:
+def measure_target(prepared: Prepared, target: Target, calibrated: _Calibrated, *,
+                   budget_rows: list[Contribution] | None = None) -> dict[str, float]:
     """Distance of ``target`` (a :class:`calib.pipeline.preparation.Target` of ``prepared``) with the coefficient(s)
     ``calibrated`` found (a :class:`calib.CalibrationResult` or a :class:`calib.Calibration`).
 
@@ -44,7 +46,8 @@ def measure_target(prepared: Prepared, target: Target, calibrated: _Calibrated) 
     coefficients' covariance carried through this target's own slopes of
     distance against them (both from its Fisher covariance, of the
     calibration's order), and the systematic part
-    (:meth:`calib.pipeline.preparation.Prepared.systematic_relative`). A one-coefficient
+    (:func:`systematic_contributions`), each a row of its GUM budget (appended to ``budget_rows`` where given).
+    A one-coefficient
     calibration whose order the data chose carries its ``open_covariance`` (of ``(k, k2)`` in the
     two-coefficient model) through the two-coefficient slopes: a ``beta3`` its test missed biases a target
     at another range than the calibrating one's (``benchmarks/bench_order.py --measure``; its figures are
@@ -63,12 +66,33 @@ def measure_target(prepared: Prepared, target: Target, calibrated: _Calibrated) 
     else:
         e, conditional, slope = distance_at(prepared, target, calibrated)
         carried = slope @ calibrated.coefficient_covariance_matrix() @ slope
-    std = math.sqrt(max(conditional, 0.0) + max(carried, 0.0))
-    std = math.hypot(std, prepared.systematic_relative(calibrated.coefficient) * e.distance_m,
-                     prepared.leakage_m(target.fit), prepared.bridge_m(target.fit))
     scale = prepared.distance_scale(calibrated.coefficient)
-    return target_record(prepared, target.fit, distance_m=e.distance_m * scale, distance_std_m=std * scale,
+    rows = [Contribution("white noise at the calibrated coefficients (Fisher information)",
+                         math.sqrt(max(conditional, 0.0)), kind="A"),
+            Contribution("the calibration's coefficients (their covariance)", math.sqrt(max(carried, 0.0))),
+            *systematic_contributions(prepared, calibrated.coefficient, e.distance_m, target.fit)]
+    rows = [Contribution(r.name, r.standard_uncertainty, r.unit, r.sensitivity * scale, r.kind, r.dof) for r in rows]
+    if budget_rows is not None:
+        budget_rows.extend(rows)
+    return target_record(prepared, target.fit, distance_m=e.distance_m * scale, distance_std_m=combined(rows),
                          fwhm_m=e.fwhm_m, amplitude=e.amplitude)
+
+
+def systematic_contributions(prepared: Prepared, coefficient: float, distance_m: float,
+                             fit: PeakFit | None = None) -> list[Contribution]:
+    """The rows of a distance's budget that are the capture's and the instrument's, not the noise's
+    (:mod:`calib.core.budget`): ``tau_ref``'s uncertainty (``c = d / tau_ref``), the end-face clock's scale
+    beyond its polynomial, where the sweep's count of half cycles begins (at ``coefficient``), the window's
+    leakage of the other peaks and the clock's bridged fades (of the target ``fit``; the primary's without)."""
+    tau_ref = prepared.resampled.tau_ref_s
+    return [Contribution("reference delay tau_ref (--reference-delay-std)",
+                         prepared.reference_delay_std_relative * tau_ref, "s", distance_m / tau_ref),
+            Contribution("end-face clock's scale beyond its polynomial",
+                         prepared.clock_scale_relative() * abs(distance_m)),
+            Contribution("where the sweep's count of half cycles begins",
+                         prepared.start_relative(coefficient) * abs(distance_m)),
+            Contribution("window leakage of the other peaks (bound / sqrt 3)", prepared.leakage_m(fit)),
+            Contribution("bridged fades of the reference", prepared.bridge_m(fit))]
 
 
 def distance_at(prepared: Prepared, target: Target, calibrated: _Calibrated,

@@ -889,3 +889,25 @@ def _frames(x: np.ndarray, starts: np.ndarray, block: int) -> np.ndarray:
         if hi > lo:
             out[row, lo - int(start):hi - int(start)] = x[lo:hi]
     return out
+
+
+def optical_sweep(clock: ClockPhase, fs: float, tau_ref_s: float, k: float = 0.0, k2: float = 0.0, *,
+                  frame_start: float = 0.0, direction: int = 1) -> tuple[float, float, float]:
+    """A sweep's instant, speed and optical frequency as its distance sees them: the time (s, from its
+    capture's start) of the clock's start, where the distance is read (the compensated air phase's slope at
+    ``n = 0``); the sweep speed ``|d nu / dt|`` (Hz/s: the slope of a line fitted to the optical frequency over
+    the clock's central 80 %, clear of a turn's ends; on a sweep whose speed changes, its mean; NaN on a clock
+    too short); and how far its start's optical frequency lies above the frame's ``n = 0`` (Hz). The optical
+    frequency is the reference's count ``n`` of half cycles (from ``frame_start``, counted ``direction``-wise)
+    through the fibre's dispersion, ``n (1 - k n + k2 n**2) / (2 tau_ref)`` (the reference's own delay grows
+    with the frequency: 2e-5 over the test bench's sweep)."""
+    phase = np.abs(clock.phase - clock.phase[0])
+    grid = (clock.offset + np.arange(phase.size)) * clock.spacing / fs
+    n = frame_start + direction * phase / math.pi
+
+    def optical(n: Any) -> Any:
+        return n * (1 - k * n + k2 * n * n) / (2 * tau_ref_s)
+
+    inner = slice(phase.size // 10, phase.size - phase.size // 10)
+    speed = abs(float(np.polyfit(grid[inner], optical(n[inner]), 1)[0])) if phase[inner].size > 8 else math.nan
+    return float(grid[0]), speed, float(optical(frame_start))
