@@ -341,6 +341,26 @@ def test_a_sawtooth_of_a_moving_target_is_refused_unless_its_velocity_is_given()
     assert abs(given.coefficient - rest.coefficient) < 3 * given.coefficient_std
 
 
+@pytest.mark.parametrize("case", ["triangle", "triangle, velocity given", "sawtooth", "sawtooth, velocity given"])
+def test_a_records_budget_is_its_stated_std(case):
+    """A record's GUM budget: each cause of the sweeps' covariance through the combined distance's weights,
+    the velocity given through the prior's gain, ``tau_ref`` through ``d / tau_ref``; its combined std is the
+    record's ``distance_std_m`` (the same number, rel 1e-9), in the JSON and the summary."""
+    velocity = 1e-6
+    record = numpy_triangle(2, velocity=velocity, seed=1) if case.startswith("triangle") \
+        else numpy_sawtooth(3, velocity=velocity, seed=1)
+    options = dict(target_velocity_m_per_s=velocity, target_velocity_std_m_per_s=1e-9) if "given" in case else {}
+    result = calibrate_sweeps(record, wavelength_m=1550e-9, reference_delay_std_s=3e-13, **options)
+    budget = result.uncertainty_budget
+    assert budget["combined_m"] == pytest.approx(result.distance_std_m, rel=1e-9)
+    names = {row["name"]: row for row in budget["contributions"]}
+    assert names["reference delay tau_ref (--reference-delay-std)"]["u_m"] == pytest.approx(
+        3e-13 / 3.3356409519815204e-07 * abs(result.distance_m), rel=1e-9)
+    assert ("target velocity (--target-velocity-std)" in names) == ("given" in case)
+    assert result.to_dict()["uncertainty_budget"]["combined_m"] == budget["combined_m"]
+    assert "uncertainty budget (GUM)" in result.summary()
+
+
 def test_a_measurement_of_a_moving_target_with_a_stored_calibration(at_rest):
     """``Calibration.apply`` (``calib measure``): the distance's GUM budget (its combined std the distance's),
     and a velocity given taken out of the distance as a calibration's is (the coefficient the stored one)."""

@@ -78,6 +78,7 @@ class SweepsResult:
     method: str = "sweep"
     targets: tuple = ()
     motion: dict[str, Any] = field(default_factory=dict)
+    uncertainty_budget: dict[str, Any] = field(default_factory=dict)
 
     @property
     def success(self) -> bool:
@@ -132,6 +133,7 @@ class SweepsResult:
             "method": self.method, "clock": self.clock, "fiber_range_m": self.fiber_range_m,
             "nfev": joint.nfev, "elapsed_s": self.elapsed_s, "sweeps": self.sweeps,
             "dropped": self.layout.dropped or None, "motion": self.motion or None,
+            "uncertainty_budget": self.uncertainty_budget,
             **{k: self.motion.get(k) for k in ("velocity_m_per_s", "velocity_std_m_per_s", "distance_time_s")
                if k in self.motion}})
 
@@ -151,6 +153,9 @@ class SweepsResult:
             lines.append(f"  sweep {i} ({s['direction']}, {s['start_s']:.6g}-{s['stop_s']:.6g} s): k' "
                          f"{s['coefficient']:.6e}, distance {s['distance_m']:.9f} m +- "
                          f"{s['distance_std_m'] * um:.3f} um ({s['single_status']})")
+        from calib.core.budget import budget_lines
+
+        lines += budget_lines(self.uncertainty_budget)
         if truth:
             air = truth.get("target_air_ranges_m") or [math.nan]
             lines.append(f"truth: k = {truth['coefficient']:.6e} (off by "
@@ -187,7 +192,7 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
         search = joint_search(prepared, order=order, bounds=settings.search.bounds, maps=maps, chirp=both)
     except OppositeSigns as opposite:
         return disagreeing(capture, layout, prepared, opposite, time.perf_counter() - start)
-    d, cov, spread, records = sweep_distances(capture, layout, prepared, search, origin)
+    d, cov, spread, records, parts = sweep_distances(capture, layout, prepared, search, origin)
     # weighed with each sweep's leakage its own (a common error taken as known multiples of one would be solved
     # for and extrapolated, with negative weights where the sweeps' leakages differ); its variance with the
     # leakage fully correlated, which averaging does not reduce
@@ -204,6 +209,9 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
         combined, combined_var, chi2 = combined_distance(d, spread, variance_cov=cov)
     tau_rel = prepared[0].reference_delay_std_relative      # one reference delay: all sweeps' distances scale
     combined_std = math.hypot(math.sqrt(combined_var), tau_rel * abs(combined))
+    budget = record_budget(parts, np.array(motion["distance_weights"]) if motion else gls_estimator(
+        spread, np.ones((d.size, 1)))[0], prepared[0].resampled.tau_ref_s, tau_rel, combined,
+        prior, motion.get("prior_gain_s", 0.0) if motion else 0.0)
     for record in records:
         record["distance_std_m"] = math.hypot(record["distance_std_m"], tau_rel * abs(record["distance_m"]))
     status, message = sweeps_status(search, layout, d, records, chi2, motion)
@@ -230,7 +238,26 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
                         chi2=chi2, status=status, message=message, elapsed_s=time.perf_counter() - start, motion=motion,
                         clock=first.problem.clock, fiber_range_m=first.fiber.range_m,
                         reference_fwhm_m=first.fiber.fwhm_m, fwhm_m=records[0]["fwhm_m"],
-                        covariance=shared.covariance, method=f"sweep, joint over {d.size} sweeps")
+                        covariance=shared.covariance, method=f"sweep, joint over {d.size} sweeps",
+                        uncertainty_budget=budget)
+
+
+def record_budget(parts: Mapping[str, np.ndarray], weights: np.ndarray, tau_ref_s: float, tau_relative: float,
+                  distance_m: float, prior: tuple[float, float] | None = None, gain_s: float = 0.0) -> dict[str, Any]:
+    """The GUM budget of a record's combined distance (:mod:`calib.core.budget`): the distance is linear in the
+    sweeps' distances (``weights``: the GLS estimator's row, the velocity prior's gain taken in), so each cause
+    of their covariance (``parts``, :func:`sweep_distances`) gives ``w' C_j w``; a velocity given adds its std
+    through the prior's gain (``gain_s``, m per m/s), and ``tau_ref`` scales every sweep alike. Its combined
+    uncertainty is the record's ``distance_std_m``."""
+    from calib.core.budget import Contribution, budget
+
+    rows = [Contribution(name, math.sqrt(max(float(weights @ part @ weights), 0.0)), kind="A" if "noise" in name
+                         else "B") for name, part in parts.items()]
+    if prior is not None:
+        rows.append(Contribution("target velocity (--target-velocity-std)", prior[1], "m/s", gain_s))
+    rows.append(Contribution("reference delay tau_ref (--reference-delay-std)", tau_relative * tau_ref_s, "s",
+                             distance_m / tau_ref_s))
+    return budget(rows)
 
 
 def disagreeing(capture: Capture, layout: SweepLayout, prepared: Sequence[Prepared], opposite: Any,
@@ -277,12 +304,13 @@ def prepare_sweeps(capture: Capture, full: SweepLayout, layout: SweepLayout,
 
 
 def sweep_distances(capture: Capture, layout: SweepLayout, prepared: Sequence[Prepared], search: JointSearch,
-                    origin: Prepared | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+                    origin: Prepared | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]],
+                                                      dict[str, np.ndarray]]:
     """Each sweep's distance in the first sweep's frame at the joint coefficient(s), their covariance (each
     one's own noise and systematic terms, the shared coefficients' through their slopes, the first sweep's
     end-face frequency and the window's leakage they share), the same with each sweep's leakage its own (for
-    their consistency), and a record per sweep (its times, direction, own coefficient and distance, and its calibration
-    alone)."""
+    their consistency), a record per sweep (its times, direction, own coefficient and distance, and its calibration
+    alone), and the covariance's parts by cause (they sum to it: the rows of the record's budget)."""
     shared = search.coefficients
     scales, common = _end_face_scales(prepared, origin)
     distances, gradients, conditional, leakage, records = [], [], [], [], []
@@ -310,7 +338,11 @@ def sweep_distances(capture: Capture, layout: SweepLayout, prepared: Sequence[Pr
     cov, spread = base + np.outer(leaked, leaked), base + np.diag(leaked**2)
     for record, var in zip(records, np.diag(cov)):
         record["distance_std_m"] = math.sqrt(var)
-    return d, cov, spread, records
+    parts = {"each sweep's own noise and systematic terms": np.diag(conditional),
+             "the shared coefficients (joint fit)": g @ joint_cov @ g.T,
+             "the first sweep's end-face frequency (shared)": common * np.outer(shares, shares),
+             "window leakage of the other peaks (common to the sweeps)": np.outer(leaked, leaked)}
+    return d, cov, spread, records, parts
 
 
 def generalised_least_squares(d: np.ndarray, cov: np.ndarray, design: np.ndarray, *,
@@ -320,12 +352,19 @@ def generalised_least_squares(d: np.ndarray, cov: np.ndarray, design: np.ndarray
     the residuals' chi-squared."""
     inv = np.linalg.inv(cov)
     x = np.atleast_2d(np.asarray(design, dtype=float).T).T
-    normal = np.linalg.inv(x.T @ inv @ x)
-    estimator = normal @ x.T @ inv
+    estimator = gls_estimator(cov, x, inv)
     beta = estimator @ d
     var = estimator @ (cov if variance_cov is None else variance_cov) @ estimator.T
     residual = d - x @ beta
     return beta, var, float(residual @ inv @ residual)
+
+
+def gls_estimator(cov: np.ndarray, design: np.ndarray, inverse: np.ndarray | None = None) -> np.ndarray:
+    """The generalised least-squares estimator ``(X' C^-1 X)^-1 X' C^-1`` of ``design`` ``X`` under ``cov``
+    ``C`` (``inverse``: ``C^-1``, where known): its rows are each coefficient's weights on the data."""
+    inv = np.linalg.inv(cov) if inverse is None else inverse
+    x = np.atleast_2d(np.asarray(design, dtype=float).T).T
+    return np.linalg.solve(x.T @ inv @ x, x.T @ inv)
 
 
 def combined_distance(d: np.ndarray, cov: np.ndarray, *,
@@ -388,12 +427,16 @@ def motion_fit(d: np.ndarray, cov: np.ndarray, variance_cov: np.ndarray, times: 
         design = np.column_stack([np.ones(d.size), signs * C_M_PER_S / (2 * speeds)])
     beta, var, chi2 = generalised_least_squares(d, cov, design, variance_cov=variance_cov)
     fitted = (float(beta[1]), math.sqrt(var[1, 1]))
+    weights, gain = gls_estimator(cov, design)[0], 0.0
     if prior is not None and wavelength_m is not None:
+        gain = float(var[0, 1] / (var[1, 1] + prior[1] ** 2))
+        weights = weights - gain * gls_estimator(cov, design)[1]
         beta, var, z = with_velocity_prior(beta, var, *prior)
     out: dict[str, Any] = {"model": "R(t) + s v nu0 / mu", "distance_m": float(beta[0]),
                            "distance_std_m": math.sqrt(var[0, 0]), "distance_time_s": t0, "chi2": chi2,
                            "dof": d.size - 2, "sweep_times_s": times.tolist(), "sweep_speeds_hz_per_s": speeds.tolist(),
-                           "sweep_distances_m": d.tolist()}
+                           "sweep_distances_m": d.tolist(), "distance_weights": weights.tolist(),
+                           "prior_gain_s": gain}
     if wavelength_m is not None:
         given = ("" if prior is None else f", with the velocity given ({prior[0]:.4g} +- {prior[1]:.2g} m/s; the "
                  f"sweeps' own {fitted[0]:.4g} +- {fitted[1]:.2g} m/s)")
