@@ -10,6 +10,8 @@ import pytest
 
 import calib
 from calib.core.budget import Contribution, budget, combined, effective_dof, with_contribution
+from calib.pipeline.uncertainty import PROCESSING_FLOOR
+from tests.conftest import small_table1
 
 sys.path.insert(0, str(Path(__file__).parent))
 from realistic import Instrument, build  # noqa: E402
@@ -93,3 +95,52 @@ def test_a_skew_tolerance_covers_the_skew_it_is_the_tolerance_of(clock):
     with pytest.raises(calib.InputError, match="channel_skew_std_s"):
         calib.calibrate(capture, channel_skew_std_s=-1e-9)
     assert np.isfinite(row["sensitivity"])
+
+
+def _noise_free(kind):
+    """A noise-free capture and its target's distance, from one of three builders: this tool's simulator,
+    tests/realistic.py, and tests/test_sweeps.py's plain-numpy sweep (a delay fibre unlike the reference: the
+    end-face clock)."""
+    from cases import IMPERFECTIONS
+    from realistic import build
+
+    from tests.test_sweeps import BETA2, numpy_triangle
+
+    if kind == "simulator":
+        capture = calib.simulate(small_table1().with_overrides(measurement_snr_db=300.0, reference_snr_db=300.0),
+                                 rng=1)
+        return capture, capture.metadata["truth"]["target_air_ranges_m"][0]
+    if kind.startswith("realistic"):
+        case = next(c for c in IMPERFECTIONS if c.name.startswith(kind.partition(": ")[2]))
+        return build(case.instrument, rng=1), case.instrument.distance_m
+    changes = {"numpy": {}, "numpy, delay fibre +1 %": {"delay_beta2": 1.01 * BETA2},
+               "numpy, no beta3": {"beta3": 0.0}, "numpy, 0.5 s sweep": {"duration": 0.5}}[kind]
+    return numpy_triangle(1, snr_db=None, reference_noise=0.0, **changes), 6.5
+
+
+@pytest.mark.parametrize("kind", ["simulator", "realistic: clean, noise-free",
+                                  "realistic: standard fibre's beta3, down-sweep", "numpy",
+                                  "numpy, delay fibre +1 %", "numpy, no beta3", "numpy, 0.5 s sweep"])
+def test_the_processing_floor_is_in_the_stated_std(kind):
+    """The processing has a floor (interpolation at the reference's crossings, the band's edges, the step):
+    on a capture without noise the distance is off by that much. The stated std carries it: the noise
+    estimate reads the processed spectrum's floor next to the target, which on a noise-free capture is the
+    processing's own residue. Measured on noise-free captures of three builders: within 3 sigma, no slack,
+    and the std no larger than tens of nanometres (a floor, not a refusal to say)."""
+    capture, truth = _noise_free(kind)
+    result = calib.calibrate(capture)
+    assert result.success, result.message
+    error = result.distance_m - truth
+    assert abs(error) < 3 * result.distance_std_m, (error, result.distance_std_m)
+    assert result.distance_std_m < 25e-9
+    rows = {row["name"]: row for row in result.uncertainty_budget["contributions"]}
+    noise = next(row for name, row in rows.items() if name.startswith("white noise"))
+    assert rows[PROCESSING_FLOOR]["u_m"] > 10 * noise["u_m"]     # the floor states it, not the (absent) noise
+    assert result.uncertainty_budget["combined_m"] == pytest.approx(result.distance_std_m, rel=1e-12)
+
+
+def test_a_noisy_capture_has_no_processing_floor_in_its_budget():
+    """At 20 dB per sample the measured noise is all: the floor's row is absent (share 0)."""
+    result = calib.calibrate(calib.simulate(small_table1().with_overrides(measurement_snr_db=20.0), rng=1), order=1)
+    names = [row["name"] for row in result.uncertainty_budget["contributions"]]
+    assert PROCESSING_FLOOR not in names and any(name.startswith("white noise") for name in names)

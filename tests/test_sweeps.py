@@ -44,7 +44,8 @@ BETA3_SMF = 1.2e-40       # SMF-28 at 1550 nm: S = 0.09 ps/nm^2/km
 
 
 def numpy_triangle(count=2, *, fs=1e6, duration=2.0, turn=0.03, mu=7e11, beta3=BETA3_SMF, fiber_m=10.0,
-                   air_m=(6.5,), snr_db=20.0, seed=0, start=0.0, delay_beta2=BETA2, velocity=0.0):
+                   air_m=(6.5,), snr_db=20.0, seed=0, start=0.0, delay_beta2=BETA2, velocity=0.0,
+                   reference_noise=0.01):
     """Both channels of a triangle record from the formulas of the model: ``Phi = x D(dw)`` on each path, the
     speed through each turn ``mu cos(pi u / turn)``; ``air_m`` per sweep (a target that moves);
     ``delay_beta2``: delay fibre 2's (another batch than the reference's); ``velocity`` (m/s): the target
@@ -68,8 +69,8 @@ def numpy_triangle(count=2, *, fs=1e6, duration=2.0, turn=0.03, mu=7e11, beta3=B
     moved = velocity * (t - t.mean())
     air = air + moved
     carrier = 2 * np.pi * C_M_PER_S / 1550e-9 * 2 * moved / C_M_PER_S
-    sigma = 0.6 / math.sqrt(2 * 10 ** (snr_db / 10))
-    reference = np.cos(x_ref * prop) + 0.01 * rng.standard_normal(n)
+    sigma = 0.0 if snr_db is None else 0.6 / math.sqrt(2 * 10 ** (snr_db / 10))
+    reference = np.cos(x_ref * prop) + reference_noise * rng.standard_normal(n)
     measurement = (0.3 * np.cos(2 * VG * 0.4 / C_M_PER_S * delay) + np.cos(x_fib * delay)
                    + 0.6 * np.cos(x_fib * delay + 2 * air / C_M_PER_S * dw + carrier) + sigma * rng.standard_normal(n))
     return calib.Capture(reference=reference, measurement=measurement, fs=fs, reference_delay_s=TAU_REF)

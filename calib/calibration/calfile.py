@@ -378,7 +378,7 @@ class Calibration:
             twin = measure_target(prepared, prepared.targets[0],
                                   self.chirped((target_velocity_m_per_s + u) * per_v))
             chirp_sensitivity = (twin["distance_m"] - primary["distance_m"]) / u
-        stat = combined_std(rows[:2])         # its noise and the coefficients' (measure_target's first rows)
+        stat = combined_std(rows[:3])         # its noise, the floor and the coefficients (measure_target's first rows)
         lo, hi = self.validity.get("air_distance_m", [-math.inf, math.inf])
         inside = all(lo - 0.1 * max(hi, 1e-3) <= t["distance_m"] <= hi + 0.1 * max(hi, 1e-3) for t in targets)
         note = "measured with a stored calibration" if inside else (

@@ -26,7 +26,7 @@ from calib.pipeline.fit import departure_std, describe, fit_test, material
 from calib.pipeline.objective import Objective
 from calib.pipeline.preparation import Prepared, clock_doubt, prepare
 from calib.pipeline.reference import ClockPhase
-from calib.pipeline.uncertainty import fisher_uncertainty
+from calib.pipeline.uncertainty import PROCESSING_FLOOR, fisher_uncertainty, floor_share
 
 from .order import OrderTest, choose_order, delta_of, within_fibre
 from .settings import Bounds, SearchSettings, Settings, check_bounds
@@ -451,7 +451,10 @@ def with_systematic(prepared: Prepared, result: CalibrationResult, criterion_shi
     noise = noise or Contribution("white noise", result.distance_std_m, kind="A")
     choice = math.sqrt(max(result.distance_std_m ** 2 - noise.u_m ** 2, 0.0))
     noise = replace(noise, standard_uncertainty=min(noise.u_m, result.distance_std_m))
-    rows = [noise,
+    share = floor_share(prepared.noise_model(), result.distance_m, result.peak_amplitude, result.order) \
+        if math.isfinite(result.peak_amplitude) and result.peak_amplitude > 0 else 0.0
+    rows = [replace(noise, standard_uncertainty=noise.u_m * math.sqrt(1.0 - share)),
+            Contribution(PROCESSING_FLOOR, noise.u_m * math.sqrt(share)),
             Contribution(f"fibre {result.fiber['name']}'s beta3 tolerance (prior on k2)"
                          if result.fiber.get("delta", {}).get("used") else
                          "model order (evidence average over one and two coefficients)", choice),

@@ -16,7 +16,7 @@ from calib.core.budget import Contribution, combined
 from calib.core.physics import tied_coefficient2
 
 from .objective import Objective
-from .uncertainty import fisher_uncertainty
+from .uncertainty import PROCESSING_FLOOR, fisher_uncertainty, floor_share
 
 if TYPE_CHECKING:
     from .objective import Evaluation
@@ -67,8 +67,12 @@ def measure_target(prepared: Prepared, target: Target, calibrated: _Calibrated, 
         e, conditional, slope = distance_at(prepared, target, calibrated)
         carried = slope @ calibrated.coefficient_covariance_matrix() @ slope
     scale = prepared.distance_scale(calibrated.coefficient)
+    share = floor_share(prepared.noise_model(target), e.distance_m, e.amplitude, calibrated.order) \
+        if e.amplitude > 0 else 0.0
+    noise = math.sqrt(max(conditional, 0.0))
     rows = [Contribution("white noise at the calibrated coefficients (Fisher information)",
-                         math.sqrt(max(conditional, 0.0)), kind="A"),
+                         noise * math.sqrt(1.0 - share), kind="A"),
+            Contribution(PROCESSING_FLOOR, noise * math.sqrt(share)),
             Contribution("the calibration's coefficients (their covariance)", math.sqrt(max(carried, 0.0))),
             *systematic_contributions(prepared, calibrated.coefficient, e.distance_m, target.fit)]
     rows = [Contribution(r.name, r.standard_uncertainty, r.unit, r.sensitivity * scale, r.kind, r.dof) for r in rows]

@@ -48,6 +48,8 @@ interpolation, the truncated series of the reference inversion), which a
 noise-free spectrum's floor would understate. The Fisher information of a
 50 dB tone covers them (docs/uncertainty.md); real captures, 30 dB per
 sample and below, are not touched."""
+PROCESSING_FLOOR = "processing floor (no tone credited beyond 50 dB per sample)"
+"""The budget's row of what :data:`MAX_SNR_PER_SAMPLE` adds to the measured noise (:func:`floor_share`)."""
 
 
 @dataclass(frozen=True)
@@ -113,14 +115,15 @@ class NoiseModel:
 
 
 def fisher_uncertainty(noise: NoiseModel, distance_m: float, amplitude: float, *, order: int = 1,
-                       part: str = "both") -> Uncertainty:
+                       part: str = "both", floor: bool = True) -> Uncertainty:
     """Fisher covariance of ``(k, [k2], distance)`` at an estimate: the target's air range and compensated amplitude.
 
     The per-sample phase-noise variance of each tone is ``2 sigma**2 / A**2``
     (:func:`fisher_covariance`), ``sigma`` no less than :data:`MAX_SNR_PER_SAMPLE`
     allows; the target's amplitude is the estimate's. The reported noise and
     SNR are the measured ones. ``part="fiber"`` keeps only what the end face's
-    noise contributes (the covariance is the sum of the two bands' terms).
+    noise contributes (the covariance is the sum of the two bands' terms). ``floor=False``: the measured noise
+    alone, without the method's floor (:func:`floor_share`).
     """
     if part not in ("both", "fiber"):
         raise ValueError(f"part must be 'both' or 'fiber', got {part!r}")
@@ -129,8 +132,10 @@ def fisher_uncertainty(noise: NoiseModel, distance_m: float, amplitude: float, *
     sigma2_t = noise_variance(noise.noise_target, size)
     amplitude_f = noise.fiber_amplitude
     amplitude_t = max(amplitude, 1e-300)
-    credited_f = noise_variance(effective_noise_power(noise.noise_fiber, amplitude_f, size), size)
-    credited_t = noise_variance(effective_noise_power(noise.noise_target, amplitude_t, size), size)
+    credited_f = noise_variance(effective_noise_power(noise.noise_fiber, amplitude_f, size), size) if floor \
+        else sigma2_f
+    credited_t = noise_variance(effective_noise_power(noise.noise_target, amplitude_t, size), size) if floor \
+        else sigma2_t
     cov = fisher_covariance(size=size, order=order, kappa=distance_m / noise.fiber_range_m,
                             carrier=noise.air_carrier, range_per_cycle_m=noise.range_per_cycle_m,
                             phase_var_fiber=2 * credited_f / amplitude_f**2,
@@ -160,6 +165,15 @@ def noise_power(amplitude: np.ndarray, *, size: int, n_fft: int, center_bin: int
     if values.size < 64:
         values = np.sort(amplitude[int(8 * zoom):] ** 2)[: max(64, amplitude.size // 2)]
     return float(np.median(values) / LN2)
+
+
+def floor_share(noise: NoiseModel, distance_m: float, amplitude: float, order: int = 1) -> float:
+    """The share of the distance's Fisher variance that is the method's floor (:data:`MAX_SNR_PER_SAMPLE`), not
+    the measured noise: ``1 - var(measured) / var(credited)``, 0 on a capture whose tones lie below 50 dB per
+    sample, near 1 on a noise-free one (a budget's "processing floor" row, :func:`calib.core.budget.budget`)."""
+    credited = fisher_uncertainty(noise, distance_m, amplitude, order=order).covariance[-1, -1]
+    measured = fisher_uncertainty(noise, distance_m, amplitude, order=order, floor=False).covariance[-1, -1]
+    return float(min(max(1.0 - measured / credited, 0.0), 1.0)) if credited > 0 else 0.0
 
 
 def raw_noise_sigma(channel: np.ndarray, *, above: float, segment: int = 4096) -> float:
