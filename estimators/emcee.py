@@ -150,7 +150,7 @@ class Emcee:
         first = objective.nfev
         point = start_estimator.minimize(objective, bounds)
         guess = objective.evaluate(point.x[0], point.x[1] if order == 2 else None)
-        model = posterior.model
+        model = posterior.credited(guess.amplitude)
 
         # scales of the start ball: Fisher errors of the model (its clock is the fitted tone, or the end face)
         size = posterior.size
@@ -163,7 +163,9 @@ class Emcee:
             f_f = posterior.fiber_frequency
             center, lows, highs = (np.concatenate([[v], a]) for v, a in
                                    ((f_f, center), (f_f - 5.0 / size, lows), (f_f + 5.0 / size, highs)))
-            scales = np.concatenate([[tone_frequency_std(fisher.snr_fiber, size)], scales])
+            # the end face's tone as the model credits it (no more than the method's floor: PosteriorModel.credited)
+            credited_snr = 2 * posterior.noise.fiber_amplitude ** 2 / (model.noise_fiber * posterior.noise.size)
+            scales = np.concatenate([[tone_frequency_std(credited_snr, size)], scales])
 
         with float64():
             jmodel = model.as_xp(jnp)

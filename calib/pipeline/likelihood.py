@@ -201,6 +201,21 @@ class PosteriorModel:
         """The model's clock, ``"synthetic"`` (joint model) or ``"end-face"`` (target term)."""
         return self.noise.clock
 
+    def credited(self, amplitude: float) -> JointModel | TargetModel:
+        """The log-likelihood with each tone credited no more than the method's own accuracy, as the Fisher
+        covariance credits it (:data:`calib.pipeline.uncertainty.MAX_SNR_PER_SAMPLE`; the target at
+        ``amplitude``, its compensated one): a noise-free capture's posterior is then the processing floor's,
+        not a width the processing cannot reach, and its log-likelihood ~``5e4 N`` rather than ~``1e15``,
+        whose float64 rounding (~0.5) is the posterior's own scale."""
+        from .uncertainty import effective_noise_power
+
+        size = self.noise.size
+        target = effective_noise_power(self.model.noise_target, max(amplitude, 1e-300), size)
+        if isinstance(self.model, JointModel):
+            fiber = effective_noise_power(self.model.noise_fiber, self.noise.fiber_amplitude, size)
+            return replace(self.model, noise_fiber=fiber, noise_target=target)
+        return replace(self.model, noise_target=target)
+
 
 class _Prepared(Protocol):
     """What the models read of a :class:`calib.pipeline.preparation.Prepared` (which imports this module)."""

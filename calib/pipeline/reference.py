@@ -901,13 +901,17 @@ def optical_sweep(clock: ClockPhase, fs: float, tau_ref_s: float, k: float = 0.0
     frequency is the reference's count ``n`` of half cycles (from ``frame_start``, counted ``direction``-wise)
     through the fibre's dispersion, ``n (1 - k n + k2 n**2) / (2 tau_ref)`` (the reference's own delay grows
     with the frequency: 2e-5 over the test bench's sweep)."""
-    phase = np.abs(clock.phase - clock.phase[0])
-    grid = (clock.offset + np.arange(phase.size)) * clock.spacing / fs
-    n = frame_start + direction * phase / math.pi
+    size = clock.phase.size
+    start = clock.offset * clock.spacing / fs
 
     def optical(n: Any) -> Any:
         return n * (1 - k * n + k2 * n * n) / (2 * tau_ref_s)
 
-    inner = slice(phase.size // 10, phase.size - phase.size // 10)
-    speed = abs(float(np.polyfit(grid[inner], optical(n[inner]), 1)[0])) if phase[inner].size > 8 else math.nan
-    return float(grid[0]), speed, float(optical(frame_start))
+    inner = np.arange(size // 10, size - size // 10, max(1, size // 8192))       # a smooth curve: a subset
+    if inner.size <= 8:
+        return start, math.nan, float(optical(frame_start))
+    t = (clock.offset + inner) * clock.spacing / fs
+    nu = optical(frame_start + direction * np.abs(clock.phase[inner] - clock.phase[0]) / math.pi)
+    t = t - t.mean()
+    speed = abs(float(np.dot(t, nu - nu.mean()) / np.dot(t, t)))        # the least-squares line's slope
+    return start, speed, float(optical(frame_start))
