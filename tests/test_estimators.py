@@ -96,6 +96,19 @@ def test_emcee_samples_the_model_of_the_clock_it_reports():
     assert (hi - lo) / 2 == pytest.approx(r.distance_std_m, rel=0.15)
 
 
+def test_emcee_on_a_noise_free_capture_converges_at_the_processing_floor(small_capture):
+    """Without noise the measured noise power is the processing's residue: credited as it is, the
+    log-likelihood was ~1e15 and its float64 rounding the posterior's own scale (``chain_short``). The
+    posterior credits no tone beyond the method's floor, as the Fisher covariance does: it converges, its
+    autocorrelation a few steps, its distance std the Fisher one's within 15 %."""
+    prepared = calib.prepare(small_capture)
+    fisher = calibrate_prepared(prepared, order=1)
+    posterior = calibrate_prepared(prepared, "emcee", order=1)
+    assert posterior.status is Status.CONVERGED, posterior.message
+    assert max(posterior.chain["autocorr_time"].values()) < 6
+    assert posterior.distance_std_m == pytest.approx(fisher.distance_std_m, rel=0.15)
+
+
 def test_emcee_is_seeded(noisy_prepared):
     """The same seed gives the same chain, another seed another (short chains: the seeding is what is tested)."""
     short = dict(bounds=[(0.3e-11, 6e-11)], walkers=16, steps=40)
