@@ -11,7 +11,12 @@ memory is traced (``tracemalloc``, which sees numpy's buffers) in a separate
 pass, so that tracing does not slow the timed runs. After preprocessing: the
 objective's evaluations per second (numpy, one at a time, with FWHM; JAX,
 vmapped batches, amplitude), and an emcee posterior's effective samples and
-time (JAX compiled by a first run).
+time (JAX compiled by a first run). Inside the timed calibrations, what the
+uncertainty's bookkeeping costs: the order's evidence
+(:func:`calib.calibration.order.model_evidence`) and the budget (the systematic
+part and its rows, :func:`calib.calibration.single.with_systematic`, and the
+motion's record, :func:`calib.calibration.single.with_motion`), as shares of the
+calibration, in the same runs.
 """
 
 from __future__ import annotations
@@ -52,6 +57,36 @@ def jax_evaluations_per_s(prepared, k0, batch=256, seconds=2.0) -> float:
         return done / (time.perf_counter() - start)
 
 
+class Timers:
+    """Wraps module functions by name to add up the time spent in them (per label) while active."""
+
+    def __init__(self, targets):
+        self.targets, self.spent, self.saved = targets, {}, []
+
+    def __enter__(self):
+        for label, module, name in self.targets:
+            original = getattr(module, name)
+            self.saved.append((module, name, original))
+
+            def wrapper(*args, _original=original, _label=label, **kwargs):
+                start = time.perf_counter()
+                try:
+                    return _original(*args, **kwargs)
+                finally:
+                    self.spent[_label] = self.spent.get(_label, 0.0) + time.perf_counter() - start
+
+            setattr(module, name, wrapper)
+        return self
+
+    def __exit__(self, *exc):
+        for module, name, original in self.saved:
+            setattr(module, name, original)
+
+    def take(self) -> dict:
+        spent, self.spent = self.spent, {}
+        return spent
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default="paper-table1")
@@ -72,12 +107,20 @@ def main(argv=None) -> int:
             return calib.calibrate(calib.load_capture(path), method=args.method)
 
         reference = calib.load_capture(path).reference
-        fft_times, cal_times, results = [], [], []
-        for _ in range(args.repeat + 1):           # the first of each is the cold run
-            fft_times.append(timed(lambda: np.fft.rfft(reference))[0])
-            elapsed, result = timed(calibrate_file)
-            cal_times.append(elapsed)
-            results.append(result)
+        from calib.calibration import order, single
+
+        fft_times, cal_times, results, shares = [], [], [], []
+        timers = Timers([("evidence", order, "model_evidence"), ("budget", single, "with_systematic"),
+                         ("budget", single, "with_motion")])
+        with timers:
+            for _ in range(args.repeat + 1):           # the first of each is the cold run
+                fft_times.append(timed(lambda: np.fft.rfft(reference))[0])
+                timers.take()
+                elapsed, result = timed(calibrate_file)
+                spent = timers.take()
+                cal_times.append(elapsed)
+                results.append(result)
+                shares.append({k: v / elapsed for k, v in spent.items()})
         del reference
 
         tracemalloc.start()
@@ -105,6 +148,8 @@ def main(argv=None) -> int:
         "calibration_s": {"cold": cal_times[0], "warm_median": cal_warm},
         "ratio_calibration_to_rfft": {"cold": cal_times[0] / fft_times[0], "warm": cal_warm / fft_warm},
         "stages_s": result.timings_s,
+        "uncertainty_share_of_calibration": {k: statistics.median(sh.get(k, 0.0) for sh in shares[1:])
+                                             for k in ("evidence", "budget")},
         "nfev": result.nfev,
         "objective_evals_per_s": {"numpy_loop_with_fwhm": ks.size / eval_s, "jax_vmap_amplitude": jax_rate,
                                   "inside_calibration": result.nfev / result.timings_s["search"]},
@@ -125,6 +170,9 @@ def main(argv=None) -> int:
     print(f"calibration, file to distance: {cal_warm:.3f} s warm ({cal_times[0]:.3f} s cold)  [{result.method}]")
     print(f"ratio calibration / rfft:      {cal_warm / fft_warm:.2f} warm ({cal_times[0] / fft_times[0]:.2f} cold)")
     print("stages (last run):             " + ", ".join(f"{k} {v:.3f} s" for k, v in result.timings_s.items()))
+    share = figures["uncertainty_share_of_calibration"]
+    print(f"evidence and budget:           {100 * share['evidence']:.1f} % and {100 * share['budget']:.1f} % of the "
+          f"calibration (warm medians, inside the timed runs)")
     print(f"objective evaluations:         {result.nfev} in the search, "
           f"{figures['objective_evals_per_s']['numpy_loop_with_fwhm']:.0f}/s (numpy, one at a time, with FWHM), "
           f"{jax_rate:.0f}/s (JAX, vmapped batches of 256, amplitude)")

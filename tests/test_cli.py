@@ -213,6 +213,9 @@ def test_a_target_velocity_on_the_command_line(capture_file, tmp_path):
     assert row["uncertainty_budget"]["combined_m"] == pytest.approx(row["distance_std_m"], rel=1e-12)
     bad = run("calibrate", str(capture_file), "--target-velocity", "1e-6")
     assert bad.returncode == 2 and "--wavelength" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    joint = run("calibrate", str(capture_file), "--joint", str(capture_file), "--wavelength", "1.55e-6",
+                "--target-velocity-std", "1e-9")
+    assert joint.returncode == 2 and "not taken by a joint calibration" in joint.stderr
 
 
 def test_a_scene_naming_its_fibre_takes_the_table_and_demo_its_priors(tmp_path, capsys):

@@ -288,6 +288,14 @@ def test_a_single_sweep_of_a_moving_target_with_its_velocity_given(at_rest, velo
     assert row["standard_uncertainty"] == std and row["sensitivity"] == pytest.approx(-nu_over_mu, rel=0.01)
     assert given.uncertainty_budget["combined_m"] == pytest.approx(given.distance_std_m, rel=1e-12)
     assert "target velocity" in given.summary()
+    # a velocity's std is part of what a stored calibration's coefficient carries into every measurement
+    loose = calib.calibrate(capture, order=1, wavelength_m=1550e-9, target_velocity_m_per_s=velocity,
+                            target_velocity_std_m_per_s=1e-7)
+    carried = abs(loose.motion["chirp_per_velocity"]) * 1e-7
+    assert carried <= loose.coefficient_std_stat <= math.hypot(carried, 1.01 * at_rest.coefficient_std)
+    assert carried > 3 * at_rest.coefficient_std
+    stored = calib.Calibration.from_result(loose, capture)
+    assert math.sqrt(stored.coefficient_covariance_matrix()[0, 0]) >= carried
 
 
 def test_a_target_velocity_needs_the_wavelength_from_an_option_or_the_capture():
@@ -298,6 +306,8 @@ def test_a_target_velocity_needs_the_wavelength_from_an_option_or_the_capture():
         calib.calibrate(capture, order=1, target_velocity_std_m_per_s=1e-9)
     with pytest.raises(calib.InputError, match="--target-velocity-std must be a finite number >= 0"):
         calib.calibrate(capture, order=1, target_velocity_std_m_per_s=-1.0)
+    with pytest.raises(calib.InputError, match="--target-velocity takes a number in m/s, not True"):
+        calib.calibrate(capture, order=1, wavelength_m=1550e-9, target_velocity_m_per_s=True)
     own = dataclasses.replace(capture, wavelength_m=1550e-9)
     options = dict(order=1, target_velocity_m_per_s=1e-6, target_velocity_std_m_per_s=1e-10)
     assert calib.calibrate(own, **options).distance_m == calib.calibrate(capture, wavelength_m=1550e-9,
@@ -337,6 +347,12 @@ def test_a_sawtooth_of_a_moving_target_is_refused_unless_its_velocity_is_given()
     middle = (moving.n_samples - 1) / moving.fs / 2
     truth = 6.5 + 1e-6 * (given.motion["distance_time_s"] - middle)
     assert abs(given.distance_m - truth) < 3 * given.distance_std_m + 50e-9
+    one = calibrate_sweeps(moving, wavelength_m=1550e-9, sweep_index=1, target_velocity_m_per_s=1e-6,
+                           target_velocity_std_m_per_s=1e-9)       # one sweep of the record: the velocity given
+    assert one.success, one.message
+    truth_one = 6.5 + 1e-6 * (one.motion["distance_time_s"] - middle)
+    assert abs(one.distance_m - truth_one) < 3 * one.distance_std_m + 50e-9, (one.distance_m - truth_one)
+    assert one.uncertainty_budget["combined_m"] == pytest.approx(one.distance_std_m, rel=1e-9)
     rest = calibrate_sweeps(numpy_sawtooth(3, seed=1), wavelength_m=1550e-9)
     assert rest.success and rest.motion["separable"] is False
     assert abs(given.coefficient - rest.coefficient) < 3 * given.coefficient_std

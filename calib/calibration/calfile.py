@@ -367,17 +367,18 @@ class Calibration:
             tau = prepared.resampled.tau_ref_s
             _, speed, _ = optical_sweep(prepared.resampled.clock, capture.fs, tau, self.coefficient,
                                         self.coefficient2 if self.order == 2 else tied_coefficient2(self.coefficient))
-            per_v = motion_chirp(1.0, speed, tau, prepared.uncompensated_distance_m)
+            per_v = motion_chirp(1.0, speed, tau, prepared.uncompensated_distance_m) \
+                if math.isfinite(speed) and prepared.uncompensated_distance_m != 0 else 0.0
             observed = self.chirped(target_velocity_m_per_s * per_v)
         rows: list = []
         targets = [measure_target(prepared, target, observed if i == 0 else self,
                                   budget_rows=rows if i == 0 else None) for i, target in enumerate(prepared.targets)]
         primary = targets[0]                  # the primary target comes first
         if per_v and target_velocity_std_m_per_s:    # what the velocity's std does through the chirp: measured
-            u = target_velocity_std_m_per_s
+            du = min(target_velocity_std_m_per_s, 1e-7)       # within the chirp's linear response
             twin = measure_target(prepared, prepared.targets[0],
-                                  self.chirped((target_velocity_m_per_s + u) * per_v))
-            chirp_sensitivity = (twin["distance_m"] - primary["distance_m"]) / u
+                                  self.chirped((target_velocity_m_per_s + du) * per_v))
+            chirp_sensitivity = (twin["distance_m"] - primary["distance_m"]) / du
         stat = combined_std(rows[:3])         # its noise, the floor and the coefficients (measure_target's first rows)
         lo, hi = self.validity.get("air_distance_m", [-math.inf, math.inf])
         inside = all(lo - 0.1 * max(hi, 1e-3) <= t["distance_m"] <= hi + 0.1 * max(hi, 1e-3) for t in targets)

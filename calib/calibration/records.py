@@ -218,7 +218,8 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     shared = search.coefficients
     own, stds = search.coefficient_stds()                  # with the spread the captures' choice of order adds
     k, k2, k_std = shared.coefficient, shared.coefficient2, float(stds[0])
-    if prior is not None and search.chirp is None and wavelength is not None:
+    if prior is not None and search.chirp is None and wavelength is not None and motion \
+            and math.isfinite(float(speeds[0])) and d[0] != 0:
         # sweeps one way, a velocity given: their shared k carries the chirp v puts on each (single.with_motion)
         from calib.core.physics import motion_chirp, without_chirp
 
@@ -416,8 +417,8 @@ def motion_fit(d: np.ndarray, cov: np.ndarray, variance_cov: np.ndarray, times: 
 
     signs = np.asarray(directions, dtype=float)
     both = bool(np.any(signs > 0) and np.any(signs < 0))
-    if not (both or (prior is not None and wavelength_m is not None and np.ptp(times) > 0)) \
-            or not np.all(np.isfinite(speeds)):
+    known = prior is not None and wavelength_m is not None
+    if not (both or known) or not np.all(np.isfinite(speeds)):
         return {}
     t0 = float(np.mean(times))
     if wavelength_m is not None:
@@ -425,21 +426,38 @@ def motion_fit(d: np.ndarray, cov: np.ndarray, variance_cov: np.ndarray, times: 
         design = np.column_stack([np.ones(d.size), (times - t0) + signs * nu / speeds])
     else:
         design = np.column_stack([np.ones(d.size), signs * C_M_PER_S / (2 * speeds)])
-    beta, var, chi2 = generalised_least_squares(d, cov, design, variance_cov=variance_cov)
-    fitted = (float(beta[1]), math.sqrt(var[1, 1]))
-    weights, gain = gls_estimator(cov, design)[0], 0.0
-    if prior is not None and wavelength_m is not None:
-        gain = float(var[0, 1] / (var[1, 1] + prior[1] ** 2))
-        weights = weights - gain * gls_estimator(cov, design)[1]
-        beta, var, z = with_velocity_prior(beta, var, *prior)
+    if both or (d.size > 1 and np.ptp(times) > 0):
+        beta, var, chi2 = generalised_least_squares(d, cov, design, variance_cov=variance_cov)
+        fitted = (float(beta[1]), math.sqrt(var[1, 1]))
+        weights, gain = gls_estimator(cov, design)[0], 0.0
+        if known and prior is not None and var[1, 1] + prior[1] ** 2 > 0:
+            gain = float(var[0, 1] / (var[1, 1] + prior[1] ** 2))
+            weights = weights - gain * gls_estimator(cov, design)[1]
+            beta, var, z = with_velocity_prior(beta, var, *prior)
+    else:       # one instant (one sweep of the record): the velocity is the one given, nothing fits it
+        assert prior is not None
+        x = design[:, 1]
+        weights = gls_estimator(cov, np.ones(d.size))[0]
+        gain = -float(weights @ x)
+        moved = d - prior[0] * x
+        level = float(weights @ moved)
+        residual = moved - level
+        chi2 = float(residual @ np.linalg.solve(cov, residual))
+        beta = np.array([level, prior[0]])
+        var = np.array([[float(weights @ variance_cov @ weights) + (gain * prior[1]) ** 2, gain * prior[1] ** 2],
+                        [gain * prior[1] ** 2, prior[1] ** 2]])
+        fitted, z = (math.nan, math.nan), 0.0
     out: dict[str, Any] = {"model": "R(t) + s v nu0 / mu", "distance_m": float(beta[0]),
                            "distance_std_m": math.sqrt(var[0, 0]), "distance_time_s": t0, "chi2": chi2,
                            "dof": d.size - 2, "sweep_times_s": times.tolist(), "sweep_speeds_hz_per_s": speeds.tolist(),
                            "sweep_distances_m": d.tolist(), "distance_weights": weights.tolist(),
                            "prior_gain_s": gain}
     if wavelength_m is not None:
-        given = ("" if prior is None else f", with the velocity given ({prior[0]:.4g} +- {prior[1]:.2g} m/s; the "
-                 f"sweeps' own {fitted[0]:.4g} +- {fitted[1]:.2g} m/s)")
+        given = "" if prior is None else (
+            f", the velocity given ({prior[0]:.4g} +- {prior[1]:.2g} m/s; one instant: nothing else gives it)"
+            if math.isnan(fitted[0]) else
+            f", with the velocity given ({prior[0]:.4g} +- {prior[1]:.2g} m/s; the sweeps' own {fitted[0]:.4g} +- "
+            f"{fitted[1]:.2g} m/s)")
         out.update(velocity_m_per_s=float(beta[1]), velocity_std_m_per_s=math.sqrt(var[1, 1]),
                    distance_velocity_covariance=float(var[0, 1]), wavelength_m=wavelength_m,
                    velocity_fit_m_per_s=fitted[0], velocity_fit_std_m_per_s=fitted[1],

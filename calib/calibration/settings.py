@@ -31,7 +31,6 @@ AMPLITUDE_ONLY = {"optimistix": "follows the amplitude's gradient (the FWHM's ha
 
 PREPARE_FIELDS = tuple(f.name for f in dataclasses.fields(PrepareSettings))
 RECORD_FIELDS = ("sweeps", "sweep_index")
-MOTION_FIELDS = ("wavelength_m", "target_velocity_m_per_s", "target_velocity_std_m_per_s")
 JOINT_FIELDS = ("order", "bounds")
 """What a joint calibration takes besides the preparation's options: it has no strategy of its own."""
 
@@ -180,10 +179,10 @@ class Settings:
         chosen = {"sweeps": _sweeps(options.pop("sweeps", "auto")), "sweep_index": options.pop("sweep_index", None),
                   } if record else {}
         chosen.update(wavelength_m=_wavelength(options.pop("wavelength_m", None)),
-                      target_velocity_m_per_s=finite_number(options.pop("target_velocity_m_per_s", None) or 0.0,
-                                                      "--target-velocity", "m/s"),
-                      target_velocity_std_m_per_s=finite_number(options.pop("target_velocity_std_m_per_s", None) or 0.0,
-                                                          "--target-velocity-std", "m/s", positive=True))
+                      target_velocity_m_per_s=finite_number(options.pop("target_velocity_m_per_s", None),
+                                                            "--target-velocity", "m/s"),
+                      target_velocity_std_m_per_s=finite_number(options.pop("target_velocity_std_m_per_s", None),
+                                                                "--target-velocity-std", "m/s", positive=True))
         prepare = {name: options.pop(name) for name in PREPARE_FIELDS if name in options}
         search = SearchSettings.build(method, **options)
         return cls(search=search, prepare=PrepareSettings(**prepare), **chosen)
@@ -249,7 +248,12 @@ def _wavelength(value: Any) -> float | None:
 
 
 def finite_number(value: Any, flag: str, unit: str, *, positive: bool = False) -> float:
-    """A finite number (``positive``: >= 0) for ``flag``, or :class:`InputError` saying what it takes."""
+    """A finite number (``positive``: >= 0) for ``flag`` (``None``: 0, not given), or :class:`InputError` saying
+    what it takes (a bool or a text is no number here)."""
+    if value is None:
+        return 0.0
+    if isinstance(value, (bool, str, bytes)):
+        raise InputError(f"{flag} takes a number in {unit}, not {value!r}")
     try:
         number = float(value)
     except (TypeError, ValueError):

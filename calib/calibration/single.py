@@ -71,12 +71,13 @@ def calibrate(capture: Capture, method: str | Estimator = "sweep", *, settings: 
     CalibrationResult
     """
     settings = given_settings(settings, method, options, lambda: Settings.build(method, record=False, **options))
+    wavelength = settings.wavelength_of(capture)       # refused now, not after the search, where it is missing
     start = time.perf_counter()
     prepared = prepare(capture, settings.prepare, reference_clock=reference_clock)
     result = calibrate_prepared(prepared, settings=settings.search)
     if settings.prepare.channel_skew_std_s > 0 and math.isfinite(result.distance_m):
         result = with_skew(result, capture, settings, reference_clock)
-    result = with_motion(result, prepared, settings.wavelength_of(capture), settings.target_velocity_m_per_s,
+    result = with_motion(result, prepared, wavelength, settings.target_velocity_m_per_s,
                          settings.target_velocity_std_m_per_s)
     return result.replace(elapsed_s=time.perf_counter() - start)
 
@@ -146,30 +147,35 @@ def with_motion(result: CalibrationResult, prepared: Prepared, wavelength_m: flo
     sweep's start, ``d - v nu0 / mu``; where ``calibrating`` (not a measurement with a stored coefficient), the
     coefficient the fibre's, the chirp ``v`` puts on the sweep taken out
     (:func:`calib.core.physics.motion_chirp`: ``-v / (2 mu tau_ref R)``, ``R`` the apparent range, 1.5 % of the
-    test bench's ``k`` at 1 um/s); the std a budget row (``c = -nu0 / mu``, seconds) and a systematic part of
-    the coefficient's (``|d chirp / d v| u(v)``). A measurement (not ``calibrating``) is made at the stored
-    coefficients with the chirp (:meth:`calib.calibration.calfile.Calibration.apply`), whose own sensitivity
+    test bench's ``k`` at 1 um/s); the std a budget row (``c = -nu0 / mu``, seconds) and part of the
+    coefficient's own std and covariance (``|d chirp / d v| u(v)``: what a stored calibration carries). A
+    measurement (not ``calibrating``) is made at the stored coefficients with the chirp (:meth:`calib.calibration.calfile.Calibration.apply`), whose own sensitivity
     to ``v``, measured, is ``chirp_sensitivity_s`` (about the sweep's duration). The sweep is taken as rising
     in optical frequency (a single beat cannot tell)."""
     from calib.core.physics import motion_chirp, without_chirp
     from calib.pipeline.reference import optical_sweep
 
     capture = prepared.capture
+    moving = bool(velocity or velocity_std) and wavelength_m is not None
     if capture is None or not math.isfinite(result.distance_m):
         return result
     tau = prepared.resampled.tau_ref_s
     start, speed, _ = optical_sweep(prepared.resampled.clock, capture.fs, tau, result.coefficient,
                                     result.coefficient2 if result.order == 2 else tied_coefficient2(result.coefficient))
     motion = motion_sensitivity(np.array([speed]), wavelength_m)
-    if not motion:
+    if not motion or result.distance_m == 0:
+        if moving:
+            return result.with_status(Status.FAILED, "the sweep's speed could not be read from its clock: the "
+                                                      "target velocity given cannot be taken out of the distance")
         return result
     per_v = motion_chirp(1.0, speed, tau, result.distance_m)
     motion.update(distance_time_s=start, chirp_per_velocity=per_v)
-    if not (velocity or velocity_std) or wavelength_m is None:
+    if not moving:
         return result.replace(motion=motion)
     v, u = velocity, velocity_std
     sensitivity = motion["sensitivity_s"]
-    k, k2 = without_chirp(result.coefficient, result.coefficient2, v * per_v, result.order) if calibrating \
+    order = result.order
+    k, k2 = without_chirp(result.coefficient, result.coefficient2, v * per_v, order) if calibrating \
         else (result.coefficient, result.coefficient2)
     distance = result.distance_m - v * sensitivity
     motion.update(velocity_m_per_s=v, velocity_std_m_per_s=u, given=True, distance_shift_m=-v * sensitivity,
@@ -178,24 +184,42 @@ def with_motion(result: CalibrationResult, prepared: Prepared, wavelength_m: flo
                        f"start (moved {-v * sensitivity * 1e9:.4g} nm, nu0/mu = {sensitivity:.4g} s)"
                        + (f" and the coefficient the fibre's (moved {k - result.coefficient:.3e})" if calibrating
                           else ""))
-    coefficient_sys = math.hypot(result.coefficient_std_sys, abs(per_v) * u) if calibrating \
-        else result.coefficient_std_sys
-    coefficient_std = math.hypot(result.coefficient_std_stat if math.isfinite(result.coefficient_std_stat)
-                                 else result.coefficient_std, coefficient_sys) if u and calibrating \
-        else result.coefficient_std
     row = Contribution("target velocity (--target-velocity-std)", u, "m/s", chirp_sensitivity_s - sensitivity, "B")
     systematic = math.hypot(result.distance_std_sys_m, row.u_m)
     total = math.hypot(result.distance_std_stat_m, systematic)
+    changes: dict[str, Any] = {}
+    if calibrating and u:
+        # d (k, [k2], distance) / d v: the chirp taken out of the coefficients (without_chirp's k2 moves by
+        # -2 k per_v), the distance by -nu0/mu; u(v) is a systematic part of them all, in the covariance too,
+        # so that a measurement with a stored calibration carries it (measure_target reads the covariance)
+        gradient = np.array([-per_v] + ([-2.0 * k * per_v] if order == 2 else []) + [-sensitivity])
+        stat = result.coefficient_std_stat if math.isfinite(result.coefficient_std_stat) else \
+            math.sqrt(max(result.coefficient_std ** 2 - result.coefficient_std_sys ** 2, 0.0))
+        # this capture's own (two calibrations of moving targets differ by it): the model's own std, which a
+        # stored calibration carries into its measurements
+        stat = math.hypot(stat, abs(per_v) * u)
+        coefficient_std = math.hypot(stat, result.coefficient_std_sys)
+        changes.update(coefficient_std=coefficient_std, coefficient_std_stat=stat)
+        if order == 2 and math.isfinite(result.coefficient2_std):
+            changes["coefficient2_std"] = math.hypot(result.coefficient2_std, 2.0 * abs(k * per_v) * u)
+        if result.covariance is not None and np.shape(result.covariance) == (gradient.size, gradient.size):
+            changes["covariance"] = np.asarray(result.covariance) + u ** 2 * np.outer(gradient, gradient)
+        if result.open_covariance is not None:     # (k, k2) of the two-coefficient model around a one's fit
+            g2 = np.array([-per_v, -2.0 * k * per_v])
+            changes["open_covariance"] = np.asarray(result.open_covariance) + u ** 2 * np.outer(g2, g2)
+        changes["intervals"] = _rescaled(result.intervals, "coefficient", result.coefficient, result.coefficient_std,
+                                         k, coefficient_std)
+    if calibrating:
+        changes["x"] = np.array([k] + ([k2] if order == 2 else []))
     targets = [{**t, "distance_m": distance, "distance_std_m": total} if t.get("distance_m") == result.distance_m
                else t for t in result.targets]          # the primary's (the velocity given is its)
-    return result.replace(distance_m=distance, coefficient=k, coefficient2=k2, coefficient_std=coefficient_std,
-                          coefficient_std_sys=coefficient_sys, distance_std_sys_m=systematic, distance_std_m=total,
-                          motion=motion, targets=targets,
+    intervals = changes.pop("intervals", result.intervals)
+    return result.replace(distance_m=distance, coefficient=k, coefficient2=k2, distance_std_sys_m=systematic,
+                          distance_std_m=total, motion=motion, targets=targets,
                           uncertainty_budget=with_contribution(result.uncertainty_budget, row) if u else
                           result.uncertainty_budget,
-                          intervals=_rescaled(_rescaled(result.intervals, "coefficient", result.coefficient,
-                                                        result.coefficient_std, k, coefficient_std),
-                                              "distance_m", result.distance_m, result.distance_std_m, distance, total))
+                          intervals=_rescaled(intervals, "distance_m", result.distance_m, result.distance_std_m,
+                                              distance, total), **changes)
 
 
 def calibrate_prepared(prepared: Prepared, method: str | Estimator = "sweep", *,

@@ -76,6 +76,15 @@ def _settings(args: argparse.Namespace) -> Settings:
                           **_preparation_kwargs(args), **_estimator_options(args))
 
 
+def _refuse_motion(args: argparse.Namespace, what: str) -> None:
+    """Refuse ``--target-velocity(-std)`` where ``what`` does not take them (rather than ignore them)."""
+    given = [flag for flag, name in (("--target-velocity", "target_velocity_m_per_s"),
+                                     ("--target-velocity-std", "target_velocity_std_m_per_s"))
+             if getattr(args, name, None) is not None]
+    if given:
+        raise InputError(f"{' and '.join(given)} are not taken by {what}")
+
+
 def _print_json(record: dict) -> None:
     from calib.core.fileio import dumps
 
@@ -128,6 +137,7 @@ def _calibrate_joint(args: argparse.Namespace) -> int:
         raise InputError("--save stores one capture's calibration; a joint calibration's record is its --json")
     if getattr(args, "fiber", None):
         raise InputError("--fiber sets the priors of one capture's order test; a joint calibration takes --order")
+    _refuse_motion(args, "a joint calibration over captures (each capture's own target moves as it does)")
     captures = [_load(path, args)[0] for path in paths]
     result = calibrate_joint(captures, labels=[str(p) for p in paths], order=args.order,
                              bounds=split_bounds(args.bounds), **_preparation_kwargs(args))
@@ -263,6 +273,9 @@ def _batch(args: argparse.Namespace) -> int:
 
     files = expand(args.paths)
     calibration = Calibration.load(args.calibration) if args.calibration else None
+    if calibration is not None or args.joint:
+        _refuse_motion(args, "calib batch --calibration or --joint (calibrate or measure the moving target's "
+                             "capture alone)")
     layout, scalars, _ = ReadingOptions.from_namespace(args).resolve(calibration)
     spec = WorkSpec(layout=layout, scalars=scalars, calibration=calibration,
                     settings=None if calibration else _settings(args), **_hints(args))  # fail fast, before any worker

@@ -314,7 +314,7 @@ def _add_motion_options(p: argparse.ArgumentParser) -> None:
                         "the wavelength)")
     p.add_argument("--target-velocity-std", type=float, dest="target_velocity_std_m_per_s", metavar="S",
                    help="standard uncertainty of that velocity (m/s; alone: a target at rest to within S): joins the "
-                        "uncertainty budget with c = nu0/mu")
+                        "uncertainty budget with c = -nu0/mu")
 
 
 def _add_calibration_options(p: argparse.ArgumentParser, *, json_option: bool = True) -> None:

@@ -104,11 +104,12 @@ class CalibrationResult:
         choice leaves open (:meth:`calib.calibration.order.OrderTest.coefficient_spread`).
     coefficient_std_stat, coefficient2_std_stat : float
         The chosen model's own uncertainty of the coefficients (Fisher or posterior), conditional on that
-        model: what two calibrations of one instrument that chose the same order differ by
+        model (with a target velocity given, its std's share through the chirp it takes out:
+        :func:`calib.calibration.single.with_motion`): what two calibrations of one instrument that chose the
+        same order differ by
         (:func:`calib.service.history.drift`), a fibre's ``beta3`` being common to both.
     coefficient_std_sys : float
-        The part of ``coefficient_std`` the choice of order adds (and a given target velocity's std, whose chirp
-        it takes out: :func:`calib.calibration.single.with_motion`):
+        The part of ``coefficient_std`` the choice of order adds:
         ``coefficient_std**2 = coefficient_std_stat**2 + coefficient_std_sys**2``.
     open_covariance : numpy.ndarray or None
         Where the data chose one coefficient: the covariance of ``(k, k2)`` in the two-coefficient model
