@@ -149,9 +149,10 @@ def with_motion(result: CalibrationResult, prepared: Prepared, wavelength_m: flo
     (:func:`calib.core.physics.motion_chirp`: ``-v / (2 mu tau_ref R)``, ``R`` the apparent range, 1.5 % of the
     test bench's ``k`` at 1 um/s); the std a budget row (``c = -nu0 / mu``, seconds) and part of the
     coefficient's own std and covariance (``|d chirp / d v| u(v)``: what a stored calibration carries). A
-    measurement (not ``calibrating``) is made at the stored coefficients with the chirp (:meth:`calib.calibration.calfile.Calibration.apply`), whose own sensitivity
-    to ``v``, measured, is ``chirp_sensitivity_s`` (about the sweep's duration). The sweep is taken as rising
-    in optical frequency (a single beat cannot tell)."""
+    measurement (not ``calibrating``) is made at the stored coefficients with the chirp
+    (:meth:`calib.calibration.calfile.Calibration.apply`), whose own sensitivity to ``v``, measured, is
+    ``chirp_sensitivity_s`` (about the sweep's duration). The sweep is taken as rising in optical frequency
+    (a single beat cannot tell)."""
     from calib.core.physics import motion_chirp, without_chirp
     from calib.pipeline.reference import optical_sweep
 
