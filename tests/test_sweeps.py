@@ -358,6 +358,17 @@ def test_a_sawtooth_of_a_moving_target_is_refused_unless_its_velocity_is_given()
     assert abs(given.coefficient - rest.coefficient) < 3 * given.coefficient_std
 
 
+def test_a_triangle_at_a_mm_per_s_is_flagged_not_silent():
+    """At 1 mm/s the chirp is 13 times the fibre's k: each sweep's own compensated peak lies ~42 bins from its
+    band's centre, beyond the default search band (24 bins), which a triangle's sweeps widen (their own fits
+    converge there now, where they ended on their bounds before). The joint fit's first-order chirp model
+    leaves the sweeps' k2 apart at that speed (not modelled): the status says so, no distance is a success."""
+    record = numpy_triangle(2, velocity=1e-3, beta3=0.0, seed=2)
+    result = calibrate_sweeps(record, wavelength_m=1550e-9)
+    assert not result.success and result.status is calib.Status.SWEEPS, result.message
+    assert all(s["single_status"] == "converged" for s in result.sweeps), result.sweeps
+
+
 @pytest.mark.parametrize("case", ["triangle", "triangle, velocity given", "sawtooth", "sawtooth, velocity given"])
 def test_a_records_budget_is_its_stated_std(case):
     """A record's GUM budget: each cause of the sweeps' covariance through the combined distance's weights,

@@ -183,6 +183,12 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     check_default_search(full, settings.search)
     layout = select(full, settings.sweeps, settings.sweep_index)
     prepared, origin = prepare_sweeps(capture, full, layout, settings.prepare)
+    if len({s.direction for s in layout.spans}) > 1:      # a moving target's chirp moves each own peak further
+        from calib.pipeline.compensation import SEARCH_HALF_WIDTH_BINS
+
+        from .joint import CHIRP_ROOM
+
+        prepared = [p.with_search_bins(CHIRP_ROOM * SEARCH_HALF_WIDTH_BINS) for p in prepared]
     order = settings.search.order
     if order is None and any(s.direction < 0 for s in layout.spans):
         order = 2       # up and down sweeps differ by beta3's dispersion slope: k2 is free (module docstring)
@@ -553,10 +559,14 @@ def _coefficient_spread(search: JointSearch, motion: dict[str, Any] | None = Non
 
     rows = []
     for i, (m, r) in enumerate(zip(search.maps, search.single)):
-        fibre = without_chirp(r.coefficient, r.coefficient2, search.chirp_of(i), order)  # the fibre's, as seen
+        chirp = search.chirp_of(i)
+        fibre = without_chirp(r.coefficient, r.coefficient2, chirp, order)  # the fibre's, as seen
         frame = np.array(m.shared(*fibre, order)[:order])
         inverse = np.linalg.inv(m.jacobian(*m.shared(*fibre, order), order))
-        rows.append((frame, inverse @ r.coefficient_covariance_matrix() @ inverse.T, float(m.direction)))
+        # without_chirp's own Jacobian: k2 - 2 (k - c) c moves with k by -2 c (at mm/s c is 15 k: not small)
+        unchirp = np.array([[1.0, 0.0], [-2.0 * chirp, 1.0]])[:order, :order]
+        carried = inverse @ unchirp
+        rows.append((frame, carried @ r.coefficient_covariance_matrix() @ carried.T, float(m.direction)))
     if motion and search.chirp is not None:     # the velocity the chirp gives, and its agreement with the Doppler's
         # the chirp is the first sweep's k offset: its speed and its apparent range (Doppler's included)
         speed = float(motion["sweep_speeds_hz_per_s"][0])

@@ -87,6 +87,10 @@ class AirProblem:
         ``"end-face"`` or ``"synthetic"``.
     window : str
         Spectral window over the compensated record.
+    search_bins : float
+        Half width (bins of the output) of the band the compensated peak is searched in
+        (:data:`SEARCH_HALF_WIDTH_BINS`; wider where a coefficient far from the fibre's moves the peak further:
+        a moving target's chirp, :func:`calib.calibration.joint.joint_search`).
     """
 
     air: Array
@@ -101,8 +105,9 @@ class AirProblem:
     count: int
     clock: str
     window: str = "rectangular"
+    search_bins: float = SEARCH_HALF_WIDTH_BINS
 
-    STATIC = ("count", "clock", "window")
+    STATIC = ("count", "clock", "window", "search_bins")
 
     def as_xp(self, xp: ModuleType) -> AirProblem:
         """The same problem with its arrays in namespace ``xp``."""
@@ -136,7 +141,7 @@ class AirProblem:
 
 def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle_m: float,
                 clock: str = "synthetic", density: float | None = None, window: str = "rectangular",
-                count: int | None = None, step: int = 1) -> AirProblem:
+                count: int | None = None, step: int = 1, search_bins: float = SEARCH_HALF_WIDTH_BINS) -> AirProblem:
     """Set up the compensation of one capture.
 
     Parameters
@@ -194,6 +199,7 @@ def air_problem(separated: Separated, *, fiber_frequency: float, range_per_cycle
         kappa0=2 * carrier / density,
         range_per_radian_m=density * range_per_cycle_m * step / 2,
         weights=output_weights(count, window), count=count, clock=clock, window=window,
+        search_bins=float(search_bins),
     )
 
 

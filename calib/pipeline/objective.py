@@ -109,8 +109,14 @@ def compensated_spectrum(problem: AirProblem, k: Array, k2: Array = 0.0, *,
         :func:`air_range` gives.
     """
     output, step = compensate(problem, k, k2, xp=xp)
-    spec = local_spectrum(output, 0.0, SPECTRUM_REACH_BINS / problem.count, weights=problem.weights, xp=xp)
+    spec = local_spectrum(output, 0.0, spectrum_reach(problem) / problem.count, weights=problem.weights, xp=xp)
     return output, spec, step
+
+
+def spectrum_reach(problem: AirProblem) -> float:
+    """Half width (bins) of the local spectrum an evaluation reads: the search band and room for the
+    half-maximum points (:data:`SPECTRUM_REACH_BINS` for the default band)."""
+    return float(problem.search_bins) + FWHM_REACH_BINS
 
 
 def air_range(problem: AirProblem, nu: Array, step: Array) -> Array:
@@ -139,8 +145,8 @@ def evaluate_peak(problem: AirProblem, k: Array, k2: Array = 0.0, *, xp: ModuleT
     """
     output, spec, step = compensated_spectrum(problem, k, k2, xp=xp)
     count = problem.count
-    coarse = coarse_peak(output, problem.weights, SPECTRUM_REACH_BINS / count, zoom=COARSE_ZOOM, xp=xp)
-    inside = xp.abs(coarse.freqs) <= SEARCH_HALF_WIDTH_BINS / count      # the peak is searched within
+    coarse = coarse_peak(output, problem.weights, spectrum_reach(problem) / count, zoom=COARSE_ZOOM, xp=xp)
+    inside = xp.abs(coarse.freqs) <= problem.search_bins / count      # the peak is searched within
     guess = coarse.freqs[xp.argmax(xp.where(inside, coarse.magnitudes, -1.0))]
     peak, _ = refine_peak(spec, guess, 1.0 / (COARSE_ZOOM * count), xp=xp)
     if xp is not np:

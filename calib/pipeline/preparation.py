@@ -255,7 +255,13 @@ class Prepared:
         """The compensation problem of these bands (default: the primary target's) with this capture's settings."""
         return air_problem(self.separated if separated is None else separated, fiber_frequency=self.fiber.frequency,
                            range_per_cycle_m=self.range_per_cycle_m, clock=clock or self.problem.clock,
-                           density=self.density, window=self.window, step=self.resampled.step)
+                           density=self.density, window=self.window, step=self.resampled.step,
+                           search_bins=self.problem.search_bins)
+
+    def with_search_bins(self, bins: float) -> Prepared:
+        """The same preparation with the compensated peak searched within ``bins`` of its band's centre (every
+        problem made from it too): room for a coefficient far from the fibre's (a moving target's chirp)."""
+        return replace(self, problem=replace(self.problem, search_bins=float(bins)))
 
     def with_clock(self, clock: str) -> Prepared:
         """The same preparation with the other modulated clock (the one-off stages do not depend on it)."""
