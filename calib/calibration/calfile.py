@@ -28,7 +28,7 @@ import numpy as np
 from calib.core.capture import Capture
 from calib.core.errors import InputError
 from calib.core.fileio import write_json
-from calib.core.physics import max_range_m, tied_coefficient2
+from calib.core.physics import max_range_m
 from calib.core.result import CalibrationResult, Status, own_stds
 from calib.io.layout import Layout
 from calib.pipeline.distance import measure_target
@@ -337,7 +337,7 @@ class Calibration:
         from calib.core.budget import combined as combined_std
 
         from .settings import finite_number, laser_wavelength
-        from .single import with_motion
+        from .single import sweep_chirp, with_motion
 
         target_velocity_m_per_s = finite_number(target_velocity_m_per_s, "--target-velocity", "m/s")
         target_velocity_std_m_per_s = finite_number(target_velocity_std_m_per_s, "--target-velocity-std", "m/s",
@@ -361,14 +361,9 @@ class Calibration:
         if moving and wavelength is not None:
             # the velocity given is the primary target's: its range's change chirps the sweep as k does
             # (single.with_motion), so it is measured at the calibration's coefficients with that chirp
-            from calib.core.physics import motion_chirp
-            from calib.pipeline.reference import optical_sweep
-
-            tau = prepared.resampled.tau_ref_s
-            _, speed, _ = optical_sweep(prepared.resampled.clock, capture.fs, tau, self.coefficient,
-                                        self.coefficient2 if self.order == 2 else tied_coefficient2(self.coefficient))
-            per_v = motion_chirp(1.0, speed, tau, prepared.uncompensated_distance_m) \
-                if math.isfinite(speed) and prepared.uncompensated_distance_m != 0 else 0.0
+            per_v = sweep_chirp(prepared, self.coefficient, self.coefficient2, self.order,
+                                prepared.uncompensated_distance_m)[2]
+            per_v = per_v if math.isfinite(per_v) else 0.0    # with_motion says the velocity could not be taken out
             observed = self.chirped(target_velocity_m_per_s * per_v)
         rows: list = []
         targets = [measure_target(prepared, target, observed if i == 0 else self,

@@ -183,7 +183,8 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
     check_default_search(full, settings.search)
     layout = select(full, settings.sweeps, settings.sweep_index)
     prepared, origin = prepare_sweeps(capture, full, layout, settings.prepare)
-    if len({s.direction for s in layout.spans}) > 1:      # a moving target's chirp moves each own peak further
+    both = len({s.direction for s in layout.spans}) > 1     # up and down: a moving target's chirp is told
+    if both:        # that chirp moves each sweep's own compensated peak further from its band's centre
         from calib.pipeline.compensation import SEARCH_HALF_WIDTH_BINS
 
         from .joint import CHIRP_ROOM
@@ -194,7 +195,6 @@ def calibrate_sweeps(capture: Capture, *, layout: SweepLayout | None = None, set
         order = 2       # up and down sweeps differ by beta3's dispersion slope: k2 is free (module docstring)
     maps = [FrameMap(s.direction, s.frame_start) for s in layout.spans]
     try:
-        both = len({s.direction for s in layout.spans}) > 1     # up and down: a moving target's chirp is told
         search = joint_search(prepared, order=order, bounds=settings.search.bounds, maps=maps, chirp=both)
     except OppositeSigns as opposite:
         return disagreeing(capture, layout, prepared, opposite, time.perf_counter() - start)
@@ -435,10 +435,11 @@ def motion_fit(d: np.ndarray, cov: np.ndarray, variance_cov: np.ndarray, times: 
     if both or (d.size > 1 and np.ptp(times) > 0):
         beta, var, chi2 = generalised_least_squares(d, cov, design, variance_cov=variance_cov)
         fitted = (float(beta[1]), math.sqrt(var[1, 1]))
-        weights, gain = gls_estimator(cov, design)[0], 0.0
+        estimator = gls_estimator(cov, design)
+        weights, gain = estimator[0], 0.0
         if known and prior is not None and var[1, 1] + prior[1] ** 2 > 0:
             gain = float(var[0, 1] / (var[1, 1] + prior[1] ** 2))
-            weights = weights - gain * gls_estimator(cov, design)[1]
+            weights = weights - gain * estimator[1]
             beta, var, z = with_velocity_prior(beta, var, *prior)
     else:       # one instant (one sweep of the record): the velocity is the one given, nothing fits it
         assert prior is not None
@@ -499,6 +500,7 @@ def sweeps_status(search: JointSearch, layout: SweepLayout, d: np.ndarray, recor
 
     from .joint import joint_status
 
+    motion = motion or {}
     labels = [f"sweep {i}" for i in range(len(layout.spans))]
     dof = d.size - (2 if motion else 1)
     p_value = float(scipy.stats.chi2.sf(chi2, dof)) if dof > 0 else 1.0
@@ -514,15 +516,13 @@ def sweeps_status(search: JointSearch, layout: SweepLayout, d: np.ndarray, recor
         status = Status.ORDER if search.coefficients.order == 1 and reversed_sweeps else Status.SWEEPS
         message = disagree + ("; up- and down-sweeps differ by third-order dispersion: use --order 2"
                               if status is Status.ORDER else "")
-    elif status is Status.CONVERGED and motion and "velocity_prior_z" in motion \
-            and math.erfc(abs(motion["velocity_prior_z"]) / math.sqrt(2)) < CONSISTENCY_P:
+    elif status is Status.CONVERGED and _refuted(motion, "velocity_prior_z"):
         status = Status.SWEEPS
         message = (f"the sweeps' own velocity ({motion['velocity_fit_m_per_s']:.4g} +- "
                    f"{motion['velocity_fit_std_m_per_s']:.2g} m/s) and the one given "
                    f"({motion['velocity_given_m_per_s']:.4g} +- {motion['velocity_given_std_m_per_s']:.2g} m/s) "
                    f"disagree by {motion['velocity_prior_z']:.1f} sigma: the target does not move as given")
-    elif status is Status.CONVERGED and motion and "chirp_doppler_z" in motion \
-            and math.erfc(abs(motion["chirp_doppler_z"]) / math.sqrt(2)) < CONSISTENCY_P:
+    elif status is Status.CONVERGED and _refuted(motion, "chirp_doppler_z"):
         status = Status.SWEEPS
         message = (f"the target's velocity from the Doppler shift ({motion['velocity_m_per_s']:.4g} m/s) and from "
                    f"the chirp its range's change puts on each sweep ({motion['velocity_from_chirp_m_per_s']:.4g} "
@@ -532,6 +532,12 @@ def sweeps_status(search: JointSearch, layout: SweepLayout, d: np.ndarray, recor
         message = f"one coefficient over {d.size} sweeps ({layout.shape})" + (
             f"; {motion['note']}" if motion else "")
     return status, message
+
+
+def _refuted(motion: Mapping[str, Any], key: str) -> bool:
+    """Whether the z statistic ``motion[key]`` (two values of the velocity against each other) lies beyond
+    :data:`CONSISTENCY_P`, two-sided; ``False`` where it was not formed."""
+    return key in motion and math.erfc(abs(motion[key]) / math.sqrt(2)) < CONSISTENCY_P
 
 
 @dataclass(frozen=True)

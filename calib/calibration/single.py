@@ -12,7 +12,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -137,6 +137,22 @@ def motion_sensitivity(speeds: np.ndarray, wavelength_m: float | None,
     return out
 
 
+def sweep_chirp(prepared: Prepared, coefficient: float, coefficient2: float, order: int,
+                range_m: float) -> tuple[float, float, float]:
+    """A prepared sweep's clock start (s), its speed (Hz/s, :func:`calib.pipeline.reference.optical_sweep` at
+    the coefficients given) and the chirp a target at ``range_m`` moving at 1 m/s puts on its ``k``
+    (:func:`calib.core.physics.motion_chirp`; NaN where the speed is unknown or the range 0)."""
+    from calib.core.physics import motion_chirp
+    from calib.pipeline.reference import optical_sweep
+
+    capture = cast(Capture, prepared.capture)
+    tau = prepared.resampled.tau_ref_s
+    start, speed, _ = optical_sweep(prepared.resampled.clock, capture.fs, tau, coefficient,
+                                    coefficient2 if order == 2 else tied_coefficient2(coefficient))
+    per_v = motion_chirp(1.0, speed, tau, range_m) if math.isfinite(speed) and range_m != 0 else math.nan
+    return start, speed, per_v
+
+
 def with_motion(result: CalibrationResult, prepared: Prepared, wavelength_m: float | None, velocity: float = 0.0,
                 velocity_std: float = 0.0, *, calibrating: bool = True,
                 chirp_sensitivity_s: float = 0.0) -> CalibrationResult:
@@ -153,23 +169,19 @@ def with_motion(result: CalibrationResult, prepared: Prepared, wavelength_m: flo
     (:meth:`calib.calibration.calfile.Calibration.apply`), whose own sensitivity to ``v``, measured, is
     ``chirp_sensitivity_s`` (about the sweep's duration). The sweep is taken as rising in optical frequency
     (a single beat cannot tell)."""
-    from calib.core.physics import motion_chirp, without_chirp
-    from calib.pipeline.reference import optical_sweep
+    from calib.core.physics import without_chirp
 
-    capture = prepared.capture
     moving = bool(velocity or velocity_std) and wavelength_m is not None
-    if capture is None or not math.isfinite(result.distance_m):
+    if prepared.capture is None or not math.isfinite(result.distance_m):
         return result
-    tau = prepared.resampled.tau_ref_s
-    start, speed, _ = optical_sweep(prepared.resampled.clock, capture.fs, tau, result.coefficient,
-                                    result.coefficient2 if result.order == 2 else tied_coefficient2(result.coefficient))
+    start, speed, per_v = sweep_chirp(prepared, result.coefficient, result.coefficient2, result.order,
+                                      result.distance_m)
     motion = motion_sensitivity(np.array([speed]), wavelength_m)
-    if not motion or result.distance_m == 0:
+    if not motion or not math.isfinite(per_v):
         if moving:
             return result.with_status(Status.FAILED, "the sweep's speed could not be read from its clock: the "
                                                       "target velocity given cannot be taken out of the distance")
         return result
-    per_v = motion_chirp(1.0, speed, tau, result.distance_m)
     motion.update(distance_time_s=start, chirp_per_velocity=per_v)
     if not moving:
         return result.replace(motion=motion)
@@ -189,6 +201,7 @@ def with_motion(result: CalibrationResult, prepared: Prepared, wavelength_m: flo
     systematic = math.hypot(result.distance_std_sys_m, row.u_m)
     total = math.hypot(result.distance_std_stat_m, systematic)
     changes: dict[str, Any] = {}
+    intervals = result.intervals
     if calibrating and u:
         # d (k, [k2], distance) / d v: the chirp taken out of the coefficients (without_chirp's k2 moves by
         # -2 k per_v), the distance by -nu0/mu; u(v) is a systematic part of them all, in the covariance too,
@@ -208,13 +221,12 @@ def with_motion(result: CalibrationResult, prepared: Prepared, wavelength_m: flo
         if result.open_covariance is not None:     # (k, k2) of the two-coefficient model around a one's fit
             g2 = np.array([-per_v, -2.0 * k * per_v])
             changes["open_covariance"] = np.asarray(result.open_covariance) + u ** 2 * np.outer(g2, g2)
-        changes["intervals"] = _rescaled(result.intervals, "coefficient", result.coefficient, result.coefficient_std,
-                                         k, coefficient_std)
+        intervals = _rescaled(intervals, "coefficient", result.coefficient, result.coefficient_std, k,
+                              coefficient_std)
     if calibrating:
         changes["x"] = np.array([k] + ([k2] if order == 2 else []))
     targets = [{**t, "distance_m": distance, "distance_std_m": total} if t.get("distance_m") == result.distance_m
                else t for t in result.targets]          # the primary's (the velocity given is its)
-    intervals = changes.pop("intervals", result.intervals)
     return result.replace(distance_m=distance, coefficient=k, coefficient2=k2, distance_std_sys_m=systematic,
                           distance_std_m=total, motion=motion, targets=targets,
                           uncertainty_budget=with_contribution(result.uncertainty_budget, row) if u else
