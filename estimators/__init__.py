@@ -61,6 +61,7 @@ def get(name: str, **options: typing.Any) -> Estimator:
             value = None if value == NONE else get(value)
         else:
             value = _typed(cls, name, key, value)
+            _in_range(name, key, value, fields[key].metadata.get("range"))
         settings[key] = value
     try:
         return cls(**settings)
@@ -81,6 +82,15 @@ def options_of(estimator: Estimator) -> dict[str, object]:
             value = NONE if value is None else type(value).name
         options[f.name] = value
     return options
+
+
+def _in_range(method: str, key: str, value: typing.Any, span: tuple[float, float] | None) -> None:
+    """Refuse a numeric option outside the range its field declares (:func:`estimators.base.bounded`)."""
+    if span is None or not isinstance(value, numbers.Real) or isinstance(value, bool):
+        return
+    low, high = span
+    if not (low <= value <= high):       # NaN fails too
+        raise InputError(f"method {method!r}: option {key} must lie in {low:g} to {high:g}, got {value!r}")
 
 
 SCALARS = {bool: (bool,), int: (numbers.Integral,), float: (numbers.Real,), str: (str,)}

@@ -16,7 +16,8 @@ The rules: a search never loses the best point it has seen
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, ClassVar, Protocol, runtime_checkable
+from dataclasses import field
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -95,3 +96,10 @@ def near_edge(x: npt.ArrayLike, bounds: Bounds, fraction: float = EDGE_FRACTION)
     hi = np.array([b[1] for b in bounds], dtype=float)
     x = np.atleast_1d(np.asarray(x, dtype=float))[: lo.size]
     return bool(np.any(np.minimum(x - lo, hi - x) < fraction * (hi - lo)))
+
+
+def bounded(default: Any, low: float, high: float) -> Any:
+    """A numeric option's field with the range it may take (inclusive), which :func:`estimators.get` checks: a
+    service job or a command line gets no more work than a bench needs (a billion sweep points, a negative
+    tolerance)."""
+    return field(default=default, metadata={"range": (low, high)})

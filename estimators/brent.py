@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, ClassVar
 from calib.core.errors import InputError
 from calib.core.result import Status, search_result
 
-from .base import EDGE_FRACTION, best_seen, near_edge
+from .base import EDGE_FRACTION, best_seen, bounded, near_edge
 
 if TYPE_CHECKING:
     from calib.core.result import CalibrationResult
@@ -36,9 +36,9 @@ class Brent:
         How many times the bracket may move and double.
     """
 
-    xatol: float = 1e-4
-    maxiter: int = 200
-    widen: int = 4
+    xatol: float = bounded(1e-4, 1e-12, 1.0)
+    maxiter: int = bounded(200, 1, 10_000)
+    widen: int = bounded(4, 0, 64)
     name: ClassVar[str] = "brent"
     max_order: ClassVar[int] = 1
 

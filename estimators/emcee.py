@@ -42,7 +42,7 @@ from calib.core.result import Status, search_result
 from calib.pipeline.likelihood import batched_log_likelihood
 from calib.pipeline.uncertainty import finite_hessian, fisher_uncertainty, tone_frequency_std
 
-from .base import Estimator
+from .base import Estimator, bounded
 from .sweep import dense_sweep
 
 if TYPE_CHECKING:
@@ -124,12 +124,20 @@ class Emcee:
         Point estimator for the start (default: the dense sweep, :func:`estimators.sweep.dense_sweep`).
     """
 
-    walkers: int = 32
-    steps: int = 800
-    seed: int = 0
+    walkers: int = bounded(32, 2, 1024)
+    steps: int = bounded(800, 1, 100_000)
+    seed: int = bounded(0, 0, 2**63 - 1)
     start: Estimator | None = field(default=None, metadata={"estimator": True})
     name: ClassVar[str] = "emcee"
     max_order: ClassVar[int] = 2
+    max_evaluations: ClassVar[int] = 4_000_000
+    """The most likelihood evaluations a run may ask for (``walkers * steps``): about an hour on one core."""
+
+    def __post_init__(self) -> None:
+        if self.walkers * self.steps > self.max_evaluations:
+            raise InputError(f"method 'emcee': walkers x steps = {self.walkers * self.steps:,} evaluations, over "
+                             f"{self.max_evaluations:,}: fewer steps (the chain's effective samples say how many "
+                             "it needs)")
 
     def minimize(self, objective: Objective, bounds: Bounds) -> CalibrationResult:
         """Sample the posterior inside ``bounds``: the median as ``x``, the posterior's covariance and intervals

@@ -17,7 +17,7 @@ import numpy as np
 from calib.core.errors import InputError, check_choice
 from calib.core.result import Status, search_result
 
-from .base import best_seen, near_edge, search_basis
+from .base import best_seen, bounded, near_edge, search_basis
 
 if TYPE_CHECKING:
     import numpy.typing as npt
@@ -81,9 +81,9 @@ class NLopt:
     """
 
     algorithm: str | None = None
-    xtol: float = XTOL
-    ftol: float = 1e-12
-    maxeval: int | None = None
+    xtol: float = bounded(XTOL, 0.0, 1.0)
+    ftol: float = bounded(1e-12, 0.0, 1.0)
+    maxeval: int | None = bounded(None, 1, 1_000_000)
     ridge: bool = False
     name: ClassVar[str] = "nlopt"
     max_order: ClassVar[int] = 2

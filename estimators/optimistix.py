@@ -29,7 +29,7 @@ from calib.core.result import Status, search_result
 from calib.pipeline.compensation import stack_problems
 from calib.pipeline.objective import jax_amplitude
 
-from .base import best_so_far, near_edge
+from .base import best_so_far, bounded, near_edge
 
 if TYPE_CHECKING:
     from calib.core.jaxtools import Array
@@ -59,10 +59,10 @@ class Optimistix:
     """
 
     solver: str = "bfgs"
-    rtol: float = 1e-10
-    atol: float = 1e-6
-    max_steps: int = 256
-    grid: int = 41
+    rtol: float = bounded(1e-10, 0.0, 1.0)
+    atol: float = bounded(1e-6, 0.0, 1.0)
+    max_steps: int = bounded(256, 1, 100_000)
+    grid: int = bounded(41, 3, 100_000)
     name: ClassVar[str] = "optimistix"
 
     def __post_init__(self) -> None:

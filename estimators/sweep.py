@@ -27,7 +27,7 @@ from calib.core.physics import tied_coefficient2
 from calib.core.progress import tracked
 from calib.core.result import Status, search_result
 
-from .base import RIDGE, RIDGE_RESOLUTIONS, Estimator, best_so_far, near_edge
+from .base import RIDGE, RIDGE_RESOLUTIONS, Estimator, best_so_far, bounded, near_edge
 from .nlopt import NLopt
 
 if TYPE_CHECKING:
@@ -77,7 +77,7 @@ class GridSweep:
         ``"auto"`` (default): :func:`default_finish`; ``None``: the grid's best point.
     """
 
-    points: int | None = None
+    points: int | None = bounded(None, 3, 1_000_000)
     finish: Estimator | str | None = field(default=AUTO, metadata={"estimator": True})
     name: ClassVar[str] = "sweep"
     max_order: ClassVar[int] = 2

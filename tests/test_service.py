@@ -273,7 +273,7 @@ def test_migrations_make_the_schema_once_and_match_the_models(tmp_path, place):
     for _ in range(2):     # the second opening finds the schema there and changes nothing
         with Registry(tmp_path, url) as registry, registry.engine.connect() as connection:
             context = MigrationContext.configure(connection)
-            assert context.get_current_revision() == "0001"
+            assert context.get_current_revision() == "0002"
             assert set(sa.inspect(connection).get_table_names()) == {
                 "alembic_version", "tokens", "instruments", "captures", "jobs", "calibrations", "measurements"}
             assert compare_metadata(context, Base.metadata) == []

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 from calib.core.errors import InputError
 from calib.core.fileio import jsonable
-from calib.io.layout import Layout
+from calib.io.layout import MAX_SAMPLES, Layout
 
 from .settings import Settings
 
@@ -49,6 +49,10 @@ class WorkSpec:
     keep_calibration : bool
         With a successful calibration, also the record ``calib calibrate --save`` writes
         (``calibration_record``), which later measurements apply.
+    max_samples : int
+        The longest channel a file may hold (``--max-samples``), refused from its headers before decoding.
+    sha256 : str, optional
+        The bytes the file must hold (a service's stored capture): checked before it is read (:meth:`verify`).
     """
 
     layout: Layout = field(default_factory=Layout)
@@ -58,12 +62,23 @@ class WorkSpec:
     fiber_range_m: float | None = None
     target_range_m: float | None = None
     keep_calibration: bool = False
+    max_samples: int = MAX_SAMPLES
+    sha256: str | None = None
+
+    def verify(self, path: str, digest: str) -> None:
+        """Refuse a file whose sha256 ``digest`` is not the one :attr:`sha256` names (a stored capture's file
+        changed on disk since it was stored)."""
+        if self.sha256 is not None and digest != self.sha256:
+            raise InputError(f"capture {self.sha256}: its stored file no longer holds the bytes of its sha256 (it "
+                             f"hashes to {digest}: changed or damaged on disk); upload the genuine file again to "
+                             "repair it")
 
     def load(self, path: str) -> Capture:
         """The capture at ``path``, read as this spec says (on a worker)."""
         from calib.io.formats import load_capture
 
-        return load_capture(path, layout=self.layout, **cast("Mapping[str, Any]", self.scalars))
+        return load_capture(path, layout=self.layout, max_samples=self.max_samples,
+                            **cast("Mapping[str, Any]", self.scalars))
 
     def calibration_settings(self) -> Settings:
         """The settings the capture is calibrated with."""
@@ -80,6 +95,7 @@ def run_one(path: str, spec: WorkSpec, digest: str | None = None) -> dict[str, A
     row: dict[str, Any] = {"file": path}
     with failure_in(row):
         row["sha256"] = digest or sha256(path)
+        spec.verify(path, row["sha256"])
         capture = spec.load(path)
         if spec.calibration is not None:
             result: CalibrationResult | SweepsResult = spec.calibration.apply(capture, fiber_range_m=spec.fiber_range_m,
@@ -102,6 +118,11 @@ def run_joint(paths: Sequence[str], specs: Sequence[WorkSpec], labels: Sequence[
 
     row: dict[str, Any] = {}
     with failure_in(row):
+        from .calfile import sha256
+
+        for path, spec in zip(paths, specs):
+            if spec.sha256 is not None:
+                spec.verify(path, sha256(path))
         captures = [spec.load(path) for path, spec in zip(paths, specs)]
         row.update(calibrate_joint(captures, labels=list(labels),
                                    settings=specs[0].calibration_settings()).to_dict())

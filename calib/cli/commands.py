@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 from calib.calibration.settings import Settings, split_bounds
 from calib.core.errors import InputError, check_choice
+from calib.io.layout import MAX_SAMPLES
 from calib.io.reading import ReadingOptions
 
 from .parser import ESTIMATOR_OPTIONS
@@ -33,7 +34,8 @@ def _load(path: str | os.PathLike[str], args: argparse.Namespace,
 
     layout, options, origins = ReadingOptions.from_namespace(args).resolve(calibration)
     start = time.perf_counter()
-    capture = load_capture(path, layout=layout, origins=origins, **options)
+    capture = load_capture(path, layout=layout, origins=origins, max_samples=getattr(args, "max_samples", MAX_SAMPLES),
+                           **options)
     log(f"{path}: {capture.n_samples:,} samples a channel loaded in {time.perf_counter() - start:.2f} s")
     return capture, time.perf_counter() - start
 
@@ -277,7 +279,7 @@ def _batch(args: argparse.Namespace) -> int:
         _refuse_motion(args, "calib batch --calibration or --joint (calibrate or measure the moving target's "
                              "capture alone)")
     layout, scalars, _ = ReadingOptions.from_namespace(args).resolve(calibration)
-    spec = WorkSpec(layout=layout, scalars=scalars, calibration=calibration,
+    spec = WorkSpec(layout=layout, scalars=scalars, calibration=calibration, max_samples=args.max_samples,
                     settings=None if calibration else _settings(args), **_hints(args))  # fail fast, before any worker
     if args.joint:
         return _batch_joint(args, files, spec, calibration)
@@ -393,7 +395,9 @@ def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     app = service.create_app(args.data_dir, database_url=args.database, max_upload_mb=args.max_upload_mb,
-                             workers=args.workers, scheduler=args.scheduler, drain_s=args.drain_s)
+                             workers=args.workers, scheduler=args.scheduler, drain_s=args.drain_s,
+                             max_samples=args.max_samples, decode_memory_mb=args.decode_memory_mb,
+                             queue_per_token=args.queue_per_token)
     _said(f"calib serve: registry {args.database or args.data_dir}, listening on http://{args.host}:{args.port}")
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning" if args.quiet else "info")
     return EXIT_OK

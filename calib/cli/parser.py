@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, NoReturn, cast
 
 from calib.core.errors import InputError, check_choice
+from calib.io.layout import MAX_SAMPLES
 from calib.io.reading import OPTIONS, OptionError, parse_value
 from calib.service.client import TOKEN_VARIABLE
 
@@ -178,6 +179,11 @@ def _serve_options(p: argparse.ArgumentParser) -> None:
                          "workers instead (they must see --data-dir)")
     p.add_argument("--drain-s", type=float, default=60.0, help="on SIGTERM, how long running jobs are waited "
                      "for (what is left runs again at the next start)")
+    add_max_samples(p)
+    p.add_argument("--decode-memory-mb", type=float, default=2048, help="memory an upload's decoding may take in "
+                   "its worker process (MiB); a file that needs more is refused with 413")
+    p.add_argument("--queue-per-token", type=_whole, default=100, metavar="N", help="jobs one token may have "
+                   "queued or running; one more is refused with 429 and Retry-After")
 
 
 def _token_options(p: argparse.ArgumentParser) -> None:
@@ -232,6 +238,26 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     for option in OPTIONS:
         g.add_argument(f"--{option.flag}", dest=option.name, type=_parsed(option), choices=option.choices,
                        metavar=option.metavar, help=option.help)
+    add_max_samples(g)
+
+
+def add_max_samples(p: Any) -> None:
+    """``--max-samples``: the longest channel a file may hold, refused from its headers before decoding."""
+    p.add_argument("--max-samples", type=_whole, default=MAX_SAMPLES, metavar="N",
+                   help=f"refuse a capture whose channel holds more than N samples, from the file's own "
+                        f"headers before any sample is decoded (default {MAX_SAMPLES:,}: four times the paper's 2 s "
+                        "at 8 MHz)")
+
+
+def _whole(text: str) -> int:
+    """An argparse ``type``: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a whole number >= 1, not {text[:40]!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"a whole number >= 1, not {value}")
+    return value
 
 
 def _parsed(option: Option) -> Callable[[str], Any]:

@@ -16,8 +16,14 @@ class InputError(ValueError):
 def check_choice(value: Any, choices: Iterable[Any], what: str) -> None:
     """Refuse ``value`` unless it is one of ``choices``: ``unknown <what> 'x'; choose one of a, b, c``."""
     choices = tuple(choices)
-    if value not in choices:
-        raise InputError(f"unknown {what} {value!r}; choose one of {', '.join(map(str, choices))}")
+    try:
+        known = value in choices
+    except TypeError:                 # an unhashable value in a set of choices
+        known = False
+    if not known:
+        shown = repr(value)
+        shown = shown if len(shown) <= 80 else f"{shown[:77]}..."
+        raise InputError(f"unknown {what} {shown}; choose one of {', '.join(map(str, choices))}")
 
 
 class NotFound(InputError):
@@ -30,6 +36,19 @@ class Conflict(InputError):
 
 class TooLarge(InputError):
     """An upload over the service's size limit: HTTP 413."""
+
+
+class Overloaded(InputError):
+    """A request the service cannot take now (a token's quota of queued jobs full): HTTP 429, with when to try
+    again (``retry_after_s``)."""
+
+    def __init__(self, message: str, *, retry_after_s: float = 30.0) -> None:
+        super().__init__(message)
+        self.retry_after_s = float(retry_after_s)
+
+
+class NoSpace(InputError):
+    """The service's disk is full: nothing was stored (HTTP 507)."""
 
 
 class ServiceError(InputError):

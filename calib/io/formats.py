@@ -30,6 +30,7 @@ import json
 import os
 import re
 import zipfile
+import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
@@ -39,11 +40,11 @@ import numpy as np
 
 from calib.core.capture import OPTIONAL_QUANTITIES, OPTIONAL_SCALARS, Capture
 from calib.core.capture import REQUIRED_KEYS as FIELDS
-from calib.core.errors import InputError
+from calib.core.errors import InputError, TooLarge
 from calib.core.fileio import atomic_path, write_json
 from calib.core.progress import progress
 
-from .layout import Contents, Entry, Layout, describe, number, resolve
+from .layout import MAX_SAMPLES, Contents, Entry, Layout, check_limit, check_samples, describe, number, resolve
 
 _Reader = Callable[[], np.ndarray]   # what reads a dataset's values (calib.io.layout.Entry.read)
 
@@ -55,20 +56,23 @@ FORMAT_OF_SUFFIX = {".npz": "npz", ".h5": "hdf5", ".hdf5": "hdf5", ".mat": "mat"
 
 def load_capture(path: str | os.PathLike, *, layout: Layout | None = None, fs: float | None = None,
                  reference_delay_s: float | None = None, reference_scale: float | None = None,
-                 measurement_scale: float | None = None, origins: dict | None = None) -> Capture:
+                 measurement_scale: float | None = None, origins: dict | None = None,
+                 max_samples: int = MAX_SAMPLES) -> Capture:
     """Read and validate a capture file of any supported format.
 
     ``layout`` says where the channels and scalars are (default: the names
     of the table above). The options supply what a file lacks (a CSV without
     a header, raw counts without a sidecar); a file and an option that
-    disagree are refused. Raises :class:`InputError` saying what is wrong.
+    disagree are refused. A channel of more than ``max_samples`` samples is refused from the file's own
+    headers (shapes, sizes) before any sample is decoded (:func:`check_samples`). Raises :class:`InputError`
+    saying what is wrong.
     """
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such capture file")
     with progress(1, f"loading {path.name}") as bar:
         fields, _ = read(path, layout, fs=fs, reference_delay_s=reference_delay_s, reference_scale=reference_scale,
-                         measurement_scale=measurement_scale, origins=origins)
+                         measurement_scale=measurement_scale, origins=origins, max_samples=max_samples)
         bar.update()
     try:
         return Capture(**fields)
@@ -87,7 +91,7 @@ def inspect_capture(path: str | os.PathLike, layout: Layout | None = None, **opt
     lines = [f"{path}: {path.stat().st_size:,} bytes, read as {kind}"]
     try:
         if kind in CONTAINERS:
-            with CONTAINERS[kind](path) as (contents, _):
+            with CONTAINERS[kind](path, check_limit(options.get("max_samples", MAX_SAMPLES))) as (contents, _):
                 lines.append(contents.listing())
         fields, sources = read(path, layout, **options)
         capture = Capture(**fields)
@@ -130,28 +134,31 @@ def format_of(path: Path, layout: Layout) -> str:
     return kind
 
 
-def read(path: Path, layout: Layout | None = None, *, origins: dict | None = None,
+def read(path: Path, layout: Layout | None = None, *, origins: dict | None = None, max_samples: int = MAX_SAMPLES,
          **options: Any) -> tuple[dict[str, Any], dict[str, str]]:
     """The fields of a capture file and where each came from; ``options`` supply (not override) missing scalars
-    (``origins``: where an option came from, for the message when it disagrees with the file)."""
+    (``origins``: where an option came from, for the message when it disagrees with the file); a channel over
+    ``max_samples`` refused before it is decoded."""
     layout = layout or Layout()
     kind = format_of(path, layout)
+    max_samples = check_limit(max_samples)
     holds = ""
     try:
         if kind in CONTAINERS:
-            with CONTAINERS[kind](path) as (contents, metadata):
-                fields, sources = resolve(contents, layout)
+            with CONTAINERS[kind](path, max_samples) as (contents, metadata):
+                fields, sources = resolve(contents, layout, max_samples)
                 holds = f"; {contents.listing()}"
                 if metadata is not None:
                     fields["metadata"] = _metadata(metadata, path)
         elif kind == "csv":
-            fields, sources = _read_csv(path, layout)
+            fields, sources = _read_csv(path, layout, max_samples)
         else:
-            fields, sources = _read_raw(path, layout)
+            fields, sources = _read_raw(path, layout, max_samples)
     except InputError as exc:
         message = str(exc)
-        raise InputError(message if message.startswith(str(path)) else f"{path}: {message}") from None
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, TypeError) as exc:
+        kind_of = TooLarge if isinstance(exc, TooLarge) else InputError
+        raise kind_of(message if message.startswith(str(path)) else f"{path}: {message}") from None
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, TypeError, zlib.error) as exc:
         raise InputError(f"{path}: not a readable {kind} capture (truncated or not a capture: {exc})") from None
     return _merge(path, fields, options, sources, holds, origins)
 
@@ -199,20 +206,59 @@ def _merge(path: Path, fields: dict[str, Any], options: dict[str, Any], sources:
 # -- npz -----------------------------------------------------------------------------
 
 @contextlib.contextmanager
-def _npz_contents(path: Path) -> Iterator[tuple[Contents, str | None]]:
-    with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as npz:
-        entries, metadata = {}, None
-        for key in npz.files:
-            mapped = _stored_npy(path, npz.zip, f"{key}.npy")
+def _npz_contents(path: Path, max_samples: int = MAX_SAMPLES) -> Iterator[tuple[Contents, str | None]]:
+    """The arrays of an npz archive, each known by its ``.npy`` header (shape, dtype) before any value is
+    decoded, and read only when the layout picks it (a compressed member's header is the first bytes its
+    stream inflates to). Members that are no ``.npy`` are listed as such and never read."""
+    with open(path, "rb") as fh, zipfile.ZipFile(fh) as archive:
+        entries: dict[str, Entry] = {}
+        metadata = None
+        others = []
+        for info in archive.infolist():
+            if info.is_dir():
+                continue
+            if not info.filename.endswith(".npy"):
+                others.append(info.filename)
+                continue
+            key = info.filename[: -len(".npy")]
+            mapped = _stored_npy(path, archive, info.filename)
             if mapped is not None:
                 entries[key] = Entry(key, mapped.shape, str(mapped.dtype), cast(_Reader, lambda v=mapped: v))
                 continue
-            value = npz[key]
+            shape, dtype = _npy_header(archive, info)
             if key == "metadata":
-                metadata = str(value)
+                if dtype.kind not in "SU" or int(np.prod(shape, dtype=np.int64)) > 1:
+                    raise InputError(f"its metadata member is {shape} {dtype}, not one JSON text")
+                metadata = str(_npy_member(archive, info))
                 continue
-            entries[key] = Entry(key, tuple(value.shape), str(value.dtype), cast(_Reader, lambda v=value: v))
-        yield Contents(f"an npz archive of {len(entries)} arrays", entries), metadata
+            entries[key] = Entry(key, shape, str(dtype),
+                                 cast(_Reader, lambda a=archive, i=info: _npy_member(a, i)))
+        kind = f"an npz archive of {len(entries)} arrays"
+        if others:
+            shown = ", ".join(repr(o[:60]) for o in others[:5]) + (", ..." if len(others) > 5 else "")
+            kind += f" (and {len(others)} member(s) that are no .npy array, not read: {shown})"
+        yield Contents(kind, entries), metadata
+
+
+def _npy_header(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> tuple[tuple[int, ...], np.dtype]:
+    """The shape and dtype an npz member's ``.npy`` header declares (the header alone is inflated); a member
+    whose header is not a plain numeric or text array's (objects: pickles) refused."""
+    with archive.open(info) as member:
+        version = np.lib.format.read_magic(member)
+        header = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0,
+                  (3, 0): np.lib.format.read_array_header_2_0}.get(version)
+        if header is None:
+            raise InputError(f"member {info.filename!r}: .npy version {version} is not one numpy writes")
+        shape, _, dtype = header(member)
+    if dtype.hasobject:
+        raise InputError(f"member {info.filename!r} holds Python objects (a pickle), which are never loaded")
+    return tuple(int(n) for n in shape), dtype
+
+
+def _npy_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> np.ndarray:
+    """The values of an npz member (its size checked from its header by the caller)."""
+    with archive.open(info) as member:
+        return np.lib.format.read_array(member, allow_pickle=False)
 
 
 MAP_FROM_BYTES = 1 << 20
@@ -275,7 +321,8 @@ def _h5py() -> ModuleType:
 
 
 @contextlib.contextmanager
-def _hdf5_contents(path: Path, *, matlab: bool = False) -> Iterator[tuple[Contents, str | None]]:
+def _hdf5_contents(path: Path, max_samples: int = MAX_SAMPLES, *,
+                   matlab: bool = False) -> Iterator[tuple[Contents, str | None]]:
     """Datasets and attributes of an HDF5 file; ``matlab``: a v7.3 MAT-file (column-major: shapes reversed
     and values transposed; its bookkeeping left out)."""
     h5py = _h5py()
@@ -294,6 +341,9 @@ def _hdf5_contents(path: Path, *, matlab: bool = False) -> Iterator[tuple[Conten
             path_ = "/" + name
             if isinstance(obj, h5py.Dataset):
                 if matlab and name == "metadata":
+                    if obj.size > MAX_METADATA_CHARACTERS:
+                        raise InputError(f"its metadata is {obj.size:,} characters, over "
+                                         f"{MAX_METADATA_CHARACTERS:,}: not one capture's description")
                     metadata = "".join(chr(c) for c in np.asarray(obj[()]).T.reshape(-1))
                     return
                 shape = tuple(reversed(obj.shape)) if matlab else tuple(obj.shape)
@@ -336,14 +386,67 @@ def _mat_version(path: Path) -> str:
     return "7.3" if b"MATLAB 7.3" in head[:116] or head[:8] == b"\x89HDF\r\n\x1a\n" else "5"
 
 
+MAX_METADATA_CHARACTERS = 1 << 20
+"""The longest ``metadata`` text a file may carry (a description, not data)."""
+
+MAT_VALUES_PER_CHANNEL = 4
+"""A MATLAB v5 file is decoded whole (every variable), so its decoded size is bounded as a whole: at most this
+many float64 channels of ``max_samples`` (two channels, a time axis and room)."""
+
+
+def _check_mat5_size(path: Path, limit_bytes: int) -> None:
+    """Refuse a MATLAB v5 file whose variables decode to more than ``limit_bytes``: its top-level elements'
+    tags give the stored sizes; a compressed one (``miCOMPRESSED``) is inflated in a stream and counted,
+    never held, and the count stops at the limit."""
+    size = path.stat().st_size
+    total = 0
+    with open(path, "rb") as fh:
+        header = fh.read(128)
+        if len(header) < 128:
+            raise InputError("not a MATLAB file: shorter than its 128-byte header")
+        order = "<" if header[126:128] == b"IM" else ">"
+        while fh.tell() + 8 <= size:
+            tag = fh.read(8)
+            kind, nbytes = np.frombuffer(tag, dtype=f"{order}u4")
+            kind, nbytes = int(kind), int(nbytes)
+            if kind >> 16:                            # a small data element: the tag holds it
+                continue
+            if kind != 15:                            # stored as it is: its bytes are on disk
+                total += nbytes
+                fh.seek(nbytes + (-nbytes % 8), os.SEEK_CUR)
+            else:
+                inflate, left = zlib.decompressobj(), nbytes
+                while left > 0:
+                    chunk = fh.read(min(left, 1 << 20))
+                    if not chunk:
+                        break
+                    left -= len(chunk)
+                    data = inflate.decompress(chunk, 1 << 24)
+                    while True:
+                        total += len(data)
+                        if total > limit_bytes:
+                            break
+                        if not inflate.unconsumed_tail:
+                            break
+                        data = inflate.decompress(inflate.unconsumed_tail, 1 << 24)
+                    if total > limit_bytes:
+                        break
+            if total > limit_bytes:
+                raise TooLarge(f"its variables decode to more than {limit_bytes:,} bytes ({MAT_VALUES_PER_CHANNEL} "
+                                 f"float64 channels of --max-samples {limit_bytes // (8 * MAT_VALUES_PER_CHANNEL):,}):"
+                                 " refused before decoding them; raise --max-samples if the capture is that long")
+
+
 @contextlib.contextmanager
-def _mat_contents(path: Path) -> Iterator[tuple[Contents, str | None]]:
+def _mat_contents(path: Path, max_samples: int = MAX_SAMPLES) -> Iterator[tuple[Contents, str | None]]:
     """MATLAB variables, struct fields as ``data.aux``; v7.3 files are HDF5."""
     if _mat_version(path) == "7.3":
-        with _hdf5_contents(path, matlab=True) as found:
+        with _hdf5_contents(path, max_samples, matlab=True) as found:
             yield found
         return
     import scipy.io
+
+    _check_mat5_size(path, MAT_VALUES_PER_CHANNEL * max_samples * 8)
 
     data = scipy.io.loadmat(path, simplify_cells=True)
     entries: dict[str, Entry] = {}
@@ -421,8 +524,9 @@ def _numeric(parts: Sequence[str]) -> bool:
     return len(parts) >= 2
 
 
-def _read_csv(path: Path, layout: Layout) -> tuple[dict[str, Any], dict[str, str]]:
-    """Two columns of a delimited text file: ``layout.columns`` (names or 0-based indices), or the only two."""
+def _read_csv(path: Path, layout: Layout, max_samples: int = MAX_SAMPLES) -> tuple[dict[str, Any], dict[str, str]]:
+    """Two columns of a delimited text file: ``layout.columns`` (names or 0-based indices), or the only two; its
+    lines counted before any is parsed (more than ``max_samples`` refused)."""
     attributes: dict[str, Any] = {}
     metadata = None
     header: list[str] = []
@@ -462,6 +566,7 @@ def _read_csv(path: Path, layout: Layout) -> tuple[dict[str, Any], dict[str, str
         picks: tuple[int, ...] = (0, 1)
     else:
         picks = tuple(_column(c, names, listing) for c in layout.columns)
+    check_samples(_count_lines(path) - skip, max_samples, "its rows")
     try:
         table = np.loadtxt(path, comments="#", delimiter=delimiter, skiprows=skip, usecols=picks, ndmin=2)
     except ValueError as exc:
@@ -480,6 +585,16 @@ def _read_csv(path: Path, layout: Layout) -> tuple[dict[str, Any], dict[str, str
     if metadata is not None:
         fields["metadata"] = _metadata(metadata, path)
     return fields, sources
+
+
+def _count_lines(path: Path) -> int:
+    """The lines of a text file (the last one counted with or without its newline), read in blocks."""
+    count, last = 0, b"\n"
+    with open(path, "rb") as fh:
+        while block := fh.read(1 << 22):
+            count += block.count(b"\n")
+            last = block[-1:]
+    return count + (last != b"\n")
 
 
 def _column(spec: str, names: list[str], listing: str) -> int:
@@ -507,7 +622,7 @@ def _sidecar(path: Path) -> Path:
     return path.with_name(path.name + ".json")
 
 
-def _read_raw(path: Path, layout: Layout) -> tuple[dict[str, Any], dict[str, str]]:
+def _read_raw(path: Path, layout: Layout, max_samples: int = MAX_SAMPLES) -> tuple[dict[str, Any], dict[str, str]]:
     """Interleaved channels of one sample type after ``layout.offset`` bytes; ``.i16``: int16, two channels."""
     dtype = layout.dtype or ("int16" if path.suffix.lower() == ".i16" else None)
     if dtype is None:
@@ -524,6 +639,7 @@ def _read_raw(path: Path, layout: Layout) -> tuple[dict[str, Any], dict[str, str
     if size < 0 or size % frame:
         raise InputError(f"{path.stat().st_size:,} bytes less an offset of {layout.offset} are not whole frames of "
                          f"{channels} {dtype} samples ({frame} bytes each): check --dtype, --channels and --offset")
+    check_samples(size // frame, max_samples, f"its {channels} channels of {dtype}")
     data = np.fromfile(path, dtype=stored, offset=int(layout.offset)).reshape(-1, channels)
     native = stored.newbyteorder("=")
     fields: dict[str, Any] = {"reference": data[:, layout.reference_channel].astype(native),

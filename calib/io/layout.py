@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from calib.core.capture import OPTIONAL_QUANTITIES, OPTIONAL_SCALARS
-from calib.core.errors import InputError, check_choice
+from calib.core.errors import InputError, TooLarge, check_choice
 
 SCALAR_KEYS = ("fs", "reference_delay_s") + OPTIONAL_SCALARS + OPTIONAL_QUANTITIES
 DTYPES = ("int16", "int32", "float32", "float64")
@@ -293,6 +293,29 @@ def _typed(record: dict) -> dict:
     return out
 
 
+MAX_SAMPLES = 1 << 26
+"""The most samples a channel may hold by default (``--max-samples``): 67,108,864, four times the paper's
+2 s at 8 MHz. A file is refused from its own headers (shapes, sizes) before a larger channel is decoded."""
+
+MAX_CHANNELS = 64
+"""The most channels an array of channels (``--channels-in``) may hold."""
+
+
+def check_limit(max_samples: Any) -> int:
+    """``max_samples`` as a whole number >= 1 (``--max-samples``), or :class:`InputError`."""
+    if isinstance(max_samples, bool) or not isinstance(max_samples, (int, np.integer)) or max_samples < 1:
+        raise InputError(f"--max-samples must be a whole number >= 1, got {max_samples!r}")
+    return int(max_samples)
+
+
+def check_samples(count: int, max_samples: int, what: str) -> None:
+    """Refuse a channel of ``count`` samples over ``max_samples`` (``what`` names where it is), before it is
+    decoded."""
+    if count > max_samples:
+        raise TooLarge(f"{what}: {count:,} samples a channel, over the limit of {max_samples:,} (--max-samples): "
+                         "refused before decoding; raise --max-samples if the capture is that long")
+
+
 def number(value: Any, where: str) -> float:
     """``value`` (a file's attribute, dataset or header text) as one float, or :class:`InputError` naming ``where``."""
     arr = np.asarray(value)
@@ -314,14 +337,19 @@ def _short(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def channels_of(contents: Contents, layout: Layout) -> tuple[dict[str, np.ndarray], dict[str, str], tuple]:
+def channels_of(contents: Contents, layout: Layout,
+                max_samples: int = MAX_SAMPLES) -> tuple[dict[str, np.ndarray], dict[str, str], tuple]:
     """The reference and measurement of ``contents`` per ``layout``, where each came from, and the paths of the
-    datasets they are in."""
+    datasets they are in; each dataset's size checked (:func:`check_samples`) before it is read."""
     entry: Entry | None
     if layout.channels_in is not None:
         entry = contents.find(layout.channels_in, option="--channels-in")
         if len(entry.shape) != 2:
             raise InputError(f"{entry.line()}: --channels-in needs a 2-D array, (N, channels) or (channels, N)")
+        check_samples(max(entry.shape), max_samples, entry.line())
+        if min(entry.shape) > MAX_CHANNELS:
+            raise InputError(f"{entry.line()}: {min(entry.shape)} channels, over {MAX_CHANNELS}: not one capture's "
+                             "array of channels")
         data = np.asarray(entry.read())
         by_rows = data.shape[0] < data.shape[1]
         count = min(data.shape)
@@ -347,6 +375,7 @@ def channels_of(contents: Contents, layout: Layout) -> tuple[dict[str, np.ndarra
         if entry.size != max(entry.shape or (1,)):
             raise InputError(f"{entry.line()} is not one channel; for an array of channels use --channels-in "
                              f"{entry.path}")
+        check_samples(entry.size, max_samples, entry.line())
         out[name] = np.asarray(entry.read()).reshape(-1)
         sources[name] = entry.path
         paths.append(entry.path)
@@ -373,9 +402,10 @@ def scalars_of(contents: Contents, layout: Layout, near: tuple[str, ...]) -> tup
     return out, sources
 
 
-def resolve(contents: Contents, layout: Layout) -> tuple[dict, dict]:
-    """The capture fields of a container file, and where each came from."""
-    channels, sources, near = channels_of(contents, layout)
+def resolve(contents: Contents, layout: Layout, max_samples: int = MAX_SAMPLES) -> tuple[dict, dict]:
+    """The capture fields of a container file, and where each came from; a channel's dataset over
+    ``max_samples`` values refused from its shape before it is read."""
+    channels, sources, near = channels_of(contents, layout, max_samples)
     scalars, scalar_sources = scalars_of(contents, layout, near)
     return {**channels, **scalars}, {**sources, **scalar_sources}
 
@@ -385,4 +415,4 @@ def describe(record: dict[str, str]) -> str:
     return ", ".join(f"{k} <- {v}" for k, v in record.items())
 
 
-__all__ = ["Layout", "Contents", "Entry", "resolve", "describe"]
+__all__ = ["MAX_SAMPLES", "Layout", "Contents", "Entry", "check_limit", "check_samples", "resolve", "describe"]

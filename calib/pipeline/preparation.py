@@ -477,6 +477,26 @@ class PrepareSettings:
             if not (math.isfinite(value) and value >= 0):
                 raise InputError(f"{name} must be >= 0 (s), got {value}")
         check_choice(self.clock, ("auto",) + CLOCKS, "clock")
+        for name, (low, high, unit) in PREPARE_RANGES.items():
+            value = getattr(self, name)
+            if value is None:
+                continue
+            whole = name == "step"
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                    or (whole and not float(value).is_integer()):
+                raise InputError(f"{name} takes {'a whole number' if whole else 'a number'} ({unit}), "
+                                 f"got {str(value)[:60]!r}")
+            if not (low <= value <= high):
+                raise InputError(f"{name} must lie in {low:g} to {high:g} ({unit}), got {value!r}")
+            object.__setattr__(self, name, int(value) if whole else float(value))
+
+
+PREPARE_RANGES = {"step": (1, 4096, "reference half cycles a resampled sample"),
+                  "density": (1e-3, 1e3, "half cycles a sample"),
+                  "fiber_range_m": (1e-6, 1e5, "m"), "target_range_m": (1e-6, 1e5, "m"),
+                  "half_width_bins": (0.5, 1e7, "bins")}
+"""The physical ranges of :class:`PrepareSettings`' numeric options (inclusive): wider than any bench, narrow
+enough that no option asks for unbounded work."""
 
 
 PREPARE_OPTIONS = tuple(f.name for f in fields(PrepareSettings))

@@ -13,7 +13,10 @@ token, then reads this API), need none.
 """
 
 import contextlib
+import errno
+import logging
 import os
+import secrets
 from collections.abc import AsyncIterator
 from typing import Any, cast
 
@@ -23,18 +26,23 @@ from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from starlette.concurrency import run_in_threadpool
 
-from calib.core.errors import Conflict, InputError, NotFound, TooLarge
+from calib.core.errors import Conflict, InputError, NoSpace, NotFound, Overloaded, TooLarge
 from calib.core.fileio import dumps
+from calib.io.layout import MAX_SAMPLES, check_limit
 
 from . import dashboard
-from .jobs import JobRunner
+from .decoding import MEMORY_MB, Decoder
+from .jobs import QUEUE_PER_TOKEN, JobRunner
+from .limits import BodyLimit
 from .registry import Registry
 from .routes import calibrations, captures, health, instruments, jobs, measurements, tokens
 from .routes import dashboard as dashboard_routes
 from .store import CaptureStore
 
 API = "/api/v1"
-STATUS_OF_ERROR = ((NotFound, 404), (Conflict, 409), (TooLarge, 413), (InputError, 422))
+STATUS_OF_ERROR = ((NotFound, 404), (Conflict, 409), (TooLarge, 413), (Overloaded, 429), (NoSpace, 507),
+                   (InputError, 422))
+log = logging.getLogger(__name__)
 API_ROUTERS = (captures, instruments, calibrations, measurements, jobs, tokens)
 """The modules of the routes under :data:`API` (each one's ``router``), in the order the schema lists them."""
 
@@ -52,14 +60,46 @@ def operation_id(route: APIRoute) -> str:
     return route.name
 
 
-async def refused(_request: Request, exc: Exception) -> RecordJSON:
+MAX_DETAIL = 2000
+"""The longest ``detail`` an answer carries (characters): a refusal that quotes a huge input is cut short."""
+
+
+def clip(text: str, limit: int = MAX_DETAIL) -> str:
+    """``text``, cut to ``limit`` characters with a note of how much was left out."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text) - limit:,} more characters)"
+
+
+def said(request: Request, text: str) -> str:
+    """What an answer may say of ``text``: no path of the server's (:meth:`CaptureStore.scrub`), clipped."""
+    return clip(request.app.state.store.scrub(text))
+
+
+async def refused(request: Request, exc: Exception) -> RecordJSON:
     """The library's refusal as its status (:data:`STATUS_OF_ERROR`) and ``{"detail": message}``.
 
     Registered for :class:`calib.core.errors.InputError` (so ``exc`` is one, or of a subclass); typed
     ``Exception``, as Starlette's ``add_exception_handler`` takes a handler of any exception.
     """
     status = next(code for kind, code in STATUS_OF_ERROR if isinstance(exc, kind))
-    return RecordJSON({"detail": str(exc)}, status_code=status)
+    headers = {"Retry-After": str(int(exc.retry_after_s))} if isinstance(exc, Overloaded) else None
+    return RecordJSON({"detail": said(request, str(exc))}, status_code=status, headers=headers)
+
+
+async def unexpected(request: Request, exc: Exception) -> RecordJSON:
+    """Whatever else went wrong, as JSON with a reason, never a bare 500: a full disk is 507 (nothing was
+    stored), no memory 503; anything else 500 with the request's id, its traceback in the server's log.
+
+    Registered for ``Exception`` (Starlette then calls it from its outermost middleware)."""
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return RecordJSON({"detail": "the server's disk is full: nothing was stored; try again once space is "
+                                     "freed"}, status_code=507)
+    if isinstance(exc, MemoryError):
+        return RecordJSON({"detail": "the server is out of memory: nothing was stored; try again later"},
+                          status_code=503, headers={"Retry-After": "30"})
+    reference = secrets.token_hex(4)
+    log.error("internal error %s on %s %s", reference, request.method, request.url.path, exc_info=exc)
+    return RecordJSON({"detail": f"internal error {reference}: {type(exc).__name__} (the server's log has its "
+                                 "traceback under this reference)"}, status_code=500)
 
 
 async def invalid(_request: Request, exc: Exception) -> RecordJSON:
@@ -75,7 +115,9 @@ async def invalid(_request: Request, exc: Exception) -> RecordJSON:
 
 
 def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None, max_upload_mb: float = 1024, *,
-               workers: int | None = None, scheduler: str | None = None, drain_s: float = 60.0) -> FastAPI:
+               workers: int | None = None, scheduler: str | None = None, drain_s: float = 60.0,
+               max_samples: int = MAX_SAMPLES, decode_memory_mb: float = MEMORY_MB,
+               queue_per_token: int = QUEUE_PER_TOKEN) -> FastAPI:
     """The service's application on the registry of ``data_dir`` (migrated on opening).
 
     Parameters
@@ -89,6 +131,11 @@ def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None
     workers, scheduler, drain_s : optional
         Where the jobs run (:class:`calib.service.jobs.JobRunner`): spawned worker processes (default the core
         count) or a Dask scheduler's workers; how long a graceful stop waits for running jobs.
+    max_samples, decode_memory_mb : optional
+        The longest channel an upload may hold, refused from its headers before decoding; the memory its decoding
+        may take in its worker process (:class:`calib.service.decoding.Decoder`).
+    queue_per_token : int
+        The most jobs one token may have queued or running (one more: 429).
     """
     from calib.core.version import installed_version
 
@@ -96,8 +143,9 @@ def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None
         raise InputError(f"--max-upload-mb must be > 0, got {max_upload_mb}")
     version = installed_version()
     registry = Registry(data_dir, database_url)
-    store = CaptureStore(registry)
-    runner = JobRunner(registry, store, workers=workers, scheduler=scheduler, drain_s=drain_s)
+    store = CaptureStore(registry, max_samples=check_limit(max_samples), decoder=Decoder(memory_mb=decode_memory_mb))
+    runner = JobRunner(registry, store, workers=workers, scheduler=scheduler, drain_s=drain_s,
+                       queue_per_token=queue_per_token)
 
     @contextlib.asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
@@ -106,6 +154,7 @@ def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None
             yield
         finally:
             await run_in_threadpool(runner.stop)        # drains the running jobs (SIGTERM)
+            await run_in_threadpool(store.decoder.close)
             registry.close()
 
     app = FastAPI(title="fmcw-calib", version=version, lifespan=lifespan, default_response_class=RecordJSON,
@@ -115,6 +164,8 @@ def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None
     app.state.dashboard = dashboard.page()
     app.add_exception_handler(InputError, refused)
     app.add_exception_handler(RequestValidationError, invalid)
+    app.add_exception_handler(Exception, unexpected)
+    app.add_middleware(BodyLimit, upload_bytes=app.state.max_upload_bytes, uploads=(("POST", f"{API}/captures"),))
     app.include_router(health.router)
     app.include_router(dashboard_routes.router)
     for module in API_ROUTERS:

@@ -33,9 +33,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from sqlalchemy import CursorResult, select, update
+from sqlalchemy import CursorResult, func, select, update
 
-from calib.core.errors import InputError, NotFound
+from calib.core.errors import InputError, NotFound, Overloaded
 from calib.core.fileio import dumps
 
 from .registry import Calibration, Capture, Job, Measurement, Registry, found, iso, new_id, now
@@ -43,6 +43,10 @@ from .registry import Calibration, Capture, Job, Measurement, Registry, found, i
 KINDS = ("calibration", "joint", "measurement")
 MAX_ATTEMPTS = 3
 """Runs a job gets in all: one that was running when the server died this many times is failed."""
+QUEUE_PER_TOKEN = 100
+"""A token's jobs queued or running at most (``--queue-per-token``): one more is a 429."""
+MAX_ERROR = 2000
+"""The longest error a job keeps (characters)."""
 STARTED = 0.05
 POLL_S = 0.25
 RECORD_DROPPED = ("file", "sha256", "calibration_record")
@@ -89,14 +93,21 @@ class JobRunner:
     max_attempts : int
     drain_s : float
         On a graceful stop, how long running jobs are waited for.
+    queue_per_token : int
+        The most jobs one token may have queued or running.
     """
 
     def __init__(self, registry: Registry, store: CaptureStore, *, workers: int | None = None,
-                 scheduler: str | None = None, max_attempts: int = MAX_ATTEMPTS, drain_s: float = 60.0) -> None:
+                 scheduler: str | None = None, max_attempts: int = MAX_ATTEMPTS, drain_s: float = 60.0,
+                 queue_per_token: int = QUEUE_PER_TOKEN) -> None:
         if workers is not None and workers < 1:
             raise InputError(f"--workers must be at least 1, got {workers}")
+        if queue_per_token < 1:
+            raise InputError(f"--queue-per-token must be at least 1, got {queue_per_token}")
+        self.queue_per_token = int(queue_per_token)
         self.registry, self.store = registry, store
         self.workers = int(workers or os.cpu_count() or 1)
+        self.capacity = self.workers
         self.scheduler = scheduler
         self.max_attempts = int(max_attempts)
         self.drain_s = float(drain_s)
@@ -163,14 +174,23 @@ class JobRunner:
 
     # -- accepting and reporting --------------------------------------------------------------------------
 
-    def submit(self, kind: str, payload: dict, instrument: str) -> dict:
-        """Accept a job (its row, ``queued``): what :meth:`record` gives for it."""
+    def submit(self, kind: str, payload: dict, instrument: str, owner: str | None = None) -> dict:
+        """Accept a job (its row, ``queued``): what :meth:`record` gives for it. ``owner``: the token that
+        queues it, whose unfinished jobs may number at most :attr:`queue_per_token`
+        (:class:`calib.core.errors.Overloaded`, a 429, beyond)."""
         if kind not in KINDS:
             raise InputError(f"unknown job kind {kind!r}")
         stamp = now()
-        job = Job(id=new_id(), kind=kind, state="queued", progress=0.0, attempts=0,
+        job = Job(id=new_id(), kind=kind, owner=owner, state="queued", progress=0.0, attempts=0,
                   payload=dumps(dict(payload, instrument=instrument)), created_at=stamp, updated_at=stamp)
         with self.registry.session() as session, session.begin():
+            if owner is not None:
+                waiting = session.scalar(select(func.count()).select_from(Job).where(
+                    Job.owner == owner, Job.state.in_(("queued", "running"))))
+                if (waiting or 0) >= self.queue_per_token:
+                    raise Overloaded(f"this token has {waiting} jobs queued or running, its limit "
+                                     f"(the server's --queue-per-token {self.queue_per_token}): wait for some to end",
+                                     retry_after_s=max(5.0, 2.0 * (waiting or 0) / max(self.capacity, 1)))
             session.add(job)
         self._wake.set()
         return job_record(job)
@@ -294,7 +314,8 @@ class JobRunner:
         if row is None:
             raise InputError(f"capture {capture_id} is no longer stored")
         reading = json.loads(row.reading)
-        spec = WorkSpec(layout=Layout.from_record(reading["layout"]), scalars=reading["options"], settings=settings)
+        spec = WorkSpec(layout=Layout.from_record(reading["layout"]), scalars=reading["options"], settings=settings,
+                        max_samples=self.store.max_samples, sha256=row.sha256)
         return self.store.root / row.path, spec
 
     def _calibration_file(self, calibration_id: str) -> CalibrationFile:
@@ -345,7 +366,11 @@ class JobRunner:
 
     def _finish(self, job_id: str, *, row: dict | None = None, error: str | None = None) -> None:
         """The job's end, in one transaction with the record it made; nothing if a run of it ended it first
-        (the conditional update: of two, the second waits for the first and then finds it ended)."""
+        (the conditional update: of two, the second waits for the first and then finds it ended). An error says
+        no path of the server's (the capture's id instead) and is clipped to :data:`MAX_ERROR` characters."""
+        if error is not None:
+            error = self.store.scrub(error)
+            error = error if len(error) <= MAX_ERROR else f"{error[:MAX_ERROR]}... ({len(error) - MAX_ERROR:,} more)"
         with self.registry.session() as session, session.begin():
             stamp = now()
             made = new_id() if row is not None else None

@@ -195,10 +195,14 @@ class Job(Base):
 
     __tablename__ = "jobs"
     __table_args__ = (CheckConstraint(f"state IN ({', '.join(map(repr, JOB_STATES))})", name="state"),
-                      Index("ix_jobs_state_created_at", "state", "created_at"))
+                      Index("ix_jobs_state_created_at", "state", "created_at"),
+                      Index("ix_jobs_owner_state", "owner", "state"))
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     kind: Mapped[str] = mapped_column(String(32))
+    owner: Mapped[str | None] = mapped_column(String(32))
+    """The id of the token that queued the job (a token's queue is bounded:
+    :data:`calib.service.jobs.QUEUE_PER_TOKEN`)."""
     state: Mapped[str] = mapped_column(String(16), default="queued")
     progress: Mapped[float] = mapped_column(Double, default=0.0)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
@@ -264,6 +268,18 @@ def _sqlite_foreign_keys(connection: sqlite3.Connection, _record: ConnectionPool
     connection.execute("PRAGMA foreign_keys = ON")
 
 
+def _private(database: str | None) -> None:
+    """An SQLite registry's file readable by its owner alone (0600: it holds the tokens' hashes), made so before
+    SQLite first opens it (its journals take the file's mode)."""
+    if not database or database == ":memory:" or database.startswith("file:"):
+        return
+    path = Path(database)
+    if not path.exists():
+        os.close(os.open(path, os.O_CREAT | os.O_WRONLY, 0o600))
+    if path.stat().st_mode & 0o077:
+        path.chmod(0o600)
+
+
 class Registry:
     """The registry of a data directory: the database (migrated on opening) and its sessions.
 
@@ -290,6 +306,7 @@ class Registry:
         self.url = self.engine.url.render_as_string(hide_password=True)
         if self.engine.dialect.name == "sqlite":
             event.listen(self.engine, "connect", _sqlite_foreign_keys)
+            _private(self.engine.url.database)
         try:
             upgrade(self.engine)
         except OperationalError as exc:

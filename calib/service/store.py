@@ -3,31 +3,36 @@
 An upload is received into a temporary file in the data directory, hashed and counted as it is written
 (past the size limit it is refused at once); then read by the same reader the command line uses
 (:func:`calib.io.formats.load_capture`, with the command line's mapping options); only a capture that reads
-is moved into place (fsync, rename) and given its row. Whatever fails on the way, the temporary file is
+is moved into place (fsync, rename) and given its row. The reading runs in a memory-limited worker process
+(:class:`calib.service.decoding.Decoder`), never in the API's, and a channel over ``max_samples`` is refused from
+the file's headers before it is decoded. Whatever fails on the way, the temporary file is
 deleted and neither a file nor a row is left. The same bytes again are the same capture: the same id, one
 file.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import hashlib
 import json
 import os
+import re
 import tempfile
 import threading
 from collections.abc import Iterable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, cast
 
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
-from calib.core.errors import Conflict, InputError, NotFound, TooLarge
+from calib.core.errors import Conflict, InputError, NoSpace, NotFound, TooLarge
 from calib.core.fileio import dumps, place
-from calib.io.formats import load_capture
+from calib.io.layout import MAX_SAMPLES
 from calib.io.reading import ReadingOptions
 
+from .decoding import Decoder
 from .registry import Capture, Instrument, Registry, check_capture_id, check_instrument, now
 
 CAPTURES = "captures"
@@ -65,27 +70,45 @@ class Upload:
         self.file = os.fdopen(fd, "wb")
         self.max_bytes = int(max_bytes)
         self.size_bytes = 0
+        self.full = False
         self.digest = hashlib.sha256()
 
     def write(self, chunk: bytes) -> None:
-        """Hash and write ``chunk``; :class:`TooLarge` once the upload is over ``max_bytes``."""
+        """Hash and write ``chunk``; :class:`TooLarge` once the upload is over ``max_bytes``. On a full disk the
+        rest of the body is still taken (and dropped), so that the client hears why (:meth:`finish`) rather
+        than a connection reset."""
         self.size_bytes += len(chunk)
         if self.size_bytes > self.max_bytes:
             raise TooLarge(f"the upload is over the limit of {self.max_bytes:,} bytes "
                            "(the server's --max-upload-mb)")
         self.digest.update(chunk)
-        self.file.write(chunk)
+        if self.full:
+            return
+        try:
+            self.file.write(chunk)
+        except OSError as exc:
+            if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+                raise
+            self.full = True
 
     def finish(self) -> str:
-        """Close the file; its sha256 (hex)."""
-        self.file.close()
+        """Close the file; its sha256 (hex). :class:`NoSpace` where the disk filled up on the way."""
+        try:
+            self.file.close()
+        except OSError as exc:
+            if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+                raise
+            self.full = True
+        if self.full:
+            raise NoSpace("the server's disk is full: the upload was not stored; try again once space is freed")
         return self.digest.hexdigest()
 
     def __enter__(self) -> Upload:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.file.close()
+        with contextlib.suppress(OSError):
+            self.file.close()
         self.path.unlink(missing_ok=True)
 
 
@@ -96,10 +119,28 @@ class CaptureStore:
     ``format``, ``fs``, ``columns``, ...).
     """
 
-    def __init__(self, registry: Registry) -> None:
+    def __init__(self, registry: Registry, *, max_samples: int = MAX_SAMPLES, decoder: Decoder | None = None) -> None:
         self.registry = registry
         self.root = registry.data_dir
+        self.max_samples = int(max_samples)
+        self.decoder = decoder if decoder is not None else Decoder()
         self._placing = threading.Lock()   # one rename-and-row at a time in this process
+        roots = sorted({str(self.root), str(Path(self.root).resolve())}, key=len, reverse=True)
+        alternatives = "|".join(re.escape(r) for r in roots)
+        self._stored_path = re.compile(rf"(?:{alternatives})/{CAPTURES}/[0-9a-f]{{2}}/([0-9a-f]{{64}})\.\w+")
+        self._root_path = re.compile(rf"(?:{alternatives})(?:/[^\s:'\"]*)?")
+
+    def scrub(self, text: str) -> str:
+        """``text`` with no path of the server's: a stored capture's file as ``capture ID``, anything else under
+        the data directory as ``<data dir>``."""
+        return self._root_path.sub("<data dir>", self._stored_path.sub(r"capture \1", text))
+
+    def intact(self, row: Capture) -> bool:
+        """Whether a stored capture's file is there and holds the bytes of its sha256."""
+        from calib.calibration.calfile import sha256 as digest_of
+
+        path = self.root / row.path
+        return path.is_file() and digest_of(str(path)) == row.sha256
 
     def receive(self, *, max_bytes: int) -> Upload:
         """A new :class:`Upload` into the data directory, of at most ``max_bytes``."""
@@ -131,16 +172,21 @@ class CaptureStore:
         reading = dumps({"layout": layout.record(), "options": scalars})
         stored = self._stored(sha256)
         if stored is not None and self._same(stored, instrument, reading):
+            if not self.intact(stored):          # the genuine bytes again: the missing or changed file repaired
+                with self._placing:
+                    final = self.root / stored.path
+                    final.parent.mkdir(parents=True, exist_ok=True)
+                    place(upload.path, final, durable=True)
             return stored.record(), False
         try:
-            capture = load_capture(upload.path, layout=layout, **cast(dict[str, Any], scalars))  # fs, delay, scales
+            read = self.decoder.read(upload.path, layout.record(), dict(scalars), self.max_samples)
         except InputError as exc:
-            raise InputError(str(exc).replace(str(upload.path), SHOWN_AS)) from None
+            raise type(exc)(str(exc).replace(str(upload.path), SHOWN_AS)) from None
         if stored is not None:
             self._same(stored, instrument, reading, conflict=True)
         relative = Path(CAPTURES, sha256[:2], sha256 + EXTENSIONS[kind])
-        fields = dict(id=sha256, sha256=sha256, instrument=instrument, format=kind, samples=capture.n_samples,
-                      fs=capture.fs, reference_delay_s=capture.reference_delay_s, size_bytes=upload.size_bytes,
+        fields = dict(id=sha256, sha256=sha256, instrument=instrument, format=kind, samples=read["samples"],
+                      fs=read["fs"], reference_delay_s=read["reference_delay_s"], size_bytes=upload.size_bytes,
                       path=relative.as_posix(), reading=reading)
         final = self.root / relative
         with self._placing:

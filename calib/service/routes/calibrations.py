@@ -5,7 +5,7 @@ from fastapi import APIRouter
 from calib.core.errors import InputError
 
 from .. import history
-from ..deps import RegistryDep, RunnerDep, StoreDep, require_role
+from ..deps import Caller, RegistryDep, RunnerDep, StoreDep, require_role
 from ..jobs import check_calibration_options
 from ..schemas import AUTH_ERRORS, CalibrationRecord, CalibrationRequest, JobAccepted, errors
 
@@ -16,8 +16,9 @@ router = APIRouter(tags=["calibrations"], dependencies=[require_role("read")], r
              dependencies=[require_role("calibrate")],
              responses={**errors({404: "no such capture"}),
                         **errors({422: "a request calibrate refuses (a method or option it does not take, a joint "
-                                       "calibration of one capture or of several instruments)"})})
-def start_calibration(request: CalibrationRequest, store: StoreDep, runner: RunnerDep) -> dict:
+                                       "calibration of one capture or of several instruments)",
+                                  429: "the token's queue of jobs is full (Retry-After says when to try again)"})})
+def start_calibration(request: CalibrationRequest, store: StoreDep, runner: RunnerDep, token: Caller) -> dict:
     """Calibrate a stored capture (or several of one instrument jointly): a job; its result is a
     calibration record (`GET /calibrations/{id}`): every key of `calib calibrate --json`."""
     if request.joint:
@@ -32,14 +33,15 @@ def start_calibration(request: CalibrationRequest, store: StoreDep, runner: Runn
                              f"{', '.join(instruments)}")
         options = check_calibration_options(request.method, request.options, joint=True)
         payload = {"captures": request.captures, "joint": True, "options": options}
-        job = runner.submit("joint", payload, instrument=instruments[0])
+        job = runner.submit("joint", payload, instrument=instruments[0], owner=token.id)
     else:
         if request.capture is None or request.captures is not None:
             raise InputError("a calibration takes 'capture': a capture id (several: 'captures' with "
                              "'joint': true)")
         row = store.row(request.capture)
         options = check_calibration_options(request.method, request.options)
-        job = runner.submit("calibration", {"capture": row.id, "options": options}, instrument=row.instrument)
+        job = runner.submit("calibration", {"capture": row.id, "options": options}, instrument=row.instrument,
+                            owner=token.id)
     return {"job": job["id"]}
 
 

@@ -6,7 +6,7 @@ from fastapi import APIRouter
 from calib.core.errors import InputError
 
 from .. import history
-from ..deps import RegistryDep, RunnerDep, StoreDep, require_role
+from ..deps import Caller, RegistryDep, RunnerDep, StoreDep, require_role
 from ..registry import Calibration, found
 from ..schemas import AUTH_ERRORS, JobAccepted, MeasurementRecord, MeasurementRequest, errors
 
@@ -16,10 +16,10 @@ router = APIRouter(tags=["measurements"], dependencies=[require_role("read")], r
 @router.post("/measurements", status_code=202, response_model=JobAccepted,
              dependencies=[require_role("calibrate")],
              responses={**errors({404: "no such capture or calibration"}),
-                        **errors({422: "a malformed capture id, or a calibration of another instrument"},
-                                )})
+                        **errors({422: "a malformed capture id, or a calibration of another instrument",
+                                  429: "the token's queue of jobs is full (Retry-After says when to try again)"})})
 def start_measurement(request: MeasurementRequest, store: StoreDep, runner: RunnerDep,
-                      registry: RegistryDep) -> dict:
+                      registry: RegistryDep, token: Caller) -> dict:
     """Measure a stored capture with a stored calibration of its instrument (no search): a job; its result
     is a measurement record (`GET /measurements/{id}`)."""
     row = store.row(request.capture)
@@ -29,7 +29,7 @@ def start_measurement(request: MeasurementRequest, store: StoreDep, runner: Runn
         raise InputError(f"calibration {calibration.id} is of instrument {calibration.instrument!r}, the capture "
                          f"of {row.instrument!r}: a coefficient belongs to its instrument")
     job = runner.submit("measurement", {"capture": row.id, "calibration": calibration.id},
-                        instrument=row.instrument)
+                        instrument=row.instrument, owner=token.id)
     return {"job": job["id"]}
 
 
