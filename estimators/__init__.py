@@ -89,7 +89,7 @@ def _in_range(method: str, key: str, value: typing.Any, span: tuple[float, float
     if span is None or not isinstance(value, numbers.Real) or isinstance(value, bool):
         return
     low, high = span
-    if not (low <= value <= high):       # NaN fails too
+    if not (low <= float(value) <= high):       # NaN fails too
         raise InputError(f"method {method!r}: option {key} must lie in {low:g} to {high:g}, got {value!r}")
 
 

@@ -5,6 +5,7 @@ makes of the result (or, with ``--json``, the record).
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 import time
@@ -390,16 +391,59 @@ def _service_module(name: str) -> ModuleType:
         raise
 
 
+DATABASE_VARIABLE = "CALIB_DATABASE_URL"
+
+
+def database_url(args: argparse.Namespace) -> str | None:
+    """The registry's URL: ``--database``, else ``$CALIB_DATABASE_URL``, else the first line of the file named by
+    ``$CALIB_DATABASE_URL_FILE``; ``None``: the data directory's SQLite file."""
+    if args.database:
+        return str(args.database)
+    if os.environ.get(DATABASE_VARIABLE):
+        return os.environ[DATABASE_VARIABLE]
+    name = os.environ.get(f"{DATABASE_VARIABLE}_FILE")
+    if name:
+        try:
+            with open(name) as fh:
+                line = fh.readline().strip()
+        except OSError as exc:
+            raise InputError(f"${DATABASE_VARIABLE}_FILE {name!r}: {exc.strerror}") from None
+        if not line:
+            raise InputError(f"${DATABASE_VARIABLE}_FILE {name!r} is empty: its first line is the URL")
+        return line
+    return None
+
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def allowed_hosts(args: argparse.Namespace) -> tuple[str, ...] | None:
+    """The Host headers the server answers: ``--allowed-host``, else the loopback names when it listens on a
+    loopback address (a page of another site that rebinds its name to 127.0.0.1 is refused), else any."""
+    if args.allowed_hosts:
+        return tuple(args.allowed_hosts)
+    if args.host in LOOPBACK or args.host.startswith("127."):
+        return (*LOOPBACK, "[::1]", args.host)
+    return None
+
+
 def _serve(args: argparse.Namespace) -> int:
     service = _service_module("app")
     import uvicorn
 
-    app = service.create_app(args.data_dir, database_url=args.database, max_upload_mb=args.max_upload_mb,
+    from calib.service.observe import configure_logging
+
+    database = database_url(args)
+    configure_logging(args.log_format, logging.WARNING if args.quiet else logging.INFO)
+    app = service.create_app(args.data_dir, database_url=database, max_upload_mb=args.max_upload_mb,
                              workers=args.workers, scheduler=args.scheduler, drain_s=args.drain_s,
                              max_samples=args.max_samples, decode_memory_mb=args.decode_memory_mb,
-                             queue_per_token=args.queue_per_token)
-    _said(f"calib serve: registry {args.database or args.data_dir}, listening on http://{args.host}:{args.port}")
-    uvicorn.run(app, host=args.host, port=args.port, log_level="warning" if args.quiet else "info")
+                             queue_per_token=args.queue_per_token, body_idle_s=args.body_idle_s,
+                             root_path=args.root_path, allowed_hosts=allowed_hosts(args))
+    shown = app.state.registry.url if database else args.data_dir
+    _said(f"calib serve: registry {shown}, listening on http://{args.host}:{args.port}{args.root_path}")
+    uvicorn.run(app, host=args.host, port=args.port, log_level="warning" if args.quiet else "info",
+                log_config=None, access_log=False)
     return EXIT_OK
 
 
@@ -409,7 +453,7 @@ def _token(args: argparse.Namespace) -> int:
 
     if args.token_command == "create":
         check_choice(args.role, tokens.ROLES, "token role")      # before the registry is made
-    with _service_module("registry").Registry(args.data_dir, args.database) as registry:
+    with _service_module("registry").Registry(args.data_dir, database_url(args)) as registry:
         if args.token_command == "create":
             token, record = tokens.create(registry, args.name, args.role)
             _said(f"token {record['id']} ({record['role']}) for {record['name']!r}: it is shown once, below")

@@ -182,6 +182,15 @@ def _serve_options(p: argparse.ArgumentParser) -> None:
     add_max_samples(p)
     p.add_argument("--decode-memory-mb", type=float, default=2048, help="memory an upload's decoding may take in "
                    "its worker process (MiB); a file that needs more is refused with 413")
+    p.add_argument("--root-path", default="", metavar="PATH", help="the path a reverse proxy serves the service "
+                   "under (/calib): the schema, /docs and the dashboard's requests use it")
+    p.add_argument("--allowed-host", action="append", dest="allowed_hosts", metavar="HOST", help="a Host header "
+                   "to answer (repeat; others get 400); default: localhost and the loopback addresses when "
+                   "--host is a loopback address, any host otherwise")
+    p.add_argument("--log-format", choices=("json", "text"), default="json", help="the server's log lines: one "
+                   "JSON object each (request id, route, status, latency, token id; job lifecycle), or text")
+    p.add_argument("--body-idle-s", type=float, default=30.0, help="how long a request's body may pause between "
+                   "two chunks before it is answered 408 (s)")
     p.add_argument("--queue-per-token", type=_whole, default=100, metavar="N", help="jobs one token may have "
                    "queued or running; one more is refused with 429 and Retry-After")
 
@@ -288,7 +297,8 @@ def _add_registry_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-dir", required=True, metavar="DIR", help="the service's directory: its SQLite registry "
                    "(DIR/registry.sqlite) and its captures (DIR/captures)")
     p.add_argument("--database", metavar="URL", help="an SQLAlchemy URL for the registry instead "
-                   "(postgresql://user@host/db)")
+                   "(postgresql://user@host/db); default $CALIB_DATABASE_URL, or the first line of the file "
+                   "$CALIB_DATABASE_URL_FILE (so that a password stays out of the process list)")
 
 
 def _add_hint_options(p: argparse.ArgumentParser) -> None:

@@ -30,10 +30,11 @@ from calib.core.errors import Conflict, InputError, NoSpace, NotFound, Overloade
 from calib.core.fileio import dumps
 from calib.io.layout import MAX_SAMPLES, check_limit
 
-from . import dashboard
+from . import dashboard, docs
 from .decoding import MEMORY_MB, Decoder
 from .jobs import QUEUE_PER_TOKEN, JobRunner
-from .limits import BodyLimit
+from .limits import IDLE_S, BodyLimit, HostCheck
+from .observe import Metrics, RequestLog
 from .registry import Registry
 from .routes import calibrations, captures, health, instruments, jobs, measurements, tokens
 from .routes import dashboard as dashboard_routes
@@ -114,10 +115,20 @@ async def invalid(_request: Request, exc: Exception) -> RecordJSON:
     return RecordJSON({"detail": "; ".join(problems) or "invalid request"}, status_code=422)
 
 
+def check_root_path(root_path: str) -> str:
+    """``--root-path``: empty, or a path that starts with ``/`` and does not end with one."""
+    if root_path and (not root_path.startswith("/") or root_path.endswith("/") or not root_path.isprintable()
+                      or any(c in root_path for c in "?#\\ ")):
+        raise InputError(f"--root-path must be a path like /calib (a leading '/', no trailing one), got "
+                         f"{root_path[:60]!r}")
+    return root_path
+
+
 def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None, max_upload_mb: float = 1024, *,
                workers: int | None = None, scheduler: str | None = None, drain_s: float = 60.0,
                max_samples: int = MAX_SAMPLES, decode_memory_mb: float = MEMORY_MB,
-               queue_per_token: int = QUEUE_PER_TOKEN) -> FastAPI:
+               queue_per_token: int = QUEUE_PER_TOKEN, body_idle_s: float = IDLE_S, root_path: str = "",
+               allowed_hosts: tuple[str, ...] | None = None) -> FastAPI:
     """The service's application on the registry of ``data_dir`` (migrated on opening).
 
     Parameters
@@ -136,11 +147,20 @@ def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None
         may take in its worker process (:class:`calib.service.decoding.Decoder`).
     queue_per_token : int
         The most jobs one token may have queued or running (one more: 429).
+    body_idle_s : float
+        How long a body may pause between two chunks (:class:`calib.service.limits.BodyLimit`; then 408).
+    root_path : str
+        The path a proxy serves the API under (``/calib``): the schema, ``/docs`` and the dashboard use it.
+    allowed_hosts : tuple of str, optional
+        The ``Host`` headers answered (others get 400: a DNS-rebinding page cannot reach a loopback server);
+        ``None``: any.
     """
     from calib.core.version import installed_version
 
     if not max_upload_mb > 0:
         raise InputError(f"--max-upload-mb must be > 0, got {max_upload_mb}")
+    if not 0 < body_idle_s < 3600:
+        raise InputError(f"--body-idle-s must lie in 0 to 3600 s, got {body_idle_s}")
     version = installed_version()
     registry = Registry(data_dir, database_url)
     store = CaptureStore(registry, max_samples=check_limit(max_samples), decoder=Decoder(memory_mb=decode_memory_mb))
@@ -157,16 +177,24 @@ def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None
             await run_in_threadpool(store.decoder.close)
             registry.close()
 
+    root_path = check_root_path(root_path)
     app = FastAPI(title="fmcw-calib", version=version, lifespan=lifespan, default_response_class=RecordJSON,
-                  description=__doc__.split("\n\n", 1)[1], generate_unique_id_function=operation_id)
+                  description=__doc__.split("\n\n", 1)[1], generate_unique_id_function=operation_id,
+                  root_path=root_path, docs_url=None, redoc_url=None)
     app.state.registry, app.state.store, app.state.runner = registry, store, runner
     app.state.version, app.state.max_upload_bytes = version, int(max_upload_mb * 2**20)
-    app.state.dashboard = dashboard.page()
+    app.state.dashboard = dashboard.page(root_path)
+    app.state.metrics = runner.metrics = Metrics(runner.counts)
     app.add_exception_handler(InputError, refused)
     app.add_exception_handler(RequestValidationError, invalid)
     app.add_exception_handler(Exception, unexpected)
-    app.add_middleware(BodyLimit, upload_bytes=app.state.max_upload_bytes, uploads=(("POST", f"{API}/captures"),))
+    app.add_middleware(BodyLimit, upload_bytes=app.state.max_upload_bytes, uploads=(("POST", f"{API}/captures"),),
+                       idle_s=body_idle_s)
+    if allowed_hosts is not None:
+        app.add_middleware(HostCheck, allowed=tuple(allowed_hosts))
+    app.add_middleware(RequestLog, metrics=app.state.metrics)
     app.include_router(health.router)
+    docs.mount(app)
     app.include_router(dashboard_routes.router)
     for module in API_ROUTERS:
         app.include_router(module.router, prefix=API)

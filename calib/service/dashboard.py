@@ -9,6 +9,7 @@ sha256) and requests to its own server only: the page loads nothing from anywher
 
 import base64
 import hashlib
+import html
 import re
 from importlib import resources
 
@@ -21,9 +22,13 @@ def _inline_hashes(page: str, tag: str) -> str:
                     for body in bodies)
 
 
-def page() -> tuple[str, dict[str, str]]:
-    """The dashboard's HTML and the headers it is served with (its Content-Security-Policy among them)."""
+def page(root_path: str = "") -> tuple[str, dict[str, str]]:
+    """The dashboard's HTML and the headers it is served with (its Content-Security-Policy among them);
+    ``root_path``: where a proxy serves the API (``--root-path``), which the page's requests start with (a
+    ``<meta>`` the script reads, so that the script's hash stays the one of the file)."""
     text = resources.files(__package__).joinpath(PAGE).read_text(encoding="utf-8")
+    text = text.replace('<meta name="calib-root" content="">',
+                        f'<meta name="calib-root" content="{html.escape(root_path, quote=True)}">', 1)
     policy = "; ".join([
         "default-src 'none'",
         f"script-src {_inline_hashes(text, 'script')}",

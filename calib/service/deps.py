@@ -52,7 +52,7 @@ UploadLimit = Annotated[int, Depends(upload_limit_of)]
 Version = Annotated[str, Depends(version_of)]
 
 
-def caller(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
+def caller(request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
            registry: RegistryDep) -> Token:
     """The token of the request (a plain def: checking its hash is work for a thread); 401 if there is none
     or it is unknown or revoked."""
@@ -62,6 +62,7 @@ def caller(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(b
     token = tokens.authenticate(registry, credentials.credentials)
     if token is None:
         raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
+    request.state.token_id = token.id           # the request's log line names the token (never its secret)
     return token
 
 

@@ -38,7 +38,7 @@ from sqlalchemy import CursorResult, func, select, update
 from calib.core.errors import InputError, NotFound, Overloaded
 from calib.core.fileio import dumps
 
-from .registry import Calibration, Capture, Job, Measurement, Registry, found, iso, new_id, now
+from .registry import JOB_STATES, Calibration, Capture, Job, Measurement, Registry, found, iso, new_id, now
 
 KINDS = ("calibration", "joint", "measurement")
 MAX_ATTEMPTS = 3
@@ -61,6 +61,7 @@ if TYPE_CHECKING:
     from calib.calibration.settings import Settings
     from calib.calibration.work import WorkSpec
 
+    from .observe import Metrics
     from .store import CaptureStore
 
 
@@ -117,6 +118,8 @@ class JobRunner:
         self._thread: threading.Thread | None = None
         self._executor: concurrent.futures.Executor | None = None
         self._dask: DaskClient | None = None
+        self._started: dict[str, tuple[float, str]] = {}   # job id -> (when its run began, its kind)
+        self.metrics: Metrics | None = None                # the app's, set by create_app
 
     # -- the life of the runner ---------------------------------------------------------------------------
 
@@ -172,6 +175,21 @@ class JobRunner:
         if moved:
             log.warning("%d interrupted job(s) queued again", moved)
 
+    def counts(self) -> dict[str, int]:
+        """The registry's jobs by state (every state, 0 where none): the metrics' gauges."""
+        with self.registry.session() as session:
+            rows = session.execute(select(Job.state, func.count()).group_by(Job.state)).all()
+        found = {state: int(count) for state, count in rows}
+        return {state: found.get(state, 0) for state in JOB_STATES}
+
+    def not_ready(self) -> str:
+        """Why the runner takes no work now (draining, its dispatcher gone), or ``""``."""
+        if self._stopping.is_set():
+            return "draining (SIGTERM): no new work taken"
+        if self._thread is None or not self._thread.is_alive():
+            return "the job dispatcher is not running"
+        return ""
+
     # -- accepting and reporting --------------------------------------------------------------------------
 
     def submit(self, kind: str, payload: dict, instrument: str, owner: str | None = None) -> dict:
@@ -192,6 +210,8 @@ class JobRunner:
                                      f"(the server's --queue-per-token {self.queue_per_token}): wait for some to end",
                                      retry_after_s=max(5.0, 2.0 * (waiting or 0) / max(self.capacity, 1)))
             session.add(job)
+        log.info("job %s queued", job.id, extra={"job": job.id, "kind": kind, "event": "queued", "token": owner,
+                                                 "instrument": instrument})
         self._wake.set()
         return job_record(job)
 
@@ -235,11 +255,21 @@ class JobRunner:
             try:
                 future = cast(concurrent.futures.Executor, self._executor).submit(*work)    # made by start()
             except concurrent.futures.BrokenExecutor:      # a worker died: a new pool, the job queued again
-                self._executor = self._pool()
+                self._restart_pool()
                 self._requeue(job.id, "its worker process died")
                 continue
             future.add_done_callback(lambda _f: self._wake.set())
             self._running[job.id] = future
+            self._started[job.id] = (time.monotonic(), job.kind)
+            log.info("job %s started", job.id, extra={"job": job.id, "kind": job.kind, "event": "started",
+                                                      "attempt": job.attempts + 1})
+
+    def _restart_pool(self) -> None:
+        """A new worker pool after one of its workers died (counted in the metrics)."""
+        log.warning("a worker process died: its pool is made again", extra={"event": "worker_restart"})
+        if self.metrics is not None:
+            self.metrics.worker_restarts.inc()
+        self._executor = self._pool()
 
     def _claim_one(self) -> tuple[Job, tuple[Any, ...]] | None:
         with self.registry.session() as session, session.begin():
@@ -338,15 +368,22 @@ class JobRunner:
             if not future.done():
                 continue
             del self._running[job_id]
+            began, kind = self._started.pop(job_id, (time.monotonic(), "?"))
+            seconds = time.monotonic() - began
             try:
                 row = future.result()
             except concurrent.futures.BrokenExecutor:
-                self._executor = self._pool()
+                self._restart_pool()
                 self._requeue(job_id, "its worker process died")
                 continue
             except Exception as exc:                  # a Dask worker lost, a cancelled future
                 self._requeue(job_id, f"{type(exc).__name__}: {exc}")
                 continue
+            state = "failed" if "error" in row else "succeeded"
+            if self.metrics is not None:
+                self.metrics.job_seconds.labels(kind, state).observe(seconds)
+            log.info("job %s %s", job_id, state, extra={"job": job_id, "kind": kind, "event": state,
+                                                        "seconds": round(seconds, 3)})
             if "error" in row:
                 self._finish(job_id, error=row["error"])
             else:

@@ -139,4 +139,25 @@ class BodyLimit:
             await answer(send, exc.status, exc.detail)
 
 
-__all__ = ["BodyLimit", "BodyRefused", "IDLE_S", "JSON_BODY_BYTES", "MIN_RATE", "answer"]
+class HostCheck:
+    """The middleware that answers only requests whose ``Host`` header names one of ``allowed`` (its port left
+    aside): a page of another site whose name is rebound to a loopback address reaches no loopback server.
+    Others get 400 with the reason, as JSON."""
+
+    def __init__(self, app: ASGIApp, *, allowed: tuple[str, ...]) -> None:
+        self.app, self.allowed = app, {h.lower() for h in allowed}
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """The ASGI application: the wrapped one, for an allowed host."""
+        if scope["type"] == "http":
+            host = dict(scope.get("headers", ())).get(b"host", b"").decode("latin-1").lower()
+            name = host[: host.rindex("]") + 1] if host.startswith("[") and "]" in host else host.split(":")[0]
+            if name not in self.allowed:
+                shown = host if len(host) <= 60 else host[:57] + "..."
+                await answer(send, 400, f"the Host header {shown!r} is not one this server answers (it answers "
+                                        f"{', '.join(sorted(self.allowed))}: calib serve --allowed-host)")
+                return
+        await self.app(scope, receive, send)
+
+
+__all__ = ["BodyLimit", "HostCheck", "BodyRefused", "IDLE_S", "JSON_BODY_BYTES", "MIN_RATE", "answer"]

@@ -1,8 +1,11 @@
 """API tokens: ``<id>.<secret>``, shown once when made; the registry keeps only a salted hash of the secret.
 
-A request's token is looked up by its id and its secret checked against the hash (PBKDF2-HMAC-SHA256 with
-a salt of its own, compared in constant time); a revoked token stays listed, with the time it was revoked,
-and no longer authenticates. Roles are ordered, each allowed what those before it are
+A request's token is looked up by its id and its secret checked against the hash (HMAC-SHA256 keyed with a
+salt of its own, compared in constant time: the secret is 32 random bytes, so a work factor would add nothing
+but ~5 ms to every request; tokens made with PBKDF2 before still authenticate). An unknown id, a revoked token
+and a wrong secret cost the same work: one lookup and one HMAC, so their answers' timing says nothing. A
+revoked token stays listed, with the time it was revoked, and no longer authenticates. Roles are ordered, each
+allowed what those before it are
 (:data:`calib.service.registry.ROLES`: read < calibrate < admin).
 """
 
@@ -18,18 +21,31 @@ from calib.core.errors import Conflict, InputError, NotFound, check_choice
 
 from .registry import RECORD_ID, ROLES, Registry, Token, new_id, now
 
-SCHEME = "pbkdf2_sha256"
-ITERATIONS = 20_000
-"""PBKDF2 rounds. The secret is 32 random bytes, so its strength is not the hash's work factor: the rounds only
-slow a guess at a stolen hash further, and every request pays them once."""
+SCHEME = "hmac_sha256"
+LEGACY = "pbkdf2_sha256"
+"""The scheme of tokens made before (PBKDF2-HMAC-SHA256, its rounds in the hash), still checked."""
+DUMMY_SALT = "00" * 16
+"""What an unknown or revoked token's secret is hashed with, so that it costs what a known one does."""
 NAME_LENGTH = 128
 TOKEN_ID = RECORD_ID
 """What :func:`create` makes a token's id of. Anything else is no token before it reaches the database: a NUL
 character, which SQLite compares and PostgreSQL refuses in a query (an error, not "no such token"), among them."""
 
 
-def _digest(secret: str, salt: bytes, iterations: int) -> str:
-    return hashlib.pbkdf2_hmac("sha256", secret.encode(), salt, iterations).hex()
+def _digest(secret: str, salt: bytes) -> str:
+    return hmac.new(salt, secret.encode(), hashlib.sha256).hexdigest()
+
+
+def _matches(secret: str, salt_hex: str, stored: str) -> bool:
+    """Whether ``secret`` hashes to ``stored`` (either scheme), compared in constant time."""
+    scheme, _, rest = stored.partition("$")
+    salt = bytes.fromhex(salt_hex)
+    if scheme == LEGACY:
+        iterations, _, expected = rest.partition("$")
+        actual = hashlib.pbkdf2_hmac("sha256", secret.encode(), salt, int(iterations)).hex()
+    else:
+        expected, actual = rest, _digest(secret, salt)
+    return hmac.compare_digest(actual, expected) and scheme in (SCHEME, LEGACY)
 
 
 def allows(role: str, needed: str) -> bool:
@@ -46,7 +62,7 @@ def create(registry: Registry, name: str, role: str) -> tuple[str, dict]:
         raise InputError(f"a token's name must be 1 to {NAME_LENGTH} printable characters, got {name[:40]!r}")
     token_id, secret, salt = new_id(), secrets.token_urlsafe(32), secrets.token_bytes(16)
     row = Token(id=token_id, name=name, role=role, salt=salt.hex(),
-                hash=f"{SCHEME}${ITERATIONS}${_digest(secret, salt, ITERATIONS)}", created_at=now())
+                hash=f"{SCHEME}${_digest(secret, salt)}", created_at=now())
     with registry.session() as session, session.begin():
         session.add(row)
     return f"{token_id}.{secret}", row.record()
@@ -59,14 +75,10 @@ def authenticate(registry: Registry, token: str) -> Token | None:
         return None
     with registry.session() as session:
         row = session.get(Token, token_id)
-    if row is None or row.revoked_at is not None:
-        return None
-    scheme, _, rest = row.hash.partition("$")
-    iterations, _, expected = rest.partition("$")
-    if scheme != SCHEME:
-        return None
-    actual = _digest(secret, bytes.fromhex(row.salt), int(iterations))
-    return row if hmac.compare_digest(actual, expected) else None
+    usable = row is not None and row.revoked_at is None
+    salt, stored = (row.salt, row.hash) if row is not None and usable else (DUMMY_SALT, f"{SCHEME}${'0' * 64}")
+    right = _matches(secret, salt, stored)          # the same work whether or not the token is there
+    return row if usable and right else None
 
 
 def listed(registry: Registry) -> list[dict]:

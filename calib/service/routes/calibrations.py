@@ -1,6 +1,6 @@
 """``/calibrations``: start a calibration of stored captures, a job (``calibrate``); read its record (``read``)."""
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request, Response
 
 from calib.core.errors import InputError
 
@@ -18,7 +18,8 @@ router = APIRouter(tags=["calibrations"], dependencies=[require_role("read")], r
                         **errors({422: "a request calibrate refuses (a method or option it does not take, a joint "
                                        "calibration of one capture or of several instruments)",
                                   429: "the token's queue of jobs is full (Retry-After says when to try again)"})})
-def start_calibration(request: CalibrationRequest, store: StoreDep, runner: RunnerDep, token: Caller) -> dict:
+def start_calibration(request: CalibrationRequest, store: StoreDep, runner: RunnerDep, token: Caller,
+                      response: Response, http: Request) -> dict:
     """Calibrate a stored capture (or several of one instrument jointly): a job; its result is a
     calibration record (`GET /calibrations/{id}`): every key of `calib calibrate --json`."""
     if request.joint:
@@ -42,6 +43,7 @@ def start_calibration(request: CalibrationRequest, store: StoreDep, runner: Runn
         options = check_calibration_options(request.method, request.options)
         job = runner.submit("calibration", {"capture": row.id, "options": options}, instrument=row.instrument,
                             owner=token.id)
+    response.headers["Location"] = f"{http.app.root_path}/api/v1/jobs/{job['id']}"
     return {"job": job["id"]}
 
 

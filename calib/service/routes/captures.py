@@ -67,6 +67,7 @@ async def upload_capture(request: Request, response: Response, instrument: Annot
             upload.write(chunk)
         record, new = await run_in_threadpool(store.add, upload, instrument=instrument, options=options)
     response.status_code = 201 if new else 200
+    response.headers["Location"] = f"{request.app.root_path}/api/v1/captures/{record['id']}"
     return record
 
 

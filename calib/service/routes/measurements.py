@@ -1,7 +1,7 @@
 """``/measurements``: measure a stored capture with a stored calibration, a job (``calibrate``); read its record
 (``read``)."""
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request, Response
 
 from calib.core.errors import InputError
 
@@ -19,7 +19,7 @@ router = APIRouter(tags=["measurements"], dependencies=[require_role("read")], r
                         **errors({422: "a malformed capture id, or a calibration of another instrument",
                                   429: "the token's queue of jobs is full (Retry-After says when to try again)"})})
 def start_measurement(request: MeasurementRequest, store: StoreDep, runner: RunnerDep,
-                      registry: RegistryDep, token: Caller) -> dict:
+                      registry: RegistryDep, token: Caller, response: Response, http: Request) -> dict:
     """Measure a stored capture with a stored calibration of its instrument (no search): a job; its result
     is a measurement record (`GET /measurements/{id}`)."""
     row = store.row(request.capture)
@@ -30,6 +30,7 @@ def start_measurement(request: MeasurementRequest, store: StoreDep, runner: Runn
                          f"of {row.instrument!r}: a coefficient belongs to its instrument")
     job = runner.submit("measurement", {"capture": row.id, "calibration": calibration.id},
                         instrument=row.instrument, owner=token.id)
+    response.headers["Location"] = f"{http.app.root_path}/api/v1/jobs/{job['id']}"
     return {"job": job["id"]}
 
 

@@ -1,6 +1,6 @@
 """``/tokens``: list, make and revoke the API's tokens (``admin``)."""
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request, Response
 
 from .. import tokens
 from ..deps import RegistryDep, require_role
@@ -17,9 +17,11 @@ def list_tokens(registry: RegistryDep) -> list[dict]:
 @router.post("/tokens", status_code=201, response_model=NewToken,
              responses=errors({422: "an unknown role, or a name that is not 1 to 128 printable characters"},
                              ))
-def create_token(request: TokenRequest, registry: RegistryDep) -> dict:
-    """A new token: the answer holds it, once (only its salted hash is kept)."""
+def create_token(request: TokenRequest, registry: RegistryDep, response: Response, http: Request) -> dict:
+    """A new token: the answer holds it, once (only its salted hash is kept), and is never cached."""
     token, record = tokens.create(registry, request.name, request.role)
+    response.headers["Cache-Control"] = "no-store"
+    response.headers["Location"] = f"{http.app.root_path}/api/v1/tokens/{record['id']}"
     return dict(record, token=token)
 
 
