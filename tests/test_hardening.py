@@ -199,7 +199,8 @@ def test_a_stalled_body_times_out(tmp_path):
         host, port = server.url.removeprefix("http://").split(":")
         with socket.create_connection((host, int(port)), timeout=20) as s:
             s.sendall(f"POST {API}/captures?instrument=lab-1 HTTP/1.1\r\nHost: 127.0.0.1\r\n"
-                      f"Authorization: Bearer {token}\r\nContent-Type: application/octet-stream\r\nContent-Length: 100000\r\n\r\n".encode() + bytes(5000))
+                      f"Authorization: Bearer {token}\r\nContent-Type: application/octet-stream\r\n"
+                      "Content-Length: 100000\r\n\r\n".encode() + bytes(5000))
             start = time.monotonic()
             answer = s.recv(65536)
             waited = time.monotonic() - start
@@ -325,3 +326,68 @@ def test_an_unexpected_error_is_json_with_a_reference(tmp_path, monkeypatch):
         r = c.get(f"{API}/captures", headers={"Authorization": f"Bearer {token}"})
     assert r.status_code == 500 and r.headers["content-type"].startswith("application/json")
     assert "internal error" in r.json()["detail"] and str(tmp_path) not in r.text
+
+
+def test_the_server_is_operable(tmp_path, small):
+    """/readyz, /metrics, /docs (offline: its script from the server itself), Location headers, a new token never
+    cached, one JSON log line per request naming the token's id and never its secret, --root-path."""
+    place = Place(tmp_path / "data", None)
+    admin = new_token(place, "admin")
+    with serving(place, "--workers", "1", "--root-path", "/calib") as server, server.client(admin) as c:
+        assert c.get("/readyz").json()["status"] == "ready"
+        page = c.get("/docs")
+        assert page.status_code == 200 and "/calib/docs/static/swagger-ui-bundle.js" in page.text
+        assert "cdn" not in page.text.lower()
+        assert c.get("/docs/static/swagger-ui-bundle.js").status_code == 200
+        assert '<meta name="calib-root" content="/calib">' in c.get("/").text
+        made = c.post(f"{API}/tokens", json={"name": "bench", "role": "calibrate"})
+        assert made.status_code == 201 and made.headers["cache-control"] == "no-store"
+        assert made.headers["location"] == f"/calib{API}/tokens/{made.json()['id']}"
+        r = upload(c, small)
+        assert r.headers["location"] == f"/calib{API}/captures/{r.json()['id']}"
+        job = c.post(f"{API}/calibrations", json={"capture": r.json()["id"]})
+        assert job.status_code == 202 and job.headers["location"] == f"/calib{API}/jobs/{job.json()['job']}"
+        wait_for(c, job.json()["job"])
+        metrics = c.get("/metrics").text
+        assert 'calib_request_seconds_count{method="POST",route="/api/v1/captures",status="201"} 1.0' in metrics
+        assert 'calib_jobs{state="succeeded"} 1.0' in metrics and "calib_queue_depth 0.0" in metrics
+        assert 'calib_job_seconds_count{kind="calibration",state="succeeded"} 1.0' in metrics
+        assert c.get("/healthz", headers={"X-Request-ID": "bench-42"}).headers["x-request-id"] == "bench-42"
+    server.log.close()
+    lines = [json.loads(line) for line in (tmp_path / f"serve-{server.url.rsplit(':', 1)[1]}.log").read_text()
+             .splitlines() if line.startswith("{")]
+    requests = [line for line in lines if line.get("logger") == "calib.service.requests"]
+    upload_line = next(line for line in requests if line["route"] == "/api/v1/captures")
+    assert upload_line["status"] == 201 and upload_line["token"] == admin.partition(".")[0]
+    assert upload_line["latency_s"] > 0 and upload_line["request_id"]
+    assert any(line.get("event") == "succeeded" and line.get("job") for line in lines)
+    assert any(line.get("request_id") == "bench-42" for line in requests)
+    secret = admin.partition(".")[2]
+    assert all(secret not in json.dumps(line) for line in lines)
+
+
+def test_a_running_job_is_cancelled_and_its_worker_freed(tmp_path, small):
+    """DELETE cancels a running job at its next stage (a long emcee run: its progress moves first), writes no
+    result, and frees its worker for the next job; a queued job cancelled never runs; an ended one is 409."""
+    place = Place(tmp_path / "data", None)
+    token = new_token(place, "calibrate")
+    other = new_token(place, "calibrate")
+    with serving(place, "--workers", "1") as server, server.client(token) as c:
+        capture = upload(c, small).json()["id"]
+        long = c.post(f"{API}/calibrations", json={"capture": capture, "method": "emcee",
+                                                    "options": {"walkers": 16, "steps": 100_000}}).json()["job"]
+        queued = c.post(f"{API}/calibrations", json={"capture": capture}).json()["job"]
+        deadline = time.monotonic() + 120
+        while c.get(f"{API}/jobs/{long}").json()["progress"] <= 0.55 and time.monotonic() < deadline:
+            time.sleep(0.3)
+        assert 0.55 < c.get(f"{API}/jobs/{long}").json()["progress"] < 0.95
+        with server.client(other) as stranger:
+            assert stranger.delete(f"{API}/jobs/{long}").status_code == 403
+        assert c.delete(f"{API}/jobs/{queued}").json()["state"] == "cancelled"
+        assert c.delete(f"{API}/jobs/{long}").json()["state"] == "cancelled"
+        follow = c.post(f"{API}/calibrations", json={"capture": capture}).json()["job"]
+        assert wait_for(c, follow, timeout=120)["state"] == "succeeded"      # the worker is free again
+        for job_id in (long, queued):
+            job = c.get(f"{API}/jobs/{job_id}").json()
+            assert job["state"] == "cancelled" and job["result"] is None, job
+        assert c.delete(f"{API}/jobs/{follow}").status_code == 409

@@ -30,6 +30,10 @@ class NotFound(InputError):
     """A name the registry does not hold (a capture, a token): HTTP 404, exit status 2 on the command line."""
 
 
+class Forbidden(InputError):
+    """A request the caller's token may not make (another token's job): HTTP 403."""
+
+
 class Conflict(InputError):
     """A request that contradicts what the registry holds (the same bytes stored for another instrument): HTTP 409."""
 

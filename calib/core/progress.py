@@ -13,11 +13,40 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from collections.abc import Iterable, Iterator, Sized
+from collections.abc import Callable, Iterable, Iterator, Sized
 from typing import Any, TypeVar, cast
 
 _T = TypeVar("_T")
 _state = {"quiet": False, "verbose": False}
+_listeners: list[Callable[[str, float], None]] = []
+
+
+@contextlib.contextmanager
+def listening(listener: Callable[[str, float], None]) -> Iterator[None]:
+    """Call ``listener(label, fraction)`` as every :func:`progress` step inside moves (its label, and the share of
+    its steps done: 0 when it starts), drawn or not: a service's worker reports its job's stages with it. An
+    exception the listener raises ends the step (a job cancelled)."""
+    _listeners.append(listener)
+    try:
+        yield
+    finally:
+        _listeners.remove(listener)
+
+
+class _Told:
+    """A bar that also tells the listeners (:func:`listening`) how far its step is."""
+
+    def __init__(self, bar: Any, label: str, total: int) -> None:
+        self._bar, self._label, self._total, self._done = bar, label, total, 0
+
+    def update(self, n: int = 1) -> None:
+        self._bar.update(n)
+        self._done += n
+        for listener in list(_listeners):
+            listener(self._label, min(1.0, self._done / self._total))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bar, name)
 def _delay(default: float = 1.0) -> float:
     try:
         value = float(os.environ.get("CALIB_PROGRESS_DELAY_S", default))
@@ -80,7 +109,12 @@ def progress(total: int, label: str) -> Iterator[Any]:
     bar = tqdm(total=max(1, int(total)), desc=label, file=sys.stderr, disable=not enabled(), leave=False,
                delay=DELAY_S, **_screen())
     try:
-        yield bar
+        if _listeners:
+            for listener in list(_listeners):
+                listener(label, 0.0)
+            yield _Told(bar, label, max(1, int(total)))
+        else:
+            yield bar
     finally:
         bar.close()
 

@@ -26,7 +26,7 @@ from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from starlette.concurrency import run_in_threadpool
 
-from calib.core.errors import Conflict, InputError, NoSpace, NotFound, Overloaded, TooLarge
+from calib.core.errors import Conflict, Forbidden, InputError, NoSpace, NotFound, Overloaded, TooLarge
 from calib.core.fileio import dumps
 from calib.io.layout import MAX_SAMPLES, check_limit
 
@@ -41,8 +41,8 @@ from .routes import dashboard as dashboard_routes
 from .store import CaptureStore
 
 API = "/api/v1"
-STATUS_OF_ERROR = ((NotFound, 404), (Conflict, 409), (TooLarge, 413), (Overloaded, 429), (NoSpace, 507),
-                   (InputError, 422))
+STATUS_OF_ERROR = ((NotFound, 404), (Forbidden, 403), (Conflict, 409), (TooLarge, 413), (Overloaded, 429),
+                   (NoSpace, 507), (InputError, 422))
 log = logging.getLogger(__name__)
 API_ROUTERS = (captures, instruments, calibrations, measurements, jobs, tokens)
 """The modules of the routes under :data:`API` (each one's ``router``), in the order the schema lists them."""

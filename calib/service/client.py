@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 API = "/api/v1"
 TOKEN_VARIABLE = "CALIB_TOKEN"
 """The environment variable a token is read from when none is given (it then appears in no process list)."""
-FINISHED = ("succeeded", "failed")
+FINISHED = ("succeeded", "failed", "cancelled")
 CHUNK_BYTES = 1 << 20
 
 
@@ -210,12 +210,12 @@ class Client:
         Raises
         ------
         calib.core.errors.JobFailed
-            The job failed: its ``error`` says why.
+            The job failed, or was cancelled: its ``error`` says why.
         """
         deadline = time.monotonic() + timeout
         while True:
             record = self.job(job_id)
-            if record["state"] == "failed":
+            if record["state"] in ("failed", "cancelled"):
                 raise JobFailed(record)
             if record["state"] == "succeeded":
                 return record

@@ -3,9 +3,11 @@ on a lab network with no way out. Without that package ``/docs`` says how to get
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from fastapi import FastAPI, Request
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import HTMLResponse, JSONResponse, Response
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 
 STATIC = "/docs/static"
 
@@ -21,10 +23,13 @@ def _assets() -> str | None:
 def mount(app: FastAPI) -> None:
     """Add ``/docs`` (and its static files under :data:`STATIC`) to ``app``."""
     assets = _assets()
-    if assets is not None:
-        from starlette.staticfiles import StaticFiles
+    files = {p.name: p for p in Path(assets).iterdir() if p.is_file()} if assets is not None else {}
 
-        app.mount(STATIC, StaticFiles(directory=assets), name="docs-static")
+    @app.get(f"{STATIC}/{{name}}", include_in_schema=False)
+    def static(name: str) -> Response:        # a route, not a mount: right behind a proxy that strips a prefix
+        if name not in files:
+            return JSONResponse({"detail": f"no file {name[:60]!r} of the API's page"}, status_code=404)
+        return FileResponse(files[name], headers={"Cache-Control": "public, max-age=86400"})
 
     @app.get("/docs", include_in_schema=False)
     def swagger(request: Request) -> Response:

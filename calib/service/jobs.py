@@ -35,10 +35,11 @@ from typing import TYPE_CHECKING, Any, cast
 
 from sqlalchemy import CursorResult, func, select, update
 
-from calib.core.errors import InputError, NotFound, Overloaded
+from calib.core.errors import Conflict, Forbidden, InputError, NotFound, Overloaded
 from calib.core.fileio import dumps
 
-from .registry import JOB_STATES, Calibration, Capture, Job, Measurement, Registry, found, iso, new_id, now
+from .registry import ENDED, JOB_STATES, Calibration, Capture, Job, Measurement, Registry, found, iso, new_id, now
+from .worker import ignore_sigterm, run_job
 
 KINDS = ("calibration", "joint", "measurement")
 MAX_ATTEMPTS = 3
@@ -107,6 +108,7 @@ class JobRunner:
             raise InputError(f"--queue-per-token must be at least 1, got {queue_per_token}")
         self.queue_per_token = int(queue_per_token)
         self.registry, self.store = registry, store
+        self._worker_url = registry.engine.url.render_as_string(hide_password=False)  # workers write progress
         self.workers = int(workers or os.cpu_count() or 1)
         self.capacity = self.workers
         self.scheduler = scheduler
@@ -143,7 +145,8 @@ class JobRunner:
 
     def _pool(self) -> concurrent.futures.ProcessPoolExecutor:
         return concurrent.futures.ProcessPoolExecutor(max_workers=self.workers,
-                                                      mp_context=multiprocessing.get_context("spawn"))
+                                                      mp_context=multiprocessing.get_context("spawn"),
+                                                      initializer=ignore_sigterm)
 
     def stop(self) -> None:
         """Stop taking jobs; wait up to ``drain_s`` for the running ones (their results are kept); what is
@@ -155,11 +158,43 @@ class JobRunner:
         if self._dask is not None:
             self._dask.close()
         elif self._executor is not None:
-            # workers still running a job past the drain would hold the exit: end them (their jobs stay
-            # 'running' and are queued again at the next start); Python 3.11's pool has no public way
+            # workers still running a job past the drain would hold the exit: end them (they ignore SIGTERM:
+            # SIGKILL); Python 3.11's pool has no public way
             for process in list(getattr(self._executor, "_processes", {}).values()):
-                process.terminate()
+                process.kill()
             self._executor.shutdown(wait=False, cancel_futures=True)
+        self._hand_back()
+
+    def _hand_back(self) -> None:
+        """The jobs still running when the drain ran out, queued again at once (another server, or this one's
+        next start, takes them), their run not counted against them."""
+        left = list(self._running)
+        if not left:
+            return
+        with self.registry.session() as session, session.begin():
+            session.execute(update(Job).where(Job.id.in_(left), Job.state == "running")
+                            .values(state="queued", progress=0.0, attempts=Job.attempts - 1, updated_at=now()))
+        log.warning("%d running job(s) handed back at the end of the drain", len(left),
+                    extra={"event": "handed_back", "jobs": left})
+        self._running.clear()
+
+    def cancel(self, job_id: str, token: Any) -> dict:
+        """Cancel a queued or running job (``DELETE /jobs/{id}``) for its owner or an admin: a queued one is never
+        run; a running one stops at its next progress step (:mod:`calib.service.worker`), its result never
+        written. Its record; :class:`Conflict` for a job that has ended."""
+        from .tokens import allows
+
+        with self.registry.session() as session, session.begin():
+            job = found(session, Job, job_id, "job")
+            if job.owner != token.id and not allows(token.role, "admin"):
+                raise Forbidden(f"job {job_id} was queued by another token: only it or an admin may cancel it")
+            if job.state in ENDED:
+                raise Conflict(f"job {job_id} has ended ({job.state}): there is nothing to cancel")
+            job.state, job.progress, job.updated_at = "cancelled", 1.0, now()
+            job.error = f"cancelled by token {token.id}"
+            record = job_record(job)
+        log.info("job %s cancelled", job_id, extra={"job": job_id, "event": "cancelled", "token": token.id})
+        return record
 
     def recover(self) -> None:
         """Jobs left ``running`` by a server that stopped: queued again, or failed after ``max_attempts``."""
@@ -253,7 +288,8 @@ class JobRunner:
                 return
             job, work = claimed
             try:
-                future = cast(concurrent.futures.Executor, self._executor).submit(*work)    # made by start()
+                future = cast(concurrent.futures.Executor, self._executor).submit(   # made by start()
+                    run_job, job.id, self._worker_url, *work)
             except concurrent.futures.BrokenExecutor:      # a worker died: a new pool, the job queued again
                 self._restart_pool()
                 self._requeue(job.id, "its worker process died")
@@ -392,7 +428,7 @@ class JobRunner:
     def _requeue(self, job_id: str, reason: str) -> None:
         with self.registry.session() as session, session.begin():
             job = cast(Job, session.get(Job, job_id))       # a job it ran: the service deletes no job's row
-            if job.state in ("succeeded", "failed"):         # another run of it ended it meanwhile
+            if job.state in ENDED:                            # another run of it ended it meanwhile
                 return
             if job.attempts >= self.max_attempts:
                 job.state, job.error, job.progress = "failed", f"{reason}, {job.attempts} times: not run again", 1.0

@@ -98,6 +98,19 @@ class Metrics:
         return generate_latest(self.registry), CONTENT_TYPE_LATEST
 
 
+def template(scope: Scope) -> str:
+    """The route a request matched, its parameters as ``{name}`` (``/api/v1/jobs/{job_id}``): a label of few
+    values; ``unmatched`` for a path no route has."""
+    if scope.get("route") is None:
+        return "unmatched"
+    path = str(scope.get("path", ""))
+    for name, value in sorted(scope.get("path_params", {}).items(), key=lambda kv: -len(str(kv[1]))):
+        text = str(value)
+        if text:
+            path = path.replace(f"/{text}", f"/{{{name}}}", 1)
+    return path
+
+
 class RequestLog:
     """The middleware: one log line and one latency sample per request, and its ``X-Request-ID``."""
 
@@ -128,7 +141,7 @@ class RequestLog:
             await self.app(scope, receive, sent)
         finally:
             latency = time.perf_counter() - start
-            route = getattr(scope.get("route"), "path", None) or "unmatched"
+            route = template(scope)
             if self.metrics is not None:
                 self.metrics.requests.labels(scope.get("method", ""), route, str(status)).observe(latency)
             self.log.info("%s %s %d", scope.get("method", ""), route, status,

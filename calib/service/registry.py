@@ -50,7 +50,8 @@ DATABASE_FILE = "registry.sqlite"
 ROLES = ("read", "calibrate", "admin")
 """Token roles, each allowed what the ones before it are: read GETs; calibrate also uploads and starts jobs;
 admin also manages tokens and deletes."""
-JOB_STATES = ("queued", "running", "succeeded", "failed")
+JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
+ENDED = ("succeeded", "failed", "cancelled")
 INSTRUMENT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 SHA256_HEX = re.compile(r"[0-9a-f]{64}")
 NAMING = {"ix": "ix_%(column_0_label)s", "uq": "uq_%(table_name)s_%(column_0_name)s",
@@ -330,4 +331,5 @@ class Registry:
 
 
 __all__ = ["Registry", "Token", "Instrument", "Capture", "Job", "Calibration", "Measurement", "ROLES", "JOB_STATES",
+           "ENDED",
            "check_instrument", "check_capture_id", "upgrade"]

@@ -96,12 +96,14 @@ class JobAccepted(BaseModel):
 
 
 class JobRecord(BaseModel):
-    """A job: its kind, state (queued, running, succeeded, failed), progress, result id or error, runs."""
+    """A job: its kind, state (queued, running, succeeded, failed, cancelled), progress, result id or error,
+    runs."""
 
-    id: str
+    id: str = Field(pattern=r"^[0-9a-f]{16}$")
     kind: str
-    state: str
-    progress: float
+    state: str = Field(json_schema_extra={"enum": ["queued", "running", "succeeded", "failed", "cancelled"]})
+    progress: float = Field(ge=0, le=1, description="the share done: the stages a worker has passed "
+                                                    "(loading, the reference phase, the search)")
     result: str | None
     error: str | None
     attempts: int
