@@ -391,3 +391,38 @@ def test_a_running_job_is_cancelled_and_its_worker_freed(tmp_path, small):
             job = c.get(f"{API}/jobs/{job_id}").json()
             assert job["state"] == "cancelled" and job["result"] is None, job
         assert c.delete(f"{API}/jobs/{follow}").status_code == 409
+
+
+def test_every_list_pages_by_cursor(tmp_path):
+    """Lists answer `limit` rows and a Link to the next page; following the cursors gives every row once, in
+    order, also when rows are added meanwhile; a cursor this server did not write is a 422."""
+    from calib.service.client import Client
+
+    place = Place(tmp_path / "data", None)
+    admin = new_token(place, "admin")
+    for i in range(6):
+        new_token(place, "read")
+    with serving(place, "--workers", "1") as server, server.client(admin) as c:
+        ids = []
+        for seed in range(5):
+            ids.append(upload(c, capture_bytes(tmp_path, 10 + seed, 0), instrument=f"lab-{seed % 3}").json()["id"])
+        for route, total in (("/captures", 5), ("/tokens", 7), ("/instruments", 3)):
+            seen, params = [], {"limit": 2}
+            while True:
+                r = c.get(f"{API}{route}", params=params)
+                assert r.status_code == 200 and len(r.json()) <= 2
+                seen += [row["id"] for row in r.json()]
+                if "x-next-cursor" not in r.headers:
+                    assert "link" not in r.headers
+                    break
+                assert r.headers["link"].endswith('; rel="next"') and "limit=2" in r.headers["link"]
+                params = {"limit": 2, "cursor": r.headers["x-next-cursor"]}
+                if route == "/captures" and len(seen) == 2:      # a newer row added meanwhile changes nothing
+                    upload(c, capture_bytes(tmp_path, 15, 0))
+            assert len(seen) == len(set(seen)) == total, (route, seen)
+        assert seen == sorted(seen)
+        newest_first = [row["id"] for row in c.get(f"{API}/captures", params={"limit": 1000}).json()]
+        assert newest_first[1:] == ids[::-1]
+        assert c.get(f"{API}/jobs", params={"cursor": "bm90LWEtY3Vyc29y"}).status_code == 422
+        with Client(server.url, token=admin) as client:
+            assert len(client.captures()) == 6 and len(client.instruments()) == 3

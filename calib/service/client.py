@@ -111,6 +111,22 @@ class Client:
 
     def _request(self, method: str, route: str, **kwargs: Any) -> Any:
         """The JSON answer of ``method route`` (under ``/api/v1``); a refusal or no answer as :class:`ServiceError`."""
+        return self._answer(method, route, **kwargs).json()
+
+    def _all(self, route: str, params: dict[str, str] | None = None) -> list[dict]:
+        """Every row of a list, page after page (its ``X-Next-Cursor``, :mod:`calib.service.pages`)."""
+        params = dict(params or {}, limit="1000")
+        rows: list[dict] = []
+        while True:
+            answer = self._answer("GET", route, params=params)
+            rows += answer.json()
+            cursor = answer.headers.get("x-next-cursor")
+            if not cursor:
+                return rows
+            params["cursor"] = cursor
+
+    def _answer(self, method: str, route: str, **kwargs: Any) -> Any:
+        """The answer of ``method route``; a refusal or no answer as :class:`ServiceError`."""
         httpx = _httpx()
         try:
             answer = self._http.request(method, route, **kwargs)
@@ -124,7 +140,7 @@ class Client:
             detail = _detail(answer)
             raise ServiceError(f"{method} {API}{route}: {answer.status_code} {detail}", status=answer.status_code,
                                detail=detail)
-        return answer.json()
+        return answer
 
     # -- captures -------------------------------------------------------------------------------------
 
@@ -154,7 +170,7 @@ class Client:
 
     def captures(self, instrument: str | None = None) -> list[dict]:
         """The stored captures (of ``instrument``), newest first."""
-        return self._request("GET", "/captures", params={} if instrument is None else {"instrument": instrument})
+        return self._all("/captures", {} if instrument is None else {"instrument": instrument})
 
     def capture(self, capture_id: str) -> dict:
         """A stored capture's record."""
@@ -237,11 +253,11 @@ class Client:
 
     def instruments(self) -> list[dict]:
         """Every instrument a capture was uploaded for, with its number of captures."""
-        return self._request("GET", "/instruments")
+        return self._all("/instruments")
 
     def calibrations(self, instrument: str) -> list[dict]:
         """The instrument's calibrations, newest first."""
-        return self._request("GET", f"/instruments/{_segment(instrument)}/calibrations")
+        return self._all(f"/instruments/{_segment(instrument)}/calibrations")
 
     def drift(self, instrument: str) -> dict:
         """The coefficient of the instrument's successful calibrations over time, with ``alert`` where one

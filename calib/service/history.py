@@ -20,6 +20,7 @@ from sqlalchemy import select
 
 from calib.core.errors import NotFound
 
+from .pages import Page, after_newest_first, cut
 from .registry import Calibration, Instrument, Measurement, Registry, check_instrument, found, iso
 
 ALERT_SIGMA = 3.0
@@ -57,6 +58,18 @@ def calibrations_of(registry: Registry, instrument: str, *, newest_first: bool =
             raise NotFound(f"no instrument {instrument!r}")
         rows = session.scalars(select(Calibration).where(Calibration.instrument == instrument).order_by(*order))
         return [calibration_record(row) for row in rows]
+
+
+def calibrations_page(registry: Registry, instrument: str, page: Page) -> tuple[list[dict], str | None]:
+    """A page of the calibrations of ``instrument``, newest first, and the cursor after it."""
+    check_instrument(instrument)
+    with registry.session() as session:
+        if session.get(Instrument, instrument) is None:
+            raise NotFound(f"no instrument {instrument!r}")
+        query = select(Calibration).where(Calibration.instrument == instrument)
+        rows = list(session.scalars(after_newest_first(query, Calibration.created_at, Calibration.id, page)))
+    kept, cursor = cut(rows, page, lambda row: (row.created_at, row.id))
+    return [calibration_record(row) for row in kept], cursor
 
 
 def drift(registry: Registry, instrument: str) -> dict:

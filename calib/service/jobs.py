@@ -38,6 +38,7 @@ from sqlalchemy import CursorResult, func, select, update
 from calib.core.errors import Conflict, Forbidden, InputError, NotFound, Overloaded
 from calib.core.fileio import dumps
 
+from .pages import Page, after_newest_first, cut
 from .registry import ENDED, JOB_STATES, Calibration, Capture, Job, Measurement, Registry, found, iso, new_id, now
 from .worker import ignore_sigterm, run_job
 
@@ -257,11 +258,15 @@ class JobRunner:
 
     def recent(self, limit: int = 50, state: str | None = None) -> list[dict]:
         """The records of the ``limit`` most recent jobs (in ``state``, if given), newest first."""
-        query = select(Job).order_by(Job.created_at.desc(), Job.id).limit(int(limit))
-        if state is not None:
-            query = query.where(Job.state == state)
+        return self.page(Page(limit=int(limit)), state)[0]
+
+    def page(self, page: Page, state: str | None = None) -> tuple[list[dict], str | None]:
+        """A page of the jobs (in ``state``, if given), newest first, and the cursor after it."""
+        query = select(Job) if state is None else select(Job).where(Job.state == state)
         with self.registry.session() as session:
-            return [job_record(job) for job in session.scalars(query)]
+            rows = list(session.scalars(after_newest_first(query, Job.created_at, Job.id, page)))
+        kept, cursor = cut(rows, page, lambda row: (row.created_at, row.id))
+        return [job_record(job) for job in kept], cursor
 
     # -- the dispatcher -----------------------------------------------------------------------------------
 

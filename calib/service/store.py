@@ -33,6 +33,7 @@ from calib.io.layout import MAX_SAMPLES
 from calib.io.reading import ReadingOptions
 
 from .decoding import Decoder
+from .pages import MAX_LIMIT, Page, after_newest_first, cut
 from .registry import Capture, Instrument, Registry, check_capture_id, check_instrument, now
 
 CAPTURES = "captures"
@@ -250,22 +251,31 @@ class CaptureStore:
         """The stored file of a capture (what a worker reads, with the record's ``reading``)."""
         return self.root / self.row(capture_id).path
 
-    def listed(self, instrument: str | None = None) -> list[dict]:
-        """The captures, of ``instrument`` if given, newest first."""
-        query = select(Capture).order_by(Capture.created_at.desc(), Capture.id)
+    def listed(self, instrument: str | None = None, page: Page | None = None) -> tuple[list[dict], str | None]:
+        """The captures, of ``instrument`` if given, newest first: a page of them (:mod:`calib.service.pages`)
+        and the cursor after it (``None``: the last)."""
+        page = page or Page(limit=MAX_LIMIT)
+        query = select(Capture)
         if instrument is not None:
             query = query.where(Capture.instrument == check_instrument(instrument))
         with self.registry.session() as session:
-            return [row.record() for row in session.scalars(query)]
+            rows = list(session.scalars(after_newest_first(query, Capture.created_at, Capture.id, page)))
+        kept, cursor = cut(rows, page, lambda row: (row.created_at, row.id))
+        return [row.record() for row in kept], cursor
 
-    def instruments(self) -> list[dict]:
+    def instruments(self, page: Page | None = None) -> tuple[list[dict], str | None]:
         """Every instrument, with its number of captures, in the order of their ids (code points: sorted here, as
-        an ORDER BY would follow the database's collation, which on PostgreSQL is often not SQLite's)."""
+        an ORDER BY would follow the database's collation, which on PostgreSQL is often not SQLite's): a page
+        and the cursor after it."""
+        page = page or Page(limit=MAX_LIMIT)
         query = (select(Instrument, func.count(Capture.id)).outerjoin(Capture, Capture.instrument == Instrument.id)
                  .group_by(Instrument.id, Instrument.created_at))
         with self.registry.session() as session:
             rows = sorted(session.execute(query), key=lambda row: row[0].id)
-            return [dict(row.record(), captures=count) for row, count in rows]
+            if page.after is not None:
+                rows = [row for row in rows if row[0].id > page.after[1]]
+            kept, cursor = cut(rows[: page.limit + 1], page, lambda row: (None, row[0].id))
+            return [dict(row.record(), captures=count) for row, count in kept], cursor
 
 
 __all__ = ["CaptureStore", "Upload", "sniff_format"]

@@ -19,6 +19,7 @@ from sqlalchemy import select
 
 from calib.core.errors import Conflict, InputError, NotFound, check_choice
 
+from .pages import Page, after_oldest_first, cut
 from .registry import RECORD_ID, ROLES, Registry, Token, new_id, now
 
 SCHEME = "hmac_sha256"
@@ -81,10 +82,17 @@ def authenticate(registry: Registry, token: str) -> Token | None:
     return row if usable and right else None
 
 
-def listed(registry: Registry) -> list[dict]:
+def listed(registry: Registry, page: Page | None = None) -> list[dict]:
     """Every token's record, oldest first (no secrets: the registry has none)."""
+    return listed_page(registry, page or Page(limit=10**9))[0]
+
+
+def listed_page(registry: Registry, page: Page) -> tuple[list[dict], str | None]:
+    """A page of the tokens' records, oldest first, and the cursor after it."""
     with registry.session() as session:
-        return [row.record() for row in session.scalars(select(Token).order_by(Token.created_at, Token.id))]
+        rows = list(session.scalars(after_oldest_first(select(Token), Token.created_at, Token.id, page)))
+    kept, cursor = cut(rows, page, lambda row: (row.created_at, row.id))
+    return [row.record() for row in kept], cursor
 
 
 def revoke(registry: Registry, token_id: str) -> dict:

@@ -6,13 +6,14 @@ the command line's own parser; :func:`capture_parameters` documents them in Open
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, Request, Response
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 
 from calib.core.errors import TooLarge
 from calib.io.reading import OPTIONS, ReadingOptions
 
 from ..deps import StoreDep, UploadLimit, require_role
+from ..pages import Page, linked, page_of
 from ..registry import check_instrument
 from ..schemas import AUTH_ERRORS, CaptureRecord, errors
 
@@ -72,10 +73,14 @@ async def upload_capture(request: Request, response: Response, instrument: Annot
 
 
 @router.get("/captures", response_model=list[CaptureRecord],
-            responses=errors({422: "a malformed instrument id"}))
-def list_captures(store: StoreDep, instrument: Annotated[str | None, Query()] = None) -> list[dict]:
-    """The stored captures (of `instrument`, if given), newest first."""
-    return store.listed(instrument)
+            responses=errors({422: "a malformed instrument id or cursor"}))
+def list_captures(store: StoreDep, request: Request, response: Response, page: Annotated[Page, Depends(page_of)],
+                  instrument: Annotated[str | None, Query()] = None) -> list[dict]:
+    """The stored captures (of `instrument`, if given), newest first; `limit` at a time (more: the `Link`
+    header's next page)."""
+    records, cursor = store.listed(instrument, page)
+    linked(request, response, page, cursor)
+    return records
 
 
 @router.get("/captures/{capture_id}", response_model=CaptureRecord,

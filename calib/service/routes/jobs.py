@@ -2,11 +2,12 @@
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Depends, Query, Request, Response
 
 from calib.core.errors import InputError
 
 from ..deps import Caller, RunnerDep, require_role
+from ..pages import Page, linked, page_of
 from ..registry import JOB_STATES
 from ..schemas import AUTH_ERRORS, JobRecord, errors
 
@@ -28,14 +29,17 @@ def cancel_job(job_id: str, runner: RunnerDep, token: Caller) -> dict:
 
 
 @router.get("/jobs", response_model=list[JobRecord],
-            responses=errors({422: "an unknown state, or a limit out of 1 to 1000"}))
-def list_jobs(runner: RunnerDep,
+            responses=errors({422: "an unknown state, a limit out of 1 to 1000, or a malformed cursor"}))
+def list_jobs(runner: RunnerDep, request: Request, response: Response, page: Annotated[Page, Depends(page_of)],
               state: Annotated[str | None, Query(json_schema_extra={"enum": list(JOB_STATES)})] = None,
-              limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> list[dict]:
-    """The most recent jobs (of `state`, if given), newest first."""
+              ) -> list[dict]:
+    """The most recent jobs (of `state`, if given), newest first; `limit` at a time (more: the `Link` header's
+    next page)."""
     if state is not None and state not in JOB_STATES:
         raise InputError(f"state must be one of {', '.join(JOB_STATES)}, got {state[:40]!r}")
-    return runner.recent(limit, state)
+    records, cursor = runner.page(page, state)
+    linked(request, response, page, cursor)
+    return records
 
 
 __all__ = ["router"]

@@ -1,17 +1,24 @@
 """``/tokens``: list, make and revoke the API's tokens (``admin``)."""
 
-from fastapi import APIRouter, Request, Response
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Request, Response
 
 from .. import tokens
 from ..deps import RegistryDep, require_role
+from ..pages import Page, linked, page_of
 from ..schemas import AUTH_ERRORS, NewToken, TokenRecord, TokenRequest, errors
 
 router = APIRouter(tags=["tokens"], dependencies=[require_role("admin")], responses=AUTH_ERRORS)
 
 
-@router.get("/tokens", response_model=list[TokenRecord])
-def list_tokens(registry: RegistryDep) -> list[dict]:
-    return tokens.listed(registry)
+@router.get("/tokens", response_model=list[TokenRecord], responses=errors({422: "a malformed cursor"}))
+def list_tokens(registry: RegistryDep, request: Request, response: Response,
+                page: Annotated[Page, Depends(page_of)]) -> list[dict]:
+    """The tokens, oldest first (no secrets); `limit` at a time (more: the `Link` header's next page)."""
+    records, cursor = tokens.listed_page(registry, page)
+    linked(request, response, page, cursor)
+    return records
 
 
 @router.post("/tokens", status_code=201, response_model=NewToken,
