@@ -74,14 +74,15 @@ class Server:
     """``calib serve`` in a subprocess on a free loopback port, on the registry of ``place`` (a data directory:
     its SQLite file)."""
 
-    def __init__(self, place: Place | Path, *options, session: bool = False):
+    def __init__(self, place: Place | Path, *options, session: bool = False, port: int | None = None):
+        self.port = port            # a fixed port (a restart where clients expect it), or a free one
         self.place = as_place(place)
         self.data_dir, self.options = self.place.data_dir, options
         self.session = session      # a process group of its own: signal() reaches its workers too
         self.proc = None
 
     def start(self) -> "Server":
-        port = free_port()
+        port = self.port or free_port()
         self.url = f"http://127.0.0.1:{port}"
         self.log = open(self.data_dir.parent / f"serve-{port}.log", "w+")
         self.proc = subprocess.Popen([sys.executable, "-m", "calib", "serve", "--host", "127.0.0.1", "--port",

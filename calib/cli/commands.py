@@ -439,7 +439,7 @@ def _serve(args: argparse.Namespace) -> int:
                              workers=args.workers, scheduler=args.scheduler, drain_s=args.drain_s,
                              max_samples=args.max_samples, decode_memory_mb=args.decode_memory_mb,
                              queue_per_token=args.queue_per_token, body_idle_s=args.body_idle_s,
-                             root_path=args.root_path, allowed_hosts=allowed_hosts(args))
+                             root_path=args.root_path, allowed_hosts=allowed_hosts(args), lease_s=args.lease_s)
     shown = app.state.registry.url if database else args.data_dir
     _said(f"calib serve: registry {shown}, listening on http://{args.host}:{args.port}{args.root_path}")
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning" if args.quiet else "info",

@@ -191,6 +191,9 @@ def _serve_options(p: argparse.ArgumentParser) -> None:
                    "JSON object each (request id, route, status, latency, token id; job lifecycle), or text")
     p.add_argument("--body-idle-s", type=float, default=30.0, help="how long a request's body may pause between "
                    "two chunks before it is answered 408 (s)")
+    p.add_argument("--lease-s", type=float, default=30.0, help="how long this server's hold on a running job lasts "
+                   "unless renewed: on a shared PostgreSQL registry another replica takes a dead server's jobs "
+                   "after it (s)")
     p.add_argument("--queue-per-token", type=_whole, default=100, metavar="N", help="jobs one token may have "
                    "queued or running; one more is refused with 429 and Retry-After")
 

@@ -482,16 +482,14 @@ class PrepareSettings:
             if value is None:
                 continue
             whole = name == "step"
+            kind = f"a whole number of {unit}" if whole else f"a number ({unit})"
             if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                    or (whole and not float(value).is_integer()):
-                raise InputError(f"{name} takes {'a whole number' if whole else 'a number'} ({unit}), "
-                                 f"got {str(value)[:60]!r}")
-            if not (low <= value <= high):
-                raise InputError(f"{name} must lie in {low:g} to {high:g} ({unit}), got {value!r}")
+                    or (whole and not float(value).is_integer()) or not (low <= value <= high):
+                raise InputError(f"{name} must be {kind} from {low:g} to {high:g}, got {str(value)[:60]!r}")
             object.__setattr__(self, name, int(value) if whole else float(value))
 
 
-PREPARE_RANGES = {"step": (1, 4096, "reference half cycles a resampled sample"),
+PREPARE_RANGES = {"step": (1, 4096, "half cycles (of the reference, a resampled sample)"),
                   "density": (1e-3, 1e3, "half cycles a sample"),
                   "fiber_range_m": (1e-6, 1e5, "m"), "target_range_m": (1e-6, 1e5, "m"),
                   "half_width_bins": (0.5, 1e7, "bins")}

@@ -32,7 +32,7 @@ from calib.io.layout import MAX_SAMPLES, check_limit
 
 from . import dashboard, docs
 from .decoding import MEMORY_MB, Decoder
-from .jobs import QUEUE_PER_TOKEN, JobRunner
+from .jobs import LEASE_S, QUEUE_PER_TOKEN, JobRunner
 from .limits import IDLE_S, BodyLimit, HostCheck
 from .observe import Metrics, RequestLog
 from .registry import Registry
@@ -128,7 +128,7 @@ def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None
                workers: int | None = None, scheduler: str | None = None, drain_s: float = 60.0,
                max_samples: int = MAX_SAMPLES, decode_memory_mb: float = MEMORY_MB,
                queue_per_token: int = QUEUE_PER_TOKEN, body_idle_s: float = IDLE_S, root_path: str = "",
-               allowed_hosts: tuple[str, ...] | None = None) -> FastAPI:
+               allowed_hosts: tuple[str, ...] | None = None, lease_s: float = LEASE_S) -> FastAPI:
     """The service's application on the registry of ``data_dir`` (migrated on opening).
 
     Parameters
@@ -151,6 +151,8 @@ def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None
         How long a body may pause between two chunks (:class:`calib.service.limits.BodyLimit`; then 408).
     root_path : str
         The path a proxy serves the API under (``/calib``): the schema, ``/docs`` and the dashboard use it.
+    lease_s : float
+        How long this server's hold on a running job lasts unless renewed (:class:`calib.service.jobs.JobRunner`).
     allowed_hosts : tuple of str, optional
         The ``Host`` headers answered (others get 400: a DNS-rebinding page cannot reach a loopback server);
         ``None``: any.
@@ -165,7 +167,7 @@ def create_app(data_dir: str | os.PathLike[str], database_url: str | None = None
     registry = Registry(data_dir, database_url)
     store = CaptureStore(registry, max_samples=check_limit(max_samples), decoder=Decoder(memory_mb=decode_memory_mb))
     runner = JobRunner(registry, store, workers=workers, scheduler=scheduler, drain_s=drain_s,
-                       queue_per_token=queue_per_token)
+                       queue_per_token=queue_per_token, lease_s=lease_s)
 
     @contextlib.asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:

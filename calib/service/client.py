@@ -14,9 +14,12 @@ from :meth:`Client.wait`. Needs httpx (``pip install 'fmcw-calib[service]'``).
 
 from __future__ import annotations
 
+import contextlib
 import os
+import random
 import time
-from collections.abc import Iterable
+import uuid
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import TYPE_CHECKING, Any
@@ -32,6 +35,15 @@ API = "/api/v1"
 TOKEN_VARIABLE = "CALIB_TOKEN"
 """The environment variable a token is read from when none is given (it then appears in no process list)."""
 FINISHED = ("succeeded", "failed", "cancelled")
+RETRIED = (429, 502, 503, 504)
+"""Answers a request is tried again after (:class:`Client`'s ``retries``)."""
+MAX_WAIT_S = 30.0
+"""The longest wait between two tries (s)."""
+
+
+def _keyed() -> dict[str, str]:
+    """The headers of a job request: a fresh ``Idempotency-Key``, the same for each of its tries."""
+    return {"Idempotency-Key": str(uuid.uuid4())}
 CHUNK_BYTES = 1 << 20
 
 
@@ -82,17 +94,24 @@ class Client:
         ``CALIB_TOKEN``.
     timeout : float
         Seconds each request may wait for the connection and for each read or write (s).
+    retries : int
+        How often a request that may be repeated is tried again, with exponential backoff (0.5, 1, 2, ... s with
+        jitter; a ``Retry-After`` is honoured, up to :data:`MAX_WAIT_S`), when no server answers (a replica
+        restarting) or one answers 429, 502, 503 or 504: reads, an upload (content-addressed: the same bytes are
+        the same capture) and job requests, which carry an ``Idempotency-Key`` so that a retry makes no second
+        job.
 
     A context manager: leaving it closes the connection (or call :meth:`close`).
     """
 
-    def __init__(self, url: str, token: str | None = None, *, timeout: float = 60.0) -> None:
+    def __init__(self, url: str, token: str | None = None, *, timeout: float = 60.0, retries: int = 4) -> None:
         token = token or os.environ.get(TOKEN_VARIABLE)
         if not token:
             raise InputError(f"no token: give one (calib token create makes it) or set {TOKEN_VARIABLE}")
         if not url.startswith(("http://", "https://")):
             raise InputError(f"the server's URL must start with http:// or https://, got {url[:80]!r}")
         self.url = url.rstrip("/")
+        self.retries = max(0, int(retries))
         self._http: httpx.Client = _httpx().Client(base_url=self.url + API, timeout=timeout,
                                                    headers={"Authorization": f"Bearer {token}"})
 
@@ -108,6 +127,16 @@ class Client:
     def close(self) -> None:
         """Close the connection (what leaving the context manager does)."""
         self._http.close()
+
+    @staticmethod
+    def _pause(attempt: int, retry_after: str | None) -> None:
+        """Wait before try ``attempt + 2``: the server's ``Retry-After`` (seconds), else 0.5 s doubled each try,
+        with jitter; at most :data:`MAX_WAIT_S`."""
+        try:
+            wait = float(retry_after) if retry_after is not None else 0.5 * 2**attempt * (0.5 + random.random())
+        except ValueError:
+            wait = 0.5 * 2**attempt
+        time.sleep(min(max(wait, 0.0), MAX_WAIT_S))
 
     def _request(self, method: str, route: str, **kwargs: Any) -> Any:
         """The JSON answer of ``method route`` (under ``/api/v1``); a refusal or no answer as :class:`ServiceError`."""
@@ -125,17 +154,32 @@ class Client:
                 return rows
             params["cursor"] = cursor
 
-    def _answer(self, method: str, route: str, **kwargs: Any) -> Any:
-        """The answer of ``method route``; a refusal or no answer as :class:`ServiceError`."""
+    def _answer(self, method: str, route: str, *, body: Callable[[], Any] | None = None, **kwargs: Any) -> Any:
+        """The answer of ``method route``, tried again as :attr:`retries` says; a refusal or no answer as
+        :class:`ServiceError`. ``body()`` makes the request's content afresh for each try (a file's chunks)."""
         httpx = _httpx()
-        try:
-            answer = self._http.request(method, route, **kwargs)
-        except httpx.TimeoutException as exc:
-            raise ServiceError(f"the service at {self.url} did not answer {method} {API}{route} in time "
-                               f"({type(exc).__name__})") from None
-        except httpx.TransportError as exc:
-            raise ServiceError(f"no calibration service answers at {self.url} ({type(exc).__name__}: {exc})") \
-                from None
+        for attempt in range(self.retries + 1):
+            last = attempt == self.retries
+            try:
+                with contextlib.ExitStack() as stack:
+                    content = {"content": stack.enter_context(body())} if body is not None else {}
+                    answer = self._http.request(method, route, **kwargs, **content)
+            except httpx.TimeoutException as exc:
+                if not last and not isinstance(exc, httpx.ReadTimeout):
+                    self._pause(attempt, None)
+                    continue
+                raise ServiceError(f"the service at {self.url} did not answer {method} {API}{route} in time "
+                                   f"({type(exc).__name__})") from None
+            except httpx.TransportError as exc:
+                if not last:
+                    self._pause(attempt, None)
+                    continue
+                raise ServiceError(f"no calibration service answers at {self.url} ({type(exc).__name__}: {exc})") \
+                    from None
+            if answer.status_code in RETRIED and not last:
+                self._pause(attempt, answer.headers.get("retry-after"))
+                continue
+            break
         if answer.status_code >= 400:
             detail = _detail(answer)
             raise ServiceError(f"{method} {API}{route}: {answer.status_code} {detail}", status=answer.status_code,
@@ -163,10 +207,14 @@ class Client:
         if isinstance(source, (bytes, bytearray, memoryview)):
             return self._request("POST", "/captures", params=params, content=bytes(source), headers=headers)
         path = Path(source)
-        with open(path, "rb") as fh:
-            headers["Content-Length"] = str(path.stat().st_size)    # a body over the limit is refused at once
-            chunks = iter(lambda: fh.read(CHUNK_BYTES), b"")
-            return self._request("POST", "/captures", params=params, content=chunks, headers=headers)
+        headers["Content-Length"] = str(path.stat().st_size)    # a body over the limit is refused at once
+
+        @contextlib.contextmanager
+        def chunks() -> Iterator[Iterator[bytes]]:               # the file read afresh for each try
+            with open(path, "rb") as fh:
+                yield iter(lambda: fh.read(CHUNK_BYTES), b"")
+
+        return self._answer("POST", "/captures", params=params, body=chunks, headers=headers).json()
 
     def captures(self, instrument: str | None = None) -> list[dict]:
         """The stored captures (of ``instrument``), newest first."""
@@ -192,17 +240,17 @@ class Client:
             checked before the job exists.
         """
         return self._request("POST", "/calibrations", json={"capture": capture_id, "method": method,
-                                                            "options": options})["job"]
+                                                            "options": options}, headers=_keyed())["job"]
 
     def calibrate_joint(self, capture_ids: Iterable[str], **options: Any) -> str:
         """Start one calibration over several captures of one instrument: the job's id."""
         return self._request("POST", "/calibrations", json={"captures": list(capture_ids), "joint": True,
-                                                            "options": options})["job"]
+                                                            "options": options}, headers=_keyed())["job"]
 
     def measure(self, capture_id: str, calibration_id: str) -> str:
         """Start measuring a stored capture with a stored calibration of its instrument: the job's id."""
         return self._request("POST", "/measurements", json={"capture": capture_id,
-                                                            "calibration": calibration_id})["job"]
+                                                            "calibration": calibration_id}, headers=_keyed())["job"]
 
     def job(self, job_id: str) -> dict:
         """A job's record: ``state`` (queued, running, succeeded, failed), ``progress``, ``result``, ``error``."""

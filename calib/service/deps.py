@@ -7,7 +7,7 @@ to a router or a route, refuses a request without a good token (401) or with a r
 
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, params
+from fastapi import Depends, Header, HTTPException, Request, params
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from . import tokens
@@ -67,6 +67,9 @@ def caller(request: Request, credentials: Annotated[HTTPAuthorizationCredentials
 
 
 Caller = Annotated[Token, Depends(caller)]
+IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=128,
+                                               description="a key of the request: a retry with the same key (from "
+                                                           "the same token) answers the job the first made")]
 
 
 def require_role(role: str) -> params.Depends:
@@ -82,5 +85,5 @@ def require_role(role: str) -> params.Depends:
     return Depends(check)
 
 
-__all__ = ["Caller", "RegistryDep", "RunnerDep", "StoreDep", "UploadLimit", "Version", "bearer", "caller",
-           "registry_of", "require_role", "runner_of", "store_of", "upload_limit_of", "version_of"]
+__all__ = ["Caller", "IdempotencyKey", "RegistryDep", "RunnerDep", "StoreDep", "UploadLimit", "Version", "bearer",
+           "caller", "registry_of", "require_role", "runner_of", "store_of", "upload_limit_of", "version_of"]

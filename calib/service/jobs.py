@@ -7,33 +7,41 @@ transaction) or ``failed`` (with the reason). The work is the batch layer's own
 calibration and measurement as ``calib batch`` and the command line), on a process pool of spawned workers or
 on a Dask cluster (``--scheduler``).
 
-One server process runs a registry's jobs (at its start it queues again whatever was left running, which
-a second server on the same database would take for its own); a job that is run twice all the same ends
-once: the first run to finish writes its result, a later one finds it ended and writes nothing.
+Any number of servers may share one registry on PostgreSQL (replicas; SQLite stays the one-process default).
+A server claims the oldest takeable job with ``SELECT ... FOR UPDATE SKIP LOCKED`` and a conditional update,
+and holds it by a lease (:data:`LEASE_S`) that it renews while the job runs; a job whose lease runs out (its
+server died) is taken by the next server that claims work. Server deaths and stops are counted as the job's
+``interruptions``, never held against it; only its own failures (its worker process died,
+:data:`MAX_ATTEMPTS` times) fail it. A job run twice all the same ends once: its result row and its
+``succeeded`` are one transaction, conditional on the job not having ended, so the first run to finish writes
+its result and a later one writes nothing.
 
-Nothing is lost when the server stops: queued jobs stay queued in the registry; a graceful stop (SIGTERM)
-lets running jobs finish for up to ``drain_s`` seconds; whatever was running when the server died (a crash,
-SIGKILL, a drain that ran out) is queued again when it starts, up to :data:`MAX_ATTEMPTS` runs in all, then
-``failed`` with the reason. A job's result row and its ``succeeded`` are one transaction, so a job that is
-run again never leaves two results.
+On SIGTERM a server takes no new job and lets its running ones finish for up to ``drain_s`` seconds (its
+workers ignore the signal, which systemd sends the whole group); what is still running then is handed back,
+queued, for another server or the next start. On SQLite, a start queues again at once whatever was left
+running (the registry is one process's).
 
-``progress`` is coarse: 0 while queued, :data:`STARTED` once a worker has the job, 1 when it is done.
+``progress`` comes from the worker's stages (:mod:`calib.service.worker`): 0 while queued, :data:`STARTED`
+once a worker has the job, then loading, the reference phase and the search, 1 when it is done.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import datetime as dt
 import json
 import logging
 import multiprocessing
 import os
+import re
 import threading
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from sqlalchemy import CursorResult, func, select, update
+from sqlalchemy import CursorResult, and_, func, or_, select, update
+from sqlalchemy.exc import IntegrityError
 
 from calib.core.errors import Conflict, Forbidden, InputError, NotFound, Overloaded
 from calib.core.fileio import dumps
@@ -44,7 +52,12 @@ from .worker import ignore_sigterm, run_job
 
 KINDS = ("calibration", "joint", "measurement")
 MAX_ATTEMPTS = 3
-"""Runs a job gets in all: one that was running when the server died this many times is failed."""
+"""A job's own failures (its worker process died) that fail it; its server's deaths are not counted here."""
+MAX_INTERRUPTIONS = 20
+"""Runs a job may lose to its servers' deaths before it is failed (a job that takes every server down with it)."""
+LEASE_S = 30.0
+"""How long a server's hold on a running job lasts unless renewed (``--lease-s``); it is renewed every third of
+that, so another server takes the job of a dead one within this long (plus a poll)."""
 QUEUE_PER_TOKEN = 100
 """A token's jobs queued or running at most (``--queue-per-token``): one more is a 429."""
 MAX_ERROR = 2000
@@ -102,12 +115,17 @@ class JobRunner:
 
     def __init__(self, registry: Registry, store: CaptureStore, *, workers: int | None = None,
                  scheduler: str | None = None, max_attempts: int = MAX_ATTEMPTS, drain_s: float = 60.0,
-                 queue_per_token: int = QUEUE_PER_TOKEN) -> None:
+                 queue_per_token: int = QUEUE_PER_TOKEN, lease_s: float = LEASE_S) -> None:
         if workers is not None and workers < 1:
             raise InputError(f"--workers must be at least 1, got {workers}")
         if queue_per_token < 1:
             raise InputError(f"--queue-per-token must be at least 1, got {queue_per_token}")
         self.queue_per_token = int(queue_per_token)
+        if not 1 <= lease_s <= 3600:
+            raise InputError(f"--lease-s must lie in 1 to 3600 s, got {lease_s}")
+        self.lease_s = float(lease_s)
+        self.instance = new_id()                   # this server's name on its leases
+        self._renewed = 0.0
         self.registry, self.store = registry, store
         self._worker_url = registry.engine.url.render_as_string(hide_password=False)  # workers write progress
         self.workers = int(workers or os.cpu_count() or 1)
@@ -173,8 +191,10 @@ class JobRunner:
         if not left:
             return
         with self.registry.session() as session, session.begin():
-            session.execute(update(Job).where(Job.id.in_(left), Job.state == "running")
-                            .values(state="queued", progress=0.0, attempts=Job.attempts - 1, updated_at=now()))
+            session.execute(update(Job).where(Job.id.in_(left), Job.state == "running",
+                                              Job.lease_owner == self.instance)
+                            .values(state="queued", progress=0.0, updated_at=now(), lease_owner=None,
+                                    lease_until=None, interruptions=Job.interruptions + 1))
         log.warning("%d running job(s) handed back at the end of the drain", len(left),
                     extra={"event": "handed_back", "jobs": left})
         self._running.clear()
@@ -198,18 +218,20 @@ class JobRunner:
         return record
 
     def recover(self) -> None:
-        """Jobs left ``running`` by a server that stopped: queued again, or failed after ``max_attempts``."""
+        """Jobs left ``running`` when the registry is this server's alone (SQLite: one process): queued again at
+        once, the run counted as an interruption, never as the job's failure. On a shared database nothing is
+        touched here: a job whose lease runs out (its server died) is taken by whichever server claims it next
+        (:meth:`_claim_one`), this one included."""
+        if self.registry.engine.dialect.name != "sqlite":
+            return
         with self.registry.session() as session, session.begin():
-            stamp = now()
-            session.execute(update(Job).where(Job.state == "running", Job.attempts >= self.max_attempts)
-                            .values(state="failed", updated_at=stamp, progress=1.0,
-                                    error=f"interrupted {self.max_attempts} times (the server stopped while it "
-                                          "ran): not run again"))
             moved = cast(CursorResult[Any], session.execute(
-                update(Job).where(Job.state == "running").values(state="queued", progress=0.0, updated_at=stamp))
+                update(Job).where(Job.state == "running")
+                .values(state="queued", progress=0.0, updated_at=now(), lease_owner=None, lease_until=None,
+                        interruptions=Job.interruptions + 1))
             ).rowcount
         if moved:
-            log.warning("%d interrupted job(s) queued again", moved)
+            log.warning("%d interrupted job(s) queued again", moved, extra={"event": "recovered", "jobs": moved})
 
     def counts(self) -> dict[str, int]:
         """The registry's jobs by state (every state, 0 where none): the metrics' gauges."""
@@ -228,28 +250,55 @@ class JobRunner:
 
     # -- accepting and reporting --------------------------------------------------------------------------
 
-    def submit(self, kind: str, payload: dict, instrument: str, owner: str | None = None) -> dict:
+    def submit(self, kind: str, payload: dict, instrument: str, owner: str | None = None,
+               key: str | None = None) -> dict:
         """Accept a job (its row, ``queued``): what :meth:`record` gives for it. ``owner``: the token that
         queues it, whose unfinished jobs may number at most :attr:`queue_per_token`
-        (:class:`calib.core.errors.Overloaded`, a 429, beyond)."""
+        (:class:`calib.core.errors.Overloaded`, a 429, beyond). ``key``: the request's ``Idempotency-Key``: the
+        same key from the same token again is the job it made (a client's retry makes no second job); with
+        another request, :class:`Conflict`."""
         if kind not in KINDS:
             raise InputError(f"unknown job kind {kind!r}")
+        body = dumps(dict(payload, instrument=instrument))
+        if key is not None:
+            check_key(key)
+            earlier = self._keyed(owner, key, kind, body)
+            if earlier is not None:
+                return earlier
         stamp = now()
-        job = Job(id=new_id(), kind=kind, owner=owner, state="queued", progress=0.0, attempts=0,
-                  payload=dumps(dict(payload, instrument=instrument)), created_at=stamp, updated_at=stamp)
-        with self.registry.session() as session, session.begin():
-            if owner is not None:
-                waiting = session.scalar(select(func.count()).select_from(Job).where(
-                    Job.owner == owner, Job.state.in_(("queued", "running"))))
-                if (waiting or 0) >= self.queue_per_token:
-                    raise Overloaded(f"this token has {waiting} jobs queued or running, its limit "
-                                     f"(the server's --queue-per-token {self.queue_per_token}): wait for some to end",
-                                     retry_after_s=max(5.0, 2.0 * (waiting or 0) / max(self.capacity, 1)))
-            session.add(job)
+        job = Job(id=new_id(), kind=kind, owner=owner, idempotency_key=key, state="queued", progress=0.0,
+                  attempts=0, interruptions=0, failures=0, payload=body, created_at=stamp, updated_at=stamp)
+        try:
+            with self.registry.session() as session, session.begin():
+                if owner is not None:
+                    waiting = session.scalar(select(func.count()).select_from(Job).where(
+                        Job.owner == owner, Job.state.in_(("queued", "running"))))
+                    if (waiting or 0) >= self.queue_per_token:
+                        raise Overloaded(f"this token has {waiting} jobs queued or running, its limit (the server's "
+                                         f"--queue-per-token {self.queue_per_token}): wait for some to end",
+                                         retry_after_s=max(5.0, 2.0 * (waiting or 0) / max(self.capacity, 1)))
+                session.add(job)
+        except IntegrityError:                       # the same key at the same moment: the other request's job
+            earlier = self._keyed(owner, key, kind, body) if key is not None else None
+            if earlier is None:
+                raise
+            return earlier
         log.info("job %s queued", job.id, extra={"job": job.id, "kind": kind, "event": "queued", "token": owner,
                                                  "instrument": instrument})
         self._wake.set()
         return job_record(job)
+
+    def _keyed(self, owner: str | None, key: str, kind: str, body: str) -> dict | None:
+        """The job an earlier request with this ``Idempotency-Key`` made, if any; :class:`Conflict` if that request
+        was another."""
+        with self.registry.session() as session:
+            earlier = session.scalars(select(Job).where(Job.owner == owner, Job.idempotency_key == key)).first()
+        if earlier is None:
+            return None
+        if earlier.kind != kind or json.loads(earlier.payload) != json.loads(body):
+            raise Conflict(f"Idempotency-Key {key!r} was used for another request (job {earlier.id}): a key names "
+                           "one request; use a new key for a new one")
+        return job_record(earlier)
 
     def record(self, job_id: str) -> dict:
         """A job's record (:func:`job_record`); :class:`NotFound` if there is no such job."""
@@ -270,10 +319,22 @@ class JobRunner:
 
     # -- the dispatcher -----------------------------------------------------------------------------------
 
+    def _renew(self) -> None:
+        """This server's leases on its running jobs, renewed (every third of :attr:`lease_s`)."""
+        if not self._running or time.monotonic() - self._renewed < self.lease_s / 3:
+            return
+        stamp = now()
+        with self.registry.session() as session, session.begin():
+            session.execute(update(Job).where(Job.id.in_(list(self._running)), Job.state == "running",
+                                              Job.lease_owner == self.instance)
+                            .values(lease_until=stamp + dt.timedelta(seconds=self.lease_s)))
+        self._renewed = time.monotonic()
+
     def _loop(self) -> None:
         deadline = None
         while True:
             try:
+                self._renew()
                 self._collect()
                 if self._stopping.is_set():
                     deadline = deadline or time.monotonic() + self.drain_s
@@ -303,7 +364,7 @@ class JobRunner:
             self._running[job.id] = future
             self._started[job.id] = (time.monotonic(), job.kind)
             log.info("job %s started", job.id, extra={"job": job.id, "kind": job.kind, "event": "started",
-                                                      "attempt": job.attempts + 1})
+                                                      "attempt": job.attempts})      # the claim's, updated
 
     def _restart_pool(self) -> None:
         """A new worker pool after one of its workers died (counted in the metrics)."""
@@ -313,17 +374,33 @@ class JobRunner:
         self._executor = self._pool()
 
     def _claim_one(self) -> tuple[Job, tuple[Any, ...]] | None:
+        """The oldest job this server may run: queued, or running under a lease that ran out (its server died:
+        an interruption, not a failure), locked with ``FOR UPDATE SKIP LOCKED`` where the database has it, and
+        taken by a conditional update (of two servers, one gets it); then held by this server's lease."""
+        stamp = now()
         with self.registry.session() as session, session.begin():
-            job = session.scalars(select(Job).where(Job.state == "queued")
-                                  .order_by(Job.created_at, Job.id).limit(1)).first()
+            takeable = or_(Job.state == "queued", and_(Job.state == "running", Job.lease_until < stamp))
+            job = session.scalars(select(Job).where(takeable).order_by(Job.created_at, Job.id).limit(1)
+                                  .with_for_update(skip_locked=True)).first()
             if job is None:
                 return None
+            lost, previous = job.state == "running", job.lease_owner
+            if lost and job.interruptions + 1 >= MAX_INTERRUPTIONS:
+                session.execute(update(Job).where(Job.id == job.id).values(
+                    state="failed", progress=1.0, updated_at=stamp, lease_owner=None, lease_until=None,
+                    error=f"its server stopped while it ran {MAX_INTERRUPTIONS} times: not run again"))
+                return self._claim_one()
             taken = cast(CursorResult[Any], session.execute(
-                update(Job).where(Job.id == job.id, Job.state == "queued")
-                .values(state="running", attempts=Job.attempts + 1, progress=STARTED, updated_at=now()))
+                update(Job).where(Job.id == job.id, Job.state == job.state, takeable)
+                .values(state="running", attempts=Job.attempts + 1, progress=STARTED, updated_at=stamp,
+                        lease_owner=self.instance, lease_until=stamp + dt.timedelta(seconds=self.lease_s),
+                        interruptions=Job.interruptions + int(lost)))
             ).rowcount
         if taken != 1:                               # another server took it
             return self._claim_one()
+        if lost:
+            log.warning("job %s taken over: its server's lease ran out", job.id,
+                        extra={"job": job.id, "event": "taken_over", "from": previous})
         try:
             work = self._work(job)
         except InputError as exc:                    # its capture or calibration is gone: failed, said why
@@ -418,7 +495,7 @@ class JobRunner:
                 self._requeue(job_id, "its worker process died")
                 continue
             except Exception as exc:                  # a Dask worker lost, a cancelled future
-                self._requeue(job_id, f"{type(exc).__name__}: {exc}")
+                self._requeue(job_id, f"{type(exc).__name__}: {exc}", failure=False)
                 continue
             state = "failed" if "error" in row else "succeeded"
             if self.metrics is not None:
@@ -430,16 +507,22 @@ class JobRunner:
             else:
                 self._finish(job_id, row=row)
 
-    def _requeue(self, job_id: str, reason: str) -> None:
+    def _requeue(self, job_id: str, reason: str, *, failure: bool = True) -> None:
+        """A run that ended without a row: queued again. ``failure``: the job's own (its worker died), of which
+        :attr:`max_attempts` fail it; else an interruption (a Dask worker lost), never held against it."""
         with self.registry.session() as session, session.begin():
             job = cast(Job, session.get(Job, job_id))       # a job it ran: the service deletes no job's row
-            if job.state in ENDED:                            # another run of it ended it meanwhile
+            if job.state in ENDED or job.lease_owner not in (None, self.instance):   # ended, or another's now
                 return
-            if job.attempts >= self.max_attempts:
-                job.state, job.error, job.progress = "failed", f"{reason}, {job.attempts} times: not run again", 1.0
+            if failure:
+                job.failures += 1
+            else:
+                job.interruptions += 1
+            if job.failures >= self.max_attempts:
+                job.state, job.error, job.progress = "failed", f"{reason}, {job.failures} times: not run again", 1.0
             else:
                 job.state, job.progress = "queued", 0.0
-            job.updated_at = now()
+            job.lease_owner, job.lease_until, job.updated_at = None, None, now()
         self._wake.set()
 
     def _finish(self, job_id: str, *, row: dict | None = None, error: str | None = None) -> None:
@@ -471,10 +554,23 @@ class JobRunner:
                                         record=dumps(kept), created_at=stamp))
 
 
+IDEMPOTENCY_KEY = re.compile(r"[A-Za-z0-9._:-]{1,128}")
+
+
+def check_key(key: str) -> str:
+    """An ``Idempotency-Key``: 1 to 128 letters, digits, ``.``, ``_``, ``:``, ``-`` (a UUID is one)."""
+    if not IDEMPOTENCY_KEY.fullmatch(key):
+        raise InputError(f"Idempotency-Key {key[:40]!r} is not 1 to 128 letters, digits, '.', '_', ':' or '-' "
+                         "(a UUID will do)")
+    return key
+
+
 def job_record(job: Job) -> dict:
-    """What the API answers of a job: its columns but the payload, its instrument taken from it, ISO times."""
+    """What the API answers of a job: its columns but the payload and the lease, its instrument taken from it,
+    ISO times."""
     return {"id": job.id, "kind": job.kind, "state": job.state, "progress": job.progress, "result": job.result,
-            "error": job.error, "attempts": job.attempts, "instrument": json.loads(job.payload).get("instrument"),
+            "error": job.error, "attempts": job.attempts, "interruptions": job.interruptions or 0,
+            "failures": job.failures or 0, "instrument": json.loads(job.payload).get("instrument"),
             "created_at": iso(job.created_at), "updated_at": iso(job.updated_at)}
 
 

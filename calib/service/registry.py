@@ -197,13 +197,24 @@ class Job(Base):
     __tablename__ = "jobs"
     __table_args__ = (CheckConstraint(f"state IN ({', '.join(map(repr, JOB_STATES))})", name="state"),
                       Index("ix_jobs_state_created_at", "state", "created_at"),
-                      Index("ix_jobs_owner_state", "owner", "state"))
+                      Index("ix_jobs_owner_state", "owner", "state"),
+                      Index("ix_jobs_owner_idempotency_key", "owner", "idempotency_key", unique=True))
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     kind: Mapped[str] = mapped_column(String(32))
     owner: Mapped[str | None] = mapped_column(String(32))
     """The id of the token that queued the job (a token's queue is bounded:
     :data:`calib.service.jobs.QUEUE_PER_TOKEN`)."""
+    idempotency_key: Mapped[str | None] = mapped_column(String(128))
+    """The ``Idempotency-Key`` of the request that made it: the same key from the same token is the same job."""
+    lease_owner: Mapped[str | None] = mapped_column(String(32))
+    """The server (its instance id) whose lease holds the running job."""
+    lease_until: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+    """When the lease runs out unless renewed: then another server takes the job."""
+    interruptions: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    """Runs lost to a server's death or stop (never a reason to fail the job)."""
+    failures: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    """Runs whose worker process died (the job's own failures: :data:`calib.service.jobs.MAX_ATTEMPTS` fail it)."""
     state: Mapped[str] = mapped_column(String(16), default="queued")
     progress: Mapped[float] = mapped_column(Double, default=0.0)
     attempts: Mapped[int] = mapped_column(Integer, default=0)

@@ -66,10 +66,11 @@ class TokenRequest(BaseModel):
 
 
 class Health(BaseModel):
-    """The server and its registry answer, and the tool's version."""
+    """The server and its registry answer, and the tool's version (``/readyz``: this server's instance id too)."""
 
     status: str
     version: str
+    instance: str | None = Field(None, description="the name this server's leases carry (/readyz)")
 
 
 class CalibrationRequest(BaseModel):
@@ -106,7 +107,9 @@ class JobRecord(BaseModel):
                                                     "(loading, the reference phase, the search)")
     result: str | None
     error: str | None
-    attempts: int
+    attempts: int = Field(description="runs started")
+    interruptions: int = Field(0, description="runs lost to a server's death or stop (never held against it)")
+    failures: int = Field(0, description="runs whose worker process died (3 fail the job)")
     instrument: str | None
     created_at: str
     updated_at: str

@@ -5,7 +5,7 @@ from fastapi import APIRouter, Request, Response
 from calib.core.errors import InputError
 
 from .. import history
-from ..deps import Caller, RegistryDep, RunnerDep, StoreDep, require_role
+from ..deps import Caller, IdempotencyKey, RegistryDep, RunnerDep, StoreDep, require_role
 from ..jobs import check_calibration_options
 from ..schemas import AUTH_ERRORS, CalibrationRecord, CalibrationRequest, JobAccepted, errors
 
@@ -19,7 +19,8 @@ router = APIRouter(tags=["calibrations"], dependencies=[require_role("read")], r
                                        "calibration of one capture or of several instruments)",
                                   429: "the token's queue of jobs is full (Retry-After says when to try again)"})})
 def start_calibration(request: CalibrationRequest, store: StoreDep, runner: RunnerDep, token: Caller,
-                      response: Response, http: Request) -> dict:
+                      response: Response, http: Request,
+                      idempotency_key: IdempotencyKey = None) -> dict:
     """Calibrate a stored capture (or several of one instrument jointly): a job; its result is a
     calibration record (`GET /calibrations/{id}`): every key of `calib calibrate --json`."""
     if request.joint:
@@ -34,7 +35,8 @@ def start_calibration(request: CalibrationRequest, store: StoreDep, runner: Runn
                              f"{', '.join(instruments)}")
         options = check_calibration_options(request.method, request.options, joint=True)
         payload = {"captures": request.captures, "joint": True, "options": options}
-        job = runner.submit("joint", payload, instrument=instruments[0], owner=token.id)
+        job = runner.submit("joint", payload, instrument=instruments[0], owner=token.id,
+                        key=idempotency_key)
     else:
         if request.capture is None or request.captures is not None:
             raise InputError("a calibration takes 'capture': a capture id (several: 'captures' with "
@@ -42,7 +44,8 @@ def start_calibration(request: CalibrationRequest, store: StoreDep, runner: Runn
         row = store.row(request.capture)
         options = check_calibration_options(request.method, request.options)
         job = runner.submit("calibration", {"capture": row.id, "options": options}, instrument=row.instrument,
-                            owner=token.id)
+                            owner=token.id,
+                        key=idempotency_key)
     response.headers["Location"] = f"{http.app.root_path}/api/v1/jobs/{job['id']}"
     return {"job": job["id"]}
 

@@ -22,7 +22,8 @@ def healthz(registry: RegistryDep, version: Version) -> dict:
 @router.get("/readyz", response_model=Health, responses={503: {"model": Health, "description": "not ready: why"}})
 def readyz(registry: RegistryDep, runner: RunnerDep, version: Version) -> Response:
     """`ready` when the database answers, the job dispatcher runs and the server is not draining (a load
-    balancer sends work here); 503 with the reason otherwise."""
+    balancer sends work here), with this server's `instance` (the name on its jobs' leases); 503 with the
+    reason otherwise."""
     try:
         with registry.engine.connect() as connection:
             connection.execute(text("SELECT 1"))
@@ -32,7 +33,7 @@ def readyz(registry: RegistryDep, runner: RunnerDep, version: Version) -> Respon
     problem = runner.not_ready()
     if problem:
         return JSONResponse({"status": f"not ready: {problem}", "version": version}, status_code=503)
-    return JSONResponse({"status": "ready", "version": version})
+    return JSONResponse({"status": "ready", "version": version, "instance": runner.instance})
 
 
 @router.get("/metrics", include_in_schema=False)

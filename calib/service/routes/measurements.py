@@ -6,7 +6,7 @@ from fastapi import APIRouter, Request, Response
 from calib.core.errors import InputError
 
 from .. import history
-from ..deps import Caller, RegistryDep, RunnerDep, StoreDep, require_role
+from ..deps import Caller, IdempotencyKey, RegistryDep, RunnerDep, StoreDep, require_role
 from ..registry import Calibration, found
 from ..schemas import AUTH_ERRORS, JobAccepted, MeasurementRecord, MeasurementRequest, errors
 
@@ -19,7 +19,8 @@ router = APIRouter(tags=["measurements"], dependencies=[require_role("read")], r
                         **errors({422: "a malformed capture id, or a calibration of another instrument",
                                   429: "the token's queue of jobs is full (Retry-After says when to try again)"})})
 def start_measurement(request: MeasurementRequest, store: StoreDep, runner: RunnerDep,
-                      registry: RegistryDep, token: Caller, response: Response, http: Request) -> dict:
+                      registry: RegistryDep, token: Caller, response: Response, http: Request,
+                      idempotency_key: IdempotencyKey = None) -> dict:
     """Measure a stored capture with a stored calibration of its instrument (no search): a job; its result
     is a measurement record (`GET /measurements/{id}`)."""
     row = store.row(request.capture)
@@ -29,7 +30,8 @@ def start_measurement(request: MeasurementRequest, store: StoreDep, runner: Runn
         raise InputError(f"calibration {calibration.id} is of instrument {calibration.instrument!r}, the capture "
                          f"of {row.instrument!r}: a coefficient belongs to its instrument")
     job = runner.submit("measurement", {"capture": row.id, "calibration": calibration.id},
-                        instrument=row.instrument, owner=token.id)
+                        instrument=row.instrument, owner=token.id,
+                        key=idempotency_key)
     response.headers["Location"] = f"{http.app.root_path}/api/v1/jobs/{job['id']}"
     return {"job": job["id"]}
 
