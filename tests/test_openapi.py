@@ -55,7 +55,7 @@ def schema_of(response: dict) -> dict | None:
 
 def test_every_operation_has_its_functions_name_as_id_and_a_tag(schema: dict) -> None:
     ops = operations(schema)
-    assert set(ops) == set(route_functions()) and len(ops) == 15
+    assert set(ops) == set(route_functions()) and len(ops) == 16
     for key, op in ops.items():
         assert op["operationId"] == route_functions()[key], key
         assert op["operationId"].isidentifier() and not keyword.iskeyword(op["operationId"]), key

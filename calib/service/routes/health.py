@@ -11,7 +11,7 @@ from ..schemas import Health
 router = APIRouter(tags=["health"])
 
 
-@router.get("/healthz", response_model=Health)
+@router.get("/healthz", response_model=Health, response_model_exclude_none=True)
 def healthz(registry: RegistryDep, version: Version) -> dict:
     """`ok` and the installed version, once the database has answered a query: the process is alive."""
     with registry.engine.connect() as connection:
