@@ -7,9 +7,23 @@ FastAPI's own validation of a route's parameters and body included (:func:`calib
 """
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Annotated, Any
 
+from fastapi import Path, Query
 from pydantic import BaseModel, ConfigDict, Field
+
+INSTRUMENT_PATTERN = r"^(?!.*\.\.)[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+"""An instrument id in the schema (:func:`calib.service.registry.check_instrument` is the check)."""
+RECORD_PATTERN = r"^[0-9a-f]{16}$"
+CAPTURE_PATTERN = r"^[0-9a-f]{64}$"
+
+InstrumentQuery = Annotated[str, Query(json_schema_extra={"pattern": INSTRUMENT_PATTERN},
+                                       description="an instrument id: 1 to 64 letters, digits, '.', '_', '-'")]
+InstrumentPath = Annotated[str, Path(json_schema_extra={"pattern": INSTRUMENT_PATTERN},
+                                     description="an instrument id")]
+RecordId = Annotated[str, Path(json_schema_extra={"pattern": RECORD_PATTERN}, description="16 hex digits")]
+CaptureId = Annotated[str, Path(json_schema_extra={"pattern": CAPTURE_PATTERN},
+                                description="the capture's sha256, 64 hex digits")]
 
 
 class ErrorDetail(BaseModel):

@@ -7,7 +7,7 @@ from calib.core.errors import InputError
 from .. import history
 from ..deps import Caller, IdempotencyKey, RegistryDep, RunnerDep, StoreDep, require_role
 from ..jobs import check_calibration_options
-from ..schemas import AUTH_ERRORS, CalibrationRecord, CalibrationRequest, JobAccepted, errors
+from ..schemas import AUTH_ERRORS, CalibrationRecord, CalibrationRequest, JobAccepted, RecordId, errors
 
 router = APIRouter(tags=["calibrations"], dependencies=[require_role("read")], responses=AUTH_ERRORS)
 
@@ -53,7 +53,7 @@ def start_calibration(request: CalibrationRequest, store: StoreDep, runner: Runn
 @router.get("/calibrations/{calibration_id}", response_model=None,
             responses={200: {"model": CalibrationRecord, "description": "the calibration record"},
                        **errors({404: "no such calibration"})})
-def get_calibration(calibration_id: str, registry: RegistryDep) -> dict:
+def get_calibration(calibration_id: RecordId, registry: RegistryDep) -> dict:
     return history.get_calibration(registry, calibration_id)
 
 

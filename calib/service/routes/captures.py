@@ -6,7 +6,7 @@ the command line's own parser; :func:`capture_parameters` documents them in Open
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
+from fastapi import APIRouter, Depends, HTTPException, Request, Response
 from starlette.concurrency import run_in_threadpool
 
 from calib.core.errors import TooLarge
@@ -15,7 +15,7 @@ from calib.io.reading import OPTIONS, ReadingOptions
 from ..deps import StoreDep, UploadLimit, require_role
 from ..pages import Page, linked, page_of
 from ..registry import check_instrument
-from ..schemas import AUTH_ERRORS, CaptureRecord, errors
+from ..schemas import AUTH_ERRORS, CaptureId, CaptureRecord, InstrumentQuery, errors
 
 OCTET_STREAM = "application/octet-stream"
 
@@ -51,7 +51,7 @@ def capture_parameters() -> list[dict[str, Any]]:
     description="Store a capture file, sent as the body. Query parameters besides `instrument`: the "
                 "command line's mapping options, named as its flags without the dashes "
                 "(`format` is found from npz, HDF5 and MATLAB bytes; CSV and raw need it said).")
-async def upload_capture(request: Request, response: Response, instrument: Annotated[str, Query()],
+async def upload_capture(request: Request, response: Response, instrument: InstrumentQuery,
                          store: StoreDep, max_bytes: UploadLimit) -> dict:
     check_instrument(instrument)
     options = ReadingOptions.from_query(request.query_params.multi_items())
@@ -75,7 +75,7 @@ async def upload_capture(request: Request, response: Response, instrument: Annot
 @router.get("/captures", response_model=list[CaptureRecord],
             responses=errors({422: "a malformed instrument id or cursor"}))
 def list_captures(store: StoreDep, request: Request, response: Response, page: Annotated[Page, Depends(page_of)],
-                  instrument: Annotated[str | None, Query()] = None) -> list[dict]:
+                  instrument: InstrumentQuery | None = None) -> list[dict]:
     """The stored captures (of `instrument`, if given), newest first; `limit` at a time (more: the `Link`
     header's next page)."""
     records, cursor = store.listed(instrument, page)
@@ -85,7 +85,7 @@ def list_captures(store: StoreDep, request: Request, response: Response, page: A
 
 @router.get("/captures/{capture_id}", response_model=CaptureRecord,
             responses=errors({404: "no such capture", 422: "a capture id that is no sha256 (64 hex digits)"}))
-def get_capture(capture_id: str, store: StoreDep) -> dict:
+def get_capture(capture_id: CaptureId, store: StoreDep) -> dict:
     return store.get(capture_id)
 
 

@@ -7,7 +7,7 @@ from fastapi import APIRouter, Depends, Request, Response
 from .. import history
 from ..deps import RegistryDep, StoreDep, require_role
 from ..pages import Page, linked, page_of
-from ..schemas import AUTH_ERRORS, CalibrationRecord, Drift, InstrumentRecord, errors
+from ..schemas import AUTH_ERRORS, CalibrationRecord, Drift, InstrumentPath, InstrumentRecord, errors
 
 router = APIRouter(tags=["instruments"], dependencies=[require_role("read")], responses=AUTH_ERRORS)
 
@@ -26,7 +26,7 @@ def list_instruments(store: StoreDep, request: Request, response: Response,
 
 @router.get("/instruments/{instrument}/calibrations", response_model=None,
             responses={200: {"model": list[CalibrationRecord], "description": "the calibration records"}, **UNKNOWN})
-def instrument_calibrations(instrument: str, registry: RegistryDep, request: Request, response: Response,
+def instrument_calibrations(instrument: InstrumentPath, registry: RegistryDep, request: Request, response: Response,
                             page: Annotated[Page, Depends(page_of)]) -> list[dict]:
     """The instrument's calibrations, newest first; `limit` at a time (more: the `Link` header's next page)."""
     records, cursor = history.calibrations_page(registry, instrument, page)
@@ -36,7 +36,7 @@ def instrument_calibrations(instrument: str, registry: RegistryDep, request: Req
 
 @router.get("/instruments/{instrument}/drift", response_model=None,
             responses={200: {"model": Drift, "description": "the drift series"}, **UNKNOWN})
-def instrument_drift(instrument: str, registry: RegistryDep) -> dict:
+def instrument_drift(instrument: InstrumentPath, registry: RegistryDep) -> dict:
     """The coefficient of the instrument's successful calibrations over time, with `alert` where one
     differs from the one before by more than 3 combined standard deviations."""
     return history.drift(registry, instrument)

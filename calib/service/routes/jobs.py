@@ -9,20 +9,20 @@ from calib.core.errors import InputError
 from ..deps import Caller, RunnerDep, require_role
 from ..pages import Page, linked, page_of
 from ..registry import JOB_STATES
-from ..schemas import AUTH_ERRORS, JobRecord, errors
+from ..schemas import AUTH_ERRORS, JobRecord, RecordId, errors
 
 router = APIRouter(tags=["jobs"], dependencies=[require_role("read")], responses=AUTH_ERRORS)
 
 
 @router.get("/jobs/{job_id}", response_model=JobRecord, responses=errors({404: "no such job"}))
-def get_job(job_id: str, runner: RunnerDep) -> dict:
+def get_job(job_id: RecordId, runner: RunnerDep) -> dict:
     return runner.record(job_id)
 
 
 @router.delete("/jobs/{job_id}", response_model=JobRecord, dependencies=[require_role("calibrate")],
                responses=errors({404: "no such job", 403: "another token's job (an admin may cancel any)",
                                  409: "a job that has ended"}))
-def cancel_job(job_id: str, runner: RunnerDep, token: Caller) -> dict:
+def cancel_job(job_id: RecordId, runner: RunnerDep, token: Caller) -> dict:
     """Cancel a queued or running job: a queued one never runs; a running one stops at its next stage, and its
     result is never written. Its record, `cancelled`."""
     return runner.cancel(job_id, token)

@@ -8,7 +8,7 @@ from calib.core.errors import InputError
 from .. import history
 from ..deps import Caller, IdempotencyKey, RegistryDep, RunnerDep, StoreDep, require_role
 from ..registry import Calibration, found
-from ..schemas import AUTH_ERRORS, JobAccepted, MeasurementRecord, MeasurementRequest, errors
+from ..schemas import AUTH_ERRORS, JobAccepted, MeasurementRecord, MeasurementRequest, RecordId, errors
 
 router = APIRouter(tags=["measurements"], dependencies=[require_role("read")], responses=AUTH_ERRORS)
 
@@ -39,7 +39,7 @@ def start_measurement(request: MeasurementRequest, store: StoreDep, runner: Runn
 @router.get("/measurements/{measurement_id}", response_model=None,
             responses={200: {"model": MeasurementRecord, "description": "the measurement record"},
                        **errors({404: "no such measurement"})})
-def get_measurement(measurement_id: str, registry: RegistryDep) -> dict:
+def get_measurement(measurement_id: RecordId, registry: RegistryDep) -> dict:
     return history.get_measurement(registry, measurement_id)
 
 

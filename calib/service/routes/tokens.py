@@ -7,7 +7,7 @@ from fastapi import APIRouter, Depends, Request, Response
 from .. import tokens
 from ..deps import RegistryDep, require_role
 from ..pages import Page, linked, page_of
-from ..schemas import AUTH_ERRORS, NewToken, TokenRecord, TokenRequest, errors
+from ..schemas import AUTH_ERRORS, NewToken, RecordId, TokenRecord, TokenRequest, errors
 
 router = APIRouter(tags=["tokens"], dependencies=[require_role("admin")], responses=AUTH_ERRORS)
 
@@ -34,7 +34,7 @@ def create_token(request: TokenRequest, registry: RegistryDep, response: Respons
 
 @router.delete("/tokens/{token_id}", response_model=TokenRecord,
                responses=errors({404: "no such token", 409: "a token revoked already"}))
-def revoke_token(token_id: str, registry: RegistryDep) -> dict:
+def revoke_token(token_id: RecordId, registry: RegistryDep) -> dict:
     return tokens.revoke(registry, token_id)
 
 
