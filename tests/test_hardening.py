@@ -364,6 +364,7 @@ def test_the_server_is_operable(tmp_path, small):
     assert any(line.get("request_id") == "bench-42" for line in requests)
     secret = admin.partition(".")[2]
     assert all(secret not in json.dumps(line) for line in lines)
+    assert "leaked" not in (tmp_path / f"serve-{server.url.rsplit(':', 1)[1]}.log").read_text()   # SIGTERM, clean
 
 
 def test_a_running_job_is_cancelled_and_its_worker_freed(tmp_path, small):
@@ -391,6 +392,26 @@ def test_a_running_job_is_cancelled_and_its_worker_freed(tmp_path, small):
             job = c.get(f"{API}/jobs/{job_id}").json()
             assert job["state"] == "cancelled" and job["result"] is None, job
         assert c.delete(f"{API}/jobs/{follow}").status_code == 409
+
+
+def test_the_registry_url_comes_from_the_environment(tmp_path, monkeypatch):
+    """CALIB_DATABASE_URL, or the first line of the file CALIB_DATABASE_URL_FILE names, is the registry when
+    --database is not given (a password then never shows in the process list)."""
+    from serving import cli
+
+    url = f"sqlite:///{tmp_path / 'elsewhere.sqlite'}"
+    monkeypatch.setenv("CALIB_DATABASE_URL", url)
+    status, out, err = cli("token", "create", "--data-dir", str(tmp_path / "data"), "--name", "env", "--role", "read")
+    assert status == 0, err
+    assert (tmp_path / "elsewhere.sqlite").exists() and not (tmp_path / "data" / "registry.sqlite").exists()
+    monkeypatch.delenv("CALIB_DATABASE_URL")
+    (tmp_path / "url").write_text(url + "\n")
+    monkeypatch.setenv("CALIB_DATABASE_URL_FILE", str(tmp_path / "url"))
+    status, out, err = cli("token", "list", "--data-dir", str(tmp_path / "data"))
+    assert status == 0 and "env" in out, err
+    monkeypatch.setenv("CALIB_DATABASE_URL_FILE", str(tmp_path / "missing"))
+    status, out, err = cli("token", "list", "--data-dir", str(tmp_path / "data"))
+    assert status == 2 and "CALIB_DATABASE_URL_FILE" in err
 
 
 def test_every_list_pages_by_cursor(tmp_path):

@@ -169,7 +169,7 @@ class JobRunner:
 
     def stop(self) -> None:
         """Stop taking jobs; wait up to ``drain_s`` for the running ones (their results are kept); what is
-        still running after that stays ``running`` in the registry and is queued again at the next start."""
+        still running after that is handed back, queued (:meth:`_hand_back`)."""
         self._stopping.set()
         self._wake.set()
         if self._thread is not None:
@@ -177,11 +177,14 @@ class JobRunner:
         if self._dask is not None:
             self._dask.close()
         elif self._executor is not None:
-            # workers still running a job past the drain would hold the exit: end them (they ignore SIGTERM:
-            # SIGKILL); Python 3.11's pool has no public way
-            for process in list(getattr(self._executor, "_processes", {}).values()):
-                process.kill()
-            self._executor.shutdown(wait=False, cancel_futures=True)
+            if self._running:
+                # workers still running a job past the drain would hold the exit: end them (they ignore
+                # SIGTERM: SIGKILL); Python 3.11's pool has no public way
+                for process in list(getattr(self._executor, "_processes", {}).values()):
+                    process.kill()
+                self._executor.shutdown(wait=False, cancel_futures=True)
+            else:               # idle workers: a clean exit (the pool's semaphores released, none leaked)
+                self._executor.shutdown(wait=True)
         self._hand_back()
 
     def _hand_back(self) -> None:
