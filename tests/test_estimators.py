@@ -193,19 +193,20 @@ def test_uncertainties_are_honest_over_seeds(noisy_scene):
 @pytest.mark.slow
 @pytest.mark.parametrize("snr_db, first_seed", [(0.0, 5000), (20.0, 7000)])
 def test_default_settings_are_honest(snr_db, first_seed):
-    """100 seeds, default settings (the clock, the order and the noise from the data) and each clock forced:
-    the truth inside the stated one-sigma interval of the distance in 55-80 % of them, and the mean stated
-    std within 0.7-1.5 of the RMS error.
+    """100 seeds, default settings (the order and the noise from the data) with each clock forced: the truth
+    inside the stated one-sigma interval of the distance in 55-80 % of them, and the mean stated std within
+    0.7-1.5 of the RMS error. The clock the data choose (no clock forced) is held to the same over 60 seeds a
+    row by tests/test_order.py's grid, which this test no longer repeats (CI's time).
 
     The two orders' distances are averaged (calib.calibration.order.OrderTest.averaged): with Akaike's weights
     (calib.calibration.order.AVERAGE_PENALTY = 2) these seeds gave 0.82 at 0 dB; with Burnham and Anderson's
     eq. 4.9 as it stands (the second model's spread counted too) 0.80 and 0.81 (the end-face clock)."""
     scene = small_table1(noise=Noise(measurement_snr_db=snr_db))
-    runs = {name: [] for name in ("default", "synthetic", "end-face")}
+    runs = {name: [] for name in ("synthetic", "end-face")}
     for seed in range(100):
         prepared = calib.prepare(calib.simulate(scene, rng=first_seed + seed))
         for name in runs:
-            p = prepared if name == "default" else prepared.with_clock(name)
+            p = prepared.with_clock(name)
             r = calibrate_prepared(p)
             runs[name].append((r.distance_m - 6.5, r.distance_std_m, r.coefficient - scene.coefficient,
                                r.coefficient_std, r.order))
