@@ -447,3 +447,63 @@ def test_every_list_pages_by_cursor(tmp_path):
         assert c.get(f"{API}/jobs", params={"cursor": "bm90LWEtY3Vyc29y"}).status_code == 422
         with Client(server.url, token=admin) as client:
             assert len(client.captures()) == 6 and len(client.instruments()) == 3
+
+
+def test_headers_that_declare_no_numbers_or_huge_text_are_refused_before_reading(tmp_path):
+    """A channel of text, and an npz `metadata` member declaring a 2 GB string (its bytes never written: a
+    header alone), are refused from their headers: the reader never reaches the missing bytes."""
+    import calib
+
+    refs = np.arange(64.0)
+    np.savez(tmp_path / "text.npz", reference=refs.astype(str), measurement=refs, fs=1e6, reference_delay_s=1e-7)
+    with pytest.raises(calib.InputError, match="real numeric"):
+        calib.load_capture(tmp_path / "text.npz")
+    path = tmp_path / "meta.npz"
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, value in (("reference", refs), ("measurement", refs), ("fs", np.float64(1e6)),
+                            ("reference_delay_s", np.float64(1e-7))):
+            with archive.open(f"{name}.npy", "w") as member:
+                np.lib.format.write_array(member, value)
+        with archive.open("metadata.npy", "w") as member:
+            np.lib.format.write_array_header_1_0(member, {"descr": "<U500000000", "fortran_order": False,
+                                                          "shape": ()})
+    with pytest.raises(calib.InputError, match="not one JSON text of at most"):
+        calib.load_capture(path)
+
+
+def test_progress_listeners_are_per_thread():
+    """A Dask worker runs jobs in threads of one process: each job's reporter hears its own thread's steps."""
+    import threading
+
+    from calib.core.progress import listening, progress
+
+    heard = {"a": [], "b": []}
+    ready = threading.Barrier(2)
+
+    def job(name):
+        with listening(lambda label, fraction: heard[name].append(label)):
+            ready.wait()
+            with progress(2, f"step of {name}") as bar:
+                bar.update()
+
+    threads = [threading.Thread(target=job, args=(n,)) for n in heard]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert set(heard["a"]) == {"step of a"} and set(heard["b"]) == {"step of b"}
+
+
+def test_a_cursor_without_a_time_zone_is_a_422_and_loopback_names_always_answer(tmp_path):
+    import base64
+
+    place = Place(tmp_path / "data", None)
+    token = new_token(place, "read")
+    with serving(place, "--workers", "1", "--allowed-host", "calib.lab") as server, server.client(token) as c:
+        for text in ("2026-01-01T00:00:00|abc", "0001-01-01T00:00:00+01:00|abc"):
+            cursor = base64.urlsafe_b64encode(text.encode()).decode().rstrip("=")
+            r = c.get(f"{API}/jobs", params={"cursor": cursor})
+            assert r.status_code == 422 and "cursor" in r.json()["detail"], (text, r.status_code, r.text)
+        assert c.get("/readyz").status_code == 200                         # Host: 127.0.0.1, a health check's
+        assert c.get("/readyz", headers={"Host": "calib.lab"}).status_code == 200
+        assert c.get("/readyz", headers={"Host": "evil.example"}).status_code == 400

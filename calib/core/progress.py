@@ -13,24 +13,31 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterable, Iterator, Sized
 from typing import Any, TypeVar, cast
 
 _T = TypeVar("_T")
 _state = {"quiet": False, "verbose": False}
-_listeners: list[Callable[[str, float], None]] = []
+_local = threading.local()      # each thread its own listeners: a Dask worker runs several jobs in threads
+
+
+def _listeners() -> list[Callable[[str, float], None]]:
+    if not hasattr(_local, "listeners"):
+        _local.listeners = []
+    return cast("list[Callable[[str, float], None]]", _local.listeners)
 
 
 @contextlib.contextmanager
 def listening(listener: Callable[[str, float], None]) -> Iterator[None]:
     """Call ``listener(label, fraction)`` as every :func:`progress` step inside moves (its label, and the share of
     its steps done: 0 when it starts), drawn or not: a service's worker reports its job's stages with it. An
-    exception the listener raises ends the step (a job cancelled)."""
-    _listeners.append(listener)
+    exception the listener raises ends the step (a job cancelled). The listener hears this thread's steps only."""
+    _listeners().append(listener)
     try:
         yield
     finally:
-        _listeners.remove(listener)
+        _listeners().remove(listener)
 
 
 class _Told:
@@ -42,7 +49,7 @@ class _Told:
     def update(self, n: int = 1) -> None:
         self._bar.update(n)
         self._done += n
-        for listener in list(_listeners):
+        for listener in list(_listeners()):
             listener(self._label, min(1.0, self._done / self._total))
 
     def __getattr__(self, name: str) -> Any:
@@ -109,8 +116,8 @@ def progress(total: int, label: str) -> Iterator[Any]:
     bar = tqdm(total=max(1, int(total)), desc=label, file=sys.stderr, disable=not enabled(), leave=False,
                delay=DELAY_S, **_screen())
     try:
-        if _listeners:
-            for listener in list(_listeners):
+        if _listeners():
+            for listener in list(_listeners()):
                 listener(label, 0.0)
             yield _Told(bar, label, max(1, int(total)))
         else:

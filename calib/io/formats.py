@@ -227,8 +227,10 @@ def _npz_contents(path: Path, max_samples: int = MAX_SAMPLES) -> Iterator[tuple[
                 continue
             shape, dtype = _npy_header(archive, info)
             if key == "metadata":
-                if dtype.kind not in "SU" or int(np.prod(shape, dtype=np.int64)) > 1:
-                    raise InputError(f"its metadata member is {shape} {dtype}, not one JSON text")
+                if dtype.kind not in "SU" or int(np.prod(shape, dtype=np.int64)) > 1 \
+                        or dtype.itemsize > 4 * MAX_METADATA_CHARACTERS:
+                    raise InputError(f"its metadata member is {shape} {dtype}, not one JSON text of at most "
+                                     f"{MAX_METADATA_CHARACTERS:,} characters")
                 metadata = str(_npy_member(archive, info))
                 continue
             entries[key] = Entry(key, shape, str(dtype),
@@ -340,6 +342,9 @@ def _hdf5_contents(path: Path, max_samples: int = MAX_SAMPLES, *,
                 return
             path_ = "/" + name
             if isinstance(obj, h5py.Dataset):
+                if obj.external or obj.is_virtual:
+                    raise InputError(f"dataset {path_} keeps its values in other files (external or virtual "
+                                     "storage), which are never read: store them in the file itself")
                 if matlab and name == "metadata":
                     if obj.size > MAX_METADATA_CHARACTERS:
                         raise InputError(f"its metadata is {obj.size:,} characters, over "

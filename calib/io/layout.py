@@ -236,6 +236,8 @@ class Contents:
             if entry.size != 1:
                 raise InputError(f"{entry.path} {entry.shape} holds {entry.size} values; {name!r} must be one "
                                  "number (map another with the option)")
+            if np.dtype(entry.dtype).itemsize > SCALAR_BYTES:
+                raise InputError(f"{entry.line()}: {name!r} must be one number, not a {entry.dtype} value")
             found.append((entry.read(), entry.path))
         owners = list(above) + list(near)
         for owner in dict.fromkeys(owners):
@@ -308,6 +310,24 @@ def check_limit(max_samples: Any) -> int:
     return int(max_samples)
 
 
+ARRAY_CHANNELS = 8
+"""An array of channels (``--channels-in``) holds at most this many channels of ``max_samples``."""
+SCALAR_BYTES = 4096
+"""The widest value a scalar's dataset may have (a number, or its text)."""
+
+
+def check_numbers(entry: Entry) -> None:
+    """Refuse a channel's dataset that does not hold plain numbers (integers, floats; 8 bytes at most each):
+    text, records or objects would decode to anything."""
+    try:
+        dtype = np.dtype(entry.dtype)
+    except TypeError:
+        raise InputError(f"{entry.line()}: its values are not numbers") from None
+    if dtype.kind not in "iuf" or dtype.itemsize > 8 or dtype.subdtype is not None:
+        raise InputError(f"{entry.line()}: a channel holds real numeric values (integers or floats), not "
+                         f"{entry.dtype}")
+
+
 def check_samples(count: int, max_samples: int, what: str) -> None:
     """Refuse a channel of ``count`` samples over ``max_samples`` (``what`` names where it is), before it is
     decoded."""
@@ -347,9 +367,13 @@ def channels_of(contents: Contents, layout: Layout,
         if len(entry.shape) != 2:
             raise InputError(f"{entry.line()}: --channels-in needs a 2-D array, (N, channels) or (channels, N)")
         check_samples(max(entry.shape), max_samples, entry.line())
+        check_numbers(entry)
         if min(entry.shape) > MAX_CHANNELS:
             raise InputError(f"{entry.line()}: {min(entry.shape)} channels, over {MAX_CHANNELS}: not one capture's "
                              "array of channels")
+        if entry.size > ARRAY_CHANNELS * max_samples:
+            raise TooLarge(f"{entry.line()}: {entry.size:,} values, over {ARRAY_CHANNELS} channels of --max-samples "
+                           f"{max_samples:,}: refused before decoding")
         data = np.asarray(entry.read())
         by_rows = data.shape[0] < data.shape[1]
         count = min(data.shape)
@@ -376,6 +400,7 @@ def channels_of(contents: Contents, layout: Layout,
             raise InputError(f"{entry.line()} is not one channel; for an array of channels use --channels-in "
                              f"{entry.path}")
         check_samples(entry.size, max_samples, entry.line())
+        check_numbers(entry)
         out[name] = np.asarray(entry.read()).reshape(-1)
         sources[name] = entry.path
         paths.append(entry.path)
@@ -415,4 +440,5 @@ def describe(record: dict[str, str]) -> str:
     return ", ".join(f"{k} <- {v}" for k, v in record.items())
 
 
-__all__ = ["MAX_SAMPLES", "Layout", "Contents", "Entry", "check_limit", "check_samples", "resolve", "describe"]
+__all__ = ["MAX_SAMPLES", "Layout", "Contents", "Entry", "check_limit", "check_numbers", "check_samples", "resolve",
+           "describe"]

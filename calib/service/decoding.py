@@ -18,10 +18,14 @@ import os
 import threading
 from typing import Any
 
-from calib.core.errors import InputError, TooLarge
+from calib.core.errors import InputError, Overloaded, TooLarge
 
 MEMORY_MB = 2048
 """A decoding worker's memory beyond its start (MiB): the paper's 2 s at 8 MHz are 256 MiB as float64."""
+TIMEOUT_S = 300.0
+"""The longest an upload's reading may take (s); its worker is ended after that."""
+WAITING_PER_WORKER = 4
+"""Uploads read or waiting per decoding worker; one more is 429 (the API's threads stay free)."""
 
 
 def _limit_memory(memory_bytes: int) -> None:
@@ -51,16 +55,20 @@ def decode(path: str, layout_record: dict[str, Any], scalars: dict[str, Any], ma
     except MemoryError:
         return {"error": "decoding it needs more memory than the server's decoding limit (--decode-memory-mb)",
                 "status": 413}
+    except Exception as exc:        # a reader's own error (h5py's RuntimeError, scipy's MatReadError): unreadable
+        return {"error": f"not a readable capture ({type(exc).__name__}: {str(exc)[:300]})", "status": 422}
     return {"samples": capture.n_samples, "fs": capture.fs, "reference_delay_s": capture.reference_delay_s}
 
 
 class Decoder:
     """Spawned, memory-limited workers that read uploads (:func:`decode`)."""
 
-    def __init__(self, *, workers: int = 1, memory_mb: float = MEMORY_MB) -> None:
+    def __init__(self, *, workers: int = 2, memory_mb: float = MEMORY_MB, timeout_s: float = TIMEOUT_S) -> None:
         if not memory_mb > 0:
             raise InputError(f"--decode-memory-mb must be > 0, got {memory_mb}")
         self.workers, self.memory_bytes = max(1, int(workers)), int(memory_mb * 2**20)
+        self.timeout_s = float(timeout_s)
+        self._slots = threading.BoundedSemaphore(WAITING_PER_WORKER * self.workers)
         self._lock = threading.Lock()
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
 
@@ -76,19 +84,37 @@ class Decoder:
              max_samples: int) -> dict[str, Any]:
         """What :func:`decode` gives for the file, read on a worker; :class:`TooLarge` or :class:`InputError`
         with the reader's message for a file that does not read within the limits."""
-        pool = self._executor()
+        if not self._slots.acquire(blocking=False):
+            raise Overloaded(f"{WAITING_PER_WORKER * self.workers} uploads are being read already: try again "
+                             "shortly", retry_after_s=5)
         try:
-            out = pool.submit(decode, str(path), layout_record, dict(scalars), int(max_samples)).result()
-        except concurrent.futures.BrokenExecutor:
-            with self._lock:
-                if self._pool is pool:
-                    self._pool = None
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise TooLarge("the upload's decoding worker died (over its memory limit, --decode-memory-mb "
-                           f"{self.memory_bytes // 2**20}, or a crash in a reader): nothing was stored") from None
+            pool = self._executor()
+            future = pool.submit(decode, str(path), layout_record, dict(scalars), int(max_samples))
+            try:
+                out = future.result(timeout=self.timeout_s)
+            except concurrent.futures.TimeoutError:
+                self._discard(pool, kill=True)
+                raise TooLarge(f"reading the upload took longer than {self.timeout_s:g} s: nothing was stored") \
+                    from None
+            except concurrent.futures.BrokenExecutor:
+                self._discard(pool)
+                raise TooLarge("the upload's decoding worker died (over its memory limit, --decode-memory-mb "
+                               f"{self.memory_bytes // 2**20}, or a crash in a reader): nothing was stored") from None
+        finally:
+            self._slots.release()
         if "error" in out:
             raise (TooLarge if out["status"] == 413 else InputError)(out["error"])
         return out
+
+    def _discard(self, pool: concurrent.futures.ProcessPoolExecutor, *, kill: bool = False) -> None:
+        """A broken or stuck pool dropped (a new one is made for the next upload); ``kill``: its workers ended."""
+        with self._lock:
+            if self._pool is pool:
+                self._pool = None
+        if kill:
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.kill()
+        pool.shutdown(wait=False, cancel_futures=True)
 
     def close(self) -> None:
         """End the workers."""

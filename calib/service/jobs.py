@@ -40,14 +40,14 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from sqlalchemy import CursorResult, and_, func, or_, select, update
+from sqlalchemy import CursorResult, and_, func, or_, select, true, update
 from sqlalchemy.exc import IntegrityError
 
 from calib.core.errors import Conflict, Forbidden, InputError, NotFound, Overloaded
 from calib.core.fileio import dumps
 
 from .pages import Page, after_newest_first, cut
-from .registry import ENDED, JOB_STATES, Calibration, Capture, Job, Measurement, Registry, found, iso, new_id, now
+from .registry import JOB_STATES, Calibration, Capture, Job, Measurement, Registry, Token, found, iso, new_id, now
 from .worker import ignore_sigterm, run_job
 
 KINDS = ("calibration", "joint", "measurement")
@@ -127,7 +127,9 @@ class JobRunner:
         self.instance = new_id()                   # this server's name on its leases
         self._renewed = 0.0
         self.registry, self.store = registry, store
-        self._worker_url = registry.engine.url.render_as_string(hide_password=False)  # workers write progress
+        # workers write progress with it; a Dask task's arguments pass through its scheduler (and its logs), so
+        # they carry the URL without its password, which a Dask worker takes from its own environment
+        self._worker_url = registry.engine.url.render_as_string(hide_password=scheduler is not None)
         self.workers = int(workers or os.cpu_count() or 1)
         self.capacity = self.workers
         self.scheduler = scheduler
@@ -140,6 +142,7 @@ class JobRunner:
         self._executor: concurrent.futures.Executor | None = None
         self._dask: DaskClient | None = None
         self._started: dict[str, tuple[float, str]] = {}   # job id -> (when its run began, its kind)
+        self._pool_of: dict[str, Any] = {}                 # job id -> the executor it was submitted to
         self.metrics: Metrics | None = None                # the app's, set by create_app
 
     # -- the life of the runner ---------------------------------------------------------------------------
@@ -209,14 +212,18 @@ class JobRunner:
         from .tokens import allows
 
         with self.registry.session() as session, session.begin():
-            job = found(session, Job, job_id, "job")
+            job = session.scalars(select(Job).where(Job.id == job_id).with_for_update()).first()
+            if job is None:
+                raise NotFound(f"no job {job_id}")
             if job.owner != token.id and not allows(token.role, "admin"):
                 raise Forbidden(f"job {job_id} was queued by another token: only it or an admin may cancel it")
-            if job.state in ENDED:
+            done = cast(CursorResult[Any], session.execute(
+                update(Job).where(Job.id == job_id, Job.state.in_(("queued", "running"))).values(
+                    state="cancelled", progress=1.0, updated_at=now(), error=f"cancelled by token {token.id}",
+                    lease_owner=None, lease_until=None))).rowcount
+            if done != 1:
                 raise Conflict(f"job {job_id} has ended ({job.state}): there is nothing to cancel")
-            job.state, job.progress, job.updated_at = "cancelled", 1.0, now()
-            job.error = f"cancelled by token {token.id}"
-            record = job_record(job)
+            record = job_record(cast(Job, session.get(Job, job_id, populate_existing=True)))
         log.info("job %s cancelled", job_id, extra={"job": job_id, "event": "cancelled", "token": token.id})
         return record
 
@@ -228,9 +235,12 @@ class JobRunner:
         if self.registry.engine.dialect.name != "sqlite":
             return
         with self.registry.session() as session, session.begin():
+            stamp = now()
+            session.execute(update(Job).where(Job.state == "running", Job.interruptions + 1 >= MAX_INTERRUPTIONS)
+                            .values(**self._spent(stamp), interruptions=Job.interruptions + 1))
             moved = cast(CursorResult[Any], session.execute(
                 update(Job).where(Job.state == "running")
-                .values(state="queued", progress=0.0, updated_at=now(), lease_owner=None, lease_until=None,
+                .values(state="queued", progress=0.0, updated_at=stamp, lease_owner=None, lease_until=None,
                         interruptions=Job.interruptions + 1))
             ).rowcount
         if moved:
@@ -273,7 +283,8 @@ class JobRunner:
                   attempts=0, interruptions=0, failures=0, payload=body, created_at=stamp, updated_at=stamp)
         try:
             with self.registry.session() as session, session.begin():
-                if owner is not None:
+                if owner is not None:      # the token's row locked (PostgreSQL): one count and insert at a time
+                    session.execute(select(Token.id).where(Token.id == owner).with_for_update())
                     waiting = session.scalar(select(func.count()).select_from(Job).where(
                         Job.owner == owner, Job.state.in_(("queued", "running"))))
                     if (waiting or 0) >= self.queue_per_token:
@@ -359,60 +370,66 @@ class JobRunner:
             try:
                 future = cast(concurrent.futures.Executor, self._executor).submit(   # made by start()
                     run_job, job.id, self._worker_url, *work)
-            except concurrent.futures.BrokenExecutor:      # a worker died: a new pool, the job queued again
+            except concurrent.futures.BrokenExecutor:      # a worker died: a new pool, the job (not run) queued
                 self._restart_pool()
-                self._requeue(job.id, "its worker process died")
+                self._requeue(job.id, "its worker pool broke before it started", failure=False)
                 continue
             future.add_done_callback(lambda _f: self._wake.set())
             self._running[job.id] = future
+            self._pool_of[job.id] = self._executor
             self._started[job.id] = (time.monotonic(), job.kind)
             log.info("job %s started", job.id, extra={"job": job.id, "kind": job.kind, "event": "started",
                                                       "attempt": job.attempts})      # the claim's, updated
 
     def _restart_pool(self) -> None:
-        """A new worker pool after one of its workers died (counted in the metrics)."""
+        """A new worker pool after one of its workers died (counted in the metrics); the broken one shut down."""
         log.warning("a worker process died: its pool is made again", extra={"event": "worker_restart"})
         if self.metrics is not None:
             self.metrics.worker_restarts.inc()
+        broken = self._executor
         self._executor = self._pool()
+        if broken is not None:
+            broken.shutdown(wait=False, cancel_futures=True)
 
     def _claim_one(self) -> tuple[Job, tuple[Any, ...]] | None:
         """The oldest job this server may run: queued, or running under a lease that ran out (its server died:
         an interruption, not a failure), locked with ``FOR UPDATE SKIP LOCKED`` where the database has it, and
-        taken by a conditional update (of two servers, one gets it); then held by this server's lease."""
-        stamp = now()
-        with self.registry.session() as session, session.begin():
-            takeable = or_(Job.state == "queued", and_(Job.state == "running", Job.lease_until < stamp))
-            job = session.scalars(select(Job).where(takeable).order_by(Job.created_at, Job.id).limit(1)
-                                  .with_for_update(skip_locked=True)).first()
-            if job is None:
-                return None
-            lost, previous = job.state == "running", job.lease_owner
-            if lost and job.interruptions + 1 >= MAX_INTERRUPTIONS:
-                session.execute(update(Job).where(Job.id == job.id).values(
-                    state="failed", progress=1.0, updated_at=stamp, lease_owner=None, lease_until=None,
-                    error=f"its server stopped while it ran {MAX_INTERRUPTIONS} times: not run again"))
-                return self._claim_one()
-            taken = cast(CursorResult[Any], session.execute(
-                update(Job).where(Job.id == job.id, Job.state == job.state, takeable)
-                .values(state="running", attempts=Job.attempts + 1, progress=STARTED, updated_at=stamp,
-                        lease_owner=self.instance, lease_until=stamp + dt.timedelta(seconds=self.lease_s),
-                        interruptions=Job.interruptions + int(lost)))
-            ).rowcount
-        if taken != 1:                               # another server took it
-            return self._claim_one()
-        if lost:
-            log.warning("job %s taken over: its server's lease ran out", job.id,
-                        extra={"job": job.id, "event": "taken_over", "from": previous})
-        try:
-            work = self._work(job)
-        except InputError as exc:                    # its capture or calibration is gone: failed, said why
-            self._finish(job.id, error=str(exc))
-            return self._claim_one()
-        except Exception as exc:                     # a payload this server cannot read: failed, not stuck
-            self._finish(job.id, error=f"internal error: {type(exc).__name__}: {exc}")
-            return self._claim_one()
-        return job, work
+        taken by a conditional update (of two servers, one gets it); then held by this server's lease. Each try
+        is its own transaction, committed before the next (SQLite holds one writer at a time)."""
+        while True:
+            stamp = now()
+            with self.registry.session() as session, session.begin():
+                takeable = or_(Job.state == "queued", and_(Job.state == "running", Job.lease_until < stamp))
+                job = session.scalars(select(Job).where(takeable).order_by(Job.created_at, Job.id).limit(1)
+                                      .with_for_update(skip_locked=True)).first()
+                if job is None:
+                    return None
+                lost, previous, state = job.state == "running", job.lease_owner, job.state
+                spent = lost and job.interruptions + 1 >= MAX_INTERRUPTIONS
+                taken = cast(CursorResult[Any], session.execute(
+                    update(Job).where(Job.id == job.id, Job.state == state, takeable).values(
+                        **(self._spent(stamp) if spent else dict(
+                            state="running", attempts=Job.attempts + 1, progress=STARTED, updated_at=stamp,
+                            lease_owner=self.instance, lease_until=stamp + dt.timedelta(seconds=self.lease_s),
+                            interruptions=Job.interruptions + int(lost)))))
+                ).rowcount
+            if taken != 1 or spent:                  # another server took it, or it is failed: the next one
+                continue
+            if lost:
+                log.warning("job %s taken over: its server's lease ran out", job.id,
+                            extra={"job": job.id, "event": "taken_over", "from": previous})
+            try:
+                return job, self._work(job)
+            except InputError as exc:                # its capture or calibration is gone: failed, said why
+                self._finish(job.id, error=str(exc))
+            except Exception as exc:                 # a payload this server cannot read: failed, not stuck
+                self._finish(job.id, error=f"internal error: {type(exc).__name__}: {exc}")
+
+    @staticmethod
+    def _spent(stamp: dt.datetime) -> dict[str, Any]:
+        """The columns of a job failed for its :data:`MAX_INTERRUPTIONS`."""
+        return dict(state="failed", progress=1.0, updated_at=stamp, lease_owner=None, lease_until=None,
+                    error=f"its server stopped while it ran {MAX_INTERRUPTIONS} times: not run again")
 
     def _work(self, job: Job) -> tuple:
         """What the worker runs for ``job``: the work layer's function and its arguments
@@ -491,11 +508,21 @@ class JobRunner:
             del self._running[job_id]
             began, kind = self._started.pop(job_id, (time.monotonic(), "?"))
             seconds = time.monotonic() - began
+            pool = self._pool_of.pop(job_id, None)
             try:
                 row = future.result()
             except concurrent.futures.BrokenExecutor:
-                self._restart_pool()
-                self._requeue(job_id, "its worker process died")
+                # every job on the broken pool fails alike, whichever worker died: the death is a job's own
+                # failure only where it ran alone on that pool; else an interruption of each
+                sharers = [j for j, p in self._pool_of.items() if p is pool]
+                for other in sharers:
+                    self._running.pop(other, None)
+                    self._started.pop(other, None)
+                    self._pool_of.pop(other, None)
+                    self._requeue(other, "a worker process of its pool died", failure=False)
+                if self._executor is pool:
+                    self._restart_pool()
+                self._requeue(job_id, "its worker process died", failure=not sharers)
                 continue
             except Exception as exc:                  # a Dask worker lost, a cancelled future
                 self._requeue(job_id, f"{type(exc).__name__}: {exc}", failure=False)
@@ -511,21 +538,28 @@ class JobRunner:
                 self._finish(job_id, row=row)
 
     def _requeue(self, job_id: str, reason: str, *, failure: bool = True) -> None:
-        """A run that ended without a row: queued again. ``failure``: the job's own (its worker died), of which
-        :attr:`max_attempts` fail it; else an interruption (a Dask worker lost), never held against it."""
+        """A run that ended without a row: queued again, by a conditional update (a job cancelled, ended or
+        taken by another server meanwhile is left as it is). ``failure``: the job's own (its worker died, and it
+        alone ran on that pool), of which :attr:`max_attempts` fail it; else an interruption, never held
+        against it but by :data:`MAX_INTERRUPTIONS`."""
+        mine = and_(Job.id == job_id, Job.state == "running",
+                    or_(Job.lease_owner.is_(None), Job.lease_owner == self.instance))
+        stamp = now()
         with self.registry.session() as session, session.begin():
-            job = cast(Job, session.get(Job, job_id))       # a job it ran: the service deletes no job's row
-            if job.state in ENDED or job.lease_owner not in (None, self.instance):   # ended, or another's now
+            job = session.scalars(select(Job).where(mine).with_for_update()).first()
+            if job is None:
                 return
-            if failure:
-                job.failures += 1
+            failures, interruptions = job.failures + int(failure), job.interruptions + int(not failure)
+            if failures >= self.max_attempts:
+                values: dict[str, Any] = dict(state="failed", progress=1.0, error=f"{reason}, {failures} times: "
+                                              "not run again")
+            elif interruptions >= MAX_INTERRUPTIONS:
+                values = self._spent(stamp)
             else:
-                job.interruptions += 1
-            if job.failures >= self.max_attempts:
-                job.state, job.error, job.progress = "failed", f"{reason}, {job.failures} times: not run again", 1.0
-            else:
-                job.state, job.progress = "queued", 0.0
-            job.lease_owner, job.lease_until, job.updated_at = None, None, now()
+                values = dict(state="queued", progress=0.0)
+            session.execute(update(Job).where(mine).values(
+                **{"lease_owner": None, "lease_until": None, "updated_at": stamp, **values},
+                failures=failures, interruptions=interruptions))
         self._wake.set()
 
     def _finish(self, job_id: str, *, row: dict | None = None, error: str | None = None) -> None:
@@ -538,8 +572,10 @@ class JobRunner:
         with self.registry.session() as session, session.begin():
             stamp = now()
             made = new_id() if row is not None else None
+            holder = or_(Job.lease_owner.is_(None), Job.lease_owner == self.instance)
             ended = cast(CursorResult[Any], session.execute(
-                update(Job).where(Job.id == job_id, Job.state.in_(("running", "queued")))
+                update(Job).where(Job.id == job_id, Job.state.in_(("running", "queued")),
+                                  holder if row is None else true())
                 .values(state="succeeded" if row is not None else "failed", result=made, error=error, progress=1.0,
                         updated_at=stamp))
             ).rowcount

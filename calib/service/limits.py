@@ -144,8 +144,12 @@ class HostCheck:
     aside): a page of another site whose name is rebound to a loopback address reaches no loopback server.
     Others get 400 with the reason, as JSON."""
 
+    LOOPBACK = ("localhost", "127.0.0.1", "[::1]")
+    """Always answered: a rebinding page reaches a server under its own name, never under these, and a health
+    check or a Prometheus scrape on the host itself uses them."""
+
     def __init__(self, app: ASGIApp, *, allowed: tuple[str, ...]) -> None:
-        self.app, self.allowed = app, {h.lower() for h in allowed}
+        self.app, self.allowed = app, {h.lower() for h in allowed} | set(self.LOOPBACK)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         """The ASGI application: the wrapped one, for an allowed host."""

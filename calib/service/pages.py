@@ -46,7 +46,11 @@ def decode(cursor: str) -> tuple[dt.datetime | None, str]:
         text = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
         stamp, _, row_id = text.partition("|")
         when = dt.datetime.fromisoformat(stamp) if stamp else None
-    except (binascii.Error, UnicodeDecodeError, ValueError):
+        if when is not None:
+            if when.tzinfo is None:
+                raise ValueError("no time zone")
+            when = when.astimezone(dt.UTC)
+    except (binascii.Error, UnicodeDecodeError, ValueError, OverflowError):
         raise InputError("cursor is not one this server wrote: take it from the last answer's Link or "
                          "X-Next-Cursor header") from None
     if not ROW_ID.fullmatch(row_id):

@@ -13,6 +13,7 @@ server ends its workers itself once the drain is over.
 
 from __future__ import annotations
 
+import os
 import signal
 import time
 from collections.abc import Callable
@@ -36,9 +37,24 @@ def ignore_sigterm() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
+def resolve_url(url: str) -> str:
+    """The registry's URL for a worker: ``url``, or where it comes without its password (a Dask task's), the
+    worker's own ``$CALIB_DATABASE_URL`` or the file ``$CALIB_DATABASE_URL_FILE`` names."""
+    if "***" not in url:
+        return url
+    if os.environ.get("CALIB_DATABASE_URL"):
+        return os.environ["CALIB_DATABASE_URL"]
+    name = os.environ.get("CALIB_DATABASE_URL_FILE")
+    if name:
+        with open(name) as fh:
+            return fh.readline().strip()
+    return url           # no password to be had: progress writes fail, and the job goes on without them
+
+
 def _engine(url: str) -> Any:
     from sqlalchemy import create_engine
 
+    url = resolve_url(url)
     if url not in _engines:
         _engines[url] = create_engine(url, pool_size=1, max_overflow=0) if not url.startswith("sqlite") \
             else create_engine(url)
