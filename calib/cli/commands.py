@@ -391,27 +391,10 @@ def _service_module(name: str) -> ModuleType:
         raise
 
 
-DATABASE_VARIABLE = "CALIB_DATABASE_URL"
-
-
 def database_url(args: argparse.Namespace) -> str | None:
-    """The registry's URL: ``--database``, else ``$CALIB_DATABASE_URL``, else the first line of the file named by
-    ``$CALIB_DATABASE_URL_FILE``; ``None``: the data directory's SQLite file."""
-    if args.database:
-        return str(args.database)
-    if os.environ.get(DATABASE_VARIABLE):
-        return os.environ[DATABASE_VARIABLE]
-    name = os.environ.get(f"{DATABASE_VARIABLE}_FILE")
-    if name:
-        try:
-            with open(name) as fh:
-                line = fh.readline().strip()
-        except OSError as exc:
-            raise InputError(f"${DATABASE_VARIABLE}_FILE {name!r}: {exc.strerror}") from None
-        if not line:
-            raise InputError(f"${DATABASE_VARIABLE}_FILE {name!r} is empty: its first line is the URL")
-        return line
-    return None
+    """The registry's URL: ``--database``, else the environment's
+    (:func:`calib.service.registry.environment_url`); ``None``: the data directory's SQLite file."""
+    return str(args.database) if args.database else _service_module("registry").environment_url()
 
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")

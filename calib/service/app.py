@@ -33,7 +33,7 @@ from calib.io.layout import MAX_SAMPLES, check_limit
 from . import dashboard, docs
 from .decoding import MEMORY_MB, Decoder
 from .jobs import LEASE_S, QUEUE_PER_TOKEN, JobRunner
-from .limits import IDLE_S, BodyLimit, HostCheck
+from .limits import IDLE_S, BodyLimit, HostCheck, clip
 from .observe import Metrics, RequestLog
 from .registry import Registry
 from .routes import calibrations, captures, health, instruments, jobs, measurements, tokens
@@ -59,15 +59,6 @@ class RecordJSON(JSONResponse):
 def operation_id(route: APIRoute) -> str:
     """A route's OpenAPI operation id: its function's name (``upload_capture``), which is unique in the app."""
     return route.name
-
-
-MAX_DETAIL = 2000
-"""The longest ``detail`` an answer carries (characters): a refusal that quotes a huge input is cut short."""
-
-
-def clip(text: str, limit: int = MAX_DETAIL) -> str:
-    """``text``, cut to ``limit`` characters with a note of how much was left out."""
-    return text if len(text) <= limit else f"{text[:limit]}... ({len(text) - limit:,} more characters)"
 
 
 def said(request: Request, text: str) -> str:

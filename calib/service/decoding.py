@@ -20,6 +20,8 @@ from typing import Any
 
 from calib.core.errors import InputError, Overloaded, TooLarge
 
+from .worker import end_pool
+
 MEMORY_MB = 2048
 """A decoding worker's memory beyond its start (MiB): the paper's 2 s at 8 MHz are 256 MiB as float64."""
 TIMEOUT_S = 300.0
@@ -112,9 +114,9 @@ class Decoder:
             if self._pool is pool:
                 self._pool = None
         if kill:
-            for process in list(getattr(pool, "_processes", {}).values()):
-                process.kill()
-        pool.shutdown(wait=False, cancel_futures=True)
+            end_pool(pool)
+        else:
+            pool.shutdown(wait=False, cancel_futures=True)
 
     def close(self) -> None:
         """End the workers."""

@@ -46,9 +46,10 @@ from sqlalchemy.exc import IntegrityError
 from calib.core.errors import Conflict, Forbidden, InputError, NotFound, Overloaded
 from calib.core.fileio import dumps
 
+from .limits import clip
 from .pages import Page, after_newest_first, cut
 from .registry import JOB_STATES, Calibration, Capture, Job, Measurement, Registry, Token, found, iso, new_id, now
-from .worker import ignore_sigterm, run_job
+from .worker import end_pool, ignore_sigterm, run_job
 
 KINDS = ("calibration", "joint", "measurement")
 MAX_ATTEMPTS = 3
@@ -60,8 +61,6 @@ LEASE_S = 30.0
 that, so another server takes the job of a dead one within this long (plus a poll)."""
 QUEUE_PER_TOKEN = 100
 """A token's jobs queued or running at most (``--queue-per-token``): one more is a 429."""
-MAX_ERROR = 2000
-"""The longest error a job keeps (characters)."""
 STARTED = 0.05
 POLL_S = 0.25
 RECORD_DROPPED = ("file", "sha256", "calibration_record")
@@ -180,12 +179,8 @@ class JobRunner:
         if self._dask is not None:
             self._dask.close()
         elif self._executor is not None:
-            if self._running:
-                # workers still running a job past the drain would hold the exit: end them (they ignore
-                # SIGTERM: SIGKILL); Python 3.11's pool has no public way
-                for process in list(getattr(self._executor, "_processes", {}).values()):
-                    process.kill()
-                self._executor.shutdown(wait=False, cancel_futures=True)
+            if self._running:   # workers still running a job past the drain would hold the exit: ended
+                end_pool(self._executor)
             else:               # idle workers: a clean exit (the pool's semaphores released, none leaked)
                 self._executor.shutdown(wait=True)
         self._hand_back()
@@ -565,10 +560,9 @@ class JobRunner:
     def _finish(self, job_id: str, *, row: dict | None = None, error: str | None = None) -> None:
         """The job's end, in one transaction with the record it made; nothing if a run of it ended it first
         (the conditional update: of two, the second waits for the first and then finds it ended). An error says
-        no path of the server's (the capture's id instead) and is clipped to :data:`MAX_ERROR` characters."""
+        no path of the server's (the capture's id instead) and is clipped (:func:`calib.service.limits.clip`)."""
         if error is not None:
-            error = self.store.scrub(error)
-            error = error if len(error) <= MAX_ERROR else f"{error[:MAX_ERROR]}... ({len(error) - MAX_ERROR:,} more)"
+            error = clip(self.store.scrub(error))
         with self.registry.session() as session, session.begin():
             stamp = now()
             made = new_id() if row is not None else None

@@ -36,6 +36,15 @@ MIN_RATE = 16 * 1024
 """The slowest average pace a body may keep after its first :data:`IDLE_S` seconds (bytes a second)."""
 
 
+MAX_DETAIL = 2000
+"""The longest message an answer or a job's error carries (characters): one that quotes a huge input is cut."""
+
+
+def clip(text: str, limit: int = MAX_DETAIL) -> str:
+    """``text``, cut to ``limit`` characters with a note of how much was left out."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text) - limit:,} more characters)"
+
+
 class BodyRefused(Exception):
     """A body cut off: its answer's status and message."""
 
@@ -164,4 +173,5 @@ class HostCheck:
         await self.app(scope, receive, send)
 
 
-__all__ = ["BodyLimit", "HostCheck", "BodyRefused", "IDLE_S", "JSON_BODY_BYTES", "MIN_RATE", "answer"]
+__all__ = ["MAX_DETAIL", "BodyLimit", "BodyRefused", "HostCheck", "IDLE_S", "JSON_BODY_BYTES", "MIN_RATE", "answer",
+           "clip"]

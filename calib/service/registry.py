@@ -280,6 +280,30 @@ def _sqlite_foreign_keys(connection: sqlite3.Connection, _record: ConnectionPool
     connection.execute("PRAGMA foreign_keys = ON")
 
 
+URL_VARIABLE = "CALIB_DATABASE_URL"
+"""The environment variable a registry's URL is read from when ``--database`` is not given (``..._FILE``: a file
+whose first line is the URL), so that a password never shows in the process list."""
+
+
+def environment_url() -> str | None:
+    """The registry's URL from the environment: ``$CALIB_DATABASE_URL``, else the first line of the file
+    ``$CALIB_DATABASE_URL_FILE`` names; ``None`` where neither is set; :class:`InputError` for a file that
+    cannot be read or is empty."""
+    if os.environ.get(URL_VARIABLE):
+        return os.environ[URL_VARIABLE]
+    name = os.environ.get(f"{URL_VARIABLE}_FILE")
+    if not name:
+        return None
+    try:
+        with open(name) as fh:
+            line = fh.readline().strip()
+    except OSError as exc:
+        raise InputError(f"${URL_VARIABLE}_FILE {name!r}: {exc.strerror}") from None
+    if not line:
+        raise InputError(f"${URL_VARIABLE}_FILE {name!r} is empty: its first line is the URL")
+    return line
+
+
 def _private(database: str | None) -> None:
     """An SQLite registry's file readable by its owner alone (0600: it holds the tokens' hashes), made so before
     SQLite first opens it (its journals take the file's mode)."""
@@ -342,5 +366,5 @@ class Registry:
 
 
 __all__ = ["Registry", "Token", "Instrument", "Capture", "Job", "Calibration", "Measurement", "ROLES", "JOB_STATES",
-           "ENDED",
+           "ENDED", "URL_VARIABLE", "environment_url",
            "check_instrument", "check_capture_id", "upgrade"]

@@ -13,11 +13,12 @@ server ends its workers itself once the drain is over.
 
 from __future__ import annotations
 
-import os
 import signal
 import time
 from collections.abc import Callable
 from typing import Any
+
+from calib.core.errors import InputError
 
 STAGES = {"loading": (0.05, 0.15), "reference phase": (0.15, 0.55), "emcee": (0.55, 0.95),
           "captures": (0.05, 0.95)}
@@ -32,6 +33,14 @@ class JobCancelled(Exception):
     """The job was cancelled while it ran: its work stops here."""
 
 
+def end_pool(pool: Any) -> None:
+    """A process pool ended now, its running work lost: its workers killed (they ignore SIGTERM), its waiting
+    work cancelled. Python 3.11's pool has no public way to end a worker busy with a task."""
+    for process in list(getattr(pool, "_processes", {}).values()):
+        process.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
 def ignore_sigterm() -> None:
     """A worker's initializer: SIGTERM ignored (the server ends its workers itself, after its drain)."""
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -39,16 +48,15 @@ def ignore_sigterm() -> None:
 
 def resolve_url(url: str) -> str:
     """The registry's URL for a worker: ``url``, or where it comes without its password (a Dask task's), the
-    worker's own ``$CALIB_DATABASE_URL`` or the file ``$CALIB_DATABASE_URL_FILE`` names."""
+    worker's own from its environment (:func:`calib.service.registry.environment_url`)."""
     if "***" not in url:
         return url
-    if os.environ.get("CALIB_DATABASE_URL"):
-        return os.environ["CALIB_DATABASE_URL"]
-    name = os.environ.get("CALIB_DATABASE_URL_FILE")
-    if name:
-        with open(name) as fh:
-            return fh.readline().strip()
-    return url           # no password to be had: progress writes fail, and the job goes on without them
+    from .registry import environment_url
+
+    try:
+        return environment_url() or url
+    except InputError:   # no password to be had: progress writes fail, and the job goes on without them
+        return url
 
 
 def _engine(url: str) -> Any:
@@ -110,4 +118,4 @@ def run_job(job_id: str, url: str, function: Callable[..., dict[str, Any]], *arg
     return row
 
 
-__all__ = ["JobCancelled", "REPORT_S", "Reporter", "STAGES", "ignore_sigterm", "run_job"]
+__all__ = ["JobCancelled", "end_pool", "REPORT_S", "Reporter", "STAGES", "ignore_sigterm", "run_job"]
